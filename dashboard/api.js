@@ -1,0 +1,305 @@
+// REST calls, the bearer token, and the auto-reconnecting WebSocket.
+
+const TOKEN_KEY = 'fleet.token';
+
+export function getToken() {
+  try {
+    return sessionStorage.getItem(TOKEN_KEY) || memoryToken;
+  } catch {
+    return memoryToken;
+  }
+}
+
+let memoryToken = null; // fallback when sessionStorage is unavailable
+
+export function setToken(token) {
+  const changed = token !== getToken();
+  memoryToken = token || null;
+  try {
+    if (token) sessionStorage.setItem(TOKEN_KEY, token);
+    else sessionStorage.removeItem(TOKEN_KEY);
+  } catch {
+    // sessionStorage unavailable (privacy mode): keep it in memory for this page.
+  }
+  if (changed && token) window.dispatchEvent(new CustomEvent('fleet-token'));
+}
+
+/** Takes `?token=` (or `#token=`) from the page URL once, stores it and hides it from the address bar. */
+export function adoptTokenFromUrl() {
+  const url = new URL(window.location.href);
+  const hash = new URLSearchParams(url.hash.replace(/^#/, ''));
+  const token = url.searchParams.get('token') || hash.get('token');
+  if (!token) return;
+  setToken(token);
+  url.searchParams.delete('token');
+  hash.delete('token');
+  url.hash = hash.toString();
+  history.replaceState(null, '', url.pathname + url.search + (url.hash ? url.hash : ''));
+}
+
+/** An API failure, with a message fit for a person. */
+export class ApiError extends Error {
+  constructor(status, kind, detail, context) {
+    super(formatError(context, status, kind, detail));
+    this.status = status;
+    this.kind = kind;
+    this.detail = detail;
+  }
+}
+
+export function formatDetail(detail) {
+  if (detail === null || detail === undefined || detail === '') return '';
+  if (typeof detail === 'string') return detail;
+  try {
+    return JSON.stringify(detail);
+  } catch {
+    return String(detail);
+  }
+}
+
+export function formatError(context, status, kind, detail) {
+  const head = context ? `${context} failed` : 'Request failed';
+  const code = status ? ` (${status}${kind ? ` ${kind}` : ''})` : kind ? ` (${kind})` : '';
+  const d = formatDetail(detail);
+  return `${head}${code}${d ? `: ${d}` : ''}`;
+}
+
+// ---- token prompt -------------------------------------------------------------------
+
+let tokenPrompt = null; // the pending prompt, shared by concurrent 401s
+
+/** Asks the user for the token (once at a time). Resolves to the token or null. */
+export function promptForToken(reason) {
+  if (tokenPrompt) return tokenPrompt;
+  tokenPrompt = new Promise((resolve) => {
+    const dialog = document.getElementById('token-dialog');
+    const input = document.getElementById('token-input');
+    const note = document.getElementById('token-reason');
+    if (!dialog || typeof dialog.showModal !== 'function') {
+      resolve(window.prompt('This fleet needs an access token:') || null);
+      return;
+    }
+    if (note) note.textContent = reason || 'The coordinator requires an access token.';
+    input.value = '';
+    const onClose = () => {
+      dialog.removeEventListener('close', onClose);
+      const token = dialog.returnValue === 'ok' ? input.value.trim() : '';
+      resolve(token || null);
+    };
+    dialog.addEventListener('close', onClose);
+    dialog.returnValue = '';
+    dialog.showModal();
+    input.focus();
+  }).then((token) => {
+    tokenPrompt = null;
+    if (token) setToken(token);
+    return token;
+  });
+  return tokenPrompt;
+}
+
+// ---- REST ---------------------------------------------------------------------------
+
+async function send(method, path, body) {
+  const headers = { Accept: 'application/json' };
+  const token = getToken();
+  if (token) headers.Authorization = `Bearer ${token}`;
+  const init = { method, headers, cache: 'no-store' };
+  if (body !== undefined) {
+    headers['Content-Type'] = 'application/json';
+    init.body = JSON.stringify(body);
+  }
+  return fetch(path, init);
+}
+
+async function parseBody(res) {
+  const text = await res.text();
+  if (!text) return null;
+  try {
+    return JSON.parse(text);
+  } catch {
+    return text;
+  }
+}
+
+/**
+ * Calls the API. Resolves to the parsed JSON reply; rejects with an ApiError whose message
+ * is readable. A 401 prompts for the token once and retries once.
+ */
+export async function api(method, path, body, context) {
+  let res;
+  for (let attempt = 0; ; attempt++) {
+    try {
+      res = await send(method, path, body);
+    } catch (e) {
+      throw new ApiError(0, 'network error', 'the coordinator is not reachable', context);
+    }
+    if (res.status !== 401 || attempt > 0) break;
+    const hadToken = !!getToken();
+    const token = await promptForToken(
+      hadToken ? 'The stored access token was rejected. Enter the coordinator token:'
+               : 'The coordinator requires an access token.',
+    );
+    if (!token) {
+      const reply = await parseBody(res);
+      throw new ApiError(401, 'unauthorized', reply?.detail ?? 'an access token is required', context);
+    }
+  }
+  const reply = await parseBody(res);
+  if (!res.ok) {
+    if (res.status === 401) setToken(null); // rejected twice: forget it, ask again next time
+    if (reply && typeof reply === 'object' && 'error' in reply) {
+      throw new ApiError(res.status, reply.error, reply.detail, context);
+    }
+    throw new ApiError(res.status, res.statusText, typeof reply === 'string' ? reply.slice(0, 200) : '', context);
+  }
+  return reply;
+}
+
+const robotPath = (id) => `/api/robots/${encodeURIComponent(id)}`;
+
+export const Api = {
+  fleet: () => api('GET', '/api/fleet', undefined, 'Loading the fleet'),
+  sendGoal: (id, goal) => api('POST', `${robotPath(id)}/goal`, goal, `Goal for ${id}`),
+  cancelGoal: (id) => api('DELETE', `${robotPath(id)}/goal`, undefined, `Cancel goal of ${id}`),
+  velocity: (id, teleop) => api('POST', `${robotPath(id)}/velocity`, teleop, `Velocity for ${id}`),
+  engageEstop: () => api('POST', '/api/estop', { reason: 'dashboard E-STOP button' }, 'E-stop'),
+  releaseEstop: () => api('DELETE', '/api/estop', { reason: 'dashboard release button' }, 'E-stop release'),
+};
+
+// ---- WebSocket ----------------------------------------------------------------------
+
+const BACKOFF_MIN_MS = 250;
+const BACKOFF_MAX_MS = 5000;
+/** If the snapshot does not come this soon after connecting, ask for it. */
+const SNAPSHOT_WAIT_MS = 1500;
+/** After this many handshakes in a row fail, check whether a token is the problem. */
+const AUTH_PROBE_AFTER_FAILURES = 3;
+
+export class FleetSocket {
+  /**
+   * @param {(msg: object) => void} onMessage
+   * @param {(state: 'connected'|'connecting'|'disconnected') => void} onState
+   */
+  constructor(onMessage, onState) {
+    this.onMessage = onMessage;
+    this.onState = onState;
+    this.ws = null;
+    this.backoff = BACKOFF_MIN_MS;
+    this.timer = 0;
+    this.snapshotTimer = 0;
+    this.failures = 0;
+    this.probed = false;
+    this.everOpened = false;
+    /** Set by the app once a REST call got an answer: the server is up, so a failing
+     * handshake may mean a missing token. */
+    this.httpReachable = false;
+    this.stopped = false;
+  }
+
+  url() {
+    const proto = window.location.protocol === 'https:' ? 'wss:' : 'ws:';
+    const token = getToken();
+    return `${proto}//${window.location.host}/api/ws${token ? `?token=${encodeURIComponent(token)}` : ''}`;
+  }
+
+  connect() {
+    clearTimeout(this.timer);
+    this.timer = 0;
+    if (this.stopped) return;
+    this.onState('connecting');
+    let ws;
+    try {
+      ws = new WebSocket(this.url());
+    } catch {
+      this.scheduleReconnect();
+      return;
+    }
+    this.ws = ws;
+    let opened = false;
+    ws.onopen = () => {
+      opened = true;
+      this.everOpened = true;
+      this.failures = 0;
+      this.probed = false;
+      this.backoff = BACKOFF_MIN_MS;
+      this.onState('connected');
+      // The coordinator sends a snapshot first; ask explicitly if it does not arrive.
+      clearTimeout(this.snapshotTimer);
+      this.snapshotTimer = setTimeout(() => this.send({ type: 'resync' }), SNAPSHOT_WAIT_MS);
+    };
+    ws.onmessage = (ev) => {
+      if (typeof ev.data !== 'string') return;
+      let msg;
+      try {
+        msg = JSON.parse(ev.data);
+      } catch {
+        return;
+      }
+      if (msg && msg.type === 'snapshot') clearTimeout(this.snapshotTimer);
+      this.onMessage(msg);
+    };
+    // Errors are expected while the coordinator is down: onclose follows, it reconnects.
+    ws.onerror = () => {};
+    ws.onclose = () => {
+      if (this.ws !== ws) return;
+      this.ws = null;
+      clearTimeout(this.snapshotTimer);
+      if (!opened) this.failures++;
+      this.onState('disconnected');
+      this.scheduleReconnect();
+      if (!opened && !this.everOpened && this.httpReachable && !this.probed
+          && this.failures >= AUTH_PROBE_AFTER_FAILURES) {
+        this.probed = true;
+        this.probeAuth();
+      }
+    };
+  }
+
+  scheduleReconnect() {
+    if (this.stopped || this.timer) return;
+    const delay = this.backoff;
+    this.backoff = Math.min(this.backoff * 2, BACKOFF_MAX_MS);
+    this.timer = setTimeout(() => {
+      this.timer = 0;
+      this.connect();
+    }, delay);
+  }
+
+  /** The handshake keeps failing: if the HTTP side answers 401 for the socket, ask for a token. */
+  async probeAuth() {
+    let res;
+    try {
+      const token = getToken();
+      res = await fetch(`/api/ws${token ? `?token=${encodeURIComponent(token)}` : ''}`, { cache: 'no-store' });
+    } catch {
+      return; // coordinator down: keep retrying quietly
+    }
+    if (res.status !== 401) return;
+    setToken(null);
+    const token = await promptForToken('The live connection needs an access token.');
+    if (token) this.reconnectNow();
+  }
+
+  reconnectNow() {
+    this.backoff = BACKOFF_MIN_MS;
+    if (this.ws) {
+      const ws = this.ws;
+      this.ws = null;
+      ws.onclose = null;
+      ws.close();
+    }
+    this.connect();
+  }
+
+  isOpen() {
+    return !!this.ws && this.ws.readyState === WebSocket.OPEN;
+  }
+
+  /** Sends one JSON message; false if the socket is not open. */
+  send(obj) {
+    if (!this.isOpen()) return false;
+    this.ws.send(JSON.stringify(obj));
+    return true;
+  }
+}

@@ -1,0 +1,354 @@
+// Entry point: wires the store, the WebSocket, the map, the table, the plot and teleop.
+//
+// Data flow: WebSocket/REST replies → Store (plain objects + ring buffers) → one
+// requestAnimationFrame loop draws the map every frame the data changed, the plot at
+// ~20 Hz and the table/side panel at ~10 Hz. Messages never touch the DOM directly.
+
+import { Api, ApiError, FleetSocket, adoptTokenFromUrl, formatError, getToken, promptForToken } from './api.js';
+import { Store, goalIsActive } from './store.js';
+import { MapView } from './map.js';
+import { RobotTable, estopText, fmtDeg, fmtNum, goalText, stateText } from './table.js';
+import { LivePlot } from './plot.js';
+import { Teleop } from './teleop.js';
+
+const $ = (id) => document.getElementById(id);
+
+const store = new Store();
+
+// ---- messages (toasts) ------------------------------------------------------------------
+
+const MAX_TOASTS = 5;
+const messagesEl = $('messages');
+
+/** Shows a readable message. kind: 'error' | 'info' | 'ok'. */
+function notify(text, kind = 'error') {
+  for (const el of messagesEl.children) {
+    if (el.dataset.text === text) {
+      const n = Number(el.dataset.count || '1') + 1;
+      el.dataset.count = String(n);
+      el.querySelector('.toast-count').textContent = `×${n}`;
+      armToast(el, kind);
+      return;
+    }
+  }
+  const el = document.createElement('div');
+  el.className = `toast toast-${kind}`;
+  el.setAttribute('role', kind === 'error' ? 'alert' : 'status');
+  el.dataset.text = text;
+  const body = document.createElement('span');
+  body.className = 'toast-text';
+  body.textContent = text;
+  const count = document.createElement('span');
+  count.className = 'toast-count';
+  const close = document.createElement('button');
+  close.className = 'toast-close';
+  close.type = 'button';
+  close.setAttribute('aria-label', 'Dismiss');
+  close.textContent = '×';
+  close.addEventListener('click', () => el.remove());
+  el.append(body, count, close);
+  messagesEl.appendChild(el);
+  while (messagesEl.children.length > MAX_TOASTS) messagesEl.firstElementChild.remove();
+  armToast(el, kind);
+}
+
+function armToast(el, kind) {
+  clearTimeout(Number(el.dataset.timer || 0));
+  const ms = kind === 'error' ? 9000 : kind === 'info' ? 6000 : 3000;
+  el.dataset.timer = String(setTimeout(() => el.remove(), ms));
+}
+
+function reportError(e, context) {
+  if (e instanceof ApiError) notify(e.message, 'error');
+  else notify(`${context} failed: ${e && e.message ? e.message : String(e)}`, 'error');
+}
+
+window.addEventListener('unhandledrejection', (ev) => {
+  // Never fail silently: an unexpected rejection is shown to the user.
+  ev.preventDefault();
+  reportError(ev.reason, 'An operation');
+});
+
+// ---- API actions ------------------------------------------------------------------------
+
+async function sendGoal(id, x, y, heading) {
+  const body = { x_m: round(x, 4), y_m: round(y, 4), heading_rad: round(heading, 5) };
+  try {
+    const status = await Api.sendGoal(id, body);
+    markReachable();
+    if (status && typeof status === 'object' && 'goal_id' in status) store.applyGoal(status);
+    notify(`Goal sent to ${id}: (${body.x_m.toFixed(2)}, ${body.y_m.toFixed(2)}) m, ${fmtDeg(heading)}°`, 'ok');
+  } catch (e) {
+    if (e instanceof ApiError && e.status) markReachable();
+    reportError(e, `Goal for ${id}`);
+  }
+}
+
+async function cancelGoal() {
+  const id = store.selectedId;
+  if (id === null) {
+    notify('Select a robot first, then cancel its goal.', 'info');
+    return;
+  }
+  try {
+    const status = await Api.cancelGoal(id);
+    markReachable();
+    if (status && typeof status === 'object' && 'goal_id' in status) store.applyGoal(status);
+    notify(`Goal of ${id} canceled.`, 'ok');
+  } catch (e) {
+    reportError(e, `Cancel goal of ${id}`);
+  }
+}
+
+async function setEstop(engage) {
+  try {
+    const reply = engage ? await Api.engageEstop() : await Api.releaseEstop();
+    markReachable();
+    if (reply && typeof reply.engaged === 'boolean') store.setEstop(reply.engaged);
+    else store.setEstop(engage);
+  } catch (e) {
+    reportError(e, engage ? 'E-stop' : 'E-stop release');
+  }
+}
+
+function round(v, digits) {
+  const k = 10 ** digits;
+  return Math.round(v * k) / k;
+}
+
+// ---- WebSocket --------------------------------------------------------------------------
+
+function onMessage(msg) {
+  if (!msg || typeof msg.type !== 'string') return;
+  switch (msg.type) {
+    case 'snapshot':
+      store.applySnapshot(msg.fleet);
+      break;
+    case 'poses':
+      store.applyPoses(msg.poses, msg.truths);
+      break;
+    case 'status':
+      store.applyStatus(msg.status);
+      break;
+    case 'robot_state':
+      store.applyRobotState(msg.robot_id, msg.state, msg.last_seen_ms ?? null);
+      break;
+    case 'goal':
+      store.applyGoal(msg.goal);
+      break;
+    case 'estop':
+      store.setEstop(!!msg.engaged);
+      break;
+    case 'lagged':
+      notify(`The live view fell behind (${msg.missed} events skipped) and is resyncing.`, 'info');
+      break;
+    case 'error': {
+      const err = msg.error || {};
+      notify(formatError('Live command', msg.status, err.error, err.detail), 'error');
+      if (msg.status === 401) {
+        promptForToken('The coordinator rejected a live command: an access token is required.');
+      }
+      break;
+    }
+    default:
+      break; // newer coordinator, unknown event: ignore
+  }
+}
+
+const socket = new FleetSocket(onMessage, (state) => store.setConnection(state));
+
+function markReachable() {
+  socket.httpReachable = true;
+}
+
+window.addEventListener('fleet-token', () => {
+  if (!socket.isOpen()) socket.reconnectNow();
+});
+
+// ---- views ------------------------------------------------------------------------------
+
+const map = new MapView($('map'), store, {
+  onGoal: (id, x, y, heading) => sendGoal(id, x, y, heading),
+  onInfo: (text) => notify(text, 'info'),
+  readout: $('cursor-readout'),
+});
+const table = new RobotTable($('robot-table'), store);
+const plot = new LivePlot($('plot'), store);
+const teleop = new Teleop(store, socket, {
+  onInfo: (text) => notify(text, 'info'),
+  onChange: (actions) => renderTeleop(actions),
+});
+
+// Header: connection and e-stop react immediately.
+const connectionEl = $('connection');
+store.on('connection', (state) => {
+  connectionEl.textContent = state;
+  connectionEl.className = `conn ${state}`;
+});
+
+const estopStateEl = $('estop-state');
+function renderEstop(engaged) {
+  const text = engaged === null ? 'unknown' : engaged ? 'engaged' : 'released';
+  estopStateEl.textContent = text;
+  estopStateEl.className = `estop-state ${text}`;
+  document.body.classList.toggle('estop-engaged', engaged === true);
+  $('estop-release').disabled = engaged === false;
+}
+store.on('estop', renderEstop);
+renderEstop(store.estopEngaged);
+
+$('estop').addEventListener('click', () => setEstop(true));
+$('estop-release').addEventListener('click', () => setEstop(false));
+$('cancel-goal').addEventListener('click', cancelGoal);
+$('fit-view').addEventListener('click', () => map.fit());
+
+// Selection.
+const selectedEl = $('selected-robot');
+const hintEl = $('map-hint');
+function renderSelection(id) {
+  selectedEl.textContent = id ?? 'none';
+  selectedEl.classList.toggle('none', id === null);
+  $('cancel-goal').disabled = id === null;
+  document.body.classList.toggle('has-selection', id !== null);
+  hintEl.textContent = id === null
+    ? 'Click a robot to select it · wheel to zoom · right-drag or shift-drag to pan'
+    : `Click the field to send ${id} a goal (drag to set its heading) · WASD/arrows drive, Q/E turn · Esc deselects`;
+  renderSelected();
+}
+store.on('select', renderSelection);
+
+function renderTeleop(actions) {
+  for (const el of document.querySelectorAll('#teleop-keys [data-key]')) {
+    el.classList.toggle('held', actions.has(el.dataset.key));
+  }
+}
+
+// Side panel details of the selected robot (10 Hz).
+const detail = {
+  pose: $('sel-pose'),
+  vel: $('sel-vel'),
+  state: $('sel-state'),
+  goal: $('sel-goal'),
+  health: $('sel-health'),
+  reject: $('sel-reject'),
+  odom: $('sel-odom'),
+};
+const motorBars = [...document.querySelectorAll('#sel-motors .bar > i')];
+const motorVals = [...document.querySelectorAll('#sel-motors .val')];
+const lastText = new Map();
+function setText(el, text) {
+  if (lastText.get(el) !== text) {
+    lastText.set(el, text);
+    el.textContent = text;
+  }
+}
+
+function renderSelected() {
+  const r = store.selected();
+  const p = r?.pose;
+  const st = r?.status;
+  setText(detail.pose, p ? `x ${fmtNum(p.x_m, 3)}  y ${fmtNum(p.y_m, 3)} m  θ ${fmtDeg(p.heading_rad)}°` : '—');
+  setText(detail.vel, p ? `${fmtNum(r.speed(), 2)} m/s  ω ${fmtNum(p.omega_rad_per_s, 2)} rad/s` : '—');
+  setText(detail.state, r ? stateText(r, store.serverNow()) : '—');
+  let goal = r ? goalText(r.goal) : '—';
+  if (r && goalIsActive(r.goal)) {
+    const g = r.goal.goal;
+    goal += `  → (${g.x_m.toFixed(2)}, ${g.y_m.toFixed(2)}) ${fmtDeg(g.heading_rad)}°`;
+  }
+  setText(detail.goal, goal);
+  setText(detail.health, st
+    ? `watchdog ${st.watchdog} · e-stop ${estopText(st)} · ${st.slip_detected ? 'SLIP' : 'no slip'} · ${st.late_ticks} late ticks`
+    : '—');
+  setText(detail.reject, st && st.last_reject_reason ? st.last_reject_reason : '—');
+  const err = r ? r.odomError() : NaN;
+  setText(detail.odom, Number.isFinite(err) ? `${(err * 100).toFixed(1)} cm` : r?.truth ? '—' : 'no ground truth');
+  const maxP = st?.config?.max_power || 127;
+  for (let i = 0; i < 4; i++) {
+    const v = st && Array.isArray(st.motor_powers) ? st.motor_powers[i] : NaN;
+    const f = Number.isFinite(v) ? Math.max(-1, Math.min(1, v / maxP)) : 0;
+    const t = `${(Math.abs(f) * 50).toFixed(1)}%`;
+    const bar = motorBars[i];
+    if (bar && lastText.get(bar) !== t + (f < 0)) {
+      lastText.set(bar, t + (f < 0));
+      bar.style.width = t;
+      bar.parentElement.classList.toggle('neg', f < 0);
+    }
+    if (motorVals[i]) setText(motorVals[i], Number.isFinite(v) ? v.toFixed(0) : '—');
+  }
+}
+
+// Header counts (10 Hz).
+const countsEl = $('fleet-counts');
+function renderCounts() {
+  let online = 0;
+  let stale = 0;
+  let offline = 0;
+  for (const r of store.robots.values()) {
+    if (r.state === 'online') online++;
+    else if (r.state === 'stale') stale++;
+    else offline++;
+  }
+  const n = store.robots.size;
+  setText(countsEl, store.haveSnapshot
+    ? `${n} robot${n === 1 ? '' : 's'} · ${online} online · ${stale} stale · ${offline} offline`
+    : 'waiting for fleet…');
+}
+
+// Keys not used by teleop.
+window.addEventListener('keydown', (ev) => {
+  if (ev.ctrlKey || ev.metaKey || ev.altKey) return;
+  const t = ev.target;
+  if (t instanceof Element && (t.closest('input, textarea, select, dialog[open]') || t.isContentEditable)) return;
+  if (ev.key === 'Escape') store.select(null);
+  else if (ev.key === 'f' || ev.key === 'F') map.fit();
+});
+
+// Token dialog buttons.
+$('token-cancel').addEventListener('click', () => $('token-dialog').close('cancel'));
+
+// ---- render loop ------------------------------------------------------------------------
+
+let lastPanel = -Infinity;
+let lastPlot = -Infinity;
+function loop(now) {
+  map.frame();
+  if (now - lastPlot >= 50) {
+    lastPlot = now;
+    plot.draw(performance.now());
+  }
+  if (now - lastPanel >= 100) {
+    lastPanel = now;
+    table.update();
+    renderSelected();
+    renderCounts();
+  }
+  requestAnimationFrame(loop);
+}
+
+// ---- start ------------------------------------------------------------------------------
+
+adoptTokenFromUrl();
+store.setConnection('connecting');
+connectionEl.textContent = 'connecting';
+connectionEl.className = 'conn connecting';
+renderSelection(null);
+requestAnimationFrame(loop);
+socket.connect();
+
+// A REST snapshot paints the page even before the socket is up (and surfaces a 401 early
+// when the read routes are protected too).
+Api.fleet()
+  .then((fleet) => {
+    markReachable();
+    if (!store.haveSnapshot) store.applySnapshot(fleet);
+  })
+  .catch((e) => {
+    if (e instanceof ApiError && e.status) {
+      markReachable();
+      reportError(e, 'Loading the fleet');
+    }
+    // Network errors: the connection indicator already says "disconnected".
+  });
+
+// Handy for debugging from the console; not used by the page itself.
+window.fleetDashboard = { store, map, socket, teleop, getToken };

@@ -1,0 +1,692 @@
+// The field map: a canvas in metres (floor frame F, +X right, +Y up), redrawn from the
+// store by the animation loop. Static parts (grid, field, axes, scale bar) are cached in an
+// offscreen canvas that is rebuilt only when the view changes.
+
+import { goalIsActive, TRAIL_CAP } from './store.js';
+
+export const STATE_COLORS = {
+  online: { stroke: '#3ecf8e', fill: 'rgba(62, 207, 142, 0.16)', trail: '62, 207, 142' },
+  stale: { stroke: '#f0b429', fill: 'rgba(240, 180, 41, 0.14)', trail: '240, 180, 41' },
+  offline: { stroke: '#5c6773', fill: 'rgba(92, 103, 115, 0.10)', trail: '92, 103, 115' },
+};
+const SELECT_COLOR = '#58a6ff';
+const GOAL_COLOR = '#c084fc';
+const GHOST_COLOR = '#7dd3fc';
+const BG = '#0b0f14';
+const FIELD_FILL = '#111821';
+const FIELD_EDGE = '#3b4a5c';
+
+const MIN_SCALE = 15; // px per m
+const MAX_SCALE = 2500;
+const DRAG_THRESHOLD_PX = 6;
+const TRAIL_CHUNKS = 6;
+const FONT = '"Inter", "Segoe UI", system-ui, -apple-system, sans-serif';
+const MONO = '"JetBrains Mono", "SFMono-Regular", ui-monospace, Menlo, Consolas, monospace';
+
+const SQRT1_2 = Math.SQRT1_2;
+
+/** Floor-frame unit vector of a robot's front at heading θ: (−sin θ, cos θ). */
+export function frontVector(theta) {
+  return [-Math.sin(theta), Math.cos(theta)];
+}
+
+/** Heading whose front points along the floor-frame vector (dx, dy). */
+export function headingFromVector(dx, dy) {
+  return Math.atan2(-dx, dy);
+}
+
+function niceStep(target) {
+  const pow = 10 ** Math.floor(Math.log10(target));
+  for (const m of [1, 2, 5, 10]) if (m * pow >= target) return m * pow;
+  return 10 * pow;
+}
+
+function fmtMetres(m) {
+  if (m >= 1) return `${+m.toFixed(2)} m`;
+  return `${Math.round(m * 100)} cm`;
+}
+
+export class MapView {
+  /**
+   * @param {HTMLCanvasElement} canvas
+   * @param {import('./store.js').Store} store
+   * @param {{onGoal: (id: string, x: number, y: number, heading: number) => void,
+   *          onInfo: (text: string) => void, readout?: HTMLElement}} hooks
+   */
+  constructor(canvas, store, hooks) {
+    this.canvas = canvas;
+    this.ctx = canvas.getContext('2d');
+    this.store = store;
+    this.hooks = hooks;
+    this.dpr = 1;
+    this.w = 0; // CSS px
+    this.h = 0;
+    this.scale = 100; // CSS px per m
+    this.ox = 0; // CSS px of the floor origin
+    this.oy = 0;
+    this.userMoved = false;
+    this.staticCanvas = document.createElement('canvas');
+    this.staticDirty = true;
+    this.dirty = true;
+    this.lastVersion = -1;
+    this.gesture = null; // {mode: 'pan'|'goal'|'maybe-pan', ...}
+    this.hoverId = null;
+    this.cursor = '';
+
+    this.resize();
+    new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
+    store.on('field', () => {
+      if (!this.userMoved) this.fit();
+      this.staticDirty = true;
+    });
+    this.bindInput();
+  }
+
+  // ---- view ---------------------------------------------------------------------------
+
+  resize() {
+    const rect = this.canvas.parentElement.getBoundingClientRect();
+    const w = Math.max(1, Math.floor(rect.width));
+    const h = Math.max(1, Math.floor(rect.height));
+    const dpr = window.devicePixelRatio || 1;
+    if (w === this.w && h === this.h && dpr === this.dpr) return;
+    const center = this.w ? this.toWorld(this.w / 2, this.h / 2) : null;
+    this.w = w;
+    this.h = h;
+    this.dpr = dpr;
+    this.canvas.width = Math.round(w * dpr);
+    this.canvas.height = Math.round(h * dpr);
+    this.canvas.style.width = `${w}px`;
+    this.canvas.style.height = `${h}px`;
+    this.staticCanvas.width = this.canvas.width;
+    this.staticCanvas.height = this.canvas.height;
+    if (!this.userMoved || !center) {
+      this.fit();
+    } else {
+      this.ox = w / 2 - center[0] * this.scale;
+      this.oy = h / 2 + center[1] * this.scale;
+    }
+    this.staticDirty = true;
+  }
+
+  fit() {
+    const { width_m: fw, height_m: fh } = this.store.field;
+    const margin = 44;
+    const s = Math.min((this.w - 2 * margin) / fw, (this.h - 2 * margin) / fh);
+    this.scale = Math.min(MAX_SCALE, Math.max(MIN_SCALE, s));
+    this.ox = (this.w - fw * this.scale) / 2;
+    this.oy = (this.h + fh * this.scale) / 2;
+    this.userMoved = false;
+    this.staticDirty = true;
+  }
+
+  toScreen(x, y) {
+    return [this.ox + x * this.scale, this.oy - y * this.scale];
+  }
+
+  toWorld(sx, sy) {
+    return [(sx - this.ox) / this.scale, (this.oy - sy) / this.scale];
+  }
+
+  zoomAt(sx, sy, factor) {
+    const [wx, wy] = this.toWorld(sx, sy);
+    this.scale = Math.min(MAX_SCALE, Math.max(MIN_SCALE, this.scale * factor));
+    this.ox = sx - wx * this.scale;
+    this.oy = sy + wy * this.scale;
+    this.userMoved = true;
+    this.staticDirty = true;
+  }
+
+  inField(x, y) {
+    const f = this.store.field;
+    return x >= 0 && y >= 0 && x <= f.width_m && y <= f.height_m;
+  }
+
+  // ---- hit testing --------------------------------------------------------------------
+
+  /** The robot whose chassis contains the floor point, nearest centre first. */
+  robotAt(x, y) {
+    let best = null;
+    let bestD = Infinity;
+    const minHalf = 9 / this.scale; // keep robots clickable when zoomed out
+    for (const r of this.store.robots.values()) {
+      const p = r.pose;
+      if (!p) continue;
+      const dx = x - p.x_m;
+      const dy = y - p.y_m;
+      const c = Math.cos(p.heading_rad);
+      const s = Math.sin(p.heading_rad);
+      // robot_from_floor(θ) · d
+      const lx = c * dx + s * dy;
+      const ly = -s * dx + c * dy;
+      const half = Math.max(r.centerToWheel() * SQRT1_2 + 0.02, minHalf);
+      if (Math.abs(lx) <= half && Math.abs(ly) <= half) {
+        const d = dx * dx + dy * dy;
+        if (d < bestD) {
+          bestD = d;
+          best = r;
+        }
+      }
+    }
+    return best;
+  }
+
+  // ---- input --------------------------------------------------------------------------
+
+  localPoint(ev) {
+    const rect = this.canvas.getBoundingClientRect();
+    return [ev.clientX - rect.left, ev.clientY - rect.top];
+  }
+
+  bindInput() {
+    const c = this.canvas;
+    c.addEventListener('contextmenu', (ev) => ev.preventDefault());
+    c.addEventListener('wheel', (ev) => {
+      ev.preventDefault();
+      const [sx, sy] = this.localPoint(ev);
+      const delta = ev.deltaMode === 1 ? ev.deltaY * 16 : ev.deltaY;
+      this.zoomAt(sx, sy, Math.exp(-delta * 0.0015));
+    }, { passive: false });
+
+    c.addEventListener('pointerdown', (ev) => {
+      const [sx, sy] = this.localPoint(ev);
+      const [wx, wy] = this.toWorld(sx, sy);
+      const panButton = ev.button === 1 || ev.button === 2;
+      const modifier = ev.shiftKey || ev.altKey || ev.ctrlKey || ev.metaKey;
+      if (ev.button !== 0 && !panButton) return;
+      c.setPointerCapture(ev.pointerId);
+      if (panButton || modifier) {
+        ev.preventDefault();
+        this.gesture = { mode: 'pan', sx, sy, ox: this.ox, oy: this.oy, id: ev.pointerId };
+        this.setCursor('grabbing');
+        return;
+      }
+      const hit = this.robotAt(wx, wy);
+      if (hit) {
+        this.store.select(hit.id);
+        this.gesture = { mode: 'none', id: ev.pointerId };
+        return;
+      }
+      if (this.store.selectedId !== null) {
+        this.gesture = { mode: 'goal', sx, sy, wx, wy, ex: wx, ey: wy, dragging: false, id: ev.pointerId };
+      } else {
+        // Nothing selected: a drag pans, a click explains what to do.
+        this.gesture = { mode: 'maybe-pan', sx, sy, ox: this.ox, oy: this.oy, moved: false, id: ev.pointerId };
+      }
+      this.dirty = true;
+    });
+
+    c.addEventListener('pointermove', (ev) => {
+      const [sx, sy] = this.localPoint(ev);
+      const [wx, wy] = this.toWorld(sx, sy);
+      if (this.hooks.readout) {
+        this.hooks.readout.textContent = `x ${wx.toFixed(2)}  y ${wy.toFixed(2)} m`;
+      }
+      const g = this.gesture;
+      if (g && g.id === ev.pointerId) {
+        if (g.mode === 'pan' || g.mode === 'maybe-pan') {
+          if (g.mode === 'maybe-pan' && !g.moved && Math.hypot(sx - g.sx, sy - g.sy) < DRAG_THRESHOLD_PX) return;
+          g.moved = true;
+          this.ox = g.ox + (sx - g.sx);
+          this.oy = g.oy + (sy - g.sy);
+          this.userMoved = true;
+          this.staticDirty = true;
+          this.setCursor('grabbing');
+        } else if (g.mode === 'goal') {
+          if (!g.dragging && Math.hypot(sx - g.sx, sy - g.sy) >= DRAG_THRESHOLD_PX) g.dragging = true;
+          g.ex = wx;
+          g.ey = wy;
+          this.dirty = true;
+        }
+        return;
+      }
+      const hover = this.robotAt(wx, wy);
+      const hoverId = hover ? hover.id : null;
+      if (hoverId !== this.hoverId) {
+        this.hoverId = hoverId;
+        this.dirty = true;
+      }
+      this.setCursor(hover ? 'pointer' : this.store.selectedId !== null ? 'crosshair' : 'default');
+    });
+
+    const finish = (ev, cancelled) => {
+      const g = this.gesture;
+      if (!g || g.id !== ev.pointerId) return;
+      this.gesture = null;
+      this.dirty = true;
+      this.setCursor(this.store.selectedId !== null ? 'crosshair' : 'default');
+      if (cancelled) return;
+      if (g.mode === 'maybe-pan' && !g.moved) {
+        this.hooks.onInfo('Select a robot first (click it on the map or in the table), then click the field to send it a goal.');
+      } else if (g.mode === 'goal') {
+        const robot = this.store.selected();
+        if (!robot) return;
+        if (!this.inField(g.wx, g.wy)) {
+          this.hooks.onInfo(`(${g.wx.toFixed(2)}, ${g.wy.toFixed(2)}) m is outside the field; goals must lie inside it.`);
+          return;
+        }
+        let heading;
+        if (g.dragging && Math.hypot(g.ex - g.wx, g.ey - g.wy) > 1e-6) {
+          heading = headingFromVector(g.ex - g.wx, g.ey - g.wy);
+        } else {
+          heading = robot.pose ? robot.pose.heading_rad : 0;
+        }
+        this.hooks.onGoal(robot.id, g.wx, g.wy, heading);
+      }
+    };
+    c.addEventListener('pointerup', (ev) => finish(ev, false));
+    c.addEventListener('pointercancel', (ev) => finish(ev, true));
+    c.addEventListener('pointerleave', () => {
+      if (this.hooks.readout && !this.gesture) this.hooks.readout.textContent = '';
+      if (this.hoverId !== null) {
+        this.hoverId = null;
+        this.dirty = true;
+      }
+    });
+  }
+
+  setCursor(cursor) {
+    if (cursor !== this.cursor) {
+      this.cursor = cursor;
+      this.canvas.style.cursor = cursor;
+    }
+  }
+
+  // ---- drawing ------------------------------------------------------------------------
+
+  /** Draws if anything changed. Called from the animation loop. */
+  frame() {
+    if (this.staticDirty) {
+      this.drawStatic();
+      this.staticDirty = false;
+      this.dirty = true;
+    }
+    if (!this.dirty && this.lastVersion === this.store.version) return;
+    this.lastVersion = this.store.version;
+    this.dirty = false;
+    this.draw();
+  }
+
+  drawStatic() {
+    const ctx = this.staticCanvas.getContext('2d');
+    const { dpr, w, h, scale } = this;
+    const f = this.store.field;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.fillStyle = BG;
+    ctx.fillRect(0, 0, this.staticCanvas.width, this.staticCanvas.height);
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+
+    const [x0, y1] = this.toWorld(0, 0);
+    const [x1, y0] = this.toWorld(w, h);
+    let step = 0.5;
+    while (step * scale < 14) step *= 2;
+
+    const vline = (x) => { const sx = Math.round(this.ox + x * scale) + 0.5; ctx.moveTo(sx, 0); ctx.lineTo(sx, h); };
+    const hline = (y) => { const sy = Math.round(this.oy - y * scale) + 0.5; ctx.moveTo(0, sy); ctx.lineTo(w, sy); };
+
+    // Faint grid everywhere.
+    ctx.beginPath();
+    for (let x = Math.ceil(x0 / step) * step; x <= x1; x += step) vline(x);
+    for (let y = Math.ceil(y0 / step) * step; y <= y1; y += step) hline(y);
+    ctx.strokeStyle = 'rgba(120, 140, 160, 0.06)';
+    ctx.lineWidth = 1;
+    ctx.stroke();
+
+    // The field, with a brighter grid inside.
+    const [fx, fy] = this.toScreen(0, f.height_m);
+    const fw = f.width_m * scale;
+    const fh = f.height_m * scale;
+    ctx.fillStyle = FIELD_FILL;
+    ctx.fillRect(fx, fy, fw, fh);
+    ctx.save();
+    ctx.beginPath();
+    ctx.rect(fx, fy, fw, fh);
+    ctx.clip();
+    for (const major of [false, true]) {
+      ctx.beginPath();
+      for (let x = Math.ceil(x0 / step) * step; x <= x1; x += step) {
+        const isMajor = Math.abs(x - Math.round(x)) < 1e-9;
+        if (isMajor === major) vline(x);
+      }
+      for (let y = Math.ceil(y0 / step) * step; y <= y1; y += step) {
+        const isMajor = Math.abs(y - Math.round(y)) < 1e-9;
+        if (isMajor === major) hline(y);
+      }
+      ctx.strokeStyle = major ? 'rgba(140, 160, 185, 0.22)' : 'rgba(140, 160, 185, 0.11)';
+      ctx.stroke();
+    }
+    ctx.restore();
+    ctx.strokeStyle = FIELD_EDGE;
+    ctx.lineWidth = 1.5;
+    ctx.strokeRect(fx, fy, fw, fh);
+
+    // Tick labels along the bottom and left edges of the field.
+    let labelStep = step;
+    while (labelStep * scale < 44) labelStep *= 2;
+    ctx.fillStyle = 'rgba(160, 175, 195, 0.75)';
+    ctx.font = `11px ${MONO}`;
+    ctx.textAlign = 'center';
+    ctx.textBaseline = 'top';
+    const [, by] = this.toScreen(0, 0);
+    for (let x = 0; x <= f.width_m + 1e-9; x += labelStep) {
+      ctx.fillText(x.toFixed(labelStep < 1 ? 1 : 0), this.ox + x * scale, by + 6);
+    }
+    ctx.textAlign = 'right';
+    ctx.textBaseline = 'middle';
+    for (let y = labelStep; y <= f.height_m + 1e-9; y += labelStep) {
+      ctx.fillText(y.toFixed(labelStep < 1 ? 1 : 0), this.ox - 7, this.oy - y * scale);
+    }
+
+    // Floor-frame axes at the origin.
+    const axisLen = Math.max(0.3, 40 / scale);
+    this.drawArrow(ctx, 0, 0, axisLen, 0, '#f87171', 'X');
+    this.drawArrow(ctx, 0, 0, 0, axisLen, '#4ade80', 'Y');
+    ctx.fillStyle = 'rgba(160, 175, 195, 0.9)';
+    ctx.beginPath();
+    const [osx, osy] = this.toScreen(0, 0);
+    ctx.arc(osx, osy, 2.5, 0, Math.PI * 2);
+    ctx.fill();
+
+    // Scale bar, bottom left.
+    const len = niceStep(110 / scale);
+    const px = len * scale;
+    const sx = 16;
+    const sy = h - 18;
+    ctx.strokeStyle = 'rgba(220, 228, 238, 0.85)';
+    ctx.lineWidth = 2;
+    ctx.beginPath();
+    ctx.moveTo(sx, sy - 5);
+    ctx.lineTo(sx, sy);
+    ctx.lineTo(sx + px, sy);
+    ctx.lineTo(sx + px, sy - 5);
+    ctx.stroke();
+    ctx.fillStyle = 'rgba(220, 228, 238, 0.85)';
+    ctx.font = `11px ${MONO}`;
+    ctx.textAlign = 'center';
+    ctx.textBaseline = 'bottom';
+    ctx.fillText(fmtMetres(len), sx + px / 2, sy - 4);
+  }
+
+  drawArrow(ctx, x0, y0, x1, y1, color, label) {
+    const [ax, ay] = this.toScreen(x0, y0);
+    const [bx, by] = this.toScreen(x1, y1);
+    const ang = Math.atan2(by - ay, bx - ax);
+    ctx.strokeStyle = color;
+    ctx.fillStyle = color;
+    ctx.lineWidth = 2;
+    ctx.beginPath();
+    ctx.moveTo(ax, ay);
+    ctx.lineTo(bx - 6 * Math.cos(ang), by - 6 * Math.sin(ang));
+    ctx.stroke();
+    ctx.beginPath();
+    ctx.moveTo(bx, by);
+    ctx.lineTo(bx - 9 * Math.cos(ang - 0.4), by - 9 * Math.sin(ang - 0.4));
+    ctx.lineTo(bx - 9 * Math.cos(ang + 0.4), by - 9 * Math.sin(ang + 0.4));
+    ctx.closePath();
+    ctx.fill();
+    if (label) {
+      ctx.font = `600 11px ${FONT}`;
+      ctx.textAlign = 'center';
+      ctx.textBaseline = 'middle';
+      ctx.fillText(`+${label}`, bx + 12 * Math.cos(ang), by + 12 * Math.sin(ang));
+    }
+  }
+
+  /** Sets a transform so that drawing happens in the robot frame R at `pose`, in metres. */
+  robotTransform(ctx, x, y, theta) {
+    const k = this.dpr * this.scale;
+    const c = Math.cos(theta);
+    const s = Math.sin(theta);
+    ctx.setTransform(k * c, -k * s, -k * s, -k * c, this.dpr * (this.ox + x * this.scale), this.dpr * (this.oy - y * this.scale));
+  }
+
+  draw() {
+    const ctx = this.ctx;
+    const store = this.store;
+    const { dpr, scale } = this;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.drawImage(this.staticCanvas, 0, 0);
+
+    const robots = store.robots;
+    const selectedId = store.selectedId;
+
+    // Trails (screen space), oldest chunks faintest.
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.lineWidth = 1.5;
+    ctx.lineJoin = 'round';
+    ctx.lineCap = 'round';
+    for (const r of robots.values()) {
+      const n = r.trailLen;
+      if (n < 2) continue;
+      const colors = STATE_COLORS[r.state] ?? STATE_COLORS.offline;
+      const start = (r.trailHead - n + TRAIL_CAP) % TRAIL_CAP;
+      const boost = r.id === selectedId ? 1.4 : 1;
+      for (let k = 0; k < TRAIL_CHUNKS; k++) {
+        const a = Math.floor((k * (n - 1)) / TRAIL_CHUNKS);
+        const b = Math.floor(((k + 1) * (n - 1)) / TRAIL_CHUNKS);
+        if (b <= a) continue;
+        ctx.beginPath();
+        for (let i = a; i <= b; i++) {
+          const j = ((start + i) % TRAIL_CAP) * 2;
+          const sx = this.ox + r.trail[j] * scale;
+          const sy = this.oy - r.trail[j + 1] * scale;
+          if (i === a) ctx.moveTo(sx, sy);
+          else ctx.lineTo(sx, sy);
+        }
+        const alpha = Math.min(1, (0.04 + (0.5 * (k + 1)) / TRAIL_CHUNKS) * boost);
+        ctx.strokeStyle = `rgba(${colors.trail}, ${alpha.toFixed(3)})`;
+        ctx.stroke();
+      }
+    }
+
+    // Goals: a line from the robot and a target with a heading tick.
+    for (const r of robots.values()) {
+      if (!goalIsActive(r.goal)) continue;
+      const g = r.goal.goal;
+      const sel = r.id === selectedId;
+      ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+      ctx.globalAlpha = sel ? 1 : 0.55;
+      if (r.pose) {
+        const [ax, ay] = this.toScreen(r.pose.x_m, r.pose.y_m);
+        const [bx, by] = this.toScreen(g.x_m, g.y_m);
+        ctx.setLineDash([5, 5]);
+        ctx.strokeStyle = GOAL_COLOR;
+        ctx.lineWidth = 1.25;
+        ctx.beginPath();
+        ctx.moveTo(ax, ay);
+        ctx.lineTo(bx, by);
+        ctx.stroke();
+        ctx.setLineDash([]);
+      }
+      this.drawTarget(ctx, g.x_m, g.y_m, g.heading_rad, GOAL_COLOR, sel);
+      ctx.globalAlpha = 1;
+    }
+
+    // Ground truth ghosts (simulated robots).
+    for (const r of robots.values()) {
+      const t = r.truth;
+      if (!t) continue;
+      const half = r.centerToWheel() * SQRT1_2;
+      this.robotTransform(ctx, t.x_m, t.y_m, t.heading_rad);
+      ctx.setLineDash([0.03, 0.025]);
+      ctx.lineWidth = 1.25 / scale;
+      ctx.strokeStyle = GHOST_COLOR;
+      ctx.globalAlpha = r.state === 'offline' ? 0.25 : 0.55;
+      ctx.beginPath();
+      this.chassisPath(ctx, half);
+      ctx.moveTo(0, 0);
+      ctx.lineTo(0, half * 0.85);
+      ctx.stroke();
+      ctx.setLineDash([]);
+      ctx.globalAlpha = 1;
+    }
+
+    // Robots.
+    for (const r of robots.values()) {
+      if (!r.pose) continue;
+      this.drawRobot(ctx, r, r.id === selectedId, r.id === this.hoverId);
+    }
+
+    // Labels (screen space).
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.textAlign = 'center';
+    const showErr = scale >= 55;
+    for (const r of robots.values()) {
+      const p = r.pose;
+      if (!p) continue;
+      const [sx, sy] = this.toScreen(p.x_m, p.y_m);
+      if (sx < -50 || sy < -50 || sx > this.w + 50 || sy > this.h + 50) continue;
+      const extent = r.centerToWheel() * scale;
+      const sel = r.id === selectedId;
+      ctx.font = `${sel ? 700 : 600} 12px ${FONT}`;
+      ctx.textBaseline = 'bottom';
+      ctx.fillStyle = sel ? '#e6f0ff' : r.state === 'offline' ? '#7d8895' : '#cdd6e0';
+      ctx.fillText(r.id, sx, sy - extent - 4);
+      const err = r.odomError();
+      if (Number.isFinite(err) && (showErr || sel)) {
+        ctx.font = `11px ${MONO}`;
+        ctx.textBaseline = 'top';
+        ctx.fillStyle = GHOST_COLOR;
+        ctx.fillText(`Δ ${(err * 100).toFixed(1)} cm`, sx, sy + extent + 4);
+      }
+    }
+
+    // Goal being placed.
+    const g = this.gesture;
+    if (g && g.mode === 'goal') {
+      const robot = store.selected();
+      const heading = g.dragging
+        ? headingFromVector(g.ex - g.wx, g.ey - g.wy)
+        : robot && robot.pose ? robot.pose.heading_rad : 0;
+      ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+      this.drawTarget(ctx, g.wx, g.wy, heading, '#ffffff', true);
+      if (g.dragging) {
+        this.drawArrow(ctx, g.wx, g.wy, g.ex, g.ey, '#ffffff', null);
+        const [sx, sy] = this.toScreen(g.ex, g.ey);
+        let deg = (heading * 180) / Math.PI;
+        if (deg <= -180) deg += 360;
+        ctx.font = `12px ${MONO}`;
+        ctx.textAlign = 'left';
+        ctx.textBaseline = 'bottom';
+        ctx.fillStyle = '#ffffff';
+        ctx.fillText(`${deg.toFixed(0)}°`, sx + 10, sy - 6);
+      }
+    }
+  }
+
+  chassisPath(ctx, half) {
+    // A square with chamfered corners; the wheels sit on the chamfers at 45°.
+    const c = half * 0.32;
+    ctx.moveTo(-half + c, half);
+    ctx.lineTo(half - c, half);
+    ctx.lineTo(half, half - c);
+    ctx.lineTo(half, -half + c);
+    ctx.lineTo(half - c, -half);
+    ctx.lineTo(-half + c, -half);
+    ctx.lineTo(-half, -half + c);
+    ctx.lineTo(-half, half - c);
+    ctx.closePath();
+  }
+
+  drawRobot(ctx, r, selected, hovered) {
+    const p = r.pose;
+    const colors = STATE_COLORS[r.state] ?? STATE_COLORS.offline;
+    const R = r.centerToWheel();
+    const half = R * SQRT1_2;
+    const px = 1 / this.scale; // one CSS pixel, in metres
+    this.robotTransform(ctx, p.x_m, p.y_m, p.heading_rad);
+
+    if (selected || hovered) {
+      ctx.beginPath();
+      ctx.arc(0, 0, R + 0.05, 0, Math.PI * 2);
+      ctx.fillStyle = selected ? 'rgba(88, 166, 255, 0.14)' : 'rgba(200, 215, 235, 0.07)';
+      ctx.fill();
+      ctx.lineWidth = (selected ? 2 : 1) * px;
+      ctx.strokeStyle = selected ? SELECT_COLOR : 'rgba(200, 215, 235, 0.35)';
+      ctx.stroke();
+    }
+
+    // Chassis.
+    ctx.beginPath();
+    this.chassisPath(ctx, half);
+    ctx.fillStyle = colors.fill;
+    ctx.fill();
+    ctx.lineWidth = (selected ? 2 : 1.5) * px;
+    ctx.strokeStyle = selected ? SELECT_COLOR : colors.stroke;
+    ctx.stroke();
+
+    // Wheels: centred on the contact points R·(±1, ±1)/√2, rolling along the tangent e_i.
+    const L = r.wheelDiameter() / 2;
+    const W = 0.018;
+    ctx.beginPath();
+    for (const [cx, cy] of [[half, half], [-half, half], [-half, -half], [half, -half]]) {
+      // tangent t = (−cy, cx)/|c|, outward n = (cx, cy)/|c|
+      const tx = -cy / R;
+      const ty = cx / R;
+      const nx = cx / R;
+      const ny = cy / R;
+      ctx.moveTo(cx + tx * L + nx * W, cy + ty * L + ny * W);
+      ctx.lineTo(cx - tx * L + nx * W, cy - ty * L + ny * W);
+      ctx.lineTo(cx - tx * L - nx * W, cy - ty * L - ny * W);
+      ctx.lineTo(cx + tx * L - nx * W, cy + ty * L - ny * W);
+      ctx.closePath();
+    }
+    ctx.fillStyle = r.state === 'offline' ? '#2a3038' : '#1c232c';
+    ctx.fill();
+    ctx.lineWidth = 1 * px;
+    ctx.strokeStyle = r.state === 'offline' ? '#4a535e' : '#9aa7b6';
+    ctx.stroke();
+
+    // Front marker (+Y of the robot frame).
+    ctx.beginPath();
+    ctx.moveTo(0, half * 0.92);
+    ctx.lineTo(-half * 0.34, half * 0.38);
+    ctx.lineTo(half * 0.34, half * 0.38);
+    ctx.closePath();
+    ctx.fillStyle = selected ? SELECT_COLOR : colors.stroke;
+    ctx.fill();
+
+    // Slip: a red dot in the centre.
+    if (r.status && r.status.slip_detected) {
+      ctx.beginPath();
+      ctx.arc(0, 0, half * 0.18, 0, Math.PI * 2);
+      ctx.fillStyle = '#ef4444';
+      ctx.fill();
+    }
+  }
+
+  drawTarget(ctx, x, y, heading, color, strong) {
+    const [sx, sy] = this.toScreen(x, y);
+    const rad = Math.max(6, 0.07 * this.scale);
+    ctx.strokeStyle = color;
+    ctx.fillStyle = color;
+    ctx.lineWidth = strong ? 2 : 1.5;
+    ctx.beginPath();
+    ctx.arc(sx, sy, rad, 0, Math.PI * 2);
+    ctx.stroke();
+    ctx.beginPath();
+    ctx.moveTo(sx - rad * 0.5, sy);
+    ctx.lineTo(sx + rad * 0.5, sy);
+    ctx.moveTo(sx, sy - rad * 0.5);
+    ctx.lineTo(sx, sy + rad * 0.5);
+    ctx.lineWidth = 1;
+    ctx.stroke();
+    // Heading tick: the front direction (−sin θ, cos θ) in F; screen y points down.
+    const [fx, fy] = frontVector(heading);
+    const tick = rad + Math.max(8, 0.12 * this.scale);
+    const ex = sx + fx * tick;
+    const ey = sy - fy * tick;
+    ctx.lineWidth = strong ? 2.5 : 2;
+    ctx.beginPath();
+    ctx.moveTo(sx + fx * rad, sy - fy * rad);
+    ctx.lineTo(ex, ey);
+    ctx.stroke();
+    const ang = Math.atan2(ey - sy, ex - sx);
+    ctx.beginPath();
+    ctx.moveTo(ex + 3 * Math.cos(ang), ey + 3 * Math.sin(ang));
+    ctx.lineTo(ex - 6 * Math.cos(ang - 0.5), ey - 6 * Math.sin(ang - 0.5));
+    ctx.lineTo(ex - 6 * Math.cos(ang + 0.5), ey - 6 * Math.sin(ang + 0.5));
+    ctx.closePath();
+    ctx.fill();
+  }
+}

@@ -1,0 +1,288 @@
+// The state store. WebSocket/REST handlers only write here; the render loop reads.
+//
+// Everything that grows with time is a fixed-size ring buffer, so memory stays flat.
+
+/** Trail points kept per robot (floor-frame x, y). */
+export const TRAIL_CAP = 300;
+/** A new trail point is recorded once the robot moved this far from the last one, m. */
+export const TRAIL_STEP_M = 0.01;
+/** Plot window, ms. */
+export const HISTORY_WINDOW_MS = 30_000;
+/** Plot samples kept per robot: 30 s at 40 Hz plus margin. */
+export const HISTORY_CAP = 1500;
+/** Minimum spacing of plot samples, ms (poses arrive every ~25 ms). */
+const HISTORY_MIN_DT_MS = 20;
+/** A goal's own heading_error_rad is used while the goal message is this fresh, ms. */
+const GOAL_ERROR_FRESH_MS = 300;
+
+export const DEFAULT_CENTER_TO_WHEEL_M = 0.2;
+export const DEFAULT_WHEEL_DIAMETER_M = 0.1016;
+
+const TERMINAL_GOAL_STATES = new Set(['succeeded', 'aborted', 'canceled', 'preempted']);
+
+export function goalIsActive(goal) {
+  return !!goal && !TERMINAL_GOAL_STATES.has(goal.state);
+}
+
+/** Wraps an angle into (−π, π]. */
+export function wrapAngle(a) {
+  const twoPi = 2 * Math.PI;
+  let r = a % twoPi;
+  if (r <= -Math.PI) r += twoPi;
+  else if (r > Math.PI) r -= twoPi;
+  return r;
+}
+
+/** Natural order for robot ids: r2 before r10. */
+export const compareIds = (a, b) => a.localeCompare(b, 'en', { numeric: true });
+
+export class RobotEntry {
+  constructor(id) {
+    this.id = id;
+    this.state = 'online';
+    this.lastSeenMs = null; // coordinator clock
+    this.pose = null;
+    this.truth = null;
+    this.status = null;
+    this.goal = null;
+    this.goalReceivedAt = 0; // performance.now() of the last goal message
+
+    this.trail = new Float32Array(TRAIL_CAP * 2);
+    this.trailHead = 0; // next write index
+    this.trailLen = 0;
+
+    this.histT = new Float64Array(HISTORY_CAP); // performance.now() ms
+    this.histSpeed = new Float32Array(HISTORY_CAP); // m/s
+    this.histHeadingErr = new Float32Array(HISTORY_CAP); // rad, NaN without an active goal
+    this.histOdomErr = new Float32Array(HISTORY_CAP); // m, NaN without truth
+    this.histHead = 0;
+    this.histLen = 0;
+  }
+
+  centerToWheel() {
+    const r = this.status?.config?.center_to_wheel_m;
+    return Number.isFinite(r) && r > 0 ? r : DEFAULT_CENTER_TO_WHEEL_M;
+  }
+
+  wheelDiameter() {
+    const d = this.status?.config?.wheel_diameter_m;
+    return Number.isFinite(d) && d > 0 ? d : DEFAULT_WHEEL_DIAMETER_M;
+  }
+
+  speed() {
+    return this.pose ? Math.hypot(this.pose.vx_m_per_s, this.pose.vy_m_per_s) : NaN;
+  }
+
+  /** |pose − truth| in m, NaN if either is missing. */
+  odomError() {
+    if (!this.pose || !this.truth) return NaN;
+    return Math.hypot(this.pose.x_m - this.truth.x_m, this.pose.y_m - this.truth.y_m);
+  }
+
+  /** Heading error target − current, wrapped, rad; NaN without an active goal. */
+  headingError(now) {
+    const g = this.goal;
+    if (!goalIsActive(g)) return NaN;
+    if (Number.isFinite(g.heading_error_rad) && now - this.goalReceivedAt < GOAL_ERROR_FRESH_MS) {
+      return g.heading_error_rad;
+    }
+    if (!this.pose) return Number.isFinite(g.heading_error_rad) ? g.heading_error_rad : NaN;
+    return wrapAngle(g.goal.heading_rad - this.pose.heading_rad);
+  }
+
+  pushTrail(x, y) {
+    if (this.trailLen > 0) {
+      const last = ((this.trailHead - 1 + TRAIL_CAP) % TRAIL_CAP) * 2;
+      if (Math.hypot(x - this.trail[last], y - this.trail[last + 1]) < TRAIL_STEP_M) return;
+    }
+    this.trail[this.trailHead * 2] = x;
+    this.trail[this.trailHead * 2 + 1] = y;
+    this.trailHead = (this.trailHead + 1) % TRAIL_CAP;
+    if (this.trailLen < TRAIL_CAP) this.trailLen++;
+  }
+
+  sampleHistory(now) {
+    if (this.histLen > 0) {
+      const last = (this.histHead - 1 + HISTORY_CAP) % HISTORY_CAP;
+      if (now - this.histT[last] < HISTORY_MIN_DT_MS) return;
+    }
+    const i = this.histHead;
+    this.histT[i] = now;
+    this.histSpeed[i] = this.speed();
+    this.histHeadingErr[i] = this.headingError(now);
+    this.histOdomErr[i] = this.odomError();
+    this.histHead = (i + 1) % HISTORY_CAP;
+    if (this.histLen < HISTORY_CAP) this.histLen++;
+  }
+}
+
+/** Tiny event emitter for the few things the DOM reacts to immediately. */
+class Emitter {
+  constructor() { this.handlers = new Map(); }
+  on(name, fn) {
+    if (!this.handlers.has(name)) this.handlers.set(name, []);
+    this.handlers.get(name).push(fn);
+  }
+  emit(name, ...args) {
+    for (const fn of this.handlers.get(name) ?? []) fn(...args);
+  }
+}
+
+export class Store extends Emitter {
+  constructor() {
+    super();
+    /** @type {Map<string, RobotEntry>} */
+    this.robots = new Map();
+    /** Robot ids in display order. */
+    this.order = [];
+    this.field = { width_m: 3.66, height_m: 3.66 };
+    this.estopEngaged = null; // null = not known yet
+    this.loopPeriodS = 0.025;
+    this.clockOffsetMs = 0; // coordinator clock − local clock
+    this.haveSnapshot = false;
+    this.connection = 'connecting';
+    this.selectedId = null;
+    /** Bumped on every data change (the map redraws when it moves). */
+    this.version = 0;
+    /** Bumped when robots are added or removed (the table re-orders rows). */
+    this.structureVersion = 0;
+  }
+
+  serverNow() {
+    return Date.now() + this.clockOffsetMs;
+  }
+
+  ensureRobot(id) {
+    let r = this.robots.get(id);
+    if (!r) {
+      r = new RobotEntry(id);
+      this.robots.set(id, r);
+      this.order.push(id);
+      this.order.sort(compareIds);
+      this.structureVersion++;
+    }
+    return r;
+  }
+
+  applySnapshot(fleet) {
+    if (!fleet || !Array.isArray(fleet.robots)) return;
+    const now = performance.now();
+    if (fleet.field && fleet.field.width_m > 0 && fleet.field.height_m > 0) {
+      const changed = fleet.field.width_m !== this.field.width_m || fleet.field.height_m !== this.field.height_m;
+      this.field = { width_m: fleet.field.width_m, height_m: fleet.field.height_m };
+      if (changed) this.emit('field');
+    }
+    if (Number.isFinite(fleet.server_time_ms)) this.clockOffsetMs = fleet.server_time_ms - Date.now();
+    if (Number.isFinite(fleet.loop_period_s) && fleet.loop_period_s > 0) this.loopPeriodS = fleet.loop_period_s;
+
+    const seen = new Set();
+    for (const view of fleet.robots) {
+      if (!view || typeof view.robot_id !== 'string') continue;
+      seen.add(view.robot_id);
+      // Histories of robots that remain are kept: a resync replaces state, not the past.
+      const r = this.ensureRobot(view.robot_id);
+      r.state = view.state ?? 'online';
+      r.lastSeenMs = view.last_seen_ms ?? null;
+      r.pose = view.pose ?? null;
+      r.truth = view.truth ?? null;
+      r.status = view.status ?? null;
+      r.goal = view.goal ?? null;
+      r.goalReceivedAt = now;
+      if (r.pose) {
+        r.pushTrail(r.pose.x_m, r.pose.y_m);
+        r.sampleHistory(now);
+      }
+    }
+    for (const id of [...this.robots.keys()]) {
+      if (!seen.has(id)) this.robots.delete(id);
+    }
+    if (this.order.length !== this.robots.size) {
+      this.order = [...this.robots.keys()].sort(compareIds);
+      this.structureVersion++;
+    }
+    if (this.selectedId !== null && !this.robots.has(this.selectedId)) this.select(null);
+    this.haveSnapshot = true;
+    this.version++;
+    this.setEstop(!!fleet.estop_engaged);
+    this.emit('snapshot');
+  }
+
+  applyPoses(poses, truths) {
+    const now = performance.now();
+    const seenAt = this.serverNow();
+    const touched = [];
+    if (Array.isArray(poses)) {
+      for (const p of poses) {
+        if (!p || typeof p.robot_id !== 'string') continue;
+        const r = this.ensureRobot(p.robot_id);
+        r.pose = p;
+        r.lastSeenMs = seenAt;
+        r.pushTrail(p.x_m, p.y_m);
+        touched.push(r);
+      }
+    }
+    if (Array.isArray(truths)) {
+      for (const t of truths) {
+        if (!t || typeof t.robot_id !== 'string') continue;
+        const r = this.ensureRobot(t.robot_id);
+        r.truth = t;
+        if (!r.pose) touched.push(r);
+      }
+    }
+    for (const r of touched) if (r.pose) r.sampleHistory(now);
+    this.version++;
+  }
+
+  applyStatus(status) {
+    if (!status || typeof status.robot_id !== 'string') return;
+    const r = this.ensureRobot(status.robot_id);
+    r.status = status;
+    r.lastSeenMs = this.serverNow();
+    this.version++;
+  }
+
+  applyRobotState(id, state, lastSeenMs) {
+    if (typeof id !== 'string') return;
+    const r = this.ensureRobot(id);
+    r.state = state;
+    if (lastSeenMs !== undefined) r.lastSeenMs = lastSeenMs;
+    this.version++;
+  }
+
+  applyGoal(goal) {
+    if (!goal || typeof goal.robot_id !== 'string') return;
+    const r = this.ensureRobot(goal.robot_id);
+    // An update of an older goal (e.g. the preempted one) must not hide the newer goal.
+    if (r.goal && Number.isFinite(r.goal.goal_id) && goal.goal_id < r.goal.goal_id) return;
+    r.goal = goal;
+    r.goalReceivedAt = performance.now();
+    this.version++;
+    this.emit('goal', goal);
+  }
+
+  setEstop(engaged) {
+    if (this.estopEngaged === engaged) return;
+    this.estopEngaged = engaged;
+    this.version++;
+    this.emit('estop', engaged);
+  }
+
+  setConnection(state) {
+    if (this.connection === state) return;
+    this.connection = state;
+    this.emit('connection', state);
+  }
+
+  select(id) {
+    const next = id !== null && this.robots.has(id) ? id : null;
+    if (next === this.selectedId) return;
+    const prev = this.selectedId;
+    this.selectedId = next;
+    this.version++;
+    this.emit('select', next, prev);
+  }
+
+  selected() {
+    return this.selectedId === null ? null : this.robots.get(this.selectedId) ?? null;
+  }
+}

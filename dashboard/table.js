@@ -1,0 +1,181 @@
+// The robot table: one <tr data-robot-id> per robot, keyed by id, cells updated in place
+// (textContent only when it changed). Called at most ~10 Hz by the app loop.
+
+import { goalIsActive, wrapAngle } from './store.js';
+
+const COLUMNS = ['id', 'x', 'y', 'heading', 'speed', 'state', 'goal', 'slip', 'watchdog', 'estop', 'odom'];
+
+const DASH = '—';
+
+export function fmtNum(v, digits) {
+  return Number.isFinite(v) ? v.toFixed(digits) : DASH;
+}
+
+export function fmtDeg(rad) {
+  if (!Number.isFinite(rad)) return DASH;
+  let d = (wrapAngle(rad) * 180) / Math.PI;
+  if (Math.abs(d) < 0.05) d = 0;
+  return d.toFixed(1);
+}
+
+export function fmtAge(ms) {
+  if (!Number.isFinite(ms)) return 'never';
+  const s = Math.max(0, ms / 1000);
+  if (s < 1) return 'just now';
+  if (s < 60) return `${Math.floor(s)} s ago`;
+  if (s < 3600) return `${Math.floor(s / 60)} min ago`;
+  if (s < 86400) return `${Math.floor(s / 3600)} h ago`;
+  return `${Math.floor(s / 86400)} d ago`;
+}
+
+export function stateText(r, serverNow) {
+  if (r.state === 'online') return 'online';
+  const age = r.lastSeenMs === null ? NaN : serverNow - r.lastSeenMs;
+  return `${r.state} · ${fmtAge(age)}`;
+}
+
+export function goalText(goal) {
+  if (!goal) return DASH;
+  let text = goal.state;
+  if (goalIsActive(goal) && Number.isFinite(goal.distance_m)) text += ` · ${goal.distance_m.toFixed(2)} m`;
+  if (goal.reason) text += `: ${goal.reason}`;
+  return text;
+}
+
+export function estopText(status) {
+  if (!status || !status.estop) return DASH;
+  const { fleet, robot } = status.estop;
+  if (fleet && robot) return 'fleet+robot';
+  if (fleet) return 'fleet';
+  if (robot) return 'robot';
+  return 'off';
+}
+
+export class RobotTable {
+  /**
+   * @param {HTMLTableElement} table
+   * @param {import('./store.js').Store} store
+   */
+  constructor(table, store) {
+    this.table = table;
+    this.tbody = table.tBodies[0];
+    this.store = store;
+    this.rows = new Map(); // id -> {tr, cells, values, cls}
+    this.structureVersion = -1;
+    this.selectedId = null;
+    this.empty = null;
+
+    this.tbody.addEventListener('click', (ev) => {
+      const tr = ev.target.closest('tr[data-robot-id]');
+      if (tr) store.select(tr.getAttribute('data-robot-id'));
+    });
+    store.on('select', (id) => this.markSelected(id));
+  }
+
+  makeRow(id) {
+    const tr = document.createElement('tr');
+    tr.setAttribute('data-robot-id', id);
+    const cells = {};
+    for (const col of COLUMNS) {
+      const td = document.createElement('td');
+      td.className = `c-${col}`;
+      tr.appendChild(td);
+      cells[col] = td;
+    }
+    const row = { tr, cells, values: {}, classes: {}, rowClass: '' };
+    this.rows.set(id, row);
+    return row;
+  }
+
+  syncStructure() {
+    const store = this.store;
+    if (this.structureVersion === store.structureVersion) return;
+    this.structureVersion = store.structureVersion;
+    for (const [id, row] of this.rows) {
+      if (!store.robots.has(id)) {
+        row.tr.remove();
+        this.rows.delete(id);
+      }
+    }
+    // Re-append in display order; existing rows move, nothing is recreated.
+    const frag = document.createDocumentFragment();
+    for (const id of store.order) frag.appendChild((this.rows.get(id) ?? this.makeRow(id)).tr);
+    this.tbody.appendChild(frag);
+    this.markSelected(store.selectedId);
+    const none = store.order.length === 0;
+    if (none && !this.empty) {
+      this.empty = document.createElement('div');
+      this.empty.className = 'table-empty';
+      this.empty.textContent = store.haveSnapshot ? 'No robots have been seen yet.' : 'Waiting for the coordinator…';
+      this.table.after(this.empty);
+    } else if (!none && this.empty) {
+      this.empty.remove();
+      this.empty = null;
+    } else if (none && this.empty) {
+      this.empty.textContent = store.haveSnapshot ? 'No robots have been seen yet.' : 'Waiting for the coordinator…';
+    }
+  }
+
+  markSelected(id) {
+    if (this.selectedId !== null) this.rows.get(this.selectedId)?.tr.classList.remove('selected');
+    this.selectedId = id;
+    if (id !== null) {
+      const row = this.rows.get(id);
+      if (row) {
+        row.tr.classList.add('selected');
+        const wrap = this.table.parentElement;
+        const top = row.tr.offsetTop;
+        const bottom = top + row.tr.offsetHeight;
+        const headH = this.table.tHead ? this.table.tHead.offsetHeight : 0;
+        if (top - headH < wrap.scrollTop || bottom > wrap.scrollTop + wrap.clientHeight) {
+          wrap.scrollTop = Math.max(0, top - headH - wrap.clientHeight / 3);
+        }
+      }
+    }
+  }
+
+  set(row, col, text, cls) {
+    if (row.values[col] !== text) {
+      row.values[col] = text;
+      row.cells[col].textContent = text;
+    }
+    if (cls !== undefined && row.classes[col] !== cls) {
+      row.classes[col] = cls;
+      row.cells[col].className = `c-${col}${cls ? ` ${cls}` : ''}`;
+    }
+  }
+
+  update() {
+    this.syncStructure();
+    const store = this.store;
+    const serverNow = store.serverNow();
+    for (const [id, row] of this.rows) {
+      const r = store.robots.get(id);
+      if (!r) continue;
+      const p = r.pose;
+      const st = r.status;
+      const rowClass = `state-${r.state}`;
+      if (row.rowClass !== rowClass) {
+        if (row.rowClass) row.tr.classList.remove(row.rowClass);
+        row.tr.classList.add(rowClass);
+        row.rowClass = rowClass;
+      }
+      this.set(row, 'id', id);
+      this.set(row, 'x', p ? fmtNum(p.x_m, 3) : DASH);
+      this.set(row, 'y', p ? fmtNum(p.y_m, 3) : DASH);
+      this.set(row, 'heading', p ? fmtDeg(p.heading_rad) : DASH);
+      this.set(row, 'speed', fmtNum(r.speed(), 2));
+      this.set(row, 'state', stateText(r, serverNow), `pill s-${r.state}`);
+      const goal = r.goal;
+      this.set(row, 'goal', goalText(goal), goal ? `g-${goal.state}` : '');
+      if (goal && goal.reason) row.cells.goal.title = goal.reason;
+      else if (row.cells.goal.title) row.cells.goal.title = '';
+      this.set(row, 'slip', st ? (st.slip_detected ? 'SLIP' : 'ok') : DASH, st && st.slip_detected ? 'bad' : '');
+      this.set(row, 'watchdog', st ? st.watchdog : DASH, st ? `wd-${st.watchdog}` : '');
+      const es = estopText(st);
+      this.set(row, 'estop', es, es !== 'off' && es !== DASH ? 'bad' : '');
+      const err = r.odomError();
+      this.set(row, 'odom', Number.isFinite(err) ? (err * 100).toFixed(1) : DASH);
+    }
+  }
+}

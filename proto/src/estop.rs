@@ -1,0 +1,90 @@
+//! [`EstopCommand`]: engage or release an emergency stop.
+//!
+//! Travels on [`crate::FLEET_ESTOP_KEY`] (`fleet/v1/estop`, every robot) and on
+//! `fleet/v1/robots/{id}/estop` (one robot). Robots latch each kind separately
+//! ([`crate::EstopState`]): an engaged stop holds the motors at 0 until a command with
+//! `engaged: false` arrives on the same key.
+
+use serde::{Deserialize, Serialize};
+
+use crate::decode::{Validate, check_reason};
+use crate::error::ProtoError;
+use crate::robot_id::{default_sender, validate_sender};
+
+/// Engage (`true`) or release (`false`) an emergency stop.
+///
+/// Valid when `sender` follows the robot-id rules and `reason` is at most
+/// [`crate::MAX_REASON_CHARS`] characters. `sender` defaults to `"anonymous"`, `reason`
+/// to `None`.
+///
+/// Example ([`EstopCommand::EXAMPLE_JSON`]):
+#[doc = concat!("```json\n", wire_example!("estop_command.json"), "```")]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EstopCommand {
+    /// `true` engages (latches) the stop, `false` releases it.
+    pub engaged: bool,
+    /// Who sent the command: 1..=64 characters of `[A-Za-z0-9_-]`, default `"anonymous"`.
+    #[serde(default = "default_sender")]
+    pub sender: String,
+    /// Free-text reason for logs and the dashboard, at most 256 characters.
+    #[serde(default)]
+    pub reason: Option<String>,
+}
+
+impl EstopCommand {
+    /// The documented JSON example, also checked by the unit tests.
+    pub const EXAMPLE_JSON: &'static str = wire_example!("estop_command.json");
+}
+
+impl Validate for EstopCommand {
+    fn validate(&self) -> Result<(), ProtoError> {
+        validate_sender(&self.sender)?;
+        check_reason("reason", self.reason.as_deref())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{decode, encode};
+
+    #[test]
+    fn example_parses_and_round_trips() -> Result<(), ProtoError> {
+        let command: EstopCommand = decode(EstopCommand::EXAMPLE_JSON.as_bytes())?;
+        assert_eq!(
+            command,
+            EstopCommand {
+                engaged: true,
+                sender: "operator".into(),
+                reason: Some("person on the field".into()),
+            }
+        );
+        let again: EstopCommand = decode(&encode(&command)?)?;
+        assert_eq!(again, command);
+        Ok(())
+    }
+
+    #[test]
+    fn minimal_command_uses_defaults() -> Result<(), ProtoError> {
+        let command: EstopCommand = decode(br#"{"engaged":false}"#)?;
+        assert!(!command.engaged);
+        assert_eq!(command.sender, "anonymous");
+        assert_eq!(command.reason, None);
+        Ok(())
+    }
+
+    #[test]
+    fn rejects_long_reason_and_bad_sender() {
+        let long = format!(r#"{{"engaged":true,"reason":"{}"}}"#, "x".repeat(257));
+        assert_eq!(
+            decode::<EstopCommand>(long.as_bytes()),
+            Err(ProtoError::TooLong { field: "reason", len: 257, max: 256 })
+        );
+        let bad_sender = decode::<EstopCommand>(br#"{"engaged":true,"sender":"a/b"}"#);
+        assert_eq!(bad_sender.map_err(|error| error.kind()), Err("invalid_name"));
+        assert_eq!(
+            decode::<EstopCommand>(br#"{"sender":"x"}"#).map_err(|error| error.kind()),
+            Err("json")
+        );
+    }
+}

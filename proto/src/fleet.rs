@@ -1,0 +1,270 @@
+//! The coordinator's fleet view and the events it streams to WebSocket clients
+//! (`GET /api/ws`), plus the REST request bodies that are not zenoh payloads.
+//!
+//! These types cross the coordinator ↔ browser/HTTP-client boundary. The REST API:
+//!
+//! | route | body | reply |
+//! |---|---|---|
+//! | `GET /api/robots` | – | `[RobotView]`, sorted by id |
+//! | `GET /api/robots/{id}` | – | [`RobotView`] |
+//! | `POST /api/robots/{id}/goal` | [`DriveGoal`](crate::DriveGoal) | 202 [`GoalStatus`](crate::GoalStatus) |
+//! | `GET /api/robots/{id}/goal` | – | the current or last [`GoalStatus`](crate::GoalStatus) |
+//! | `DELETE /api/robots/{id}/goal` | – | the canceled [`GoalStatus`](crate::GoalStatus) |
+//! | `POST /api/robots/{id}/velocity` | [`TeleopRequest`] | 202 the forwarded [`VelocityGoal`](crate::VelocityGoal) |
+//! | `POST /api/estop`, `DELETE /api/estop` | optional [`EstopRequest`] | [`EstopView`] |
+//! | `GET /api/fleet` | – | [`FleetSnapshot`] |
+//!
+//! Errors are [`ApiErrorBody`] with a 4xx status. Write routes take `Authorization: Bearer
+//! TOKEN` when the coordinator has a token; the WebSocket takes `?token=TOKEN`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::decode::Validate;
+use crate::error::ProtoError;
+use crate::goal::GoalStatus;
+use crate::pose::Pose;
+use crate::robot_id::RobotId;
+use crate::status::RobotStatus;
+use crate::velocity::{Frame, MAX_TTL_MS, MIN_TTL_MS};
+
+/// A robot's presence as the coordinator sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RobotState {
+    /// Poses arrive on time.
+    Online,
+    /// No pose for 3 loop periods, liveliness token still present.
+    Stale,
+    /// Liveliness token gone, or no pose for 1 s. Still listed.
+    Offline,
+}
+
+/// Everything the coordinator knows about one robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotView {
+    /// The robot.
+    pub robot_id: RobotId,
+    /// Presence.
+    pub state: RobotState,
+    /// Coordinator wall clock of the last pose or status, ms since the Unix epoch.
+    pub last_seen_ms: Option<u64>,
+    /// Latest odometry pose.
+    pub pose: Option<Pose>,
+    /// Latest simulator ground truth (simulated robots only).
+    pub truth: Option<Pose>,
+    /// Latest status.
+    pub status: Option<RobotStatus>,
+    /// Current or last goal.
+    pub goal: Option<GoalStatus>,
+}
+
+/// The field robots drive on: x in `[0, width_m]`, y in `[0, height_m]`, floor frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FieldInfo {
+    /// Extent along floor X, m.
+    pub width_m: f64,
+    /// Extent along floor Y, m.
+    pub height_m: f64,
+}
+
+/// The fleet-wide e-stop state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EstopView {
+    /// True while the fleet-wide e-stop is latched.
+    pub engaged: bool,
+}
+
+/// Optional body of `POST /api/estop` / `DELETE /api/estop`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct EstopRequest {
+    /// Free text for the log, ≤ 256 chars.
+    #[serde(default)]
+    pub reason: Option<String>,
+}
+
+/// The whole fleet at one instant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FleetSnapshot {
+    /// Every robot ever seen, sorted by id.
+    pub robots: Vec<RobotView>,
+    /// Field extent.
+    pub field: FieldInfo,
+    /// Fleet-wide e-stop.
+    pub estop_engaged: bool,
+    /// The robots' loop period, s (for clients that pace themselves).
+    pub loop_period_s: f64,
+    /// Coordinator wall clock, ms since the Unix epoch.
+    pub server_time_ms: u64,
+}
+
+/// A message from the coordinator to a WebSocket client, tagged by `type`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum FleetEvent {
+    /// Sent first on connect and after the client lagged: replace all state.
+    Snapshot {
+        /// The fleet.
+        fleet: FleetSnapshot,
+    },
+    /// Poses (and truths) that arrived during one loop period, batched.
+    Poses {
+        /// Odometry poses, at most one per robot (the latest).
+        poses: Vec<Pose>,
+        /// Ground truths, at most one per robot.
+        truths: Vec<Pose>,
+    },
+    /// A robot's status changed (or its periodic status arrived).
+    Status {
+        /// The status.
+        status: RobotStatus,
+    },
+    /// A robot's presence changed.
+    RobotState {
+        /// The robot.
+        robot_id: RobotId,
+        /// New state.
+        state: RobotState,
+        /// Last time it was heard from, ms since the Unix epoch.
+        last_seen_ms: Option<u64>,
+    },
+    /// A goal changed state.
+    Goal {
+        /// The goal.
+        goal: GoalStatus,
+    },
+    /// The fleet-wide e-stop changed.
+    Estop {
+        /// New state.
+        engaged: bool,
+    },
+    /// This client fell behind and skipped `missed` events; a snapshot follows.
+    Lagged {
+        /// Events skipped.
+        missed: u64,
+    },
+    /// A message the client sent was rejected (the WebSocket stays open).
+    Error {
+        /// HTTP-like status, 4xx.
+        status: u16,
+        /// What went wrong.
+        error: ApiErrorBody,
+    },
+}
+
+/// A message from a WebSocket client to the coordinator, tagged by `type`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ClientMessage {
+    /// Teleop: a short-ttl velocity goal for one robot (as `POST .../velocity`).
+    Velocity {
+        /// Target robot.
+        robot_id: RobotId,
+        /// The velocity.
+        #[serde(flatten)]
+        velocity: TeleopRequest,
+    },
+    /// Ask for a fresh snapshot.
+    Resync,
+}
+
+/// Body of `POST /api/robots/{id}/velocity`: a direct velocity goal, forwarded with its ttl.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TeleopRequest {
+    /// Frame of the velocity.
+    pub frame: Frame,
+    /// Velocity along the frame's X, m/s.
+    pub vx_m_per_s: f64,
+    /// Velocity along the frame's Y, m/s.
+    pub vy_m_per_s: f64,
+    /// Rotation rate, rad/s, counter-clockwise positive.
+    pub omega_rad_per_s: f64,
+    /// How long the goal stays valid after the robot receives it, ms (1 ..= 10000).
+    pub ttl_ms: u32,
+}
+
+impl Validate for TeleopRequest {
+    fn validate(&self) -> Result<(), ProtoError> {
+        for (field, value) in [
+            ("vx_m_per_s", self.vx_m_per_s),
+            ("vy_m_per_s", self.vy_m_per_s),
+            ("omega_rad_per_s", self.omega_rad_per_s),
+        ] {
+            if !value.is_finite() {
+                return Err(ProtoError::NonFinite { field });
+            }
+        }
+        if !(MIN_TTL_MS..=MAX_TTL_MS).contains(&self.ttl_ms) {
+            return Err(ProtoError::OutOfRange {
+                field: "ttl_ms",
+                value: f64::from(self.ttl_ms),
+                min: f64::from(MIN_TTL_MS),
+                max: f64::from(MAX_TTL_MS),
+            });
+        }
+        Ok(())
+    }
+}
+
+impl Validate for ClientMessage {
+    fn validate(&self) -> Result<(), ProtoError> {
+        match self {
+            ClientMessage::Velocity { velocity, .. } => velocity.validate(),
+            ClientMessage::Resync => Ok(()),
+        }
+    }
+}
+
+impl Validate for EstopRequest {
+    fn validate(&self) -> Result<(), ProtoError> {
+        match &self.reason {
+            Some(reason) if reason.chars().count() > crate::MAX_REASON_CHARS => {
+                Err(ProtoError::TooLong {
+                    field: "reason",
+                    len: reason.chars().count(),
+                    max: crate::MAX_REASON_CHARS,
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+/// The JSON body of every API error: `{"error": "...", "detail": ...}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ApiErrorBody {
+    /// Short machine-readable kind, e.g. `unknown_robot`, `invalid_body`, `unauthorized`.
+    pub error: String,
+    /// Human-readable detail (a string, or structured data).
+    pub detail: serde_json::Value,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::decode::decode;
+
+    #[test]
+    fn client_messages_parse_and_validate() {
+        let ok = br#"{"type":"velocity","robot_id":"r0","frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":200}"#;
+        let msg: ClientMessage = decode(ok).expect("valid");
+        assert!(matches!(msg, ClientMessage::Velocity { .. }));
+        let bad_ttl = br#"{"type":"velocity","robot_id":"r0","frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":0}"#;
+        assert!(decode::<ClientMessage>(bad_ttl).is_err());
+        assert!(decode::<ClientMessage>(br#"{"type":"launch"}"#).is_err());
+        assert!(decode::<ClientMessage>(br#"{"type":"resync"}"#).is_ok());
+    }
+
+    #[test]
+    fn events_are_tagged_by_type() {
+        let event = FleetEvent::Lagged { missed: 3 };
+        let json = serde_json::to_string(&event).expect("serializes");
+        assert_eq!(json, r#"{"type":"lagged","missed":3}"#);
+        let state = FleetEvent::RobotState {
+            robot_id: RobotId::new("r1").expect("id"),
+            state: RobotState::Offline,
+            last_seen_ms: Some(5),
+        };
+        let json = serde_json::to_string(&state).expect("serializes");
+        assert!(json.contains(r#""type":"robot_state""#) && json.contains(r#""state":"offline""#));
+    }
+}

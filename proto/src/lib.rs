@@ -1,0 +1,75 @@
+//! Wire protocol of the fleet service: the versioned zenoh key space and the JSON messages
+//! that travel on it.
+//!
+//! This crate is the fleet's one serializable boundary. Every key is built and parsed in
+//! [`keys`]; every payload is a type of this crate, decoded with [`decode()`] (which also
+//! validates it) and encoded with [`encode`]. Units and frames are in the field names
+//! (`x_m`, `omega_rad_per_s`, `ttl_ms`) and follow KINEMATICS.md: floor frame F, robot
+//! frame R (+Y forward, +X right), heading = angle from F to R, counter-clockwise.
+//! JSON decoding ignores unknown fields (forward compatibility) but requires every
+//! required field.
+//!
+//! # Key space
+//!
+//! `{id}` is a [`RobotId`]; per-robot keys are built with [`robot_key`], matched with
+//! [`robot_wildcard`] and parsed with [`parse_robot_key`].
+//!
+//! | key | payload | direction |
+//! |---|---|---|
+//! | `fleet/v1/robots/{id}/pose` | [`Pose`] JSON (odometry) | robot → fleet, every loop |
+//! | `fleet/v1/robots/{id}/truth` | [`Pose`] JSON (ground truth) | simulator → fleet |
+//! | `fleet/v1/robots/{id}/status` | [`RobotStatus`] JSON | robot → fleet, a few Hz |
+//! | `fleet/v1/robots/{id}/alive` | liveliness token, no payload | robot → fleet (presence) |
+//! | `fleet/v1/robots/{id}/cmd_vel` | [`VelocityGoal`] JSON | coordinator / operator → robot |
+//! | `fleet/v1/robots/{id}/estop` | [`EstopCommand`] JSON | operator / coordinator → one robot |
+//! | `fleet/v1/robots/{id}/config` | queryable, replies [`RobotConfig`] JSON | fleet asks (`get`), robot answers |
+//! | [`FLEET_ESTOP_KEY`] `fleet/v1/estop` | [`EstopCommand`] JSON | operator / coordinator → every robot |
+//!
+//! [`DriveGoal`] and [`GoalStatus`] are the coordinator's goal API types; they are not
+//! published on a zenoh key of their own.
+//!
+//! # Layout
+//!
+//! - [`keys`]: the key space. [`robot_id`]: [`RobotId`] and the name rules.
+//! - [`pose`], [`velocity`], [`estop`], [`status`], [`config`], [`goal`]: one wire type each
+//!   (with its enums). Each type has an `EXAMPLE_JSON` constant, shown in its docs and
+//!   checked by its tests (the files in `proto/wire_examples/`).
+//! - [`fleet`]: the coordinator's fleet view, WebSocket events and REST bodies.
+//! - [`decode`](mod@decode): [`Validate`], [`decode()`], [`encode`]. [`error`]: [`ProtoError`].
+
+/// Expands to the text of `proto/wire_examples/{file}`, shared by a type's docs and tests.
+macro_rules! wire_example {
+    ($file:literal) => {
+        include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/wire_examples/", $file))
+    };
+}
+
+pub mod config;
+pub mod decode;
+pub mod error;
+pub mod estop;
+pub mod fleet;
+pub mod goal;
+pub mod keys;
+pub mod pose;
+pub mod robot_id;
+pub mod status;
+pub mod velocity;
+
+pub use config::RobotConfig;
+pub use decode::{MAX_REASON_CHARS, Validate, decode, encode};
+pub use error::ProtoError;
+pub use estop::EstopCommand;
+pub use fleet::{
+    ApiErrorBody, ClientMessage, EstopRequest, EstopView, FieldInfo, FleetEvent, FleetSnapshot,
+    RobotState, RobotView, TeleopRequest,
+};
+pub use goal::{DriveGoal, GoalState, GoalStatus};
+pub use keys::{
+    ALL_ROBOT_TOPICS_WILDCARD, FLEET_ESTOP_KEY, KEY_PREFIX, RobotTopic, parse_robot_key, robot_key,
+    robot_wildcard,
+};
+pub use pose::Pose;
+pub use robot_id::{DEFAULT_SENDER, MAX_NAME_CHARS, RobotId, validate_sender};
+pub use status::{EstopState, RobotStatus, WatchdogState};
+pub use velocity::{Frame, MAX_TTL_MS, MIN_TTL_MS, VelocityGoal};

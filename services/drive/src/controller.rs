@@ -1,0 +1,287 @@
+//! Point-to-point P-controller to a goal pose in the floor frame (`KINEMATICS.md`,
+//! "Point-to-point P-controller"), and the goal's status.
+//!
+//! Each step:
+//! 1. `e_F = goal − position`, `v_F = Kp · e_F`, scaled down to `v_max` keeping its direction
+//!    (and, when `decel_m_per_s2` is set, to `√(2 · a · |e_F|)` so the robot can brake in time:
+//!    far from the goal this is a trapezoidal profile, near it the P law rules);
+//! 2. `e_θ = wrap(θ_g − θ)`, `ω = clamp(Kθ · e_θ, ±ω_max)`;
+//! 3. the output is a floor-frame velocity goal; the robot converts it with its own, fresher
+//!    heading and mixes it (desaturation keeps the direction).
+//!
+//! The goal succeeds when both errors stay inside tolerance for `settle_s`. It aborts on
+//! `timeout_s`, or on a stall: no progress of `stall_min_progress_m` within `stall_window_s`.
+//! A [`GoalTracker`] reaches exactly one terminal phase and then only ever outputs zero.
+
+use crate::angle::wrap_angle_rad;
+use crate::config::ConfigError;
+use crate::geometry::{Pose2, Twist};
+
+/// Controller gains, limits and the goal's end conditions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerConfig {
+    /// Position gain `Kp`, 1/s. Default 4.
+    pub kp_per_s: f64,
+    /// Heading gain `Kθ`, 1/s. Default 4.
+    pub k_heading_per_s: f64,
+    /// Largest commanded translation speed, m/s. Default 0.7.
+    pub v_max_m_per_s: f64,
+    /// Largest commanded rotation rate, rad/s. Default 2.5.
+    pub omega_max_rad_per_s: f64,
+    /// Braking deceleration the speed profile assumes, m/s²; `None` is the plain P law.
+    /// Default 1.5.
+    pub decel_m_per_s2: Option<f64>,
+    /// Position tolerance, m. Default 0.015.
+    pub tolerance_m: f64,
+    /// Heading tolerance, rad. Default 0.02 (≈ 1.1°).
+    pub tolerance_rad: f64,
+    /// Time both errors must stay in tolerance to succeed, s. Default 0.15.
+    pub settle_s: f64,
+    /// Time after which the goal aborts, s. Default 60.
+    pub timeout_s: f64,
+    /// Window over which some progress is required, s. Default 1.5.
+    pub stall_window_s: f64,
+    /// Progress required per window, m of `|e_F| + R_m·|e_θ|`. Default 0.005.
+    pub stall_min_progress_m: f64,
+    /// Lever arm that turns heading error into distance for the progress measure, m.
+    /// Default 0.2 (the default `center_to_wheel_m`).
+    pub heading_lever_m: f64,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            kp_per_s: 4.0,
+            k_heading_per_s: 4.0,
+            v_max_m_per_s: 0.7,
+            omega_max_rad_per_s: 2.5,
+            decel_m_per_s2: Some(1.5),
+            tolerance_m: 0.015,
+            tolerance_rad: 0.02,
+            settle_s: 0.15,
+            timeout_s: 60.0,
+            stall_window_s: 1.5,
+            stall_min_progress_m: 0.005,
+            heading_lever_m: 0.2,
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// Checks every value is finite and positive.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let checks = [
+            ("kp_per_s", self.kp_per_s),
+            ("k_heading_per_s", self.k_heading_per_s),
+            ("v_max_m_per_s", self.v_max_m_per_s),
+            ("omega_max_rad_per_s", self.omega_max_rad_per_s),
+            ("decel_m_per_s2", self.decel_m_per_s2.unwrap_or(1.0)),
+            ("tolerance_m", self.tolerance_m),
+            ("tolerance_rad", self.tolerance_rad),
+            ("settle_s", self.settle_s),
+            ("timeout_s", self.timeout_s),
+            ("stall_window_s", self.stall_window_s),
+            ("stall_min_progress_m", self.stall_min_progress_m),
+            ("heading_lever_m", self.heading_lever_m),
+        ];
+        for (field, value) in checks {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ConfigError::NotPositiveFinite { field, value });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A goal pose in the floor frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GoalPose {
+    /// Target X, m.
+    pub x_m: f64,
+    /// Target Y, m.
+    pub y_m: f64,
+    /// Target heading, rad (any value; the error is wrapped).
+    pub heading_rad: f64,
+}
+
+/// Why a goal aborted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AbortReason {
+    /// `timeout_s` passed.
+    Timeout,
+    /// No progress within `stall_window_s`.
+    Stalled,
+}
+
+impl std::fmt::Display for AbortReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            AbortReason::Timeout => "timeout",
+            AbortReason::Stalled => "stalled",
+        })
+    }
+}
+
+/// Where a goal is in its life. `Succeeded` and `Aborted` are terminal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GoalPhase {
+    /// Being driven to.
+    Active,
+    /// Reached and held for the settle time.
+    Succeeded,
+    /// Given up.
+    Aborted(AbortReason),
+}
+
+impl GoalPhase {
+    /// True for `Succeeded` and `Aborted`.
+    pub fn is_terminal(&self) -> bool {
+        !matches!(self, GoalPhase::Active)
+    }
+}
+
+/// One controller step's result.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerOutput {
+    /// Velocity goal in the floor frame (m/s, rad/s); zero once terminal.
+    pub command_floor: Twist,
+    /// The goal's phase after this step.
+    pub phase: GoalPhase,
+    /// `|e_F|`, m.
+    pub distance_m: f64,
+    /// `e_θ`, wrapped, rad.
+    pub heading_error_rad: f64,
+}
+
+/// The P law alone: a floor-frame velocity toward `goal` from `pose`.
+pub fn p_control(goal: &GoalPose, pose: &Pose2, config: &ControllerConfig) -> Twist {
+    let ex = goal.x_m - pose.x_m;
+    let ey = goal.y_m - pose.y_m;
+    let distance_m = ex.hypot(ey);
+    let mut speed = config.kp_per_s * distance_m;
+    speed = speed.min(config.v_max_m_per_s);
+    if let Some(decel) = config.decel_m_per_s2 {
+        speed = speed.min((2.0 * decel * distance_m).sqrt());
+    }
+    let (vx, vy) = if distance_m > 0.0 {
+        (ex / distance_m * speed, ey / distance_m * speed)
+    } else {
+        (0.0, 0.0)
+    };
+    let heading_error = wrap_angle_rad(goal.heading_rad - pose.heading_rad);
+    let omega = (config.k_heading_per_s * heading_error)
+        .clamp(-config.omega_max_rad_per_s, config.omega_max_rad_per_s);
+    Twist::new(vx, vy, omega)
+}
+
+/// Drives one goal to its single terminal phase.
+#[derive(Debug, Clone)]
+pub struct GoalTracker {
+    goal: GoalPose,
+    config: ControllerConfig,
+    phase: GoalPhase,
+    elapsed_s: f64,
+    in_tolerance_s: f64,
+    best_progress_metric_m: f64,
+    since_progress_s: f64,
+}
+
+/// A goal or controller configuration that cannot be tracked.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GoalError {
+    /// The controller configuration is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The goal has a non-finite coordinate.
+    #[error("goal `{field}` must be finite, got {value}")]
+    NonFiniteGoal {
+        /// Offending field.
+        field: &'static str,
+        /// Its value.
+        value: f64,
+    },
+}
+
+impl GoalTracker {
+    /// Starts tracking `goal`.
+    pub fn new(goal: GoalPose, config: ControllerConfig) -> Result<Self, GoalError> {
+        config.validate()?;
+        for (field, value) in
+            [("x_m", goal.x_m), ("y_m", goal.y_m), ("heading_rad", goal.heading_rad)]
+        {
+            if !value.is_finite() {
+                return Err(GoalError::NonFiniteGoal { field, value });
+            }
+        }
+        Ok(Self {
+            goal,
+            config,
+            phase: GoalPhase::Active,
+            elapsed_s: 0.0,
+            in_tolerance_s: 0.0,
+            best_progress_metric_m: f64::INFINITY,
+            since_progress_s: 0.0,
+        })
+    }
+
+    /// One control step from the latest pose estimate, `dt_s` after the previous one.
+    pub fn step(&mut self, pose: &Pose2, dt_s: f64) -> ControllerOutput {
+        let distance_m = (self.goal.x_m - pose.x_m).hypot(self.goal.y_m - pose.y_m);
+        let heading_error_rad = wrap_angle_rad(self.goal.heading_rad - pose.heading_rad);
+        let output = |command_floor, phase| ControllerOutput {
+            command_floor,
+            phase,
+            distance_m,
+            heading_error_rad,
+        };
+        if self.phase.is_terminal() {
+            return output(Twist::default(), self.phase);
+        }
+        let dt_s = if dt_s.is_finite() && dt_s > 0.0 { dt_s } else { 0.0 };
+        self.elapsed_s += dt_s;
+
+        let in_tolerance = distance_m <= self.config.tolerance_m
+            && heading_error_rad.abs() <= self.config.tolerance_rad;
+        self.in_tolerance_s = if in_tolerance { self.in_tolerance_s + dt_s } else { 0.0 };
+
+        let metric_m = distance_m + self.config.heading_lever_m * heading_error_rad.abs();
+        if metric_m < self.best_progress_metric_m - self.config.stall_min_progress_m
+            || self.best_progress_metric_m.is_infinite()
+        {
+            self.best_progress_metric_m = metric_m;
+            self.since_progress_s = 0.0;
+        } else if !in_tolerance {
+            self.since_progress_s += dt_s;
+        }
+
+        self.phase = if in_tolerance && self.in_tolerance_s >= self.config.settle_s {
+            GoalPhase::Succeeded
+        } else if self.elapsed_s >= self.config.timeout_s {
+            GoalPhase::Aborted(AbortReason::Timeout)
+        } else if self.since_progress_s >= self.config.stall_window_s {
+            GoalPhase::Aborted(AbortReason::Stalled)
+        } else {
+            GoalPhase::Active
+        };
+        if self.phase.is_terminal() {
+            return output(Twist::default(), self.phase);
+        }
+        output(p_control(&self.goal, pose, &self.config), self.phase)
+    }
+
+    /// The goal's phase.
+    pub fn phase(&self) -> GoalPhase {
+        self.phase
+    }
+    /// The goal.
+    pub fn goal(&self) -> &GoalPose {
+        &self.goal
+    }
+    /// Time tracked so far, s.
+    pub fn elapsed_s(&self) -> f64 {
+        self.elapsed_s
+    }
+}
+
+#[cfg(test)]
+mod tests;

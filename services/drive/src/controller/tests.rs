@@ -1,0 +1,154 @@
+use super::*;
+use crate::geometry::{Pose2, Twist};
+use crate::mixer::{Mixer, robot_twist_from_floor};
+use crate::odometry::{BodyDelta, Integrator, integrate};
+use crate::slew::SlewLimiter;
+use crate::{DriveConfig, wrap_angle_rad};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// A network-free kinematic robot: the controller's floor-frame command is converted with the
+/// true heading, mixed, desaturated, slew-limited, and the wheels' twist moves the pose.
+struct KinematicRobot {
+    pose: Pose2,
+    mixer: Mixer,
+    slew: SlewLimiter,
+}
+
+impl KinematicRobot {
+    fn new(pose: Pose2) -> Self {
+        let config = DriveConfig::default();
+        Self { pose, mixer: Mixer::new(&config), slew: SlewLimiter::new(config.slew_power_per_s()) }
+    }
+
+    fn step(&mut self, command_floor: Twist, dt_s: f64) {
+        let robot = robot_twist_from_floor(command_floor, self.pose.heading_rad);
+        let powers = self.slew.step(self.mixer.mix(robot), dt_s);
+        let twist = self.mixer.twist_for_wheel_speeds(self.mixer.wheel_speeds_for_powers(powers));
+        let delta = BodyDelta {
+            dx_robot_m: twist.vx_m_per_s * dt_s,
+            dy_robot_m: twist.vy_m_per_s * dt_s,
+            dheading_rad: twist.omega_rad_per_s * dt_s,
+        };
+        self.pose = integrate(self.pose, delta, Integrator::Exact);
+    }
+}
+
+fn run_to_end(
+    tracker: &mut GoalTracker,
+    robot: &mut KinematicRobot,
+    dt_s: f64,
+    max_s: f64,
+) -> (GoalPhase, f64) {
+    let mut t_s = 0.0;
+    while t_s < max_s {
+        let out = tracker.step(&robot.pose, dt_s);
+        if out.phase.is_terminal() {
+            return (out.phase, t_s);
+        }
+        robot.step(out.command_floor, dt_s);
+        t_s += dt_s;
+    }
+    (tracker.phase(), t_s)
+}
+
+#[test]
+fn thousand_random_starts_all_succeed_within_tolerance_and_time() {
+    let mut rng = ChaCha8Rng::seed_from_u64(2026);
+    let config = ControllerConfig::default();
+    let dt_s = 0.025;
+    for case in 0..1_000 {
+        let start = Pose2::new(
+            rng.random_range(0.0..3.66),
+            rng.random_range(0.0..3.66),
+            rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+        );
+        let goal = GoalPose {
+            x_m: rng.random_range(0.0..3.66),
+            y_m: rng.random_range(0.0..3.66),
+            heading_rad: rng.random_range(-10.0..10.0),
+        };
+        let distance_m = (goal.x_m - start.x_m).hypot(goal.y_m - start.y_m);
+        let turn_rad = wrap_angle_rad(goal.heading_rad - start.heading_rad).abs();
+        // Bound: the slower of the two motions at the wheels' slowest direction (0.532 m/s on a
+        // diagonal), plus ramps and the settle time, with a 2× allowance.
+        let bound_s = 2.0 * (distance_m / 0.532 + turn_rad / config.omega_max_rad_per_s + 0.5)
+            + config.settle_s;
+        let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+        let mut robot = KinematicRobot::new(start);
+        let (phase, t_s) = run_to_end(&mut tracker, &mut robot, dt_s, 120.0);
+        assert_eq!(phase, GoalPhase::Succeeded, "case {case}: {start:?} → {goal:?}");
+        assert!(t_s <= bound_s, "case {case}: took {t_s:.2} s, bound {bound_s:.2} s");
+        let end = robot.pose;
+        assert!(
+            (end.x_m - goal.x_m).hypot(end.y_m - goal.y_m) <= config.tolerance_m + 1e-9,
+            "case {case}"
+        );
+        assert!(
+            wrap_angle_rad(goal.heading_rad - end.heading_rad).abs() <= config.tolerance_rad + 1e-9
+        );
+    }
+}
+
+#[test]
+fn a_robot_that_cannot_move_stalls() {
+    let mut tracker = GoalTracker::new(
+        GoalPose { x_m: 1.0, y_m: 0.0, heading_rad: 0.0 },
+        ControllerConfig::default(),
+    )
+    .expect("valid goal");
+    let stuck = Pose2::default();
+    let mut phase = GoalPhase::Active;
+    let mut t_s = 0.0;
+    while !phase.is_terminal() && t_s < 10.0 {
+        phase = tracker.step(&stuck, 0.025).phase;
+        t_s += 0.025;
+    }
+    assert_eq!(phase, GoalPhase::Aborted(AbortReason::Stalled));
+    assert!((1.5..1.6).contains(&t_s), "stalled after {t_s} s");
+}
+
+#[test]
+fn timeout_aborts_and_terminal_phase_is_final() {
+    let config = ControllerConfig { timeout_s: 0.5, ..ControllerConfig::default() };
+    let goal = GoalPose { x_m: 100.0, y_m: 0.0, heading_rad: 0.0 };
+    let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+    let mut x_m = 0.0;
+    let mut terminal_steps = Vec::new();
+    for _ in 0..100 {
+        // Always progressing, so only the timeout can end it.
+        x_m += 0.01;
+        let out = tracker.step(&Pose2::new(x_m, 0.0, 0.0), 0.025);
+        if out.phase.is_terminal() {
+            terminal_steps.push(out.phase);
+            assert_eq!(out.command_floor, Twist::default());
+        }
+    }
+    assert!(terminal_steps.iter().all(|p| *p == GoalPhase::Aborted(AbortReason::Timeout)));
+    assert_eq!(terminal_steps.len(), 100 - 19, "aborted at 0.5 s (20th step) and stayed aborted");
+}
+
+#[test]
+fn p_law_follows_kinematics_md() {
+    let config = ControllerConfig { decel_m_per_s2: None, ..ControllerConfig::default() };
+    // Small error: pure P, v_F = Kp · e_F.
+    let cmd =
+        p_control(&GoalPose { x_m: 0.1, y_m: -0.05, heading_rad: 0.1 }, &Pose2::default(), &config);
+    assert!((cmd.vx_m_per_s - 0.4).abs() < 1e-12 && (cmd.vy_m_per_s + 0.2).abs() < 1e-12);
+    assert!((cmd.omega_rad_per_s - 0.4).abs() < 1e-12);
+    // Large error: scaled to v_max keeping direction; ω clamped; heading error wrapped.
+    let cmd = p_control(
+        &GoalPose { x_m: 3.0, y_m: 4.0, heading_rad: 3.0 * std::f64::consts::PI - 0.1 },
+        &Pose2::default(),
+        &config,
+    );
+    assert!((cmd.vx_m_per_s.hypot(cmd.vy_m_per_s) - config.v_max_m_per_s).abs() < 1e-12);
+    assert!((cmd.vy_m_per_s / cmd.vx_m_per_s - 4.0 / 3.0).abs() < 1e-12);
+    assert_eq!(cmd.omega_rad_per_s, config.omega_max_rad_per_s);
+    // Non-finite goals and configs are errors, not panics.
+    assert!(
+        GoalTracker::new(GoalPose { x_m: f64::NAN, y_m: 0.0, heading_rad: 0.0 }, config).is_err()
+    );
+    let bad = ControllerConfig { kp_per_s: -1.0, ..config };
+    assert!(GoalTracker::new(GoalPose { x_m: 0.0, y_m: 0.0, heading_rad: 0.0 }, bad).is_err());
+}

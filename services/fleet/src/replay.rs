@@ -1,0 +1,128 @@
+//! `fleet replay`: offline odometry from logged per-loop encoder deltas.
+//!
+//! Input: CSV with header `d0,d1,d2,d3`, one loop per row, integer tick deltas of wheels 0–3.
+//! Output: CSV `loop,x_m,y_m,heading_rad,slip_residual_m`, one row per input row.
+
+use std::io::{BufRead, Write};
+
+use drive::{DriveConfig, Integrator, Odometry, Pose2};
+
+/// A replay failure; bad rows name their line number (1 = the header).
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The header is not `d0,d1,d2,d3`.
+    #[error("line 1: expected header `d0,d1,d2,d3`, got `{found}`")]
+    BadHeader {
+        /// What was there.
+        found: String,
+    },
+    /// A row that is not four integer tick deltas.
+    #[error("line {line}: {reason}")]
+    BadRow {
+        /// 1-based line number in the file.
+        line: u64,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Reading or writing failed.
+    #[error("i/o: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// Replays `input` through odometry with `config` and `integrator`, writing one output row per
+/// loop to `output`. Blank lines are skipped. Returns the number of loops; stops at the first
+/// bad row.
+pub fn replay(
+    input: impl BufRead,
+    mut output: impl Write,
+    config: DriveConfig,
+    integrator: Integrator,
+) -> Result<u64, ReplayError> {
+    let mut lines = input.lines();
+    let header = lines.next().transpose()?.unwrap_or_default();
+    let header_fields: Vec<&str> = header.split(',').map(str::trim).collect();
+    if header_fields != ["d0", "d1", "d2", "d3"] {
+        return Err(ReplayError::BadHeader { found: header });
+    }
+    writeln!(output, "loop,x_m,y_m,heading_rad,slip_residual_m")?;
+    let mut odometry = Odometry::new(config, integrator, Pose2::default());
+    let mut loops = 0_u64;
+    for (line_idx, line) in lines.enumerate() {
+        let line = line?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let line_number = line_idx as u64 + 2;
+        let ticks =
+            parse_row(&line).map_err(|reason| ReplayError::BadRow { line: line_number, reason })?;
+        let step = odometry.update(ticks, config.loop_period_s());
+        writeln!(
+            output,
+            "{loops},{:.6},{:.6},{:.6},{:.6}",
+            step.pose.x_m, step.pose.y_m, step.pose.heading_rad, step.slip_residual_m
+        )?;
+        loops += 1;
+    }
+    output.flush()?;
+    Ok(loops)
+}
+
+fn parse_row(line: &str) -> Result<[i32; 4], String> {
+    let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+    if fields.len() != 4 {
+        return Err(format!("expected 4 fields (d0,d1,d2,d3), got {}", fields.len()));
+    }
+    let mut ticks = [0_i32; 4];
+    for (wheel_idx, field) in fields.iter().enumerate() {
+        ticks[wheel_idx] = field
+            .parse::<i32>()
+            .map_err(|_| format!("d{wheel_idx} = `{field}` is not an integer tick count"))?;
+    }
+    Ok(ticks)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(input: &str) -> Result<(u64, String), ReplayError> {
+        let mut out = Vec::new();
+        let loops = replay(input.as_bytes(), &mut out, DriveConfig::default(), Integrator::Exact)?;
+        Ok((loops, String::from_utf8(out).expect("utf8")))
+    }
+
+    #[test]
+    fn forward_rows_move_along_floor_y() {
+        let (loops, out) = run("d0,d1,d2,d3\n20,-20,-20,20\n20,-20,-20,20\n").expect("valid");
+        assert_eq!(loops, 2);
+        let lines: Vec<&str> = out.lines().collect();
+        assert_eq!(lines[0], "loop,x_m,y_m,heading_rad,slip_residual_m");
+        let last: Vec<f64> = lines[2].split(',').map(|v| v.parse().expect("number")).collect();
+        let expected_y =
+            2.0 * 20.0 * DriveConfig::default().wheel_m_per_tick() * std::f64::consts::SQRT_2;
+        assert_eq!(last[0], 1.0);
+        assert!(
+            last[1].abs() < 1e-6 && (last[2] - expected_y).abs() < 1e-6 && last[3].abs() < 1e-6
+        );
+    }
+
+    #[test]
+    fn bad_rows_name_their_line() {
+        let cases = [
+            ("d0,d1,d2,d3\n1,2,3,4\n1,2,x,4\n", 3, "d2"),
+            ("d0,d1,d2,d3\n1,2,3\n", 2, "4 fields"),
+            ("d0,d1,d2,d3\n1,2,3,4\n\n1.5,2,3,4\n", 4, "d0"),
+            ("d0,d1,d2,d3\n99999999999,0,0,0\n", 2, "d0"),
+        ];
+        for (input, line, needle) in cases {
+            match run(input) {
+                Err(ReplayError::BadRow { line: got, reason }) => {
+                    assert_eq!(got, line, "{input:?}: {reason}");
+                    assert!(reason.contains(needle), "{reason}");
+                }
+                other => panic!("{input:?}: expected a bad row, got {other:?}"),
+            }
+        }
+        assert!(matches!(run("a,b,c,d\n1,2,3,4\n"), Err(ReplayError::BadHeader { .. })));
+    }
+}

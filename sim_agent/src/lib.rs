@@ -1,0 +1,48 @@
+//! # sim_agent: simulated X-drive hardware
+//!
+//! A deterministic physical model of one four-omni-wheel X-drive robot, standing in for the
+//! motors and encoders behind the robot service's `robot::Hardware` boundary, with the
+//! ground truth (true pose, twist, slip) that real hardware cannot give.
+//!
+//! **Invariant:** the model is pure: no I/O, no clock, no zenoh or tokio. Time advances only
+//! through `step(dt_s)`, split into sub-steps of about `substep_s` (1 ms), and the only
+//! randomness is encoder noise from a `ChaCha8Rng` seeded by [`SimConfig::seed`]: the same
+//! configuration and the same calls give the same run, bit for bit.
+//!
+//! # The model
+//! - **Motors:** each wheel's surface speed follows the commanded speed
+//!   `p_i / max_power · wheel_free_speed · (1 + diameter error)` with a first-order lag
+//!   (`motor_time_constant_s`). Motors are stiff speed sources: no load droop.
+//! - **Chassis:** a rigid body whose twist tracks the least-squares fit of the four wheel
+//!   speeds, with its acceleration bounded by traction (`μ·g` linear, `μ·g / R_m` angular).
+//!   Beyond the bound, or when the four wheels disagree (diameter mismatch), wheels slip.
+//! - **Truth:** the pose integrates the chassis twist exactly (constant twist per sub-step).
+//! - **Encoders** count wheel *rotation*, quantized to whole ticks with the remainder
+//!   carried, plus optional Gaussian read noise that does not accumulate. Slip therefore
+//!   becomes odometry error, which is what the seed's slew limiter exists to prevent.
+//!
+//! Conventions are `KINEMATICS.md`'s: floor frame F, robot frame R with +Y to the front,
+//! wheels counter-clockwise from front-right, positive power drives along `e_i`.
+//!
+//! # Layout
+//! - [`config`]: [`SimConfig`], the simulator's physical constants, and their validation.
+//! - [`physics`]: [`SimRobot`], the stepped model and its ground truth.
+//! - [`encoder`]: quantized, noisy, read-and-clear encoders.
+//! - [`hardware`]: [`SimHardware`], a `SimRobot` as `robot::Hardware`.
+//! - [`start`]: [`start_poses`], default start positions for a fleet.
+
+pub mod config;
+pub mod encoder;
+pub mod hardware;
+pub mod physics;
+pub mod start;
+
+// Placeholder: a `fleet` module (the multi-robot `fleet sim` runner over zenoh, one
+// `SimHardware` per robot) will be added here by someone else. Keep zenoh and tokio out
+// of the modules above.
+
+pub use config::{SimConfig, SimConfigError};
+pub use encoder::Encoders;
+pub use hardware::SimHardware;
+pub use physics::{SLIP_THRESHOLD_M_PER_S, SimRobot};
+pub use start::{START_MARGIN_M, START_SPACING_M, start_poses};
