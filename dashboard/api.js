@@ -191,6 +191,7 @@ export class FleetSocket {
     this.failures = 0;
     this.probed = false;
     this.everOpened = false;
+    this.pendingReconnect = false;
     /** Set by the app once a REST call got an answer: the server is up, so a failing
      * handshake may mean a missing token. */
     this.httpReachable = false;
@@ -218,6 +219,17 @@ export class FleetSocket {
     this.ws = ws;
     let opened = false;
     ws.onopen = () => {
+      if (this.pendingReconnect) {
+        this.pendingReconnect = false;
+        if (ws.url !== new URL(this.url()).href) {
+          // Opened with an outdated token: replace it.
+          this.ws = null;
+          ws.onclose = null;
+          ws.close();
+          this.connect();
+          return;
+        }
+      }
       opened = true;
       this.everOpened = true;
       this.failures = 0;
@@ -247,6 +259,12 @@ export class FleetSocket {
       clearTimeout(this.snapshotTimer);
       if (!opened) this.failures++;
       this.onState('disconnected');
+      if (this.pendingReconnect) {
+        this.pendingReconnect = false;
+        this.backoff = BACKOFF_MIN_MS;
+        clearTimeout(this.timer);
+        this.timer = 0;
+      }
       this.scheduleReconnect();
       if (!opened && !this.everOpened && this.httpReachable && !this.probed
           && this.failures >= AUTH_PROBE_AFTER_FAILURES) {
@@ -281,10 +299,16 @@ export class FleetSocket {
     if (token) this.reconnectNow();
   }
 
+  /** Reconnects at once (e.g. with a new token). A handshake in flight is not aborted
+   * (that logs a browser warning): it is replaced as soon as it opens or fails. */
   reconnectNow() {
     this.backoff = BACKOFF_MIN_MS;
-    if (this.ws) {
-      const ws = this.ws;
+    const ws = this.ws;
+    if (ws && ws.readyState === WebSocket.CONNECTING) {
+      this.pendingReconnect = true;
+      return;
+    }
+    if (ws) {
       this.ws = null;
       ws.onclose = null;
       ws.close();

@@ -118,8 +118,27 @@ function round(v, digits) {
 
 // ---- WebSocket --------------------------------------------------------------------------
 
+/** Runs `fn`; a throw is a bug: reported once per kind (console and toast), never fatal. */
+const reportedBugs = new Set();
+function guard(what, fn) {
+  try {
+    fn();
+  } catch (e) {
+    const key = `${what}: ${e && e.message}`;
+    if (!reportedBugs.has(key)) {
+      reportedBugs.add(key);
+      console.error(`dashboard bug in ${what}`, e); // a genuine bug: worth a console error
+      notify(`Internal error in ${what}: ${e && e.message ? e.message : e}`, 'error');
+    }
+  }
+}
+
 function onMessage(msg) {
   if (!msg || typeof msg.type !== 'string') return;
+  guard(`the "${msg.type}" message handler`, () => handleMessage(msg));
+}
+
+function handleMessage(msg) {
   switch (msg.type) {
     case 'snapshot':
       store.applySnapshot(msg.fleet);
@@ -161,9 +180,8 @@ function markReachable() {
   socket.httpReachable = true;
 }
 
-window.addEventListener('fleet-token', () => {
-  if (!socket.isOpen()) socket.reconnectNow();
-});
+// A new token: reconnect so that the socket carries it too (a fresh snapshot follows).
+window.addEventListener('fleet-token', () => socket.reconnectNow());
 
 // ---- views ------------------------------------------------------------------------------
 
@@ -184,7 +202,9 @@ const connectionEl = $('connection');
 store.on('connection', (state) => {
   connectionEl.textContent = state;
   connectionEl.className = `conn ${state}`;
+  document.body.classList.toggle('ws-down', state !== 'connected');
 });
+store.on('snapshot', () => document.body.classList.add('has-data'));
 
 const estopStateEl = $('estop-state');
 function renderEstop(engaged) {
@@ -192,7 +212,7 @@ function renderEstop(engaged) {
   estopStateEl.textContent = text;
   estopStateEl.className = `estop-state ${text}`;
   document.body.classList.toggle('estop-engaged', engaged === true);
-  $('estop-release').disabled = engaged === false;
+  $('estop-release').classList.toggle('quiet', engaged === false);
 }
 store.on('estop', renderEstop);
 renderEstop(store.estopEngaged);
@@ -208,7 +228,7 @@ const hintEl = $('map-hint');
 function renderSelection(id) {
   selectedEl.textContent = id ?? 'none';
   selectedEl.classList.toggle('none', id === null);
-  $('cancel-goal').disabled = id === null;
+  $('cancel-goal').classList.toggle('quiet', id === null);
   document.body.classList.toggle('has-selection', id !== null);
   hintEl.textContent = id === null
     ? 'Click a robot to select it · wheel to zoom · right-drag or shift-drag to pan'
@@ -230,6 +250,7 @@ const detail = {
   state: $('sel-state'),
   goal: $('sel-goal'),
   health: $('sel-health'),
+  counters: $('sel-counters'),
   reject: $('sel-reject'),
   odom: $('sel-odom'),
 };
@@ -250,18 +271,21 @@ function renderSelected() {
   setText(detail.pose, p ? `x ${fmtNum(p.x_m, 3)}  y ${fmtNum(p.y_m, 3)} m  θ ${fmtDeg(p.heading_rad)}°` : '—');
   setText(detail.vel, p ? `${fmtNum(r.speed(), 2)} m/s  ω ${fmtNum(p.omega_rad_per_s, 2)} rad/s` : '—');
   setText(detail.state, r ? stateText(r, store.serverNow()) : '—');
-  let goal = r ? goalText(r.goal) : '—';
+  let goal = r ? goalText(r.goal, true) : '—';
   if (r && goalIsActive(r.goal)) {
     const g = r.goal.goal;
     goal += `  → (${g.x_m.toFixed(2)}, ${g.y_m.toFixed(2)}) ${fmtDeg(g.heading_rad)}°`;
   }
   setText(detail.goal, goal);
   setText(detail.health, st
-    ? `watchdog ${st.watchdog} · e-stop ${estopText(st)} · ${st.slip_detected ? 'SLIP' : 'no slip'} · ${st.late_ticks} late ticks`
+    ? `watchdog ${st.watchdog} · e-stop ${estopText(st)} · ${st.slip_detected ? 'SLIP' : 'no slip'}`
+    : '—');
+  setText(detail.counters, st
+    ? `${st.loops} loops · ${st.late_ticks} late · ${st.applied_goals} applied · ${st.rejected_goals} rejected`
     : '—');
   setText(detail.reject, st && st.last_reject_reason ? st.last_reject_reason : '—');
   const err = r ? r.odomError() : NaN;
-  setText(detail.odom, Number.isFinite(err) ? `${(err * 100).toFixed(1)} cm` : r?.truth ? '—' : 'no ground truth');
+  setText(detail.odom, Number.isFinite(err) ? `${(err * 100).toFixed(1)} cm` : r && !r.truth ? 'no ground truth' : '—');
   const maxP = st?.config?.max_power || 127;
   for (let i = 0; i < 4; i++) {
     const v = st && Array.isArray(st.motor_powers) ? st.motor_powers[i] : NaN;
@@ -311,18 +335,20 @@ $('token-cancel').addEventListener('click', () => $('token-dialog').close('cance
 let lastPanel = -Infinity;
 let lastPlot = -Infinity;
 function loop(now) {
-  map.frame();
+  requestAnimationFrame(loop);
+  guard('the map', () => map.frame(now));
   if (now - lastPlot >= 50) {
     lastPlot = now;
-    plot.draw(performance.now());
+    guard('the plot', () => plot.draw(performance.now()));
   }
   if (now - lastPanel >= 100) {
     lastPanel = now;
-    table.update();
-    renderSelected();
-    renderCounts();
+    guard('the table', () => table.update());
+    guard('the side panel', () => {
+      renderSelected();
+      renderCounts();
+    });
   }
-  requestAnimationFrame(loop);
 }
 
 // ---- start ------------------------------------------------------------------------------
@@ -351,4 +377,4 @@ Api.fleet()
   });
 
 // Handy for debugging from the console; not used by the page itself.
-window.fleetDashboard = { store, map, socket, teleop, getToken };
+window.fleetDashboard = { store, map, table, plot, socket, teleop, getToken };

@@ -1,8 +1,14 @@
-// The field map: a canvas in metres (floor frame F, +X right, +Y up), redrawn from the
-// store by the animation loop. Static parts (grid, field, axes, scale bar) are cached in an
-// offscreen canvas that is rebuilt only when the view changes.
+// The field map in metres (floor frame F, +X right, +Y up), drawn from the store by the
+// animation loop on two stacked canvases:
+//   - background (`canvas.map-bg`): grid, field, axes, scale bar (cached offscreen, rebuilt
+//     when the view changes) and the fading trails, redrawn at most every TRAIL_REDRAW_MS;
+//   - foreground (`#map`, transparent, takes the input): goals, ground-truth ghosts, robots,
+//     labels and the goal being placed, redrawn whenever the store changed.
+// Robots and ghosts are blitted from pre-rendered sprites, one per look and heading step,
+// so a frame with 100 robots is ~200 plain image copies instead of ~1000 anti-aliased
+// path fills (this matters on software-rendered canvases).
 
-import { goalIsActive, TRAIL_CAP } from './store.js';
+import { goalIsActive, TRAIL_CAP, wrapAngle } from './store.js';
 
 export const STATE_COLORS = {
   online: { stroke: '#3ecf8e', fill: 'rgba(62, 207, 142, 0.16)', trail: '62, 207, 142' },
@@ -20,10 +26,24 @@ const MIN_SCALE = 15; // px per m
 const MAX_SCALE = 2500;
 const DRAG_THRESHOLD_PX = 6;
 const TRAIL_CHUNKS = 6;
+const TRAIL_REDRAW_MS = 100;
+/** Sprites are pre-rotated in steps of 360° / HEADING_STEPS (3°). */
+const HEADING_STEPS = 120;
+/** Sprite cache budget, bytes; beyond it, sprites are drawn rotated instead of cached. */
+const SPRITE_BUDGET_BYTES = 48 * 1024 * 1024;
+/** New sprites made per frame at most (a zoom re-makes them all: spread the cost). */
+const NEW_SPRITES_PER_FRAME = 48;
 const FONT = '"Inter", "Segoe UI", system-ui, -apple-system, sans-serif';
 const MONO = '"JetBrains Mono", "SFMono-Regular", ui-monospace, Menlo, Consolas, monospace';
 
 const SQRT1_2 = Math.SQRT1_2;
+/** Wheel corners in units of R/√2, wheel order 0..3: front-right, front-left, back-left, back-right. */
+const CORNERS = [1, 1, -1, 1, -1, -1, 1, -1];
+/** Chassis outline: vertices as (x·half + x'·chamfer, y·half + y'·chamfer). */
+const OCTAGON = [
+  -1, 1, 1, 0, 1, -1, 1, 0, 1, 0, 1, -1, 1, 0, -1, 1,
+  1, -1, -1, 0, -1, 1, -1, 0, -1, 0, -1, 1, -1, 0, 1, -1,
+];
 
 /** Floor-frame unit vector of a robot's front at heading θ: (−sin θ, cos θ). */
 export function frontVector(theta) {
@@ -33,6 +53,19 @@ export function frontVector(theta) {
 /** Heading whose front points along the floor-frame vector (dx, dy). */
 export function headingFromVector(dx, dy) {
   return Math.atan2(-dx, dy);
+}
+
+/** The chassis outline in the robot frame: a square of half-size `half` with chamfered
+ * corners, on which the wheels sit at 45°. */
+function chassisPath(ctx, half) {
+  const k = half * 0.32;
+  for (let i = 0; i < OCTAGON.length; i += 4) {
+    const x = OCTAGON[i] * half + OCTAGON[i + 1] * k;
+    const y = OCTAGON[i + 2] * half + OCTAGON[i + 3] * k;
+    if (i === 0) ctx.moveTo(x, y);
+    else ctx.lineTo(x, y);
+  }
+  ctx.closePath();
 }
 
 function niceStep(target) {
@@ -67,14 +100,35 @@ export class MapView {
     this.userMoved = false;
     this.staticCanvas = document.createElement('canvas');
     this.staticDirty = true;
+    // The background layer: a second canvas under the foreground one.
+    this.bgCanvas = document.createElement('canvas');
+    this.bgCanvas.className = 'map-bg';
+    this.bgCanvas.setAttribute('aria-hidden', 'true');
+    canvas.before(this.bgCanvas);
+    this.bgCtx = this.bgCanvas.getContext('2d');
+    this.bgDirty = true;
+    this.bgAt = -Infinity;
+    this.bgVersion = -1;
     this.dirty = true;
     this.lastVersion = -1;
     this.gesture = null; // {mode: 'pan'|'goal'|'maybe-pan', ...}
     this.hoverId = null;
     this.cursor = '';
+    this.sprites = new Map(); // robot/ghost bitmaps for the current zoom
+    this.spriteBytes = 0;
+    this.newSprites = 0;
+    this.spriteScale = 0;
+    this.spriteDpr = 0;
+    this.labels = new Map(); // text bitmaps
+    this.measureCtx = document.createElement('canvas').getContext('2d');
+    /** Layers to draw (all on; handy for profiling from the console). */
+    this.layers = { trails: true, goals: true, ghosts: true, robots: true, labels: true };
 
     this.resize();
     new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
+    store.on('select', () => {
+      this.bgDirty = true;
+    });
     store.on('field', () => {
       if (!this.userMoved) this.fit();
       this.staticDirty = true;
@@ -100,6 +154,10 @@ export class MapView {
     this.canvas.style.height = `${h}px`;
     this.staticCanvas.width = this.canvas.width;
     this.staticCanvas.height = this.canvas.height;
+    this.bgCanvas.width = this.canvas.width;
+    this.bgCanvas.height = this.canvas.height;
+    this.bgCanvas.style.width = `${w}px`;
+    this.bgCanvas.style.height = `${h}px`;
     if (!this.userMoved || !center) {
       this.fit();
     } else {
@@ -111,11 +169,17 @@ export class MapView {
 
   fit() {
     const { width_m: fw, height_m: fh } = this.store.field;
-    const margin = 44;
-    const s = Math.min((this.w - 2 * margin) / fw, (this.h - 2 * margin) / fh);
+    // Room for the hint (top), tick labels, legend and scale bar (bottom, left).
+    const left = 44;
+    const right = 24;
+    const top = 60;
+    const bottom = 60;
+    const aw = Math.max(1, this.w - left - right);
+    const ah = Math.max(1, this.h - top - bottom);
+    const s = Math.min(aw / fw, ah / fh);
     this.scale = Math.min(MAX_SCALE, Math.max(MIN_SCALE, s));
-    this.ox = (this.w - fw * this.scale) / 2;
-    this.oy = (this.h + fh * this.scale) / 2;
+    this.ox = left + (aw - fw * this.scale) / 2;
+    this.oy = top + (ah + fh * this.scale) / 2;
     this.userMoved = false;
     this.staticDirty = true;
   }
@@ -269,7 +333,8 @@ export class MapView {
         if (g.dragging && Math.hypot(g.ex - g.wx, g.ey - g.wy) > 1e-6) {
           heading = headingFromVector(g.ex - g.wx, g.ey - g.wy);
         } else {
-          heading = robot.pose ? robot.pose.heading_rad : 0;
+          // Keep the current heading (wrapped: the controller wraps the error anyway).
+          heading = robot.pose ? wrapAngle(robot.pose.heading_rad) : 0;
         }
         this.hooks.onGoal(robot.id, g.wx, g.wy, heading);
       }
@@ -294,17 +359,40 @@ export class MapView {
 
   // ---- drawing ------------------------------------------------------------------------
 
-  /** Draws if anything changed. Called from the animation loop. */
-  frame() {
+  /** Draws what changed. Called from the animation loop. */
+  frame(now = performance.now()) {
+    if (this.spriteScale !== this.scale || this.spriteDpr !== this.dpr) {
+      this.sprites.clear();
+      this.spriteBytes = 0;
+      if (this.spriteDpr !== this.dpr) this.labels.clear();
+      this.spriteScale = this.scale;
+      this.spriteDpr = this.dpr;
+    }
     if (this.staticDirty) {
       this.drawStatic();
       this.staticDirty = false;
+      this.bgDirty = true;
       this.dirty = true;
     }
-    if (!this.dirty && this.lastVersion === this.store.version) return;
-    this.lastVersion = this.store.version;
+    const version = this.store.version;
+    if (this.bgDirty || (version !== this.bgVersion && now - this.bgAt >= TRAIL_REDRAW_MS)) {
+      this.drawBackground();
+      this.bgDirty = false;
+      this.bgAt = now;
+      this.bgVersion = version;
+    }
+    if (!this.dirty && this.lastVersion === version) return;
+    this.lastVersion = version;
     this.dirty = false;
     this.draw();
+  }
+
+  drawBackground() {
+    const ctx = this.bgCtx;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.drawImage(this.staticCanvas, 0, 0);
+    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
+    if (this.layers.trails) this.drawTrails(ctx, this.store.robots, this.store.selected());
   }
 
   drawStatic() {
@@ -432,133 +520,35 @@ export class MapView {
     }
   }
 
-  /** Sets a transform so that drawing happens in the robot frame R at `pose`, in metres. */
-  robotTransform(ctx, x, y, theta) {
-    const k = this.dpr * this.scale;
-    const c = Math.cos(theta);
-    const s = Math.sin(theta);
-    ctx.setTransform(k * c, -k * s, -k * s, -k * c, this.dpr * (this.ox + x * this.scale), this.dpr * (this.oy - y * this.scale));
-  }
-
   draw() {
     const ctx = this.ctx;
-    const store = this.store;
-    const { dpr, scale } = this;
+    const { dpr } = this;
+    this.newSprites = 0;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
-    ctx.drawImage(this.staticCanvas, 0, 0);
-
-    const robots = store.robots;
-    const selectedId = store.selectedId;
-
-    // Trails (screen space), oldest chunks faintest.
+    ctx.clearRect(0, 0, this.canvas.width, this.canvas.height);
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    ctx.lineWidth = 1.5;
-    ctx.lineJoin = 'round';
-    ctx.lineCap = 'round';
-    for (const r of robots.values()) {
-      const n = r.trailLen;
-      if (n < 2) continue;
-      const colors = STATE_COLORS[r.state] ?? STATE_COLORS.offline;
-      const start = (r.trailHead - n + TRAIL_CAP) % TRAIL_CAP;
-      const boost = r.id === selectedId ? 1.4 : 1;
-      for (let k = 0; k < TRAIL_CHUNKS; k++) {
-        const a = Math.floor((k * (n - 1)) / TRAIL_CHUNKS);
-        const b = Math.floor(((k + 1) * (n - 1)) / TRAIL_CHUNKS);
-        if (b <= a) continue;
-        ctx.beginPath();
-        for (let i = a; i <= b; i++) {
-          const j = ((start + i) % TRAIL_CAP) * 2;
-          const sx = this.ox + r.trail[j] * scale;
-          const sy = this.oy - r.trail[j + 1] * scale;
-          if (i === a) ctx.moveTo(sx, sy);
-          else ctx.lineTo(sx, sy);
-        }
-        const alpha = Math.min(1, (0.04 + (0.5 * (k + 1)) / TRAIL_CHUNKS) * boost);
-        ctx.strokeStyle = `rgba(${colors.trail}, ${alpha.toFixed(3)})`;
-        ctx.stroke();
+
+    const robots = this.store.robots;
+    const selectedId = this.store.selectedId;
+    const selected = selectedId === null ? null : robots.get(selectedId) ?? null;
+
+    if (this.layers.goals) {
+      for (const r of robots.values()) {
+        if (r !== selected && goalIsActive(r.goal)) this.drawGoal(ctx, r, false);
       }
+      if (selected && goalIsActive(selected.goal)) this.drawGoal(ctx, selected, true);
     }
-
-    // Goals: a line from the robot and a target with a heading tick.
-    for (const r of robots.values()) {
-      if (!goalIsActive(r.goal)) continue;
-      const g = r.goal.goal;
-      const sel = r.id === selectedId;
-      ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-      ctx.globalAlpha = sel ? 1 : 0.55;
-      if (r.pose) {
-        const [ax, ay] = this.toScreen(r.pose.x_m, r.pose.y_m);
-        const [bx, by] = this.toScreen(g.x_m, g.y_m);
-        ctx.setLineDash([5, 5]);
-        ctx.strokeStyle = GOAL_COLOR;
-        ctx.lineWidth = 1.25;
-        ctx.beginPath();
-        ctx.moveTo(ax, ay);
-        ctx.lineTo(bx, by);
-        ctx.stroke();
-        ctx.setLineDash([]);
-      }
-      this.drawTarget(ctx, g.x_m, g.y_m, g.heading_rad, GOAL_COLOR, sel);
-      ctx.globalAlpha = 1;
-    }
-
-    // Ground truth ghosts (simulated robots).
-    for (const r of robots.values()) {
-      const t = r.truth;
-      if (!t) continue;
-      const half = r.centerToWheel() * SQRT1_2;
-      this.robotTransform(ctx, t.x_m, t.y_m, t.heading_rad);
-      ctx.setLineDash([0.03, 0.025]);
-      ctx.lineWidth = 1.25 / scale;
-      ctx.strokeStyle = GHOST_COLOR;
-      ctx.globalAlpha = r.state === 'offline' ? 0.25 : 0.55;
-      ctx.beginPath();
-      this.chassisPath(ctx, half);
-      ctx.moveTo(0, 0);
-      ctx.lineTo(0, half * 0.85);
-      ctx.stroke();
-      ctx.setLineDash([]);
-      ctx.globalAlpha = 1;
-    }
-
-    // Robots.
-    for (const r of robots.values()) {
-      if (!r.pose) continue;
-      this.drawRobot(ctx, r, r.id === selectedId, r.id === this.hoverId);
-    }
-
-    // Labels (screen space).
+    if (this.layers.ghosts) this.drawGhosts(ctx, robots);
+    if (this.layers.robots) this.drawRobots(ctx, robots, selected);
+    if (this.layers.labels) this.drawLabels(ctx, robots, selectedId);
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    ctx.textAlign = 'center';
-    const showErr = scale >= 55;
-    for (const r of robots.values()) {
-      const p = r.pose;
-      if (!p) continue;
-      const [sx, sy] = this.toScreen(p.x_m, p.y_m);
-      if (sx < -50 || sy < -50 || sx > this.w + 50 || sy > this.h + 50) continue;
-      const extent = r.centerToWheel() * scale;
-      const sel = r.id === selectedId;
-      ctx.font = `${sel ? 700 : 600} 12px ${FONT}`;
-      ctx.textBaseline = 'bottom';
-      ctx.fillStyle = sel ? '#e6f0ff' : r.state === 'offline' ? '#7d8895' : '#cdd6e0';
-      ctx.fillText(r.id, sx, sy - extent - 4);
-      const err = r.odomError();
-      if (Number.isFinite(err) && (showErr || sel)) {
-        ctx.font = `11px ${MONO}`;
-        ctx.textBaseline = 'top';
-        ctx.fillStyle = GHOST_COLOR;
-        ctx.fillText(`Δ ${(err * 100).toFixed(1)} cm`, sx, sy + extent + 4);
-      }
-    }
 
-    // Goal being placed.
+    // The goal being placed.
     const g = this.gesture;
     if (g && g.mode === 'goal') {
-      const robot = store.selected();
       const heading = g.dragging
         ? headingFromVector(g.ex - g.wx, g.ey - g.wy)
-        : robot && robot.pose ? robot.pose.heading_rad : 0;
-      ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+        : selected && selected.pose ? selected.pose.heading_rad : 0;
       this.drawTarget(ctx, g.wx, g.wy, heading, '#ffffff', true);
       if (g.dragging) {
         this.drawArrow(ctx, g.wx, g.wy, g.ex, g.ey, '#ffffff', null);
@@ -569,89 +559,301 @@ export class MapView {
         ctx.textAlign = 'left';
         ctx.textBaseline = 'bottom';
         ctx.fillStyle = '#ffffff';
-        ctx.fillText(`${deg.toFixed(0)}°`, sx + 10, sy - 6);
+        ctx.fillText(`heading ${deg.toFixed(0)}°`, sx + 10, sy - 6);
       }
     }
   }
 
-  chassisPath(ctx, half) {
-    // A square with chamfered corners; the wheels sit on the chamfers at 45°.
-    const c = half * 0.32;
-    ctx.moveTo(-half + c, half);
-    ctx.lineTo(half - c, half);
-    ctx.lineTo(half, half - c);
-    ctx.lineTo(half, -half + c);
-    ctx.lineTo(half - c, -half);
-    ctx.lineTo(-half + c, -half);
-    ctx.lineTo(-half, -half + c);
-    ctx.lineTo(-half, half - c);
-    ctx.closePath();
+  drawTrails(ctx, robots, selected) {
+    ctx.lineWidth = 1.5;
+    ctx.lineJoin = 'bevel';
+    ctx.lineCap = 'butt';
+    const { ox, oy, scale } = this;
+    for (const state of ['offline', 'stale', 'online', 'selected']) {
+      const chunks = [];
+      for (let k = 0; k < TRAIL_CHUNKS; k++) chunks.push(new Path2D());
+      let any = false;
+      for (const r of robots.values()) {
+        const isSel = r === selected;
+        if (state === 'selected' ? !isSel : isSel || r.state !== state) continue;
+        const n = r.trailLen;
+        if (n < 2) continue;
+        any = true;
+        const start = (r.trailHead - n + TRAIL_CAP) % TRAIL_CAP;
+        for (let k = 0; k < TRAIL_CHUNKS; k++) {
+          const a = Math.floor((k * (n - 1)) / TRAIL_CHUNKS);
+          const b = Math.floor(((k + 1) * (n - 1)) / TRAIL_CHUNKS);
+          if (b <= a) continue;
+          const path = chunks[k];
+          for (let i = a; i <= b; i++) {
+            const j = ((start + i) % TRAIL_CAP) * 2;
+            const sx = ox + r.trail[j] * scale;
+            const sy = oy - r.trail[j + 1] * scale;
+            if (i === a) path.moveTo(sx, sy);
+            else path.lineTo(sx, sy);
+          }
+        }
+      }
+      if (!any) continue;
+      const rgb = state === 'selected' ? '88, 166, 255' : STATE_COLORS[state].trail;
+      const boost = state === 'selected' ? 1.5 : 1;
+      for (let k = 0; k < TRAIL_CHUNKS; k++) {
+        const alpha = Math.min(1, (0.04 + (0.5 * (k + 1)) / TRAIL_CHUNKS) * boost);
+        ctx.strokeStyle = `rgba(${rgb}, ${alpha.toFixed(3)})`;
+        ctx.stroke(chunks[k]);
+      }
+    }
   }
 
-  drawRobot(ctx, r, selected, hovered) {
-    const p = r.pose;
-    const colors = STATE_COLORS[r.state] ?? STATE_COLORS.offline;
-    const R = r.centerToWheel();
-    const half = R * SQRT1_2;
-    const px = 1 / this.scale; // one CSS pixel, in metres
-    this.robotTransform(ctx, p.x_m, p.y_m, p.heading_rad);
-
-    if (selected || hovered) {
+  drawGoal(ctx, r, sel) {
+    const g = r.goal.goal;
+    ctx.globalAlpha = sel ? 1 : 0.5;
+    if (r.pose) {
+      const [ax, ay] = this.toScreen(r.pose.x_m, r.pose.y_m);
+      const [bx, by] = this.toScreen(g.x_m, g.y_m);
+      ctx.setLineDash([5, 5]);
+      ctx.strokeStyle = GOAL_COLOR;
+      ctx.lineWidth = 1.25;
       ctx.beginPath();
-      ctx.arc(0, 0, R + 0.05, 0, Math.PI * 2);
-      ctx.fillStyle = selected ? 'rgba(88, 166, 255, 0.14)' : 'rgba(200, 215, 235, 0.07)';
+      ctx.moveTo(ax, ay);
+      ctx.lineTo(bx, by);
+      ctx.stroke();
+      ctx.setLineDash([]);
+    }
+    this.drawTarget(ctx, g.x_m, g.y_m, g.heading_rad, GOAL_COLOR, sel);
+    ctx.globalAlpha = 1;
+  }
+
+  // ---- sprites ------------------------------------------------------------------------
+
+  /**
+   * A bitmap of one look at one heading step, drawn in the robot frame (metres, +Y up) by
+   * `paint(ctx, onePixelInMetres)`, cached per zoom level. Returns null when the cache
+   * budget or this frame's quota of new sprites is used up (step 0 is always made).
+   */
+  sprite(key, step, extentM, paint) {
+    const full = `${key}|${step}`;
+    const cached = this.sprites.get(full);
+    if (cached) return cached;
+    const k = this.scale * this.dpr; // device px per m
+    const size = Math.max(4, Math.ceil(2 * extentM * k) + 4);
+    const bytes = size * size * 4;
+    if (step !== 0 && (this.spriteBytes + bytes > SPRITE_BUDGET_BYTES || this.newSprites >= NEW_SPRITES_PER_FRAME)) {
+      return null;
+    }
+    this.newSprites++;
+    const canvas = document.createElement('canvas');
+    canvas.width = size;
+    canvas.height = size;
+    const ctx = canvas.getContext('2d');
+    const theta = (step * 2 * Math.PI) / HEADING_STEPS;
+    const c = Math.cos(theta);
+    const s = Math.sin(theta);
+    // Robot frame at heading θ: sprite pixel = centre + k·(R(θ)·local), y flipped.
+    ctx.setTransform(k * c, -k * s, -k * s, -k * c, size / 2, size / 2);
+    paint(ctx, 1 / this.scale);
+    const sp = { canvas, half: size / 2 };
+    this.sprites.set(full, sp);
+    this.spriteBytes += bytes;
+    return sp;
+  }
+
+  /** Draws a look centred on a floor pose, from the sprite of the nearest heading step
+   * (a plain copy), or else by rotating the step-0 sprite. */
+  blit(ctx, key, extentM, paint, x, y, theta) {
+    const turn = theta / (2 * Math.PI);
+    const step = Math.round((turn - Math.floor(turn)) * HEADING_STEPS) % HEADING_STEPS;
+    const dpr = this.dpr;
+    const cx = dpr * (this.ox + x * this.scale);
+    const cy = dpr * (this.oy - y * this.scale);
+    const sp = this.sprite(key, step, extentM, paint);
+    if (sp) {
+      ctx.setTransform(1, 0, 0, 1, 0, 0);
+      ctx.drawImage(sp.canvas, Math.round(cx - sp.half), Math.round(cy - sp.half));
+      return;
+    }
+    const base = this.sprite(key, 0, extentM, paint);
+    const c = Math.cos(theta);
+    const s = Math.sin(theta);
+    // Screen y points down, so a counter-clockwise turn by θ is rotate(−θ).
+    ctx.setTransform(c, -s, s, c, cx, cy);
+    ctx.drawImage(base.canvas, -base.half, -base.half);
+  }
+
+  paintRobot(look, R, D) {
+    return (ctx, px) => {
+      const half = R * SQRT1_2;
+      const col = look === 'selected' ? null : STATE_COLORS[look] ?? STATE_COLORS.offline;
+      const stroke = col ? col.stroke : SELECT_COLOR;
+      const offline = look === 'offline';
+      ctx.beginPath();
+      chassisPath(ctx, half);
+      ctx.fillStyle = col ? col.fill : 'rgba(88, 166, 255, 0.2)';
       ctx.fill();
-      ctx.lineWidth = (selected ? 2 : 1) * px;
-      ctx.strokeStyle = selected ? SELECT_COLOR : 'rgba(200, 215, 235, 0.35)';
+      ctx.lineWidth = (col ? 1.5 : 2) * px;
+      ctx.strokeStyle = stroke;
+      ctx.stroke();
+      // Wheels: centred on the contact points R·(±1, ±1)/√2, rolling along the tangent e_i.
+      const L = D / 2;
+      const W = 0.018;
+      ctx.beginPath();
+      for (let q = 0; q < 4; q++) {
+        const cx = CORNERS[q * 2] * half;
+        const cy = CORNERS[q * 2 + 1] * half;
+        const tx = -cy / R;
+        const ty = cx / R;
+        const nx = cx / R;
+        const ny = cy / R;
+        ctx.moveTo(cx + tx * L + nx * W, cy + ty * L + ny * W);
+        ctx.lineTo(cx - tx * L + nx * W, cy - ty * L + ny * W);
+        ctx.lineTo(cx - tx * L - nx * W, cy - ty * L - ny * W);
+        ctx.lineTo(cx + tx * L - nx * W, cy + ty * L - ny * W);
+        ctx.closePath();
+      }
+      ctx.fillStyle = offline ? '#2a3038' : '#1c232c';
+      ctx.fill();
+      ctx.lineWidth = px;
+      ctx.strokeStyle = offline ? '#4a535e' : '#9aa7b6';
+      ctx.stroke();
+      // Front marker: +Y of the robot frame.
+      ctx.beginPath();
+      ctx.moveTo(0, half * 0.92);
+      ctx.lineTo(-half * 0.34, half * 0.38);
+      ctx.lineTo(half * 0.34, half * 0.38);
+      ctx.closePath();
+      ctx.fillStyle = stroke;
+      ctx.fill();
+    };
+  }
+
+  paintGhost(faint, dashed, R) {
+    return (ctx, px) => {
+      const half = R * SQRT1_2;
+      ctx.beginPath();
+      chassisPath(ctx, half);
+      ctx.moveTo(0, 0);
+      ctx.lineTo(0, half * 0.85);
+      if (dashed) ctx.setLineDash([4 * px, 3 * px]);
+      ctx.lineWidth = 1.25 * px;
+      ctx.strokeStyle = GHOST_COLOR;
+      ctx.globalAlpha = faint ? 0.25 : 0.65;
+      ctx.stroke();
+    };
+  }
+
+  drawGhosts(ctx, robots) {
+    const dashed = this.scale * 0.2 >= 30; // dashes only read when the robot is big enough
+    for (const r of robots.values()) {
+      const t = r.truth;
+      if (!t) continue;
+      const R = r.centerToWheel();
+      const faint = r.state === 'offline';
+      this.blit(ctx, `ghost|${faint}|${dashed}|${R}`, R + 0.01, this.paintGhost(faint, dashed, R), t.x_m, t.y_m, t.heading_rad);
+    }
+  }
+
+  drawRobots(ctx, robots, selected) {
+    const s = this.scale;
+    const hover = this.hoverId !== null ? robots.get(this.hoverId) : null;
+    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
+    // Halo of the hovered and the selected robot, under the bodies.
+    for (const [r, isSel] of [[hover, false], [selected, true]]) {
+      if (!r || !r.pose || (!isSel && r === selected)) continue;
+      const [X, Y] = this.toScreen(r.pose.x_m, r.pose.y_m);
+      ctx.beginPath();
+      ctx.arc(X, Y, (r.centerToWheel() + 0.05) * s, 0, Math.PI * 2);
+      ctx.fillStyle = isSel ? 'rgba(88, 166, 255, 0.14)' : 'rgba(200, 215, 235, 0.07)';
+      ctx.fill();
+      ctx.lineWidth = isSel ? 2 : 1;
+      ctx.strokeStyle = isSel ? SELECT_COLOR : 'rgba(200, 215, 235, 0.35)';
       ctx.stroke();
     }
-
-    // Chassis.
-    ctx.beginPath();
-    this.chassisPath(ctx, half);
-    ctx.fillStyle = colors.fill;
-    ctx.fill();
-    ctx.lineWidth = (selected ? 2 : 1.5) * px;
-    ctx.strokeStyle = selected ? SELECT_COLOR : colors.stroke;
-    ctx.stroke();
-
-    // Wheels: centred on the contact points R·(±1, ±1)/√2, rolling along the tangent e_i.
-    const L = r.wheelDiameter() / 2;
-    const W = 0.018;
-    ctx.beginPath();
-    for (const [cx, cy] of [[half, half], [-half, half], [-half, -half], [half, -half]]) {
-      // tangent t = (−cy, cx)/|c|, outward n = (cx, cy)/|c|
-      const tx = -cy / R;
-      const ty = cx / R;
-      const nx = cx / R;
-      const ny = cy / R;
-      ctx.moveTo(cx + tx * L + nx * W, cy + ty * L + ny * W);
-      ctx.lineTo(cx - tx * L + nx * W, cy - ty * L + ny * W);
-      ctx.lineTo(cx - tx * L - nx * W, cy - ty * L - ny * W);
-      ctx.lineTo(cx + tx * L - nx * W, cy + ty * L - ny * W);
-      ctx.closePath();
+    let slips = null;
+    for (const pass of [0, 1]) {
+      for (const r of robots.values()) {
+        const p = r.pose;
+        if (!p || (r === selected) !== (pass === 1)) continue; // the selected one on top
+        const look = r === selected ? 'selected' : STATE_COLORS[r.state] ? r.state : 'offline';
+        const R = r.centerToWheel();
+        const D = r.wheelDiameter();
+        this.blit(ctx, `robot|${look}|${R}|${D}`, R + 0.03, this.paintRobot(look, R, D), p.x_m, p.y_m, p.heading_rad);
+        if (r.status && r.status.slip_detected) (slips ??= []).push(r);
+      }
     }
-    ctx.fillStyle = r.state === 'offline' ? '#2a3038' : '#1c232c';
-    ctx.fill();
-    ctx.lineWidth = 1 * px;
-    ctx.strokeStyle = r.state === 'offline' ? '#4a535e' : '#9aa7b6';
-    ctx.stroke();
-
-    // Front marker (+Y of the robot frame).
-    ctx.beginPath();
-    ctx.moveTo(0, half * 0.92);
-    ctx.lineTo(-half * 0.34, half * 0.38);
-    ctx.lineTo(half * 0.34, half * 0.38);
-    ctx.closePath();
-    ctx.fillStyle = selected ? SELECT_COLOR : colors.stroke;
-    ctx.fill();
-
-    // Slip: a red dot in the centre.
-    if (r.status && r.status.slip_detected) {
+    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
+    if (slips) {
+      // Slip: a red dot in the middle of the chassis.
       ctx.beginPath();
-      ctx.arc(0, 0, half * 0.18, 0, Math.PI * 2);
+      for (const r of slips) {
+        const [X, Y] = this.toScreen(r.pose.x_m, r.pose.y_m);
+        const rad = Math.max(2.5, r.centerToWheel() * SQRT1_2 * 0.18 * s);
+        ctx.moveTo(X + rad, Y);
+        ctx.arc(X, Y, rad, 0, Math.PI * 2);
+      }
       ctx.fillStyle = '#ef4444';
       ctx.fill();
+    }
+  }
+
+  /** A text label, cached as a bitmap (device pixels). */
+  label(text, font, color) {
+    const key = `${text}|${font}|${color}`;
+    let sp = this.labels.get(key);
+    if (sp) return sp;
+    if (this.labels.size > 4 * this.store.robots.size + 64) this.labels.clear();
+    const dpr = this.dpr;
+    const m = this.measureCtx;
+    m.font = font;
+    const w = Math.ceil(m.measureText(text).width) + 4;
+    const h = 16;
+    const canvas = document.createElement('canvas');
+    canvas.width = Math.ceil(w * dpr);
+    canvas.height = Math.ceil(h * dpr);
+    const ctx = canvas.getContext('2d');
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.font = font;
+    ctx.fillStyle = color;
+    ctx.textAlign = 'center';
+    ctx.textBaseline = 'middle';
+    ctx.fillText(text, w / 2, h / 2 + 0.5);
+    sp = { canvas, w: canvas.width, h: canvas.height };
+    this.labels.set(key, sp);
+    return sp;
+  }
+
+  /** Draws a cached label centred at x, ending at y (dir −1, above) or starting there (dir 1). */
+  drawLabel(ctx, sp, x, y, dir) {
+    const dpr = this.dpr;
+    const top = dir < 0 ? y * dpr - sp.h : y * dpr;
+    ctx.drawImage(sp.canvas, Math.round(x * dpr - sp.w / 2), Math.round(top));
+  }
+
+  drawLabels(ctx, robots, selectedId) {
+    const scale = this.scale;
+    // Error labels for everyone while they fit; always for the selected/hovered robot.
+    const showErr = scale >= 55 && robots.size <= 24;
+    const hoverId = this.hoverId;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    const idFont = `600 12px ${FONT}`;
+    const selFont = `700 12px ${FONT}`;
+    const errFont = `11px ${MONO}`;
+    for (const r of robots.values()) {
+      const p = r.pose;
+      if (!p) continue;
+      const [sx, sy] = this.toScreen(p.x_m, p.y_m);
+      if (sx < -50 || sy < -50 || sx > this.w + 50 || sy > this.h + 50) continue;
+      const off = (r.centerToWheel() + 0.06) * scale;
+      const sel = r.id === selectedId;
+      const sp = sel
+        ? this.label(r.id, selFont, '#e6f0ff')
+        : this.label(r.id, idFont, r.state === 'offline' ? '#7d8895' : '#cdd6e0');
+      this.drawLabel(ctx, sp, sx, sy - off + 1, -1);
+      if (r.truth && (showErr || sel || r.id === hoverId)) {
+        const err = r.odomError();
+        if (Number.isFinite(err)) {
+          this.drawLabel(ctx, this.label(`Δ ${(err * 100).toFixed(1)} cm`, errFont, GHOST_COLOR), sx, sy + off - 1, 1);
+        }
+      }
     }
   }
 

@@ -9,16 +9,19 @@ const MONO = '"JetBrains Mono", "SFMono-Regular", ui-monospace, Menlo, Consolas,
 const SERIES = [
   {
     key: 'histSpeed', label: 'speed', unit: 'm/s', color: '#3ecf8e', scale: 1, digits: 2,
-    range: (lo, hi) => [0, Math.max(0.25, hi * 1.15)],
+    range: (lo, hi) => [0, niceCeil(Math.max(0.25, hi * 1.1), [0.25, 0.5, 0.75, 1, 1.5, 2, 3, 5])],
   },
   {
     key: 'histHeadingErr', label: 'heading error to goal', unit: '°', color: '#c084fc', scale: 180 / Math.PI, digits: 1,
-    range: (lo, hi) => { const m = Math.min(180, Math.max(10, Math.abs(lo) * 1.15, Math.abs(hi) * 1.15)); return [-m, m]; },
+    range: (lo, hi) => {
+      const m = Math.min(180, niceCeil(Math.max(Math.abs(lo), Math.abs(hi)) * 1.1, [5, 10, 20, 45, 90, 180]));
+      return [-m, m];
+    },
     empty: 'no active goal',
   },
   {
     key: 'histOdomErr', label: 'odometry error vs truth', unit: 'cm', color: '#7dd3fc', scale: 100, digits: 1,
-    range: (lo, hi) => [0, Math.max(1, hi * 1.2)],
+    range: (lo, hi) => [0, niceCeil(hi * 1.15, [1, 2, 5, 10, 20, 50, 100, 200, 500])],
     empty: 'no ground truth (not simulated)',
   },
 ];
@@ -180,6 +183,12 @@ export class LivePlot {
       ctx.fillText(sec === 30 ? 'now' : `−${30 - sec} s`, x, h - bottom + 4);
     }
   }
+}
+
+/** The first step ≥ v (the last one if v is beyond them all). */
+function niceCeil(v, steps) {
+  for (const s of steps) if (v <= s) return s;
+  return steps[steps.length - 1] < v ? Math.ceil(v) : steps[steps.length - 1];
 }
 
 function fmtAxis(v) {

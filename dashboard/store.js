@@ -12,8 +12,6 @@ export const HISTORY_WINDOW_MS = 30_000;
 export const HISTORY_CAP = 1500;
 /** Minimum spacing of plot samples, ms (poses arrive every ~25 ms). */
 const HISTORY_MIN_DT_MS = 20;
-/** A goal's own heading_error_rad is used while the goal message is this fresh, ms. */
-const GOAL_ERROR_FRESH_MS = 300;
 
 export const DEFAULT_CENTER_TO_WHEEL_M = 0.2;
 export const DEFAULT_WHEEL_DIAMETER_M = 0.1016;
@@ -46,6 +44,7 @@ export class RobotEntry {
     this.status = null;
     this.goal = null;
     this.goalReceivedAt = 0; // performance.now() of the last goal message
+    this.poseReceivedAt = 0; // performance.now() of the last pose
 
     this.trail = new Float32Array(TRAIL_CAP * 2);
     this.trailHead = 0; // next write index
@@ -79,14 +78,18 @@ export class RobotEntry {
     return Math.hypot(this.pose.x_m - this.truth.x_m, this.pose.y_m - this.truth.y_m);
   }
 
-  /** Heading error target − current, wrapped, rad; NaN without an active goal. */
-  headingError(now) {
+  /**
+   * Heading error target − current, wrapped, rad; NaN without an active goal. The goal's
+   * own `heading_error_rad` is used when it is at least as recent as the latest pose;
+   * otherwise (the usual case: poses arrive at loop rate, goal updates less often) it is
+   * computed from the latest pose, so the plot does not step.
+   */
+  headingError() {
     const g = this.goal;
     if (!goalIsActive(g)) return NaN;
-    if (Number.isFinite(g.heading_error_rad) && now - this.goalReceivedAt < GOAL_ERROR_FRESH_MS) {
-      return g.heading_error_rad;
-    }
-    if (!this.pose) return Number.isFinite(g.heading_error_rad) ? g.heading_error_rad : NaN;
+    const own = Number.isFinite(g.heading_error_rad);
+    if (own && (!this.pose || this.goalReceivedAt >= this.poseReceivedAt)) return g.heading_error_rad;
+    if (!this.pose || !g.goal || !Number.isFinite(g.goal.heading_rad)) return own ? g.heading_error_rad : NaN;
     return wrapAngle(g.goal.heading_rad - this.pose.heading_rad);
   }
 
@@ -109,7 +112,7 @@ export class RobotEntry {
     const i = this.histHead;
     this.histT[i] = now;
     this.histSpeed[i] = this.speed();
-    this.histHeadingErr[i] = this.headingError(now);
+    this.histHeadingErr[i] = this.headingError();
     this.histOdomErr[i] = this.odomError();
     this.histHead = (i + 1) % HISTORY_CAP;
     if (this.histLen < HISTORY_CAP) this.histLen++;
@@ -188,6 +191,7 @@ export class Store extends Emitter {
       r.status = view.status ?? null;
       r.goal = view.goal ?? null;
       r.goalReceivedAt = now;
+      r.poseReceivedAt = now;
       if (r.pose) {
         r.pushTrail(r.pose.x_m, r.pose.y_m);
         r.sampleHistory(now);
@@ -216,6 +220,7 @@ export class Store extends Emitter {
         if (!p || typeof p.robot_id !== 'string') continue;
         const r = this.ensureRobot(p.robot_id);
         r.pose = p;
+        r.poseReceivedAt = now;
         r.lastSeenMs = seenAt;
         r.pushTrail(p.x_m, p.y_m);
         touched.push(r);
@@ -236,9 +241,15 @@ export class Store extends Emitter {
   applyStatus(status) {
     if (!status || typeof status.robot_id !== 'string') return;
     const r = this.ensureRobot(status.robot_id);
+    const prev = r.status;
     r.status = status;
     r.lastSeenMs = this.serverNow();
-    this.version++;
+    // The map shows only the slip flag and the geometry of a status: redraw for those.
+    if (!prev || prev.slip_detected !== status.slip_detected
+        || prev.config?.center_to_wheel_m !== status.config?.center_to_wheel_m
+        || prev.config?.wheel_diameter_m !== status.config?.wheel_diameter_m) {
+      this.version++;
+    }
   }
 
   applyRobotState(id, state, lastSeenMs) {
@@ -247,6 +258,7 @@ export class Store extends Emitter {
     r.state = state;
     if (lastSeenMs !== undefined) r.lastSeenMs = lastSeenMs;
     this.version++;
+    this.emit('robot_state', id);
   }
 
   applyGoal(goal) {

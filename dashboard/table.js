@@ -34,10 +34,11 @@ export function stateText(r, serverNow) {
   return `${r.state} · ${fmtAge(age)}`;
 }
 
-export function goalText(goal) {
+/** Goal state and reason ("aborted: timeout"); with the distance when `withDistance`. */
+export function goalText(goal, withDistance = false) {
   if (!goal) return DASH;
   let text = goal.state;
-  if (goalIsActive(goal) && Number.isFinite(goal.distance_m)) text += ` · ${goal.distance_m.toFixed(2)} m`;
+  if (withDistance && goalIsActive(goal) && Number.isFinite(goal.distance_m)) text += ` · ${goal.distance_m.toFixed(2)} m`;
   if (goal.reason) text += `: ${goal.reason}`;
   return text;
 }
@@ -64,12 +65,16 @@ export class RobotTable {
     this.structureVersion = -1;
     this.selectedId = null;
     this.empty = null;
+    this.cursor = 0; // round-robin position for rows outside the viewport
+    this.dirty = new Set(); // rows to refresh on the next update wherever they are
 
     this.tbody.addEventListener('click', (ev) => {
       const tr = ev.target.closest('tr[data-robot-id]');
       if (tr) store.select(tr.getAttribute('data-robot-id'));
     });
     store.on('select', (id) => this.markSelected(id));
+    store.on('goal', (goal) => this.dirty.add(goal.robot_id));
+    store.on('robot_state', (id) => this.dirty.add(id));
   }
 
   makeRow(id) {
@@ -145,37 +150,64 @@ export class RobotTable {
     }
   }
 
+  /**
+   * Refreshes the rows in (or near) the viewport, plus a rotating slice of the others, so
+   * every row is at most ~1 s old while a 100-row table costs little more than a 10-row one.
+   */
   update() {
     this.syncStructure();
     const store = this.store;
     const serverNow = store.serverNow();
-    for (const [id, row] of this.rows) {
-      const r = store.robots.get(id);
-      if (!r) continue;
-      const p = r.pose;
-      const st = r.status;
-      const rowClass = `state-${r.state}`;
-      if (row.rowClass !== rowClass) {
-        if (row.rowClass) row.tr.classList.remove(row.rowClass);
-        row.tr.classList.add(rowClass);
-        row.rowClass = rowClass;
+    const order = store.order;
+    const n = order.length;
+    if (n === 0) return;
+    const wrap = this.table.parentElement;
+    const first = this.rows.get(order[0]);
+    const rowH = first && first.tr.offsetHeight > 0 ? first.tr.offsetHeight : 24;
+    const headH = this.table.tHead ? this.table.tHead.offsetHeight : 0;
+    const lo = Math.max(0, Math.floor((wrap.scrollTop - headH) / rowH) - 3);
+    const hi = Math.min(n - 1, Math.ceil((wrap.scrollTop + wrap.clientHeight) / rowH) + 3);
+    for (let i = lo; i <= hi; i++) this.updateRow(order[i], serverNow);
+    for (const id of this.dirty) this.updateRow(id, serverNow);
+    this.dirty.clear();
+    const others = n - (hi - lo + 1);
+    let budget = Math.min(others, Math.max(10, Math.ceil(others / 10)));
+    while (budget > 0) {
+      this.cursor = (this.cursor + 1) % n;
+      if (this.cursor < lo || this.cursor > hi) {
+        this.updateRow(order[this.cursor], serverNow);
+        budget--;
       }
-      this.set(row, 'id', id);
-      this.set(row, 'x', p ? fmtNum(p.x_m, 3) : DASH);
-      this.set(row, 'y', p ? fmtNum(p.y_m, 3) : DASH);
-      this.set(row, 'heading', p ? fmtDeg(p.heading_rad) : DASH);
-      this.set(row, 'speed', fmtNum(r.speed(), 2));
-      this.set(row, 'state', stateText(r, serverNow), `pill s-${r.state}`);
-      const goal = r.goal;
-      this.set(row, 'goal', goalText(goal), goal ? `g-${goal.state}` : '');
-      if (goal && goal.reason) row.cells.goal.title = goal.reason;
-      else if (row.cells.goal.title) row.cells.goal.title = '';
-      this.set(row, 'slip', st ? (st.slip_detected ? 'SLIP' : 'ok') : DASH, st && st.slip_detected ? 'bad' : '');
-      this.set(row, 'watchdog', st ? st.watchdog : DASH, st ? `wd-${st.watchdog}` : '');
-      const es = estopText(st);
-      this.set(row, 'estop', es, es !== 'off' && es !== DASH ? 'bad' : '');
-      const err = r.odomError();
-      this.set(row, 'odom', Number.isFinite(err) ? (err * 100).toFixed(1) : DASH);
     }
+  }
+
+  updateRow(id, serverNow) {
+    const row = this.rows.get(id);
+    const r = this.store.robots.get(id);
+    if (!row || !r) return;
+    const p = r.pose;
+    const st = r.status;
+    const rowClass = `state-${r.state}`;
+    if (row.rowClass !== rowClass) {
+      if (row.rowClass) row.tr.classList.remove(row.rowClass);
+      row.tr.classList.add(rowClass);
+      row.rowClass = rowClass;
+    }
+    this.set(row, 'id', id);
+    this.set(row, 'x', p ? fmtNum(p.x_m, 2) : DASH);
+    this.set(row, 'y', p ? fmtNum(p.y_m, 2) : DASH);
+    this.set(row, 'heading', p ? fmtDeg(p.heading_rad) : DASH);
+    this.set(row, 'speed', fmtNum(r.speed(), 2));
+    this.set(row, 'state', stateText(r, serverNow), `pill s-${r.state}`);
+    const goal = r.goal;
+    const gt = goalText(goal);
+    this.set(row, 'goal', gt, goal ? `g-${goal.state}` : '');
+    if (row.cells.goal.title !== gt) row.cells.goal.title = goal ? gt : '';
+    this.set(row, 'slip', st ? (st.slip_detected ? 'slip' : 'ok') : DASH, st && st.slip_detected ? 'bad' : '');
+    this.set(row, 'watchdog', st ? st.watchdog : DASH, st ? `wd-${st.watchdog}` : '');
+    const es = estopText(st);
+    this.set(row, 'estop', es, es !== 'off' && es !== DASH ? 'bad' : '');
+    const err = r.odomError();
+    this.set(row, 'odom', Number.isFinite(err) ? (err * 100).toFixed(1) : DASH);
   }
 }

@@ -24,6 +24,7 @@ use crate::error::ProtoError;
 ///
 /// The same as TOML ([`RobotConfig::EXAMPLE_TOML`], a partial override):
 #[doc = concat!("```toml\n", wire_example!("robot_config.toml"), "```")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct RobotConfig {

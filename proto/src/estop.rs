@@ -19,6 +19,7 @@ use crate::robot_id::{default_sender, validate_sender};
 ///
 /// Example ([`EstopCommand::EXAMPLE_JSON`]):
 #[doc = concat!("```json\n", wire_example!("estop_command.json"), "```")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct EstopCommand {
     /// `true` engages (latches) the stop, `false` releases it.

@@ -28,6 +28,7 @@ use crate::status::RobotStatus;
 use crate::velocity::{Frame, MAX_TTL_MS, MIN_TTL_MS};
 
 /// A robot's presence as the coordinator sees it.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RobotState {
@@ -40,6 +41,7 @@ pub enum RobotState {
 }
 
 /// Everything the coordinator knows about one robot.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RobotView {
     /// The robot.
@@ -59,6 +61,7 @@ pub struct RobotView {
 }
 
 /// The field robots drive on: x in `[0, width_m]`, y in `[0, height_m]`, floor frame.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FieldInfo {
     /// Extent along floor X, m.
@@ -68,6 +71,7 @@ pub struct FieldInfo {
 }
 
 /// The fleet-wide e-stop state.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EstopView {
     /// True while the fleet-wide e-stop is latched.
@@ -75,6 +79,7 @@ pub struct EstopView {
 }
 
 /// Optional body of `POST /api/estop` / `DELETE /api/estop`.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct EstopRequest {
     /// Free text for the log, ≤ 256 chars.
@@ -83,6 +88,7 @@ pub struct EstopRequest {
 }
 
 /// The whole fleet at one instant.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FleetSnapshot {
     /// Every robot ever seen, sorted by id.
@@ -98,6 +104,7 @@ pub struct FleetSnapshot {
 }
 
 /// A message from the coordinator to a WebSocket client, tagged by `type`.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum FleetEvent {
@@ -152,6 +159,7 @@ pub enum FleetEvent {
 }
 
 /// A message from a WebSocket client to the coordinator, tagged by `type`.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ClientMessage {
@@ -168,6 +176,7 @@ pub enum ClientMessage {
 }
 
 /// Body of `POST /api/robots/{id}/velocity`: a direct velocity goal, forwarded with its ttl.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TeleopRequest {
     /// Frame of the velocity.
@@ -230,6 +239,7 @@ impl Validate for EstopRequest {
 }
 
 /// The JSON body of every API error: `{"error": "...", "detail": ...}`.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ApiErrorBody {
     /// Short machine-readable kind, e.g. `unknown_robot`, `invalid_body`, `unauthorized`.

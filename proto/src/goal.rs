@@ -31,6 +31,7 @@ pub const MAX_GOAL_TIMEOUT_S: f64 = 3600.0;
 ///
 /// Example ([`DriveGoal::EXAMPLE_JSON`]):
 #[doc = concat!("```json\n", wire_example!("drive_goal.json"), "```")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DriveGoal {
     /// Target position along F's X axis, in m.
@@ -95,6 +96,7 @@ impl Validate for DriveGoal {
 ///
 /// `accepted → active → succeeded | aborted | canceled | preempted`; the last four are
 /// terminal ([`GoalState::is_terminal`]).
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum GoalState {
@@ -133,6 +135,7 @@ impl GoalState {
 ///
 /// Example ([`GoalStatus::EXAMPLE_JSON`]):
 #[doc = concat!("```json\n", wire_example!("goal_status.json"), "```")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GoalStatus {
     /// Id given by the coordinator when it accepted the goal, unique per coordinator run.

@@ -20,6 +20,7 @@ use crate::robot_id::RobotId;
 ///
 /// Example ([`Pose::EXAMPLE_JSON`]), driving forward while facing F's +Y:
 #[doc = concat!("```json\n", wire_example!("pose.json"), "```")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Pose {
     /// The robot this pose belongs to.

@@ -23,6 +23,7 @@ pub const DEFAULT_SENDER: &str = "anonymous";
 /// **Invariant:** a `RobotId` value is always valid, whether built with [`RobotId::new`],
 /// parsed with [`str::parse`] or deserialized (an invalid id is a deserialization error).
 /// It serializes as a plain JSON string, e.g. `"r1"`.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct RobotId(String);

@@ -12,6 +12,7 @@ use crate::error::ProtoError;
 use crate::robot_id::RobotId;
 
 /// State of the robot's command watchdog. Serialized lowercase: `"ok"` or `"idle"`.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum WatchdogState {
@@ -22,6 +23,7 @@ pub enum WatchdogState {
 }
 
 /// The robot's latched emergency-stop flags. Motors are held at 0 while either is set.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 pub struct EstopState {
     /// Latched by an engaged command on `fleet/v1/estop`; cleared by a released one there.
@@ -45,6 +47,7 @@ impl EstopState {
 ///
 /// Example ([`RobotStatus::EXAMPLE_JSON`]):
 #[doc = concat!("```json\n", wire_example!("robot_status.json"), "```")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RobotStatus {
     /// The robot reporting.

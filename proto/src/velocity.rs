@@ -20,6 +20,7 @@ pub const MAX_TTL_MS: u32 = 10_000;
 /// The frame a velocity command is expressed in (KINEMATICS.md, "Frames").
 ///
 /// Serialized lowercase: `"robot"` or `"floor"`.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Frame {
@@ -38,6 +39,7 @@ pub enum Frame {
 ///
 /// Example ([`VelocityGoal::EXAMPLE_JSON`]):
 #[doc = concat!("```json\n", wire_example!("velocity_goal.json"), "```")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VelocityGoal {
     /// Frame of `vx_m_per_s` and `vy_m_per_s`.

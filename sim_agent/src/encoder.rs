@@ -11,6 +11,13 @@
 //!   `|n_i|` of `⌊c_i⌋` however long the run (one delta sees `n_i − n_i(previous)`).
 //!
 //! A delta that does not fit an `i32` saturates; the unreported rest carries to later reads.
+//!
+//! Counts start at exactly 0 (no random initial phase), so floor quantization reads each
+//! wheel low by `frac(c_i)`, half a tick on average. The translation estimate does not
+//! notice (the four errors cancel on average), but the heading estimate `K · Σ Δs_i` sits
+//! about 2 ticks low: ≈ −1.3 mrad with the default drive, ≈ 4 mm of sideways drift over 3 m.
+
+
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -14,22 +14,13 @@ pub struct SimHardware {
 }
 
 impl SimHardware {
-    /// Simulated hardware at rest at `start`.
-    ///
-    /// # Panics
-    /// If `sim.validate()` fails (see [`SimRobot::new`]); use [`SimHardware::try_new`] for
-    /// configurations from outside.
-    pub fn new(drive: DriveConfig, sim: SimConfig, start: Pose2) -> Self {
-        Self { sim: SimRobot::new(drive, sim, start) }
-    }
-
     /// Simulated hardware at rest at `start`, or the error naming the invalid field of `sim`.
-    pub fn try_new(
+    pub fn new(
         drive: DriveConfig,
         sim: SimConfig,
         start: Pose2,
     ) -> Result<Self, SimConfigError> {
-        SimRobot::try_new(drive, sim, start).map(|sim| Self { sim })
+        SimRobot::new(drive, sim, start).map(|sim| Self { sim })
     }
 
     /// The simulated robot, for ground truth.
@@ -66,6 +57,14 @@ impl robot::Hardware for SimHardware {
     fn write_motor_powers(&mut self, powers: WheelPowers) {
         self.sim.set_motor_powers(powers);
     }
+
+    fn ground_truth(&self) -> Option<robot::GroundTruth> {
+        Some(robot::GroundTruth {
+            pose: self.sim.truth_pose(),
+            velocity_floor: self.sim.truth_twist_floor(),
+            velocity_robot: self.sim.truth_twist_robot(),
+        })
+    }
 }
 
 #[cfg(test)]
@@ -76,7 +75,8 @@ mod tests {
     #[test]
     fn hardware_trait_drives_the_inner_robot() {
         let drive = DriveConfig::default();
-        let mut hardware = SimHardware::new(drive, SimConfig::default(), Pose2::default());
+        let mut hardware =
+            SimHardware::new(drive, SimConfig::default(), Pose2::default()).expect("valid");
         hardware.write_motor_powers([40.0; 4]);
         for _ in 0..40 {
             hardware.advance(0.025);
@@ -89,9 +89,9 @@ mod tests {
     }
 
     #[test]
-    fn try_new_reports_the_bad_field() {
+    fn new_reports_the_bad_field() {
         let sim = SimConfig { substep_s: -1.0, ..SimConfig::default() };
-        let error = SimHardware::try_new(DriveConfig::default(), sim, Pose2::default())
+        let error = SimHardware::new(DriveConfig::default(), sim, Pose2::default())
             .expect_err("negative sub-step");
         assert!(error.to_string().contains("substep_s"), "{error}");
     }

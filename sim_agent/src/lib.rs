@@ -4,7 +4,7 @@
 //! motors and encoders behind the robot service's `robot::Hardware` boundary, with the
 //! ground truth (true pose, twist, slip) that real hardware cannot give.
 //!
-//! **Invariant:** the model is pure: no I/O, no clock, no zenoh or tokio. Time advances only
+//! **Invariant:** the model (every module but [`fleet`]) is pure: no I/O, no clock, no zenoh or tokio. Time advances only
 //! through `step(dt_s)`, split into sub-steps of about `substep_s` (1 ms), and the only
 //! randomness is encoder noise from a `ChaCha8Rng` seeded by [`SimConfig::seed`]: the same
 //! configuration and the same calls give the same run, bit for bit.
@@ -30,19 +30,25 @@
 //! - [`encoder`]: quantized, noisy, read-and-clear encoders.
 //! - [`hardware`]: [`SimHardware`], a `SimRobot` as `robot::Hardware`.
 //! - [`start`]: [`start_poses`], default start positions for a fleet.
+//! - [`offline`]: [`OfflineRobot`], a robot loop and its simulated hardware stepped together
+//!   with an explicit `dt_s` (network-free simulations).
+//! - [`fleet`]: N simulated robots, each running `robot::run`, on zenoh.
+//! - [`calibrate`]: the seed's K and wheel-scale calibration, automated in simulation.
 
+pub mod calibrate;
 pub mod config;
 pub mod encoder;
 pub mod hardware;
+pub mod offline;
 pub mod physics;
 pub mod start;
 
-// Placeholder: a `fleet` module (the multi-robot `fleet sim` runner over zenoh, one
-// `SimHardware` per robot) will be added here by someone else. Keep zenoh and tokio out
-// of the modules above.
+/// The multi-robot `fleet sim` runner over zenoh (the only module here that does I/O).
+pub mod fleet;
 
 pub use config::{SimConfig, SimConfigError};
 pub use encoder::Encoders;
 pub use hardware::SimHardware;
+pub use offline::OfflineRobot;
 pub use physics::{SLIP_THRESHOLD_M_PER_S, SimRobot};
 pub use start::{START_MARGIN_M, START_SPACING_M, start_poses};

@@ -1,25 +1,49 @@
-//! [`SimRobot`]: the deterministic physical model of one X-drive robot.
+//! [`SimRobot`]: the deterministic physical model of one X-drive robot, with per-wheel
+//! contact forces.
 //!
-//! Each sub-step of length `h` (≈ `substep_s`):
-//! 1. **Motors.** Wheel `i`'s surface speed `w_i` follows a first-order lag toward the
-//!    commanded speed `p_i / u · w_free · (1 + ε_i)` (the motor's free rpm is fixed, so a
-//!    wheel `ε_i` larger in diameter is `ε_i` faster at its surface). The lag is discretized
-//!    exactly: `w ← w + (w_cmd − w)(1 − e^{−h/τ})`.
-//! 2. **Rolling twist.** The least-squares body twist of the four `w_i`
-//!    (`drive::Mixer::twist_for_wheel_speeds`): what the chassis would do if it rolled.
-//! 3. **Traction.** The chassis twist moves toward the rolling twist, but its floor-frame
-//!    acceleration is at most `μ·g` (the change of the floor velocity vector is scaled down,
-//!    keeping its direction; the centripetal part of a turning robot counts too) and its
-//!    angular acceleration at most `μ·g / R_m`. Within both limits the chassis rolls
-//!    (twist = fit); otherwise it accelerates at the limit.
-//! 4. **Truth.** The pose moves by the chassis twist over `h` with the exact constant-twist
-//!    integrator (`drive::odometry::integrate`, `Integrator::Exact`).
-//! 5. **Slip.** Each wheel's ground contact speed along its drive direction is
-//!    `R_m·ω + e_i · v`; the difference to `w_i` is that wheel's slip speed. It is non-zero
-//!    during traction-limited transients and whenever the four `w_i` are inconsistent
-//!    (diameter mismatch: the chassis follows the fit, the residual scrubs).
-//! 6. **Encoders** count *wheel rotation*, `w_i·h / (π·D·(1 + ε_i)) · ticks_per_rev`, not
-//!    ground motion: slip shows up as odometry error ([`crate::encoder`]).
+//! # State
+//! Four wheel surface speeds `w_i` (m/s along the wheel's drive direction `e_i`, true
+//! diameter), the chassis velocity `v_F` in the **floor** frame (so the equations carry no
+//! Coriolis terms; `v_R = robot_from_floor(θ) · v_F`), the yaw rate `ω` and the pose.
+//!
+//! # Forces
+//! - **Motors** (DC motors reflected to the wheel surface):
+//!   `F_motor_i = F_stall · (p_i / max_power − w_i / W_i)`, with `W_i = w_max · (1 + ε_i)` the
+//!   wheel's free surface speed and `F_stall = (m/2 + m_w) · w_max / τ`
+//!   ([`SimConfig::stall_force_n`]): driving straight, each wheel accelerates `m/2` of the
+//!   chassis through its 45° drive direction plus its own `m_w`, so its speed responds with
+//!   time constant `τ` (`motor_time_constant_s`) while it keeps traction.
+//! - **Contacts.** Omni wheels carry force only along `e_i` (the rollers are passive). `F_i`
+//!   is the force wheel `i`'s contact puts on the chassis along `e_i`; the wheel feels `−F_i`.
+//!   The ground moves under wheel `i` at `g_i = R_m·ω + e_i · v_R`.
+//! - **Dynamics:** `m_w · dw_i/dt = F_motor_i − F_i`, `m · dv_F/dt = floor_from_robot(θ) · Σ F_i e_i`,
+//!   `I · dω/dt = Σ R_m·F_i` (`I = m·k²`, forces act at the chassis centre; the centre of
+//!   mass offset only shifts the normal loads `N_i`, [`SimConfig::normal_loads_n`]).
+//! - **Friction:** `|F_i| ≤ μ·N_i`. The front wheels carry more load (`com_forward_m`), so
+//!   in a hard start the back wheels break traction first and, unloaded, spin up faster than
+//!   the front ones: the encoders' slip residual `ρ` sees it, as on a real robot.
+//!
+//! # One sub-step of length `h` (θ held fixed)
+//! 1. Motor damping is implicit: with `c_i = F_stall / W_i` and `m̃_i = m_w + h·c_i`, a wheel
+//!    ends the step at `w_i' = ŵ_i − (h / m̃_i)·F_i` with
+//!    `ŵ_i = (m_w·w_i + h·F_stall·p_i / max_power) / m̃_i` (stable for any `h`).
+//! 2. The contact forces that make every rolling wheel roll at the *end* of the step
+//!    (`w_i' = g_i'`) solve `A·F = b`, `A_ij = δ_ij·h/m̃_i + h·(R_m²/I + e_i·e_j/m)`,
+//!    `b_i = ŵ_i − g_i` (`A` is symmetric positive definite).
+//! 3. Friction: a wheel whose force would exceed `μ·N_i` slides at `±μ·N_i`, with the sign of
+//!    the force it would need (kinetic friction opposing its slip at the end of the step);
+//!    the rest are re-solved with those forces known. A sliding wheel whose end-of-step slip
+//!    would oppose its friction force is released back to rolling (it regrips). This is the
+//!    exact solution of the box-constrained problem when it converges (it does in a few
+//!    rounds); after `MAX_FRICTION_ROUNDS` rounds the forces are clamped to the limits anyway.
+//! 4. Apply the forces: update `w_i`, `v_F`, `ω`; the truth pose moves by the body twist
+//!    `(v_R', ω')` with the exact constant-twist integrator (`Integrator::Exact`).
+//! 5. Slip speed `w_i' − g_i'`; a wheel slips when that exceeds [`SLIP_THRESHOLD_M_PER_S`]
+//!    or it slides at its friction limit with any slip at all.
+//! 6. **Encoders** count *wheel rotation*, `w_i'·h / (π·D·(1 + ε_i)) · ticks_per_rev`, not
+//!    ground motion: slip shows up as odometry error and in `ρ` ([`crate::encoder`]).
+//!
+//! No heap allocation: a sub-step is a few hundred floating-point operations.
 //!
 //! The geometry is the drive configuration's nominal hardware: `wheel_diameter_m` (not
 //! multiplied by `wheel_scale`, which is the estimator's calibration), `ticks_per_rev`,
@@ -28,31 +52,43 @@
 
 use std::f64::consts::PI;
 
+use drive::geometry::WHEEL_DRIVE_DIRECTIONS;
 use drive::odometry::integrate;
-use drive::{BodyDelta, DriveConfig, Integrator, Mixer, Pose2, Twist, WheelPowers, WheelTicks};
+use drive::{BodyDelta, DriveConfig, Integrator, Pose2, Twist, WheelPowers, WheelTicks};
 
 use crate::config::{SimConfig, SimConfigError};
 use crate::encoder::Encoders;
 
 /// A wheel whose surface speed differs from its ground contact speed by more than this,
-/// m/s, counts as slipping in [`SimRobot::is_slipping`].
+/// m/s, counts as slipping in [`SimRobot::is_slipping`] (as does any wheel sliding at its
+/// friction limit).
 pub const SLIP_THRESHOLD_M_PER_S: f64 = 1e-3;
 
-/// One simulated X-drive: motors, chassis, true pose and encoders.
+/// Most active-set rounds of the friction solve per sub-step. Four wheels settle in one
+/// (all rolling) to three rounds in practice.
+const MAX_FRICTION_ROUNDS: usize = 8;
+
+/// One simulated X-drive: motors, wheels, chassis, true pose and encoders.
 #[derive(Debug, Clone)]
 pub struct SimRobot {
     drive: DriveConfig,
     sim: SimConfig,
-    mixer: Mixer,
+    plant: Plant,
     /// Applied powers after clamping, in `−max_power ..= max_power`.
     powers: WheelPowers,
-    /// Wheel surface speeds, m/s (true diameter).
+    /// Wheel surface speeds, m/s along `e_i` (true diameter).
     wheel_speeds_m_per_s: [f64; 4],
-    /// Chassis twist in the robot frame.
-    twist_robot: Twist,
+    /// Chassis velocity in the floor frame, m/s.
+    velocity_floor_m_per_s: [f64; 2],
+    /// Yaw rate, rad/s.
+    omega_rad_per_s: f64,
     pose: Pose2,
-    /// Surface speed minus ground contact speed per wheel in the last sub-step, m/s.
+    /// Contact force of each wheel on the chassis along `e_i` in the last sub-step, N.
+    contact_forces_n: [f64; 4],
+    /// Per wheel, surface speed minus ground contact speed at the end of the last sub-step, m/s.
     slip_speeds_m_per_s: [f64; 4],
+    /// Whether each wheel slipped in the last sub-step.
+    slipping: [bool; 4],
     slip_distance_m: f64,
     elapsed_s: f64,
     /// Encoder ticks per metre of surface travel, per wheel (true diameter).
@@ -60,27 +96,45 @@ pub struct SimRobot {
     encoders: Encoders,
 }
 
-impl SimRobot {
-    /// A robot at rest at `start` with zero power.
-    ///
-    /// # Panics
-    /// If `sim.validate()` fails: a simulator built from an unchecked configuration is a
-    /// programming error. Use [`SimRobot::try_new`] for configurations from outside.
-    pub fn new(drive: DriveConfig, sim: SimConfig, start: Pose2) -> Self {
-        match Self::try_new(drive, sim, start) {
-            Ok(robot) => robot,
-            Err(error) => panic!("SimRobot::new with an invalid SimConfig: {error}"),
-        }
-    }
+/// The constants of the equations of motion, derived once from the configuration.
+#[derive(Debug, Clone, Copy)]
+struct Plant {
+    center_to_wheel_m: f64,
+    mass_kg: f64,
+    yaw_inertia_kg_m2: f64,
+    wheel_mass_kg: f64,
+    max_power: f64,
+    stall_force_n: f64,
+    /// `c_i = F_stall / W_i`, the motor's back-EMF damping, N per m/s.
+    motor_damping_n_s_per_m: [f64; 4],
+    /// `μ·N_i`, N (infinite for unlimited traction).
+    friction_limit_n: [f64; 4],
+    /// `R_m²/I + e_i·e_j/m`: change of wheel `i`'s ground speed per unit impulse of wheel
+    /// `j`'s contact force, (m/s) / (N·s).
+    mobility: [[f64; 4]; 4],
+}
 
+/// A wheel's contact in the friction solve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Grip {
+    /// Static friction: the wheel rolls at the end of the step, its force is solved for.
+    Rolling,
+    /// Kinetic friction: the force is `sign · μ·N_i`.
+    Sliding {
+        /// `+1.0` (wheel ahead of the ground, pushing the chassis along `e_i`) or `−1.0`.
+        sign: f64,
+    },
+}
+
+impl SimRobot {
     /// A robot at rest at `start` with zero power, or the error naming the first invalid
-    /// field of `sim`.
-    pub fn try_new(
+    /// field of `sim` ([`SimConfig::validate_for_drive`]).
+    pub fn new(
         drive: DriveConfig,
         sim: SimConfig,
         start: Pose2,
     ) -> Result<Self, SimConfigError> {
-        sim.validate()?;
+        sim.validate_for_drive(&drive)?;
         let params = drive.params();
         let ticks_per_m = sim
             .wheel_diameter_error
@@ -88,12 +142,15 @@ impl SimRobot {
         Ok(Self {
             drive,
             sim,
-            mixer: Mixer::new(&drive),
+            plant: Plant::new(&drive, &sim),
             powers: [0.0; 4],
             wheel_speeds_m_per_s: [0.0; 4],
-            twist_robot: Twist::default(),
+            velocity_floor_m_per_s: [0.0; 2],
+            omega_rad_per_s: 0.0,
             pose: start,
+            contact_forces_n: [0.0; 4],
             slip_speeds_m_per_s: [0.0; 4],
+            slipping: [false; 4],
             slip_distance_m: 0.0,
             elapsed_s: 0.0,
             ticks_per_m,
@@ -136,14 +193,15 @@ impl SimRobot {
 
     /// True chassis twist in the robot frame (m/s along robot X and Y, rad/s).
     pub fn truth_twist_robot(&self) -> Twist {
-        self.twist_robot
+        let [vx, vy] = self.velocity_floor_m_per_s;
+        let (vx_robot, vy_robot) = rotate(-self.pose.heading_rad, vx, vy);
+        Twist::new(vx_robot, vy_robot, self.omega_rad_per_s)
     }
 
     /// True chassis twist in the floor frame (m/s along floor x and y, rad/s).
     pub fn truth_twist_floor(&self) -> Twist {
-        let (vx, vy) =
-            rotate(self.pose.heading_rad, self.twist_robot.vx_m_per_s, self.twist_robot.vy_m_per_s);
-        Twist::new(vx, vy, self.twist_robot.omega_rad_per_s)
+        let [vx, vy] = self.velocity_floor_m_per_s;
+        Twist::new(vx, vy, self.omega_rad_per_s)
     }
 
     /// Wheel surface speeds, m/s, positive along each wheel's drive direction `e_i`.
@@ -151,10 +209,32 @@ impl SimRobot {
         self.wheel_speeds_m_per_s
     }
 
-    /// Per wheel, surface speed minus ground contact speed along `e_i` in the last sub-step,
-    /// m/s. Positive: the wheel spins ahead of the ground.
+    /// Per wheel, surface speed minus ground contact speed along `e_i` at the end of the last
+    /// sub-step, m/s. Positive: the wheel spins ahead of the ground.
     pub fn wheel_slip_speeds_m_per_s(&self) -> [f64; 4] {
         self.slip_speeds_m_per_s
+    }
+
+    /// Per wheel, the contact force on the chassis along `e_i` in the last sub-step, N.
+    /// Its magnitude never exceeds [`SimRobot::wheel_friction_limits_n`].
+    pub fn wheel_contact_forces_n(&self) -> [f64; 4] {
+        self.contact_forces_n
+    }
+
+    /// Per wheel, the normal load `N_i`, N ([`SimConfig::normal_loads_n`]).
+    pub fn wheel_normal_loads_n(&self) -> [f64; 4] {
+        self.sim.normal_loads_n(self.drive.center_to_wheel_m())
+    }
+
+    /// Per wheel, the most force traction can carry, `μ·N_i`, N (infinite for unlimited
+    /// traction).
+    pub fn wheel_friction_limits_n(&self) -> [f64; 4] {
+        self.plant.friction_limit_n
+    }
+
+    /// The motors' stall force at the wheel surface, N ([`SimConfig::stall_force_n`]).
+    pub fn stall_force_n(&self) -> f64 {
+        self.plant.stall_force_n
     }
 
     /// The slip residual `ρ = w_0 − w_1 + w_2 − w_3` of the true wheel surface speeds, m/s:
@@ -164,9 +244,15 @@ impl SimRobot {
         w0 - w1 + w2 - w3
     }
 
-    /// Whether any wheel's slip speed exceeded [`SLIP_THRESHOLD_M_PER_S`] in the last sub-step.
+    /// Which wheels slipped in the last sub-step: slip speed beyond
+    /// [`SLIP_THRESHOLD_M_PER_S`], or sliding at the friction limit with any slip at all.
+    pub fn wheels_slipping(&self) -> [bool; 4] {
+        self.slipping
+    }
+
+    /// Whether any wheel slipped in the last sub-step ([`SimRobot::wheels_slipping`]).
     pub fn is_slipping(&self) -> bool {
-        self.slip_speeds_m_per_s.iter().any(|s| s.abs() > SLIP_THRESHOLD_M_PER_S)
+        self.slipping.iter().any(|s| *s)
     }
 
     /// Cumulative slip distance since construction, summed over the four wheels, metres
@@ -206,63 +292,74 @@ impl SimRobot {
     }
 
     fn substep(&mut self, h_s: f64) {
-        let max_power = self.drive.max_power();
-        let free_speed_m_per_s = self.drive.wheel_free_speed_m_per_s();
-        let tau_s = self.sim.motor_time_constant_s;
-        let lag_fraction = if tau_s > 0.0 { 1.0 - (-h_s / tau_s).exp() } else { 1.0 };
+        let plant = self.plant;
+        let r_m = plant.center_to_wheel_m;
+        let heading_rad = self.pose.heading_rad;
+        let [vx_floor, vy_floor] = self.velocity_floor_m_per_s;
+        let (vx_robot, vy_robot) = rotate(-heading_rad, vx_floor, vy_floor);
+        let omega = self.omega_rad_per_s;
 
-        // 1. Motors.
+        // 1. Motors with implicit back-EMF damping; the wheels' speeds with no contact force.
+        let mut unloaded_m_per_s = [0.0; 4];
+        let mut compliance = [0.0; 4];
+        let mut rolling_gap = [0.0; 4];
         for wheel_idx in 0..4 {
-            let command_m_per_s = self.powers[wheel_idx] / max_power
-                * free_speed_m_per_s
-                * (1.0 + self.sim.wheel_diameter_error[wheel_idx]);
-            let speed = &mut self.wheel_speeds_m_per_s[wheel_idx];
-            *speed += (command_m_per_s - *speed) * lag_fraction;
+            let effective_mass_kg =
+                plant.wheel_mass_kg + h_s * plant.motor_damping_n_s_per_m[wheel_idx];
+            let drive_n = plant.stall_force_n * self.powers[wheel_idx] / plant.max_power;
+            unloaded_m_per_s[wheel_idx] = (plant.wheel_mass_kg * self.wheel_speeds_m_per_s[wheel_idx]
+                + h_s * drive_n)
+                / effective_mass_kg;
+            compliance[wheel_idx] = h_s / effective_mass_kg;
+            let [ex, ey] = WHEEL_DRIVE_DIRECTIONS[wheel_idx];
+            let ground_m_per_s = r_m * omega + ex * vx_robot + ey * vy_robot;
+            rolling_gap[wheel_idx] = unloaded_m_per_s[wheel_idx] - ground_m_per_s;
         }
 
-        // 2. Rolling twist.
-        let fit = self.mixer.twist_for_wheel_speeds(self.wheel_speeds_m_per_s);
+        // 2–3. Contact forces: rolling where traction allows, sliding at μ·N elsewhere.
+        let mut system = [[0.0; 4]; 4];
+        for (row_idx, row) in system.iter_mut().enumerate() {
+            for (col_idx, entry) in row.iter_mut().enumerate() {
+                *entry = h_s * plant.mobility[row_idx][col_idx];
+            }
+            row[row_idx] += compliance[row_idx];
+        }
+        let (forces_n, grips) = solve_contacts(&system, &rolling_gap, &plant.friction_limit_n);
 
-        // 3. Traction-limited chassis.
-        let center_to_wheel_m = self.drive.center_to_wheel_m();
-        let max_domega = self.sim.max_angular_accel_rad_per_s2(center_to_wheel_m) * h_s;
-        let omega_before = self.twist_robot.omega_rad_per_s;
-        let omega_after =
-            omega_before + (fit.omega_rad_per_s - omega_before).clamp(-max_domega, max_domega);
-
-        let heading_before = self.pose.heading_rad;
-        let heading_after = heading_before + omega_after * h_s;
-        let (vx_floor, vy_floor) =
-            rotate(heading_before, self.twist_robot.vx_m_per_s, self.twist_robot.vy_m_per_s);
-        // Rolling means the robot-frame velocity equals the fit at the end of the sub-step,
-        // i.e. this floor-frame velocity.
-        let (target_vx_floor, target_vy_floor) =
-            rotate(heading_after, fit.vx_m_per_s, fit.vy_m_per_s);
-        let (dvx, dvy) = (target_vx_floor - vx_floor, target_vy_floor - vy_floor);
-        let dv = dvx.hypot(dvy);
-        let max_dv = self.sim.max_linear_accel_m_per_s2() * h_s;
-        let (vx_robot, vy_robot) = if dv <= max_dv {
-            (fit.vx_m_per_s, fit.vy_m_per_s)
-        } else {
-            let scale = max_dv / dv;
-            rotate(-heading_after, vx_floor + dvx * scale, vy_floor + dvy * scale)
-        };
-        self.twist_robot = Twist::new(vx_robot, vy_robot, omega_after);
-
-        // 4. Truth pose.
+        // 4. Apply the forces.
+        let mut force_x_robot_n = 0.0;
+        let mut force_y_robot_n = 0.0;
+        for (wheel_idx, force_n) in forces_n.iter().enumerate() {
+            let [ex, ey] = WHEEL_DRIVE_DIRECTIONS[wheel_idx];
+            force_x_robot_n += force_n * ex;
+            force_y_robot_n += force_n * ey;
+            self.wheel_speeds_m_per_s[wheel_idx] =
+                unloaded_m_per_s[wheel_idx] - compliance[wheel_idx] * force_n;
+        }
+        let torque_n_m = r_m * forces_n.iter().sum::<f64>();
+        let vx_robot = vx_robot + h_s * force_x_robot_n / plant.mass_kg;
+        let vy_robot = vy_robot + h_s * force_y_robot_n / plant.mass_kg;
+        let omega = omega + h_s * torque_n_m / plant.yaw_inertia_kg_m2;
+        let (vx_floor, vy_floor) = rotate(heading_rad, vx_robot, vy_robot);
+        self.velocity_floor_m_per_s = [vx_floor, vy_floor];
+        self.omega_rad_per_s = omega;
+        self.contact_forces_n = forces_n;
         let delta = BodyDelta {
             dx_robot_m: vx_robot * h_s,
             dy_robot_m: vy_robot * h_s,
-            dheading_rad: omega_after * h_s,
+            dheading_rad: omega * h_s,
         };
         self.pose = integrate(self.pose, delta, Integrator::Exact);
 
-        // 5. Slip.
-        let ground_m_per_s = self.mixer.wheel_speeds_m_per_s(self.twist_robot);
+        // 5. Slip, against the ground speeds the solve made the rolling wheels meet.
         for wheel_idx in 0..4 {
-            let slip = self.wheel_speeds_m_per_s[wheel_idx] - ground_m_per_s[wheel_idx];
-            self.slip_speeds_m_per_s[wheel_idx] = slip;
-            self.slip_distance_m += slip.abs() * h_s;
+            let [ex, ey] = WHEEL_DRIVE_DIRECTIONS[wheel_idx];
+            let ground_m_per_s = r_m * omega + ex * vx_robot + ey * vy_robot;
+            let slip_m_per_s = self.wheel_speeds_m_per_s[wheel_idx] - ground_m_per_s;
+            self.slip_speeds_m_per_s[wheel_idx] = slip_m_per_s;
+            let sliding = matches!(grips[wheel_idx], Grip::Sliding { .. }) && slip_m_per_s != 0.0;
+            self.slipping[wheel_idx] = sliding || slip_m_per_s.abs() > SLIP_THRESHOLD_M_PER_S;
+            self.slip_distance_m += slip_m_per_s.abs() * h_s;
         }
 
         // 6. Encoders count wheel rotation.
@@ -271,6 +368,158 @@ impl SimRobot {
         self.encoders.accumulate(rotation_ticks);
         self.elapsed_s += h_s;
     }
+}
+
+impl Plant {
+    fn new(drive: &DriveConfig, sim: &SimConfig) -> Self {
+        let center_to_wheel_m = drive.center_to_wheel_m();
+        let mass_kg = sim.robot_mass_kg;
+        let yaw_inertia_kg_m2 = sim.yaw_inertia_kg_m2(center_to_wheel_m);
+        let stall_force_n = sim.stall_force_n(drive.wheel_free_speed_m_per_s());
+        let motor_damping_n_s_per_m = sim.wheel_diameter_error.map(|error| {
+            stall_force_n / (drive.wheel_free_speed_m_per_s() * (1.0 + error))
+        });
+        let friction_limit_n =
+            sim.normal_loads_n(center_to_wheel_m).map(|load_n| sim.traction_mu * load_n);
+        let spin_mobility = center_to_wheel_m * center_to_wheel_m / yaw_inertia_kg_m2;
+        let mobility = std::array::from_fn(|i| {
+            std::array::from_fn(|j| {
+                let [ex_i, ey_i] = WHEEL_DRIVE_DIRECTIONS[i];
+                let [ex_j, ey_j] = WHEEL_DRIVE_DIRECTIONS[j];
+                spin_mobility + (ex_i * ex_j + ey_i * ey_j) / mass_kg
+            })
+        });
+        Self {
+            center_to_wheel_m,
+            mass_kg,
+            yaw_inertia_kg_m2,
+            wheel_mass_kg: sim.wheel_effective_mass_kg,
+            max_power: drive.max_power(),
+            stall_force_n,
+            motor_damping_n_s_per_m,
+            friction_limit_n,
+            mobility,
+        }
+    }
+}
+
+/// The contact forces of one sub-step: the solution of `system · F = gap` for the rolling
+/// wheels, with `|F_i| ≤ limit_i` (an active-set solve of the box-constrained problem; see the
+/// module docs). Returns the forces and each wheel's grip.
+fn solve_contacts(
+    system: &[[f64; 4]; 4],
+    gap: &[f64; 4],
+    limit_n: &[f64; 4],
+) -> ([f64; 4], [Grip; 4]) {
+    let mut grips = [Grip::Rolling; 4];
+    let mut forces_n = [0.0; 4];
+    for _ in 0..MAX_FRICTION_ROUNDS {
+        forces_n = solve_with_grips(system, gap, limit_n, &grips);
+        // Rolling wheels that need more than traction gives slide, all at once.
+        let mut changed = false;
+        for wheel_idx in 0..4 {
+            let force_n = forces_n[wheel_idx];
+            if grips[wheel_idx] == Grip::Rolling && force_n.abs() > limit_n[wheel_idx] {
+                grips[wheel_idx] = Grip::Sliding { sign: force_n.signum() };
+                changed = true;
+            }
+        }
+        if changed {
+            continue;
+        }
+        // A sliding wheel whose end-of-step slip opposes its friction would regrip: release
+        // the worst one and solve again.
+        let mut worst: Option<(usize, f64)> = None;
+        for wheel_idx in 0..4 {
+            if let Grip::Sliding { sign } = grips[wheel_idx] {
+                let slip = gap[wheel_idx]
+                    - (0..4).map(|col| system[wheel_idx][col] * forces_n[col]).sum::<f64>();
+                let wrong_way = -slip * sign;
+                if wrong_way > 0.0 && worst.is_none_or(|(_, w)| wrong_way > w) {
+                    worst = Some((wheel_idx, wrong_way));
+                }
+            }
+        }
+        match worst {
+            Some((wheel_idx, _)) => grips[wheel_idx] = Grip::Rolling,
+            None => return (forces_n, grips),
+        }
+    }
+    // Not settled (not seen in practice): still never exceed traction.
+    for wheel_idx in 0..4 {
+        let limit = limit_n[wheel_idx];
+        if forces_n[wheel_idx].abs() > limit {
+            forces_n[wheel_idx] = forces_n[wheel_idx].clamp(-limit, limit);
+            grips[wheel_idx] = Grip::Sliding { sign: forces_n[wheel_idx].signum() };
+        }
+    }
+    (forces_n, grips)
+}
+
+/// Solves for the rolling wheels' forces with the sliding wheels' forces fixed at their
+/// limits: the sliding rows and columns become identity rows (the matrix stays symmetric
+/// positive definite) and their known forces move to the right-hand side.
+fn solve_with_grips(
+    system: &[[f64; 4]; 4],
+    gap: &[f64; 4],
+    limit_n: &[f64; 4],
+    grips: &[Grip; 4],
+) -> [f64; 4] {
+    let fixed: [Option<f64>; 4] = std::array::from_fn(|i| match grips[i] {
+        Grip::Rolling => None,
+        Grip::Sliding { sign } => Some(sign * limit_n[i]),
+    });
+    let mut matrix = [[0.0; 4]; 4];
+    let mut rhs = [0.0; 4];
+    for row_idx in 0..4 {
+        if let Some(force_n) = fixed[row_idx] {
+            matrix[row_idx][row_idx] = 1.0;
+            rhs[row_idx] = force_n;
+            continue;
+        }
+        rhs[row_idx] = gap[row_idx];
+        for col_idx in 0..4 {
+            match fixed[col_idx] {
+                Some(force_n) => rhs[row_idx] -= system[row_idx][col_idx] * force_n,
+                None => matrix[row_idx][col_idx] = system[row_idx][col_idx],
+            }
+        }
+    }
+    cholesky_solve(matrix, rhs)
+}
+
+/// `x` with `M·x = r` for a symmetric positive definite 4×4 `M` (Cholesky `M = L·Lᵀ`, in place).
+#[allow(clippy::needless_range_loop)] // Index loops read like the textbook algorithm.
+fn cholesky_solve(mut m: [[f64; 4]; 4], mut r: [f64; 4]) -> [f64; 4] {
+    for k in 0..4 {
+        let mut pivot = m[k][k];
+        for p in 0..k {
+            pivot -= m[k][p] * m[k][p];
+        }
+        // Positive for a positive definite matrix; the floor only guards against round-off.
+        let pivot = pivot.max(f64::MIN_POSITIVE).sqrt();
+        m[k][k] = pivot;
+        for i in k + 1..4 {
+            let mut sum = m[i][k];
+            for p in 0..k {
+                sum -= m[i][p] * m[k][p];
+            }
+            m[i][k] = sum / pivot;
+        }
+    }
+    for i in 0..4 {
+        for p in 0..i {
+            r[i] -= m[i][p] * r[p];
+        }
+        r[i] /= m[i][i];
+    }
+    for i in (0..4).rev() {
+        for p in i + 1..4 {
+            r[i] -= m[p][i] * r[p];
+        }
+        r[i] /= m[i][i];
+    }
+    r
 }
 
 /// `floor_from_robot(θ) · (x, y)` on plain numbers (a negative angle gives `robot_from_floor`).

@@ -1,1 +1,57 @@
-//! placeholder
+//! # tests: the scenario harness for real-zenoh end-to-end tests
+//!
+//! Integration tests (in `tests/tests/`) read like scenarios: start a private zenoh network
+//! on loopback, spawn simulated robots running the real robot service (`robot::run` over
+//! `sim_agent::SimHardware`), watch what they publish, send them goals and e-stops, and
+//! wait (always with a timeout) until something holds.
+//!
+//! ```ignore
+//! let net = TestNet::start().await?;
+//! let robot = spawn_sim_robot(&net, "r1", Pose2::default(), RobotConfig::default()).await?;
+//! let client = net.client().await?;
+//! let truth = Watch::<Pose>::subscribe(&client, robot.key(RobotTopic::Truth)).await?;
+//! let goals = GoalStream::start(client.clone(), robot.id().clone(), floor_goal(0.3, 0.0, 0.0), GOAL_PERIOD);
+//! truth.wait_for(Duration::from_secs(2), "moving along +x", |pose| pose.vx_m_per_s > 0.2).await?;
+//! goals.stop().await?;
+//! robot.stop().await?;
+//! net.close().await?;
+//! ```
+//!
+//! # Layout
+//! - [`net`]: [`TestNet`], a router on a free loopback port and the client sessions of a test.
+//! - [`robots`]: [`spawn_sim_robot`] and [`RobotHandle`] (stop, or kill to simulate a crash).
+//! - [`watch`]: [`Watch`], the latest decoded value of a key, a count and a short history.
+//! - [`commands`]: [`send_goal`], [`send_estop`], [`send_raw`], [`GoalStream`].
+//! - [`wait`]: [`wait_until`] and [`within`], polling and deadlines with clear errors.
+//!
+//! **Invariant:** every wait in the harness has a timeout, and every subscriber it declares
+//! uses a non-blocking callback, so a stuck robot fails a test instead of hanging it.
+//!
+//! The harness is test support: its functions return `anyhow::Result` with context, so a
+//! failing scenario says which step failed and what was last seen.
+
+pub mod commands;
+pub mod net;
+pub mod robots;
+pub mod wait;
+pub mod watch;
+
+pub use commands::{
+    EstopTarget, GOAL_PERIOD, GoalStream, GoalStreamReport, TEST_SENDER, floor_goal, robot_goal,
+    send_estop, send_goal, send_raw, wait_for_subscribers,
+};
+pub use net::TestNet;
+pub use robots::{RobotHandle, RobotSession, SimRobotOptions, spawn_sim_robot, spawn_sim_robot_with};
+pub use wait::{POLL_INTERVAL, wait_until, within};
+pub use watch::{Received, Watch};
+
+/// Floor-frame speed `hypot(vx, vy)` of a pose message, m/s.
+pub fn speed_m_per_s(pose: &proto::Pose) -> f64 {
+    pose.vx_m_per_s.hypot(pose.vy_m_per_s)
+}
+
+/// `true` when every motor power of `status` is exactly 0 (a stopped or e-stopped robot:
+/// the stop path bypasses the slew limiter, so there is no ramp to wait for).
+pub fn motors_off(status: &proto::RobotStatus) -> bool {
+    status.motor_powers.iter().all(|power| *power == 0.0)
+}

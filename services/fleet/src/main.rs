@@ -7,7 +7,11 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 
+mod calibrate_cmd;
+mod coordinator_cmd;
+mod net;
 mod replay;
+mod sim_cmd;
 
 /// Fleet service for holonomic X-drive robots over Zenoh.
 #[derive(Debug, Parser)]
@@ -19,6 +23,16 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The demo: coordinator, dashboard and a simulated fleet in one process.
+    Demo(coordinator_cmd::DemoArgs),
+    /// The coordinator: fleet view, REST/WebSocket API, point-to-point goals.
+    Coordinator(coordinator_cmd::CoordinatorArgs),
+    /// One robot service (simulated hardware) on zenoh.
+    Robot(sim_cmd::RobotArgs),
+    /// N simulated robots in one process, each running the robot-service loop.
+    Sim(sim_cmd::SimArgs),
+    /// Calibrate K and the wheel scale: in simulation, or from logged ticks.
+    Calibrate(calibrate_cmd::CalibrateArgs),
     /// Offline odometry from logged per-loop encoder deltas (CSV `d0,d1,d2,d3`).
     Replay(ReplayArgs),
 }
@@ -108,9 +122,26 @@ struct ReplayArgs {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     match cli.command {
         Command::Replay(args) => run_replay(args),
+        Command::Calibrate(args) => calibrate_cmd::run(args),
+        Command::Demo(args) => runtime()?.block_on(coordinator_cmd::run_demo(args)),
+        Command::Coordinator(args) => runtime()?.block_on(coordinator_cmd::run_coordinator(args)),
+        Command::Robot(args) => runtime()?.block_on(sim_cmd::run_robot(args)),
+        Command::Sim(args) => runtime()?.block_on(sim_cmd::run_sim(args)),
     }
+}
+
+/// Zenoh needs tokio's multi-thread runtime.
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")
 }
 
 fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {

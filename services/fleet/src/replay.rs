@@ -29,42 +29,55 @@ pub enum ReplayError {
     Io(#[from] std::io::Error),
 }
 
-/// Replays `input` through odometry with `config` and `integrator`, writing one output row per
-/// loop to `output`. Blank lines are skipped. Returns the number of loops; stops at the first
-/// bad row.
-pub fn replay(
-    input: impl BufRead,
-    mut output: impl Write,
-    config: DriveConfig,
-    integrator: Integrator,
-) -> Result<u64, ReplayError> {
+/// Calls `on_row` with the tick deltas of every row of a `d0,d1,d2,d3` CSV (blank lines
+/// skipped). Returns the number of rows; stops at the first bad row.
+pub fn for_each_row(input: impl BufRead, mut on_row: impl FnMut([i32; 4])) -> Result<u64, ReplayError> {
     let mut lines = input.lines();
     let header = lines.next().transpose()?.unwrap_or_default();
     let header_fields: Vec<&str> = header.split(',').map(str::trim).collect();
     if header_fields != ["d0", "d1", "d2", "d3"] {
         return Err(ReplayError::BadHeader { found: header });
     }
-    writeln!(output, "loop,x_m,y_m,heading_rad,slip_residual_m")?;
-    let mut odometry = Odometry::new(config, integrator, Pose2::default());
-    let mut loops = 0_u64;
+    let mut rows = 0_u64;
     for (line_idx, line) in lines.enumerate() {
         let line = line?;
         if line.trim().is_empty() {
             continue;
         }
         let line_number = line_idx as u64 + 2;
-        let ticks =
-            parse_row(&line).map_err(|reason| ReplayError::BadRow { line: line_number, reason })?;
-        let step = odometry.update(ticks, config.loop_period_s());
-        writeln!(
-            output,
-            "{loops},{:.6},{:.6},{:.6},{:.6}",
-            step.pose.x_m, step.pose.y_m, step.pose.heading_rad, step.slip_residual_m
-        )?;
-        loops += 1;
+        let ticks = parse_row(&line).map_err(|reason| ReplayError::BadRow { line: line_number, reason })?;
+        on_row(ticks);
+        rows += 1;
     }
+    Ok(rows)
+}
+
+/// Replays `input` through odometry with `config` and `integrator`, writing one output row per
+/// loop to `output`. Returns the number of loops; stops at the first bad row.
+pub fn replay(
+    input: impl BufRead,
+    mut output: impl Write,
+    config: DriveConfig,
+    integrator: Integrator,
+) -> Result<u64, ReplayError> {
+    writeln!(output, "loop,x_m,y_m,heading_rad,slip_residual_m")?;
+    let mut odometry = Odometry::new(config, integrator, Pose2::default());
+    let mut write_result = Ok(());
+    let mut loop_idx = 0_u64;
+    for_each_row(input, |ticks| {
+        let step = odometry.update(ticks, config.loop_period_s());
+        if write_result.is_ok() {
+            write_result = writeln!(
+                output,
+                "{loop_idx},{:.6},{:.6},{:.6},{:.6}",
+                step.pose.x_m, step.pose.y_m, step.pose.heading_rad, step.slip_residual_m
+            );
+        }
+        loop_idx += 1;
+    })?;
+    write_result?;
     output.flush()?;
-    Ok(loops)
+    Ok(loop_idx)
 }
 
 fn parse_row(line: &str) -> Result<[i32; 4], String> {

@@ -3,7 +3,7 @@
 //! Real hardware (a VEX Cortex bridge, a motor controller over serial) plugs in here; the
 //! simulator (`sim_agent::SimHardware`) is the implementation shipped now.
 
-use drive::{WheelPowers, WheelTicks};
+use drive::{Pose2, Twist, WheelPowers, WheelTicks};
 
 /// Motors and encoders of one X-drive, wheel order as in `KINEMATICS.md`.
 pub trait Hardware: Send {
@@ -18,6 +18,39 @@ pub trait Hardware: Send {
     /// clear"), positive along the wheel's drive direction `e_i`.
     fn read_encoder_deltas(&mut self) -> WheelTicks;
 
+    /// The true pose and velocity, where something knows them (the simulator, a motion-capture
+    /// system). The loop publishes it on `…/truth`. Real hardware returns `None` (the default).
+    fn ground_truth(&self) -> Option<GroundTruth> {
+        None
+    }
+
     /// Applies motor powers in `−max_power ..= max_power` (positive drives along `e_i`).
     fn write_motor_powers(&mut self, powers: WheelPowers);
+}
+
+/// The true state of the chassis.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct GroundTruth {
+    /// True pose in the floor frame.
+    pub pose: Pose2,
+    /// True velocity in the floor frame.
+    pub velocity_floor: Twist,
+    /// True velocity in the robot frame.
+    pub velocity_robot: Twist,
+}
+
+/// One loop against `hardware`: advance it by `dt_s`, read the encoder deltas, run
+/// [`RobotCore::tick`](crate::RobotCore::tick) at loop time `now_s`, write the powers.
+/// The zenoh service and the network-free simulations both step through here.
+pub fn tick_with<H: Hardware + ?Sized>(
+    core: &mut crate::RobotCore,
+    hardware: &mut H,
+    now_s: f64,
+    dt_s: f64,
+) -> crate::TickOutput {
+    hardware.advance(dt_s);
+    let ticks = hardware.read_encoder_deltas();
+    let out = core.tick(ticks, now_s, dt_s);
+    hardware.write_motor_powers(out.powers);
+    out
 }

@@ -1,9 +1,17 @@
 //! # robot: the per-robot service
 //!
-//! placeholder while the loop is written.
+//! - [`core`]: the loop's pure state machine ([`RobotCore`]): odometry, goal acceptance,
+//!   watchdog, e-stop latch, mix → desaturate → slew. No I/O, no clock.
+//! - [`hardware`]: the [`Hardware`] trait, the boundary to motors and encoders.
+//! - [`config`]: wire configuration → drive configuration.
+//! - [`service`]: the zenoh shell, [`run`]`(config, session, hardware, shutdown)`.
 
 pub mod config;
+pub mod core;
 pub mod hardware;
+pub mod service;
 
 pub use config::{RobotConfigError, drive_config, drive_params, load_toml};
-pub use hardware::Hardware;
+pub use core::{CoreConfig, EstopScope, GoalRejection, RobotCore, TickOutput};
+pub use hardware::{GroundTruth, Hardware, tick_with};
+pub use service::{RobotServiceConfig, RunReport, ServiceError, run, wall_clock_ms};

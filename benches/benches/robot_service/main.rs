@@ -1,0 +1,335 @@
+//! Robot-service figures, measured on separate `fleet` processes over real zenoh:
+//!
+//! 1. one `fleet robot` (40 Hz loop, simulated hardware): CPU as % of one core (from
+//!    `/proc/<pid>/stat` utime + stime over 10 s) and RSS (`VmRSS`), idle and driven by goals
+//!    at 25 Hz. Targets: ≤ 1 % of a core, ≤ 20 MB.
+//! 2. `fleet sim --robots N` (one process, one shared session) for growing N: pose rate per
+//!    robot, late ticks (from the robots' own `status.late_ticks`) and CPU, to find the
+//!    largest N that keeps 40 Hz with no late ticks (< 0.1 % of ticks tolerated). Target
+//!    ≥ 1,000.
+//!
+//! The bench opens the zenoh router itself (in-process, on a free loopback port) and
+//! subscribes to every pose and status, as a coordinator would; the router's own CPU is
+//! printed too, because it shares the machine with what it measures.
+//!
+//! Build the binary first: `cargo build --release -p fleet` (found next to this bench in the
+//! target directory, or via `$FLEET_BIN`). Then `cargo bench -p benches --bench robot_service`.
+//! `ROBOT_BENCH_SIZES=250,500` and `ROBOT_BENCH_WINDOW_S=5` shorten a run. Every child process
+//! is killed when the bench ends, also on error or panic (`ChildGuard`).
+
+mod probe;
+mod process;
+
+use std::path::Path;
+use std::process::{Command, ExitCode};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use proto::{Frame, RobotId, RobotTopic, VelocityGoal, robot_key};
+use transport::SessionOptions;
+use zenoh::Session;
+
+use crate::probe::{FleetProbe, WindowFigures};
+use crate::process::{ChildGuard, CpuMeter, locate_fleet_binary, memory_kib};
+
+/// Robot loop rate, Hz.
+const LOOP_HZ: f64 = 40.0;
+/// Allowed shortfall of the pose rate.
+const RATE_TOLERANCE: f64 = 0.05;
+/// Late ticks tolerated, as a fraction of all ticks.
+const LATE_TOLERANCE: f64 = 0.001;
+/// CPU target of one robot process, % of one core.
+const ROBOT_CPU_TARGET_PERCENT: f64 = 1.0;
+/// Memory target of one robot process, MB.
+const ROBOT_RSS_TARGET_MB: f64 = 20.0;
+/// Capacity target of one `fleet sim` process, robots.
+const SIM_CAPACITY_TARGET: usize = 1000;
+/// Fleet sizes tried by default.
+const DEFAULT_SIZES: [usize; 4] = [250, 500, 1000, 1500];
+/// The whole bench stops starting new fleet sizes after this long.
+const BUDGET: Duration = Duration::from_secs(170);
+
+fn main() -> ExitCode {
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(runtime) => runtime,
+        Err(error) => {
+            eprintln!("robot_service bench: starting tokio: {error}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(run()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("robot_service bench failed: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+struct Settings {
+    window: Duration,
+    sizes: Vec<usize>,
+}
+
+impl Settings {
+    fn from_env() -> anyhow::Result<Settings> {
+        let window_s: f64 = match std::env::var("ROBOT_BENCH_WINDOW_S") {
+            Ok(text) => text.parse().context("ROBOT_BENCH_WINDOW_S")?,
+            Err(_) => 10.0,
+        };
+        let sizes = match std::env::var("ROBOT_BENCH_SIZES") {
+            Ok(text) => text
+                .split(',')
+                .map(|n| n.trim().parse::<usize>())
+                .collect::<Result<Vec<_>, _>>()
+                .context("ROBOT_BENCH_SIZES")?,
+            Err(_) => DEFAULT_SIZES.to_vec(),
+        };
+        Ok(Settings { window: Duration::from_secs_f64(window_s.clamp(1.0, 60.0)), sizes })
+    }
+}
+
+async fn run() -> anyhow::Result<()> {
+    let started = Instant::now();
+    let settings = Settings::from_env()?;
+    let fleet = locate_fleet_binary()?;
+    print_preamble(&fleet);
+    let endpoint = transport::free_loopback_endpoint()?;
+    let router = SessionOptions::router(endpoint.clone())
+        .open()
+        .await
+        .context("opening the bench's router")?;
+    let robot_result = one_robot_process(&fleet, &router, &endpoint, &settings).await;
+    let sim_result = sim_capacity(&fleet, &router, &endpoint, &settings, started).await;
+    router.close().await.map_err(|error| anyhow::anyhow!("closing the router: {error}"))?;
+    robot_result.context("one robot process")?;
+    sim_result.context("fleet sim capacity")?;
+    println!("\ntotal bench time {:.0} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn print_preamble(fleet: &Path) {
+    let age = std::fs::metadata(fleet)
+        .and_then(|meta| meta.modified())
+        .ok()
+        .and_then(|modified| modified.elapsed().ok())
+        .map_or_else(|| "?".to_owned(), |age| format!("{:.0} min", age.as_secs_f64() / 60.0));
+    let cpus = std::thread::available_parallelism().map_or(0, usize::from);
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let load: Vec<&str> = load.split_whitespace().take(3).collect();
+    println!("robot service benchmarks");
+    println!("  fleet binary: {} (built {age} ago)", fleet.display());
+    println!("  machine: {cpus} CPUs; load average {} at start (other work on the machine counts too)", load.join(" "));
+}
+
+/// `fleet <subcommand…> --mode client --connect <endpoint>`, logging warnings only.
+fn fleet_command(fleet: &Path, subcommand: &[&str], endpoint: &str) -> Command {
+    let mut command = Command::new(fleet);
+    command.env("RUST_LOG", "warn").args(subcommand);
+    command.args(["--mode", "client", "--connect", endpoint]);
+    command
+}
+
+/// Part 1: one `fleet robot`, idle then driven.
+async fn one_robot_process(
+    fleet: &Path,
+    router: &Session,
+    endpoint: &str,
+    settings: &Settings,
+) -> anyhow::Result<()> {
+    let window_s = settings.window.as_secs_f64();
+    println!("\n1. one `fleet robot` process, client of the bench's router, {window_s:.0} s windows");
+    let probe = FleetProbe::start(router).await?;
+    let robot_id = RobotId::new("bench0")?;
+    let mut command = fleet_command(fleet, &["robot", "--id", robot_id.as_str()], endpoint);
+    let mut child = ChildGuard::spawn("fleet-robot", &mut command)?;
+    wait_for_robots(&probe, &mut child, 1, Duration::from_secs(20)).await?;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+
+    println!(
+        "  {:<8} {:>10} {:>11} {:>16} {:>9} {:>10}",
+        "phase", "pose rate", "late ticks", "CPU (% of core)", "RSS (MB)", "peak (MB)"
+    );
+    let mut worst_cpu: f64 = 0.0;
+    let mut worst_rss_mb: f64 = 0.0;
+    for phase in ["idle", "driven"] {
+        let goals = (phase == "driven").then(|| spawn_goal_stream(router.clone(), robot_id.clone()));
+        if goals.is_some() {
+            tokio::time::sleep(Duration::from_secs(1)).await;
+        }
+        let before = probe.snapshot();
+        let cpu = CpuMeter::start(child.pid())?;
+        tokio::time::sleep(settings.window).await;
+        let cpu_percent = cpu.percent_of_core()?;
+        let (rss_kib, peak_kib) = memory_kib(child.pid())?;
+        let figures = WindowFigures::between(&before, &probe.snapshot(), window_s, 1);
+        if let Some(goals) = goals {
+            goals.abort();
+        }
+        child.ensure_running()?;
+        let (rss_mb, peak_mb) = (rss_kib as f64 / 1024.0, peak_kib as f64 / 1024.0);
+        worst_cpu = worst_cpu.max(cpu_percent);
+        worst_rss_mb = worst_rss_mb.max(rss_mb);
+        println!(
+            "  {phase:<8} {:>7.2} Hz {:>11} {:>14.2} % {:>9.1} {:>10.1}",
+            figures.mean_pose_hz, figures.late_ticks, cpu_percent, rss_mb, peak_mb
+        );
+    }
+    println!(
+        "  CPU {worst_cpu:.2} % of a core (target ≤ {ROBOT_CPU_TARGET_PERCENT} %): {}; RSS {worst_rss_mb:.1} MB (target ≤ {ROBOT_RSS_TARGET_MB} MB): {}",
+        verdict(worst_cpu <= ROBOT_CPU_TARGET_PERCENT),
+        verdict(worst_rss_mb <= ROBOT_RSS_TARGET_MB)
+    );
+    child.stop(Duration::from_secs(10))?;
+    Ok(())
+}
+
+/// Goals at 25 Hz (40 ms), a slow spin in place so the robot stays on the field.
+fn spawn_goal_stream(session: Session, robot_id: RobotId) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let key = robot_key(&robot_id, RobotTopic::CmdVel);
+        let mut interval = tokio::time::interval(Duration::from_millis(40));
+        for seq in 1.. {
+            interval.tick().await;
+            let goal = VelocityGoal {
+                frame: Frame::Robot,
+                vx_m_per_s: 0.0,
+                vy_m_per_s: 0.0,
+                omega_rad_per_s: 1.0,
+                ttl_ms: 200,
+                seq,
+                sender: "bench".to_owned(),
+                stamp_ms: None,
+            };
+            if let Ok(payload) = proto::encode(&goal) {
+                let _ = session.put(&key, payload).await;
+            }
+        }
+    })
+}
+
+/// One fleet size's figures.
+struct SimRow {
+    n_robots: usize,
+    figures: WindowFigures,
+    cpu_percent: f64,
+    rss_mb: f64,
+    router_cpu_percent: f64,
+    window_s: f64,
+}
+
+impl SimRow {
+    fn keeps_up(&self) -> bool {
+        self.figures.robots_reporting == self.n_robots
+            && self.figures.mean_pose_hz >= LOOP_HZ * (1.0 - RATE_TOLERANCE)
+            && self.figures.late_fraction() < LATE_TOLERANCE
+    }
+}
+
+/// Part 2: the largest `fleet sim` that keeps 40 Hz.
+async fn sim_capacity(
+    fleet: &Path,
+    router: &Session,
+    endpoint: &str,
+    settings: &Settings,
+    started: Instant,
+) -> anyhow::Result<()> {
+    let window_s = settings.window.as_secs_f64();
+    println!("\n2. `fleet sim --robots N`: one process, one shared session, {window_s:.0} s window after 3 s warm-up");
+    println!(
+        "  {:>5} {:>22} {:>18} {:>13} {:>9} {:>9} {:>14}  verdict",
+        "N", "pose Hz/robot mean/min", "late/robot-second", "late % ticks", "sim CPU%", "sim MB", "router CPU%"
+    );
+    let mut best: Option<usize> = None;
+    for &n_robots in &settings.sizes {
+        if started.elapsed() > BUDGET {
+            println!("  (time budget reached; N = {n_robots} and larger not tried)");
+            break;
+        }
+        let row = measure_sim(fleet, router, endpoint, n_robots, settings.window).await?;
+        let keeps_up = row.keeps_up();
+        println!(
+            "  {:>5} {:>12.2} / {:>7.2} {:>18.4} {:>12.3}% {:>9.1} {:>9.1} {:>14.1}  {}",
+            row.n_robots,
+            row.figures.mean_pose_hz,
+            row.figures.min_pose_hz,
+            row.figures.late_ticks as f64 / (row.n_robots as f64 * row.window_s),
+            100.0 * row.figures.late_fraction(),
+            row.cpu_percent,
+            row.rss_mb,
+            row.router_cpu_percent,
+            if keeps_up { "keeps 40 Hz" } else { "falls behind" }
+        );
+        if !keeps_up {
+            break;
+        }
+        best = Some(n_robots);
+    }
+    match best {
+        Some(n) => println!(
+            "  largest N tried that keeps 40 Hz with < {:.1} % late ticks: {n} (target ≥ {SIM_CAPACITY_TARGET}): {}",
+            100.0 * LATE_TOLERANCE,
+            verdict(n >= SIM_CAPACITY_TARGET)
+        ),
+        None => println!("  no fleet size tried keeps 40 Hz (target ≥ {SIM_CAPACITY_TARGET}): MISSED"),
+    }
+    Ok(())
+}
+
+async fn measure_sim(
+    fleet: &Path,
+    router: &Session,
+    endpoint: &str,
+    n_robots: usize,
+    window: Duration,
+) -> anyhow::Result<SimRow> {
+    let probe = FleetProbe::start(router).await?;
+    let n_text = n_robots.to_string();
+    let mut command = fleet_command(fleet, &["sim", "--robots", &n_text], endpoint);
+    let mut child = ChildGuard::spawn(&format!("fleet-sim-{n_robots}"), &mut command)?;
+    wait_for_robots(&probe, &mut child, n_robots, Duration::from_secs(30)).await?;
+    tokio::time::sleep(Duration::from_secs(3)).await;
+
+    let before = probe.snapshot();
+    let cpu = CpuMeter::start(child.pid())?;
+    let router_cpu = CpuMeter::start(std::process::id())?;
+    tokio::time::sleep(window).await;
+    let cpu_percent = cpu.percent_of_core()?;
+    let router_cpu_percent = router_cpu.percent_of_core()?;
+    let (rss_kib, _) = memory_kib(child.pid())?;
+    let after = probe.snapshot();
+    child.ensure_running()?;
+    let window_s = window.as_secs_f64();
+    let figures = WindowFigures::between(&before, &after, window_s, n_robots);
+    if let Err(error) = child.stop(Duration::from_secs(15)) {
+        eprintln!("  warning: {error}");
+    }
+    drop(probe);
+    Ok(SimRow { n_robots, figures, cpu_percent, rss_mb: rss_kib as f64 / 1024.0, router_cpu_percent, window_s })
+}
+
+/// Waits until `n_robots` robots have reported a status (or the child dies, or `timeout`).
+async fn wait_for_robots(
+    probe: &FleetProbe,
+    child: &mut ChildGuard,
+    n_robots: usize,
+    timeout: Duration,
+) -> anyhow::Result<()> {
+    let deadline = Instant::now() + timeout;
+    while probe.robots_reporting() < n_robots {
+        child.ensure_running()?;
+        if Instant::now() > deadline {
+            anyhow::bail!(
+                "only {} of {n_robots} robots reported within {timeout:?}; log tail:\n{}",
+                probe.robots_reporting(),
+                child.log_tail()
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    Ok(())
+}
+
+fn verdict(met: bool) -> &'static str {
+    if met { "met" } else { "MISSED" }
+}

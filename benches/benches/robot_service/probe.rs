@@ -1,0 +1,141 @@
+//! The bench's eyes on the network: [`FleetProbe`] counts poses per robot and keeps each
+//! robot's latest status counters, from non-blocking zenoh callbacks on the bench's router.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use proto::{RobotStatus, RobotTopic, parse_robot_key, robot_wildcard};
+use zenoh::Session;
+use zenoh::pubsub::Subscriber;
+
+/// One robot's counters, as last reported in its status.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StatusCounters {
+    /// Loops run.
+    pub loops: u64,
+    /// Late or skipped loop ticks.
+    pub late_ticks: u64,
+}
+
+/// Everything the probe has seen, by robot id.
+#[derive(Debug, Clone, Default)]
+pub struct ProbeSnapshot {
+    /// Poses received per robot.
+    pub poses: HashMap<String, u64>,
+    /// Latest status counters per robot.
+    pub status: HashMap<String, StatusCounters>,
+    /// Status payloads that did not decode.
+    pub bad_status: u64,
+}
+
+/// Subscribes to every robot's pose and status. Poses are only counted (no decode: the
+/// probe shares the machine with what it measures); statuses are decoded for the counters.
+pub struct FleetProbe {
+    state: Arc<Mutex<ProbeSnapshot>>,
+    _poses: Subscriber<()>,
+    _status: Subscriber<()>,
+}
+
+impl FleetProbe {
+    /// Declares the two subscribers on `session`.
+    pub async fn start(session: &Session) -> anyhow::Result<FleetProbe> {
+        let state = Arc::new(Mutex::new(ProbeSnapshot::default()));
+        let pose_sink = state.clone();
+        let poses = session
+            .declare_subscriber(robot_wildcard(RobotTopic::Pose))
+            .callback(move |sample| {
+                let Ok((robot_id, _)) = parse_robot_key(sample.key_expr().as_str()) else { return };
+                let mut state = lock(&pose_sink);
+                match state.poses.get_mut(robot_id.as_str()) {
+                    Some(count) => *count += 1,
+                    None => {
+                        state.poses.insert(robot_id.as_str().to_owned(), 1);
+                    }
+                }
+            })
+            .await
+            .map_err(|error| anyhow::anyhow!("pose subscriber: {error}"))?;
+        let status_sink = state.clone();
+        let status = session
+            .declare_subscriber(robot_wildcard(RobotTopic::Status))
+            .callback(move |sample| {
+                let decoded = proto::decode::<RobotStatus>(&sample.payload().to_bytes());
+                let mut state = lock(&status_sink);
+                match decoded {
+                    Ok(status) => {
+                        let counters = StatusCounters { loops: status.loops, late_ticks: status.late_ticks };
+                        state.status.insert(status.robot_id.as_str().to_owned(), counters);
+                    }
+                    Err(_) => state.bad_status += 1,
+                }
+            })
+            .await
+            .map_err(|error| anyhow::anyhow!("status subscriber: {error}"))?;
+        Ok(FleetProbe { state, _poses: poses, _status: status })
+    }
+
+    /// A copy of what was seen so far.
+    pub fn snapshot(&self) -> ProbeSnapshot {
+        lock(&self.state).clone()
+    }
+
+    /// Robots that have reported a status.
+    pub fn robots_reporting(&self) -> usize {
+        lock(&self.state).status.len()
+    }
+}
+
+fn lock(state: &Mutex<ProbeSnapshot>) -> MutexGuard<'_, ProbeSnapshot> {
+    state.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// What happened between two snapshots `before` → `after` over `window_s` seconds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindowFigures {
+    /// Robots that reported a status in both snapshots.
+    pub robots_reporting: usize,
+    /// Mean pose rate per robot, Hz (all robots that published in `after`).
+    pub mean_pose_hz: f64,
+    /// Slowest robot's pose rate, Hz.
+    pub min_pose_hz: f64,
+    /// Loop ticks run in the window (sum over robots, from status counters).
+    pub loops: u64,
+    /// Late ticks in the window (sum over robots).
+    pub late_ticks: u64,
+}
+
+impl WindowFigures {
+    /// Compares two snapshots taken `window_s` apart, for a fleet of `n_robots`.
+    pub fn between(before: &ProbeSnapshot, after: &ProbeSnapshot, window_s: f64, n_robots: usize) -> Self {
+        let mut total_poses = 0u64;
+        let mut min_pose_hz = f64::INFINITY;
+        for (robot, count) in &after.poses {
+            let delta = count - before.poses.get(robot).copied().unwrap_or(0);
+            total_poses += delta;
+            min_pose_hz = min_pose_hz.min(delta as f64 / window_s);
+        }
+        if after.poses.len() < n_robots {
+            min_pose_hz = 0.0; // a robot never heard from
+        }
+        let (mut loops, mut late_ticks, mut robots_reporting) = (0, 0, 0);
+        for (robot, end) in &after.status {
+            if let Some(start) = before.status.get(robot) {
+                robots_reporting += 1;
+                loops += end.loops.saturating_sub(start.loops);
+                late_ticks += end.late_ticks.saturating_sub(start.late_ticks);
+            }
+        }
+        WindowFigures {
+            robots_reporting,
+            mean_pose_hz: total_poses as f64 / window_s / n_robots.max(1) as f64,
+            min_pose_hz: if min_pose_hz.is_finite() { min_pose_hz } else { 0.0 },
+            loops,
+            late_ticks,
+        }
+    }
+
+    /// Late ticks as a fraction of the loop ticks run.
+    pub fn late_fraction(&self) -> f64 {
+        if self.loops == 0 { 1.0 } else { self.late_ticks as f64 / self.loops as f64 }
+    }
+}

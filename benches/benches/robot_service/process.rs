@@ -1,0 +1,162 @@
+//! Child processes for the bench: [`ChildGuard`] (killed on drop, even on panic) and the
+//! `/proc` readings ([`cpu_ticks`], [`memory_kib`]) that measure them.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+
+/// A spawned child process, stderr logged to a file. Dropping the guard kills the child
+/// (SIGKILL) and reaps it, so a failing or panicking bench leaves no process behind.
+pub struct ChildGuard {
+    name: String,
+    child: Option<Child>,
+    log_path: PathBuf,
+}
+
+impl ChildGuard {
+    /// Spawns `command` (stdin and stdout null, stderr to a log file in the temp dir).
+    pub fn spawn(name: &str, command: &mut Command) -> anyhow::Result<ChildGuard> {
+        let log_path =
+            std::env::temp_dir().join(format!("robot_service_bench-{}-{name}.log", std::process::id()));
+        let log = File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
+        let child = command
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("spawning {name}: {command:?}"))?;
+        Ok(ChildGuard { name: name.to_owned(), child: Some(child), log_path })
+    }
+
+    /// The child's process id.
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().map_or(0, Child::id)
+    }
+
+    /// An error (with the end of its log) if the child has already exited.
+    pub fn ensure_running(&mut self) -> anyhow::Result<()> {
+        let Some(child) = self.child.as_mut() else {
+            anyhow::bail!("{} was already stopped", self.name);
+        };
+        if let Some(status) = child.try_wait()? {
+            anyhow::bail!("{} exited early with {status}; log tail:\n{}", self.name, self.log_tail());
+        }
+        Ok(())
+    }
+
+    /// Graceful stop: SIGTERM, then up to `timeout` for the child to exit, then SIGKILL.
+    pub fn stop(mut self, timeout: Duration) -> anyhow::Result<ExitStatus> {
+        let mut child = self.child.take().context("already stopped")?;
+        let pid = child.id().to_string();
+        let _ = Command::new("kill").args(["-TERM", &pid]).status();
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Some(status) = child.try_wait()? {
+                return Ok(status);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        child.kill()?;
+        let status = child.wait()?;
+        anyhow::bail!("{} ignored SIGTERM for {timeout:?}; killed ({status})", self.name)
+    }
+
+    /// The last lines of the child's stderr log.
+    pub fn log_tail(&self) -> String {
+        let text = std::fs::read_to_string(&self.log_path).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(20)..].join("\n")
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// Clock ticks per second of `/proc/<pid>/stat` times (`getconf CLK_TCK`, else 100).
+pub fn clock_ticks_per_s() -> f64 {
+    Command::new("getconf")
+        .arg("CLK_TCK")
+        .output()
+        .ok()
+        .and_then(|output| String::from_utf8(output.stdout).ok())
+        .and_then(|text| text.trim().parse::<f64>().ok())
+        .filter(|ticks| *ticks > 0.0)
+        .unwrap_or(100.0)
+}
+
+/// User + system CPU time of process `pid` (all its threads), in clock ticks.
+pub fn cpu_ticks(pid: u32) -> anyhow::Result<u64> {
+    let path = format!("/proc/{pid}/stat");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
+    // Fields after the parenthesised command name (which may hold spaces): state is the
+    // first (field 3 of proc(5)), utime field 14, stime field 15.
+    let after_name = text.rsplit_once(')').map(|(_, rest)| rest).context("no ')' in stat")?;
+    let fields: Vec<&str> = after_name.split_whitespace().collect();
+    let field = |index: usize| -> anyhow::Result<u64> {
+        fields.get(index).context("short stat line")?.parse().context("stat field")
+    };
+    Ok(field(11)? + field(12)?)
+}
+
+/// Resident set size now and its peak (`VmRSS`, `VmHWM` of `/proc/<pid>/status`), KiB.
+pub fn memory_kib(pid: u32) -> anyhow::Result<(u64, u64)> {
+    let path = format!("/proc/{pid}/status");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
+    let value = |name: &str| -> anyhow::Result<u64> {
+        let line = text.lines().find(|line| line.starts_with(name)).with_context(|| format!("no {name}"))?;
+        line.split_whitespace().nth(1).context("no value")?.parse().context("number")
+    };
+    Ok((value("VmRSS:")?, value("VmHWM:")?))
+}
+
+/// CPU use of `pid` over a window, as % of one core.
+pub struct CpuMeter {
+    pid: u32,
+    started: Instant,
+    ticks: u64,
+    ticks_per_s: f64,
+}
+
+impl CpuMeter {
+    /// Starts measuring `pid` now.
+    pub fn start(pid: u32) -> anyhow::Result<CpuMeter> {
+        Ok(CpuMeter { pid, started: Instant::now(), ticks: cpu_ticks(pid)?, ticks_per_s: clock_ticks_per_s() })
+    }
+
+    /// % of one core used since [`CpuMeter::start`].
+    pub fn percent_of_core(&self) -> anyhow::Result<f64> {
+        let used_s = (cpu_ticks(self.pid)? - self.ticks) as f64 / self.ticks_per_s;
+        Ok(100.0 * used_s / self.started.elapsed().as_secs_f64())
+    }
+}
+
+/// Where the `fleet` binary is: `$FLEET_BIN`, next to this bench's own target directory
+/// (`<target>/release/deps/robot_service-… → <target>/release/fleet`),
+/// `$CARGO_TARGET_DIR/release/fleet`, or `/root/.cache/fleet-target/release/fleet`.
+pub fn locate_fleet_binary() -> anyhow::Result<PathBuf> {
+    let mut candidates = Vec::new();
+    if let Some(path) = std::env::var_os("FLEET_BIN") {
+        candidates.push(PathBuf::from(path));
+    }
+    if let Ok(exe) = std::env::current_exe()
+        && let Some(profile_dir) = exe.parent().and_then(Path::parent)
+    {
+        candidates.push(profile_dir.join("fleet"));
+    }
+    if let Some(target) = std::env::var_os("CARGO_TARGET_DIR") {
+        candidates.push(PathBuf::from(target).join("release").join("fleet"));
+    }
+    candidates.push(PathBuf::from("/root/.cache/fleet-target/release/fleet"));
+    candidates.iter().find(|path| path.is_file()).cloned().with_context(|| {
+        format!("no `fleet` binary (build it with `cargo build --release -p fleet`); looked at {candidates:?}")
+    })
+}

@@ -1,0 +1,67 @@
+//! `ApiError`: every HTTP error is JSON `{"error": "...", "detail": ...}` with a 4xx status.
+
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use proto::ApiErrorBody;
+
+use crate::event_loop::LoopGone;
+use crate::fleet::FleetError;
+
+/// An API error: status, a short machine-readable kind, and a human-readable detail.
+#[derive(Debug, Clone)]
+pub struct ApiError {
+    /// HTTP status.
+    pub status: StatusCode,
+    /// Short kind, e.g. `unknown_robot`.
+    pub kind: &'static str,
+    /// What went wrong, for people.
+    pub detail: String,
+}
+
+impl ApiError {
+    /// An error from its parts.
+    pub fn new(status: StatusCode, kind: &'static str, detail: impl Into<String>) -> Self {
+        Self { status, kind, detail: detail.into() }
+    }
+
+    /// The JSON body.
+    pub fn body(&self) -> ApiErrorBody {
+        ApiErrorBody { error: self.kind.to_owned(), detail: serde_json::Value::String(self.detail.clone()) }
+    }
+
+    /// A body that did not decode: broken JSON is 400, well-formed JSON with wrong types,
+    /// missing fields or out-of-range values is 422.
+    pub fn from_decode(bytes: &[u8], error: proto::ProtoError) -> Self {
+        let syntax_ok = serde_json::from_slice::<serde::de::IgnoredAny>(bytes).is_ok();
+        if syntax_ok {
+            Self::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid_body", error.to_string())
+        } else {
+            Self::new(StatusCode::BAD_REQUEST, "malformed_json", error.to_string())
+        }
+    }
+}
+
+impl From<FleetError> for ApiError {
+    fn from(error: FleetError) -> Self {
+        let (status, kind) = match &error {
+            FleetError::UnknownRobot(_) => (StatusCode::NOT_FOUND, "unknown_robot"),
+            FleetError::NoGoal(_) => (StatusCode::NOT_FOUND, "no_goal"),
+            FleetError::Unavailable { .. } => (StatusCode::CONFLICT, "robot_unavailable"),
+            FleetError::Estopped => (StatusCode::CONFLICT, "estopped"),
+            FleetError::InvalidGoal(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_goal"),
+        };
+        Self::new(status, kind, error.to_string())
+    }
+}
+
+impl From<LoopGone> for ApiError {
+    fn from(_: LoopGone) -> Self {
+        Self::new(StatusCode::SERVICE_UNAVAILABLE, "shutting_down", "the coordinator is shutting down")
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (self.status, axum::Json(self.body())).into_response()
+    }
+}

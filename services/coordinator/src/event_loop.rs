@@ -1,0 +1,355 @@
+//! The task that owns the fleet state: a closed event loop around [`Fleet`].
+//!
+//! Zenoh callbacks decode and `try_send` into a bounded inbox (never blocking zenoh's RX
+//! thread; a full inbox drops and counts). API handlers send [`ApiRequest`]s with a oneshot
+//! for the reply. The loop, biased toward API requests and its own tick: handles the request
+//! or event, runs [`Fleet::tick`] each loop period, and carries out the [`Effect`]s: velocity
+//! goals and e-stop commands to zenoh, [`FleetEvent`]s serialized once into a broadcast
+//! channel that every WebSocket client reads at its own pace.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use proto::{
+    DriveGoal, EstopCommand, FLEET_ESTOP_KEY, FleetEvent, FleetSnapshot, GoalStatus, Pose,
+    RobotId, RobotStatus, RobotTopic, RobotView, TeleopRequest, VelocityGoal, robot_key,
+    robot_wildcard,
+};
+use tokio::sync::{broadcast, mpsc, oneshot};
+use tokio_util::sync::CancellationToken;
+use zenoh::Session;
+use zenoh::bytes::Encoding;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::SampleKind;
+
+use crate::fleet::{Effect, Fleet, FleetCounters, FleetError};
+use crate::metrics::Metrics;
+
+/// Capacity of the zenoh inbox, samples.
+pub const INGRESS_CAPACITY: usize = 16_384;
+/// Capacity of each WebSocket client's queue, frames (≈ 6 s of 40 Hz pose batches).
+pub const BROADCAST_CAPACITY: usize = 256;
+/// How often a latched fleet e-stop is re-announced, for robots that (re)start.
+pub const ESTOP_REANNOUNCE: Duration = Duration::from_millis(500);
+
+type Reply<T> = oneshot::Sender<T>;
+
+/// A request from the API to the event loop.
+#[derive(Debug)]
+pub enum ApiRequest {
+    /// The whole fleet.
+    Snapshot(Reply<FleetSnapshot>),
+    /// One robot.
+    Robot(RobotId, Reply<Option<RobotView>>),
+    /// Set a goal.
+    SetGoal(RobotId, DriveGoal, Reply<Result<GoalStatus, FleetError>>),
+    /// Current or last goal.
+    GetGoal(RobotId, Reply<Result<GoalStatus, FleetError>>),
+    /// Cancel the goal.
+    CancelGoal(RobotId, Reply<Result<GoalStatus, FleetError>>),
+    /// Teleop velocity.
+    Teleop(RobotId, TeleopRequest, Reply<Result<VelocityGoal, FleetError>>),
+    /// Engage or release the fleet e-stop; replies with the new state.
+    Estop(bool, Reply<bool>),
+    /// Counters for metrics.
+    Counters(Reply<(FleetCounters, usize)>),
+}
+
+/// Something zenoh delivered.
+#[derive(Debug)]
+enum Ingress {
+    Pose(Pose),
+    Truth(Pose),
+    Status(Box<RobotStatus>),
+    Alive(RobotId, bool),
+}
+
+/// The loop is gone (shutting down).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the fleet loop has stopped")]
+pub struct LoopGone;
+
+/// How the API and WebSocket tasks reach the loop.
+#[derive(Debug, Clone)]
+pub struct FleetHandle {
+    requests: mpsc::Sender<ApiRequest>,
+    events: broadcast::Sender<Arc<str>>,
+    /// Shared counters.
+    pub metrics: Arc<Metrics>,
+}
+
+impl FleetHandle {
+    /// Sends a request built around a fresh reply channel and waits for the answer.
+    pub async fn ask<T>(&self, make: impl FnOnce(Reply<T>) -> ApiRequest) -> Result<T, LoopGone> {
+        let (reply, answer) = oneshot::channel();
+        self.requests.send(make(reply)).await.map_err(|_| LoopGone)?;
+        answer.await.map_err(|_| LoopGone)
+    }
+
+    /// A receiver of every event from now on (serialized JSON frames).
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<str>> {
+        self.events.subscribe()
+    }
+}
+
+/// Why the loop could not start.
+#[derive(Debug, thiserror::Error)]
+#[error("zenoh: {0}")]
+pub struct LoopError(String);
+
+fn zenoh_error(error: impl std::fmt::Display) -> LoopError {
+    LoopError(error.to_string())
+}
+
+/// Declares the subscriptions and spawns the loop; returns the handle and the loop task.
+pub async fn start(
+    fleet: Fleet,
+    session: Session,
+    metrics: Arc<Metrics>,
+    shutdown: CancellationToken,
+) -> Result<(FleetHandle, tokio::task::JoinHandle<()>), LoopError> {
+    let (ingress_tx, ingress_rx) = mpsc::channel(INGRESS_CAPACITY);
+    let (request_tx, request_rx) = mpsc::channel(256);
+    let (events, _) = broadcast::channel(BROADCAST_CAPACITY);
+    let handle = FleetHandle { requests: request_tx, events: events.clone(), metrics: metrics.clone() };
+
+    let subscribe = |topic: RobotTopic| {
+        let tx = ingress_tx.clone();
+        let metrics = metrics.clone();
+        session.declare_subscriber(robot_wildcard(topic)).callback(move |sample| {
+            let bytes = sample.payload().to_bytes();
+            let ingress = match topic {
+                RobotTopic::Pose => proto::decode::<Pose>(&bytes).map(Ingress::Pose),
+                RobotTopic::Truth => proto::decode::<Pose>(&bytes).map(Ingress::Truth),
+                _ => proto::decode::<RobotStatus>(&bytes).map(|s| Ingress::Status(Box::new(s))),
+            };
+            match ingress {
+                Ok(ingress) => {
+                    if tx.try_send(ingress).is_err() {
+                        metrics.ingress_dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                Err(error) => metrics.reject("zenoh", error.kind()),
+            }
+        })
+    };
+    let pose_sub = subscribe(RobotTopic::Pose).await.map_err(zenoh_error)?;
+    let truth_sub = subscribe(RobotTopic::Truth).await.map_err(zenoh_error)?;
+    let status_sub = subscribe(RobotTopic::Status).await.map_err(zenoh_error)?;
+    // Presence changes are rare and must never be lost: an unbounded channel of their own.
+    let (presence_tx, presence_rx) = mpsc::unbounded_channel();
+    let alive_metrics = metrics.clone();
+    let alive_sub = session
+        .liveliness()
+        .declare_subscriber(robot_wildcard(RobotTopic::Alive))
+        .history(true)
+        .callback(move |sample| {
+            let alive = sample.kind() == SampleKind::Put;
+            match proto::parse_robot_key(sample.key_expr().as_str()) {
+                Ok((robot_id, RobotTopic::Alive)) => {
+                    // Fails only when the loop has stopped.
+                    let _ = presence_tx.send(Ingress::Alive(robot_id, alive));
+                }
+                _ => alive_metrics.reject("zenoh", "invalid_key"),
+            }
+        })
+        .await
+        .map_err(zenoh_error)?;
+    let estop_publisher = session
+        .declare_publisher(FLEET_ESTOP_KEY)
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::RealTime)
+        .await
+        .map_err(zenoh_error)?;
+
+    let event_loop = EventLoop {
+        fleet,
+        session,
+        events,
+        estop_publisher,
+        cmd_publishers: HashMap::new(),
+        last_estop_announce: None,
+    };
+    let task = tokio::spawn(async move {
+        // The subscribers live as long as the loop.
+        let _subscribers = (pose_sub, truth_sub, status_sub, alive_sub);
+        event_loop.run(ingress_rx, presence_rx, request_rx, shutdown).await;
+    });
+    Ok((handle, task))
+}
+
+struct EventLoop {
+    fleet: Fleet,
+    session: Session,
+    events: broadcast::Sender<Arc<str>>,
+    estop_publisher: Publisher<'static>,
+    cmd_publishers: HashMap<RobotId, Publisher<'static>>,
+    last_estop_announce: Option<Instant>,
+}
+
+impl EventLoop {
+    async fn run(
+        mut self,
+        mut ingress: mpsc::Receiver<Ingress>,
+        mut presence: mpsc::UnboundedReceiver<Ingress>,
+        mut requests: mpsc::Receiver<ApiRequest>,
+        shutdown: CancellationToken,
+    ) {
+        let period = Duration::from_secs_f64(self.fleet.config().loop_period_s);
+        let mut ticker = tokio::time::interval(period);
+        ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut last_tick = Instant::now();
+        loop {
+            tokio::select! {
+                biased;
+                _ = shutdown.cancelled() => break,
+                Some(request) = requests.recv() => self.on_request(request).await,
+                _ = ticker.tick() => {
+                    let now = Instant::now();
+                    let dt_s = now.duration_since(last_tick).as_secs_f64();
+                    last_tick = now;
+                    let effects = self.fleet.tick(now_ms(), dt_s);
+                    self.apply(effects).await;
+                    self.reannounce_estop().await;
+                }
+                Some(event) = presence.recv() => self.on_ingress(event).await,
+                Some(event) = ingress.recv() => self.on_ingress(event).await,
+            }
+        }
+    }
+
+    async fn on_ingress(&mut self, event: Ingress) {
+        let now_ms = now_ms();
+        let effects = match event {
+            Ingress::Pose(pose) => self.fleet.on_pose(pose, now_ms),
+            Ingress::Truth(truth) => {
+                self.fleet.on_truth(truth);
+                Vec::new()
+            }
+            Ingress::Status(status) => self.fleet.on_status(*status, now_ms),
+            Ingress::Alive(robot_id, alive) => self.fleet.on_alive(robot_id, alive, now_ms),
+        };
+        self.apply(effects).await;
+    }
+
+    async fn on_request(&mut self, request: ApiRequest) {
+        let now_ms = now_ms();
+        // A dropped reply receiver means the HTTP client went away; nothing to do.
+        match request {
+            ApiRequest::Snapshot(reply) => {
+                let _ = reply.send(self.fleet.snapshot(now_ms));
+            }
+            ApiRequest::Robot(robot_id, reply) => {
+                let _ = reply.send(self.fleet.robot(&robot_id));
+            }
+            ApiRequest::GetGoal(robot_id, reply) => {
+                let _ = reply.send(self.fleet.goal(&robot_id));
+            }
+            ApiRequest::SetGoal(robot_id, goal, reply) => {
+                let result = self.fleet.set_goal(&robot_id, goal, now_ms);
+                let _ = reply.send(self.split(result).await);
+            }
+            ApiRequest::CancelGoal(robot_id, reply) => {
+                let result = self.fleet.cancel_goal(&robot_id, now_ms);
+                let _ = reply.send(self.split(result).await);
+            }
+            ApiRequest::Teleop(robot_id, request, reply) => {
+                let result = self.fleet.teleop(&robot_id, request, now_ms);
+                let _ = reply.send(self.split(result).await);
+            }
+            ApiRequest::Estop(engaged, reply) => {
+                let effects = self.fleet.set_estop(engaged, now_ms);
+                self.apply(effects).await;
+                self.last_estop_announce = Some(Instant::now());
+                let _ = reply.send(self.fleet.estop_engaged());
+            }
+            ApiRequest::Counters(reply) => {
+                let _ = reply.send((self.fleet.counters(), self.fleet.robot_count()));
+            }
+        }
+    }
+
+    async fn split<T>(&mut self, result: Result<(T, Vec<Effect>), FleetError>) -> Result<T, FleetError> {
+        let (value, effects) = result?;
+        self.apply(effects).await;
+        Ok(value)
+    }
+
+    async fn apply(&mut self, effects: Vec<Effect>) {
+        for effect in effects {
+            match effect {
+                Effect::SendVelocity(robot_id, goal) => self.send_velocity(robot_id, &goal).await,
+                Effect::SendEstop(engaged) => self.send_estop(engaged).await,
+                Effect::Broadcast(event) => self.broadcast(&event),
+            }
+        }
+    }
+
+    async fn send_velocity(&mut self, robot_id: RobotId, goal: &VelocityGoal) {
+        let Ok(payload) = proto::encode(goal) else { return };
+        if !self.cmd_publishers.contains_key(&robot_id) {
+            let declared = self
+                .session
+                .declare_publisher(robot_key(&robot_id, RobotTopic::CmdVel))
+                .encoding(Encoding::APPLICATION_JSON)
+                .congestion_control(CongestionControl::Drop)
+                .priority(Priority::InteractiveHigh)
+                .express(true)
+                .await;
+            match declared {
+                Ok(publisher) => {
+                    self.cmd_publishers.insert(robot_id.clone(), publisher);
+                }
+                Err(error) => {
+                    tracing::warn!(robot = %robot_id, %error, "declaring cmd_vel publisher");
+                    return;
+                }
+            }
+        }
+        if let Some(publisher) = self.cmd_publishers.get(&robot_id)
+            && let Err(error) = publisher.put(payload).await
+        {
+            tracing::debug!(robot = %robot_id, %error, "cmd_vel publish failed");
+        }
+    }
+
+    async fn send_estop(&mut self, engaged: bool) {
+        let command = EstopCommand { engaged, sender: self.fleet.config().sender.clone(), reason: None };
+        let Ok(payload) = proto::encode(&command) else { return };
+        if let Err(error) = self.estop_publisher.put(payload).await {
+            tracing::error!(%error, engaged, "publishing the fleet e-stop failed");
+        }
+    }
+
+    async fn reannounce_estop(&mut self) {
+        if !self.fleet.estop_engaged() {
+            return;
+        }
+        let due = self.last_estop_announce.is_none_or(|at| at.elapsed() >= ESTOP_REANNOUNCE);
+        if due {
+            self.last_estop_announce = Some(Instant::now());
+            self.send_estop(true).await;
+        }
+    }
+
+    fn broadcast(&self, event: &FleetEvent) {
+        match serde_json::to_string(event) {
+            // No receivers is fine: nobody is watching.
+            Ok(frame) => {
+                let _ = self.events.send(Arc::from(frame));
+            }
+            Err(error) => tracing::error!(%error, "serializing a fleet event"),
+        }
+    }
+}
+
+/// Wall clock, ms since the Unix epoch.
+pub fn now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}

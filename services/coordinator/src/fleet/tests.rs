@@ -1,0 +1,244 @@
+use super::*;
+use proto::{EstopState, WatchdogState};
+
+const LOOP_MS: u64 = 25;
+
+fn id(name: &str) -> RobotId {
+    RobotId::new(name).expect("valid id")
+}
+
+fn fleet() -> Fleet {
+    Fleet::new(FleetConfig::new(FieldInfo { width_m: 3.66, height_m: 3.66 }, "coord-test".into()))
+}
+
+fn pose(robot: &str, x_m: f64, y_m: f64, heading_rad: f64) -> Pose {
+    Pose {
+        robot_id: id(robot),
+        seq: 0,
+        stamp_ms: 0,
+        x_m,
+        y_m,
+        heading_rad,
+        vx_m_per_s: 0.0,
+        vy_m_per_s: 0.0,
+        omega_rad_per_s: 0.0,
+        vx_robot_m_per_s: 0.0,
+        vy_robot_m_per_s: 0.0,
+        slip_residual_m: 0.0,
+    }
+}
+
+fn goal(x_m: f64, y_m: f64, heading_rad: f64) -> DriveGoal {
+    DriveGoal { x_m, y_m, heading_rad, tolerance_m: None, tolerance_rad: None, timeout_s: None }
+}
+
+fn states(effects: &[Effect]) -> Vec<(RobotId, RobotState)> {
+    effects
+        .iter()
+        .filter_map(|e| match e {
+            Effect::Broadcast(FleetEvent::RobotState { robot_id, state, .. }) => Some((robot_id.clone(), *state)),
+            _ => None,
+        })
+        .collect()
+}
+
+fn goal_states(effects: &[Effect]) -> Vec<GoalState> {
+    effects
+        .iter()
+        .filter_map(|e| match e {
+            Effect::Broadcast(FleetEvent::Goal { goal }) => Some(goal.state),
+            _ => None,
+        })
+        .collect()
+}
+
+fn velocities(effects: &[Effect]) -> Vec<VelocityGoal> {
+    effects
+        .iter()
+        .filter_map(|e| match e {
+            Effect::SendVelocity(_, goal) => Some(goal.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+/// A robot that joined at t = 0 and posed once.
+fn joined(fleet: &mut Fleet, robot: &str) {
+    fleet.on_alive(id(robot), true, 0);
+    fleet.on_pose(pose(robot, 1.0, 1.0, 0.0), 0);
+}
+
+#[test]
+fn presence_goes_online_stale_offline_and_back_and_never_vanishes() {
+    let mut fleet = fleet();
+    joined(&mut fleet, "r1");
+    assert_eq!(fleet.robot(&id("r1")).map(|r| r.state), Some(RobotState::Online));
+    // 3 loop periods without a pose: stale.
+    assert!(states(&fleet.tick(75, 0.025)).is_empty());
+    assert_eq!(states(&fleet.tick(100, 0.025)), vec![(id("r1"), RobotState::Stale)]);
+    // 1 s without a pose: offline, and still listed.
+    assert_eq!(states(&fleet.tick(1_001, 0.025)), vec![(id("r1"), RobotState::Offline)]);
+    assert_eq!(fleet.robots().len(), 1);
+    assert_eq!(fleet.robot(&id("r1")).and_then(|r| r.last_seen_ms), Some(0));
+    // It returns.
+    assert_eq!(states(&fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 1_100)), vec![(id("r1"), RobotState::Online)]);
+    // Its token goes: offline at once.
+    assert_eq!(states(&fleet.on_alive(id("r1"), false, 1_110)), vec![(id("r1"), RobotState::Offline)]);
+}
+
+#[test]
+fn snapshots_are_sorted_by_id() {
+    let mut fleet = fleet();
+    for robot in ["r10", "r2", "a", "r1"] {
+        joined(&mut fleet, robot);
+    }
+    let ids: Vec<String> = fleet.snapshot(0).robots.iter().map(|r| r.robot_id.to_string()).collect();
+    assert_eq!(ids, ["a", "r1", "r10", "r2"]);
+}
+
+/// Moves the robot's pose by the commanded floor velocity each tick (a perfect robot).
+fn drive_to_end(fleet: &mut Fleet, robot: &str, start: (f64, f64, f64), max_ticks: u64) -> Vec<GoalState> {
+    let (mut x, mut y, mut heading) = start;
+    let mut seen = Vec::new();
+    let mut command = VelocityGoal { ..velocity_zero() };
+    for tick in 1..=max_ticks {
+        let now_ms = tick * LOOP_MS;
+        x += command.vx_m_per_s * 0.025;
+        y += command.vy_m_per_s * 0.025;
+        heading += command.omega_rad_per_s * 0.025;
+        fleet.on_pose(pose(robot, x, y, heading), now_ms);
+        let effects = fleet.tick(now_ms, 0.025);
+        seen.extend(goal_states(&effects));
+        if let Some(last) = velocities(&effects).pop() {
+            command = last;
+        }
+        if seen.last().is_some_and(GoalState::is_terminal) {
+            break;
+        }
+    }
+    seen
+}
+
+fn velocity_zero() -> VelocityGoal {
+    VelocityGoal {
+        frame: Frame::Floor,
+        vx_m_per_s: 0.0,
+        vy_m_per_s: 0.0,
+        omega_rad_per_s: 0.0,
+        ttl_ms: 150,
+        seq: 0,
+        sender: "x".into(),
+        stamp_ms: None,
+    }
+}
+
+#[test]
+fn a_goal_goes_accepted_active_succeeded_with_rising_seq() {
+    let mut fleet = fleet();
+    joined(&mut fleet, "r1");
+    let (status, effects) = fleet.set_goal(&id("r1"), goal(2.0, 1.5, 1.0), 0).expect("accepted");
+    assert_eq!(status.state, GoalState::Accepted);
+    assert_eq!(goal_states(&effects), vec![GoalState::Accepted, GoalState::Active]);
+    let first = velocities(&effects);
+    assert_eq!(first.len(), 1, "the first command goes out at once");
+    assert!(first[0].vx_m_per_s > 0.0 && first[0].frame == Frame::Floor);
+    assert_eq!(first[0].sender, "coord-test");
+    let states = drive_to_end(&mut fleet, "r1", (1.0, 1.0, 0.0), 400);
+    assert_eq!(states, vec![GoalState::Succeeded]);
+    let end = fleet.goal(&id("r1")).expect("goal");
+    assert_eq!(end.state, GoalState::Succeeded);
+    assert!(end.distance_m.is_some_and(|d| d <= 0.015));
+    assert_eq!(fleet.counters().goals_succeeded, 1);
+}
+
+#[test]
+fn preempt_cancel_offline_and_estop_each_end_a_goal_once() {
+    let mut fleet = fleet();
+    joined(&mut fleet, "r1");
+    let (first, _) = fleet.set_goal(&id("r1"), goal(2.0, 2.0, 0.0), 0).expect("accepted");
+    let (second, effects) = fleet.set_goal(&id("r1"), goal(0.5, 0.5, 0.0), 10).expect("accepted");
+    assert_eq!(goal_states(&effects), vec![GoalState::Preempted, GoalState::Accepted, GoalState::Active]);
+    assert!(second.goal_id > first.goal_id);
+
+    let (canceled, effects) = fleet.cancel_goal(&id("r1"), 20).expect("cancel");
+    assert_eq!(canceled.state, GoalState::Canceled);
+    let stop = velocities(&effects);
+    assert_eq!(stop.len(), 1);
+    assert_eq!((stop[0].vx_m_per_s, stop[0].vy_m_per_s, stop[0].omega_rad_per_s), (0.0, 0.0, 0.0));
+    // Nothing more is sent for a canceled goal, and cancel again changes nothing.
+    assert!(velocities(&fleet.tick(45, 0.025)).is_empty());
+    let (again, effects) = fleet.cancel_goal(&id("r1"), 50).expect("cancel");
+    assert_eq!(again.state, GoalState::Canceled);
+    assert!(effects.is_empty());
+
+    fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 60);
+    fleet.set_goal(&id("r1"), goal(2.0, 2.0, 0.0), 60).expect("accepted");
+    let effects = fleet.on_alive(id("r1"), false, 70);
+    assert_eq!(goal_states(&effects), vec![GoalState::Aborted]);
+    assert_eq!(fleet.goal(&id("r1")).expect("goal").reason.as_deref(), Some("robot went offline"));
+    assert!(matches!(fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 80), Err(FleetError::Unavailable { .. })));
+
+    fleet.on_alive(id("r1"), true, 90);
+    fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 90);
+    fleet.set_goal(&id("r1"), goal(2.0, 2.0, 0.0), 90).expect("accepted");
+    let effects = fleet.set_estop(true, 100);
+    assert!(effects.contains(&Effect::SendEstop(true)));
+    assert_eq!(goal_states(&effects), vec![GoalState::Aborted]);
+    assert_eq!(fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 110).map(|_| ()), Err(FleetError::Estopped));
+    fleet.set_estop(false, 120);
+    fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 130).expect("goals work after release");
+    let c = fleet.counters();
+    assert_eq!((c.goals_accepted, c.goals_preempted, c.goals_canceled, c.goals_aborted), (5, 1, 1, 2));
+}
+
+#[test]
+fn bad_goals_and_unknown_robots_are_refused() {
+    let mut fleet = fleet();
+    joined(&mut fleet, "r1");
+    let cases = [
+        goal(f64::NAN, 1.0, 0.0),
+        goal(1.0, f64::INFINITY, 0.0),
+        goal(-0.1, 1.0, 0.0),
+        goal(1.0, 3.7, 0.0),
+        DriveGoal { tolerance_m: Some(-1.0), ..goal(1.0, 1.0, 0.0) },
+        DriveGoal { timeout_s: Some(0.0), ..goal(1.0, 1.0, 0.0) },
+    ];
+    for bad in cases {
+        assert!(matches!(fleet.set_goal(&id("r1"), bad.clone(), 0), Err(FleetError::InvalidGoal(_))), "{bad:?}");
+    }
+    assert!(fleet.goal(&id("r1")).is_err(), "nothing was accepted");
+    assert!(matches!(fleet.set_goal(&id("ghost"), goal(1.0, 1.0, 0.0), 0), Err(FleetError::UnknownRobot(_))));
+    let teleop = TeleopRequest { frame: Frame::Robot, vx_m_per_s: f64::NAN, vy_m_per_s: 0.0, omega_rad_per_s: 0.0, ttl_ms: 100 };
+    assert!(matches!(fleet.teleop(&id("r1"), teleop, 0), Err(FleetError::InvalidGoal(_))));
+}
+
+#[test]
+fn status_and_truth_are_kept_for_the_view() {
+    let mut fleet = fleet();
+    joined(&mut fleet, "r1");
+    fleet.on_truth(pose("r1", 1.01, 1.0, 0.0));
+    let status = RobotStatus {
+        robot_id: id("r1"),
+        seq: 1,
+        stamp_ms: 0,
+        motor_powers: [0.0; 4],
+        watchdog: WatchdogState::Idle,
+        estop: EstopState::default(),
+        slip_residual_m: 0.0,
+        slip_detected: false,
+        late_ticks: 0,
+        rejected_goals: 0,
+        applied_goals: 0,
+        loops: 1,
+        last_reject_reason: None,
+        config: proto::RobotConfig::default(),
+    };
+    fleet.on_status(status, 5);
+    let view = fleet.robot(&id("r1")).expect("listed");
+    assert!(view.truth.is_some() && view.status.is_some());
+    let effects = fleet.tick(25, 0.025);
+    let batched = effects.iter().any(|e| matches!(e, Effect::Broadcast(FleetEvent::Poses { poses, truths }) if poses.len() == 1 && truths.len() == 1));
+    assert!(batched, "poses and truths of the loop go out in one batch");
+    let again = fleet.tick(50, 0.025);
+    assert!(!again.iter().any(|e| matches!(e, Effect::Broadcast(FleetEvent::Poses { .. }))), "nothing new, nothing sent");
+}

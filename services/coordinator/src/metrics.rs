@@ -1,0 +1,67 @@
+//! Prometheus counters of the coordinator, rendered as text at `GET /metrics`.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crate::fleet::FleetCounters;
+
+/// Counters shared by the API, the WebSocket tasks and the event loop.
+#[derive(Debug, Default)]
+pub struct Metrics {
+    rejected: Mutex<BTreeMap<(&'static str, &'static str), u64>>,
+    /// WebSocket clients connected now.
+    pub ws_clients: AtomicU64,
+    /// Frames skipped by lagging WebSocket clients.
+    pub ws_lagged_frames: AtomicU64,
+    /// Zenoh samples dropped because the event loop's inbox was full.
+    pub ingress_dropped: AtomicU64,
+}
+
+impl Metrics {
+    /// Counts one rejected input from `source` ("http", "ws", "zenoh") of `kind`.
+    pub fn reject(&self, source: &'static str, kind: &'static str) {
+        let mut rejected = self.rejected.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        *rejected.entry((source, kind)).or_default() += 1;
+    }
+
+    /// Rejected inputs so far, summed over kinds.
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).values().sum()
+    }
+
+    /// Prometheus text exposition.
+    pub fn render(&self, fleet: &FleetCounters, robots: usize) -> String {
+        let mut out = String::new();
+        let mut metric = |name: &str, kind: &str, help: &str, samples: &[(String, u64)]| {
+            let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
+            for (labels, value) in samples {
+                let _ = writeln!(out, "{name}{labels} {value}");
+            }
+        };
+        metric("fleet_poses_ingested_total", "counter", "Odometry poses received from robots.", &[(String::new(), fleet.poses)]);
+        metric("fleet_robots", "gauge", "Robots ever seen (never removed).", &[(String::new(), robots as u64)]);
+        let goals = [
+            ("accepted", fleet.goals_accepted),
+            ("succeeded", fleet.goals_succeeded),
+            ("aborted", fleet.goals_aborted),
+            ("canceled", fleet.goals_canceled),
+            ("preempted", fleet.goals_preempted),
+        ]
+        .map(|(outcome, n)| (format!("{{outcome=\"{outcome}\"}}"), n));
+        metric("fleet_goals_total", "counter", "Goals by outcome.", &goals);
+        let rejected: Vec<(String, u64)> = self
+            .rejected
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .iter()
+            .map(|((source, kind), n)| (format!("{{source=\"{source}\",kind=\"{kind}\"}}"), *n))
+            .collect();
+        metric("fleet_rejected_inputs_total", "counter", "Rejected inputs by source and kind.", &rejected);
+        metric("fleet_ws_clients", "gauge", "WebSocket clients connected.", &[(String::new(), self.ws_clients.load(Ordering::Relaxed))]);
+        metric("fleet_ws_lagged_frames_total", "counter", "Frames skipped by slow WebSocket clients.", &[(String::new(), self.ws_lagged_frames.load(Ordering::Relaxed))]);
+        metric("fleet_ingress_dropped_total", "counter", "Zenoh samples dropped at a full inbox.", &[(String::new(), self.ingress_dropped.load(Ordering::Relaxed))]);
+        out
+    }
+}

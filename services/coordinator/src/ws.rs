@@ -1,0 +1,155 @@
+//! `GET /api/ws`: the live fleet for browsers.
+//!
+//! On connect the client gets a snapshot, then the event stream (pose batches per loop, state
+//! changes, goal changes). Every client reads the shared broadcast channel at its own pace
+//! through its own bounded queue: a client that falls behind skips ahead, is told how much it
+//! missed (`lagged`), and gets a fresh snapshot. It never slows other clients or the loop.
+//!
+//! Clients may send `velocity` (teleop) and `resync`; a bad message gets an `error` frame with
+//! a 4xx status and the socket stays open. When a token is configured the socket needs
+//! `?token=` and a same-origin `Origin` header.
+
+use std::sync::atomic::Ordering;
+
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use proto::{ClientMessage, FleetEvent};
+use serde::Deserialize;
+use tokio::sync::broadcast::error::RecvError;
+
+use crate::api::{AppState, check_token};
+use crate::error::ApiError;
+use crate::event_loop::{ApiRequest, FleetHandle};
+
+/// Largest accepted client message, bytes.
+pub const MAX_CLIENT_MESSAGE_BYTES: usize = 4 * 1024;
+
+/// Query parameters of the WebSocket.
+#[derive(Debug, Deserialize)]
+pub struct WsQuery {
+    /// Bearer token, when the coordinator has one.
+    token: Option<String>,
+}
+
+/// The WebSocket: a snapshot, then `FleetEvent`s; accepts `ClientMessage`s.
+#[utoipa::path(get, path = "/api/ws", params(("token" = Option<String>, Query, description = "API token, when configured")),
+    responses((status = 101, description = "Switching to the WebSocket protocol; frames are FleetEvent JSON", body = proto::FleetEvent),
+        (status = 401, body = proto::ApiErrorBody), (status = 403, body = proto::ApiErrorBody)))]
+pub fn ws_doc() {}
+
+/// Upgrades to the fleet WebSocket after the token and origin checks.
+pub async fn ws_handler(
+    State(state): State<AppState>,
+    Query(query): Query<WsQuery>,
+    headers: HeaderMap,
+    upgrade: WebSocketUpgrade,
+) -> Response {
+    if state.api_token.is_some() {
+        if let Err(error) = check_token(&state, &headers, query.token.as_deref()) {
+            return error.into_response();
+        }
+        if !same_origin(&headers) {
+            state.fleet.metrics.reject("ws", "bad_origin");
+            return ApiError::new(StatusCode::FORBIDDEN, "bad_origin", "the Origin header must match the Host").into_response();
+        }
+    }
+    let fleet = state.fleet.clone();
+    upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES).on_upgrade(move |socket| client(socket, fleet))
+}
+
+/// `Origin: http(s)://HOST` must name the `Host` the request came to.
+fn same_origin(headers: &HeaderMap) -> bool {
+    let host = headers.get(header::HOST).and_then(|v| v.to_str().ok());
+    let origin = headers.get(header::ORIGIN).and_then(|v| v.to_str().ok());
+    match (host, origin) {
+        (Some(host), Some(origin)) => {
+            origin.strip_prefix("http://").or_else(|| origin.strip_prefix("https://")) == Some(host)
+        }
+        // Non-browser clients send no Origin; the token already authenticated them.
+        (_, None) => true,
+        _ => false,
+    }
+}
+
+async fn send_event(socket: &mut WebSocket, event: &FleetEvent) -> bool {
+    match serde_json::to_string(event) {
+        Ok(text) => socket.send(Message::Text(text.into())).await.is_ok(),
+        Err(_) => true,
+    }
+}
+
+async fn send_snapshot(socket: &mut WebSocket, fleet: &FleetHandle) -> bool {
+    match fleet.ask(ApiRequest::Snapshot).await {
+        Ok(snapshot) => send_event(socket, &FleetEvent::Snapshot { fleet: snapshot }).await,
+        Err(_) => false,
+    }
+}
+
+async fn client(mut socket: WebSocket, fleet: FleetHandle) {
+    fleet.metrics.ws_clients.fetch_add(1, Ordering::Relaxed);
+    // Subscribe before the snapshot so nothing between the two is lost.
+    let mut events = fleet.subscribe();
+    let mut open = send_snapshot(&mut socket, &fleet).await;
+    while open {
+        tokio::select! {
+            received = events.recv() => match received {
+                Ok(frame) => open = socket.send(Message::Text(frame.as_ref().into())).await.is_ok(),
+                Err(RecvError::Lagged(missed)) => {
+                    fleet.metrics.ws_lagged_frames.fetch_add(missed, Ordering::Relaxed);
+                    open = send_event(&mut socket, &FleetEvent::Lagged { missed }).await
+                        && send_snapshot(&mut socket, &fleet).await;
+                }
+                Err(RecvError::Closed) => open = false,
+            },
+            message = socket.recv() => match message {
+                Some(Ok(Message::Text(text))) => open = on_client_message(&mut socket, &fleet, text.as_bytes()).await,
+                Some(Ok(Message::Binary(bytes))) => open = on_client_message(&mut socket, &fleet, &bytes).await,
+                Some(Ok(Message::Close(_))) | None | Some(Err(_)) => open = false,
+                Some(Ok(_)) => {}
+            },
+        }
+    }
+    fleet.metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
+}
+
+async fn on_client_message(socket: &mut WebSocket, fleet: &FleetHandle, bytes: &[u8]) -> bool {
+    let error = match proto::decode::<ClientMessage>(bytes) {
+        Ok(ClientMessage::Resync) => return send_snapshot(socket, fleet).await,
+        Ok(ClientMessage::Velocity { robot_id, velocity }) => {
+            match fleet.ask(|reply| ApiRequest::Teleop(robot_id, velocity, reply)).await {
+                Ok(Ok(_)) => return true,
+                Ok(Err(error)) => ApiError::from(error),
+                Err(gone) => ApiError::from(gone),
+            }
+        }
+        Err(error) => ApiError::from_decode(bytes, error),
+    };
+    if error.status.is_client_error() {
+        fleet.metrics.reject("ws", error.kind);
+    }
+    send_event(socket, &FleetEvent::Error { status: error.status.as_u16(), error: error.body() }).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::same_origin;
+    use axum::http::{HeaderMap, HeaderValue, header};
+
+    #[test]
+    fn origin_must_match_host() {
+        let headers = |origin: Option<&'static str>| {
+            let mut map = HeaderMap::new();
+            map.insert(header::HOST, HeaderValue::from_static("127.0.0.1:8080"));
+            if let Some(origin) = origin {
+                map.insert(header::ORIGIN, HeaderValue::from_static(origin));
+            }
+            map
+        };
+        assert!(same_origin(&headers(Some("http://127.0.0.1:8080"))));
+        assert!(same_origin(&headers(None)));
+        assert!(!same_origin(&headers(Some("http://evil.example"))));
+        assert!(!same_origin(&headers(Some("http://127.0.0.1:8080.evil.example"))));
+    }
+}

@@ -1,0 +1,364 @@
+//! The robot loop's pure core: a state machine with no I/O and no clock.
+//!
+//! The shell (`service`) feeds it what arrived (velocity goals with their receipt time,
+//! e-stop commands, undecodable payloads) and calls [`RobotCore::tick`] once per loop with the
+//! encoder deltas and the loop time. Each tick, in order:
+//! 1. odometry update from the deltas;
+//! 2. pick the goal: the latest valid one, if still live (e-stop and the watchdog override);
+//! 3. mix (a `floor` goal is converted with the heading just estimated), desaturate,
+//!    slew-limit — or stop at once, bypassing the slew limiter, when there is no live goal;
+//! 4. return the powers to write and the pose to publish.
+//!
+//! Motion safety:
+//! - a goal is live from its receipt for `min(ttl_ms, cmd_timeout)`; with no live goal the
+//!   powers are 0 on the next tick and stay 0 until a fresh goal arrives (the watchdog);
+//! - a goal with a stale `stamp_ms`, or a `seq` not newer than the last one accepted from its
+//!   sender, is rejected; so is anything non-finite or beyond the configured limits;
+//! - an e-stop (fleet-wide or this robot's) latches the powers at 0 and drops the current goal
+//!   until that scope is explicitly released.
+
+use std::collections::BTreeMap;
+
+use drive::{
+    DriveConfig, Integrator, Mixer, Odometry, OdometryStep, Pose2, SlewLimiter, Twist,
+    VelocityFrame, WheelPowers, WheelTicks,
+};
+use proto::{EstopState, Frame, ProtoError, VelocityGoal, WatchdogState};
+
+/// Largest number of distinct senders whose last `seq` is remembered; the oldest is
+/// forgotten beyond it (bounded memory however many senders appear).
+pub const MAX_TRACKED_SENDERS: usize = 256;
+
+/// Settings of the core, derived from the robot's configuration.
+#[derive(Debug, Clone, Copy)]
+pub struct CoreConfig {
+    /// Drive geometry and limits.
+    pub drive: DriveConfig,
+    /// Odometry integrator.
+    pub integrator: Integrator,
+    /// No valid goal for this long → motors 0 (WPILib MotorSafety's 100 ms by default).
+    pub cmd_timeout_s: f64,
+    /// Goals faster than this are rejected, m/s.
+    pub max_speed_m_per_s: f64,
+    /// Goals turning faster than this are rejected, rad/s.
+    pub max_omega_rad_per_s: f64,
+}
+
+impl CoreConfig {
+    /// From the wire configuration and its validated drive configuration; the speed limits
+    /// default to what the wheels can do.
+    pub fn from_robot_config(config: &proto::RobotConfig, drive: DriveConfig) -> Self {
+        Self {
+            drive,
+            integrator: Integrator::Exact,
+            cmd_timeout_s: f64::from(config.cmd_timeout_ms) / 1000.0,
+            max_speed_m_per_s: config.max_speed_m_per_s.unwrap_or(drive.max_translation_m_per_s()),
+            max_omega_rad_per_s: config
+                .max_omega_rad_per_s
+                .unwrap_or(drive.max_rotation_rad_per_s()),
+        }
+    }
+}
+
+/// Which e-stop a command addresses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EstopScope {
+    /// `fleet/v1/estop`.
+    Fleet,
+    /// This robot's own `…/estop` key.
+    Robot,
+}
+
+/// Why a goal was not accepted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GoalRejection {
+    /// The payload did not decode or failed validation (NaN, ranges, limits, wrong types).
+    #[error("invalid goal: {0}")]
+    Invalid(#[from] ProtoError),
+    /// `seq` is not newer than the last accepted from the same sender (replay or reorder).
+    #[error("stale seq {seq} from `{sender}` (last accepted {last})")]
+    StaleSeq {
+        /// Sender.
+        sender: String,
+        /// Offered seq.
+        seq: u64,
+        /// Last accepted seq.
+        last: u64,
+    },
+    /// `stamp_ms` is older than its ttl on arrival.
+    #[error("expired on arrival: {age_ms} ms old with ttl {ttl_ms} ms")]
+    Expired {
+        /// Age at receipt, ms.
+        age_ms: u64,
+        /// Its ttl, ms.
+        ttl_ms: u32,
+    },
+    /// An e-stop is latched; goals are dropped until it is released.
+    #[error("e-stop engaged")]
+    Estopped,
+}
+
+impl GoalRejection {
+    /// Short tag for logs and counters.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            GoalRejection::Invalid(error) => error.kind(),
+            GoalRejection::StaleSeq { .. } => "stale_seq",
+            GoalRejection::Expired { .. } => "expired",
+            GoalRejection::Estopped => "estopped",
+        }
+    }
+}
+
+/// The goal being applied.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LiveGoal {
+    frame: VelocityFrame,
+    twist: Twist,
+    /// Loop time after which it is no longer applied, s.
+    expires_s: f64,
+}
+
+/// What one tick decided.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickOutput {
+    /// The encoder deltas this tick consumed.
+    pub ticks: WheelTicks,
+    /// Powers to write to the motors.
+    pub powers: WheelPowers,
+    /// The odometry step (pose, velocities, slip).
+    pub odometry: OdometryStep,
+    /// Watchdog state after the tick.
+    pub watchdog: WatchdogState,
+    /// True when a discrete part of the status changed (watchdog, e-stop, slip flag,
+    /// counters), so the shell publishes status now rather than at its next period.
+    pub status_changed: bool,
+}
+
+/// Counters reported in the robot's status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counters {
+    /// Loops run.
+    pub loops: u64,
+    /// Loop ticks that fired late or were skipped.
+    pub late_ticks: u64,
+    /// Goals (and undecodable payloads) rejected.
+    pub rejected_goals: u64,
+    /// Goals accepted.
+    pub applied_goals: u64,
+}
+
+/// The robot loop's state.
+#[derive(Debug, Clone)]
+pub struct RobotCore {
+    config: CoreConfig,
+    odometry: Odometry,
+    mixer: Mixer,
+    slew: SlewLimiter,
+    goal: Option<LiveGoal>,
+    last_seq_by_sender: BTreeMap<String, (u64, u64)>,
+    accept_order: u64,
+    estop: EstopState,
+    watchdog: WatchdogState,
+    counters: Counters,
+    last_reject_reason: Option<String>,
+    status_dirty: bool,
+    last_slip_detected: bool,
+}
+
+impl RobotCore {
+    /// A robot at rest at `start`, with no goal.
+    pub fn new(config: CoreConfig, start: Pose2) -> Self {
+        Self::with_slew(config, start, SlewLimiter::new(config.drive.slew_power_per_s()))
+    }
+
+    /// As [`RobotCore::new`] with a custom slew limiter (experiments without slew limiting).
+    pub fn with_slew(config: CoreConfig, start: Pose2, slew: SlewLimiter) -> Self {
+        Self {
+            config,
+            odometry: Odometry::new(config.drive, config.integrator, start),
+            mixer: Mixer::new(&config.drive),
+            slew,
+            goal: None,
+            last_seq_by_sender: BTreeMap::new(),
+            accept_order: 0,
+            estop: EstopState::default(),
+            watchdog: WatchdogState::Idle,
+            counters: Counters::default(),
+            last_reject_reason: None,
+            status_dirty: true,
+            last_slip_detected: false,
+        }
+    }
+
+    /// Offers a decoded goal that arrived at loop time `received_s`. `now_wall_ms` is the
+    /// robot's wall clock, used only to check a goal's optional `stamp_ms`.
+    pub fn offer_goal(
+        &mut self,
+        goal: &VelocityGoal,
+        received_s: f64,
+        now_wall_ms: u64,
+    ) -> Result<(), GoalRejection> {
+        let result = self.check_goal(goal, now_wall_ms);
+        match result {
+            Ok(()) => {
+                self.remember_seq(&goal.sender, goal.seq);
+                let live_s = (f64::from(goal.ttl_ms) / 1000.0).min(self.config.cmd_timeout_s);
+                self.goal = Some(LiveGoal {
+                    frame: match goal.frame {
+                        Frame::Robot => VelocityFrame::Robot,
+                        Frame::Floor => VelocityFrame::Floor,
+                    },
+                    twist: Twist::new(goal.vx_m_per_s, goal.vy_m_per_s, goal.omega_rad_per_s),
+                    expires_s: received_s + live_s,
+                });
+                self.counters.applied_goals += 1;
+                Ok(())
+            }
+            Err(rejection) => {
+                self.record_rejection(&rejection);
+                Err(rejection)
+            }
+        }
+    }
+
+    /// Counts a payload that never became a goal (malformed JSON, wrong types).
+    pub fn reject_payload(&mut self, error: ProtoError) -> GoalRejection {
+        let rejection = GoalRejection::Invalid(error);
+        self.record_rejection(&rejection);
+        rejection
+    }
+
+    /// Engages or releases one e-stop scope. Engaging drops the current goal. Returns
+    /// whether the state changed.
+    pub fn set_estop(&mut self, scope: EstopScope, engaged: bool) -> bool {
+        let flag = match scope {
+            EstopScope::Fleet => &mut self.estop.fleet,
+            EstopScope::Robot => &mut self.estop.robot,
+        };
+        let changed = *flag != engaged;
+        *flag = engaged;
+        if engaged {
+            self.goal = None;
+        }
+        self.status_dirty |= changed;
+        changed
+    }
+
+    /// Counts `n` late or skipped loop ticks (the shell measures them).
+    pub fn note_late_ticks(&mut self, n: u64) {
+        if n > 0 {
+            self.counters.late_ticks += n;
+            self.status_dirty = true;
+        }
+    }
+
+    /// One loop at loop time `now_s`, `dt_s` after the previous one.
+    pub fn tick(&mut self, ticks: WheelTicks, now_s: f64, dt_s: f64) -> TickOutput {
+        let odometry = self.odometry.update(ticks, dt_s);
+        self.counters.loops += 1;
+        let live_goal = self.goal.filter(|goal| now_s < goal.expires_s);
+        if live_goal.is_none() {
+            self.goal = None;
+        }
+        let (powers, watchdog) = match live_goal {
+            Some(goal) if !self.estop.engaged() => {
+                let target =
+                    self.mixer.mix_in_frame(goal.twist, goal.frame, odometry.pose.heading_rad);
+                (self.slew.step(target, dt_s), WatchdogState::Ok)
+            }
+            _ => (self.slew.stop(), WatchdogState::Idle),
+        };
+        self.status_dirty |= watchdog != self.watchdog;
+        self.status_dirty |= odometry.slip_detected != self.last_slip_detected;
+        self.watchdog = watchdog;
+        self.last_slip_detected = odometry.slip_detected;
+        let status_changed = std::mem::take(&mut self.status_dirty);
+        TickOutput { ticks, powers, odometry, watchdog, status_changed }
+    }
+
+    /// Current pose estimate.
+    pub fn pose(&self) -> Pose2 {
+        self.odometry.pose()
+    }
+    /// The last odometry step.
+    pub fn last_step(&self) -> &OdometryStep {
+        self.odometry.last_step()
+    }
+    /// Powers applied by the last tick.
+    pub fn powers(&self) -> WheelPowers {
+        self.slew.current()
+    }
+    /// Latched e-stop flags.
+    pub fn estop(&self) -> EstopState {
+        self.estop
+    }
+    /// Watchdog state after the last tick.
+    pub fn watchdog(&self) -> WatchdogState {
+        self.watchdog
+    }
+    /// Counters.
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+    /// The last rejection, for status.
+    pub fn last_reject_reason(&self) -> Option<&str> {
+        self.last_reject_reason.as_deref()
+    }
+    /// The configuration.
+    pub fn config(&self) -> &CoreConfig {
+        &self.config
+    }
+
+    fn check_goal(&self, goal: &VelocityGoal, now_wall_ms: u64) -> Result<(), GoalRejection> {
+        goal.validate_limits(self.config.max_speed_m_per_s, self.config.max_omega_rad_per_s)?;
+        if self.estop.engaged() {
+            return Err(GoalRejection::Estopped);
+        }
+        if let Some((last, _)) = self.last_seq_by_sender.get(&goal.sender)
+            && goal.seq <= *last
+        {
+            return Err(GoalRejection::StaleSeq {
+                sender: goal.sender.clone(),
+                seq: goal.seq,
+                last: *last,
+            });
+        }
+        if let Some(stamp_ms) = goal.stamp_ms {
+            let age_ms = now_wall_ms.saturating_sub(stamp_ms);
+            if age_ms > u64::from(goal.ttl_ms) {
+                return Err(GoalRejection::Expired { age_ms, ttl_ms: goal.ttl_ms });
+            }
+        }
+        Ok(())
+    }
+
+    fn remember_seq(&mut self, sender: &str, seq: u64) {
+        self.accept_order += 1;
+        let order = self.accept_order;
+        if let Some(entry) = self.last_seq_by_sender.get_mut(sender) {
+            *entry = (seq, order);
+            return;
+        }
+        if self.last_seq_by_sender.len() >= MAX_TRACKED_SENDERS {
+            let oldest = self
+                .last_seq_by_sender
+                .iter()
+                .min_by_key(|(_, (_, order))| *order)
+                .map(|(sender, _)| sender.clone());
+            if let Some(oldest) = oldest {
+                self.last_seq_by_sender.remove(&oldest);
+            }
+        }
+        self.last_seq_by_sender.insert(sender.to_owned(), (seq, order));
+    }
+
+    fn record_rejection(&mut self, rejection: &GoalRejection) {
+        self.counters.rejected_goals += 1;
+        self.last_reject_reason = Some(rejection.to_string());
+        self.status_dirty = true;
+    }
+}
+
+#[cfg(test)]
+mod tests;

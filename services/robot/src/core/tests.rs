@@ -1,0 +1,180 @@
+use super::*;
+use proto::RobotConfig;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const DT_S: f64 = 0.025;
+
+fn core() -> RobotCore {
+    let wire = RobotConfig::default();
+    let drive = crate::drive_config(&wire).expect("valid");
+    RobotCore::new(CoreConfig::from_robot_config(&wire, drive), Pose2::default())
+}
+
+fn goal(seq: u64, vy_m_per_s: f64) -> VelocityGoal {
+    VelocityGoal {
+        frame: Frame::Robot,
+        vx_m_per_s: 0.0,
+        vy_m_per_s,
+        omega_rad_per_s: 0.0,
+        ttl_ms: 500,
+        seq,
+        sender: "test".into(),
+        stamp_ms: None,
+    }
+}
+
+fn is_zero(powers: WheelPowers) -> bool {
+    powers.iter().all(|p| *p == 0.0)
+}
+
+#[test]
+fn a_goal_drives_and_the_watchdog_stops_it() {
+    let mut core = core();
+    assert!(is_zero(core.tick([0; 4], 0.0, DT_S).powers));
+    core.offer_goal(&goal(1, 0.3), 0.01, 0).expect("accepted");
+    let out = core.tick([0; 4], 0.025, DT_S);
+    assert_eq!(out.watchdog, WatchdogState::Ok);
+    // Forward: wheels 0 and 3 positive, 1 and 2 negative, ramping under the slew limit.
+    let p = out.powers;
+    assert!(p[0] > 0.0 && p[3] > 0.0 && p[1] < 0.0 && p[2] < 0.0, "{p:?}");
+    assert!(p[0] <= 800.0 * DT_S + 1e-9);
+    // cmd_timeout 100 ms after receipt (ttl 500 ms is longer): 0.11 s is the deadline.
+    assert!(!is_zero(core.tick([0; 4], 0.1, DT_S).powers));
+    let out = core.tick([0; 4], 0.125, DT_S);
+    assert!(is_zero(out.powers));
+    assert_eq!(out.watchdog, WatchdogState::Idle);
+    assert!(out.status_changed);
+}
+
+#[test]
+fn floor_goals_are_converted_with_the_current_heading() {
+    let wire = RobotConfig::default();
+    let drive = crate::drive_config(&wire).expect("valid");
+    let start = Pose2::new(0.0, 0.0, std::f64::consts::FRAC_PI_2);
+    let mut core = RobotCore::new(CoreConfig::from_robot_config(&wire, drive), start);
+    // Floor +X at heading 90° is robot −Y: backwards, wheels 1 and 2 positive.
+    let floor_x = VelocityGoal { frame: Frame::Floor, vx_m_per_s: 0.3, vy_m_per_s: 0.0, ..goal(1, 0.0) };
+    core.offer_goal(&floor_x, 0.0, 0).expect("accepted");
+    let p = core.tick([0; 4], 0.01, DT_S).powers;
+    assert!(p[1] > 0.0 && p[2] > 0.0 && p[0] < 0.0 && p[3] < 0.0, "{p:?}");
+}
+
+#[test]
+fn stale_replayed_and_invalid_goals_are_never_applied() {
+    let cases: Vec<(&str, VelocityGoal, u64)> = vec![
+        ("nan", VelocityGoal { vx_m_per_s: f64::NAN, ..goal(10, 0.3) }, 0),
+        ("infinite", VelocityGoal { omega_rad_per_s: f64::INFINITY, ..goal(10, 0.0) }, 0),
+        ("over speed limit", goal(10, 5.0), 0),
+        ("over turn limit", VelocityGoal { omega_rad_per_s: 50.0, ..goal(10, 0.0) }, 0),
+        ("ttl 0", VelocityGoal { ttl_ms: 0, ..goal(10, 0.3) }, 0),
+        ("expired stamp", VelocityGoal { stamp_ms: Some(1_000), ttl_ms: 100, ..goal(10, 0.3) }, 1_200),
+        ("replayed seq", goal(5, 0.3), 0),
+        ("older seq", goal(4, 0.3), 0),
+        ("bad sender", VelocityGoal { sender: "no spaces".into(), ..goal(10, 0.3) }, 0),
+    ];
+    for (name, bad, now_wall_ms) in cases {
+        let mut core = core();
+        // Seq 5 from "test" was accepted and has expired.
+        core.offer_goal(&goal(5, 0.0), 0.0, 0).expect("first goal");
+        core.tick([0; 4], 0.2, DT_S);
+        let rejected_before = core.counters().rejected_goals;
+        assert!(core.offer_goal(&bad, 0.2, now_wall_ms).is_err(), "{name} accepted");
+        assert_eq!(core.counters().rejected_goals, rejected_before + 1, "{name} not counted");
+        for loop_idx in 0..10 {
+            let out = core.tick([0; 4], 0.2 + loop_idx as f64 * DT_S, DT_S);
+            assert!(is_zero(out.powers), "{name} moved the motors");
+        }
+        assert!(core.last_reject_reason().is_some());
+    }
+    // Another sender's seq space is independent.
+    let mut core = core();
+    core.offer_goal(&goal(5, 0.3), 0.0, 0).expect("accepted");
+    let other = VelocityGoal { sender: "other".into(), ..goal(1, 0.3) };
+    core.offer_goal(&other, 0.0, 0).expect("independent seq");
+}
+
+#[test]
+fn undecodable_payloads_are_counted() {
+    let mut core = core();
+    let error = proto::decode::<VelocityGoal>(b"{not json").expect_err("malformed");
+    core.reject_payload(error);
+    assert_eq!(core.counters().rejected_goals, 1);
+    assert!(core.last_reject_reason().is_some_and(|r| r.contains("invalid goal")));
+}
+
+#[test]
+fn estop_latches_until_released_and_a_fresh_goal_arrives() {
+    let mut core = core();
+    core.offer_goal(&goal(1, 0.3), 0.0, 0).expect("accepted");
+    for loop_idx in 0..3 {
+        core.tick([0; 4], loop_idx as f64 * 0.02, 0.02);
+    }
+    assert!(!is_zero(core.powers()));
+    assert!(core.set_estop(EstopScope::Fleet, true));
+    assert!(is_zero(core.tick([0; 4], 0.07, DT_S).powers), "zero within one loop");
+    assert_eq!(core.offer_goal(&goal(2, 0.3), 0.07, 0), Err(GoalRejection::Estopped));
+    assert!(core.set_estop(EstopScope::Robot, true));
+    // Releasing the fleet scope leaves the robot scope latched.
+    core.set_estop(EstopScope::Fleet, false);
+    assert!(core.offer_goal(&goal(3, 0.3), 0.08, 0).is_err());
+    core.set_estop(EstopScope::Robot, false);
+    // Released: the goal from before the e-stop does not resume.
+    assert!(is_zero(core.tick([0; 4], 0.09, DT_S).powers));
+    core.offer_goal(&goal(4, 0.3), 0.09, 0).expect("fresh goal after release");
+    assert!(!is_zero(core.tick([0; 4], 0.1, DT_S).powers));
+}
+
+/// 1,000 randomized goal streams that stop at random times: at every tick at or after the
+/// deadline of the last accepted goal, the powers are zero.
+#[test]
+fn watchdog_never_misses_a_deadline() {
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let mut violations = 0_u32;
+    let mut deadlines_checked = 0_u32;
+    for _stream in 0..1_000 {
+        let mut core = core();
+        let period_s = rng.random_range(0.005..0.09);
+        let stop_s = rng.random_range(0.0..3.0);
+        let ttl_ms: u32 = rng.random_range(20..400);
+        let loop_offset_s = rng.random_range(0.0..DT_S);
+        let mut next_goal_s = rng.random_range(0.0..period_s);
+        let mut seq = 0;
+        let mut deadline_s = f64::NEG_INFINITY;
+        let mut now_s = loop_offset_s;
+        while now_s < stop_s + 1.0 {
+            while next_goal_s <= now_s && next_goal_s < stop_s {
+                seq += 1;
+                let g = VelocityGoal {
+                    ttl_ms,
+                    vx_m_per_s: rng.random_range(-0.5..0.5),
+                    omega_rad_per_s: rng.random_range(-1.0..1.0),
+                    ..goal(seq, rng.random_range(-0.5..0.5))
+                };
+                core.offer_goal(&g, next_goal_s, 0).expect("valid goal");
+                deadline_s = next_goal_s + (f64::from(ttl_ms) / 1000.0).min(0.1);
+                next_goal_s += period_s * rng.random_range(0.5..1.5);
+            }
+            let out = core.tick([0; 4], now_s, DT_S);
+            if now_s >= deadline_s {
+                deadlines_checked += 1;
+                if !is_zero(out.powers) {
+                    violations += 1;
+                }
+            }
+            now_s += DT_S;
+        }
+    }
+    assert_eq!(violations, 0);
+    assert!(deadlines_checked > 10_000, "{deadlines_checked} ticks past a deadline checked");
+}
+
+#[test]
+fn sender_memory_is_bounded() {
+    let mut core = core();
+    for sender_idx in 0..(MAX_TRACKED_SENDERS + 10) {
+        let g = VelocityGoal { sender: format!("s{sender_idx}"), ..goal(1, 0.0) };
+        core.offer_goal(&g, 0.0, 0).expect("accepted");
+    }
+    assert_eq!(core.last_seq_by_sender.len(), MAX_TRACKED_SENDERS);
+}

@@ -1,0 +1,382 @@
+//! The robot service's shell: the paced 25 ms loop around [`RobotCore`], on Zenoh.
+//!
+//! Zenoh callbacks only decode, stamp the receipt time and push into a small bounded inbox
+//! (they never block zenoh's RX thread); the loop drains the inbox at each tick. Each tick:
+//! advance the hardware (simulated physics), read the encoder deltas, [`RobotCore::tick`],
+//! write the motor powers, publish the pose (and ground truth, where the hardware knows it),
+//! and publish the status at `status_period_s` or at once when it changed.
+//!
+//! Presence is the liveliness token `…/alive`; the configuration answers queries on
+//! `…/config`.
+
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use drive::{Integrator, Pose2};
+use proto::{
+    EstopCommand, FLEET_ESTOP_KEY, Pose, RobotConfig, RobotId, RobotStatus, RobotTopic,
+    VelocityGoal, robot_key,
+};
+use tokio_util::sync::CancellationToken;
+use zenoh::Session;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::qos::{CongestionControl, Priority};
+
+use crate::core::{CoreConfig, EstopScope, RobotCore, TickOutput};
+use crate::hardware::{GroundTruth, Hardware, tick_with};
+
+/// Messages kept between ticks; beyond it the oldest are dropped (and counted as rejected).
+pub const INBOX_CAPACITY: usize = 64;
+
+/// What a robot service needs to run.
+#[derive(Debug, Clone)]
+pub struct RobotServiceConfig {
+    /// The robot's id (its key space).
+    pub robot_id: RobotId,
+    /// Its configuration (validated again here).
+    pub robot: RobotConfig,
+    /// Initial pose of the odometry.
+    pub start_pose: Pose2,
+    /// Odometry integrator.
+    pub integrator: Integrator,
+    /// Status period, s (≥ 2 Hz: 0.5 s by default).
+    pub status_period_s: f64,
+}
+
+impl RobotServiceConfig {
+    /// Defaults for `robot_id`: default robot, at the origin, exact integrator, 2 Hz status.
+    pub fn new(robot_id: RobotId) -> Self {
+        Self {
+            robot_id,
+            robot: RobotConfig::default(),
+            start_pose: Pose2::default(),
+            integrator: Integrator::Exact,
+            status_period_s: 0.5,
+        }
+    }
+}
+
+/// Why the service stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The configuration is invalid.
+    #[error(transparent)]
+    Config(#[from] crate::config::RobotConfigError),
+    /// A zenoh declaration or publication failed.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// A payload could not be encoded.
+    #[error(transparent)]
+    Encode(#[from] proto::ProtoError),
+}
+
+fn zenoh_error(error: impl std::fmt::Display) -> ServiceError {
+    ServiceError::Zenoh(error.to_string())
+}
+
+/// What a finished run did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunReport {
+    /// Counters at the end.
+    pub counters: crate::core::Counters,
+}
+
+/// Something that arrived between ticks.
+enum Inbound {
+    Goal { payload: Result<VelocityGoal, proto::ProtoError>, received: Instant },
+    Estop { scope: EstopScope, payload: Result<EstopCommand, proto::ProtoError> },
+}
+
+#[derive(Default)]
+struct Inbox {
+    messages: VecDeque<Inbound>,
+    dropped: u64,
+}
+
+type SharedInbox = Arc<Mutex<Inbox>>;
+
+fn push(inbox: &SharedInbox, message: Inbound) {
+    // A poisoned lock only means another callback panicked mid-push; the queue is still usable.
+    let mut inbox = inbox.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    if inbox.messages.len() >= INBOX_CAPACITY {
+        inbox.messages.pop_front();
+        inbox.dropped += 1;
+    }
+    inbox.messages.push_back(message);
+}
+
+/// Wall clock in ms since the Unix epoch (0 if the clock is before 1970).
+pub fn wall_clock_ms() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+}
+
+/// Runs one robot until `shutdown` is cancelled, then stops the motors and undeclares its
+/// zenoh entities. The caller owns (and closes) `session`; many robots may share one.
+pub async fn run<H: Hardware>(
+    config: RobotServiceConfig,
+    session: Session,
+    mut hardware: H,
+    shutdown: CancellationToken,
+) -> Result<RunReport, ServiceError> {
+    let drive = crate::config::drive_config(&config.robot)?;
+    let core_config =
+        CoreConfig { integrator: config.integrator, ..CoreConfig::from_robot_config(&config.robot, drive) };
+    let mut core = RobotCore::new(core_config, config.start_pose);
+    let id = &config.robot_id;
+    let inbox: SharedInbox = Arc::default();
+
+    let publisher = |topic: RobotTopic, priority: Priority| {
+        session
+            .declare_publisher(robot_key(id, topic))
+            .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(CongestionControl::Drop)
+            .priority(priority)
+            .express(true)
+    };
+    let pose_pub = publisher(RobotTopic::Pose, Priority::DataHigh).await.map_err(zenoh_error)?;
+    let truth_pub = publisher(RobotTopic::Truth, Priority::DataHigh).await.map_err(zenoh_error)?;
+    let status_pub = publisher(RobotTopic::Status, Priority::Data).await.map_err(zenoh_error)?;
+
+    let goal_inbox = inbox.clone();
+    let _goal_sub = session
+        .declare_subscriber(robot_key(id, RobotTopic::CmdVel))
+        .callback(move |sample| {
+            let received = Instant::now();
+            let payload = proto::decode::<VelocityGoal>(&sample.payload().to_bytes());
+            push(&goal_inbox, Inbound::Goal { payload, received });
+        })
+        .await
+        .map_err(zenoh_error)?;
+    let estop_sub = |key: String, scope: EstopScope| {
+        let estop_inbox = inbox.clone();
+        session.declare_subscriber(key).callback(move |sample| {
+            let payload = proto::decode::<EstopCommand>(&sample.payload().to_bytes());
+            push(&estop_inbox, Inbound::Estop { scope, payload });
+        })
+    };
+    let _fleet_estop_sub =
+        estop_sub(FLEET_ESTOP_KEY.to_owned(), EstopScope::Fleet).await.map_err(zenoh_error)?;
+    let _robot_estop_sub =
+        estop_sub(robot_key(id, RobotTopic::Estop), EstopScope::Robot).await.map_err(zenoh_error)?;
+
+    let config_json = proto::encode(&config.robot)?;
+    let _config_queryable = session
+        .declare_queryable(robot_key(id, RobotTopic::Config))
+        .callback(move |query| {
+            let reply = query
+                .reply(query.key_expr().clone(), config_json.clone())
+                .encoding(Encoding::APPLICATION_JSON)
+                .wait();
+            if let Err(error) = reply {
+                tracing::debug!(%error, "config query reply failed");
+            }
+        })
+        .await
+        .map_err(zenoh_error)?;
+    let _alive = session
+        .liveliness()
+        .declare_token(robot_key(id, RobotTopic::Alive))
+        .await
+        .map_err(zenoh_error)?;
+
+    let period = Duration::from_secs_f64(drive.loop_period_s());
+    let mut interval = tokio::time::interval(period);
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let epoch = Instant::now();
+    let mut last_tick = epoch;
+    let mut last_status: Option<Instant> = None;
+    let mut reject_log = RateLimitedLog::new(Duration::from_secs(1));
+    let status_period = Duration::from_secs_f64(config.status_period_s.clamp(0.05, 0.5));
+    tracing::info!(robot = %id, "robot service running");
+
+    loop {
+        tokio::select! {
+            _ = shutdown.cancelled() => break,
+            _ = interval.tick() => {}
+        }
+        let now = Instant::now();
+        let dt_s = now.duration_since(last_tick).as_secs_f64();
+        last_tick = now;
+        core.note_late_ticks(late_ticks(dt_s, period.as_secs_f64()));
+        let now_s = now.duration_since(epoch).as_secs_f64();
+        drain_inbox(&inbox, &mut core, epoch, &mut reject_log, id);
+
+        let out = tick_with(&mut core, &mut hardware, now_s, dt_s);
+
+        let seq = core.counters().loops;
+        let stamp_ms = wall_clock_ms();
+        // Congestion control is Drop: a failed put is a dropped sample, not an error to stop for.
+        let payload = proto::encode(&pose_message(id, seq, stamp_ms, &out))?;
+        if let Err(error) = pose_pub.put(payload).await {
+            tracing::debug!(%error, "pose publish failed");
+        }
+        if let Some(truth) = hardware.ground_truth() {
+            let payload = proto::encode(&truth_message(id, seq, stamp_ms, &truth))?;
+            if let Err(error) = truth_pub.put(payload).await {
+                tracing::debug!(%error, "truth publish failed");
+            }
+        }
+        let status_due = last_status.is_none_or(|at| now.duration_since(at) >= status_period);
+        if out.status_changed || status_due {
+            last_status = Some(now);
+            let payload = proto::encode(&status_message(id, seq, stamp_ms, &core, &config.robot))?;
+            if let Err(error) = status_pub.put(payload).await {
+                tracing::debug!(%error, "status publish failed");
+            }
+        }
+    }
+
+    hardware.write_motor_powers([0.0; 4]);
+    tracing::info!(robot = %id, "robot service stopped");
+    Ok(RunReport { counters: core.counters() })
+}
+
+/// Ticks that a loop iteration `dt_s` after the previous one stands for beyond itself:
+/// 0 on time, 1 for a tick more than half a period late, more when whole periods were skipped.
+fn late_ticks(dt_s: f64, period_s: f64) -> u64 {
+    if dt_s > 1.5 * period_s { ((dt_s / period_s).round() as u64).saturating_sub(1).max(1) } else { 0 }
+}
+
+fn drain_inbox(
+    inbox: &SharedInbox,
+    core: &mut RobotCore,
+    epoch: Instant,
+    reject_log: &mut RateLimitedLog,
+    id: &RobotId,
+) {
+    let (messages, dropped) = {
+        let mut inbox = inbox.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        (std::mem::take(&mut inbox.messages), std::mem::take(&mut inbox.dropped))
+    };
+    for _ in 0..dropped {
+        let rejection = core.reject_payload(proto::ProtoError::Json {
+            message: "inbox overflow: message dropped before the loop read it".into(),
+        });
+        reject_log.warn(id, &rejection);
+    }
+    let now_wall_ms = wall_clock_ms();
+    for message in messages {
+        match message {
+            Inbound::Goal { payload: Ok(goal), received } => {
+                let received_s = received.saturating_duration_since(epoch).as_secs_f64();
+                if let Err(rejection) = core.offer_goal(&goal, received_s, now_wall_ms) {
+                    reject_log.warn(id, &rejection);
+                }
+            }
+            Inbound::Goal { payload: Err(error), .. } => {
+                let rejection = core.reject_payload(error);
+                reject_log.warn(id, &rejection);
+            }
+            Inbound::Estop { scope, payload: Ok(command) } => {
+                if core.set_estop(scope, command.engaged) {
+                    tracing::warn!(robot = %id, ?scope, engaged = command.engaged, sender = %command.sender, "e-stop");
+                }
+            }
+            Inbound::Estop { payload: Err(error), .. } => {
+                let rejection = core.reject_payload(error);
+                reject_log.warn(id, &rejection);
+            }
+        }
+    }
+}
+
+fn pose_message(id: &RobotId, seq: u64, stamp_ms: u64, out: &TickOutput) -> Pose {
+    let step = &out.odometry;
+    Pose {
+        robot_id: id.clone(),
+        seq,
+        stamp_ms,
+        x_m: step.pose.x_m,
+        y_m: step.pose.y_m,
+        heading_rad: step.pose.heading_rad,
+        vx_m_per_s: step.velocity_floor.vx_m_per_s,
+        vy_m_per_s: step.velocity_floor.vy_m_per_s,
+        omega_rad_per_s: step.velocity_floor.omega_rad_per_s,
+        vx_robot_m_per_s: step.velocity_robot.vx_m_per_s,
+        vy_robot_m_per_s: step.velocity_robot.vy_m_per_s,
+        slip_residual_m: step.slip_residual_m,
+    }
+}
+
+fn truth_message(id: &RobotId, seq: u64, stamp_ms: u64, truth: &GroundTruth) -> Pose {
+    Pose {
+        robot_id: id.clone(),
+        seq,
+        stamp_ms,
+        x_m: truth.pose.x_m,
+        y_m: truth.pose.y_m,
+        heading_rad: truth.pose.heading_rad,
+        vx_m_per_s: truth.velocity_floor.vx_m_per_s,
+        vy_m_per_s: truth.velocity_floor.vy_m_per_s,
+        omega_rad_per_s: truth.velocity_floor.omega_rad_per_s,
+        vx_robot_m_per_s: truth.velocity_robot.vx_m_per_s,
+        vy_robot_m_per_s: truth.velocity_robot.vy_m_per_s,
+        slip_residual_m: 0.0,
+    }
+}
+
+fn status_message(
+    id: &RobotId,
+    seq: u64,
+    stamp_ms: u64,
+    core: &RobotCore,
+    config: &RobotConfig,
+) -> RobotStatus {
+    let counters = core.counters();
+    let step = core.last_step();
+    RobotStatus {
+        robot_id: id.clone(),
+        seq,
+        stamp_ms,
+        motor_powers: core.powers(),
+        watchdog: core.watchdog(),
+        estop: core.estop(),
+        slip_residual_m: step.slip_residual_m,
+        slip_detected: step.slip_detected,
+        late_ticks: counters.late_ticks,
+        rejected_goals: counters.rejected_goals,
+        applied_goals: counters.applied_goals,
+        loops: counters.loops,
+        last_reject_reason: core.last_reject_reason().map(str::to_owned),
+        config: config.clone(),
+    }
+}
+
+/// Logs at most one warning per interval, with how many were suppressed in between.
+struct RateLimitedLog {
+    interval: Duration,
+    last: Option<Instant>,
+    suppressed: u64,
+}
+
+impl RateLimitedLog {
+    fn new(interval: Duration) -> Self {
+        Self { interval, last: None, suppressed: 0 }
+    }
+
+    fn warn(&mut self, id: &RobotId, rejection: &crate::core::GoalRejection) {
+        let now = Instant::now();
+        if self.last.is_some_and(|at| now.duration_since(at) < self.interval) {
+            self.suppressed += 1;
+            return;
+        }
+        let suppressed = std::mem::take(&mut self.suppressed);
+        self.last = Some(now);
+        tracing::warn!(robot = %id, kind = rejection.kind(), suppressed, "rejected goal: {rejection}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::late_ticks;
+
+    #[test]
+    fn late_ticks_are_counted_not_bunched() {
+        assert_eq!(late_ticks(0.025, 0.025), 0);
+        assert_eq!(late_ticks(0.037, 0.025), 0);
+        assert_eq!(late_ticks(0.040, 0.025), 1);
+        assert_eq!(late_ticks(0.100, 0.025), 3);
+    }
+}

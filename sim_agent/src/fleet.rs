@@ -1,0 +1,151 @@
+//! `fleet sim`: N simulated robots in one process, each running the real robot-service loop
+//! (`robot::run`) over its own [`SimHardware`].
+//!
+//! By default all robots share one zenoh session (cheap: one connection to the router); one
+//! session per robot is available for realism, and saturates a 2-core machine near 1,000
+//! robots.
+
+use drive::Pose2;
+use proto::{RobotConfig, RobotId};
+use robot::{RobotServiceConfig, RunReport};
+use tokio::task::JoinSet;
+use tokio_util::sync::CancellationToken;
+use transport::SessionOptions;
+use zenoh::Session;
+
+use crate::config::{SimConfig, SimConfigError};
+use crate::hardware::SimHardware;
+use crate::start::start_poses;
+
+/// The default field: the VEX field, 3.66 m square.
+pub const VEX_FIELD_M: f64 = 3.66;
+
+/// A simulated fleet.
+#[derive(Debug, Clone)]
+pub struct SimFleetConfig {
+    /// One id per robot.
+    pub robot_ids: Vec<RobotId>,
+    /// Every robot's configuration.
+    pub robot: RobotConfig,
+    /// The physics; robot `i` gets seed `sim.seed + i`.
+    pub sim: SimConfig,
+    /// Field extent along floor X, m.
+    pub field_width_m: f64,
+    /// Field extent along floor Y, m.
+    pub field_height_m: f64,
+}
+
+impl SimFleetConfig {
+    /// `n` default robots `r0 … r{n−1}` on the VEX field.
+    pub fn new(n: usize) -> Self {
+        Self {
+            robot_ids: default_robot_ids(n),
+            robot: RobotConfig::default(),
+            sim: SimConfig::default(),
+            field_width_m: VEX_FIELD_M,
+            field_height_m: VEX_FIELD_M,
+        }
+    }
+
+    /// Each robot's start pose (distinct, inside the field).
+    pub fn start_poses(&self) -> Vec<Pose2> {
+        start_poses(self.robot_ids.len(), self.field_width_m, self.field_height_m)
+    }
+}
+
+/// `r0 … r{n−1}`.
+pub fn default_robot_ids(n: usize) -> Vec<RobotId> {
+    (0..n).filter_map(|idx| RobotId::new(format!("r{idx}")).ok()).collect()
+}
+
+/// How the robots reach zenoh.
+#[derive(Debug, Clone)]
+pub enum Sessions {
+    /// All robots share this session.
+    Shared(Session),
+    /// Each robot opens its own session with these options (closed when it stops).
+    PerRobot(SessionOptions),
+}
+
+/// Why the fleet stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum SimFleetError {
+    /// The simulator configuration is invalid.
+    #[error(transparent)]
+    Sim(#[from] SimConfigError),
+    /// The robot configuration is invalid.
+    #[error(transparent)]
+    Robot(#[from] robot::RobotConfigError),
+    /// A robot service failed.
+    #[error("robot {robot_id}: {source}")]
+    Service {
+        /// Which robot.
+        robot_id: RobotId,
+        /// What failed.
+        source: robot::ServiceError,
+    },
+    /// A per-robot session did not open.
+    #[error(transparent)]
+    Transport(#[from] transport::TransportError),
+    /// A robot task panicked.
+    #[error("robot task failed: {0}")]
+    Join(String),
+}
+
+/// Runs every robot until `shutdown`; returns their reports in id order.
+pub async fn run(
+    config: SimFleetConfig,
+    sessions: Sessions,
+    shutdown: CancellationToken,
+) -> Result<Vec<(RobotId, RunReport)>, SimFleetError> {
+    let drive = robot::drive_config(&config.robot)?;
+    config.sim.validate()?;
+    let mut tasks = JoinSet::new();
+    for (robot_idx, (robot_id, start)) in
+        config.robot_ids.iter().cloned().zip(config.start_poses()).enumerate()
+    {
+        let sim = SimConfig { seed: config.sim.seed.wrapping_add(robot_idx as u64), ..config.sim };
+        let hardware = SimHardware::new(drive, sim, start)?;
+        let service = RobotServiceConfig {
+            robot: config.robot.clone(),
+            start_pose: start,
+            ..RobotServiceConfig::new(robot_id.clone())
+        };
+        let sessions = sessions.clone();
+        let shutdown = shutdown.clone();
+        tasks.spawn(async move {
+            let (session, owned) = match sessions {
+                Sessions::Shared(session) => (session, false),
+                Sessions::PerRobot(options) => (options.open().await?, true),
+            };
+            let result = robot::run(service, session.clone(), hardware, shutdown).await;
+            if owned && let Err(error) = session.close().await {
+                tracing::debug!(%error, "closing a robot's session");
+            }
+            result
+                .map(|report| (robot_id.clone(), report))
+                .map_err(|source| SimFleetError::Service { robot_id, source })
+        });
+    }
+    let mut reports = Vec::with_capacity(config.robot_ids.len());
+    let mut first_error = None;
+    while let Some(joined) = tasks.join_next().await {
+        match joined {
+            Ok(Ok(report)) => reports.push(report),
+            Ok(Err(error)) => {
+                // One robot failing (e.g. its session) stops the fleet: a partial sim misleads.
+                shutdown.cancel();
+                first_error.get_or_insert(error);
+            }
+            Err(error) => {
+                shutdown.cancel();
+                first_error.get_or_insert(SimFleetError::Join(error.to_string()));
+            }
+        }
+    }
+    if let Some(error) = first_error {
+        return Err(error);
+    }
+    reports.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(reports)
+}

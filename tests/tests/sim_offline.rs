@@ -1,0 +1,242 @@
+//! Network-free simulations of the whole robot loop: `robot::tick_with` stepping the robot
+//! core (odometry, slip detector, mixer, slew limiter, watchdog) against the simulated
+//! hardware (`sim_agent::OfflineRobot`), with an explicit `dt_s` and seeded randomized
+//! cases. No zenoh, no clock: each test runs in well under a second of wall time.
+//!
+//! They check the seed's claim end to end: slew limiting prevents wheel slip, and preventing
+//! slip is what keeps odometry accurate. Run with `--nocapture` to see the figures.
+
+use std::f64::consts::{FRAC_1_SQRT_2, PI};
+
+use drive::{Pose2, SlewLimiter};
+use proto::{Frame, VelocityGoal};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use robot::CoreConfig;
+use sim_agent::{OfflineRobot, SimConfig};
+
+/// Loop period, s.
+const DT_S: f64 = 0.025;
+/// Course length, m.
+const COURSE_M: f64 = 3.0;
+/// Seeded randomized cases per test.
+const N_CASES: usize = 24;
+/// Reversal course: full forward for this long, then full reverse for [`REVERSE_S`]: a
+/// reversal every 0.4 s on average, with net progress along the course.
+const FORWARD_S: f64 = 0.5;
+/// See [`FORWARD_S`].
+const REVERSE_S: f64 = 0.3;
+/// No case may take longer than this (simulated), s.
+const TIME_LIMIT_S: f64 = 60.0;
+
+/// Translation directions in the robot frame: ±X, ±Y and the four diagonals (unit vectors).
+const DIRECTIONS: [[f64; 2]; 8] = [
+    [1.0, 0.0],
+    [-1.0, 0.0],
+    [0.0, 1.0],
+    [0.0, -1.0],
+    [FRAC_1_SQRT_2, FRAC_1_SQRT_2],
+    [-FRAC_1_SQRT_2, FRAC_1_SQRT_2],
+    [-FRAC_1_SQRT_2, -FRAC_1_SQRT_2],
+    [FRAC_1_SQRT_2, -FRAC_1_SQRT_2],
+];
+
+/// One randomized case.
+#[derive(Debug, Clone, Copy)]
+struct Case {
+    start: Pose2,
+    /// Unit direction of travel, robot frame.
+    direction: [f64; 2],
+    sim: SimConfig,
+}
+
+/// `N_CASES` cases from one seed: random start pose and heading, a random direction (every
+/// direction appears), random physics seed, ideal encoders (noise 0, so the slip detector's
+/// verdict is about slip alone).
+fn cases(seed: u64) -> Vec<Case> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..N_CASES)
+        .map(|case_idx| {
+            let start = Pose2::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-PI..PI),
+            );
+            // The first eight cases cover every direction once; the rest are random.
+            let direction_idx =
+                if case_idx < DIRECTIONS.len() { case_idx } else { rng.random_range(0..DIRECTIONS.len()) };
+            let sim = SimConfig { seed: rng.random(), encoder_noise_ticks: 0.0, ..SimConfig::default() };
+            Case { start, direction: DIRECTIONS[direction_idx], sim }
+        })
+        .collect()
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Course {
+    /// Full speed along the direction until the course is covered.
+    Straight,
+    /// Full forward [`FORWARD_S`], full reverse [`REVERSE_S`], repeated until it is covered.
+    Reversals,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Slew {
+    /// The robot's configured slew limit (`slew_power_per_s`, 800 /s).
+    Default,
+    /// `SlewLimiter::disabled()`.
+    Disabled,
+}
+
+/// What one run ended with.
+#[derive(Debug, Clone, Copy)]
+struct Outcome {
+    /// Odometry position error against the truth after the robot settled, m.
+    error_m: f64,
+    /// Loops in which the robot's slip detector flagged slip.
+    slip_loops: usize,
+    /// Progress along the course, m (true).
+    covered_m: f64,
+    /// Simulated time, s.
+    elapsed_s: f64,
+}
+
+fn core_config() -> CoreConfig {
+    let wire = proto::RobotConfig::default();
+    let drive = robot::drive_config(&wire).expect("the default robot config is valid");
+    CoreConfig::from_robot_config(&wire, drive)
+}
+
+fn goal(seq: u64, velocity_robot_m_per_s: [f64; 2]) -> VelocityGoal {
+    VelocityGoal {
+        frame: Frame::Robot,
+        vx_m_per_s: velocity_robot_m_per_s[0],
+        vy_m_per_s: velocity_robot_m_per_s[1],
+        omega_rad_per_s: 0.0,
+        ttl_ms: 200,
+        seq,
+        sender: "test".into(),
+        stamp_ms: None,
+    }
+}
+
+/// Drives `case` over `course`, then sends zero goals until the truth is at rest, and
+/// compares odometry with the truth.
+fn run(case: Case, course: Course, slew: Slew) -> Outcome {
+    let core_config = core_config();
+    let true_drive = core_config.drive;
+    let robot = OfflineRobot::new(core_config, true_drive, case.sim, case.start).expect("valid sim config");
+    let mut robot = match slew {
+        Slew::Default => robot,
+        Slew::Disabled => robot.with_slew(SlewLimiter::disabled()),
+    };
+    // The fastest goal the robot accepts (the limit itself, less rounding in hypot).
+    let speed_m_per_s = core_config.max_speed_m_per_s * (1.0 - 1e-9);
+    let [dx, dy] = case.direction;
+    let (sin, cos) = case.start.heading_rad.sin_cos();
+    let direction_floor = [cos * dx - sin * dy, sin * dx + cos * dy];
+    let progress_m = |robot: &OfflineRobot| {
+        let pose = robot.sim().truth_pose();
+        (pose.x_m - case.start.x_m) * direction_floor[0] + (pose.y_m - case.start.y_m) * direction_floor[1]
+    };
+    let mut seq = 0;
+    let mut slip_loops = 0;
+    let mut covered = false;
+    let mut still_loops = 0;
+    loop {
+        assert!(robot.now_s() < TIME_LIMIT_S, "{case:?} {course:?} {slew:?}: did not finish");
+        covered |= progress_m(&robot) >= COURSE_M;
+        let sign = match course {
+            _ if covered => 0.0,
+            Course::Straight => 1.0,
+            Course::Reversals if robot.now_s() % (FORWARD_S + REVERSE_S) < FORWARD_S => 1.0,
+            Course::Reversals => -1.0,
+        };
+        seq += 1;
+        let velocity = [sign * speed_m_per_s * dx, sign * speed_m_per_s * dy];
+        robot.offer(&goal(seq, velocity)).expect("goal within the robot's limits");
+        let out = robot.step(DT_S);
+        slip_loops += usize::from(out.odometry.slip_detected);
+        let twist = robot.sim().truth_twist_floor();
+        let at_rest = twist.vx_m_per_s.hypot(twist.vy_m_per_s) < 1e-4 && twist.omega_rad_per_s.abs() < 1e-4;
+        still_loops = if covered && at_rest { still_loops + 1 } else { 0 };
+        if still_loops >= 8 {
+            break;
+        }
+    }
+    Outcome { error_m: robot.position_error_m(), slip_loops, covered_m: progress_m(&robot), elapsed_s: robot.now_s() }
+}
+
+struct Summary {
+    mean_error_m: f64,
+    max_error_m: f64,
+    runs_with_slip: usize,
+    slip_loops: usize,
+}
+
+fn summarize(outcomes: &[Outcome]) -> Summary {
+    Summary {
+        mean_error_m: outcomes.iter().map(|o| o.error_m).sum::<f64>() / outcomes.len() as f64,
+        max_error_m: outcomes.iter().fold(0.0, |acc, o| acc.max(o.error_m)),
+        runs_with_slip: outcomes.iter().filter(|o| o.slip_loops > 0).count(),
+        slip_loops: outcomes.iter().map(|o| o.slip_loops).sum(),
+    }
+}
+
+fn print_summary(label: &str, outcomes: &[Outcome]) {
+    let summary = summarize(outcomes);
+    println!(
+        "{label}: odometry error mean {:.2} mm, max {:.2} mm over {} runs; slip detector fired in \
+         {} runs, {} loops in all",
+        summary.mean_error_m * 1e3,
+        summary.max_error_m * 1e3,
+        outcomes.len(),
+        summary.runs_with_slip,
+        summary.slip_loops,
+    );
+}
+
+#[test]
+fn full_speed_straight_course_with_slew_limit_tracks_within_one_percent() {
+    let cases = cases(2024);
+    let outcomes: Vec<Outcome> = cases.iter().map(|case| run(*case, Course::Straight, Slew::Default)).collect();
+    print_summary("3 m straight, default slew", &outcomes);
+    for (case, outcome) in cases.iter().zip(&outcomes) {
+        println!("  {:?} heading {:+.2}: {:.2} mm, {:.2} s", case.direction, case.start.heading_rad, outcome.error_m * 1e3, outcome.elapsed_s);
+        assert!(outcome.covered_m >= COURSE_M, "{case:?}: {outcome:?}");
+        assert!(outcome.error_m <= 0.01 * COURSE_M, "{case:?}: {outcome:?}");
+        assert_eq!(outcome.slip_loops, 0, "{case:?}: the slew-limited robot should keep traction");
+    }
+}
+
+#[test]
+fn abrupt_reversals_without_slew_limit_slip_and_lose_track() {
+    let cases = cases(7);
+    let without: Vec<Outcome> =
+        cases.iter().map(|case| run(*case, Course::Reversals, Slew::Disabled)).collect();
+    let with: Vec<Outcome> = cases.iter().map(|case| run(*case, Course::Reversals, Slew::Default)).collect();
+    print_summary("3 m with reversals every ~0.4 s, slew disabled", &without);
+    print_summary("3 m with reversals every ~0.4 s, default slew", &with);
+    for ((case, a), b) in cases.iter().zip(&without).zip(&with) {
+        println!("  {:?}: {:.2} mm without slew ({} slip loops), {:.2} mm with", case.direction, a.error_m * 1e3, a.slip_loops, b.error_m * 1e3);
+    }
+    let summary_without = summarize(&without);
+    let summary_with = summarize(&with);
+    println!(
+        "slew limiting improves tracking {:.1}× on average",
+        summary_without.mean_error_m / summary_with.mean_error_m
+    );
+    for (case, outcome) in cases.iter().zip(&without) {
+        assert!(outcome.covered_m >= COURSE_M, "{case:?}: {outcome:?}");
+        assert!(outcome.slip_loops > 0, "{case:?}: abrupt reversals should trip the slip detector");
+    }
+    for (case, outcome) in cases.iter().zip(&with) {
+        assert!(outcome.covered_m >= COURSE_M, "{case:?}: {outcome:?}");
+        assert_eq!(outcome.slip_loops, 0, "{case:?}: the slew-limited robot should keep traction");
+    }
+    assert!(
+        summary_without.mean_error_m >= 3.0 * summary_with.mean_error_m,
+        "mean error {} m without slew vs {} m with",
+        summary_without.mean_error_m,
+        summary_with.mean_error_m
+    );
+}
