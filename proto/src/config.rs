@@ -50,6 +50,10 @@ pub struct RobotConfig {
     pub slew_power_per_s: f64,
     /// Control loop period, in s. Default 0.025.
     pub loop_period_s: f64,
+    /// Loaded wheel-speed time constant of the motors, in s, for the loop's lag
+    /// feedforward (the powers lead the slew-limited ramp by `τ · rate`, so the wheels follow
+    /// it). 0 turns the feedforward off. Default 0.060 (VEX 393, torque gearing).
+    pub motor_time_constant_s: f64,
     /// Watchdog timeout: motors stop when no valid goal arrived for this long, in ms.
     /// Default 100.
     pub cmd_timeout_ms: u32,
@@ -81,6 +85,7 @@ impl RobotConfig {
         "wheel_free_speed_m_per_s",
         "slew_power_per_s",
         "loop_period_s",
+        "motor_time_constant_s",
         "cmd_timeout_ms",
         "max_speed_m_per_s",
         "max_omega_rad_per_s",
@@ -131,6 +136,7 @@ impl Default for RobotConfig {
             wheel_free_speed_m_per_s: 0.532,
             slew_power_per_s: 800.0,
             loop_period_s: 0.025,
+            motor_time_constant_s: 0.060,
             cmd_timeout_ms: 100,
             max_speed_m_per_s: None,
             max_omega_rad_per_s: None,
@@ -151,6 +157,14 @@ impl Validate for RobotConfig {
         check_positive("wheel_free_speed_m_per_s", self.wheel_free_speed_m_per_s)?;
         check_positive("slew_power_per_s", self.slew_power_per_s)?;
         check_positive("loop_period_s", self.loop_period_s)?;
+        if !(self.motor_time_constant_s.is_finite() && (0.0..=1.0).contains(&self.motor_time_constant_s)) {
+            return Err(ProtoError::OutOfRange {
+                field: "motor_time_constant_s",
+                value: self.motor_time_constant_s,
+                min: 0.0,
+                max: 1.0,
+            });
+        }
         check_positive("cmd_timeout_ms", f64::from(self.cmd_timeout_ms))?;
         if let Some(max_speed) = self.max_speed_m_per_s {
             check_positive("max_speed_m_per_s", max_speed)?;

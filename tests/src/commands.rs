@@ -43,7 +43,11 @@ pub fn robot_goal(vx_m_per_s: f64, vy_m_per_s: f64, omega_rad_per_s: f64) -> Vel
 }
 
 /// Publishes `payload` on `key` as is (well-formed or not).
-pub async fn send_raw(session: &Session, key: &str, payload: impl Into<ZBytes>) -> anyhow::Result<()> {
+pub async fn send_raw(
+    session: &Session,
+    key: &str,
+    payload: impl Into<ZBytes>,
+) -> anyhow::Result<()> {
     session
         .put(key, payload)
         .await
@@ -76,7 +80,11 @@ impl EstopTarget {
 }
 
 /// Engages (`true`) or releases (`false`) the e-stop of `target`, from [`TEST_SENDER`].
-pub async fn send_estop(session: &Session, target: &EstopTarget, engaged: bool) -> anyhow::Result<()> {
+pub async fn send_estop(
+    session: &Session,
+    target: &EstopTarget,
+    engaged: bool,
+) -> anyhow::Result<()> {
     let command = EstopCommand {
         engaged,
         sender: TEST_SENDER.to_owned(),
@@ -88,7 +96,11 @@ pub async fn send_estop(session: &Session, target: &EstopTarget, engaged: bool) 
 /// Waits until a publication of `session` on `key` would reach at least one subscriber
 /// (zenoh's matching status), for at most `timeout`. Call it before a one-shot
 /// [`send_raw`] that must not be lost to a declaration still in flight.
-pub async fn wait_for_subscribers(session: &Session, key: &str, timeout: Duration) -> anyhow::Result<()> {
+pub async fn wait_for_subscribers(
+    session: &Session,
+    key: &str,
+    timeout: Duration,
+) -> anyhow::Result<()> {
     let publisher = session
         .declare_publisher(key.to_owned())
         .await
@@ -132,7 +144,12 @@ pub struct GoalStream {
 impl GoalStream {
     /// Starts publishing `goal` to robot `id` now and every `period`; the first goal carries
     /// `goal.seq`, each next one seq + 1. Must be called inside a tokio runtime.
-    pub fn start(session: Session, id: RobotId, goal: VelocityGoal, period: Duration) -> GoalStream {
+    pub fn start(
+        session: Session,
+        id: RobotId,
+        goal: VelocityGoal,
+        period: Duration,
+    ) -> GoalStream {
         let shutdown = CancellationToken::new();
         let progress = Arc::new(Mutex::new(GoalStreamReport {
             sent: 0,
@@ -141,7 +158,14 @@ impl GoalStream {
             last_sent_at: None,
             last_sent_wall_ms: None,
         }));
-        let task = tokio::spawn(stream_goals(session, id, goal, period, shutdown.clone(), progress.clone()));
+        let task = tokio::spawn(stream_goals(
+            session,
+            id,
+            goal,
+            period,
+            shutdown.clone(),
+            progress.clone(),
+        ));
         GoalStream { shutdown, task: Some(task), progress }
     }
 

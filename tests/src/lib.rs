@@ -5,16 +5,23 @@
 //! `sim_agent::SimHardware`), watch what they publish, send them goals and e-stops, and
 //! wait (always with a timeout) until something holds.
 //!
-//! ```ignore
+//! ```no_run
+//! # use std::time::Duration;
+//! # use drive::Pose2;
+//! # use proto::{Pose, RobotConfig, RobotTopic};
+//! # use tests::*;
+//! # async fn scenario() -> anyhow::Result<()> {
 //! let net = TestNet::start().await?;
 //! let robot = spawn_sim_robot(&net, "r1", Pose2::default(), RobotConfig::default()).await?;
 //! let client = net.client().await?;
 //! let truth = Watch::<Pose>::subscribe(&client, robot.key(RobotTopic::Truth)).await?;
-//! let goals = GoalStream::start(client.clone(), robot.id().clone(), floor_goal(0.3, 0.0, 0.0), GOAL_PERIOD);
+//! let goal = floor_goal(0.3, 0.0, 0.0);
+//! let goals = GoalStream::start(client.clone(), robot.id().clone(), goal, GOAL_PERIOD);
 //! truth.wait_for(Duration::from_secs(2), "moving along +x", |pose| pose.vx_m_per_s > 0.2).await?;
 //! goals.stop().await?;
 //! robot.stop().await?;
-//! net.close().await?;
+//! net.close().await
+//! # }
 //! ```
 //!
 //! # Layout
@@ -22,6 +29,8 @@
 //! - [`robots`]: [`spawn_sim_robot`] and [`RobotHandle`] (stop, or kill to simulate a crash).
 //! - [`watch`]: [`Watch`], the latest decoded value of a key, a count and a short history.
 //! - [`commands`]: [`send_goal`], [`send_estop`], [`send_raw`], [`GoalStream`].
+//! - [`fleet`]: [`TestFleet`](fleet::TestFleet), a coordinator and N agents, with HTTP
+//!   ([`Api`](fleet::Api)) and WebSocket ([`WsClient`](fleet::WsClient)) clients.
 //! - [`wait`]: [`wait_until`] and [`within`], polling and deadlines with clear errors.
 //!
 //! **Invariant:** every wait in the harness has a timeout, and every subscriber it declares
@@ -31,6 +40,7 @@
 //! failing scenario says which step failed and what was last seen.
 
 pub mod commands;
+pub mod fleet;
 pub mod net;
 pub mod robots;
 pub mod wait;
@@ -41,7 +51,9 @@ pub use commands::{
     send_estop, send_goal, send_raw, wait_for_subscribers,
 };
 pub use net::TestNet;
-pub use robots::{RobotHandle, RobotSession, SimRobotOptions, spawn_sim_robot, spawn_sim_robot_with};
+pub use robots::{
+    RobotHandle, RobotSession, SimRobotOptions, spawn_sim_robot, spawn_sim_robot_with,
+};
 pub use wait::{POLL_INTERVAL, wait_until, within};
 pub use watch::{Received, Watch};
 

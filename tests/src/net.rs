@@ -74,8 +74,9 @@ impl TestNet {
 
     /// Closes every client session (already-closed ones are fine), then the router.
     pub async fn close(self) -> anyhow::Result<()> {
-        let clients =
-            std::mem::take(&mut *self.clients.lock().unwrap_or_else(|poisoned| poisoned.into_inner()));
+        let clients = std::mem::take(
+            &mut *self.clients.lock().unwrap_or_else(|poisoned| poisoned.into_inner()),
+        );
         let mut first_error: Option<anyhow::Error> = None;
         for session in clients.into_iter().chain(std::iter::once(self.router)) {
             if session.is_closed() {

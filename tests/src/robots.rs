@@ -83,7 +83,10 @@ pub async fn spawn_sim_robot(
 
 /// Spawns a robot as `options` say and waits until it is ready. A robot whose service
 /// fails at start (an invalid configuration) is an error naming the service's error.
-pub async fn spawn_sim_robot_with(net: &TestNet, options: SimRobotOptions) -> anyhow::Result<RobotHandle> {
+pub async fn spawn_sim_robot_with(
+    net: &TestNet,
+    options: SimRobotOptions,
+) -> anyhow::Result<RobotHandle> {
     let drive = robot::drive_config(&options.robot).context("the robot configuration")?;
     let hardware = SimHardware::new(drive, options.sim, options.start_pose)?;
     let (session, owns_session) = match options.session {
@@ -191,8 +194,12 @@ impl RobotHandle {
         let task = self.task.take().context("the robot task was already joined")?;
         let outcome = task.await.with_context(|| format!("robot {} task", self.id))?;
         match outcome {
-            Ok(report) => Err(anyhow::anyhow!("robot {} stopped before ready: {report:?}", self.id)),
-            Err(error) => Err(anyhow::Error::new(error).context(format!("robot {} failed to start", self.id))),
+            Ok(report) => {
+                Err(anyhow::anyhow!("robot {} stopped before ready: {report:?}", self.id))
+            }
+            Err(error) => {
+                Err(anyhow::Error::new(error).context(format!("robot {} failed to start", self.id)))
+            }
         }
     }
 
@@ -200,9 +207,13 @@ impl RobotHandle {
         if !self.owns_session || self.session.is_closed() {
             return Ok(());
         }
-        within(SESSION_TIMEOUT, format!("closing robot {}'s session", self.id), self.session.close())
-            .await?
-            .map_err(|error| anyhow::anyhow!("closing robot {}'s session: {error}", self.id))
+        within(
+            SESSION_TIMEOUT,
+            format!("closing robot {}'s session", self.id),
+            self.session.close(),
+        )
+        .await?
+        .map_err(|error| anyhow::anyhow!("closing robot {}'s session: {error}", self.id))
     }
 }
 

@@ -40,9 +40,9 @@ pub async fn within<T>(
     what: impl std::fmt::Display,
     future: impl IntoFuture<Output = T>,
 ) -> anyhow::Result<T> {
-    tokio::time::timeout(timeout, future.into_future()).await.map_err(|_| {
-        anyhow::anyhow!("timed out after {:.2} s: {what}", timeout.as_secs_f64())
-    })
+    tokio::time::timeout(timeout, future.into_future())
+        .await
+        .map_err(|_| anyhow::anyhow!("timed out after {:.2} s: {what}", timeout.as_secs_f64()))
 }
 
 #[cfg(test)]
@@ -65,9 +65,13 @@ mod tests {
             .expect_err("never true");
         assert!(error.to_string().contains("waiting until pigs fly"), "{error}");
 
-        let error = within(Duration::from_millis(10), "a long sleep", tokio::time::sleep(Duration::from_secs(5)))
-            .await
-            .expect_err("too slow");
+        let error = within(
+            Duration::from_millis(10),
+            "a long sleep",
+            tokio::time::sleep(Duration::from_secs(5)),
+        )
+        .await
+        .expect_err("too slow");
         assert!(error.to_string().contains("a long sleep"), "{error}");
         assert_eq!(within(Duration::from_secs(1), "ready", async { 7 }).await.ok(), Some(7));
     }

@@ -41,6 +41,13 @@ const DIRECTIONS: [[f64; 2]; 8] = [
     [FRAC_1_SQRT_2, -FRAC_1_SQRT_2],
 ];
 
+/// Directions the slip residual can see slip in: ahead/back and the diagonals (see
+/// [`strafing_slip_is_invisible_to_the_slip_residual`] for why pure strafing is not among them).
+const RESIDUAL_VISIBLE_DIRECTIONS: [[f64; 2]; 6] =
+    [DIRECTIONS[2], DIRECTIONS[3], DIRECTIONS[4], DIRECTIONS[5], DIRECTIONS[6], DIRECTIONS[7]];
+/// Pure strafing, robot ±X.
+const STRAFE_DIRECTIONS: [[f64; 2]; 2] = [DIRECTIONS[0], DIRECTIONS[1]];
+
 /// One randomized case.
 #[derive(Debug, Clone, Copy)]
 struct Case {
@@ -50,23 +57,23 @@ struct Case {
     sim: SimConfig,
 }
 
-/// `N_CASES` cases from one seed: random start pose and heading, a random direction (every
-/// direction appears), random physics seed, ideal encoders (noise 0, so the slip detector's
-/// verdict is about slip alone).
-fn cases(seed: u64) -> Vec<Case> {
+/// `n_cases` cases from one seed: random start pose and heading, a direction from
+/// `directions` (each appears at least once when `n_cases` allows, the rest are random),
+/// random physics seed, ideal encoders (noise 0, so the slip detector's verdict is about slip
+/// alone).
+fn cases(seed: u64, n_cases: usize, directions: &[[f64; 2]]) -> Vec<Case> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..N_CASES)
+    (0..n_cases)
         .map(|case_idx| {
             let start = Pose2::new(
                 rng.random_range(-1.0..1.0),
                 rng.random_range(-1.0..1.0),
                 rng.random_range(-PI..PI),
             );
-            // The first eight cases cover every direction once; the rest are random.
             let direction_idx =
-                if case_idx < DIRECTIONS.len() { case_idx } else { rng.random_range(0..DIRECTIONS.len()) };
+                if case_idx < directions.len() { case_idx } else { rng.random_range(0..directions.len()) };
             let sim = SimConfig { seed: rng.random(), encoder_noise_ticks: 0.0, ..SimConfig::default() };
-            Case { start, direction: DIRECTIONS[direction_idx], sim }
+            Case { start, direction: directions[direction_idx], sim }
         })
         .collect()
 }
@@ -96,6 +103,8 @@ struct Outcome {
     slip_loops: usize,
     /// Progress along the course, m (true).
     covered_m: f64,
+    /// The simulator's summed wheel slip distance (truth), m.
+    slip_distance_m: f64,
     /// Simulated time, s.
     elapsed_s: f64,
 }
@@ -163,7 +172,13 @@ fn run(case: Case, course: Course, slew: Slew) -> Outcome {
             break;
         }
     }
-    Outcome { error_m: robot.position_error_m(), slip_loops, covered_m: progress_m(&robot), elapsed_s: robot.now_s() }
+    Outcome {
+        error_m: robot.position_error_m(),
+        slip_loops,
+        covered_m: progress_m(&robot),
+        slip_distance_m: robot.sim().slip_distance_m(),
+        elapsed_s: robot.now_s(),
+    }
 }
 
 struct Summary {
@@ -171,6 +186,8 @@ struct Summary {
     max_error_m: f64,
     runs_with_slip: usize,
     slip_loops: usize,
+    mean_slip_distance_m: f64,
+    mean_elapsed_s: f64,
 }
 
 fn summarize(outcomes: &[Outcome]) -> Summary {
@@ -179,6 +196,8 @@ fn summarize(outcomes: &[Outcome]) -> Summary {
         max_error_m: outcomes.iter().fold(0.0, |acc, o| acc.max(o.error_m)),
         runs_with_slip: outcomes.iter().filter(|o| o.slip_loops > 0).count(),
         slip_loops: outcomes.iter().map(|o| o.slip_loops).sum(),
+        mean_slip_distance_m: outcomes.iter().map(|o| o.slip_distance_m).sum::<f64>() / outcomes.len() as f64,
+        mean_elapsed_s: outcomes.iter().map(|o| o.elapsed_s).sum::<f64>() / outcomes.len() as f64,
     }
 }
 
@@ -186,43 +205,42 @@ fn print_summary(label: &str, outcomes: &[Outcome]) {
     let summary = summarize(outcomes);
     println!(
         "{label}: odometry error mean {:.2} mm, max {:.2} mm over {} runs; slip detector fired in \
-         {} runs, {} loops in all",
+         {} runs, {} loops in all; true wheel slip {:.1} mm per run; {:.1} s simulated per run",
         summary.mean_error_m * 1e3,
         summary.max_error_m * 1e3,
         outcomes.len(),
         summary.runs_with_slip,
         summary.slip_loops,
+        summary.mean_slip_distance_m * 1e3,
+        summary.mean_elapsed_s,
     );
 }
 
 #[test]
 fn full_speed_straight_course_with_slew_limit_tracks_within_one_percent() {
-    let cases = cases(2024);
+    let cases = cases(2024, N_CASES, &DIRECTIONS);
     let outcomes: Vec<Outcome> = cases.iter().map(|case| run(*case, Course::Straight, Slew::Default)).collect();
-    print_summary("3 m straight, default slew", &outcomes);
+    print_summary("3 m straight at full speed, default slew", &outcomes);
     for (case, outcome) in cases.iter().zip(&outcomes) {
-        println!("  {:?} heading {:+.2}: {:.2} mm, {:.2} s", case.direction, case.start.heading_rad, outcome.error_m * 1e3, outcome.elapsed_s);
         assert!(outcome.covered_m >= COURSE_M, "{case:?}: {outcome:?}");
         assert!(outcome.error_m <= 0.01 * COURSE_M, "{case:?}: {outcome:?}");
         assert_eq!(outcome.slip_loops, 0, "{case:?}: the slew-limited robot should keep traction");
+        assert!(outcome.slip_distance_m < 1e-6, "{case:?}: {outcome:?}");
     }
 }
 
 #[test]
 fn abrupt_reversals_without_slew_limit_slip_and_lose_track() {
-    let cases = cases(7);
+    let cases = cases(7, N_CASES, &RESIDUAL_VISIBLE_DIRECTIONS);
     let without: Vec<Outcome> =
         cases.iter().map(|case| run(*case, Course::Reversals, Slew::Disabled)).collect();
     let with: Vec<Outcome> = cases.iter().map(|case| run(*case, Course::Reversals, Slew::Default)).collect();
-    print_summary("3 m with reversals every ~0.4 s, slew disabled", &without);
-    print_summary("3 m with reversals every ~0.4 s, default slew", &with);
-    for ((case, a), b) in cases.iter().zip(&without).zip(&with) {
-        println!("  {:?}: {:.2} mm without slew ({} slip loops), {:.2} mm with", case.direction, a.error_m * 1e3, a.slip_loops, b.error_m * 1e3);
-    }
+    print_summary("3 m, full reversals every ~0.4 s, slew disabled", &without);
+    print_summary("3 m, full reversals every ~0.4 s, default slew ", &with);
     let summary_without = summarize(&without);
     let summary_with = summarize(&with);
     println!(
-        "slew limiting improves tracking {:.1}× on average",
+        "slew limiting cuts the mean odometry error {:.1}× on the reversal course",
         summary_without.mean_error_m / summary_with.mean_error_m
     );
     for (case, outcome) in cases.iter().zip(&without) {
@@ -231,6 +249,7 @@ fn abrupt_reversals_without_slew_limit_slip_and_lose_track() {
     }
     for (case, outcome) in cases.iter().zip(&with) {
         assert!(outcome.covered_m >= COURSE_M, "{case:?}: {outcome:?}");
+        assert!(outcome.error_m <= 0.01 * COURSE_M, "{case:?}: {outcome:?}");
         assert_eq!(outcome.slip_loops, 0, "{case:?}: the slew-limited robot should keep traction");
     }
     assert!(
@@ -239,4 +258,25 @@ fn abrupt_reversals_without_slew_limit_slip_and_lose_track() {
         summary_without.mean_error_m,
         summary_with.mean_error_m
     );
+}
+
+/// Strafing, the loaded front pair (0, 1) grips better than the back pair (2, 3), so the
+/// wheel distances slip in the pattern `(−a, −a, +b, +b)`. That is a rigid twist (a strafe
+/// plus a rotation): `ρ = Δs0 − Δs1 + Δs2 − Δs3` stays 0 and the slip detector cannot see it,
+/// while the odometry takes the difference for a turn and drifts sideways. Only slew
+/// limiting protects this direction.
+#[test]
+fn strafing_slip_is_invisible_to_the_slip_residual() {
+    let cases = cases(11, 6, &STRAFE_DIRECTIONS);
+    let without: Vec<Outcome> =
+        cases.iter().map(|case| run(*case, Course::Reversals, Slew::Disabled)).collect();
+    let with: Vec<Outcome> = cases.iter().map(|case| run(*case, Course::Reversals, Slew::Default)).collect();
+    print_summary("3 m strafing, full reversals every ~0.4 s, slew disabled", &without);
+    print_summary("3 m strafing, full reversals every ~0.4 s, default slew ", &with);
+    for ((case, a), b) in cases.iter().zip(&without).zip(&with) {
+        assert!(a.slip_distance_m > 0.05, "{case:?}: the wheels should slip: {a:?}");
+        assert_eq!(a.slip_loops, 0, "{case:?}: ρ should stay at rounding level");
+        assert!(a.error_m > 0.01 * COURSE_M, "{case:?}: the slip should still cost accuracy: {a:?}");
+        assert!(b.error_m <= 0.01 * COURSE_M && b.slip_loops == 0, "{case:?}: {b:?}");
+    }
 }

@@ -119,7 +119,10 @@ fn print_preamble(fleet: &Path) {
     let load: Vec<&str> = load.split_whitespace().take(3).collect();
     println!("robot service benchmarks");
     println!("  fleet binary: {} (built {age} ago)", fleet.display());
-    println!("  machine: {cpus} CPUs; load average {} at start (other work on the machine counts too)", load.join(" "));
+    println!(
+        "  machine: {cpus} CPUs; load average {} at start (other work on the machine counts too)",
+        load.join(" ")
+    );
 }
 
 /// `fleet <subcommand…> --mode client --connect <endpoint>`, logging warnings only.
@@ -138,7 +141,9 @@ async fn one_robot_process(
     settings: &Settings,
 ) -> anyhow::Result<()> {
     let window_s = settings.window.as_secs_f64();
-    println!("\n1. one `fleet robot` process, client of the bench's router, {window_s:.0} s windows");
+    println!(
+        "\n1. one `fleet robot` process, client of the bench's router, {window_s:.0} s windows"
+    );
     let probe = FleetProbe::start(router).await?;
     let robot_id = RobotId::new("bench0")?;
     let mut command = fleet_command(fleet, &["robot", "--id", robot_id.as_str()], endpoint);
@@ -153,7 +158,8 @@ async fn one_robot_process(
     let mut worst_cpu: f64 = 0.0;
     let mut worst_rss_mb: f64 = 0.0;
     for phase in ["idle", "driven"] {
-        let goals = (phase == "driven").then(|| spawn_goal_stream(router.clone(), robot_id.clone()));
+        let goals =
+            (phase == "driven").then(|| spawn_goal_stream(router.clone(), robot_id.clone()));
         if goals.is_some() {
             tokio::time::sleep(Duration::from_secs(1)).await;
         }
@@ -175,11 +181,10 @@ async fn one_robot_process(
             figures.mean_pose_hz, figures.late_ticks, cpu_percent, rss_mb, peak_mb
         );
     }
-    println!(
-        "  CPU {worst_cpu:.2} % of a core (target ≤ {ROBOT_CPU_TARGET_PERCENT} %): {}; RSS {worst_rss_mb:.1} MB (target ≤ {ROBOT_RSS_TARGET_MB} MB): {}",
-        verdict(worst_cpu <= ROBOT_CPU_TARGET_PERCENT),
-        verdict(worst_rss_mb <= ROBOT_RSS_TARGET_MB)
-    );
+    let cpu_met = verdict(worst_cpu <= ROBOT_CPU_TARGET_PERCENT);
+    let rss_met = verdict(worst_rss_mb <= ROBOT_RSS_TARGET_MB);
+    println!("  CPU {worst_cpu:.2} % of a core (target ≤ {ROBOT_CPU_TARGET_PERCENT} %): {cpu_met}");
+    println!("  RSS {worst_rss_mb:.1} MB (target ≤ {ROBOT_RSS_TARGET_MB} MB): {rss_met}");
     child.stop(Duration::from_secs(10))?;
     Ok(())
 }
@@ -235,10 +240,18 @@ async fn sim_capacity(
     started: Instant,
 ) -> anyhow::Result<()> {
     let window_s = settings.window.as_secs_f64();
-    println!("\n2. `fleet sim --robots N`: one process, one shared session, {window_s:.0} s window after 3 s warm-up");
+    println!(
+        "\n2. `fleet sim --robots N`: one process, one shared session, {window_s:.0} s window after 3 s warm-up"
+    );
     println!(
         "  {:>5} {:>22} {:>18} {:>13} {:>9} {:>9} {:>14}  verdict",
-        "N", "pose Hz/robot mean/min", "late/robot-second", "late % ticks", "sim CPU%", "sim MB", "router CPU%"
+        "N",
+        "pose Hz/robot mean/min",
+        "late/robot-second",
+        "late % ticks",
+        "sim CPU%",
+        "sim MB",
+        "router CPU%"
     );
     let mut best: Option<usize> = None;
     for &n_robots in &settings.sizes {
@@ -271,7 +284,9 @@ async fn sim_capacity(
             100.0 * LATE_TOLERANCE,
             verdict(n >= SIM_CAPACITY_TARGET)
         ),
-        None => println!("  no fleet size tried keeps 40 Hz (target ≥ {SIM_CAPACITY_TARGET}): MISSED"),
+        None => {
+            println!("  no fleet size tried keeps 40 Hz (target ≥ {SIM_CAPACITY_TARGET}): MISSED")
+        }
     }
     Ok(())
 }
@@ -305,7 +320,14 @@ async fn measure_sim(
         eprintln!("  warning: {error}");
     }
     drop(probe);
-    Ok(SimRow { n_robots, figures, cpu_percent, rss_mb: rss_kib as f64 / 1024.0, router_cpu_percent, window_s })
+    Ok(SimRow {
+        n_robots,
+        figures,
+        cpu_percent,
+        rss_mb: rss_kib as f64 / 1024.0,
+        router_cpu_percent,
+        window_s,
+    })
 }
 
 /// Waits until `n_robots` robots have reported a status (or the child dies, or `timeout`).

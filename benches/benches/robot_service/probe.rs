@@ -63,7 +63,8 @@ impl FleetProbe {
                 let mut state = lock(&status_sink);
                 match decoded {
                     Ok(status) => {
-                        let counters = StatusCounters { loops: status.loops, late_ticks: status.late_ticks };
+                        let counters =
+                            StatusCounters { loops: status.loops, late_ticks: status.late_ticks };
                         state.status.insert(status.robot_id.as_str().to_owned(), counters);
                     }
                     Err(_) => state.bad_status += 1,
@@ -106,7 +107,12 @@ pub struct WindowFigures {
 
 impl WindowFigures {
     /// Compares two snapshots taken `window_s` apart, for a fleet of `n_robots`.
-    pub fn between(before: &ProbeSnapshot, after: &ProbeSnapshot, window_s: f64, n_robots: usize) -> Self {
+    pub fn between(
+        before: &ProbeSnapshot,
+        after: &ProbeSnapshot,
+        window_s: f64,
+        n_robots: usize,
+    ) -> Self {
         let mut total_poses = 0u64;
         let mut min_pose_hz = f64::INFINITY;
         for (robot, count) in &after.poses {

@@ -19,9 +19,10 @@ pub struct ChildGuard {
 impl ChildGuard {
     /// Spawns `command` (stdin and stdout null, stderr to a log file in the temp dir).
     pub fn spawn(name: &str, command: &mut Command) -> anyhow::Result<ChildGuard> {
-        let log_path =
-            std::env::temp_dir().join(format!("robot_service_bench-{}-{name}.log", std::process::id()));
-        let log = File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
+        let log_path = std::env::temp_dir()
+            .join(format!("robot_service_bench-{}-{name}.log", std::process::id()));
+        let log =
+            File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
         let child = command
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -42,7 +43,11 @@ impl ChildGuard {
             anyhow::bail!("{} was already stopped", self.name);
         };
         if let Some(status) = child.try_wait()? {
-            anyhow::bail!("{} exited early with {status}; log tail:\n{}", self.name, self.log_tail());
+            anyhow::bail!(
+                "{} exited early with {status}; log tail:\n{}",
+                self.name,
+                self.log_tail()
+            );
         }
         Ok(())
     }
@@ -112,7 +117,10 @@ pub fn memory_kib(pid: u32) -> anyhow::Result<(u64, u64)> {
     let path = format!("/proc/{pid}/status");
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
     let value = |name: &str| -> anyhow::Result<u64> {
-        let line = text.lines().find(|line| line.starts_with(name)).with_context(|| format!("no {name}"))?;
+        let line = text
+            .lines()
+            .find(|line| line.starts_with(name))
+            .with_context(|| format!("no {name}"))?;
         line.split_whitespace().nth(1).context("no value")?.parse().context("number")
     };
     Ok((value("VmRSS:")?, value("VmHWM:")?))
@@ -129,7 +137,12 @@ pub struct CpuMeter {
 impl CpuMeter {
     /// Starts measuring `pid` now.
     pub fn start(pid: u32) -> anyhow::Result<CpuMeter> {
-        Ok(CpuMeter { pid, started: Instant::now(), ticks: cpu_ticks(pid)?, ticks_per_s: clock_ticks_per_s() })
+        Ok(CpuMeter {
+            pid,
+            started: Instant::now(),
+            ticks: cpu_ticks(pid)?,
+            ticks_per_s: clock_ticks_per_s(),
+        })
     }
 
     /// % of one core used since [`CpuMeter::start`].

@@ -11,6 +11,7 @@
 
 use std::sync::atomic::Ordering;
 
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
 use axum::http::{HeaderMap, StatusCode, header};
@@ -44,7 +45,7 @@ pub async fn ws_handler(
     State(state): State<AppState>,
     Query(query): Query<WsQuery>,
     headers: HeaderMap,
-    upgrade: WebSocketUpgrade,
+    upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Response {
     if state.api_token.is_some() {
         if let Err(error) = check_token(&state, &headers, query.token.as_deref()) {
@@ -55,6 +56,13 @@ pub async fn ws_handler(
             return ApiError::new(StatusCode::FORBIDDEN, "bad_origin", "the Origin header must match the Host").into_response();
         }
     }
+    // The token is checked before the upgrade, so a plain GET learns whether it is accepted.
+    let upgrade = match upgrade {
+        Ok(upgrade) => upgrade,
+        Err(rejection) => {
+            return ApiError::new(StatusCode::UPGRADE_REQUIRED, "websocket_required", rejection.to_string()).into_response();
+        }
+    };
     let fleet = state.fleet.clone();
     upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES).on_upgrade(move |socket| client(socket, fleet))
 }

@@ -30,6 +30,9 @@ pub struct DriveParams {
     pub slew_power_per_s: f64,
     /// Control loop period. Default 0.025 s.
     pub loop_period_s: f64,
+    /// Loaded wheel-speed time constant of the motors, for the lag feedforward
+    /// ([`crate::lag::LagFeedforward`]); 0 disables it. Default 0.060 s.
+    pub motor_time_constant_s: f64,
 }
 
 impl Default for DriveParams {
@@ -44,6 +47,7 @@ impl Default for DriveParams {
             wheel_free_speed_m_per_s: 100.0 / 60.0 * PI * 0.1016,
             slew_power_per_s: 800.0,
             loop_period_s: 0.025,
+            motor_time_constant_s: 0.060,
         }
     }
 }
@@ -86,6 +90,12 @@ impl DriveConfig {
         ];
         for (field, value) in checks {
             positive_finite(field, value)?;
+        }
+        if !(params.motor_time_constant_s.is_finite() && params.motor_time_constant_s >= 0.0) {
+            return Err(ConfigError::NotPositiveFinite {
+                field: "motor_time_constant_s",
+                value: params.motor_time_constant_s,
+            });
         }
         let heading_gain_per_m = match params.heading_gain_per_m {
             Some(k) => positive_finite("heading_gain_per_m", k)?,
@@ -131,6 +141,10 @@ impl DriveConfig {
     /// Loop period.
     pub fn loop_period_s(&self) -> f64 {
         self.params.loop_period_s
+    }
+    /// Motor time constant for the lag feedforward, s (0 = off).
+    pub fn motor_time_constant_s(&self) -> f64 {
+        self.params.motor_time_constant_s
     }
     /// Fastest pure translation the wheels allow: with all four wheels at free speed,
     /// `|v| = √2 · w_max` along a robot axis (|e_i · v| = |v|/√2 per wheel).

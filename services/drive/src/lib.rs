@@ -15,6 +15,7 @@
 //! - [`slip`]: the slip residual detector.
 //! - [`mixer`]: body twist to motor powers, desaturation, field-centric conversion.
 //! - [`slew`]: the per-second slew-rate limiter.
+//! - [`lag`]: motor lag feedforward, so the wheels follow the slew-limited ramp.
 //! - [`controller`]: the point-to-point P-controller and its goal status.
 //! - [`calibration`]: `K` and wheel scale from logged runs.
 //!
@@ -27,6 +28,7 @@ pub mod calibration;
 pub mod config;
 pub mod controller;
 pub mod geometry;
+pub mod lag;
 pub mod mixer;
 pub mod odometry;
 pub mod reference;
@@ -39,6 +41,7 @@ pub use controller::{
     AbortReason, ControllerConfig, ControllerOutput, GoalPhase, GoalPose, GoalTracker,
 };
 pub use geometry::{Pose2, Twist, WheelDistances, WheelPowers, WheelTicks};
+pub use lag::LagFeedforward;
 pub use mixer::{Mixer, VelocityFrame};
 pub use odometry::{BodyDelta, Integrator, Odometry, OdometryStep};
 pub use slew::SlewLimiter;

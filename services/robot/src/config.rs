@@ -27,6 +27,7 @@ pub fn drive_params(config: &RobotConfig) -> DriveParams {
         wheel_free_speed_m_per_s: config.wheel_free_speed_m_per_s,
         slew_power_per_s: config.slew_power_per_s,
         loop_period_s: config.loop_period_s,
+        motor_time_constant_s: config.motor_time_constant_s,
     }
 }
 

@@ -6,7 +6,8 @@
 //! 1. odometry update from the deltas;
 //! 2. pick the goal: the latest valid one, if still live (e-stop and the watchdog override);
 //! 3. mix (a `floor` goal is converted with the heading just estimated), desaturate,
-//!    slew-limit — or stop at once, bypassing the slew limiter, when there is no live goal;
+//!    slew-limit, lead by the motor lag feedforward — or stop at once, bypassing the slew
+//!    limiter, when there is no live goal;
 //! 4. return the powers to write and the pose to publish.
 //!
 //! Motion safety:
@@ -20,8 +21,8 @@
 use std::collections::BTreeMap;
 
 use drive::{
-    DriveConfig, Integrator, Mixer, Odometry, OdometryStep, Pose2, SlewLimiter, Twist,
-    VelocityFrame, WheelPowers, WheelTicks,
+    DriveConfig, Integrator, LagFeedforward, Mixer, Odometry, OdometryStep, Pose2, SlewLimiter,
+    Twist, VelocityFrame, WheelPowers, WheelTicks,
 };
 use proto::{EstopState, Frame, ProtoError, VelocityGoal, WatchdogState};
 
@@ -155,6 +156,8 @@ pub struct RobotCore {
     odometry: Odometry,
     mixer: Mixer,
     slew: SlewLimiter,
+    lag: LagFeedforward,
+    applied: WheelPowers,
     goal: Option<LiveGoal>,
     last_seq_by_sender: BTreeMap<String, (u64, u64)>,
     accept_order: u64,
@@ -179,6 +182,8 @@ impl RobotCore {
             odometry: Odometry::new(config.drive, config.integrator, start),
             mixer: Mixer::new(&config.drive),
             slew,
+            lag: LagFeedforward::new(config.drive.motor_time_constant_s(), config.drive.max_power()),
+            applied: [0.0; 4],
             goal: None,
             last_seq_by_sender: BTreeMap::new(),
             accept_order: 0,
@@ -265,10 +270,15 @@ impl RobotCore {
             Some(goal) if !self.estop.engaged() => {
                 let target =
                     self.mixer.mix_in_frame(goal.twist, goal.frame, odometry.pose.heading_rad);
-                (self.slew.step(target, dt_s), WatchdogState::Ok)
+                let ramped = self.slew.step(target, dt_s);
+                (self.lag.apply(ramped, dt_s), WatchdogState::Ok)
             }
-            _ => (self.slew.stop(), WatchdogState::Idle),
+            _ => {
+                self.lag.reset();
+                (self.slew.stop(), WatchdogState::Idle)
+            }
         };
+        self.applied = powers;
         self.status_dirty |= watchdog != self.watchdog;
         self.status_dirty |= odometry.slip_detected != self.last_slip_detected;
         self.watchdog = watchdog;
@@ -287,7 +297,7 @@ impl RobotCore {
     }
     /// Powers applied by the last tick.
     pub fn powers(&self) -> WheelPowers {
-        self.slew.current()
+        self.applied
     }
     /// Latched e-stop flags.
     pub fn estop(&self) -> EstopState {

@@ -454,3 +454,71 @@ fn contact_solve_matches_a_direct_solution_and_respects_limits() {
     let residual: f64 = gap[1] - (0..4).map(|col| system[1][col] * forces[col]).sum::<f64>();
     assert!(residual < 0.0, "{residual}");
 }
+
+#[test]
+fn zz_timing_probe() {
+    let mut robot = robot_with(SimConfig::default());
+    let n = 2_000_000_u32;
+    let start = std::time::Instant::now();
+    for i in 0..n {
+        // Alternate phases: rolling cruise, slipping reversals.
+        let phase = (i / 400) % 2;
+        robot.set_motor_powers(if phase == 0 { full_forward_powers() } else { full_forward_powers().map(|p| -p) });
+        robot.step(0.001);
+    }
+    let per_ns = start.elapsed().as_nanos() as f64 / f64::from(n);
+    let mut rolling = robot_with(SimConfig::default());
+    rolling.set_motor_powers(mixer().mix(Twist::new(0.1, 0.3, 0.5)));
+    let start = std::time::Instant::now();
+    for _ in 0..n {
+        rolling.step(0.001);
+    }
+    let rolling_ns = start.elapsed().as_nanos() as f64 / f64::from(n);
+    eprintln!("TIMING: {per_ns:.1} ns per sub-step (reversals), {rolling_ns:.1} ns rolling; {:?}", robot.truth_pose());
+}
+
+#[test]
+fn zz_probe_slew_slip() {
+    for (name, twist) in [("fwd", Twist::new(0.0, 10.0, 0.0)), ("strafe", Twist::new(10.0, 0.0, 0.0)), ("diag", Twist::new(10.0, 10.0, 0.0))] {
+        let full = mixer().mix(twist);
+        let mut slew = SlewLimiter::new(800.0);
+        let mut robot = robot_with(SimConfig::default());
+        let mut last = 0.0;
+        for loop_idx in 0..200 {
+            let target = if loop_idx < 100 { full } else { [0.0; 4] };
+            robot.set_motor_powers(slew.step(target, LOOP_S));
+            let mut max_slip: f64 = 0.0;
+            let mut max_share: f64 = 0.0;
+            for _ in 0..25 {
+                robot.step(0.001);
+                max_slip = robot.wheel_slip_speeds_m_per_s().iter().fold(max_slip, |a, s| a.max(s.abs()));
+                let f = robot.wheel_contact_forces_n(); let l = robot.wheel_friction_limits_n();
+                for i in 0..4 { max_share = max_share.max(f[i].abs()/l[i]); }
+            }
+            let d = robot.slip_distance_m();
+            if d - last > 1e-7 { eprintln!("{name} loop {loop_idx}: slip +{:.3e} m, max slip {max_slip:.3e}, share {max_share:.3} sliding {:?}", d - last, robot.wheels_slipping()); }
+            last = d;
+        }
+        eprintln!("{name}: total {:.3e}", robot.slip_distance_m());
+    }
+}
+
+#[test]
+fn zz_probe_offline() {
+    let wire = proto::RobotConfig::default();
+    let drive = robot::drive_config(&wire).expect("valid");
+    let core = robot::CoreConfig::from_robot_config(&wire, drive);
+    let start = Pose2::new(-0.66, 0.96, 1.1668919972526197);
+    let mut robot = crate::offline::OfflineRobot::new(core, drive, SimConfig::default(), start).expect("ok");
+    let speed = core.max_speed_m_per_s * (1.0 - 1e-9);
+    let mut last = 0.0;
+    for seq in 1..300_u64 {
+        let v = if seq < 150 { speed } else { 0.0 };
+        let goal = proto::VelocityGoal { frame: proto::Frame::Robot, vx_m_per_s: v, vy_m_per_s: 0.0, omega_rad_per_s: 0.0, ttl_ms: 200, seq, sender: "t".into(), stamp_ms: None };
+        robot.offer(&goal).expect("ok");
+        let out = robot.step(LOOP_S);
+        let d = robot.sim().slip_distance_m();
+        if d - last > 1e-7 { eprintln!("loop {seq}: slip +{:.3e}, powers {:?}, slip {:?}, forces {:?}", d - last, out.powers, robot.sim().wheel_slip_speeds_m_per_s(), robot.sim().wheel_contact_forces_n()); }
+        last = d;
+    }
+}

@@ -38,7 +38,10 @@ fn a_goal_drives_and_the_watchdog_stops_it() {
     // Forward: wheels 0 and 3 positive, 1 and 2 negative, ramping under the slew limit.
     let p = out.powers;
     assert!(p[0] > 0.0 && p[3] > 0.0 && p[1] < 0.0 && p[2] < 0.0, "{p:?}");
-    assert!(p[0] <= 800.0 * DT_S + 1e-9);
+    // The slew limiter allows 800/s · 25 ms = 20 power units; the lag feedforward leads that
+    // step by τ/dt (0.06 / 0.025) so the motors follow the ramp.
+    let slew_step = 800.0 * DT_S;
+    assert!((p[0] - slew_step * (1.0 + 0.06 / DT_S)).abs() < 1e-9, "{p:?}");
     // cmd_timeout 100 ms after receipt (ttl 500 ms is longer): 0.11 s is the deadline.
     assert!(!is_zero(core.tick([0; 4], 0.1, DT_S).powers));
     let out = core.tick([0; 4], 0.125, DT_S);

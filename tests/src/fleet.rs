@@ -1,0 +1,415 @@
+//! [`TestFleet`]: a coordinator and N simulated agents in one test process, on a private
+//! zenoh network, with an HTTP client ([`Api`]) and WebSocket watchers ([`WsClient`]).
+//!
+//! ```ignore
+//! let fleet = TestFleet::start(4).await?;
+//! let status = fleet.api.post_goal("r0", json!({"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0})).await?;
+//! fleet.wait_goal_terminal("r0", Duration::from_secs(10)).await?;
+//! ```
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::Context;
+use drive::Pose2;
+use futures::{SinkExt, StreamExt};
+use proto::{FleetEvent, GoalState, GoalStatus, Pose, RobotId, RobotStatus, RobotTopic, RobotView};
+use serde_json::Value;
+use tokio_util::sync::CancellationToken;
+
+use crate::robots::{RobotHandle, SimRobotOptions, spawn_sim_robot_with};
+use crate::wait::{POLL_INTERVAL, wait_until, within};
+use crate::{TestNet, Watch};
+
+/// Longest time for one HTTP request.
+pub const HTTP_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// A coordinator (router session, HTTP on a free port) and its simulated robots.
+pub struct TestFleet {
+    /// The zenoh network (the router is the coordinator's session).
+    pub net: TestNet,
+    /// HTTP client of the coordinator.
+    pub api: Api,
+    /// The coordinator's bound HTTP address.
+    pub http_addr: SocketAddr,
+    robots: BTreeMap<String, RobotHandle>,
+    truths: BTreeMap<String, Watch<Pose>>,
+    statuses: BTreeMap<String, Watch<RobotStatus>>,
+    observer: zenoh::Session,
+    shutdown: CancellationToken,
+    coordinator: Option<coordinator::RunningCoordinator>,
+}
+
+/// Options of a test fleet.
+#[derive(Debug, Clone, Default)]
+pub struct FleetOptions {
+    /// API token of the coordinator.
+    pub api_token: Option<String>,
+}
+
+impl TestFleet {
+    /// A coordinator and `n` robots `r0 … r{n−1}` at the default start poses, all online.
+    pub async fn start(n: usize) -> anyhow::Result<TestFleet> {
+        Self::start_with(n, FleetOptions::default()).await
+    }
+
+    /// As [`TestFleet::start`] with options.
+    pub async fn start_with(n: usize, options: FleetOptions) -> anyhow::Result<TestFleet> {
+        let net = TestNet::start().await?;
+        let shutdown = CancellationToken::new();
+        let config = coordinator::CoordinatorConfig {
+            api_token: options.api_token.clone(),
+            ..coordinator::CoordinatorConfig::new(SocketAddr::from(([127, 0, 0, 1], 0)))
+        };
+        let running = coordinator::start(config, net.router().clone(), shutdown.clone()).await?;
+        let http_addr = running.http_addr;
+        let observer = net.client().await?;
+        let mut fleet = TestFleet {
+            api: Api::new(http_addr, options.api_token),
+            http_addr,
+            robots: BTreeMap::new(),
+            truths: BTreeMap::new(),
+            statuses: BTreeMap::new(),
+            observer,
+            shutdown,
+            coordinator: Some(running),
+            net,
+        };
+        let starts = sim_agent::start_poses(n, 3.66, 3.66);
+        for (robot_idx, start) in starts.into_iter().enumerate() {
+            fleet.spawn(&format!("r{robot_idx}"), start).await?;
+        }
+        for robot_idx in 0..n {
+            fleet.wait_state(&format!("r{robot_idx}"), "online", Duration::from_secs(10)).await?;
+        }
+        Ok(fleet)
+    }
+
+    /// Spawns (or respawns) robot `id` at `start` and watches its truth and status.
+    pub async fn spawn(&mut self, id: &str, start: Pose2) -> anyhow::Result<()> {
+        let options = SimRobotOptions { start_pose: start, ..SimRobotOptions::new(id)? };
+        let handle = spawn_sim_robot_with(&self.net, options).await?;
+        let truth = Watch::subscribe(&self.observer, handle.key(RobotTopic::Truth)).await?;
+        let status = Watch::subscribe(&self.observer, handle.key(RobotTopic::Status)).await?;
+        wait_until(Duration::from_secs(5), format!("{id}'s first truth and status"), || {
+            truth.latest().is_some() && status.latest().is_some()
+        })
+        .await?;
+        self.truths.insert(id.to_owned(), truth);
+        self.statuses.insert(id.to_owned(), status);
+        self.robots.insert(id.to_owned(), handle);
+        Ok(())
+    }
+
+    /// Aborts robot `id`'s task, as a crash would (its liveliness token goes away).
+    pub async fn kill(&mut self, id: &str) -> anyhow::Result<()> {
+        let handle = self.robots.remove(id).with_context(|| format!("no robot {id}"))?;
+        handle.kill().await
+    }
+
+    /// Ids of the robots spawned, sorted.
+    pub fn robot_ids(&self) -> Vec<String> {
+        self.robots.keys().cloned().collect()
+    }
+
+    /// The latest ground truth of `id`.
+    pub fn truth(&self, id: &str) -> Option<Pose> {
+        self.truths.get(id).and_then(Watch::latest)
+    }
+
+    /// The latest status of `id`.
+    pub fn status(&self, id: &str) -> Option<RobotStatus> {
+        self.statuses.get(id).and_then(Watch::latest)
+    }
+
+    /// Waits until the coordinator reports `id` in `state` ("online", "stale", "offline").
+    pub async fn wait_state(
+        &self,
+        id: &str,
+        state: &str,
+        timeout: Duration,
+    ) -> anyhow::Result<RobotView> {
+        let deadline = tokio::time::Instant::now() + timeout;
+        loop {
+            if let Ok(view) = self.api.robot(id).await
+                && serde_json::to_value(view.state)?.as_str() == Some(state)
+            {
+                return Ok(view);
+            }
+            if tokio::time::Instant::now() >= deadline {
+                anyhow::bail!(
+                    "timed out after {:.2} s waiting for {id} to be {state}",
+                    timeout.as_secs_f64()
+                );
+            }
+            tokio::time::sleep(POLL_INTERVAL * 4).await;
+        }
+    }
+
+    /// Waits until `id`'s current goal is terminal and returns it.
+    pub async fn wait_goal_terminal(
+        &self,
+        id: &str,
+        timeout: Duration,
+    ) -> anyhow::Result<GoalStatus> {
+        let deadline = tokio::time::Instant::now() + timeout;
+        loop {
+            let goal = self.api.goal(id).await?;
+            if goal.state.is_terminal() {
+                return Ok(goal);
+            }
+            if tokio::time::Instant::now() >= deadline {
+                anyhow::bail!(
+                    "timed out after {:.2} s waiting for {id}'s goal to end: {goal:?}",
+                    timeout.as_secs_f64()
+                );
+            }
+            tokio::time::sleep(POLL_INTERVAL * 4).await;
+        }
+    }
+
+    /// Waits until `condition` holds for `id`'s truth.
+    pub async fn wait_truth(
+        &self,
+        id: &str,
+        timeout: Duration,
+        what: &str,
+        condition: impl Fn(&Pose) -> bool,
+    ) -> anyhow::Result<Pose> {
+        let watch = self.truths.get(id).with_context(|| format!("no truth watch for {id}"))?;
+        wait_until(timeout, format!("{id}: {what}"), || {
+            watch.latest().is_some_and(|pose| condition(&pose))
+        })
+        .await?;
+        watch.latest().context("truth vanished")
+    }
+
+    /// Stops every robot and the coordinator, and closes every session.
+    pub async fn stop(mut self) -> anyhow::Result<()> {
+        for (_, robot) in std::mem::take(&mut self.robots) {
+            robot.stop().await?;
+        }
+        self.shutdown.cancel();
+        if let Some(running) = self.coordinator.take() {
+            within(Duration::from_secs(10), "stopping the coordinator", running.wait()).await?;
+        }
+        self.truths.clear();
+        self.statuses.clear();
+        self.net.close().await
+    }
+}
+
+/// A JSON HTTP client of one coordinator.
+#[derive(Debug, Clone)]
+pub struct Api {
+    base: String,
+    client: reqwest::Client,
+    token: Option<String>,
+}
+
+/// A reply: status code and JSON body (`Value::Null` if not JSON).
+#[derive(Debug, Clone)]
+pub struct Reply {
+    /// HTTP status.
+    pub status: u16,
+    /// Parsed body.
+    pub body: Value,
+}
+
+impl Api {
+    /// A client of `addr`, sending `token` as a bearer token when given.
+    pub fn new(addr: SocketAddr, token: Option<String>) -> Api {
+        let client = reqwest::Client::builder().timeout(HTTP_TIMEOUT).build().unwrap_or_default();
+        Api { base: format!("http://{addr}"), client, token }
+    }
+
+    /// The same client without a token.
+    pub fn without_token(&self) -> Api {
+        Api { token: None, ..self.clone() }
+    }
+
+    /// `method path` with a raw body.
+    pub async fn send(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        body: Option<Vec<u8>>,
+    ) -> anyhow::Result<Reply> {
+        let mut request = self.client.request(method.clone(), format!("{}{path}", self.base));
+        if let Some(token) = &self.token {
+            request = request.bearer_auth(token);
+        }
+        if let Some(body) = body {
+            request = request.header("content-type", "application/json").body(body);
+        }
+        let response = request.send().await.with_context(|| format!("{method} {path}"))?;
+        let status = response.status().as_u16();
+        let bytes = response.bytes().await?;
+        let body = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+        Ok(Reply { status, body })
+    }
+
+    /// `GET path`.
+    pub async fn get(&self, path: &str) -> anyhow::Result<Reply> {
+        self.send(reqwest::Method::GET, path, None).await
+    }
+
+    /// `POST path` with JSON.
+    pub async fn post(&self, path: &str, body: &Value) -> anyhow::Result<Reply> {
+        self.send(reqwest::Method::POST, path, Some(serde_json::to_vec(body)?)).await
+    }
+
+    /// `DELETE path`.
+    pub async fn delete(&self, path: &str) -> anyhow::Result<Reply> {
+        self.send(reqwest::Method::DELETE, path, None).await
+    }
+
+    /// `POST /api/robots/{id}/goal`, expecting 202.
+    pub async fn post_goal(&self, id: &str, goal: Value) -> anyhow::Result<GoalStatus> {
+        let reply = self.post(&format!("/api/robots/{id}/goal"), &goal).await?;
+        anyhow::ensure!(
+            reply.status == 202,
+            "goal for {id} refused: {} {}",
+            reply.status,
+            reply.body
+        );
+        Ok(serde_json::from_value(reply.body)?)
+    }
+
+    /// `GET /api/robots/{id}/goal`.
+    pub async fn goal(&self, id: &str) -> anyhow::Result<GoalStatus> {
+        let reply = self.get(&format!("/api/robots/{id}/goal")).await?;
+        anyhow::ensure!(reply.status == 200, "no goal for {id}: {} {}", reply.status, reply.body);
+        Ok(serde_json::from_value(reply.body)?)
+    }
+
+    /// `GET /api/robots/{id}`.
+    pub async fn robot(&self, id: &str) -> anyhow::Result<RobotView> {
+        let reply = self.get(&format!("/api/robots/{id}")).await?;
+        anyhow::ensure!(reply.status == 200, "robot {id}: {} {}", reply.status, reply.body);
+        Ok(serde_json::from_value(reply.body)?)
+    }
+
+    /// `GET /api/robots`.
+    pub async fn robots(&self) -> anyhow::Result<Vec<RobotView>> {
+        let reply = self.get("/api/robots").await?;
+        anyhow::ensure!(reply.status == 200, "robots: {} {}", reply.status, reply.body);
+        Ok(serde_json::from_value(reply.body)?)
+    }
+
+    /// The value of a Prometheus sample line starting with `series` (e.g.
+    /// `fleet_goals_total{outcome="succeeded"}`), summed over label sets when `series` is a
+    /// bare name.
+    pub async fn metric(&self, series: &str) -> anyhow::Result<f64> {
+        let response = self.client.get(format!("{}/metrics", self.base)).send().await?;
+        let text = response.text().await?;
+        Ok(text
+            .lines()
+            .filter(|line| !line.starts_with('#'))
+            .filter(|line| {
+                line.starts_with(series)
+                    && (series.contains('{') || line[series.len()..].starts_with(['{', ' ']))
+            })
+            .filter_map(|line| line.rsplit(' ').next()?.parse::<f64>().ok())
+            .sum())
+    }
+}
+
+/// Goal states seen per robot, in order, from a WebSocket stream.
+pub type GoalHistory = BTreeMap<RobotId, Vec<(u64, GoalState)>>;
+
+/// A WebSocket client of `/api/ws` that records every event.
+pub struct WsClient {
+    events: Arc<Mutex<Vec<FleetEvent>>>,
+    outgoing: tokio::sync::mpsc::UnboundedSender<String>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl WsClient {
+    /// Connects (with `?token=` when given) and starts recording.
+    pub async fn connect(addr: SocketAddr, token: Option<&str>) -> anyhow::Result<WsClient> {
+        let url = match token {
+            Some(token) => format!("ws://{addr}/api/ws?token={token}"),
+            None => format!("ws://{addr}/api/ws"),
+        };
+        let (stream, _) = within(
+            Duration::from_secs(5),
+            "connecting the WebSocket",
+            tokio_tungstenite::connect_async(url),
+        )
+        .await?
+        .context("WebSocket handshake")?;
+        let (mut sink, mut source) = stream.split();
+        let events = Arc::new(Mutex::new(Vec::new()));
+        let recorded = events.clone();
+        let (outgoing, mut outgoing_rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+        let task = tokio::spawn(async move {
+            loop {
+                tokio::select! {
+                    message = source.next() => match message {
+                        Some(Ok(tokio_tungstenite::tungstenite::Message::Text(text))) => {
+                            if let Ok(event) = serde_json::from_str::<FleetEvent>(&text) {
+                                recorded.lock().unwrap_or_else(|p| p.into_inner()).push(event);
+                            }
+                        }
+                        Some(Ok(_)) => {}
+                        _ => break,
+                    },
+                    Some(text) = outgoing_rx.recv() => {
+                        if sink.send(tokio_tungstenite::tungstenite::Message::Text(text.into())).await.is_err() {
+                            break;
+                        }
+                    }
+                }
+            }
+        });
+        Ok(WsClient { events, outgoing, task })
+    }
+
+    /// Sends a text frame.
+    pub fn send(&self, text: impl Into<String>) -> anyhow::Result<()> {
+        self.outgoing.send(text.into()).map_err(|_| anyhow::anyhow!("the WebSocket is closed"))
+    }
+
+    /// Every event so far.
+    pub fn events(&self) -> Vec<FleetEvent> {
+        self.events.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// Whether the socket is still open.
+    pub fn is_open(&self) -> bool {
+        !self.task.is_finished()
+    }
+
+    /// Goal states seen per robot.
+    pub fn goal_history(&self) -> GoalHistory {
+        let mut history = GoalHistory::new();
+        for event in self.events() {
+            if let FleetEvent::Goal { goal } = event {
+                history.entry(goal.robot_id.clone()).or_default().push((goal.goal_id, goal.state));
+            }
+        }
+        history
+    }
+
+    /// Waits until some recorded event satisfies `condition`.
+    pub async fn wait_for(
+        &self,
+        timeout: Duration,
+        what: &str,
+        condition: impl Fn(&FleetEvent) -> bool,
+    ) -> anyhow::Result<()> {
+        wait_until(timeout, what, || {
+            self.events.lock().unwrap_or_else(|p| p.into_inner()).iter().any(&condition)
+        })
+        .await
+    }
+}
+
+impl Drop for WsClient {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}

@@ -1,0 +1,286 @@
+//! Multi-agent scenarios: a coordinator and simulated agents in one process, real zenoh on
+//! loopback, real HTTP and a real WebSocket client.
+
+use std::time::{Duration, Instant};
+
+use proto::{FleetEvent, GoalState, Pose, RobotState};
+use serde_json::json;
+use tests::fleet::{FleetOptions, TestFleet, WsClient};
+use tests::speed_m_per_s;
+
+/// Worst-direction wheel-limited speed of the default robot (a diagonal: one wheel pair at
+/// free speed), m/s.
+const SLOWEST_DIRECTION_M_PER_S: f64 = 0.532;
+
+fn wrap(angle: f64) -> f64 {
+    drive::wrap_angle_rad(angle)
+}
+
+/// Bound on a move: twice the wheel-limited time of the translation and the turn, plus 3 s
+/// for ramps, settling and the network.
+fn time_bound(distance_m: f64, turn_rad: f64) -> Duration {
+    Duration::from_secs_f64(2.0 * (distance_m / SLOWEST_DIRECTION_M_PER_S + turn_rad / 2.5) + 3.0)
+}
+
+async fn every_robot_reaches_its_goal(n: usize) -> anyhow::Result<()> {
+    let fleet = TestFleet::start(n).await?;
+    let ws = WsClient::connect(fleet.http_addr, None).await?;
+    ws.wait_for(Duration::from_secs(5), "the snapshot", |e| matches!(e, FleetEvent::Snapshot { fleet } if fleet.robots.len() == n))
+        .await?;
+    let mut targets = Vec::new();
+    let mut bound = Duration::ZERO;
+    for (robot_idx, id) in fleet.robot_ids().iter().enumerate() {
+        let start = fleet.truth(id).expect("truth");
+        // A move of 0.4–0.8 m in a direction that depends on the robot, kept inside the field.
+        let angle = robot_idx as f64 * 2.399;
+        let reach = 0.4 + 0.4 * ((robot_idx % 3) as f64 / 2.0);
+        let x_m = (start.x_m + reach * angle.cos()).clamp(0.3, 3.36);
+        let y_m = (start.y_m + reach * angle.sin()).clamp(0.3, 3.36);
+        let heading_rad = wrap(start.heading_rad + 1.2 - 0.3 * robot_idx as f64);
+        let distance = (x_m - start.x_m).hypot(y_m - start.y_m);
+        bound = bound.max(time_bound(distance, wrap(heading_rad - start.heading_rad).abs()));
+        fleet.api.post_goal(id, json!({"x_m": x_m, "y_m": y_m, "heading_rad": heading_rad})).await?;
+        targets.push((id.clone(), x_m, y_m, heading_rad));
+    }
+    let started = Instant::now();
+    for (id, x_m, y_m, heading_rad) in &targets {
+        let remaining = bound.saturating_sub(started.elapsed());
+        let goal = fleet.wait_goal_terminal(id, remaining).await?;
+        assert_eq!(goal.state, GoalState::Succeeded, "{id}: {goal:?}");
+        let truth = fleet.truth(id).expect("truth");
+        let error_m = (truth.x_m - x_m).hypot(truth.y_m - y_m);
+        let error_rad = wrap(truth.heading_rad - heading_rad).abs();
+        assert!(error_m <= 0.03, "{id}: truth {error_m:.4} m from its goal");
+        assert!(error_rad <= 2f64.to_radians(), "{id}: truth {:.2}° off", error_rad.to_degrees());
+    }
+    println!("{n} robots: all goals succeeded in {:.2} s (bound {:.2} s)", started.elapsed().as_secs_f64(), bound.as_secs_f64());
+    // The WebSocket client watched it all: pose batches and every goal ending succeeded.
+    let history = ws.goal_history();
+    for (id, ..) in &targets {
+        let states: Vec<GoalState> = history.get(&proto::RobotId::new(id.as_str())?).into_iter().flatten().map(|(_, s)| *s).collect();
+        assert_eq!(states.first(), Some(&GoalState::Accepted), "{id}: {states:?}");
+        assert_eq!(states.last(), Some(&GoalState::Succeeded), "{id}: {states:?}");
+    }
+    assert!(ws.events().iter().filter(|e| matches!(e, FleetEvent::Poses { .. })).count() > 20);
+    assert_eq!(fleet.api.metric("fleet_goals_total{outcome=\"succeeded\"}").await?, n as f64);
+    drop(ws);
+    fleet.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn four_robots_reach_http_goals() -> anyhow::Result<()> {
+    every_robot_reaches_its_goal(4).await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn sixteen_robots_reach_http_goals() -> anyhow::Result<()> {
+    every_robot_reaches_its_goal(16).await
+}
+
+async fn moving_fast(fleet: &TestFleet, id: &str) -> anyhow::Result<Pose> {
+    fleet.wait_truth(id, Duration::from_secs(5), "moving at > 0.3 m/s", |p| speed_m_per_s(p) > 0.3).await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn cancel_stops_the_robot_within_300_ms() -> anyhow::Result<()> {
+    let fleet = TestFleet::start(1).await?;
+    let start = fleet.truth("r0").expect("truth");
+    fleet.api.post_goal("r0", json!({"x_m": start.x_m + 1.5, "y_m": start.y_m + 1.2, "heading_rad": 0.0})).await?;
+    moving_fast(&fleet, "r0").await?;
+    let canceled_at = Instant::now();
+    let reply = fleet.api.delete("/api/robots/r0/goal").await?;
+    assert_eq!(reply.status, 200, "{}", reply.body);
+    assert_eq!(reply.body["state"], "canceled");
+    fleet.wait_truth("r0", Duration::from_millis(300), "truth speed below 1 cm/s", |p| speed_m_per_s(p) < 0.01).await?;
+    println!("cancel: truth below 1 cm/s {:.0} ms after DELETE", canceled_at.elapsed().as_secs_f64() * 1e3);
+    // And it stays stopped: nothing more is sent.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(speed_m_per_s(&fleet.truth("r0").expect("truth")) < 0.01);
+    fleet.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_new_goal_preempts_and_the_robot_reaches_it() -> anyhow::Result<()> {
+    let fleet = TestFleet::start(1).await?;
+    let start = fleet.truth("r0").expect("truth");
+    let first = fleet.api.post_goal("r0", json!({"x_m": start.x_m + 1.5, "y_m": start.y_m, "heading_rad": 0.0})).await?;
+    moving_fast(&fleet, "r0").await?;
+    let (x_m, y_m) = (start.x_m - 0.2, start.y_m + 0.6);
+    let second = fleet.api.post_goal("r0", json!({"x_m": x_m, "y_m": y_m, "heading_rad": 0.5})).await?;
+    assert!(second.goal_id > first.goal_id);
+    let ended = fleet.wait_goal_terminal("r0", Duration::from_secs(15)).await?;
+    assert_eq!(ended.goal_id, second.goal_id);
+    assert_eq!(ended.state, GoalState::Succeeded);
+    let truth = fleet.truth("r0").expect("truth");
+    assert!((truth.x_m - x_m).hypot(truth.y_m - y_m) <= 0.03);
+    // The first goal ended preempted (the WebSocket was not connected: check the metrics).
+    assert_eq!(fleet.api.metric("fleet_goals_total{outcome=\"preempted\"}").await?, 1.0);
+    fleet.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_killed_agent_goes_offline_aborts_its_goal_and_comes_back() -> anyhow::Result<()> {
+    let mut fleet = TestFleet::start(2).await?;
+    let start = fleet.truth("r1").expect("truth");
+    fleet.api.post_goal("r1", json!({"x_m": start.x_m - 1.0, "y_m": start.y_m, "heading_rad": 0.0})).await?;
+    moving_fast(&fleet, "r1").await?;
+    let last_truth = fleet.truth("r1").expect("truth");
+    let killed_at = Instant::now();
+    fleet.kill("r1").await?;
+    let view = fleet.wait_state("r1", "offline", Duration::from_millis(1500)).await?;
+    println!("kill: offline after {:.0} ms", killed_at.elapsed().as_secs_f64() * 1e3);
+    let goal = view.goal.expect("goal kept");
+    assert_eq!(goal.state, GoalState::Aborted);
+    assert!(goal.reason.as_deref().is_some_and(|r| r.contains("offline")), "{goal:?}");
+    let robots = fleet.api.robots().await?;
+    assert_eq!(robots.len(), 2, "an offline robot is still listed");
+    assert!(robots.iter().any(|r| r.robot_id.as_str() == "r1" && r.state == RobotState::Offline && r.last_seen_ms.is_some()));
+    // r0 was untouched.
+    assert_eq!(fleet.api.robot("r0").await?.state, RobotState::Online);
+    fleet.spawn("r1", drive::Pose2::new(last_truth.x_m, last_truth.y_m, last_truth.heading_rad)).await?;
+    fleet.wait_state("r1", "online", Duration::from_secs(3)).await?;
+    fleet.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn estop_zeroes_every_robot_within_150_ms_and_release_restores_goals() -> anyhow::Result<()> {
+    let fleet = TestFleet::start(4).await?;
+    for id in fleet.robot_ids() {
+        let start = fleet.truth(&id).expect("truth");
+        let x_m = if start.x_m < 1.8 { start.x_m + 1.2 } else { start.x_m - 1.2 };
+        fleet.api.post_goal(&id, json!({"x_m": x_m, "y_m": start.y_m, "heading_rad": 0.0})).await?;
+    }
+    for id in fleet.robot_ids() {
+        moving_fast(&fleet, &id).await?;
+    }
+    let engaged_at = Instant::now();
+    let reply = fleet.api.post("/api/estop", &json!({"reason": "test"})).await?;
+    assert_eq!((reply.status, reply.body["engaged"].as_bool()), (200, Some(true)));
+    for id in fleet.robot_ids() {
+        tests::wait_until(Duration::from_millis(150).saturating_sub(engaged_at.elapsed()), format!("{id} at 0 power"), || {
+            fleet.status(&id).is_some_and(|s| s.estop.fleet && s.motor_powers.iter().all(|p| *p == 0.0))
+        })
+        .await?;
+    }
+    println!("e-stop: every robot at 0 power {:.0} ms after POST", engaged_at.elapsed().as_secs_f64() * 1e3);
+    for id in fleet.robot_ids() {
+        assert_eq!(fleet.api.goal(&id).await?.state, GoalState::Aborted);
+    }
+    // Goals are refused while latched.
+    let refused = fleet.api.post("/api/robots/r0/goal", &json!({"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0})).await?;
+    assert_eq!(refused.status, 409, "{}", refused.body);
+    let reply = fleet.api.delete("/api/estop").await?;
+    assert_eq!(reply.body["engaged"].as_bool(), Some(false));
+    tests::wait_until(Duration::from_secs(2), "e-stop released on r0", || fleet.status("r0").is_some_and(|s| !s.estop.fleet)).await?;
+    let now = fleet.truth("r0").expect("truth");
+    fleet.api.post_goal("r0", json!({"x_m": now.x_m, "y_m": (now.y_m + 0.4).min(3.3), "heading_rad": 0.0})).await?;
+    assert_eq!(fleet.wait_goal_terminal("r0", Duration::from_secs(10)).await?.state, GoalState::Succeeded);
+    fleet.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn bad_input_over_http_and_websocket_moves_nothing_and_crashes_nothing() -> anyhow::Result<()> {
+    let fleet = TestFleet::start(1).await?;
+    let before = fleet.truth("r0").expect("truth");
+    let oversized = format!("{{\"x_m\": 1.0, \"y_m\": 1.0, \"heading_rad\": 0.0, \"pad\": \"{}\"}}", "x".repeat(64 * 1024));
+    let cases: Vec<(&str, &str, Vec<u8>, u16)> = vec![
+        ("NaN", "/api/robots/r0/goal", br#"{"x_m": NaN, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 400),
+        ("1e400", "/api/robots/r0/goal", br#"{"x_m": 1e400, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 422),
+        ("string for a number", "/api/robots/r0/goal", br#"{"x_m": "1.0", "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 422),
+        ("missing field", "/api/robots/r0/goal", br#"{"x_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 422),
+        ("outside the field", "/api/robots/r0/goal", br#"{"x_m": 9.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 422),
+        ("unknown robot", "/api/robots/ghost/goal", br#"{"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 404),
+        ("invalid robot id", "/api/robots/r%20zero/goal", br#"{"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 404),
+        ("oversized body", "/api/robots/r0/goal", oversized.into_bytes(), 413),
+        ("broken JSON", "/api/robots/r0/goal", br#"{"x_m": 1.0,"#.to_vec(), 400),
+        ("teleop NaN", "/api/robots/r0/velocity", br#"{"frame":"robot","vx_m_per_s":NaN,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":100}"#.to_vec(), 400),
+        ("teleop bad frame", "/api/robots/r0/velocity", br#"{"frame":"world","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":100}"#.to_vec(), 422),
+        ("teleop ttl 0", "/api/robots/r0/velocity", br#"{"frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":0}"#.to_vec(), 422),
+    ];
+    let rejected_before = fleet.api.metric("fleet_rejected_inputs_total").await?;
+    for (name, path, body, status) in &cases {
+        let reply = fleet.api.send(reqwest::Method::POST, path, Some(body.clone())).await?;
+        assert_eq!(reply.status, *status, "{name}: {}", reply.body);
+        assert!(reply.body["error"].is_string() && !reply.body["detail"].is_null(), "{name}: not a JSON error: {}", reply.body);
+    }
+    let rejected_after = fleet.api.metric("fleet_rejected_inputs_total").await?;
+    assert!(rejected_after - rejected_before >= cases.len() as f64, "every bad input counted: {rejected_before} → {rejected_after}");
+    // Unknown routes and methods are JSON errors too.
+    assert_eq!(fleet.api.get("/api/nothing").await?.body["error"], "not_found");
+    assert_eq!(fleet.api.send(reqwest::Method::PUT, "/api/estop", None).await?.status, 405);
+
+    let ws = WsClient::connect(fleet.http_addr, None).await?;
+    for bad in [
+        "{not json",
+        r#"{"type":"velocity","robot_id":"r0","frame":"robot","vx_m_per_s":"fast","vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":100}"#,
+        r#"{"type":"velocity","robot_id":"r0","frame":"robot","vx_m_per_s":1e400,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":100}"#,
+        r#"{"type":"velocity","robot_id":"ghost","frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":100}"#,
+        r#"{"type":"launch_missiles"}"#,
+    ] {
+        ws.send(bad)?;
+    }
+    ws.wait_for(Duration::from_secs(3), "five error frames", |_| true).await?;
+    tests::wait_until(Duration::from_secs(3), "five 4xx error frames", || {
+        ws.events().iter().filter(|e| matches!(e, FleetEvent::Error { status, .. } if (400..500).contains(status))).count() == 5
+    })
+    .await?;
+    ws.send(r#"{"type":"resync"}"#)?;
+    tests::wait_until(Duration::from_secs(3), "a second snapshot after resync", || {
+        ws.events().iter().filter(|e| matches!(e, FleetEvent::Snapshot { .. })).count() >= 2
+    })
+    .await?;
+    assert!(ws.is_open(), "bad messages do not close the socket");
+
+    // Nothing moved, nothing crashed.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let after = fleet.truth("r0").expect("truth");
+    assert!((after.x_m - before.x_m).hypot(after.y_m - before.y_m) < 1e-3, "the robot moved");
+    assert!(fleet.api.goal("r0").await.is_err(), "no goal was accepted");
+    assert_eq!(fleet.api.get("/healthz").await?.status, 200);
+    assert_eq!(fleet.api.robot("r0").await?.state, RobotState::Online);
+    drop(ws);
+    fleet.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn openapi_covers_every_route_and_the_token_guards_writes() -> anyhow::Result<()> {
+    let fleet = TestFleet::start_with(1, FleetOptions { api_token: Some("s3cret".into()) }).await?;
+    let spec = fleet.api.get("/api/openapi.json").await?.body;
+    assert!(spec["openapi"].as_str().is_some_and(|v| v.starts_with("3.1")), "{}", spec["openapi"]);
+    let routes = [
+        ("get", "/api/robots"),
+        ("get", "/api/robots/{id}"),
+        ("post", "/api/robots/{id}/goal"),
+        ("get", "/api/robots/{id}/goal"),
+        ("delete", "/api/robots/{id}/goal"),
+        ("post", "/api/robots/{id}/velocity"),
+        ("post", "/api/estop"),
+        ("delete", "/api/estop"),
+        ("get", "/api/fleet"),
+        ("get", "/api/ws"),
+        ("get", "/api/openapi.json"),
+        ("get", "/healthz"),
+        ("get", "/metrics"),
+    ];
+    for (method, path) in routes {
+        assert!(spec["paths"][path][method].is_object(), "{method} {path} missing from the OpenAPI document");
+    }
+    let open = fleet.api.without_token();
+    // Reads stay open; writes need the token.
+    assert_eq!(open.get("/api/robots").await?.status, 200);
+    let start = fleet.truth("r0").expect("truth");
+    let goal = json!({"x_m": start.x_m, "y_m": start.y_m + 0.2, "heading_rad": 0.0});
+    let refused = open.post("/api/robots/r0/goal", &goal).await?;
+    assert_eq!((refused.status, refused.body["error"].as_str()), (401, Some("unauthorized")));
+    assert_eq!(open.post("/api/estop", &json!({})).await?.status, 401);
+    let wrong = tests::fleet::Api::new(fleet.http_addr, Some("guess".into()));
+    assert_eq!(wrong.post("/api/robots/r0/goal", &goal).await?.status, 401);
+    fleet.api.post_goal("r0", goal).await?;
+    // The WebSocket needs the token too.
+    assert!(WsClient::connect(fleet.http_addr, None).await.is_err());
+    assert_eq!(open.get("/api/ws").await?.status, 401);
+    let ws = WsClient::connect(fleet.http_addr, Some("s3cret")).await?;
+    ws.wait_for(Duration::from_secs(3), "a snapshot", |e| matches!(e, FleetEvent::Snapshot { .. })).await?;
+    drop(ws);
+    fleet.stop().await
+}
