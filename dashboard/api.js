@@ -175,6 +175,10 @@ const BACKOFF_MAX_MS = 5000;
 const SNAPSHOT_WAIT_MS = 1500;
 /** After this many handshakes in a row fail, check whether a token is the problem. */
 const AUTH_PROBE_AFTER_FAILURES = 3;
+/** An open socket silent this long is asked for a snapshot (poses normally arrive every
+ * loop); silent twice as long, it is dead and replaced. */
+const SILENCE_PROBE_MS = 2000;
+const SILENCE_CHECK_MS = 250;
 
 export class FleetSocket {
   /**
@@ -188,6 +192,8 @@ export class FleetSocket {
     this.backoff = BACKOFF_MIN_MS;
     this.timer = 0;
     this.snapshotTimer = 0;
+    this.silenceTimer = 0;
+    this.lastMessageAt = 0;
     this.failures = 0;
     this.probed = false;
     this.everOpened = false;
@@ -239,8 +245,10 @@ export class FleetSocket {
       // The coordinator sends a snapshot first; ask explicitly if it does not arrive.
       clearTimeout(this.snapshotTimer);
       this.snapshotTimer = setTimeout(() => this.send({ type: 'resync' }), SNAPSHOT_WAIT_MS);
+      this.watchSilence(ws);
     };
     ws.onmessage = (ev) => {
+      this.lastMessageAt = performance.now();
       if (typeof ev.data !== 'string') return;
       let msg;
       try {
@@ -257,6 +265,7 @@ export class FleetSocket {
       if (this.ws !== ws) return;
       this.ws = null;
       clearTimeout(this.snapshotTimer);
+      clearInterval(this.silenceTimer);
       if (!opened) this.failures++;
       this.onState('disconnected');
       if (this.pendingReconnect) {
@@ -272,6 +281,38 @@ export class FleetSocket {
         this.probeAuth();
       }
     };
+  }
+
+  /**
+   * Watches an open socket for silence. A silent socket is an idle fleet (a `resync` gets
+   * a snapshot back) or a dead connection: half-open after a network drop, or left open by
+   * a coordinator that stopped without closing it. The browser reports neither, so the page
+   * would say "connected" forever: after twice the probe time without an answer, drop the
+   * socket and reconnect.
+   */
+  watchSilence(ws) {
+    clearInterval(this.silenceTimer);
+    this.lastMessageAt = performance.now();
+    let probed = false;
+    const timer = setInterval(() => {
+      if (this.ws !== ws) {
+        clearInterval(timer);
+        return;
+      }
+      const silentMs = performance.now() - this.lastMessageAt;
+      if (silentMs < SILENCE_PROBE_MS) {
+        probed = false;
+      } else if (!probed) {
+        probed = true;
+        this.send({ type: 'resync' });
+      } else if (silentMs >= 2 * SILENCE_PROBE_MS) {
+        // Run the close handler now (it reconnects): the socket's own close event comes
+        // only when the closing handshake times out, and then finds itself replaced.
+        ws.close();
+        ws.onclose();
+      }
+    }, SILENCE_CHECK_MS);
+    this.silenceTimer = timer;
   }
 
   scheduleReconnect() {

@@ -18,6 +18,11 @@ export const DEFAULT_WHEEL_DIAMETER_M = 0.1016;
 
 const TERMINAL_GOAL_STATES = new Set(['succeeded', 'aborted', 'canceled', 'preempted']);
 
+/** Order of a goal's life cycle: accepted, active, then one of the terminal states. */
+function goalStage(state) {
+  return state === 'accepted' ? 0 : state === 'active' ? 1 : 2;
+}
+
 export function goalIsActive(goal) {
   return !!goal && !TERMINAL_GOAL_STATES.has(goal.state);
 }
@@ -266,6 +271,9 @@ export class Store extends Emitter {
     const r = this.ensureRobot(goal.robot_id);
     // An update of an older goal (e.g. the preempted one) must not hide the newer goal.
     if (r.goal && Number.isFinite(r.goal.goal_id) && goal.goal_id < r.goal.goal_id) return;
+    // Nor may a late copy of the same goal move it back: the POST reply ("accepted") can
+    // land after the WebSocket already said "active", and no event follows until it ends.
+    if (r.goal && goal.goal_id === r.goal.goal_id && goalStage(goal.state) < goalStage(r.goal.state)) return;
     r.goal = goal;
     r.goalReceivedAt = performance.now();
     this.version++;

@@ -116,10 +116,20 @@ impl SimConfig {
         if let Some(radius_m) = self.yaw_radius_of_gyration_m {
             check("yaw_radius_of_gyration_m", radius_m, "a finite number > 0", positive)?;
         }
-        check("wheel_effective_mass_kg", self.wheel_effective_mass_kg, "a finite number > 0", positive)?;
+        check(
+            "wheel_effective_mass_kg",
+            self.wheel_effective_mass_kg,
+            "a finite number > 0",
+            positive,
+        )?;
         check("com_forward_m", self.com_forward_m, "a finite number", f64::is_finite)?;
         check("traction_mu", self.traction_mu, "a number > 0 (infinity allowed)", |v| v > 0.0)?;
-        check("motor_time_constant_s", self.motor_time_constant_s, "a finite number > 0", positive)?;
+        check(
+            "motor_time_constant_s",
+            self.motor_time_constant_s,
+            "a finite number > 0",
+            positive,
+        )?;
         check("gravity_m_per_s2", self.gravity_m_per_s2, "a finite number > 0", positive)?;
         check("encoder_noise_ticks", self.encoder_noise_ticks, "a finite number >= 0", |v| {
             v.is_finite() && v >= 0.0

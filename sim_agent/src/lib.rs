@@ -10,12 +10,18 @@
 //! configuration and the same calls give the same run, bit for bit.
 //!
 //! # The model
-//! - **Motors:** each wheel's surface speed follows the commanded speed
-//!   `p_i / max_power · wheel_free_speed · (1 + diameter error)` with a first-order lag
-//!   (`motor_time_constant_s`). Motors are stiff speed sources: no load droop.
-//! - **Chassis:** a rigid body whose twist tracks the least-squares fit of the four wheel
-//!   speeds, with its acceleration bounded by traction (`μ·g` linear, `μ·g / R_m` angular).
-//!   Beyond the bound, or when the four wheels disagree (diameter mismatch), wheels slip.
+//! - **Motors:** DC motors reflected to the wheel surface: force
+//!   `F_stall · (p_i / max_power − w_i / W_i)`, with `W_i` the wheel's free surface speed
+//!   (diameter error included) and the stall force set so that a wheel's *loaded* speed
+//!   response, driving straight, has the time constant `motor_time_constant_s`. Each wheel
+//!   has its own speed state and effective mass (`wheel_effective_mass_kg`).
+//! - **Contacts:** each omni wheel pushes the chassis only along its drive direction; the
+//!   contact forces are solved each sub-step so that the wheels roll, up to the Coulomb limit
+//!   `μ·N_i`. The normal loads `N_i` differ front to back (`com_forward_m`), so in a hard
+//!   start or reversal the least-loaded wheels break traction first and spin up faster than
+//!   the others: the encoders' slip residual `ρ` sees it, and the robot's slip detector fires.
+//! - **Chassis:** a rigid body of mass `robot_mass_kg` and yaw inertia `m·k²` driven by the
+//!   four contact forces, its velocity kept in the floor frame.
 //! - **Truth:** the pose integrates the chassis twist exactly (constant twist per sub-step).
 //! - **Encoders** count wheel *rotation*, quantized to whole ticks with the remainder
 //!   carried, plus optional Gaussian read noise that does not accumulate. Slip therefore

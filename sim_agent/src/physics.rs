@@ -129,11 +129,7 @@ enum Grip {
 impl SimRobot {
     /// A robot at rest at `start` with zero power, or the error naming the first invalid
     /// field of `sim` ([`SimConfig::validate_for_drive`]).
-    pub fn new(
-        drive: DriveConfig,
-        sim: SimConfig,
-        start: Pose2,
-    ) -> Result<Self, SimConfigError> {
+    pub fn new(drive: DriveConfig, sim: SimConfig, start: Pose2) -> Result<Self, SimConfigError> {
         sim.validate_for_drive(&drive)?;
         let params = drive.params();
         let ticks_per_m = sim
@@ -292,11 +288,13 @@ impl SimRobot {
     }
 
     fn substep(&mut self, h_s: f64) {
-        let plant = self.plant;
+        let plant = &self.plant;
         let r_m = plant.center_to_wheel_m;
-        let heading_rad = self.pose.heading_rad;
+        // θ is held fixed over the sub-step: one rotation, used both ways.
+        let (sin, cos) = self.pose.heading_rad.sin_cos();
         let [vx_floor, vy_floor] = self.velocity_floor_m_per_s;
-        let (vx_robot, vy_robot) = rotate(-heading_rad, vx_floor, vy_floor);
+        let (vx_robot, vy_robot) =
+            (cos * vx_floor + sin * vy_floor, -sin * vx_floor + cos * vy_floor);
         let omega = self.omega_rad_per_s;
 
         // 1. Motors with implicit back-EMF damping; the wheels' speeds with no contact force.
@@ -307,9 +305,9 @@ impl SimRobot {
             let effective_mass_kg =
                 plant.wheel_mass_kg + h_s * plant.motor_damping_n_s_per_m[wheel_idx];
             let drive_n = plant.stall_force_n * self.powers[wheel_idx] / plant.max_power;
-            unloaded_m_per_s[wheel_idx] = (plant.wheel_mass_kg * self.wheel_speeds_m_per_s[wheel_idx]
-                + h_s * drive_n)
-                / effective_mass_kg;
+            unloaded_m_per_s[wheel_idx] =
+                (plant.wheel_mass_kg * self.wheel_speeds_m_per_s[wheel_idx] + h_s * drive_n)
+                    / effective_mass_kg;
             compliance[wheel_idx] = h_s / effective_mass_kg;
             let [ex, ey] = WHEEL_DRIVE_DIRECTIONS[wheel_idx];
             let ground_m_per_s = r_m * omega + ex * vx_robot + ey * vy_robot;
@@ -340,8 +338,8 @@ impl SimRobot {
         let vx_robot = vx_robot + h_s * force_x_robot_n / plant.mass_kg;
         let vy_robot = vy_robot + h_s * force_y_robot_n / plant.mass_kg;
         let omega = omega + h_s * torque_n_m / plant.yaw_inertia_kg_m2;
-        let (vx_floor, vy_floor) = rotate(heading_rad, vx_robot, vy_robot);
-        self.velocity_floor_m_per_s = [vx_floor, vy_floor];
+        self.velocity_floor_m_per_s =
+            [cos * vx_robot - sin * vy_robot, sin * vx_robot + cos * vy_robot];
         self.omega_rad_per_s = omega;
         self.contact_forces_n = forces_n;
         let delta = BodyDelta {
@@ -376,9 +374,9 @@ impl Plant {
         let mass_kg = sim.robot_mass_kg;
         let yaw_inertia_kg_m2 = sim.yaw_inertia_kg_m2(center_to_wheel_m);
         let stall_force_n = sim.stall_force_n(drive.wheel_free_speed_m_per_s());
-        let motor_damping_n_s_per_m = sim.wheel_diameter_error.map(|error| {
-            stall_force_n / (drive.wheel_free_speed_m_per_s() * (1.0 + error))
-        });
+        let motor_damping_n_s_per_m = sim
+            .wheel_diameter_error
+            .map(|error| stall_force_n / (drive.wheel_free_speed_m_per_s() * (1.0 + error)));
         let friction_limit_n =
             sim.normal_loads_n(center_to_wheel_m).map(|load_n| sim.traction_mu * load_n);
         let spin_mobility = center_to_wheel_m * center_to_wheel_m / yaw_inertia_kg_m2;

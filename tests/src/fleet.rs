@@ -124,6 +124,11 @@ impl TestFleet {
         self.statuses.get(id).and_then(Watch::latest)
     }
 
+    /// The watch of `id`'s status messages (with arrival times).
+    pub fn status_watch(&self, id: &str) -> Option<&Watch<RobotStatus>> {
+        self.statuses.get(id)
+    }
+
     /// Waits until the coordinator reports `id` in `state` ("online", "stale", "offline").
     pub async fn wait_state(
         &self,
@@ -184,6 +189,33 @@ impl TestFleet {
         })
         .await?;
         watch.latest().context("truth vanished")
+    }
+
+    /// Stops the coordinator alone (its HTTP server, WebSockets and fleet loop), as an outage
+    /// would; the robots and the zenoh router session stay up. See
+    /// [`TestFleet::restart_coordinator`].
+    pub async fn stop_coordinator(&mut self) -> anyhow::Result<()> {
+        let running = self.coordinator.take().context("the coordinator is not running")?;
+        self.shutdown.cancel();
+        within(Duration::from_secs(10), "stopping the coordinator", running.wait()).await
+    }
+
+    /// Starts a new coordinator after [`TestFleet::stop_coordinator`], on the same HTTP
+    /// address (so clients reconnect to the URL they know), the same router session and the
+    /// same token. It starts with a fresh fleet state (no goals, e-stop released) and
+    /// rediscovers the robots through their liveliness tokens.
+    pub async fn restart_coordinator(&mut self) -> anyhow::Result<()> {
+        anyhow::ensure!(self.coordinator.is_none(), "the coordinator is still running");
+        self.shutdown = CancellationToken::new();
+        let config = coordinator::CoordinatorConfig {
+            api_token: self.api.token.clone(),
+            ..coordinator::CoordinatorConfig::new(self.http_addr)
+        };
+        let running = coordinator::start(config, self.net.router().clone(), self.shutdown.clone())
+            .await
+            .with_context(|| format!("restarting the coordinator on {}", self.http_addr))?;
+        self.coordinator = Some(running);
+        Ok(())
     }
 
     /// Stops every robot and the coordinator, and closes every session.

@@ -32,6 +32,8 @@
 //! - [`fleet`]: [`TestFleet`](fleet::TestFleet), a coordinator and N agents, with HTTP
 //!   ([`Api`](fleet::Api)) and WebSocket ([`WsClient`](fleet::WsClient)) clients.
 //! - [`wait`]: [`wait_until`] and [`within`], polling and deadlines with clear errors.
+//! - [`browser`]: [`Browser`](browser::Browser), headless Chromium under chromedriver over
+//!   WebDriver, for the dashboard's real-browser test.
 //!
 //! **Invariant:** every wait in the harness has a timeout, and every subscriber it declares
 //! uses a non-blocking callback, so a stuck robot fails a test instead of hanging it.
@@ -39,6 +41,7 @@
 //! The harness is test support: its functions return `anyhow::Result` with context, so a
 //! failing scenario says which step failed and what was last seen.
 
+pub mod browser;
 pub mod commands;
 pub mod fleet;
 pub mod net;

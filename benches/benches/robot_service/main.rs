@@ -30,7 +30,7 @@ use transport::SessionOptions;
 use zenoh::Session;
 
 use crate::probe::{FleetProbe, WindowFigures};
-use crate::process::{ChildGuard, CpuMeter, locate_fleet_binary, memory_kib};
+use crate::process::{ChildGuard, CpuMeter, MachineMeter, locate_fleet_binary, memory_kib};
 
 /// Robot loop rate, Hz.
 const LOOP_HZ: f64 = 40.0;
@@ -45,7 +45,7 @@ const ROBOT_RSS_TARGET_MB: f64 = 20.0;
 /// Capacity target of one `fleet sim` process, robots.
 const SIM_CAPACITY_TARGET: usize = 1000;
 /// Fleet sizes tried by default.
-const DEFAULT_SIZES: [usize; 4] = [250, 500, 1000, 1500];
+const DEFAULT_SIZES: [usize; 6] = [250, 500, 750, 1000, 1250, 1500];
 /// The whole bench stops starting new fleet sizes after this long.
 const BUDGET: Duration = Duration::from_secs(170);
 
@@ -220,6 +220,8 @@ struct SimRow {
     cpu_percent: f64,
     rss_mb: f64,
     router_cpu_percent: f64,
+    /// Everything else on the machine (other processes), % of one core.
+    other_cpu_percent: f64,
     window_s: f64,
 }
 
@@ -244,15 +246,20 @@ async fn sim_capacity(
         "\n2. `fleet sim --robots N`: one process, one shared session, {window_s:.0} s window after 3 s warm-up"
     );
     println!(
-        "  {:>5} {:>22} {:>18} {:>13} {:>9} {:>9} {:>14}  verdict",
+        "  {:>5} {:>22} {:>18} {:>13} {:>9} {:>7} {:>12} {:>11}  verdict",
         "N",
         "pose Hz/robot mean/min",
         "late/robot-second",
         "late % ticks",
         "sim CPU%",
         "sim MB",
-        "router CPU%"
+        "router CPU%",
+        "other CPU%"
     );
+    println!(
+        "  (CPU in % of one core: 200 % = both cores of a 2-CPU machine; router = this bench,"
+    );
+    println!("   which routes and counts every pose; other = every other process on the machine)");
     let mut best: Option<usize> = None;
     for &n_robots in &settings.sizes {
         if started.elapsed() > BUDGET {
@@ -262,7 +269,7 @@ async fn sim_capacity(
         let row = measure_sim(fleet, router, endpoint, n_robots, settings.window).await?;
         let keeps_up = row.keeps_up();
         println!(
-            "  {:>5} {:>12.2} / {:>7.2} {:>18.4} {:>12.3}% {:>9.1} {:>9.1} {:>14.1}  {}",
+            "  {:>5} {:>12.2} / {:>7.2} {:>18.4} {:>12.3}% {:>9.1} {:>7.1} {:>12.1} {:>11.1}  {}",
             row.n_robots,
             row.figures.mean_pose_hz,
             row.figures.min_pose_hz,
@@ -271,6 +278,7 @@ async fn sim_capacity(
             row.cpu_percent,
             row.rss_mb,
             row.router_cpu_percent,
+            row.other_cpu_percent,
             if keeps_up { "keeps 40 Hz" } else { "falls behind" }
         );
         if !keeps_up {
@@ -308,9 +316,12 @@ async fn measure_sim(
     let before = probe.snapshot();
     let cpu = CpuMeter::start(child.pid())?;
     let router_cpu = CpuMeter::start(std::process::id())?;
+    let machine_cpu = MachineMeter::start()?;
     tokio::time::sleep(window).await;
     let cpu_percent = cpu.percent_of_core()?;
     let router_cpu_percent = router_cpu.percent_of_core()?;
+    let other_cpu_percent =
+        (machine_cpu.percent_of_core()? - cpu_percent - router_cpu_percent).max(0.0);
     let (rss_kib, _) = memory_kib(child.pid())?;
     let after = probe.snapshot();
     child.ensure_running()?;
@@ -326,6 +337,7 @@ async fn measure_sim(
         cpu_percent,
         rss_mb: rss_kib as f64 / 1024.0,
         router_cpu_percent,
+        other_cpu_percent,
         window_s,
     })
 }

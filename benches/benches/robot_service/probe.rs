@@ -140,8 +140,10 @@ impl WindowFigures {
         }
     }
 
-    /// Late ticks as a fraction of the loop ticks run.
+    /// Late ticks as a fraction of the ticks due: those run plus those skipped (a late tick
+    /// that skipped k periods counts k − 1, so ticks due ≈ loops + late ticks).
     pub fn late_fraction(&self) -> f64 {
-        if self.loops == 0 { 1.0 } else { self.late_ticks as f64 / self.loops as f64 }
+        let due = self.loops + self.late_ticks;
+        if due == 0 { 1.0 } else { self.late_ticks as f64 / due as f64 }
     }
 }

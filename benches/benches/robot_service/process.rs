@@ -152,6 +152,47 @@ impl CpuMeter {
     }
 }
 
+/// CPU time used by the whole machine (every process, all cores; `/proc/stat` minus idle and
+/// iowait), in clock ticks.
+pub fn machine_busy_ticks() -> anyhow::Result<u64> {
+    let text = std::fs::read_to_string("/proc/stat").context("reading /proc/stat")?;
+    let line = text.lines().next().context("empty /proc/stat")?;
+    let values: Vec<u64> = line
+        .split_whitespace()
+        .skip(1)
+        .map(str::parse)
+        .collect::<Result<_, _>>()
+        .context("cpu line")?;
+    // user nice system idle iowait irq softirq steal (guest time is already in user).
+    let total: u64 = values.iter().take(8).sum();
+    let idle = values.get(3).copied().unwrap_or(0) + values.get(4).copied().unwrap_or(0);
+    Ok(total - idle)
+}
+
+/// CPU use of the whole machine over a window, as % of one core (200 % = two busy cores).
+pub struct MachineMeter {
+    started: Instant,
+    ticks: u64,
+    ticks_per_s: f64,
+}
+
+impl MachineMeter {
+    /// Starts measuring now.
+    pub fn start() -> anyhow::Result<MachineMeter> {
+        Ok(MachineMeter {
+            started: Instant::now(),
+            ticks: machine_busy_ticks()?,
+            ticks_per_s: clock_ticks_per_s(),
+        })
+    }
+
+    /// % of one core used by everything since [`MachineMeter::start`].
+    pub fn percent_of_core(&self) -> anyhow::Result<f64> {
+        let used_s = (machine_busy_ticks()? - self.ticks) as f64 / self.ticks_per_s;
+        Ok(100.0 * used_s / self.started.elapsed().as_secs_f64())
+    }
+}
+
 /// Where the `fleet` binary is: `$FLEET_BIN`, next to this bench's own target directory
 /// (`<target>/release/deps/robot_service-… → <target>/release/fleet`),
 /// `$CARGO_TARGET_DIR/release/fleet`, or `/root/.cache/fleet-target/release/fleet`.

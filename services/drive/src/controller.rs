@@ -20,22 +20,23 @@ use crate::geometry::{Pose2, Twist};
 /// Controller gains, limits and the goal's end conditions.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControllerConfig {
-    /// Position gain `Kp`, 1/s. Default 4.
+    /// Position gain `Kp`, 1/s. Default 6.
     pub kp_per_s: f64,
     /// Heading gain `Kθ`, 1/s. Default 4.
     pub k_heading_per_s: f64,
-    /// Largest commanded translation speed, m/s. Default 0.7.
+    /// Largest commanded translation speed, m/s. Default 0.74 (just under the default robot's
+    /// 0.752 m/s; desaturation scales it down in slower directions).
     pub v_max_m_per_s: f64,
     /// Largest commanded rotation rate, rad/s. Default 2.5.
     pub omega_max_rad_per_s: f64,
     /// Braking deceleration the speed profile assumes, m/s²; `None` is the plain P law.
-    /// Default 1.5.
+    /// Default 3.8 (the default slew limit allows ≈ 4.7).
     pub decel_m_per_s2: Option<f64>,
     /// Position tolerance, m. Default 0.015.
     pub tolerance_m: f64,
     /// Heading tolerance, rad. Default 0.02 (≈ 1.1°).
     pub tolerance_rad: f64,
-    /// Time both errors must stay in tolerance to succeed, s. Default 0.15.
+    /// Time both errors must stay in tolerance to succeed, s. Default 0.1.
     pub settle_s: f64,
     /// Time after which the goal aborts, s. Default 60.
     pub timeout_s: f64,
@@ -51,14 +52,14 @@ pub struct ControllerConfig {
 impl Default for ControllerConfig {
     fn default() -> Self {
         Self {
-            kp_per_s: 4.0,
+            kp_per_s: 6.0,
             k_heading_per_s: 4.0,
-            v_max_m_per_s: 0.7,
+            v_max_m_per_s: 0.74,
             omega_max_rad_per_s: 2.5,
-            decel_m_per_s2: Some(1.5),
+            decel_m_per_s2: Some(3.8),
             tolerance_m: 0.015,
             tolerance_rad: 0.02,
-            settle_s: 0.15,
+            settle_s: 0.1,
             timeout_s: 60.0,
             stall_window_s: 1.5,
             stall_min_progress_m: 0.005,

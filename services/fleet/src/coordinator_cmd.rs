@@ -45,6 +45,10 @@ pub struct DemoArgs {
     /// Encoder noise of the simulated robots, ticks.
     #[arg(long, default_value_t = 0.0)]
     encoder_noise_ticks: f64,
+    /// Zenoh endpoint the embedded router listens on, for outside Zenoh clients (Python,
+    /// zenohd); by default a loopback port the OS picks.
+    #[arg(long, value_name = "ENDPOINT")]
+    zenoh_listen: Option<String>,
 }
 
 fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
@@ -71,7 +75,10 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
 pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
     // The coordinator's session is the router, on a loopback port the OS picks; the robots
     // are its clients. Nothing else to install or start.
-    let endpoint = transport::free_loopback_endpoint()?;
+    let endpoint = match args.zenoh_listen {
+        Some(endpoint) => endpoint,
+        None => transport::free_loopback_endpoint()?,
+    };
     let router = SessionOptions::router(endpoint.clone()).open().await.context("starting the embedded router")?;
     let robots = SessionOptions::client(endpoint.clone()).open().await.context("connecting the simulated robots")?;
     let shutdown = shutdown_on_signal();

@@ -145,7 +145,10 @@ fn rolling_at_modest_powers_keeps_odometry_on_truth() {
     // Steady state: the motors' load droop leaves the chassis a little below the command.
     let commanded = mixer().twist_for_wheel_speeds(mixer().wheel_speeds_for_powers(powers));
     let body = robot.truth_twist_robot();
-    assert!((body.vy_m_per_s - commanded.vy_m_per_s).abs() < 0.01 * commanded.vy_m_per_s, "{body:?}");
+    assert!(
+        (body.vy_m_per_s - commanded.vy_m_per_s).abs() < 0.01 * commanded.vy_m_per_s,
+        "{body:?}"
+    );
 }
 
 #[test]
@@ -187,9 +190,11 @@ fn loaded_straight_step_response_has_the_motor_time_constant() {
     let mut robot = robot_with(sim);
     robot.set_motor_powers(full_forward_powers());
     let mut elapsed_ms = 0;
-    for (elapsed_taus, expected_fraction) in
-        [(0.5, 1.0 - (-0.5_f64).exp()), (1.0, 1.0 - (-1.0_f64).exp()), (5.0, 1.0 - (-5.0_f64).exp())]
-    {
+    for (elapsed_taus, expected_fraction) in [
+        (0.5, 1.0 - (-0.5_f64).exp()),
+        (1.0, 1.0 - (-1.0_f64).exp()),
+        (5.0, 1.0 - (-5.0_f64).exp()),
+    ] {
         let until_ms = (elapsed_taus * tau_s * 1000.0).round() as i32;
         while elapsed_ms < until_ms {
             robot.step(0.001);
@@ -231,7 +236,11 @@ fn full_power_step_without_slew_slips_within_traction_and_overcounts() {
         run.robot.wheel_friction_limits_n(),
     );
     assert!(run.slipped, "a full-power step should break traction");
-    assert!(run.max_traction_share > 0.999, "traction was never the limit: {}", run.max_traction_share);
+    assert!(
+        run.max_traction_share > 0.999,
+        "traction was never the limit: {}",
+        run.max_traction_share
+    );
     assert!(!run.robot.is_slipping(), "after 1 s the chassis has caught up and rolls");
     assert!(encoder_m > true_m + 0.002, "encoders {encoder_m} vs truth {true_m}");
     assert!(true_m > 0.4, "{true_m}");
@@ -325,13 +334,19 @@ fn a_larger_wheel_turns_the_robot_and_counts_fewer_ticks() {
         assert!(!run.slipped, "wheel {wheel_idx}");
         assert!(robot.surface_slip_residual_m_per_s().abs() < 1e-9);
         let heading_rad = robot.truth_pose().heading_rad;
-        assert!(heading_rad * turn_signs[wheel_idx] > 0.01, "wheel {wheel_idx}: heading {heading_rad}");
+        assert!(
+            heading_rad * turn_signs[wheel_idx] > 0.01,
+            "wheel {wheel_idx}: heading {heading_rad}"
+        );
         // The larger wheel counts 1/1.02 of the ticks per metre, so the encoders' ρ is
         // −σ_i · s_i · ε / (1 + ε) in ticks, σ = (+, −, +, −).
         let counts = robot.encoder_counts_real_ticks();
         let encoder_rho = counts[0] - counts[1] + counts[2] - counts[3];
         let expected = -rho_signs[wheel_idx] * counts[wheel_idx] * 0.02;
-        assert!((encoder_rho - expected).abs() < 1e-6 * expected.abs(), "wheel {wheel_idx}: {encoder_rho} vs {expected}");
+        assert!(
+            (encoder_rho - expected).abs() < 1e-6 * expected.abs(),
+            "wheel {wheel_idx}: {encoder_rho} vs {expected}"
+        );
     }
 }
 
@@ -411,8 +426,8 @@ fn robot_x_is_floor_x_at_heading_zero_and_positive_powers_turn_left() {
 fn turning_frames_agree() {
     // At heading 90° the robot's +Y (front) points along floor −X.
     let start = Pose2::new(1.0, 1.0, std::f64::consts::FRAC_PI_2);
-    let mut robot =
-        SimRobot::new(DriveConfig::default(), SimConfig::default(), start).expect("valid sim config");
+    let mut robot = SimRobot::new(DriveConfig::default(), SimConfig::default(), start)
+        .expect("valid sim config");
     robot.set_motor_powers(mixer().mix(Twist::new(0.0, 0.3, 0.0)));
     robot.step(1.0);
     let floor = robot.truth_twist_floor();
@@ -432,7 +447,8 @@ fn rejects_a_centre_of_mass_beyond_the_wheels() {
 #[test]
 fn contact_solve_matches_a_direct_solution_and_respects_limits() {
     // A symmetric positive definite system: rolling everywhere solves it exactly.
-    let system = [[2.0, 0.3, 0.1, 0.3], [0.3, 2.0, 0.3, 0.1], [0.1, 0.3, 2.0, 0.3], [0.3, 0.1, 0.3, 2.0]];
+    let system =
+        [[2.0, 0.3, 0.1, 0.3], [0.3, 2.0, 0.3, 0.1], [0.1, 0.3, 2.0, 0.3], [0.3, 0.1, 0.3, 2.0]];
     let gap = [1.0, -2.0, 0.5, 0.0];
     let (forces, grips) = solve_contacts(&system, &gap, &[f64::INFINITY; 4]);
     assert_eq!(grips, [Grip::Rolling; 4]);
@@ -453,72 +469,4 @@ fn contact_solve_matches_a_direct_solution_and_respects_limits() {
     // Its end-of-step slip has the sign of its friction force (Coulomb).
     let residual: f64 = gap[1] - (0..4).map(|col| system[1][col] * forces[col]).sum::<f64>();
     assert!(residual < 0.0, "{residual}");
-}
-
-#[test]
-fn zz_timing_probe() {
-    let mut robot = robot_with(SimConfig::default());
-    let n = 2_000_000_u32;
-    let start = std::time::Instant::now();
-    for i in 0..n {
-        // Alternate phases: rolling cruise, slipping reversals.
-        let phase = (i / 400) % 2;
-        robot.set_motor_powers(if phase == 0 { full_forward_powers() } else { full_forward_powers().map(|p| -p) });
-        robot.step(0.001);
-    }
-    let per_ns = start.elapsed().as_nanos() as f64 / f64::from(n);
-    let mut rolling = robot_with(SimConfig::default());
-    rolling.set_motor_powers(mixer().mix(Twist::new(0.1, 0.3, 0.5)));
-    let start = std::time::Instant::now();
-    for _ in 0..n {
-        rolling.step(0.001);
-    }
-    let rolling_ns = start.elapsed().as_nanos() as f64 / f64::from(n);
-    eprintln!("TIMING: {per_ns:.1} ns per sub-step (reversals), {rolling_ns:.1} ns rolling; {:?}", robot.truth_pose());
-}
-
-#[test]
-fn zz_probe_slew_slip() {
-    for (name, twist) in [("fwd", Twist::new(0.0, 10.0, 0.0)), ("strafe", Twist::new(10.0, 0.0, 0.0)), ("diag", Twist::new(10.0, 10.0, 0.0))] {
-        let full = mixer().mix(twist);
-        let mut slew = SlewLimiter::new(800.0);
-        let mut robot = robot_with(SimConfig::default());
-        let mut last = 0.0;
-        for loop_idx in 0..200 {
-            let target = if loop_idx < 100 { full } else { [0.0; 4] };
-            robot.set_motor_powers(slew.step(target, LOOP_S));
-            let mut max_slip: f64 = 0.0;
-            let mut max_share: f64 = 0.0;
-            for _ in 0..25 {
-                robot.step(0.001);
-                max_slip = robot.wheel_slip_speeds_m_per_s().iter().fold(max_slip, |a, s| a.max(s.abs()));
-                let f = robot.wheel_contact_forces_n(); let l = robot.wheel_friction_limits_n();
-                for i in 0..4 { max_share = max_share.max(f[i].abs()/l[i]); }
-            }
-            let d = robot.slip_distance_m();
-            if d - last > 1e-7 { eprintln!("{name} loop {loop_idx}: slip +{:.3e} m, max slip {max_slip:.3e}, share {max_share:.3} sliding {:?}", d - last, robot.wheels_slipping()); }
-            last = d;
-        }
-        eprintln!("{name}: total {:.3e}", robot.slip_distance_m());
-    }
-}
-
-#[test]
-fn zz_probe_offline() {
-    let wire = proto::RobotConfig::default();
-    let drive = robot::drive_config(&wire).expect("valid");
-    let core = robot::CoreConfig::from_robot_config(&wire, drive);
-    let start = Pose2::new(-0.66, 0.96, 1.1668919972526197);
-    let mut robot = crate::offline::OfflineRobot::new(core, drive, SimConfig::default(), start).expect("ok");
-    let speed = core.max_speed_m_per_s * (1.0 - 1e-9);
-    let mut last = 0.0;
-    for seq in 1..300_u64 {
-        let v = if seq < 150 { speed } else { 0.0 };
-        let goal = proto::VelocityGoal { frame: proto::Frame::Robot, vx_m_per_s: v, vy_m_per_s: 0.0, omega_rad_per_s: 0.0, ttl_ms: 200, seq, sender: "t".into(), stamp_ms: None };
-        robot.offer(&goal).expect("ok");
-        let out = robot.step(LOOP_S);
-        let d = robot.sim().slip_distance_m();
-        if d - last > 1e-7 { eprintln!("loop {seq}: slip +{:.3e}, powers {:?}, slip {:?}, forces {:?}", d - last, out.powers, robot.sim().wheel_slip_speeds_m_per_s(), robot.sim().wheel_contact_forces_n()); }
-        last = d;
-    }
 }

@@ -134,7 +134,7 @@ fn p_law_follows_kinematics_md() {
     // Small error: pure P, v_F = Kp · e_F.
     let cmd =
         p_control(&GoalPose { x_m: 0.1, y_m: -0.05, heading_rad: 0.1 }, &Pose2::default(), &config);
-    assert!((cmd.vx_m_per_s - 0.4).abs() < 1e-12 && (cmd.vy_m_per_s + 0.2).abs() < 1e-12);
+    assert!((cmd.vx_m_per_s - 0.6).abs() < 1e-12 && (cmd.vy_m_per_s + 0.3).abs() < 1e-12);
     assert!((cmd.omega_rad_per_s - 0.4).abs() < 1e-12);
     // Large error: scaled to v_max keeping direction; ω clamped; heading error wrapped.
     let cmd = p_control(
