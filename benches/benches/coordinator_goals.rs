@@ -35,7 +35,9 @@ async fn goal_latency(fleet: &TestFleet) -> anyhow::Result<Vec<f64>> {
         let posted = Instant::now();
         fleet.api.post_goal("r0", target).await?;
         let applied = status
-            .wait_for(Duration::from_secs(1), "r0 applying the goal", |s| s.watchdog == WatchdogState::Ok)
+            .wait_for(Duration::from_secs(1), "r0 applying the goal", |s| {
+                s.watchdog == WatchdogState::Ok
+            })
             .await?;
         latencies_ms.push(applied.at.saturating_duration_since(posted).as_secs_f64() * 1e3);
     }
@@ -52,9 +54,13 @@ fn trapezoid_s(distance_m: f64, v: f64, a: f64) -> f64 {
 async fn time_to_goal(fleet: &TestFleet, distance_m: f64) -> anyhow::Result<f64> {
     let start = fleet.truth("r0").ok_or_else(|| anyhow::anyhow!("no truth"))?;
     // Along the robot's front (+Y at heading 0): every wheel at free speed, √2 · w_max.
-    let y_m = if start.y_m + distance_m < 3.5 { start.y_m + distance_m } else { start.y_m - distance_m };
+    let y_m =
+        if start.y_m + distance_m < 3.5 { start.y_m + distance_m } else { start.y_m - distance_m };
     let posted = Instant::now();
-    fleet.api.post_goal("r0", json!({"x_m": start.x_m, "y_m": y_m, "heading_rad": start.heading_rad})).await?;
+    fleet
+        .api
+        .post_goal("r0", json!({"x_m": start.x_m, "y_m": y_m, "heading_rad": start.heading_rad}))
+        .await?;
     let goal = fleet.wait_goal_terminal("r0", Duration::from_secs(20)).await?;
     anyhow::ensure!(goal.state == GoalState::Succeeded, "goal ended {:?}", goal.state);
     Ok(posted.elapsed().as_secs_f64())

@@ -157,7 +157,9 @@ impl Validate for RobotConfig {
         check_positive("wheel_free_speed_m_per_s", self.wheel_free_speed_m_per_s)?;
         check_positive("slew_power_per_s", self.slew_power_per_s)?;
         check_positive("loop_period_s", self.loop_period_s)?;
-        if !(self.motor_time_constant_s.is_finite() && (0.0..=1.0).contains(&self.motor_time_constant_s)) {
+        if !(self.motor_time_constant_s.is_finite()
+            && (0.0..=1.0).contains(&self.motor_time_constant_s))
+        {
             return Err(ProtoError::OutOfRange {
                 field: "motor_time_constant_s",
                 value: self.motor_time_constant_s,

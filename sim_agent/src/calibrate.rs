@@ -96,9 +96,12 @@ pub fn calibrate_in_sim(
     let straight = run_until(configured, true_drive, sim, plan, Motion::Straight)?;
     let calibrated_wheel_scale =
         wheel_scale_from_straight(straight.total_ticks, straight.reference, &configured.drive)?;
-    let rescaled = configured.drive.with_calibration(configured.drive.heading_gain_per_m(), calibrated_wheel_scale)?;
+    let rescaled = configured
+        .drive
+        .with_calibration(configured.drive.heading_gain_per_m(), calibrated_wheel_scale)?;
     let spin = run_until(configured, true_drive, sim, plan, Motion::Spin)?;
-    let calibrated_heading_gain_per_m = heading_gain_from_spin(spin.total_ticks, spin.reference, &rescaled)?;
+    let calibrated_heading_gain_per_m =
+        heading_gain_from_spin(spin.total_ticks, spin.reference, &rescaled)?;
     Ok(CalibrationReport {
         configured_heading_gain_per_m: configured.drive.heading_gain_per_m(),
         calibrated_heading_gain_per_m,
@@ -124,7 +127,9 @@ fn run_until(
 ) -> Result<RunRecord, CalibrateError> {
     let mut robot = OfflineRobot::new(configured, true_drive, sim, Pose2::default())?;
     let (run, target, limit_s) = match motion {
-        Motion::Straight => ("straight", plan.distance_m, 5.0 * plan.distance_m / plan.speed_m_per_s + 5.0),
+        Motion::Straight => {
+            ("straight", plan.distance_m, 5.0 * plan.distance_m / plan.speed_m_per_s + 5.0)
+        }
         Motion::Spin => {
             let angle = plan.turns * std::f64::consts::TAU;
             ("spin", angle, 5.0 * angle / plan.omega_rad_per_s + 5.0)
@@ -142,7 +147,8 @@ fn run_until(
         // Brake early enough to stop near the target; the reference is what truth says.
         stopping |= progress >= target;
         let twist = robot.sim().truth_twist_robot();
-        let moving = twist.vx_m_per_s.hypot(twist.vy_m_per_s) > 1e-4 || twist.omega_rad_per_s.abs() > 1e-4;
+        let moving =
+            twist.vx_m_per_s.hypot(twist.vy_m_per_s) > 1e-4 || twist.omega_rad_per_s.abs() > 1e-4;
         if stopping && !moving {
             return Ok(RunRecord { total_ticks, reference: progress });
         }
@@ -184,12 +190,15 @@ mod tests {
 
     #[test]
     fn recovers_a_deliberately_wrong_k_and_wheel_scale() {
-        let wire = proto::RobotConfig { heading_gain_per_m: Some(1.0), ..proto::RobotConfig::default() };
-        let configured = CoreConfig::from_robot_config(&wire, robot::drive_config(&wire).expect("valid"));
+        let wire =
+            proto::RobotConfig { heading_gain_per_m: Some(1.0), ..proto::RobotConfig::default() };
+        let configured =
+            CoreConfig::from_robot_config(&wire, robot::drive_config(&wire).expect("valid"));
         // The true robot: nominal geometry (true K = 1 / (4 · 0.2) = 1.25), wheels 3 % large.
         let true_drive = DriveConfig::new(DriveParams::default()).expect("valid");
         let sim = SimConfig { wheel_diameter_error: [0.03; 4], seed: 5, ..SimConfig::default() };
-        let report = calibrate_in_sim(configured, true_drive, sim, CalibrationPlan::default()).expect("calibrates");
+        let report = calibrate_in_sim(configured, true_drive, sim, CalibrationPlan::default())
+            .expect("calibrates");
         let k_error = (report.calibrated_heading_gain_per_m - 1.25).abs() / 1.25;
         let scale_error = (report.calibrated_wheel_scale - 1.03).abs() / 1.03;
         println!(

@@ -17,8 +17,6 @@
 //! notice (the four errors cancel on average), but the heading estimate `K · Σ Δs_i` sits
 //! about 2 ticks low: ≈ −1.3 mrad with the default drive, ≈ 4 mm of sideways drift over 3 m.
 
-
-
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;

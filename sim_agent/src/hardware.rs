@@ -15,11 +15,7 @@ pub struct SimHardware {
 
 impl SimHardware {
     /// Simulated hardware at rest at `start`, or the error naming the invalid field of `sim`.
-    pub fn new(
-        drive: DriveConfig,
-        sim: SimConfig,
-        start: Pose2,
-    ) -> Result<Self, SimConfigError> {
+    pub fn new(drive: DriveConfig, sim: SimConfig, start: Pose2) -> Result<Self, SimConfigError> {
         SimRobot::new(drive, sim, start).map(|sim| Self { sim })
     }
 

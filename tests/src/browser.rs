@@ -62,6 +62,17 @@ pub fn browser_available(test_name: &str) -> anyhow::Result<bool> {
     Ok(false)
 }
 
+/// Writes `png` to each of `paths`, creating their directories.
+pub fn save_png(png: &[u8], paths: &[&Path]) -> anyhow::Result<()> {
+    for path in paths {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        std::fs::write(path, png).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
 /// Size of the browser's window, CSS px (the device pixel ratio is forced to 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Viewport {
@@ -117,8 +128,8 @@ impl Browser {
     /// Starts chromedriver and a headless Chromium with a window of `viewport`.
     pub async fn launch(viewport: Viewport) -> anyhow::Result<Browser> {
         let port = free_loopback_port()?;
-        let profile_dir = std::env::temp_dir()
-            .join(format!("fleet-browser-test-{}-{port}", std::process::id()));
+        let profile_dir =
+            std::env::temp_dir().join(format!("fleet-browser-test-{}-{port}", std::process::id()));
         // A leftover of a killed run would carry its state (and lock files) over.
         let _ = std::fs::remove_dir_all(&profile_dir);
         std::fs::create_dir_all(&profile_dir)
@@ -170,7 +181,10 @@ impl Browser {
         )
         .await?
         .context("opening a WebDriver session")?;
-        Ok(Browser { client, log: Mutex::new(Vec::new()), driver_url: url, driver_http, driver })
+        let browser =
+            Browser { client, log: Mutex::new(Vec::new()), driver_url: url, driver_http, driver };
+        browser.fit_viewport(viewport).await?;
+        Ok(browser)
     }
 
     /// Loads `url` and waits for its `load` event.
@@ -229,15 +243,31 @@ impl Browser {
         expected: &str,
         timeout: Duration,
     ) -> anyhow::Result<()> {
+        self.wait_text_where(css, timeout, &format!("says {expected:?}"), |text| text == expected)
+            .await
+            .map(drop)
+    }
+
+    /// Waits until the text of `css` satisfies `condition` (`what` describes it for the
+    /// error, which also shows the last text seen) and returns the text.
+    pub async fn wait_text_where(
+        &self,
+        css: &str,
+        timeout: Duration,
+        what: &str,
+        condition: impl Fn(&str) -> bool,
+    ) -> anyhow::Result<String> {
         let deadline = tokio::time::Instant::now() + timeout;
         loop {
             let seen = self.text(css).await?;
-            if seen.as_deref() == Some(expected) {
-                return Ok(());
+            if let Some(text) = &seen
+                && condition(text)
+            {
+                return Ok(text.clone());
             }
             if tokio::time::Instant::now() >= deadline {
                 anyhow::bail!(
-                    "timed out after {:.2} s waiting until {css} says {expected:?}; it says {seen:?}",
+                    "timed out after {:.2} s waiting until {css} {what}; it says {seen:?}",
                     timeout.as_secs_f64()
                 );
             }
@@ -317,6 +347,26 @@ impl Browser {
         closed?.context("closing the WebDriver session")
     }
 
+    /// Grows the window by its decorations, so that the page itself gets `viewport`
+    /// (`--window-size` sets the outer size).
+    async fn fit_viewport(&self, viewport: Viewport) -> anyhow::Result<()> {
+        let inner =
+            self.script("return [window.innerWidth, window.innerHeight];", Vec::new()).await?;
+        let (Some(width_px), Some(height_px)) = (inner[0].as_u64(), inner[1].as_u64()) else {
+            anyhow::bail!("no window size: {inner}");
+        };
+        let grow = |want: u32, have: u64| (2 * u64::from(want)).saturating_sub(have);
+        let (outer_width_px, outer_height_px) =
+            (grow(viewport.width_px, width_px), grow(viewport.height_px, height_px));
+        let outer_width_px = u32::try_from(outer_width_px).context("window width")?;
+        let outer_height_px = u32::try_from(outer_height_px).context("window height")?;
+        self.run(
+            "resizing the window",
+            self.client.set_window_size(outer_width_px, outer_height_px),
+        )
+        .await
+    }
+
     async fn mouse(&self, css: &str, dx_px: f64, dy_px: f64, click: bool) -> anyhow::Result<()> {
         let what = format!("mouse at ({dx_px}, {dy_px}) px from the centre of {css}");
         let element = self.run(&what, self.client.find(Locator::Css(css))).await?;
@@ -387,8 +437,9 @@ impl DriverProcess {
 impl Drop for DriverProcess {
     fn drop(&mut self) {
         // Chromium runs in chromedriver's process group: one signal to the group ends every
-        // process, even when the session was never closed. Errors are moot here (the
-        // processes may be gone already), so they are ignored.
+        // process, even when the session was never closed (its crashpad handlers, in
+        // sessions of their own, exit with it). Errors are moot here (the processes may be
+        // gone already), so they are ignored.
         let group = format!("-{}", self.child.id());
         let _ = Command::new("kill")
             .args(["-KILL", "--", &group])
@@ -405,15 +456,4 @@ impl Drop for DriverProcess {
 fn free_loopback_port() -> anyhow::Result<u16> {
     let listener = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free port")?;
     Ok(listener.local_addr()?.port())
-}
-
-/// Writes `png` to each of `paths`, creating their directories.
-pub fn save_png(png: &[u8], paths: &[&Path]) -> anyhow::Result<()> {
-    for path in paths {
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
-        std::fs::write(path, png).with_context(|| format!("writing {}", path.display()))?;
-    }
-    Ok(())
 }

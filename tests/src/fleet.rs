@@ -136,21 +136,12 @@ impl TestFleet {
         state: &str,
         timeout: Duration,
     ) -> anyhow::Result<RobotView> {
-        let deadline = tokio::time::Instant::now() + timeout;
-        loop {
-            if let Ok(view) = self.api.robot(id).await
-                && serde_json::to_value(view.state)?.as_str() == Some(state)
-            {
-                return Ok(view);
-            }
-            if tokio::time::Instant::now() >= deadline {
-                anyhow::bail!(
-                    "timed out after {:.2} s waiting for {id} to be {state}",
-                    timeout.as_secs_f64()
-                );
-            }
-            tokio::time::sleep(POLL_INTERVAL * 4).await;
-        }
+        poll_api(timeout, format!("{id} to be {state}"), || async {
+            let Ok(view) = self.api.robot(id).await else { return Ok(None) };
+            let matches = serde_json::to_value(view.state)?.as_str() == Some(state);
+            Ok(matches.then_some(view))
+        })
+        .await
     }
 
     /// Waits until `id`'s current goal is terminal and returns it.
@@ -159,20 +150,11 @@ impl TestFleet {
         id: &str,
         timeout: Duration,
     ) -> anyhow::Result<GoalStatus> {
-        let deadline = tokio::time::Instant::now() + timeout;
-        loop {
+        poll_api(timeout, format!("{id}'s goal to end"), || async {
             let goal = self.api.goal(id).await?;
-            if goal.state.is_terminal() {
-                return Ok(goal);
-            }
-            if tokio::time::Instant::now() >= deadline {
-                anyhow::bail!(
-                    "timed out after {:.2} s waiting for {id}'s goal to end: {goal:?}",
-                    timeout.as_secs_f64()
-                );
-            }
-            tokio::time::sleep(POLL_INTERVAL * 4).await;
-        }
+            Ok(goal.state.is_terminal().then_some(goal))
+        })
+        .await
     }
 
     /// Waits until `condition` holds for `id`'s truth.
@@ -230,6 +212,24 @@ impl TestFleet {
         self.truths.clear();
         self.statuses.clear();
         self.net.close().await
+    }
+}
+
+/// Polls the API through `probe` every 20 ms until it yields a value, for at most `timeout`.
+async fn poll_api<T, F, Fut>(timeout: Duration, what: String, mut probe: F) -> anyhow::Result<T>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = anyhow::Result<Option<T>>>,
+{
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        if let Some(value) = probe().await? {
+            return Ok(value);
+        }
+        if tokio::time::Instant::now() >= deadline {
+            anyhow::bail!("timed out after {:.2} s waiting for {what}", timeout.as_secs_f64());
+        }
+        tokio::time::sleep(POLL_INTERVAL * 4).await;
     }
 }
 

@@ -25,8 +25,12 @@ fn time_bound(distance_m: f64, turn_rad: f64) -> Duration {
 async fn every_robot_reaches_its_goal(n: usize) -> anyhow::Result<()> {
     let fleet = TestFleet::start(n).await?;
     let ws = WsClient::connect(fleet.http_addr, None).await?;
-    ws.wait_for(Duration::from_secs(5), "the snapshot", |e| matches!(e, FleetEvent::Snapshot { fleet } if fleet.robots.len() == n))
-        .await?;
+    ws.wait_for(
+        Duration::from_secs(5),
+        "the snapshot",
+        |e| matches!(e, FleetEvent::Snapshot { fleet } if fleet.robots.len() == n),
+    )
+    .await?;
     let mut targets = Vec::new();
     let mut bound = Duration::ZERO;
     for (robot_idx, id) in fleet.robot_ids().iter().enumerate() {
@@ -39,7 +43,10 @@ async fn every_robot_reaches_its_goal(n: usize) -> anyhow::Result<()> {
         let heading_rad = wrap(start.heading_rad + 1.2 - 0.3 * robot_idx as f64);
         let distance = (x_m - start.x_m).hypot(y_m - start.y_m);
         bound = bound.max(time_bound(distance, wrap(heading_rad - start.heading_rad).abs()));
-        fleet.api.post_goal(id, json!({"x_m": x_m, "y_m": y_m, "heading_rad": heading_rad})).await?;
+        fleet
+            .api
+            .post_goal(id, json!({"x_m": x_m, "y_m": y_m, "heading_rad": heading_rad}))
+            .await?;
         targets.push((id.clone(), x_m, y_m, heading_rad));
     }
     let started = Instant::now();
@@ -53,11 +60,20 @@ async fn every_robot_reaches_its_goal(n: usize) -> anyhow::Result<()> {
         assert!(error_m <= 0.03, "{id}: truth {error_m:.4} m from its goal");
         assert!(error_rad <= 2f64.to_radians(), "{id}: truth {:.2}° off", error_rad.to_degrees());
     }
-    println!("{n} robots: all goals succeeded in {:.2} s (bound {:.2} s)", started.elapsed().as_secs_f64(), bound.as_secs_f64());
+    println!(
+        "{n} robots: all goals succeeded in {:.2} s (bound {:.2} s)",
+        started.elapsed().as_secs_f64(),
+        bound.as_secs_f64()
+    );
     // The WebSocket client watched it all: pose batches and every goal ending succeeded.
     let history = ws.goal_history();
     for (id, ..) in &targets {
-        let states: Vec<GoalState> = history.get(&proto::RobotId::new(id.as_str())?).into_iter().flatten().map(|(_, s)| *s).collect();
+        let states: Vec<GoalState> = history
+            .get(&proto::RobotId::new(id.as_str())?)
+            .into_iter()
+            .flatten()
+            .map(|(_, s)| *s)
+            .collect();
         assert_eq!(states.first(), Some(&GoalState::Accepted), "{id}: {states:?}");
         assert_eq!(states.last(), Some(&GoalState::Succeeded), "{id}: {states:?}");
     }
@@ -78,21 +94,36 @@ async fn sixteen_robots_reach_http_goals() -> anyhow::Result<()> {
 }
 
 async fn moving_fast(fleet: &TestFleet, id: &str) -> anyhow::Result<Pose> {
-    fleet.wait_truth(id, Duration::from_secs(5), "moving at > 0.3 m/s", |p| speed_m_per_s(p) > 0.3).await
+    fleet
+        .wait_truth(id, Duration::from_secs(5), "moving at > 0.3 m/s", |p| speed_m_per_s(p) > 0.3)
+        .await
 }
 
 #[tokio::test(flavor = "multi_thread")]
 async fn cancel_stops_the_robot_within_300_ms() -> anyhow::Result<()> {
     let fleet = TestFleet::start(1).await?;
     let start = fleet.truth("r0").expect("truth");
-    fleet.api.post_goal("r0", json!({"x_m": start.x_m + 1.5, "y_m": start.y_m + 1.2, "heading_rad": 0.0})).await?;
+    fleet
+        .api
+        .post_goal(
+            "r0",
+            json!({"x_m": start.x_m + 1.5, "y_m": start.y_m + 1.2, "heading_rad": 0.0}),
+        )
+        .await?;
     moving_fast(&fleet, "r0").await?;
     let canceled_at = Instant::now();
     let reply = fleet.api.delete("/api/robots/r0/goal").await?;
     assert_eq!(reply.status, 200, "{}", reply.body);
     assert_eq!(reply.body["state"], "canceled");
-    fleet.wait_truth("r0", Duration::from_millis(300), "truth speed below 1 cm/s", |p| speed_m_per_s(p) < 0.01).await?;
-    println!("cancel: truth below 1 cm/s {:.0} ms after DELETE", canceled_at.elapsed().as_secs_f64() * 1e3);
+    fleet
+        .wait_truth("r0", Duration::from_millis(300), "truth speed below 1 cm/s", |p| {
+            speed_m_per_s(p) < 0.01
+        })
+        .await?;
+    println!(
+        "cancel: truth below 1 cm/s {:.0} ms after DELETE",
+        canceled_at.elapsed().as_secs_f64() * 1e3
+    );
     // And it stays stopped: nothing more is sent.
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert!(speed_m_per_s(&fleet.truth("r0").expect("truth")) < 0.01);
@@ -103,10 +134,14 @@ async fn cancel_stops_the_robot_within_300_ms() -> anyhow::Result<()> {
 async fn a_new_goal_preempts_and_the_robot_reaches_it() -> anyhow::Result<()> {
     let fleet = TestFleet::start(1).await?;
     let start = fleet.truth("r0").expect("truth");
-    let first = fleet.api.post_goal("r0", json!({"x_m": start.x_m + 1.5, "y_m": start.y_m, "heading_rad": 0.0})).await?;
+    let first = fleet
+        .api
+        .post_goal("r0", json!({"x_m": start.x_m + 1.5, "y_m": start.y_m, "heading_rad": 0.0}))
+        .await?;
     moving_fast(&fleet, "r0").await?;
     let (x_m, y_m) = (start.x_m - 0.2, start.y_m + 0.6);
-    let second = fleet.api.post_goal("r0", json!({"x_m": x_m, "y_m": y_m, "heading_rad": 0.5})).await?;
+    let second =
+        fleet.api.post_goal("r0", json!({"x_m": x_m, "y_m": y_m, "heading_rad": 0.5})).await?;
     assert!(second.goal_id > first.goal_id);
     let ended = fleet.wait_goal_terminal("r0", Duration::from_secs(15)).await?;
     assert_eq!(ended.goal_id, second.goal_id);
@@ -122,7 +157,10 @@ async fn a_new_goal_preempts_and_the_robot_reaches_it() -> anyhow::Result<()> {
 async fn a_killed_agent_goes_offline_aborts_its_goal_and_comes_back() -> anyhow::Result<()> {
     let mut fleet = TestFleet::start(2).await?;
     let start = fleet.truth("r1").expect("truth");
-    fleet.api.post_goal("r1", json!({"x_m": start.x_m - 1.0, "y_m": start.y_m, "heading_rad": 0.0})).await?;
+    fleet
+        .api
+        .post_goal("r1", json!({"x_m": start.x_m - 1.0, "y_m": start.y_m, "heading_rad": 0.0}))
+        .await?;
     moving_fast(&fleet, "r1").await?;
     let last_truth = fleet.truth("r1").expect("truth");
     let killed_at = Instant::now();
@@ -134,10 +172,14 @@ async fn a_killed_agent_goes_offline_aborts_its_goal_and_comes_back() -> anyhow:
     assert!(goal.reason.as_deref().is_some_and(|r| r.contains("offline")), "{goal:?}");
     let robots = fleet.api.robots().await?;
     assert_eq!(robots.len(), 2, "an offline robot is still listed");
-    assert!(robots.iter().any(|r| r.robot_id.as_str() == "r1" && r.state == RobotState::Offline && r.last_seen_ms.is_some()));
+    assert!(robots.iter().any(|r| r.robot_id.as_str() == "r1"
+        && r.state == RobotState::Offline
+        && r.last_seen_ms.is_some()));
     // r0 was untouched.
     assert_eq!(fleet.api.robot("r0").await?.state, RobotState::Online);
-    fleet.spawn("r1", drive::Pose2::new(last_truth.x_m, last_truth.y_m, last_truth.heading_rad)).await?;
+    fleet
+        .spawn("r1", drive::Pose2::new(last_truth.x_m, last_truth.y_m, last_truth.heading_rad))
+        .await?;
     fleet.wait_state("r1", "online", Duration::from_secs(3)).await?;
     fleet.stop().await
 }
@@ -157,32 +199,60 @@ async fn estop_zeroes_every_robot_within_150_ms_and_release_restores_goals() -> 
     let reply = fleet.api.post("/api/estop", &json!({"reason": "test"})).await?;
     assert_eq!((reply.status, reply.body["engaged"].as_bool()), (200, Some(true)));
     for id in fleet.robot_ids() {
-        tests::wait_until(Duration::from_millis(150).saturating_sub(engaged_at.elapsed()), format!("{id} at 0 power"), || {
-            fleet.status(&id).is_some_and(|s| s.estop.fleet && s.motor_powers.iter().all(|p| *p == 0.0))
-        })
+        tests::wait_until(
+            Duration::from_millis(150).saturating_sub(engaged_at.elapsed()),
+            format!("{id} at 0 power"),
+            || {
+                fleet
+                    .status(&id)
+                    .is_some_and(|s| s.estop.fleet && s.motor_powers.iter().all(|p| *p == 0.0))
+            },
+        )
         .await?;
     }
-    println!("e-stop: every robot at 0 power {:.0} ms after POST", engaged_at.elapsed().as_secs_f64() * 1e3);
+    println!(
+        "e-stop: every robot at 0 power {:.0} ms after POST",
+        engaged_at.elapsed().as_secs_f64() * 1e3
+    );
     for id in fleet.robot_ids() {
         assert_eq!(fleet.api.goal(&id).await?.state, GoalState::Aborted);
     }
     // Goals are refused while latched.
-    let refused = fleet.api.post("/api/robots/r0/goal", &json!({"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0})).await?;
+    let refused = fleet
+        .api
+        .post("/api/robots/r0/goal", &json!({"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0}))
+        .await?;
     assert_eq!(refused.status, 409, "{}", refused.body);
     let reply = fleet.api.delete("/api/estop").await?;
     assert_eq!(reply.body["engaged"].as_bool(), Some(false));
-    tests::wait_until(Duration::from_secs(2), "e-stop released on r0", || fleet.status("r0").is_some_and(|s| !s.estop.fleet)).await?;
+    tests::wait_until(Duration::from_secs(2), "e-stop released on r0", || {
+        fleet.status("r0").is_some_and(|s| !s.estop.fleet)
+    })
+    .await?;
     let now = fleet.truth("r0").expect("truth");
-    fleet.api.post_goal("r0", json!({"x_m": now.x_m, "y_m": (now.y_m + 0.4).min(3.3), "heading_rad": 0.0})).await?;
-    assert_eq!(fleet.wait_goal_terminal("r0", Duration::from_secs(10)).await?.state, GoalState::Succeeded);
+    fleet
+        .api
+        .post_goal(
+            "r0",
+            json!({"x_m": now.x_m, "y_m": (now.y_m + 0.4).min(3.3), "heading_rad": 0.0}),
+        )
+        .await?;
+    assert_eq!(
+        fleet.wait_goal_terminal("r0", Duration::from_secs(10)).await?.state,
+        GoalState::Succeeded
+    );
     fleet.stop().await
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn bad_input_over_http_and_websocket_moves_nothing_and_crashes_nothing() -> anyhow::Result<()> {
+async fn bad_input_over_http_and_websocket_moves_nothing_and_crashes_nothing() -> anyhow::Result<()>
+{
     let fleet = TestFleet::start(1).await?;
     let before = fleet.truth("r0").expect("truth");
-    let oversized = format!("{{\"x_m\": 1.0, \"y_m\": 1.0, \"heading_rad\": 0.0, \"pad\": \"{}\"}}", "x".repeat(64 * 1024));
+    let oversized = format!(
+        "{{\"x_m\": 1.0, \"y_m\": 1.0, \"heading_rad\": 0.0, \"pad\": \"{}\"}}",
+        "x".repeat(64 * 1024)
+    );
     let cases: Vec<(&str, &str, Vec<u8>, u16)> = vec![
         ("NaN", "/api/robots/r0/goal", br#"{"x_m": NaN, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 400),
         ("1e400", "/api/robots/r0/goal", br#"{"x_m": 1e400, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 422),
@@ -201,10 +271,17 @@ async fn bad_input_over_http_and_websocket_moves_nothing_and_crashes_nothing() -
     for (name, path, body, status) in &cases {
         let reply = fleet.api.send(reqwest::Method::POST, path, Some(body.clone())).await?;
         assert_eq!(reply.status, *status, "{name}: {}", reply.body);
-        assert!(reply.body["error"].is_string() && !reply.body["detail"].is_null(), "{name}: not a JSON error: {}", reply.body);
+        assert!(
+            reply.body["error"].is_string() && !reply.body["detail"].is_null(),
+            "{name}: not a JSON error: {}",
+            reply.body
+        );
     }
     let rejected_after = fleet.api.metric("fleet_rejected_inputs_total").await?;
-    assert!(rejected_after - rejected_before >= cases.len() as f64, "every bad input counted: {rejected_before} → {rejected_after}");
+    assert!(
+        rejected_after - rejected_before >= cases.len() as f64,
+        "every bad input counted: {rejected_before} → {rejected_after}"
+    );
     // Unknown routes and methods are JSON errors too.
     assert_eq!(fleet.api.get("/api/nothing").await?.body["error"], "not_found");
     assert_eq!(fleet.api.send(reqwest::Method::PUT, "/api/estop", None).await?.status, 405);
@@ -221,7 +298,13 @@ async fn bad_input_over_http_and_websocket_moves_nothing_and_crashes_nothing() -
     }
     ws.wait_for(Duration::from_secs(3), "five error frames", |_| true).await?;
     tests::wait_until(Duration::from_secs(3), "five 4xx error frames", || {
-        ws.events().iter().filter(|e| matches!(e, FleetEvent::Error { status, .. } if (400..500).contains(status))).count() == 5
+        ws.events()
+            .iter()
+            .filter(
+                |e| matches!(e, FleetEvent::Error { status, .. } if (400..500).contains(status)),
+            )
+            .count()
+            == 5
     })
     .await?;
     ws.send(r#"{"type":"resync"}"#)?;
@@ -263,7 +346,10 @@ async fn openapi_covers_every_route_and_the_token_guards_writes() -> anyhow::Res
         ("get", "/metrics"),
     ];
     for (method, path) in routes {
-        assert!(spec["paths"][path][method].is_object(), "{method} {path} missing from the OpenAPI document");
+        assert!(
+            spec["paths"][path][method].is_object(),
+            "{method} {path} missing from the OpenAPI document"
+        );
     }
     let open = fleet.api.without_token();
     // Reads stay open; writes need the token.
@@ -280,7 +366,8 @@ async fn openapi_covers_every_route_and_the_token_guards_writes() -> anyhow::Res
     assert!(WsClient::connect(fleet.http_addr, None).await.is_err());
     assert_eq!(open.get("/api/ws").await?.status, 401);
     let ws = WsClient::connect(fleet.http_addr, Some("s3cret")).await?;
-    ws.wait_for(Duration::from_secs(3), "a snapshot", |e| matches!(e, FleetEvent::Snapshot { .. })).await?;
+    ws.wait_for(Duration::from_secs(3), "a snapshot", |e| matches!(e, FleetEvent::Snapshot { .. }))
+        .await?;
     drop(ws);
     fleet.stop().await
 }

@@ -10,7 +10,8 @@
 //!   and then on the field sends that robot a goal and it drives toward the clicked point;
 //!   *Cancel goal* cancels it and the robot stops; *E-STOP* and *Release* latch and clear
 //!   the fleet e-stop. It saves a screenshot of the running dashboard to
-//!   `tests/artifacts/dashboard.png` and `dashboard/screenshot.png`.
+//!   `tests/artifacts/dashboard.png` (and, with `FLEET_UPDATE_SCREENSHOT=1`, the committed
+//!   `tests/screenshots/dashboard.png` that README shows).
 //! - [`dashboard_reconnects_after_a_coordinator_restart`]: the page says `disconnected`
 //!   when the coordinator goes away and reconnects by itself when it is back.
 //!
@@ -20,11 +21,12 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use anyhow::Context;
 use proto::{GoalState, GoalStatus, Pose};
 use serde_json::{Value, json};
 use tests::browser::{Browser, LogEntry, Viewport, browser_available, save_png};
 use tests::fleet::TestFleet;
-use tests::{speed_m_per_s, wait_until};
+use tests::{motors_off, speed_m_per_s, wait_until};
 
 /// The browser window: a laptop screen.
 const VIEWPORT: Viewport = Viewport { width_px: 1440, height_px: 900 };
@@ -60,8 +62,8 @@ async fn dashboard_reconnects_after_a_coordinator_restart() -> anyhow::Result<()
 async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     dashboard.load().await?;
     let Dashboard { fleet, browser, started } = dashboard;
-    assert_eq!(browser.text("#estop-state").await?.as_deref(), Some("released"));
-    assert_eq!(browser.text("#selected-robot").await?.as_deref(), Some("none"));
+    check_eq("#estop-state", browser.text("#estop-state").await?, Some("released".into()))?;
+    check_eq("#selected-robot", browser.text("#selected-robot").await?, Some("none".into()))?;
     assert_clean_log(browser.log().await?, "after the page loaded")?;
     step(started, "page loaded: connected, 4 rows online, e-stop released, console clean");
 
@@ -75,7 +77,7 @@ async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
             Vec::new(),
         )
         .await?;
-    assert_eq!(selected, json!(["r0"]), "exactly r0's row is highlighted");
+    check_eq("the highlighted rows", selected, json!(["r0"]))?;
 
     // Point at the target: the page's own cursor readout confirms the transform.
     let (x_m, y_m) = FIRST_TARGET_M;
@@ -89,7 +91,7 @@ async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
         )
         .await?;
     let (readout_x_m, readout_y_m) = parse_readout(readout.as_str().unwrap_or_default())?;
-    assert!(
+    anyhow::ensure!(
         (readout_x_m - aim.x_m).abs() <= 0.011 && (readout_y_m - aim.y_m).abs() <= 0.011,
         "the page puts the pointer at ({readout_x_m}, {readout_y_m}) m, the test aimed at \
          ({:.3}, {:.3}) m",
@@ -98,7 +100,7 @@ async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     );
 
     // Click: a goal for r0 at the clicked point, and r0 drives toward it.
-    let start = fleet.truth("r0").expect("r0 has a truth");
+    let start = fleet.truth("r0").context("r0 has no truth")?;
     let start_distance_m = distance_m(&start, aim.x_m, aim.y_m);
     browser.click_at("#map", aim.dx_px, aim.dy_px).await?;
     let goal = wait_goal(fleet, "r0", Duration::from_secs(5), "a goal from the click", |goal| {
@@ -106,7 +108,7 @@ async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     })
     .await?;
     let pixel_m = 1.0 / aim.px_per_m;
-    assert!(
+    anyhow::ensure!(
         (goal.goal.x_m - aim.x_m).abs() <= 2.0 * pixel_m
             && (goal.goal.y_m - aim.y_m).abs() <= 2.0 * pixel_m,
         "goal at ({}, {}) m, clicked at ({:.3}, {:.3}) m (1 px = {:.4} m)",
@@ -123,29 +125,40 @@ async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
             distance_m(pose, aim.x_m, aim.y_m) <= start_distance_m - PROGRESS_M
         })
         .await?;
-    step(started, &format!(
-        "goal by click: r0 {start_distance_m:.2} → {:.2} m from the clicked point",
-        distance_m(&moved, aim.x_m, aim.y_m)
-    ));
+    step(
+        started,
+        &format!(
+            "goal by click: r0 {start_distance_m:.2} → {:.2} m from the clicked point",
+            distance_m(&moved, aim.x_m, aim.y_m)
+        ),
+    );
 
     // Cancel from the page: the goal ends canceled and the robot stops.
     browser.click("#cancel-goal").await?;
-    let canceled =
-        wait_goal(fleet, "r0", Duration::from_secs(3), "the goal canceled", |goal| {
-            goal.state.is_terminal()
-        })
+    let canceled = wait_goal(fleet, "r0", Duration::from_secs(3), "the goal canceled", |goal| {
+        goal.state.is_terminal()
+    })
+    .await?;
+    check_eq(
+        "r0's goal after the cancel",
+        (canceled.goal_id, canceled.state),
+        (goal_id, GoalState::Canceled),
+    )?;
+    browser
+        .wait_text_where(
+            &cell("r0", "goal"),
+            Duration::from_secs(2),
+            "starts with canceled",
+            |text| text.starts_with("canceled"),
+        )
         .await?;
-    assert_eq!((canceled.goal_id, canceled.state), (goal_id, GoalState::Canceled), "{canceled:?}");
-    browser.wait_text(&cell("r0", "goal"), "canceled", Duration::from_secs(2)).await?;
     let stopped = fleet
-        .wait_truth("r0", Duration::from_secs(3), "r0 stopped", |pose| {
-            speed_m_per_s(pose) < 0.01
-        })
+        .wait_truth("r0", Duration::from_secs(3), "r0 stopped", |pose| speed_m_per_s(pose) < 0.01)
         .await?;
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let later = fleet.truth("r0").expect("r0 has a truth");
+    let later = fleet.truth("r0").context("r0 has no truth")?;
     let drift_m = distance_m(&later, stopped.x_m, stopped.y_m);
-    assert!(drift_m < 0.01, "r0 still moves after the cancel: {drift_m:.3} m in 0.3 s");
+    anyhow::ensure!(drift_m < 0.01, "r0 still moves after the cancel: {drift_m:.3} m in 0.3 s");
     step(started, "cancel: goal canceled, r0 stopped");
 
     // The fleet e-stop, on and off.
@@ -155,12 +168,23 @@ async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
         browser.click(button).await?;
         browser.wait_text("#estop-state", state_text, Duration::from_secs(3)).await?;
         let reply = fleet.api.get("/api/fleet").await?;
-        assert_eq!(reply.status, 200, "{}", reply.body);
-        assert_eq!(reply.body["estop_engaged"], json!(engaged), "after {button}");
+        check_eq(
+            &format!("GET /api/fleet after {button}"),
+            (reply.status, &reply.body["estop_engaged"]),
+            (200, &json!(engaged)),
+        )?;
         let ids = fleet.robot_ids();
-        wait_until(Duration::from_secs(3), format!("every robot reports fleet e-stop {engaged}"), || {
-            ids.iter().all(|id| fleet.status(id).is_some_and(|status| status.estop.fleet == engaged))
-        })
+        wait_until(
+            Duration::from_secs(3),
+            format!("every robot reports fleet e-stop {engaged} (and motors off if engaged)"),
+            || {
+                ids.iter().all(|id| {
+                    fleet.status(id).is_some_and(|status| {
+                        status.estop.fleet == engaged && (!engaged || motors_off(&status))
+                    })
+                })
+            },
+        )
         .await?;
         for id in &ids {
             browser.wait_text(&cell(id, "estop"), cell_text, Duration::from_secs(3)).await?;
@@ -168,7 +192,7 @@ async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
         let banner = browser
             .script("return document.body.classList.contains('estop-engaged');", Vec::new())
             .await?;
-        assert_eq!(banner, json!(engaged), "the e-stop banner after {button}");
+        check_eq(&format!("the e-stop banner after {button}"), banner, json!(engaged))?;
     }
     step(started, "e-stop: engaged and released from the page, seen by every robot");
 
@@ -177,14 +201,19 @@ async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
         .robot_ids()
         .into_iter()
         .map(|id| {
-            let pose = fleet.truth(&id).expect("truth");
-            (id, pose)
+            let pose = fleet.truth(&id).with_context(|| format!("{id} has no truth"))?;
+            Ok((id, pose))
         })
-        .collect();
+        .collect::<anyhow::Result<_>>()?;
     let aim = aim_at(browser, 0.7, 2.9).await?;
     browser.click_at("#map", aim.dx_px, aim.dy_px).await?;
-    for (id, x_m, y_m, heading_rad) in [("r1", 3.1, 0.6, -0.8), ("r2", 2.0, 3.2, 1.6), ("r3", 3.2, 2.7, 3.0)] {
-        fleet.api.post_goal(id, json!({"x_m": x_m, "y_m": y_m, "heading_rad": heading_rad})).await?;
+    for (id, x_m, y_m, heading_rad) in
+        [("r1", 3.1, 0.6, -0.8), ("r2", 2.0, 3.2, 1.6), ("r3", 3.2, 2.7, 3.0)]
+    {
+        fleet
+            .api
+            .post_goal(id, json!({"x_m": x_m, "y_m": y_m, "heading_rad": heading_rad}))
+            .await?;
     }
     for (id, start) in &starts {
         fleet
@@ -193,13 +222,27 @@ async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
             })
             .await?;
     }
+    // Only the toast of this goal in the picture (the cancel's expires 3 s after it came).
+    browser
+        .wait_script(
+            Duration::from_secs(4),
+            "the earlier toasts are gone",
+            "return [...document.querySelectorAll('#messages .toast')]
+                 .every((toast) => toast.dataset.text.startsWith('Goal sent to r0'));",
+        )
+        .await?;
     // Trails are redrawn every 100 ms: let the last stretch land on the canvas.
     tokio::time::sleep(Duration::from_millis(250)).await;
     let png = browser.screenshot().await?;
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let artifact = root.join("artifacts/dashboard.png");
-    let committed = root.join("../dashboard/screenshot.png");
-    save_png(&png, &[&artifact, &committed])?;
+    // The copy README shows is refreshed on request only (it is committed).
+    let mut targets = vec![artifact.clone()];
+    if std::env::var_os("FLEET_UPDATE_SCREENSHOT").is_some() {
+        targets.push(root.join("screenshots/dashboard.png"));
+    }
+    let targets: Vec<&Path> = targets.iter().map(PathBuf::as_path).collect();
+    save_png(&png, &targets)?;
     step(started, &format!("screenshot: {} ({} kB)", artifact.display(), png.len() / 1024));
 
     assert_clean_log(browser.log().await?, "at the end")?;
@@ -217,15 +260,17 @@ async fn reconnects(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     let down_at = Instant::now();
     browser.wait_text("#connection", "disconnected", Duration::from_secs(6)).await?;
     let noticed_s = down_at.elapsed().as_secs_f64();
-    assert_eq!(browser.count(ROWS).await?, N_ROBOTS, "the rows stay while disconnected");
-    let banner = browser
-        .script("return document.body.classList.contains('ws-down');", Vec::new())
-        .await?;
-    assert_eq!(banner, json!(true), "the connection-lost banner is shown");
+    check_eq("rows while disconnected", browser.count(ROWS).await?, N_ROBOTS)?;
+    let banner =
+        browser.script("return document.body.classList.contains('ws-down');", Vec::new()).await?;
+    check_eq("the connection-lost banner", banner, json!(true))?;
     // Down for a few of the page's reconnect attempts (250 ms, doubling).
     tokio::time::sleep(Duration::from_millis(1500)).await;
     let state = browser.text("#connection").await?;
-    assert_ne!(state.as_deref(), Some("connected"), "no coordinator, yet the page says connected");
+    anyhow::ensure!(
+        state.as_deref() != Some("connected"),
+        "no coordinator, yet the page says connected"
+    );
     step(started, &format!("coordinator stopped: page disconnected after {noticed_s:.2} s"));
 
     // Back on the same address: the page reconnects by itself, with a fresh snapshot.
@@ -241,23 +286,26 @@ async fn reconnects(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     browser.click("#estop-release").await?;
     wait_until_estop(fleet, false).await?;
     browser.wait_text("#estop-state", "released", Duration::from_secs(3)).await?;
-    step(started, &format!(
-        "coordinator restarted: page connected after {reconnect_s:.2} s, 4 rows online, \
+    step(
+        started,
+        &format!(
+            "coordinator restarted: page connected after {reconnect_s:.2} s, 4 rows online, \
          e-stop round trip through the new coordinator"
-    ));
+        ),
+    );
 
     // While the coordinator was down, each reconnect attempt made Chrome log
-    // "WebSocket connection to 'ws://…/api/ws' failed" as SEVERE: a page cannot silence
-    // that (the socket's error event carries no details and Chrome logs regardless). Those
-    // entries, for this exact URL and only after the outage began, are expected; anything
-    // else fails the test.
+    // "WebSocket connection to 'ws://…/api/ws' failed: … ERR_CONNECTION_REFUSED" as SEVERE.
+    // A page cannot prevent that (Chrome logs it whatever the page's handlers do), and
+    // retrying is the behaviour under test. The log was clean up to the outage (checked
+    // above), so exactly those entries, for this URL, are expected; anything else fails.
     let failed_socket = format!("WebSocket connection to 'ws://{}/api/ws' failed", fleet.http_addr);
-    let entries = browser.log().await?;
-    let expected = entries.iter().filter(|entry| entry.is_severe() && entry.message.contains(&failed_socket)).count();
-    let others: Vec<LogEntry> =
-        entries.into_iter().filter(|entry| !entry.message.contains(&failed_socket)).collect();
+    let (expected, others): (Vec<LogEntry>, Vec<LogEntry>) =
+        browser.log().await?.into_iter().partition(|entry| entry.message.contains(&failed_socket));
     assert_clean_log(others, "after the reconnect")?;
-    println!("  ({expected} expected WebSocket-failed entries during the outage)");
+    if let Some(first) = expected.first() {
+        println!("  {} expected entries while down, e.g. {first}", expected.len());
+    }
     Ok(())
 }
 
@@ -281,7 +329,9 @@ impl Dashboard {
             Err(error) => {
                 return Err(match fleet.stop().await {
                     Ok(()) => error,
-                    Err(stop_error) => error.context(format!("then stopping the fleet failed: {stop_error:#}")),
+                    Err(stop_error) => {
+                        error.context(format!("then stopping the fleet failed: {stop_error:#}"))
+                    }
                 });
             }
         };
@@ -303,8 +353,12 @@ impl Dashboard {
                 vec![json!(ROWS)],
             )
             .await?;
-        assert_eq!(ids, json!(["r0", "r1", "r2", "r3"]), "one row per robot, in order");
-        assert_eq!(self.browser.count("[data-robot-id]").await?, N_ROBOTS, "no other element has data-robot-id");
+        check_eq("the rows' robot ids", ids, json!(["r0", "r1", "r2", "r3"]))?;
+        check_eq(
+            "elements with data-robot-id",
+            self.browser.count("[data-robot-id]").await?,
+            N_ROBOTS,
+        )?;
         Ok(())
     }
 
@@ -393,16 +447,13 @@ fn parse_readout(text: &str) -> anyhow::Result<(f64, f64)> {
 }
 
 async fn wait_rows_online(browser: &Browser) -> anyhow::Result<()> {
-    browser
-        .wait_script(
-            Duration::from_secs(5),
-            "4 robot rows, all online",
-            "const rows = document.querySelectorAll('#robot-table tbody tr[data-robot-id]');
-             return rows.length === 4
-                 && [...rows].every((tr) => tr.querySelector('.c-state').textContent === 'online');",
-        )
-        .await
-        .map(drop)
+    let script = format!(
+        "const rows = document.querySelectorAll('{ROWS}');
+         return rows.length === {N_ROBOTS}
+             && [...rows].every((tr) => tr.querySelector('.c-state').textContent === 'online');"
+    );
+    let what = format!("{N_ROBOTS} robot rows, all online");
+    browser.wait_script(Duration::from_secs(5), &what, &script).await.map(drop)
 }
 
 async fn wait_until_estop(fleet: &TestFleet, engaged: bool) -> anyhow::Result<()> {
@@ -443,6 +494,16 @@ async fn wait_goal(
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
+}
+
+/// Fails unless `seen == expected`; the error names `what` and shows both.
+fn check_eq<T: PartialEq + std::fmt::Debug>(
+    what: &str,
+    seen: T,
+    expected: T,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(seen == expected, "{what}: {seen:?}, expected {expected:?}");
+    Ok(())
 }
 
 /// Fails listing every `SEVERE` entry of `entries`.

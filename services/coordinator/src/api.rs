@@ -6,6 +6,7 @@
 
 use std::sync::Arc;
 
+use axum::Json;
 use axum::Router;
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
@@ -14,7 +15,6 @@ use axum::http::{HeaderMap, Method, StatusCode, Uri, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use axum::Json;
 use proto::{
     ApiErrorBody, DriveGoal, EstopRequest, EstopView, FleetSnapshot, GoalStatus, RobotId,
     RobotView, TeleopRequest, VelocityGoal,
@@ -36,6 +36,9 @@ pub struct AppState {
     pub fleet: FleetHandle,
     /// Bearer token for write routes (and the WebSocket), if configured.
     pub api_token: Option<Arc<str>>,
+    /// Cancelled at shutdown; WebSocket sessions (which axum's graceful shutdown does not
+    /// track) close on it.
+    pub shutdown: tokio_util::sync::CancellationToken,
 }
 
 /// The whole HTTP surface: API, WebSocket, metrics, health, dashboard.
@@ -98,7 +101,11 @@ fn decode_body<T: DeserializeOwned + proto::Validate>(
 ) -> Result<T, ApiError> {
     let bytes = body.map_err(|rejection| {
         let status = rejection.status();
-        let kind = if status == StatusCode::PAYLOAD_TOO_LARGE { "body_too_large" } else { "unreadable_body" };
+        let kind = if status == StatusCode::PAYLOAD_TOO_LARGE {
+            "body_too_large"
+        } else {
+            "unreadable_body"
+        };
         state.fleet.metrics.reject("http", kind);
         ApiError::new(status, kind, format!("{rejection} (limit {MAX_BODY_BYTES} bytes)"))
     })?;
@@ -108,7 +115,10 @@ fn decode_body<T: DeserializeOwned + proto::Validate>(
     })
 }
 
-fn counted<T>(state: &AppState, result: Result<T, crate::fleet::FleetError>) -> Result<T, ApiError> {
+fn counted<T>(
+    state: &AppState,
+    result: Result<T, crate::fleet::FleetError>,
+) -> Result<T, ApiError> {
     result.map_err(|error| {
         let error = ApiError::from(error);
         if error.status.is_client_error() {
@@ -132,7 +142,11 @@ async fn require_token(
 
 /// Checks `Authorization: Bearer TOKEN` (or `query_token`) against the configured token in
 /// constant time. Open when no token is configured.
-pub fn check_token(state: &AppState, headers: &HeaderMap, query_token: Option<&str>) -> Result<(), ApiError> {
+pub fn check_token(
+    state: &AppState,
+    headers: &HeaderMap,
+    query_token: Option<&str>,
+) -> Result<(), ApiError> {
     let Some(expected) = state.api_token.as_deref() else { return Ok(()) };
     let presented = headers
         .get(header::AUTHORIZATION)
@@ -144,7 +158,11 @@ pub fn check_token(state: &AppState, headers: &HeaderMap, query_token: Option<&s
         Ok(())
     } else {
         state.fleet.metrics.reject("http", "unauthorized");
-        Err(ApiError::new(StatusCode::UNAUTHORIZED, "unauthorized", "a valid bearer token is required"))
+        Err(ApiError::new(
+            StatusCode::UNAUTHORIZED,
+            "unauthorized",
+            "a valid bearer token is required",
+        ))
     }
 }
 
@@ -158,7 +176,10 @@ async fn get_robots(State(state): State<AppState>) -> Result<Json<Vec<RobotView>
 /// One robot: pose, velocity, state, last seen, status, goal (and truth when simulated).
 #[utoipa::path(get, path = "/api/robots/{id}", params(("id" = String, Path)),
     responses((status = 200, body = RobotView), (status = 404, body = ApiErrorBody)))]
-async fn get_robot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<RobotView>, ApiError> {
+async fn get_robot(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<RobotView>, ApiError> {
     let robot_id = robot_id(&id, &state)?;
     let view = state.fleet.ask(|reply| ApiRequest::Robot(robot_id.clone(), reply)).await?;
     counted(&state, view.ok_or(crate::fleet::FleetError::UnknownRobot(robot_id))).map(Json)
@@ -184,7 +205,10 @@ async fn post_goal(
 /// The robot's current or last goal.
 #[utoipa::path(get, path = "/api/robots/{id}/goal", params(("id" = String, Path)),
     responses((status = 200, body = GoalStatus), (status = 404, body = ApiErrorBody)))]
-async fn get_goal(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<GoalStatus>, ApiError> {
+async fn get_goal(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<GoalStatus>, ApiError> {
     let robot_id = robot_id(&id, &state)?;
     let result = state.fleet.ask(|reply| ApiRequest::GetGoal(robot_id, reply)).await?;
     counted(&state, result).map(Json)
@@ -194,7 +218,10 @@ async fn get_goal(State(state): State<AppState>, Path(id): Path<String>) -> Resu
 #[utoipa::path(delete, path = "/api/robots/{id}/goal", params(("id" = String, Path)),
     responses((status = 200, body = GoalStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody)),
     security((), ("bearer" = [])))]
-async fn delete_goal(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<GoalStatus>, ApiError> {
+async fn delete_goal(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<GoalStatus>, ApiError> {
     let robot_id = robot_id(&id, &state)?;
     let result = state.fleet.ask(|reply| ApiRequest::CancelGoal(robot_id, reply)).await?;
     counted(&state, result).map(Json)
@@ -216,7 +243,11 @@ async fn post_velocity(
     counted(&state, result).map(|goal| (StatusCode::ACCEPTED, Json(goal)))
 }
 
-async fn set_estop(state: &AppState, engaged: bool, body: Result<Bytes, BytesRejection>) -> Result<Json<EstopView>, ApiError> {
+async fn set_estop(
+    state: &AppState,
+    engaged: bool,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<EstopView>, ApiError> {
     let reason = match body {
         Ok(bytes) if bytes.is_empty() => None,
         body => decode_body::<EstopRequest>(state, body)?.reason,
@@ -229,14 +260,20 @@ async fn set_estop(state: &AppState, engaged: bool, body: Result<Bytes, BytesRej
 /// Engage the fleet-wide e-stop: every robot latches at zero power; active goals abort.
 #[utoipa::path(post, path = "/api/estop", request_body(content = Option<EstopRequest>),
     responses((status = 200, body = EstopView), (status = 401, body = ApiErrorBody)), security((), ("bearer" = [])))]
-async fn post_estop(State(state): State<AppState>, body: Result<Bytes, BytesRejection>) -> Result<Json<EstopView>, ApiError> {
+async fn post_estop(
+    State(state): State<AppState>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<EstopView>, ApiError> {
     set_estop(&state, true, body).await
 }
 
 /// Release the fleet-wide e-stop (robots stay at zero until they get fresh goals).
 #[utoipa::path(delete, path = "/api/estop", request_body(content = Option<EstopRequest>), responses((status = 200, body = EstopView), (status = 401, body = ApiErrorBody)),
     security((), ("bearer" = [])))]
-async fn delete_estop(State(state): State<AppState>, body: Result<Bytes, BytesRejection>) -> Result<Json<EstopView>, ApiError> {
+async fn delete_estop(
+    State(state): State<AppState>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<EstopView>, ApiError> {
     set_estop(&state, false, body).await
 }
 
@@ -251,7 +288,10 @@ async fn get_fleet(State(state): State<AppState>) -> Result<Json<FleetSnapshot>,
 async fn openapi_json() -> Response {
     match ApiDoc::openapi().to_json() {
         Ok(json) => ([(header::CONTENT_TYPE, "application/json")], json).into_response(),
-        Err(error) => ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "openapi", error.to_string()).into_response(),
+        Err(error) => {
+            ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "openapi", error.to_string())
+                .into_response()
+        }
     }
 }
 
@@ -279,10 +319,15 @@ async fn fallback(State(state): State<AppState>, method: Method, uri: Uri) -> Re
         return response;
     }
     state.fleet.metrics.reject("http", "not_found");
-    ApiError::new(StatusCode::NOT_FOUND, "not_found", format!("no route {method} {}", uri.path())).into_response()
+    ApiError::new(StatusCode::NOT_FOUND, "not_found", format!("no route {method} {}", uri.path()))
+        .into_response()
 }
 
 async fn method_not_allowed(method: Method, uri: Uri) -> Response {
-    ApiError::new(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", format!("{method} is not allowed on {}", uri.path()))
-        .into_response()
+    ApiError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        format!("{method} is not allowed on {}", uri.path()),
+    )
+    .into_response()
 }

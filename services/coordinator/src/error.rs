@@ -26,7 +26,10 @@ impl ApiError {
 
     /// The JSON body.
     pub fn body(&self) -> ApiErrorBody {
-        ApiErrorBody { error: self.kind.to_owned(), detail: serde_json::Value::String(self.detail.clone()) }
+        ApiErrorBody {
+            error: self.kind.to_owned(),
+            detail: serde_json::Value::String(self.detail.clone()),
+        }
     }
 
     /// A body that did not decode: broken JSON is 400, well-formed JSON with wrong types,
@@ -56,7 +59,11 @@ impl From<FleetError> for ApiError {
 
 impl From<LoopGone> for ApiError {
     fn from(_: LoopGone) -> Self {
-        Self::new(StatusCode::SERVICE_UNAVAILABLE, "shutting_down", "the coordinator is shutting down")
+        Self::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "shutting_down",
+            "the coordinator is shutting down",
+        )
     }
 }
 

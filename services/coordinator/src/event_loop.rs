@@ -13,9 +13,8 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use proto::{
-    DriveGoal, EstopCommand, FLEET_ESTOP_KEY, FleetEvent, FleetSnapshot, GoalStatus, Pose,
-    RobotId, RobotStatus, RobotTopic, RobotView, TeleopRequest, VelocityGoal, robot_key,
-    robot_wildcard,
+    DriveGoal, EstopCommand, FLEET_ESTOP_KEY, FleetEvent, FleetSnapshot, GoalStatus, Pose, RobotId,
+    RobotStatus, RobotTopic, RobotView, TeleopRequest, VelocityGoal, robot_key, robot_wildcard,
 };
 use tokio::sync::{broadcast, mpsc, oneshot};
 use tokio_util::sync::CancellationToken;
@@ -114,7 +113,8 @@ pub async fn start(
     let (ingress_tx, ingress_rx) = mpsc::channel(INGRESS_CAPACITY);
     let (request_tx, request_rx) = mpsc::channel(256);
     let (events, _) = broadcast::channel(BROADCAST_CAPACITY);
-    let handle = FleetHandle { requests: request_tx, events: events.clone(), metrics: metrics.clone() };
+    let handle =
+        FleetHandle { requests: request_tx, events: events.clone(), metrics: metrics.clone() };
 
     let subscribe = |topic: RobotTopic| {
         let tx = ingress_tx.clone();
@@ -273,7 +273,10 @@ impl EventLoop {
         }
     }
 
-    async fn split<T>(&mut self, result: Result<(T, Vec<Effect>), FleetError>) -> Result<T, FleetError> {
+    async fn split<T>(
+        &mut self,
+        result: Result<(T, Vec<Effect>), FleetError>,
+    ) -> Result<T, FleetError> {
         let (value, effects) = result?;
         self.apply(effects).await;
         Ok(value)
@@ -318,7 +321,8 @@ impl EventLoop {
     }
 
     async fn send_estop(&mut self, engaged: bool) {
-        let command = EstopCommand { engaged, sender: self.fleet.config().sender.clone(), reason: None };
+        let command =
+            EstopCommand { engaged, sender: self.fleet.config().sender.clone(), reason: None };
         let Ok(payload) = proto::encode(&command) else { return };
         if let Err(error) = self.estop_publisher.put(payload).await {
             tracing::error!(%error, engaged, "publishing the fleet e-stop failed");

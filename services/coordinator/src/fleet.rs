@@ -17,8 +17,8 @@ use std::collections::BTreeMap;
 
 use drive::{ControllerConfig, GoalPhase, GoalPose, GoalTracker, Pose2};
 use proto::{
-    DriveGoal, FieldInfo, FleetEvent, FleetSnapshot, Frame, GoalState, GoalStatus, Pose,
-    RobotId, RobotState, RobotStatus, RobotView, TeleopRequest, VelocityGoal,
+    DriveGoal, FieldInfo, FleetEvent, FleetSnapshot, Frame, GoalState, GoalStatus, Pose, RobotId,
+    RobotState, RobotStatus, RobotView, TeleopRequest, VelocityGoal,
 };
 
 /// Settings of the fleet core.
@@ -240,12 +240,19 @@ impl Fleet {
         if self.estop_engaged {
             return Err(FleetError::Estopped);
         }
-        let entry = self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
         if entry.state == RobotState::Offline {
-            return Err(FleetError::Unavailable { robot_id: robot_id.clone(), reason: "it is offline" });
+            return Err(FleetError::Unavailable {
+                robot_id: robot_id.clone(),
+                reason: "it is offline",
+            });
         }
         if entry.pose.is_none() {
-            return Err(FleetError::Unavailable { robot_id: robot_id.clone(), reason: "no pose yet" });
+            return Err(FleetError::Unavailable {
+                robot_id: robot_id.clone(),
+                reason: "no pose yet",
+            });
         }
         let controller = ControllerConfig {
             tolerance_m: goal.tolerance_m.unwrap_or(self.config.controller.tolerance_m),
@@ -258,7 +265,13 @@ impl Fleet {
             proto::ProtoError::Json { message: format!("goal rejected by the controller: {error}") }
         })?;
         let mut effects = Vec::new();
-        self.end_goal(robot_id, GoalState::Preempted, Some("a new goal arrived".into()), now_ms, &mut effects);
+        self.end_goal(
+            robot_id,
+            GoalState::Preempted,
+            Some("a new goal arrived".into()),
+            now_ms,
+            &mut effects,
+        );
         let goal_id = self.next_goal_id;
         self.next_goal_id += 1;
         let status = GoalStatus {
@@ -283,8 +296,13 @@ impl Fleet {
 
     /// The robot's current or last goal.
     pub fn goal(&self, robot_id: &RobotId) -> Result<GoalStatus, FleetError> {
-        let entry = self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
-        entry.goal.as_ref().map(|record| record.status.clone()).ok_or_else(|| FleetError::NoGoal(robot_id.clone()))
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        entry
+            .goal
+            .as_ref()
+            .map(|record| record.status.clone())
+            .ok_or_else(|| FleetError::NoGoal(robot_id.clone()))
     }
 
     /// Cancels the robot's active goal: one zero velocity goes out, then nothing. A goal that
@@ -296,7 +314,13 @@ impl Fleet {
     ) -> Result<(GoalStatus, Vec<Effect>), FleetError> {
         self.goal(robot_id)?;
         let mut effects = Vec::new();
-        self.end_goal(robot_id, GoalState::Canceled, Some("canceled by request".into()), now_ms, &mut effects);
+        self.end_goal(
+            robot_id,
+            GoalState::Canceled,
+            Some("canceled by request".into()),
+            now_ms,
+            &mut effects,
+        );
         Ok((self.goal(robot_id)?, effects))
     }
 
@@ -338,7 +362,13 @@ impl Fleet {
         if engaged {
             let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
             for robot_id in ids {
-                self.end_goal(&robot_id, GoalState::Aborted, Some("fleet e-stop".into()), now_ms, &mut effects);
+                self.end_goal(
+                    &robot_id,
+                    GoalState::Aborted,
+                    Some("fleet e-stop".into()),
+                    now_ms,
+                    &mut effects,
+                );
             }
         }
         effects
@@ -426,7 +456,13 @@ impl Fleet {
             last_seen_ms: entry.last_seen_ms,
         }));
         if state == RobotState::Offline {
-            self.end_goal(robot_id, GoalState::Aborted, Some("robot went offline".into()), now_ms, effects);
+            self.end_goal(
+                robot_id,
+                GoalState::Aborted,
+                Some("robot went offline".into()),
+                now_ms,
+                effects,
+            );
         }
     }
 
@@ -476,7 +512,10 @@ impl Fleet {
         now_ms: u64,
         effects: &mut Vec<Effect>,
     ) {
-        let Some(record) = self.robots.get_mut(robot_id).and_then(|entry| entry.goal.as_mut()) else { return };
+        let Some(record) = self.robots.get_mut(robot_id).and_then(|entry| entry.goal.as_mut())
+        else {
+            return;
+        };
         if record.tracker.take().is_none() {
             return;
         }
@@ -493,7 +532,8 @@ impl Fleet {
         }
         effects.push(Effect::Broadcast(FleetEvent::Goal { goal: status }));
         if state != GoalState::Preempted {
-            let stop = self.velocity_goal(Frame::Floor, 0.0, 0.0, 0.0, self.config.command_ttl_ms, now_ms);
+            let stop =
+                self.velocity_goal(Frame::Floor, 0.0, 0.0, 0.0, self.config.command_ttl_ms, now_ms);
             effects.push(Effect::SendVelocity(robot_id.clone(), stop));
         }
     }

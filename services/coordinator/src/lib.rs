@@ -44,7 +44,12 @@ pub struct CoordinatorConfig {
 impl CoordinatorConfig {
     /// Defaults: the VEX field, 25 ms loops, no token.
     pub fn new(http_addr: SocketAddr) -> Self {
-        Self { http_addr, field: FieldInfo { width_m: 3.66, height_m: 3.66 }, api_token: None, loop_period_s: 0.025 }
+        Self {
+            http_addr,
+            field: FieldInfo { width_m: 3.66, height_m: 3.66 },
+            api_token: None,
+            loop_period_s: 0.025,
+        }
     }
 }
 
@@ -91,10 +96,15 @@ pub async fn start(
     fleet_config.loop_period_s = config.loop_period_s;
     let metrics = Arc::new(metrics::Metrics::default());
     let (handle, loop_task) =
-        event_loop::start(fleet::Fleet::new(fleet_config), session, metrics, shutdown.clone()).await?;
+        event_loop::start(fleet::Fleet::new(fleet_config), session, metrics, shutdown.clone())
+            .await?;
     let listener = tokio::net::TcpListener::bind(config.http_addr).await?;
     let http_addr = listener.local_addr()?;
-    let state = api::AppState { fleet: handle.clone(), api_token: config.api_token.map(Arc::from) };
+    let state = api::AppState {
+        fleet: handle.clone(),
+        api_token: config.api_token.map(Arc::from),
+        shutdown: shutdown.clone(),
+    };
     let app = api::router(state);
     let tasks = TaskTracker::new();
     tasks.spawn(async move {
@@ -104,7 +114,9 @@ pub async fn start(
     });
     let serve_shutdown = shutdown.clone();
     tasks.spawn(async move {
-        let served = axum::serve(listener, app).with_graceful_shutdown(serve_shutdown.cancelled_owned()).await;
+        let served = axum::serve(listener, app)
+            .with_graceful_shutdown(serve_shutdown.cancelled_owned())
+            .await;
         if let Err(error) = served {
             tracing::error!(%error, "http server failed");
         }

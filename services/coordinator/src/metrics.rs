@@ -40,8 +40,18 @@ impl Metrics {
                 let _ = writeln!(out, "{name}{labels} {value}");
             }
         };
-        metric("fleet_poses_ingested_total", "counter", "Odometry poses received from robots.", &[(String::new(), fleet.poses)]);
-        metric("fleet_robots", "gauge", "Robots ever seen (never removed).", &[(String::new(), robots as u64)]);
+        metric(
+            "fleet_poses_ingested_total",
+            "counter",
+            "Odometry poses received from robots.",
+            &[(String::new(), fleet.poses)],
+        );
+        metric(
+            "fleet_robots",
+            "gauge",
+            "Robots ever seen (never removed).",
+            &[(String::new(), robots as u64)],
+        );
         let goals = [
             ("accepted", fleet.goals_accepted),
             ("succeeded", fleet.goals_succeeded),
@@ -58,10 +68,30 @@ impl Metrics {
             .iter()
             .map(|((source, kind), n)| (format!("{{source=\"{source}\",kind=\"{kind}\"}}"), *n))
             .collect();
-        metric("fleet_rejected_inputs_total", "counter", "Rejected inputs by source and kind.", &rejected);
-        metric("fleet_ws_clients", "gauge", "WebSocket clients connected.", &[(String::new(), self.ws_clients.load(Ordering::Relaxed))]);
-        metric("fleet_ws_lagged_frames_total", "counter", "Frames skipped by slow WebSocket clients.", &[(String::new(), self.ws_lagged_frames.load(Ordering::Relaxed))]);
-        metric("fleet_ingress_dropped_total", "counter", "Zenoh samples dropped at a full inbox.", &[(String::new(), self.ingress_dropped.load(Ordering::Relaxed))]);
+        metric(
+            "fleet_rejected_inputs_total",
+            "counter",
+            "Rejected inputs by source and kind.",
+            &rejected,
+        );
+        metric(
+            "fleet_ws_clients",
+            "gauge",
+            "WebSocket clients connected.",
+            &[(String::new(), self.ws_clients.load(Ordering::Relaxed))],
+        );
+        metric(
+            "fleet_ws_lagged_frames_total",
+            "counter",
+            "Frames skipped by slow WebSocket clients.",
+            &[(String::new(), self.ws_lagged_frames.load(Ordering::Relaxed))],
+        );
+        metric(
+            "fleet_ingress_dropped_total",
+            "counter",
+            "Zenoh samples dropped at a full inbox.",
+            &[(String::new(), self.ingress_dropped.load(Ordering::Relaxed))],
+        );
         out
     }
 }

@@ -12,13 +12,14 @@
 use std::sync::atomic::Ordering;
 
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
-use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
 use axum::extract::{Query, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use proto::{ClientMessage, FleetEvent};
 use serde::Deserialize;
 use tokio::sync::broadcast::error::RecvError;
+use tokio_util::sync::CancellationToken;
 
 use crate::api::{AppState, check_token};
 use crate::error::ApiError;
@@ -53,18 +54,31 @@ pub async fn ws_handler(
         }
         if !same_origin(&headers) {
             state.fleet.metrics.reject("ws", "bad_origin");
-            return ApiError::new(StatusCode::FORBIDDEN, "bad_origin", "the Origin header must match the Host").into_response();
+            return ApiError::new(
+                StatusCode::FORBIDDEN,
+                "bad_origin",
+                "the Origin header must match the Host",
+            )
+            .into_response();
         }
     }
     // The token is checked before the upgrade, so a plain GET learns whether it is accepted.
     let upgrade = match upgrade {
         Ok(upgrade) => upgrade,
         Err(rejection) => {
-            return ApiError::new(StatusCode::UPGRADE_REQUIRED, "websocket_required", rejection.to_string()).into_response();
+            return ApiError::new(
+                StatusCode::UPGRADE_REQUIRED,
+                "websocket_required",
+                rejection.to_string(),
+            )
+            .into_response();
         }
     };
     let fleet = state.fleet.clone();
-    upgrade.max_message_size(MAX_CLIENT_MESSAGE_BYTES).on_upgrade(move |socket| client(socket, fleet))
+    let shutdown = state.shutdown.clone();
+    upgrade
+        .max_message_size(MAX_CLIENT_MESSAGE_BYTES)
+        .on_upgrade(move |socket| client(socket, fleet, shutdown))
 }
 
 /// `Origin: http(s)://HOST` must name the `Host` the request came to.
@@ -95,13 +109,19 @@ async fn send_snapshot(socket: &mut WebSocket, fleet: &FleetHandle) -> bool {
     }
 }
 
-async fn client(mut socket: WebSocket, fleet: FleetHandle) {
+async fn client(mut socket: WebSocket, fleet: FleetHandle, shutdown: CancellationToken) {
     fleet.metrics.ws_clients.fetch_add(1, Ordering::Relaxed);
     // Subscribe before the snapshot so nothing between the two is lost.
     let mut events = fleet.subscribe();
     let mut open = send_snapshot(&mut socket, &fleet).await;
     while open {
         tokio::select! {
+            _ = shutdown.cancelled() => {
+                // 1001 "going away": the browser reconnects to the next coordinator.
+                let close = CloseFrame { code: close_code::AWAY, reason: "coordinator shutting down".into() };
+                let _ = socket.send(Message::Close(Some(close))).await;
+                open = false;
+            }
             received = events.recv() => match received {
                 Ok(frame) => open = socket.send(Message::Text(frame.as_ref().into())).await.is_ok(),
                 Err(RecvError::Lagged(missed)) => {
@@ -137,7 +157,8 @@ async fn on_client_message(socket: &mut WebSocket, fleet: &FleetHandle, bytes: &
     if error.status.is_client_error() {
         fleet.metrics.reject("ws", error.kind);
     }
-    send_event(socket, &FleetEvent::Error { status: error.status.as_u16(), error: error.body() }).await
+    send_event(socket, &FleetEvent::Error { status: error.status.as_u16(), error: error.body() })
+        .await
 }
 
 #[cfg(test)]

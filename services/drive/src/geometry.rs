@@ -120,8 +120,7 @@ mod tests {
 
     #[test]
     fn drive_directions_are_ccw_tangents() {
-        for i in 0..4 {
-            let [cx, cy] = WHEEL_CORNER_DIRECTIONS[i];
+        for (i, [cx, cy]) in WHEEL_CORNER_DIRECTIONS.iter().copied().enumerate() {
             // CCW tangent of corner c is (−c_y, c_x).
             let tangent = Vector2::new(-cy, cx);
             assert!((drive_direction(i) - tangent).norm() < 1e-15, "wheel {i}");

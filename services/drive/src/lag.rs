@@ -23,8 +23,11 @@ impl LagFeedforward {
     /// A feedforward for motors with time constant `time_constant_s` (0 or non-finite
     /// disables it), powers limited to `max_power`.
     pub fn new(time_constant_s: f64, max_power: f64) -> Self {
-        let time_constant_s =
-            if time_constant_s.is_finite() && time_constant_s > 0.0 { time_constant_s } else { 0.0 };
+        let time_constant_s = if time_constant_s.is_finite() && time_constant_s > 0.0 {
+            time_constant_s
+        } else {
+            0.0
+        };
         Self { time_constant_s, max_power, previous: [0.0; 4] }
     }
 
@@ -35,7 +38,8 @@ impl LagFeedforward {
             return powers;
         }
         let gain = self.time_constant_s / dt_s;
-        let led: WheelPowers = std::array::from_fn(|i| powers[i] + gain * (powers[i] - previous[i]));
+        let led: WheelPowers =
+            std::array::from_fn(|i| powers[i] + gain * (powers[i] - previous[i]));
         desaturate(led, self.max_power)
     }
 

@@ -55,11 +55,24 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
             wheel_diameter_error: [args.sim_wheel_diameter_error; 4],
             ..Default::default()
         };
-        let plan = CalibrationPlan { distance_m: args.distance_m, turns: args.turns, ..Default::default() };
+        let plan = CalibrationPlan {
+            distance_m: args.distance_m,
+            turns: args.turns,
+            ..Default::default()
+        };
         let report = calibrate_in_sim(core, true_drive, sim, plan)?;
-        println!("calibration in simulation (true wheels {:+.1} %):", args.sim_wheel_diameter_error * 100.0);
-        println!("  straight run: {:.3} m measured, ticks {:?}", report.straight.reference, report.straight.total_ticks);
-        println!("  spin run:     {:.3} rad measured, ticks {:?}", report.spin.reference, report.spin.total_ticks);
+        println!(
+            "calibration in simulation (true wheels {:+.1} %):",
+            args.sim_wheel_diameter_error * 100.0
+        );
+        println!(
+            "  straight run: {:.3} m measured, ticks {:?}",
+            report.straight.reference, report.straight.total_ticks
+        );
+        println!(
+            "  spin run:     {:.3} rad measured, ticks {:?}",
+            report.spin.reference, report.spin.total_ticks
+        );
         println!("  {:<22} {:>12} {:>12} {:>12}", "", "configured", "calibrated", "true");
         println!(
             "  {:<22} {:>12.5} {:>12.5} {:>12.5}",
@@ -92,10 +105,18 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         println!("spin run {}: ticks {ticks:?} over {angle_rad} rad", path.display());
     }
     if args.straight_ticks.is_none() && args.spin_ticks.is_none() {
-        anyhow::bail!("nothing to calibrate: pass --sim, or --straight-ticks/--spin-ticks with their measurements");
+        anyhow::bail!(
+            "nothing to calibrate: pass --sim, or --straight-ticks/--spin-ticks with their measurements"
+        );
     }
-    println!("heading_gain_per_m: configured {:.5}, calibrated {k:.5}", configured.heading_gain_per_m());
-    println!("wheel_scale:        configured {:.5}, calibrated {scale:.5}", configured.params().wheel_scale);
+    println!(
+        "heading_gain_per_m: configured {:.5}, calibrated {k:.5}",
+        configured.heading_gain_per_m()
+    );
+    println!(
+        "wheel_scale:        configured {:.5}, calibrated {scale:.5}",
+        configured.params().wheel_scale
+    );
     print_toml(k, scale);
     Ok(())
 }

@@ -79,22 +79,33 @@ pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
         Some(endpoint) => endpoint,
         None => transport::free_loopback_endpoint()?,
     };
-    let router = SessionOptions::router(endpoint.clone()).open().await.context("starting the embedded router")?;
-    let robots = SessionOptions::client(endpoint.clone()).open().await.context("connecting the simulated robots")?;
+    let router = SessionOptions::router(endpoint.clone())
+        .open()
+        .await
+        .context("starting the embedded router")?;
+    let robots = SessionOptions::client(endpoint.clone())
+        .open()
+        .await
+        .context("connecting the simulated robots")?;
     let shutdown = shutdown_on_signal();
-    let config = CoordinatorConfig { api_token: args.api_token, ..CoordinatorConfig::new(args.http) };
+    let config =
+        CoordinatorConfig { api_token: args.api_token, ..CoordinatorConfig::new(args.http) };
     let running = coordinator::start(config, router.clone(), shutdown.clone())
         .await
         .with_context(|| format!("starting the coordinator on {}", args.http))?;
     let fleet = SimFleetConfig {
-        sim: sim_agent::SimConfig { encoder_noise_ticks: args.encoder_noise_ticks, ..Default::default() },
+        sim: sim_agent::SimConfig {
+            encoder_noise_ticks: args.encoder_noise_ticks,
+            ..Default::default()
+        },
         ..SimFleetConfig::new(args.robots)
     };
     println!("fleet demo: {} simulated robots, zenoh router on {endpoint}", args.robots);
     println!("dashboard: http://{}/", running.http_addr);
     println!("API:       http://{}/api/robots   (OpenAPI: /api/openapi.json)", running.http_addr);
     println!("Ctrl-C to stop.");
-    let sim = sim_agent::fleet::run(fleet, Sessions::Shared(robots.clone()), shutdown.clone()).await;
+    let sim =
+        sim_agent::fleet::run(fleet, Sessions::Shared(robots.clone()), shutdown.clone()).await;
     shutdown.cancel();
     running.wait().await;
     for session in [robots, router] {

@@ -31,7 +31,10 @@ pub enum ReplayError {
 
 /// Calls `on_row` with the tick deltas of every row of a `d0,d1,d2,d3` CSV (blank lines
 /// skipped). Returns the number of rows; stops at the first bad row.
-pub fn for_each_row(input: impl BufRead, mut on_row: impl FnMut([i32; 4])) -> Result<u64, ReplayError> {
+pub fn for_each_row(
+    input: impl BufRead,
+    mut on_row: impl FnMut([i32; 4]),
+) -> Result<u64, ReplayError> {
     let mut lines = input.lines();
     let header = lines.next().transpose()?.unwrap_or_default();
     let header_fields: Vec<&str> = header.split(',').map(str::trim).collect();
@@ -45,7 +48,8 @@ pub fn for_each_row(input: impl BufRead, mut on_row: impl FnMut([i32; 4])) -> Re
             continue;
         }
         let line_number = line_idx as u64 + 2;
-        let ticks = parse_row(&line).map_err(|reason| ReplayError::BadRow { line: line_number, reason })?;
+        let ticks =
+            parse_row(&line).map_err(|reason| ReplayError::BadRow { line: line_number, reason })?;
         on_row(ticks);
         rows += 1;
     }

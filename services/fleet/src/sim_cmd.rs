@@ -103,7 +103,11 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     let robot_ids = if args.ids.is_empty() {
         sim_agent::fleet::default_robot_ids(args.robots)
     } else {
-        args.ids.iter().map(|id| RobotId::new(id.clone())).collect::<Result<_, _>>().context("--ids")?
+        args.ids
+            .iter()
+            .map(|id| RobotId::new(id.clone()))
+            .collect::<Result<_, _>>()
+            .context("--ids")?
     };
     let config = SimFleetConfig {
         robot_ids,
@@ -118,12 +122,17 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     };
     let options = args.session.options(default_client());
     let shutdown = shutdown_on_signal();
-    tracing::info!(robots = config.robot_ids.len(), per_robot = args.session_per_robot, "simulated fleet starting");
+    tracing::info!(
+        robots = config.robot_ids.len(),
+        per_robot = args.session_per_robot,
+        "simulated fleet starting"
+    );
     if args.session_per_robot {
         sim_agent::fleet::run(config, Sessions::PerRobot(options), shutdown).await?;
     } else {
         let session = options.open().await?;
-        let result = sim_agent::fleet::run(config, Sessions::Shared(session.clone()), shutdown).await;
+        let result =
+            sim_agent::fleet::run(config, Sessions::Shared(session.clone()), shutdown).await;
         session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
         result?;
     }

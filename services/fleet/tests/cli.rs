@@ -66,9 +66,33 @@ fn bad_input_fails_with_its_line_number() {
 
 #[test]
 fn every_subcommand_has_help() {
-    for args in [vec!["--help"], vec!["replay", "--help"]] {
+    for args in [
+        vec!["--help"],
+        vec!["demo", "--help"],
+        vec!["coordinator", "--help"],
+        vec!["sim", "--help"],
+        vec!["robot", "--help"],
+        vec!["calibrate", "--help"],
+        vec!["replay", "--help"],
+    ] {
         let output = fleet().args(&args).output().expect("runs");
         assert!(output.status.success(), "{args:?}");
         assert!(String::from_utf8_lossy(&output.stdout).contains("Usage"));
     }
+}
+
+#[test]
+fn calibrate_in_simulation_recovers_the_wheel_error() {
+    let output = fleet()
+        .args(["calibrate", "--sim", "--sim-wheel-diameter-error", "0.02"])
+        .output()
+        .expect("runs");
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let stdout = String::from_utf8(output.stdout).expect("utf8");
+    let scale: f64 = stdout
+        .lines()
+        .find_map(|line| line.strip_prefix("wheel_scale = "))
+        .and_then(|value| value.trim().parse().ok())
+        .expect("a wheel_scale line");
+    assert!((scale - 1.02).abs() < 0.01 * 1.02, "wheel_scale {scale}\n{stdout}");
 }

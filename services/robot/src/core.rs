@@ -182,7 +182,10 @@ impl RobotCore {
             odometry: Odometry::new(config.drive, config.integrator, start),
             mixer: Mixer::new(&config.drive),
             slew,
-            lag: LagFeedforward::new(config.drive.motor_time_constant_s(), config.drive.max_power()),
+            lag: LagFeedforward::new(
+                config.drive.motor_time_constant_s(),
+                config.drive.max_power(),
+            ),
             applied: [0.0; 4],
             goal: None,
             last_seq_by_sender: BTreeMap::new(),

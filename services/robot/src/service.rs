@@ -121,8 +121,10 @@ pub async fn run<H: Hardware>(
     shutdown: CancellationToken,
 ) -> Result<RunReport, ServiceError> {
     let drive = crate::config::drive_config(&config.robot)?;
-    let core_config =
-        CoreConfig { integrator: config.integrator, ..CoreConfig::from_robot_config(&config.robot, drive) };
+    let core_config = CoreConfig {
+        integrator: config.integrator,
+        ..CoreConfig::from_robot_config(&config.robot, drive)
+    };
     let mut core = RobotCore::new(core_config, config.start_pose);
     let id = &config.robot_id;
     let inbox: SharedInbox = Arc::default();
@@ -158,8 +160,9 @@ pub async fn run<H: Hardware>(
     };
     let _fleet_estop_sub =
         estop_sub(FLEET_ESTOP_KEY.to_owned(), EstopScope::Fleet).await.map_err(zenoh_error)?;
-    let _robot_estop_sub =
-        estop_sub(robot_key(id, RobotTopic::Estop), EstopScope::Robot).await.map_err(zenoh_error)?;
+    let _robot_estop_sub = estop_sub(robot_key(id, RobotTopic::Estop), EstopScope::Robot)
+        .await
+        .map_err(zenoh_error)?;
 
     let config_json = proto::encode(&config.robot)?;
     let _config_queryable = session
@@ -236,7 +239,11 @@ pub async fn run<H: Hardware>(
 /// Ticks that a loop iteration `dt_s` after the previous one stands for beyond itself:
 /// 0 on time, 1 for a tick more than half a period late, more when whole periods were skipped.
 fn late_ticks(dt_s: f64, period_s: f64) -> u64 {
-    if dt_s > 1.5 * period_s { ((dt_s / period_s).round() as u64).saturating_sub(1).max(1) } else { 0 }
+    if dt_s > 1.5 * period_s {
+        ((dt_s / period_s).round() as u64).saturating_sub(1).max(1)
+    } else {
+        0
+    }
 }
 
 fn drain_inbox(

@@ -36,7 +36,9 @@ fn states(effects: &[Effect]) -> Vec<(RobotId, RobotState)> {
     effects
         .iter()
         .filter_map(|e| match e {
-            Effect::Broadcast(FleetEvent::RobotState { robot_id, state, .. }) => Some((robot_id.clone(), *state)),
+            Effect::Broadcast(FleetEvent::RobotState { robot_id, state, .. }) => {
+                Some((robot_id.clone(), *state))
+            }
             _ => None,
         })
         .collect()
@@ -81,9 +83,15 @@ fn presence_goes_online_stale_offline_and_back_and_never_vanishes() {
     assert_eq!(fleet.robots().len(), 1);
     assert_eq!(fleet.robot(&id("r1")).and_then(|r| r.last_seen_ms), Some(0));
     // It returns.
-    assert_eq!(states(&fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 1_100)), vec![(id("r1"), RobotState::Online)]);
+    assert_eq!(
+        states(&fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 1_100)),
+        vec![(id("r1"), RobotState::Online)]
+    );
     // Its token goes: offline at once.
-    assert_eq!(states(&fleet.on_alive(id("r1"), false, 1_110)), vec![(id("r1"), RobotState::Offline)]);
+    assert_eq!(
+        states(&fleet.on_alive(id("r1"), false, 1_110)),
+        vec![(id("r1"), RobotState::Offline)]
+    );
 }
 
 #[test]
@@ -92,12 +100,18 @@ fn snapshots_are_sorted_by_id() {
     for robot in ["r10", "r2", "a", "r1"] {
         joined(&mut fleet, robot);
     }
-    let ids: Vec<String> = fleet.snapshot(0).robots.iter().map(|r| r.robot_id.to_string()).collect();
+    let ids: Vec<String> =
+        fleet.snapshot(0).robots.iter().map(|r| r.robot_id.to_string()).collect();
     assert_eq!(ids, ["a", "r1", "r10", "r2"]);
 }
 
 /// Moves the robot's pose by the commanded floor velocity each tick (a perfect robot).
-fn drive_to_end(fleet: &mut Fleet, robot: &str, start: (f64, f64, f64), max_ticks: u64) -> Vec<GoalState> {
+fn drive_to_end(
+    fleet: &mut Fleet,
+    robot: &str,
+    start: (f64, f64, f64),
+    max_ticks: u64,
+) -> Vec<GoalState> {
     let (mut x, mut y, mut heading) = start;
     let mut seen = Vec::new();
     let mut command = VelocityGoal { ..velocity_zero() };
@@ -157,7 +171,10 @@ fn preempt_cancel_offline_and_estop_each_end_a_goal_once() {
     joined(&mut fleet, "r1");
     let (first, _) = fleet.set_goal(&id("r1"), goal(2.0, 2.0, 0.0), 0).expect("accepted");
     let (second, effects) = fleet.set_goal(&id("r1"), goal(0.5, 0.5, 0.0), 10).expect("accepted");
-    assert_eq!(goal_states(&effects), vec![GoalState::Preempted, GoalState::Accepted, GoalState::Active]);
+    assert_eq!(
+        goal_states(&effects),
+        vec![GoalState::Preempted, GoalState::Accepted, GoalState::Active]
+    );
     assert!(second.goal_id > first.goal_id);
 
     let (canceled, effects) = fleet.cancel_goal(&id("r1"), 20).expect("cancel");
@@ -176,7 +193,10 @@ fn preempt_cancel_offline_and_estop_each_end_a_goal_once() {
     let effects = fleet.on_alive(id("r1"), false, 70);
     assert_eq!(goal_states(&effects), vec![GoalState::Aborted]);
     assert_eq!(fleet.goal(&id("r1")).expect("goal").reason.as_deref(), Some("robot went offline"));
-    assert!(matches!(fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 80), Err(FleetError::Unavailable { .. })));
+    assert!(matches!(
+        fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 80),
+        Err(FleetError::Unavailable { .. })
+    ));
 
     fleet.on_alive(id("r1"), true, 90);
     fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 90);
@@ -184,11 +204,17 @@ fn preempt_cancel_offline_and_estop_each_end_a_goal_once() {
     let effects = fleet.set_estop(true, 100);
     assert!(effects.contains(&Effect::SendEstop(true)));
     assert_eq!(goal_states(&effects), vec![GoalState::Aborted]);
-    assert_eq!(fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 110).map(|_| ()), Err(FleetError::Estopped));
+    assert_eq!(
+        fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 110).map(|_| ()),
+        Err(FleetError::Estopped)
+    );
     fleet.set_estop(false, 120);
     fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 130).expect("goals work after release");
     let c = fleet.counters();
-    assert_eq!((c.goals_accepted, c.goals_preempted, c.goals_canceled, c.goals_aborted), (5, 1, 1, 2));
+    assert_eq!(
+        (c.goals_accepted, c.goals_preempted, c.goals_canceled, c.goals_aborted),
+        (5, 1, 1, 2)
+    );
 }
 
 #[test]
@@ -204,11 +230,23 @@ fn bad_goals_and_unknown_robots_are_refused() {
         DriveGoal { timeout_s: Some(0.0), ..goal(1.0, 1.0, 0.0) },
     ];
     for bad in cases {
-        assert!(matches!(fleet.set_goal(&id("r1"), bad.clone(), 0), Err(FleetError::InvalidGoal(_))), "{bad:?}");
+        assert!(
+            matches!(fleet.set_goal(&id("r1"), bad.clone(), 0), Err(FleetError::InvalidGoal(_))),
+            "{bad:?}"
+        );
     }
     assert!(fleet.goal(&id("r1")).is_err(), "nothing was accepted");
-    assert!(matches!(fleet.set_goal(&id("ghost"), goal(1.0, 1.0, 0.0), 0), Err(FleetError::UnknownRobot(_))));
-    let teleop = TeleopRequest { frame: Frame::Robot, vx_m_per_s: f64::NAN, vy_m_per_s: 0.0, omega_rad_per_s: 0.0, ttl_ms: 100 };
+    assert!(matches!(
+        fleet.set_goal(&id("ghost"), goal(1.0, 1.0, 0.0), 0),
+        Err(FleetError::UnknownRobot(_))
+    ));
+    let teleop = TeleopRequest {
+        frame: Frame::Robot,
+        vx_m_per_s: f64::NAN,
+        vy_m_per_s: 0.0,
+        omega_rad_per_s: 0.0,
+        ttl_ms: 100,
+    };
     assert!(matches!(fleet.teleop(&id("r1"), teleop, 0), Err(FleetError::InvalidGoal(_))));
 }
 
@@ -240,5 +278,8 @@ fn status_and_truth_are_kept_for_the_view() {
     let batched = effects.iter().any(|e| matches!(e, Effect::Broadcast(FleetEvent::Poses { poses, truths }) if poses.len() == 1 && truths.len() == 1));
     assert!(batched, "poses and truths of the loop go out in one batch");
     let again = fleet.tick(50, 0.025);
-    assert!(!again.iter().any(|e| matches!(e, Effect::Broadcast(FleetEvent::Poses { .. }))), "nothing new, nothing sent");
+    assert!(
+        !again.iter().any(|e| matches!(e, Effect::Broadcast(FleetEvent::Poses { .. }))),
+        "nothing new, nothing sent"
+    );
 }

@@ -51,6 +51,8 @@ fn check_row(row: &Row) {
 }
 
 #[test]
+// The table's own rounded value, not 1/√2: the vectors are checked exactly as published.
+#[allow(clippy::approx_constant)]
 fn kinematics_test_vectors() {
     let s = 0.70711;
     let rows = [

@@ -57,7 +57,8 @@ fn floor_goals_are_converted_with_the_current_heading() {
     let start = Pose2::new(0.0, 0.0, std::f64::consts::FRAC_PI_2);
     let mut core = RobotCore::new(CoreConfig::from_robot_config(&wire, drive), start);
     // Floor +X at heading 90° is robot −Y: backwards, wheels 1 and 2 positive.
-    let floor_x = VelocityGoal { frame: Frame::Floor, vx_m_per_s: 0.3, vy_m_per_s: 0.0, ..goal(1, 0.0) };
+    let floor_x =
+        VelocityGoal { frame: Frame::Floor, vx_m_per_s: 0.3, vy_m_per_s: 0.0, ..goal(1, 0.0) };
     core.offer_goal(&floor_x, 0.0, 0).expect("accepted");
     let p = core.tick([0; 4], 0.01, DT_S).powers;
     assert!(p[1] > 0.0 && p[2] > 0.0 && p[0] < 0.0 && p[3] < 0.0, "{p:?}");
@@ -71,7 +72,11 @@ fn stale_replayed_and_invalid_goals_are_never_applied() {
         ("over speed limit", goal(10, 5.0), 0),
         ("over turn limit", VelocityGoal { omega_rad_per_s: 50.0, ..goal(10, 0.0) }, 0),
         ("ttl 0", VelocityGoal { ttl_ms: 0, ..goal(10, 0.3) }, 0),
-        ("expired stamp", VelocityGoal { stamp_ms: Some(1_000), ttl_ms: 100, ..goal(10, 0.3) }, 1_200),
+        (
+            "expired stamp",
+            VelocityGoal { stamp_ms: Some(1_000), ttl_ms: 100, ..goal(10, 0.3) },
+            1_200,
+        ),
         ("replayed seq", goal(5, 0.3), 0),
         ("older seq", goal(4, 0.3), 0),
         ("bad sender", VelocityGoal { sender: "no spaces".into(), ..goal(10, 0.3) }, 0),
