@@ -1,3 +1,4 @@
+#![allow(missing_docs)] // criterion_group! declares an undocumented public function.
 //! One odometry update plus one mix: the robot loop's math. Target ≤ 200 ns, no heap.
 
 use std::hint::black_box;

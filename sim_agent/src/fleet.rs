@@ -33,6 +33,9 @@ pub struct SimFleetConfig {
     pub field_width_m: f64,
     /// Field extent along floor Y, m.
     pub field_height_m: f64,
+    /// Express publishing of poses and truths (see `robot::RobotServiceConfig::express`).
+    /// Off by default here: hundreds of robots on one session are cheaper batched.
+    pub express: bool,
 }
 
 impl SimFleetConfig {
@@ -44,6 +47,7 @@ impl SimFleetConfig {
             sim: SimConfig::default(),
             field_width_m: VEX_FIELD_M,
             field_height_m: VEX_FIELD_M,
+            express: false,
         }
     }
 
@@ -109,6 +113,7 @@ pub async fn run(
         let service = RobotServiceConfig {
             robot: config.robot.clone(),
             start_pose: start,
+            express: config.express,
             ..RobotServiceConfig::new(robot_id.clone())
         };
         let sessions = sessions.clone();

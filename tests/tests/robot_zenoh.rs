@@ -668,19 +668,15 @@ async fn config_queryable_answers_with_the_robot_config() -> anyhow::Result<()> 
         assert_eq!(answers, vec![(key.clone(), config.clone())], "{name} answers with its config");
         assert_eq!(parse_robot_key(&key)?, (id(name), RobotTopic::Config));
     }
-    // Consolidation off: the service replies on the query's key expression rather than its
-    // own key (services/robot/src/service.rs, `query.reply(query.key_expr().clone(), ..)`),
-    // so to a wildcard get every robot answers on `fleet/v1/robots/*/config` and zenoh's
-    // default consolidation keeps only one of them. Once replies carry
-    // `robot_key(id, Config)`, this can use the default and check each reply's key.
-    let everyone = ask(robot_wildcard(RobotTopic::Config), ConsolidationMode::None).await?;
-    assert_eq!(everyone.len(), configs.len(), "one answer per robot: {everyone:?}");
-    for (name, config) in &configs {
-        assert!(
-            everyone.iter().any(|(_, answered)| answered == config),
-            "{name}'s config missing: {everyone:?}"
-        );
-    }
+    // A wildcard get: every robot answers on its own key, so default consolidation keeps all.
+    let everyone = ask(robot_wildcard(RobotTopic::Config), ConsolidationMode::Auto).await?;
+    let expected: Vec<(String, RobotConfig)> = configs
+        .iter()
+        .map(|(name, config)| (robot_key(&id(name), RobotTopic::Config), config.clone()))
+        .collect();
+    let mut expected = expected;
+    expected.sort_by(|a, b| a.0.cmp(&b.0));
+    assert_eq!(everyone, expected, "one answer per robot, on its own key");
     for robot in robots {
         robot.stop().await?;
     }

@@ -29,7 +29,7 @@ use proto::{Frame, RobotId, RobotTopic, VelocityGoal, robot_key};
 use transport::SessionOptions;
 use zenoh::Session;
 
-use crate::probe::{FleetProbe, WindowFigures};
+use crate::probe::{FleetProbe, WindowFigures, phase_histogram};
 use crate::process::{ChildGuard, CpuMeter, MachineMeter, locate_fleet_binary, memory_kib};
 
 /// Robot loop rate, Hz.
@@ -217,11 +217,13 @@ fn spawn_goal_stream(session: Session, robot_id: RobotId) -> tokio::task::JoinHa
 struct SimRow {
     n_robots: usize,
     figures: WindowFigures,
+    /// Robots per 5 ms bin of their loop phase.
+    phases: [usize; 5],
     cpu_percent: f64,
     rss_mb: f64,
     router_cpu_percent: f64,
-    /// Everything else on the machine (other processes), % of one core.
-    other_cpu_percent: f64,
+    /// The whole machine (every process), % of one core.
+    machine_cpu_percent: f64,
     window_s: f64,
 }
 
@@ -254,12 +256,13 @@ async fn sim_capacity(
         "sim CPU%",
         "sim MB",
         "router CPU%",
-        "other CPU%"
+        "machine CPU%"
     );
     println!(
         "  (CPU in % of one core: 200 % = both cores of a 2-CPU machine; router = this bench,"
     );
-    println!("   which routes and counts every pose; other = every other process on the machine)");
+    println!("   which routes and counts every pose; machine = every process, tick-sampled");
+    println!("   from /proc/stat: approximate, it can read below sim + router)");
     let mut best: Option<usize> = None;
     for &n_robots in &settings.sizes {
         if started.elapsed() > BUDGET {
@@ -278,9 +281,10 @@ async fn sim_capacity(
             row.cpu_percent,
             row.rss_mb,
             row.router_cpu_percent,
-            row.other_cpu_percent,
+            row.machine_cpu_percent,
             if keeps_up { "keeps 40 Hz" } else { "falls behind" }
         );
+        println!("        loop phases, robots per 5 ms of the 25 ms period: {:?}", row.phases);
         if !keeps_up {
             break;
         }
@@ -320,8 +324,7 @@ async fn measure_sim(
     tokio::time::sleep(window).await;
     let cpu_percent = cpu.percent_of_core()?;
     let router_cpu_percent = router_cpu.percent_of_core()?;
-    let other_cpu_percent =
-        (machine_cpu.percent_of_core()? - cpu_percent - router_cpu_percent).max(0.0);
+    let machine_cpu_percent = machine_cpu.percent_of_core()?;
     let (rss_kib, _) = memory_kib(child.pid())?;
     let after = probe.snapshot();
     child.ensure_running()?;
@@ -334,10 +337,11 @@ async fn measure_sim(
     Ok(SimRow {
         n_robots,
         figures,
+        phases: phase_histogram(&after),
         cpu_percent,
         rss_mb: rss_kib as f64 / 1024.0,
         router_cpu_percent,
-        other_cpu_percent,
+        machine_cpu_percent,
         window_s,
     })
 }

@@ -4,9 +4,15 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use proto::{RobotStatus, RobotTopic, parse_robot_key, robot_wildcard};
+use proto::{Pose, RobotStatus, RobotTopic, parse_robot_key, robot_wildcard};
 use zenoh::Session;
 use zenoh::pubsub::Subscriber;
+
+/// The robot loop period, ms.
+pub const LOOP_PERIOD_MS: u64 = 25;
+
+/// One pose in this many is decoded to sample its robot's loop phase.
+const PHASE_SAMPLE_EVERY: u64 = 40;
 
 /// One robot's counters, as last reported in its status.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -22,6 +28,9 @@ pub struct StatusCounters {
 pub struct ProbeSnapshot {
     /// Poses received per robot.
     pub poses: HashMap<String, u64>,
+    /// Per robot, the phase of its loop within the 25 ms period: the last sampled pose's
+    /// `stamp_ms` modulo 25 (one pose in 40 is decoded for it).
+    pub loop_phase_ms: HashMap<String, u64>,
     /// Latest status counters per robot.
     pub status: HashMap<String, StatusCounters>,
     /// Status payloads that did not decode.
@@ -46,11 +55,23 @@ impl FleetProbe {
             .callback(move |sample| {
                 let Ok((robot_id, _)) = parse_robot_key(sample.key_expr().as_str()) else { return };
                 let mut state = lock(&pose_sink);
-                match state.poses.get_mut(robot_id.as_str()) {
-                    Some(count) => *count += 1,
+                let count = match state.poses.get_mut(robot_id.as_str()) {
+                    Some(count) => {
+                        *count += 1;
+                        *count
+                    }
                     None => {
                         state.poses.insert(robot_id.as_str().to_owned(), 1);
+                        1
                     }
+                };
+                if count % PHASE_SAMPLE_EVERY == 1 {
+                    drop(state);
+                    let Ok(pose) = proto::decode::<Pose>(&sample.payload().to_bytes()) else {
+                        return;
+                    };
+                    let phase_ms = pose.stamp_ms % LOOP_PERIOD_MS;
+                    lock(&pose_sink).loop_phase_ms.insert(robot_id.as_str().to_owned(), phase_ms);
                 }
             })
             .await
@@ -146,4 +167,16 @@ impl WindowFigures {
         let due = self.loops + self.late_ticks;
         if due == 0 { 1.0 } else { self.late_ticks as f64 / due as f64 }
     }
+}
+
+/// How the robots' loop phases spread over the period: robot counts in five 5 ms bins of
+/// `stamp_ms mod 25`. Even bins mean the loops interleave; one full bin means they all
+/// tick at once and wait for each other.
+pub fn phase_histogram(snapshot: &ProbeSnapshot) -> [usize; 5] {
+    let mut bins = [0; 5];
+    for phase_ms in snapshot.loop_phase_ms.values() {
+        let bin = (*phase_ms * 5 / LOOP_PERIOD_MS).min(4) as usize;
+        bins[bin] += 1;
+    }
+    bins
 }

@@ -8,8 +8,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
-/// A spawned child process, stderr logged to a file. Dropping the guard kills the child
-/// (SIGKILL) and reaps it, so a failing or panicking bench leaves no process behind.
+/// A spawned child process, stderr logged to a file (removed after a clean stop). Dropping
+/// the guard kills the child (SIGKILL) and reaps it, so a failing or panicking bench leaves
+/// no process behind.
 pub struct ChildGuard {
     name: String,
     child: Option<Child>,
@@ -60,6 +61,8 @@ impl ChildGuard {
         let deadline = Instant::now() + timeout;
         while Instant::now() < deadline {
             if let Some(status) = child.try_wait()? {
+                // A clean stop needs no log; failures keep theirs for the error message.
+                let _ = std::fs::remove_file(&self.log_path);
                 return Ok(status);
             }
             std::thread::sleep(Duration::from_millis(20));

@@ -66,6 +66,10 @@ pub struct SimArgs {
     /// Encoder noise, ticks (Gaussian sigma per read).
     #[arg(long, default_value_t = 0.0)]
     encoder_noise_ticks: f64,
+    /// Publish every pose as a zenoh express message (lowest latency, one TX wakeup per
+    /// message); by default the fleet's samples are batched.
+    #[arg(long)]
+    express: bool,
     #[command(flatten)]
     drive: DriveArgs,
     #[command(flatten)]
@@ -119,6 +123,7 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         },
         field_width_m: args.field_width_m,
         field_height_m: args.field_height_m,
+        express: args.express,
     };
     let options = args.session.options(default_client());
     let shutdown = shutdown_on_signal();

@@ -43,6 +43,10 @@ pub struct RobotServiceConfig {
     pub integrator: Integrator,
     /// Status period, s (≥ 2 Hz: 0.5 s by default).
     pub status_period_s: f64,
+    /// Publish pose and truth as zenoh `express` messages (default): each goes out at once,
+    /// the lowest latency. A process hosting hundreds of robots on one session turns it off
+    /// so zenoh batches their samples instead of waking its TX thread per message.
+    pub express: bool,
 }
 
 impl RobotServiceConfig {
@@ -54,6 +58,7 @@ impl RobotServiceConfig {
             start_pose: Pose2::default(),
             integrator: Integrator::Exact,
             status_period_s: 0.5,
+            express: true,
         }
     }
 }
@@ -135,7 +140,7 @@ pub async fn run<H: Hardware>(
             .encoding(Encoding::APPLICATION_JSON)
             .congestion_control(CongestionControl::Drop)
             .priority(priority)
-            .express(true)
+            .express(config.express)
     };
     let pose_pub = publisher(RobotTopic::Pose, Priority::DataHigh).await.map_err(zenoh_error)?;
     let truth_pub = publisher(RobotTopic::Truth, Priority::DataHigh).await.map_err(zenoh_error)?;
@@ -165,11 +170,15 @@ pub async fn run<H: Hardware>(
         .map_err(zenoh_error)?;
 
     let config_json = proto::encode(&config.robot)?;
+    // Reply on the robot's own key, not the query's: a wildcard query then gets one
+    // distinguishable answer per robot.
+    let config_key = robot_key(id, RobotTopic::Config);
+    let reply_key = config_key.clone();
     let _config_queryable = session
-        .declare_queryable(robot_key(id, RobotTopic::Config))
+        .declare_queryable(config_key)
         .callback(move |query| {
             let reply = query
-                .reply(query.key_expr().clone(), config_json.clone())
+                .reply(reply_key.clone(), config_json.clone())
                 .encoding(Encoding::APPLICATION_JSON)
                 .wait();
             if let Err(error) = reply {
