@@ -1,7 +1,7 @@
 //! [`TestFleet`]: a coordinator and N simulated agents in one test process, on a private
 //! zenoh network, with an HTTP client ([`Api`]) and WebSocket watchers ([`WsClient`]).
 //!
-//! ```ignore
+//! ```text
 //! let fleet = TestFleet::start(4).await?;
 //! let status = fleet.api.post_goal("r0", json!({"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0})).await?;
 //! fleet.wait_goal_terminal("r0", Duration::from_secs(10)).await?;

@@ -43,7 +43,7 @@ pub struct RobotServiceConfig {
     pub integrator: Integrator,
     /// Status period, s (≥ 2 Hz: 0.5 s by default).
     pub status_period_s: f64,
-    /// Publish pose and truth as zenoh `express` messages (default): each goes out at once,
+    /// Publish the pose as a zenoh `express` message (default): each goes out at once,
     /// the lowest latency. A process hosting hundreds of robots on one session turns it off
     /// so zenoh batches their samples instead of waking its TX thread per message.
     pub express: bool,
@@ -134,17 +134,22 @@ pub async fn run<H: Hardware>(
     let id = &config.robot_id;
     let inbox: SharedInbox = Arc::default();
 
-    let publisher = |topic: RobotTopic, priority: Priority| {
+    let publisher = |topic: RobotTopic, priority: Priority, express: bool| {
         session
             .declare_publisher(robot_key(id, topic))
             .encoding(Encoding::APPLICATION_JSON)
             .congestion_control(CongestionControl::Drop)
             .priority(priority)
-            .express(config.express)
+            .express(express)
     };
-    let pose_pub = publisher(RobotTopic::Pose, Priority::DataHigh).await.map_err(zenoh_error)?;
-    let truth_pub = publisher(RobotTopic::Truth, Priority::DataHigh).await.map_err(zenoh_error)?;
-    let status_pub = publisher(RobotTopic::Status, Priority::Data).await.map_err(zenoh_error)?;
+    let pose_pub = publisher(RobotTopic::Pose, Priority::DataHigh, config.express)
+        .await
+        .map_err(zenoh_error)?;
+    // Truth and status are for observers, not control: batched, they cost no TX wakeup each.
+    let truth_pub =
+        publisher(RobotTopic::Truth, Priority::Data, false).await.map_err(zenoh_error)?;
+    let status_pub =
+        publisher(RobotTopic::Status, Priority::Data, false).await.map_err(zenoh_error)?;
 
     let goal_inbox = inbox.clone();
     let _goal_sub = session
