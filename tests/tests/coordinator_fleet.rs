@@ -65,7 +65,15 @@ async fn every_robot_reaches_its_goal(n: usize) -> anyhow::Result<()> {
         started.elapsed().as_secs_f64(),
         bound.as_secs_f64()
     );
-    // The WebSocket client watched it all: pose batches and every goal ending succeeded.
+    // The WebSocket client watched it all: pose batches and every goal ending succeeded. Its
+    // events may trail the REST answers by a frame, so wait (bounded) for each last one.
+    for (id, ..) in &targets {
+        let robot_id = proto::RobotId::new(id.as_str())?;
+        ws.wait_for(Duration::from_secs(2), &format!("{id}'s goal succeeded on the WebSocket"), |e| {
+            matches!(e, FleetEvent::Goal { goal } if goal.robot_id == robot_id && goal.state == GoalState::Succeeded)
+        })
+        .await?;
+    }
     let history = ws.goal_history();
     for (id, ..) in &targets {
         let states: Vec<GoalState> = history

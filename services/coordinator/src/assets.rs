@@ -30,8 +30,3 @@ pub fn asset(path: &str) -> Option<Response> {
             .into_response(),
     )
 }
-
-/// Whether the dashboard has an `index.html`.
-pub fn has_index() -> bool {
-    DASHBOARD.get_file("index.html").is_some()
-}

@@ -26,11 +26,6 @@ impl Metrics {
         *rejected.entry((source, kind)).or_default() += 1;
     }
 
-    /// Rejected inputs so far, summed over kinds.
-    pub fn rejected_total(&self) -> u64 {
-        self.rejected.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).values().sum()
-    }
-
     /// Prometheus text exposition.
     pub fn render(&self, fleet: &FleetCounters, robots: usize) -> String {
         let mut out = String::new();

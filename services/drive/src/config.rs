@@ -114,10 +114,6 @@ impl DriveConfig {
     pub fn heading_gain_per_m(&self) -> f64 {
         self.heading_gain_per_m
     }
-    /// The ideal heading gain `1 / (4 · R_m)` for this geometry.
-    pub fn ideal_heading_gain_per_m(&self) -> f64 {
-        1.0 / (4.0 * self.params.center_to_wheel_m)
-    }
     /// Wheel surface distance per encoder tick, including `wheel_scale`.
     pub fn wheel_m_per_tick(&self) -> f64 {
         self.wheel_m_per_tick

@@ -13,7 +13,7 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use drive::{Integrator, Pose2};
+use drive::{Integrator, Pose2, Twist};
 use proto::{
     EstopCommand, FLEET_ESTOP_KEY, Pose, RobotConfig, RobotId, RobotStatus, RobotTopic,
     VelocityGoal, robot_key,
@@ -24,8 +24,8 @@ use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::qos::{CongestionControl, Priority};
 
-use crate::core::{CoreConfig, EstopScope, RobotCore, TickOutput};
-use crate::hardware::{GroundTruth, Hardware, tick_with};
+use crate::core::{CoreConfig, EstopScope, RobotCore};
+use crate::hardware::{Hardware, tick_with};
 
 /// Messages kept between ticks; beyond it the oldest are dropped (and counted as rejected).
 pub const INBOX_CAPACITY: usize = 64;
@@ -225,12 +225,28 @@ pub async fn run<H: Hardware>(
         let seq = core.counters().loops;
         let stamp_ms = wall_clock_ms();
         // Congestion control is Drop: a failed put is a dropped sample, not an error to stop for.
-        let payload = proto::encode(&pose_message(id, seq, stamp_ms, &out))?;
+        let payload = proto::encode(&pose_message(
+            id,
+            seq,
+            stamp_ms,
+            out.odometry.pose,
+            out.odometry.velocity_floor,
+            out.odometry.velocity_robot,
+            out.odometry.slip_residual_m,
+        ))?;
         if let Err(error) = pose_pub.put(payload).await {
             tracing::debug!(%error, "pose publish failed");
         }
         if let Some(truth) = hardware.ground_truth() {
-            let payload = proto::encode(&truth_message(id, seq, stamp_ms, &truth))?;
+            let payload = proto::encode(&pose_message(
+                id,
+                seq,
+                stamp_ms,
+                truth.pose,
+                truth.velocity_floor,
+                truth.velocity_robot,
+                0.0,
+            ))?;
             if let Err(error) = truth_pub.put(payload).await {
                 tracing::debug!(%error, "truth publish failed");
             }
@@ -303,38 +319,30 @@ fn drain_inbox(
     }
 }
 
-fn pose_message(id: &RobotId, seq: u64, stamp_ms: u64, out: &TickOutput) -> Pose {
-    let step = &out.odometry;
+/// One `Pose` message: the odometry estimate (with its slip residual) or the ground truth
+/// (residual 0) share the wire shape.
+fn pose_message(
+    id: &RobotId,
+    seq: u64,
+    stamp_ms: u64,
+    pose: Pose2,
+    velocity_floor: Twist,
+    velocity_robot: Twist,
+    slip_residual_m: f64,
+) -> Pose {
     Pose {
         robot_id: id.clone(),
         seq,
         stamp_ms,
-        x_m: step.pose.x_m,
-        y_m: step.pose.y_m,
-        heading_rad: step.pose.heading_rad,
-        vx_m_per_s: step.velocity_floor.vx_m_per_s,
-        vy_m_per_s: step.velocity_floor.vy_m_per_s,
-        omega_rad_per_s: step.velocity_floor.omega_rad_per_s,
-        vx_robot_m_per_s: step.velocity_robot.vx_m_per_s,
-        vy_robot_m_per_s: step.velocity_robot.vy_m_per_s,
-        slip_residual_m: step.slip_residual_m,
-    }
-}
-
-fn truth_message(id: &RobotId, seq: u64, stamp_ms: u64, truth: &GroundTruth) -> Pose {
-    Pose {
-        robot_id: id.clone(),
-        seq,
-        stamp_ms,
-        x_m: truth.pose.x_m,
-        y_m: truth.pose.y_m,
-        heading_rad: truth.pose.heading_rad,
-        vx_m_per_s: truth.velocity_floor.vx_m_per_s,
-        vy_m_per_s: truth.velocity_floor.vy_m_per_s,
-        omega_rad_per_s: truth.velocity_floor.omega_rad_per_s,
-        vx_robot_m_per_s: truth.velocity_robot.vx_m_per_s,
-        vy_robot_m_per_s: truth.velocity_robot.vy_m_per_s,
-        slip_residual_m: 0.0,
+        x_m: pose.x_m,
+        y_m: pose.y_m,
+        heading_rad: pose.heading_rad,
+        vx_m_per_s: velocity_floor.vx_m_per_s,
+        vy_m_per_s: velocity_floor.vy_m_per_s,
+        omega_rad_per_s: velocity_floor.omega_rad_per_s,
+        vx_robot_m_per_s: velocity_robot.vx_m_per_s,
+        vy_robot_m_per_s: velocity_robot.vy_m_per_s,
+        slip_residual_m,
     }
 }
 
