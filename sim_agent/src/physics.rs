@@ -257,9 +257,14 @@ impl SimRobot {
         self.slip_distance_m
     }
 
-    /// True real-valued cumulative encoder counts per wheel, ticks.
+    /// True real-valued cumulative encoder counts per wheel since the start, ticks.
     pub fn encoder_counts_real_ticks(&self) -> [f64; 4] {
         self.encoders.counts_real_ticks()
+    }
+
+    /// Each encoder's initial phase, ticks in `[0, 1)` (see [`crate::encoder`]).
+    pub fn encoder_phase_ticks(&self) -> [f64; 4] {
+        self.encoders.phase_ticks()
     }
 
     /// Cumulative counts reported so far per wheel (the sum of every delta read), ticks.

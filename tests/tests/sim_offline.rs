@@ -277,7 +277,7 @@ fn abrupt_reversals_without_slew_limit_slip_and_lose_track() {
 
 /// Strafing, the loaded front pair (0, 1) grips better than the back pair (2, 3), so the
 /// wheel distances slip in the pattern `(−a, −a, +b, +b)`. That is a rigid twist (a strafe
-/// plus a rotation): `ρ = Δs0 − Δs1 + Δs2 − Δs3` stays 0 and the slip detector cannot see it,
+/// plus a rotation): `ρ = Δs0 − Δs1 + Δs2 − Δs3` stays near 0 and the slip detector cannot see it,
 /// while the odometry takes the difference for a turn and drifts sideways. Only slew
 /// limiting protects this direction.
 #[test]
@@ -291,7 +291,10 @@ fn strafing_slip_is_invisible_to_the_slip_residual() {
     print_summary("3 m strafing, full reversals every ~0.4 s, default slew ", &with);
     for ((case, a), b) in cases.iter().zip(&without).zip(&with) {
         assert!(a.slip_distance_m > 0.05, "{case:?}: the wheels should slip: {a:?}");
-        assert_eq!(a.slip_loops, 0, "{case:?}: ρ should stay at rounding level");
+        // Metres of slip, yet ρ stays at rounding level: at most a stray loop or two where
+        // the encoders' random phases line the rounding up with the slip's small non-rigid
+        // part (the forward reversal course flags hundreds of loops per run).
+        assert!(a.slip_loops <= 2, "{case:?}: ρ should stay at rounding level: {a:?}");
         assert!(
             a.error_m > 0.01 * COURSE_M,
             "{case:?}: the slip should still cost accuracy: {a:?}"

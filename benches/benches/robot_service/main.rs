@@ -1,8 +1,9 @@
 //! Robot-service figures, measured on separate `fleet` processes over real zenoh:
 //!
-//! 1. one `fleet robot` (40 Hz loop, simulated hardware): CPU as % of one core (from
-//!    `/proc/<pid>/stat` utime + stime over 10 s) and RSS (`VmRSS`), idle and driven by goals
-//!    at 25 Hz. Targets: ≤ 1 % of a core, ≤ 20 MB.
+//! 1. one `fleet robot` (40 Hz loop, simulated hardware): CPU as % of one core (the
+//!    scheduler's run time of all its threads, `/proc/<pid>/task/*/schedstat`, over 10 s; the
+//!    tick-sampled `utime + stime` is printed beside it) and RSS (`VmRSS`), idle and driven
+//!    by goals at 25 Hz. Targets: ≤ 1 % of a core, ≤ 20 MB.
 //! 2. `fleet sim --robots N` (one process, one shared session) for growing N: pose rate per
 //!    robot, late ticks (from the robots' own `status.late_ticks`) and CPU, to find the
 //!    largest N that keeps 40 Hz with no late ticks (< 0.1 % of ticks tolerated). Target
@@ -152,8 +153,14 @@ async fn one_robot_process(
     tokio::time::sleep(Duration::from_secs(2)).await;
 
     println!(
-        "  {:<8} {:>10} {:>11} {:>16} {:>9} {:>10}",
-        "phase", "pose rate", "late ticks", "CPU (% of core)", "RSS (MB)", "peak (MB)"
+        "  {:<8} {:>10} {:>11} {:>16} {:>17} {:>9} {:>10}",
+        "phase",
+        "pose rate",
+        "late ticks",
+        "CPU (% of core)",
+        "tick-sampled CPU",
+        "RSS (MB)",
+        "peak (MB)"
     );
     let mut worst_cpu: f64 = 0.0;
     let mut worst_rss_mb: f64 = 0.0;
@@ -166,7 +173,8 @@ async fn one_robot_process(
         let before = probe.snapshot();
         let cpu = CpuMeter::start(child.pid())?;
         tokio::time::sleep(settings.window).await;
-        let cpu_percent = cpu.percent_of_core()?;
+        let cpu_reading = cpu.read()?;
+        let cpu_percent = cpu_reading.percent;
         let (rss_kib, peak_kib) = memory_kib(child.pid())?;
         let figures = WindowFigures::between(&before, &probe.snapshot(), window_s, 1);
         if let Some(goals) = goals {
@@ -177,13 +185,21 @@ async fn one_robot_process(
         worst_cpu = worst_cpu.max(cpu_percent);
         worst_rss_mb = worst_rss_mb.max(rss_mb);
         println!(
-            "  {phase:<8} {:>7.2} Hz {:>11} {:>14.2} % {:>9.1} {:>10.1}",
-            figures.mean_pose_hz, figures.late_ticks, cpu_percent, rss_mb, peak_mb
+            "  {phase:<8} {:>7.2} Hz {:>11} {:>14.2} % {:>15.2} % {:>9.1} {:>10.1}",
+            figures.mean_pose_hz,
+            figures.late_ticks,
+            cpu_percent,
+            cpu_reading.tick_percent,
+            rss_mb,
+            peak_mb
         );
     }
     let cpu_met = verdict(worst_cpu <= ROBOT_CPU_TARGET_PERCENT);
     let rss_met = verdict(worst_rss_mb <= ROBOT_RSS_TARGET_MB);
     println!("  CPU {worst_cpu:.2} % of a core (target ≤ {ROBOT_CPU_TARGET_PERCENT} %): {cpu_met}");
+    println!(
+        "  (CPU is the scheduler's run time of every thread, /proc/<pid>/task/*/schedstat; the\n   tick-sampled utime + stime is shown as a cross-check: 10 ms steps, biased high for a\n   loop woken by the timer tick)"
+    );
     println!("  RSS {worst_rss_mb:.1} MB (target ≤ {ROBOT_RSS_TARGET_MB} MB): {rss_met}");
     child.stop(Duration::from_secs(10))?;
     Ok(())

@@ -1,5 +1,5 @@
 //! Child processes for the bench: [`ChildGuard`] (killed on drop, even on panic) and the
-//! `/proc` readings ([`cpu_ticks`], [`memory_kib`]) that measure them.
+//! `/proc` readings ([`cpu_time_ns`], [`cpu_ticks`], [`memory_kib`]) that measure them.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -129,12 +129,46 @@ pub fn memory_kib(pid: u32) -> anyhow::Result<(u64, u64)> {
     Ok((value("VmRSS:")?, value("VmHWM:")?))
 }
 
-/// CPU use of `pid` over a window, as % of one core.
+/// Time on a CPU of every live thread of `pid`, ns: the sum of the first field of
+/// `/proc/<pid>/task/*/schedstat` (the scheduler's exact run time, not tick-sampled). A thread
+/// that exits between two readings takes its time with it, so this is for long-lived
+/// processes (every process this bench measures keeps its threads for its whole life).
+pub fn cpu_time_ns(pid: u32) -> anyhow::Result<u64> {
+    let dir = format!("/proc/{pid}/task");
+    let mut total_ns = 0;
+    for task in std::fs::read_dir(&dir).with_context(|| format!("reading {dir}"))? {
+        let path = task?.path().join("schedstat");
+        // The thread may have exited since the directory was read.
+        let Ok(text) = std::fs::read_to_string(&path) else { continue };
+        let run_ns: u64 = text
+            .split_whitespace()
+            .next()
+            .context("empty schedstat")?
+            .parse()
+            .with_context(|| format!("parsing {}", path.display()))?;
+        total_ns += run_ns;
+    }
+    Ok(total_ns)
+}
+
+/// CPU use of `pid` over a window, as % of one core: exact (scheduler run time) and, as a
+/// cross-check, from the tick-sampled `utime + stime`.
 pub struct CpuMeter {
     pid: u32,
     started: Instant,
+    run_ns: u64,
     ticks: u64,
     ticks_per_s: f64,
+}
+
+/// What a [`CpuMeter`] read, % of one core.
+#[derive(Debug, Clone, Copy)]
+pub struct CpuReading {
+    /// From the scheduler's run time (`schedstat`): what the figures report.
+    pub percent: f64,
+    /// From `utime + stime`, sampled at the clock tick (10 ms at `CLK_TCK` 100): 0.1 % steps
+    /// over a 10 s window, and biased high for a process that wakes on the tick.
+    pub tick_percent: f64,
 }
 
 impl CpuMeter {
@@ -143,15 +177,26 @@ impl CpuMeter {
         Ok(CpuMeter {
             pid,
             started: Instant::now(),
+            run_ns: cpu_time_ns(pid)?,
             ticks: cpu_ticks(pid)?,
             ticks_per_s: clock_ticks_per_s(),
         })
     }
 
-    /// % of one core used since [`CpuMeter::start`].
+    /// CPU use since [`CpuMeter::start`].
+    pub fn read(&self) -> anyhow::Result<CpuReading> {
+        let elapsed_s = self.started.elapsed().as_secs_f64();
+        let run_s = cpu_time_ns(self.pid)?.saturating_sub(self.run_ns) as f64 * 1e-9;
+        let tick_s = cpu_ticks(self.pid)?.saturating_sub(self.ticks) as f64 / self.ticks_per_s;
+        Ok(CpuReading {
+            percent: 100.0 * run_s / elapsed_s,
+            tick_percent: 100.0 * tick_s / elapsed_s,
+        })
+    }
+
+    /// % of one core used since [`CpuMeter::start`] (exact run time).
     pub fn percent_of_core(&self) -> anyhow::Result<f64> {
-        let used_s = (cpu_ticks(self.pid)? - self.ticks) as f64 / self.ticks_per_s;
-        Ok(100.0 * used_s / self.started.elapsed().as_secs_f64())
+        Ok(self.read()?.percent)
     }
 }
 

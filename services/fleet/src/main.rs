@@ -132,16 +132,28 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Replay(args) => run_replay(args),
         Command::Calibrate(args) => calibrate_cmd::run(args),
-        Command::Demo(args) => runtime()?.block_on(coordinator_cmd::run_demo(args)),
-        Command::Coordinator(args) => runtime()?.block_on(coordinator_cmd::run_coordinator(args)),
-        Command::Robot(args) => runtime()?.block_on(sim_cmd::run_robot(args)),
-        Command::Sim(args) => runtime()?.block_on(sim_cmd::run_sim(args)),
+        Command::Demo(args) => run_async(None, coordinator_cmd::run_demo(args)),
+        Command::Coordinator(args) => run_async(None, coordinator_cmd::run_coordinator(args)),
+        // One robot is one paced task: a single worker owns both the timer and the loop, so a
+        // tick wakes one thread of ours, not a worker that then wakes another.
+        Command::Robot(args) => run_async(Some(1), sim_cmd::run_robot(args)),
+        Command::Sim(args) => run_async(None, sim_cmd::run_sim(args)),
     }
 }
 
-/// Zenoh needs tokio's multi-thread runtime.
-fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")
+/// Runs `main` as a task on a multi-thread tokio runtime (zenoh needs one) with `workers`
+/// worker threads (default: one per core). The task is spawned rather than driven by
+/// `block_on`, so the main thread only waits for it and is not woken at every tick.
+fn run_async<F>(workers: Option<usize>, main: F) -> anyhow::Result<()>
+where
+    F: Future<Output = anyhow::Result<()>> + Send + 'static,
+{
+    let mut builder = tokio::runtime::Builder::new_multi_thread();
+    if let Some(workers) = workers {
+        builder.worker_threads(workers);
+    }
+    let runtime = builder.enable_all().build().context("starting tokio")?;
+    runtime.block_on(async { tokio::spawn(main).await.context("main task panicked")? })
 }
 
 fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {

@@ -3,8 +3,9 @@
 //! Zenoh callbacks only decode, stamp the receipt time and push into a small bounded inbox
 //! (they never block zenoh's RX thread); the loop drains the inbox at each tick. Each tick:
 //! advance the hardware (simulated physics), read the encoder deltas, [`RobotCore::tick`],
-//! write the motor powers, publish the pose (and ground truth, where the hardware knows it),
-//! and publish the status at `status_period_s` or at once when it changed.
+//! write the motor powers, then publish: the ground truth (where the hardware knows it) and the
+//! status (at `status_period_s`, or at once when it changed) are queued first, and the pose
+//! last, whose express flush sends all three in one batch.
 //!
 //! Presence is the liveliness token `…/alive`; the configuration answers queries on
 //! `…/config`.
@@ -145,11 +146,13 @@ pub async fn run<H: Hardware>(
     let pose_pub = publisher(RobotTopic::Pose, Priority::DataHigh, config.express)
         .await
         .map_err(zenoh_error)?;
-    // Truth and status are for observers, not control: batched, they cost no TX wakeup each.
+    // Truth and status are for observers, not control, so they are never express. They share
+    // the pose's priority (zenoh batches per priority) so that the pose's express flush
+    // carries them: one write per tick instead of one each plus a batching-timer wakeup.
     let truth_pub =
-        publisher(RobotTopic::Truth, Priority::Data, false).await.map_err(zenoh_error)?;
+        publisher(RobotTopic::Truth, Priority::DataHigh, false).await.map_err(zenoh_error)?;
     let status_pub =
-        publisher(RobotTopic::Status, Priority::Data, false).await.map_err(zenoh_error)?;
+        publisher(RobotTopic::Status, Priority::DataHigh, false).await.map_err(zenoh_error)?;
 
     let goal_inbox = inbox.clone();
     let _goal_sub = session
@@ -224,8 +227,10 @@ pub async fn run<H: Hardware>(
 
         let seq = core.counters().loops;
         let stamp_ms = wall_clock_ms();
-        // Congestion control is Drop: a failed put is a dropped sample, not an error to stop for.
-        let payload = proto::encode(&pose_message(
+        // Everything is encoded before the first put, then the observers' samples (truth,
+        // status) are queued first and the express pose last: the pose's flush carries them
+        // in the same batch, one write and one TX wakeup per tick.
+        let pose = proto::encode(&pose_message(
             id,
             seq,
             stamp_ms,
@@ -234,11 +239,8 @@ pub async fn run<H: Hardware>(
             out.odometry.velocity_robot,
             out.odometry.slip_residual_m,
         ))?;
-        if let Err(error) = pose_pub.put(payload).await {
-            tracing::debug!(%error, "pose publish failed");
-        }
-        if let Some(truth) = hardware.ground_truth() {
-            let payload = proto::encode(&pose_message(
+        let truth = match hardware.ground_truth() {
+            Some(truth) => Some(proto::encode(&pose_message(
                 id,
                 seq,
                 stamp_ms,
@@ -246,17 +248,25 @@ pub async fn run<H: Hardware>(
                 truth.velocity_floor,
                 truth.velocity_robot,
                 0.0,
-            ))?;
-            if let Err(error) = truth_pub.put(payload).await {
-                tracing::debug!(%error, "truth publish failed");
-            }
-        }
+            ))?),
+            None => None,
+        };
         let status_due = last_status.is_none_or(|at| now.duration_since(at) >= status_period);
-        if out.status_changed || status_due {
+        let status = if out.status_changed || status_due {
             last_status = Some(now);
-            let payload = proto::encode(&status_message(id, seq, stamp_ms, &core, &config.robot))?;
-            if let Err(error) = status_pub.put(payload).await {
-                tracing::debug!(%error, "status publish failed");
+            Some(proto::encode(&status_message(id, seq, stamp_ms, &core, &config.robot))?)
+        } else {
+            None
+        };
+        // Congestion control is Drop: a failed put is a dropped sample, not an error to stop for.
+        for (publisher, payload, what) in [
+            (&truth_pub, truth, "truth"),
+            (&status_pub, status, "status"),
+            (&pose_pub, Some(pose), "pose"),
+        ] {
+            let Some(payload) = payload else { continue };
+            if let Err(error) = publisher.put(payload).await {
+                tracing::debug!(%error, "{what} publish failed");
             }
         }
     }

@@ -152,7 +152,7 @@ fn rolling_at_modest_powers_keeps_odometry_on_truth() {
 }
 
 #[test]
-fn encoder_counts_are_the_floor_of_the_true_count() {
+fn encoder_counts_are_the_floor_of_the_phase_plus_true_count() {
     let drive = DriveConfig::default();
     let mut robot = robot_with(SimConfig::default());
     let mut summed = [0_i64; 4];
@@ -165,10 +165,12 @@ fn encoder_counts_are_the_floor_of_the_true_count() {
         robot.step(LOOP_S);
         let deltas = robot.read_encoder_deltas();
         let real = robot.encoder_counts_real_ticks();
+        let phase = robot.encoder_phase_ticks();
         for wheel_idx in 0..4 {
             summed[wheel_idx] += i64::from(deltas[wheel_idx]);
-            assert_eq!(summed[wheel_idx], real[wheel_idx].floor() as i64, "wheel {wheel_idx}");
-            let gap = real[wheel_idx] - summed[wheel_idx] as f64;
+            let edges = phase[wheel_idx] + real[wheel_idx];
+            assert_eq!(summed[wheel_idx], edges.floor() as i64, "wheel {wheel_idx}");
+            let gap = edges - summed[wheel_idx] as f64;
             assert!((0.0..1.0).contains(&gap), "wheel {wheel_idx}: {gap}");
         }
     }
