@@ -5,7 +5,7 @@
 //! advance the hardware (simulated physics), read the encoder deltas, [`RobotCore::tick`],
 //! write the motor powers, then publish: the ground truth (where the hardware knows it) and the
 //! status (at `status_period_s`, or at once when it changed) are queued first, and the pose
-//! last, whose express flush sends all three in one batch.
+//! last, whose express flush usually sends all three in one batch.
 //!
 //! Presence is the liveliness token `…/alive`; the configuration answers queries on
 //! `…/config`.
@@ -148,7 +148,8 @@ pub async fn run<H: Hardware>(
         .map_err(zenoh_error)?;
     // Truth and status are for observers, not control, so they are never express. They share
     // the pose's priority (zenoh batches per priority) so that the pose's express flush
-    // carries them: one write per tick instead of one each plus a batching-timer wakeup.
+    // carries them: usually one write per tick instead of one each plus a batching-timer
+    // wakeup.
     let truth_pub =
         publisher(RobotTopic::Truth, Priority::DataHigh, false).await.map_err(zenoh_error)?;
     let status_pub =
@@ -229,7 +230,7 @@ pub async fn run<H: Hardware>(
         let stamp_ms = wall_clock_ms();
         // Everything is encoded before the first put, then the observers' samples (truth,
         // status) are queued first and the express pose last: the pose's flush carries them
-        // in the same batch, one write and one TX wakeup per tick.
+        // in the same batch, usually one write per tick.
         let pose = proto::encode(&pose_message(
             id,
             seq,
