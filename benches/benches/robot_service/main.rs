@@ -2,8 +2,9 @@
 //!
 //! 1. one `fleet robot` (40 Hz loop, simulated hardware): CPU as % of one core (the
 //!    scheduler's run time of all its threads, `/proc/<pid>/task/*/schedstat`, over 10 s; the
-//!    tick-sampled `utime + stime` is printed beside it) and RSS (`VmRSS`), idle and driven
-//!    by goals at 25 Hz. Targets: ≤ 1 % of a core, ≤ 20 MB.
+//!    tick-sampled `utime + stime` is printed beside it), context switches per loop and RSS
+//!    (`VmRSS`), idle and driven by goals at 25 Hz, in three alternating pairs of windows;
+//!    the CPU figure is the median per phase. Targets: ≤ 1 % of a core, ≤ 20 MB.
 //! 2. `fleet sim --robots N` (one process, one shared session) for growing N: pose rate per
 //!    robot, late ticks (from the robots' own `status.late_ticks`) and CPU, to find the
 //!    largest N that keeps 40 Hz with no late ticks (< 0.1 % of ticks tolerated). Target
@@ -47,8 +48,10 @@ const ROBOT_RSS_TARGET_MB: f64 = 20.0;
 const SIM_CAPACITY_TARGET: usize = 1000;
 /// Fleet sizes tried by default.
 const DEFAULT_SIZES: [usize; 6] = [250, 500, 750, 1000, 1250, 1500];
+/// Idle + driven window pairs measured on the one robot process.
+const ROBOT_ROUNDS: usize = 3;
 /// The whole bench stops starting new fleet sizes after this long.
-const BUDGET: Duration = Duration::from_secs(170);
+const BUDGET: Duration = Duration::from_secs(240);
 
 fn main() -> ExitCode {
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
@@ -153,52 +156,70 @@ async fn one_robot_process(
     tokio::time::sleep(Duration::from_secs(2)).await;
 
     println!(
-        "  {:<8} {:>10} {:>11} {:>16} {:>17} {:>9} {:>10}",
+        "  {:<8} {:>10} {:>11} {:>16} {:>17} {:>15} {:>9} {:>10}",
         "phase",
         "pose rate",
         "late ticks",
         "CPU (% of core)",
         "tick-sampled CPU",
+        "switches/loop",
         "RSS (MB)",
         "peak (MB)"
     );
-    let mut worst_cpu: f64 = 0.0;
+    // Idle and driven windows alternate, so that a slow spell of the shared machine lands on
+    // both; the figures are the median per phase (the minimum is printed beside it).
+    let mut cpu_by_phase: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
     let mut worst_rss_mb: f64 = 0.0;
-    for phase in ["idle", "driven"] {
-        let goals =
-            (phase == "driven").then(|| spawn_goal_stream(router.clone(), robot_id.clone()));
-        if goals.is_some() {
-            tokio::time::sleep(Duration::from_secs(1)).await;
+    for _round in 0..ROBOT_ROUNDS {
+        for (phase_idx, phase) in ["idle", "driven"].into_iter().enumerate() {
+            let goals =
+                (phase == "driven").then(|| spawn_goal_stream(router.clone(), robot_id.clone()));
+            if goals.is_some() {
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
+            let before = probe.snapshot();
+            let cpu = CpuMeter::start(child.pid())?;
+            tokio::time::sleep(settings.window).await;
+            let cpu_reading = cpu.read()?;
+            let (rss_kib, peak_kib) = memory_kib(child.pid())?;
+            let figures = WindowFigures::between(&before, &probe.snapshot(), window_s, 1);
+            if let Some(goals) = goals {
+                goals.abort();
+            }
+            child.ensure_running()?;
+            let (rss_mb, peak_mb) = (rss_kib as f64 / 1024.0, peak_kib as f64 / 1024.0);
+            cpu_by_phase[phase_idx].push(cpu_reading.percent);
+            worst_rss_mb = worst_rss_mb.max(rss_mb);
+            println!(
+                "  {phase:<8} {:>7.2} Hz {:>11} {:>14.2} % {:>15.2} % {:>15.2} {:>9.1} {:>10.1}",
+                figures.mean_pose_hz,
+                figures.late_ticks,
+                cpu_reading.percent,
+                cpu_reading.tick_percent,
+                cpu_reading.switches as f64 / figures.loops.max(1) as f64,
+                rss_mb,
+                peak_mb
+            );
         }
-        let before = probe.snapshot();
-        let cpu = CpuMeter::start(child.pid())?;
-        tokio::time::sleep(settings.window).await;
-        let cpu_reading = cpu.read()?;
-        let cpu_percent = cpu_reading.percent;
-        let (rss_kib, peak_kib) = memory_kib(child.pid())?;
-        let figures = WindowFigures::between(&before, &probe.snapshot(), window_s, 1);
-        if let Some(goals) = goals {
-            goals.abort();
-        }
-        child.ensure_running()?;
-        let (rss_mb, peak_mb) = (rss_kib as f64 / 1024.0, peak_kib as f64 / 1024.0);
-        worst_cpu = worst_cpu.max(cpu_percent);
-        worst_rss_mb = worst_rss_mb.max(rss_mb);
+    }
+    let mut worst_median_cpu: f64 = 0.0;
+    for (phase, samples) in ["idle", "driven"].iter().zip(&mut cpu_by_phase) {
+        samples.sort_by(f64::total_cmp);
+        let median = samples[samples.len() / 2];
+        worst_median_cpu = worst_median_cpu.max(median);
         println!(
-            "  {phase:<8} {:>7.2} Hz {:>11} {:>14.2} % {:>15.2} % {:>9.1} {:>10.1}",
-            figures.mean_pose_hz,
-            figures.late_ticks,
-            cpu_percent,
-            cpu_reading.tick_percent,
-            rss_mb,
-            peak_mb
+            "  {phase}: CPU median {median:.2} %, minimum {:.2} % of a core over {} windows",
+            samples[0],
+            samples.len()
         );
     }
-    let cpu_met = verdict(worst_cpu <= ROBOT_CPU_TARGET_PERCENT);
+    let cpu_met = verdict(worst_median_cpu <= ROBOT_CPU_TARGET_PERCENT);
     let rss_met = verdict(worst_rss_mb <= ROBOT_RSS_TARGET_MB);
-    println!("  CPU {worst_cpu:.2} % of a core (target ≤ {ROBOT_CPU_TARGET_PERCENT} %): {cpu_met}");
     println!(
-        "  (CPU is the scheduler's run time of every thread, /proc/<pid>/task/*/schedstat; the\n   tick-sampled utime + stime is shown as a cross-check: 10 ms steps, biased high for a\n   loop woken by the timer tick)"
+        "  CPU {worst_median_cpu:.2} % of a core, the higher median (target ≤ {ROBOT_CPU_TARGET_PERCENT} %): {cpu_met}"
+    );
+    println!(
+        "  (CPU is the scheduler's run time of every thread, /proc/<pid>/task/*/schedstat; the\n   tick-sampled utime + stime is shown as a cross-check: 10 ms steps, biased high for a\n   loop woken by the timer tick. Switches per loop, from /proc/<pid>/task/*/status, count\n   the thread wakeups the design costs and do not depend on how busy the machine is.)"
     );
     println!("  RSS {worst_rss_mb:.1} MB (target ≤ {ROBOT_RSS_TARGET_MB} MB): {rss_met}");
     child.stop(Duration::from_secs(10))?;

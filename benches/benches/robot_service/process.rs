@@ -1,5 +1,6 @@
 //! Child processes for the bench: [`ChildGuard`] (killed on drop, even on panic) and the
-//! `/proc` readings ([`cpu_time_ns`], [`cpu_ticks`], [`memory_kib`]) that measure them.
+//! `/proc` readings ([`cpu_time_ns`], [`cpu_ticks`], [`context_switches`], [`memory_kib`]) that
+//! measure them.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -151,14 +152,35 @@ pub fn cpu_time_ns(pid: u32) -> anyhow::Result<u64> {
     Ok(total_ns)
 }
 
+/// Context switches of every live thread of `pid` so far (voluntary + involuntary, from
+/// `/proc/<pid>/task/*/status`): each is a thread going to sleep or being preempted, so the
+/// count per loop measures the wakeups a design costs, whatever the machine's speed.
+pub fn context_switches(pid: u32) -> anyhow::Result<u64> {
+    let dir = format!("/proc/{pid}/task");
+    let mut total = 0;
+    for task in std::fs::read_dir(&dir).with_context(|| format!("reading {dir}"))? {
+        let Ok(text) = std::fs::read_to_string(task?.path().join("status")) else { continue };
+        for line in text.lines() {
+            if let Some(value) = line
+                .strip_prefix("voluntary_ctxt_switches:")
+                .or_else(|| line.strip_prefix("nonvoluntary_ctxt_switches:"))
+            {
+                total += value.trim().parse::<u64>().context("ctxt_switches")?;
+            }
+        }
+    }
+    Ok(total)
+}
+
 /// CPU use of `pid` over a window, as % of one core: exact (scheduler run time) and, as a
-/// cross-check, from the tick-sampled `utime + stime`.
+/// cross-check, from the tick-sampled `utime + stime`; and its context switches.
 pub struct CpuMeter {
     pid: u32,
     started: Instant,
     run_ns: u64,
     ticks: u64,
     ticks_per_s: f64,
+    switches: u64,
 }
 
 /// What a [`CpuMeter`] read, % of one core.
@@ -169,6 +191,8 @@ pub struct CpuReading {
     /// From `utime + stime`, sampled at the clock tick (10 ms at `CLK_TCK` 100): 0.1 % steps
     /// over a 10 s window, and biased high for a process that wakes on the tick.
     pub tick_percent: f64,
+    /// Context switches of all its threads in the window.
+    pub switches: u64,
 }
 
 impl CpuMeter {
@@ -180,6 +204,7 @@ impl CpuMeter {
             run_ns: cpu_time_ns(pid)?,
             ticks: cpu_ticks(pid)?,
             ticks_per_s: clock_ticks_per_s(),
+            switches: context_switches(pid)?,
         })
     }
 
@@ -191,6 +216,7 @@ impl CpuMeter {
         Ok(CpuReading {
             percent: 100.0 * run_s / elapsed_s,
             tick_percent: 100.0 * tick_s / elapsed_s,
+            switches: context_switches(self.pid)?.saturating_sub(self.switches),
         })
     }
 
