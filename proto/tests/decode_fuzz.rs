@@ -70,13 +70,17 @@ proptest! {
         flip_at in any::<prop::sample::Index>(),
         new_byte in any::<u8>(),
     ) {
-        let mut bytes = EXAMPLES[example_idx].as_bytes().to_vec();
-        let flip_idx = flip_at.index(bytes.len());
-        bytes[flip_idx] = new_byte;
-        decode_as_every_type(&bytes);
-        bytes.truncate(cut.index(bytes.len()));
+        // The example files end with a newline: trimmed, every strict prefix ends inside the
+        // object. (Untrimmed, the cut before the last byte leaves a complete document.)
+        let example = EXAMPLES[example_idx].trim_end().as_bytes();
+        let mut flipped = example.to_vec();
+        flipped[flip_at.index(example.len())] = new_byte;
+        // A flipped byte may still leave a valid message (a flip inside a string); the point
+        // is not panicking.
+        prop_assert!(decode_as_every_type(&flipped) <= 7);
         // A strict prefix of a JSON object is never a complete document.
-        prop_assert_eq!(decode_as_every_type(&bytes), 0);
+        let prefix = &example[..cut.index(example.len())];
+        prop_assert_eq!(decode_as_every_type(prefix), 0);
     }
 
     #[test]
