@@ -2,8 +2,9 @@
 //!
 //! Each wheel keeps a real-valued cumulative count `c_i` (ticks of *wheel rotation*, not of
 //! ground motion). A read reports, per wheel, the cumulative value
-//! `r_i = ⌊φ_i + c_i⌋ + n_i` (`φ_i` its initial phase, below), with `n_i` a fresh Gaussian draw of standard deviation
-//! `encoder_noise_ticks` rounded to whole ticks (0 without noise), and returns the delta
+//! `r_i = ⌊φ_i + c_i⌋ + n_i` (`φ_i` its initial phase, below), with `n_i` a fresh Gaussian
+//! draw of standard deviation `encoder_noise_ticks` rounded to whole ticks (0 without
+//! noise), and returns the delta
 //! `r_i − r_i(previous read)`. So:
 //! - the fractional remainder is carried: without noise the sum of all deltas is exactly
 //!   `⌊φ_i + c_i⌋`, within one tick of the true count at every read;

@@ -277,8 +277,8 @@ fn abrupt_reversals_without_slew_limit_slip_and_lose_track() {
 
 /// Strafing, the loaded front pair (0, 1) grips better than the back pair (2, 3), so the
 /// wheel distances slip in the pattern `(−a, −a, +b, +b)`. That is a rigid twist (a strafe
-/// plus a rotation): `ρ = Δs0 − Δs1 + Δs2 − Δs3` stays near 0 and the slip detector cannot see it,
-/// while the odometry takes the difference for a turn and drifts sideways. Only slew
+/// plus a rotation): `ρ = Δs0 − Δs1 + Δs2 − Δs3` stays near 0 and the slip detector cannot
+/// see it, while the odometry takes the difference for a turn and drifts sideways. Only slew
 /// limiting protects this direction.
 #[test]
 fn strafing_slip_is_invisible_to_the_slip_residual() {

@@ -130,46 +130,50 @@ pub fn memory_kib(pid: u32) -> anyhow::Result<(u64, u64)> {
     Ok((value("VmRSS:")?, value("VmHWM:")?))
 }
 
-/// Time on a CPU of every live thread of `pid`, ns: the sum of the first field of
-/// `/proc/<pid>/task/*/schedstat` (the scheduler's exact run time, not tick-sampled). A thread
-/// that exits between two readings takes its time with it, so this is for long-lived
-/// processes (every process this bench measures keeps its threads for its whole life).
-pub fn cpu_time_ns(pid: u32) -> anyhow::Result<u64> {
-    let dir = format!("/proc/{pid}/task");
-    let mut total_ns = 0;
-    for task in std::fs::read_dir(&dir).with_context(|| format!("reading {dir}"))? {
-        let path = task?.path().join("schedstat");
-        // The thread may have exited since the directory was read.
-        let Ok(text) = std::fs::read_to_string(&path) else { continue };
-        let run_ns: u64 = text
-            .split_whitespace()
-            .next()
-            .context("empty schedstat")?
-            .parse()
-            .with_context(|| format!("parsing {}", path.display()))?;
-        total_ns += run_ns;
-    }
-    Ok(total_ns)
-}
-
-/// Context switches of every live thread of `pid` so far (voluntary + involuntary, from
-/// `/proc/<pid>/task/*/status`): each is a thread going to sleep or being preempted, so the
-/// count per loop measures the wakeups a design costs, whatever the machine's speed.
-pub fn context_switches(pid: u32) -> anyhow::Result<u64> {
+/// Sums `read(text)` over the file `name` of every live thread of `pid`
+/// (`/proc/<pid>/task/*/<name>`). A thread that exits between two sums takes its share with
+/// it, so this is for long-lived processes (every process this bench measures keeps its
+/// threads for its whole life).
+fn sum_over_threads(
+    pid: u32,
+    name: &str,
+    read: impl Fn(&str) -> anyhow::Result<u64>,
+) -> anyhow::Result<u64> {
     let dir = format!("/proc/{pid}/task");
     let mut total = 0;
     for task in std::fs::read_dir(&dir).with_context(|| format!("reading {dir}"))? {
-        let Ok(text) = std::fs::read_to_string(task?.path().join("status")) else { continue };
+        let path = task?.path().join(name);
+        // The thread may have exited since the directory was read.
+        let Ok(text) = std::fs::read_to_string(&path) else { continue };
+        total += read(&text).with_context(|| format!("parsing {}", path.display()))?;
+    }
+    Ok(total)
+}
+
+/// Time on a CPU of every live thread of `pid`, ns: the first field of `schedstat` (the
+/// scheduler's exact run time, not tick-sampled).
+pub fn cpu_time_ns(pid: u32) -> anyhow::Result<u64> {
+    sum_over_threads(pid, "schedstat", |text| {
+        Ok(text.split_whitespace().next().context("empty schedstat")?.parse()?)
+    })
+}
+
+/// Context switches of every live thread of `pid` so far (voluntary + involuntary, from
+/// `status`): each is a thread going to sleep or being preempted, so the count per loop
+/// measures the wakeups a design costs, whatever the machine's speed.
+pub fn context_switches(pid: u32) -> anyhow::Result<u64> {
+    sum_over_threads(pid, "status", |text| {
+        let mut switches = 0;
         for line in text.lines() {
             if let Some(value) = line
                 .strip_prefix("voluntary_ctxt_switches:")
                 .or_else(|| line.strip_prefix("nonvoluntary_ctxt_switches:"))
             {
-                total += value.trim().parse::<u64>().context("ctxt_switches")?;
+                switches += value.trim().parse::<u64>()?;
             }
         }
-    }
-    Ok(total)
+        Ok(switches)
+    })
 }
 
 /// CPU use of `pid` over a window, as % of one core: exact (scheduler run time) and, as a
@@ -183,7 +187,7 @@ pub struct CpuMeter {
     switches: u64,
 }
 
-/// What a [`CpuMeter`] read, % of one core.
+/// What a [`CpuMeter`] read: CPU in % of one core, and context switches.
 #[derive(Debug, Clone, Copy)]
 pub struct CpuReading {
     /// From the scheduler's run time (`schedstat`): what the figures report.
