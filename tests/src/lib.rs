@@ -58,7 +58,7 @@ pub use robots::{
     RobotHandle, RobotSession, SimRobotOptions, spawn_sim_robot, spawn_sim_robot_with,
 };
 pub use wait::{POLL_INTERVAL, wait_until, within};
-pub use watch::{Received, Watch};
+pub use watch::{Received, Watch, live_tokens};
 
 /// Floor-frame speed `hypot(vx, vy)` of a pose message, m/s.
 pub fn speed_m_per_s(pose: &proto::Pose) -> f64 {

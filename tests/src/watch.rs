@@ -192,3 +192,20 @@ where
         self.state.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 }
+
+/// Live liveliness tokens matching `key` (a key or a wildcard), from a liveliness query
+/// answered within 1 s.
+pub async fn live_tokens(session: &Session, key: &str) -> anyhow::Result<usize> {
+    let replies = session
+        .liveliness()
+        .get(key)
+        .timeout(Duration::from_secs(1))
+        .await
+        .map_err(|error| anyhow::anyhow!("{error}"))
+        .with_context(|| format!("querying live tokens on {key}"))?;
+    let mut live = 0;
+    while let Ok(reply) = replies.recv_async().await {
+        live += usize::from(reply.result().is_ok());
+    }
+    Ok(live)
+}

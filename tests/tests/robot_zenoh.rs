@@ -15,7 +15,7 @@ use proto::{
 };
 use tests::{
     EstopTarget, GOAL_PERIOD, GoalStream, RobotSession, SimRobotOptions, TestNet, Watch,
-    floor_goal, motors_off, robot_goal, send_estop, send_raw, spawn_sim_robot,
+    floor_goal, live_tokens, motors_off, robot_goal, send_estop, send_raw, spawn_sim_robot,
     spawn_sim_robot_with, speed_m_per_s, wait_for_subscribers, wait_until,
 };
 use zenoh::query::ConsolidationMode;
@@ -421,23 +421,6 @@ async fn liveliness_token_lives_as_long_as_the_robot() -> anyhow::Result<()> {
             .iter()
             .any(|(k, v)| k == key && *v == kind)
     };
-    let live_tokens = |key: String| {
-        let client = client.clone();
-        async move {
-            let replies = client
-                .liveliness()
-                .get(&key)
-                .timeout(Duration::from_secs(1))
-                .await
-                .map_err(|error| anyhow::anyhow!("{error}"))?;
-            let mut live = 0;
-            while let Ok(reply) = replies.recv_async().await {
-                live += usize::from(reply.result().is_ok());
-            }
-            anyhow::Ok(live)
-        }
-    };
-
     let shared = net.client().await?;
     let graceful = spawn_sim_robot_with(
         &net,
@@ -456,20 +439,20 @@ async fn liveliness_token_lives_as_long_as_the_robot() -> anyhow::Result<()> {
         saw(&graceful_key, SampleKind::Put) && saw(&crashing_key, SampleKind::Put)
     })
     .await?;
-    assert_eq!(live_tokens(graceful_key.clone()).await?, 1, "a running robot has one token");
-    assert_eq!(live_tokens(robot_wildcard(RobotTopic::Alive)).await?, 2);
+    assert_eq!(live_tokens(&client, &graceful_key).await?, 1, "a running robot has one token");
+    assert_eq!(live_tokens(&client, &robot_wildcard(RobotTopic::Alive)).await?, 2);
 
     graceful.stop().await?;
     wait_until(SHORT, "the stopped robot's token goes", || saw(&graceful_key, SampleKind::Delete))
         .await?;
     assert!(!shared.is_closed(), "the shared session outlives the robot");
-    assert_eq!(live_tokens(graceful_key).await?, 0, "no token after stop");
+    assert_eq!(live_tokens(&client, &graceful_key).await?, 0, "no token after stop");
 
     crashing.kill().await?;
     wait_until(SHORT, "the killed robot's token goes", || saw(&crashing_key, SampleKind::Delete))
         .await?;
     assert_eq!(
-        live_tokens(robot_wildcard(RobotTopic::Alive)).await?,
+        live_tokens(&client, &robot_wildcard(RobotTopic::Alive)).await?,
         0,
         "no token after the crash"
     );

@@ -4,7 +4,10 @@
 //!    scheduler's run time of all its threads, `/proc/<pid>/task/*/schedstat`, over 10 s; the
 //!    tick-sampled `utime + stime` is printed beside it), context switches per loop and RSS
 //!    (`VmRSS`), idle and driven by goals at 25 Hz, in three alternating pairs of windows;
-//!    the CPU figure is the median per phase. Targets: ≤ 1 % of a core, ≤ 20 MB.
+//!    the CPU figure is the median per phase. Targets: ≤ 1 % of a core, ≤ 20 MB. Beside it,
+//!    in the same windows, a reference loop (`reference`) shows what this host charges for
+//!    the bare 40 Hz wakeups and loopback writes, and the robot's CPU is also printed as a
+//!    ratio to it, a figure that a slow spell of the shared machine moves much less.
 //! 2. `fleet sim --robots N` (one process, one shared session) for growing N: pose rate per
 //!    robot, late ticks (from the robots' own `status.late_ticks`) and CPU, to find the
 //!    largest N that keeps 40 Hz with no late ticks (< 0.1 % of ticks tolerated). Target
@@ -21,6 +24,7 @@
 
 mod probe;
 mod process;
+mod reference;
 
 use std::path::Path;
 use std::process::{Command, ExitCode};
@@ -33,6 +37,7 @@ use zenoh::Session;
 
 use crate::probe::{FleetProbe, WindowFigures, phase_histogram};
 use crate::process::{ChildGuard, CpuMeter, MachineMeter, locate_fleet_binary, memory_kib};
+use crate::reference::{Poker, REFERENCE_ARG, ReferenceLoop};
 
 /// Robot loop rate, Hz.
 const LOOP_HZ: f64 = 40.0;
@@ -54,6 +59,16 @@ const ROBOT_ROUNDS: usize = 3;
 const BUDGET: Duration = Duration::from_secs(240);
 
 fn main() -> ExitCode {
+    let args: Vec<String> = std::env::args().collect();
+    if args.get(1).map(String::as_str) == Some(REFERENCE_ARG) {
+        return match reference::run_child(&args[2..]) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(error) => {
+                eprintln!("reference loop: {error:#}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(runtime) => runtime,
         Err(error) => {
@@ -137,7 +152,7 @@ fn fleet_command(fleet: &Path, subcommand: &[&str], endpoint: &str) -> Command {
     command
 }
 
-/// Part 1: one `fleet robot`, idle then driven.
+/// Part 1: one `fleet robot`, idle then driven, beside the machine's floor.
 async fn one_robot_process(
     fleet: &Path,
     router: &Session,
@@ -152,11 +167,19 @@ async fn one_robot_process(
     let robot_id = RobotId::new("bench0")?;
     let mut command = fleet_command(fleet, &["robot", "--id", robot_id.as_str()], endpoint);
     let mut child = ChildGuard::spawn("fleet-robot", &mut command)?;
+    let bench_binary = std::env::current_exe().context("locating this bench's binary")?;
+    let pose_bytes =
+        proto::encode(&proto::decode::<proto::Pose>(proto::Pose::EXAMPLE_JSON.as_bytes())?)?.len();
+    let mut reference = ReferenceLoop::start(&bench_binary, 2 * pose_bytes).await?;
     wait_for_robots(&probe, &mut child, 1, Duration::from_secs(20)).await?;
     tokio::time::sleep(Duration::from_secs(2)).await;
+    println!(
+        "  (beside it, in the same windows, the reference loop: one thread that wakes at the same\n   40 Hz and writes one {}-byte batch, the robot's pose and truth, to a loopback socket, and\n   that also receives the 25 Hz goal-sized messages of the driven windows; it is the floor\n   of what this host charges for the wakeups and writes alone)",
+        2 * pose_bytes
+    );
 
     println!(
-        "  {:<8} {:>10} {:>11} {:>16} {:>17} {:>15} {:>9} {:>10}",
+        "  {:<8} {:>10} {:>11} {:>16} {:>17} {:>15} {:>9} {:>10} {:>15} {:>8}",
         "phase",
         "pose rate",
         "late ticks",
@@ -164,53 +187,61 @@ async fn one_robot_process(
         "tick-sampled CPU",
         "switches/loop",
         "RSS (MB)",
-        "peak (MB)"
+        "peak (MB)",
+        "reference CPU",
+        "ratio"
     );
     // Idle and driven windows alternate, so that a slow spell of the shared machine lands on
     // both; the figures are the median per phase (the minimum is printed beside it).
-    let mut cpu_by_phase: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    let mut by_phase: [PhaseSamples; 2] = Default::default();
     let mut worst_rss_mb: f64 = 0.0;
     for _round in 0..ROBOT_ROUNDS {
         for (phase_idx, phase) in ["idle", "driven"].into_iter().enumerate() {
-            let goals =
-                (phase == "driven").then(|| spawn_goal_stream(router.clone(), robot_id.clone()));
+            let goals = (phase == "driven")
+                .then(|| spawn_goal_stream(router.clone(), robot_id.clone(), reference.poker()));
             if goals.is_some() {
                 tokio::time::sleep(Duration::from_secs(1)).await;
             }
             let before = probe.snapshot();
             let cpu = CpuMeter::start(child.pid())?;
+            let reference_cpu = CpuMeter::start(reference.pid())?;
             tokio::time::sleep(settings.window).await;
             let cpu_reading = cpu.read()?;
+            let reference_percent = reference_cpu.percent_of_core()?;
             let (rss_kib, peak_kib) = memory_kib(child.pid())?;
             let figures = WindowFigures::between(&before, &probe.snapshot(), window_s, 1);
             if let Some(goals) = goals {
                 goals.abort();
             }
             child.ensure_running()?;
+            reference.ensure_running()?;
             let (rss_mb, peak_mb) = (rss_kib as f64 / 1024.0, peak_kib as f64 / 1024.0);
-            cpu_by_phase[phase_idx].push(cpu_reading.percent);
+            let ratio = cpu_reading.percent / reference_percent.max(1e-6);
+            by_phase[phase_idx].push(cpu_reading.percent, reference_percent, ratio);
             worst_rss_mb = worst_rss_mb.max(rss_mb);
             println!(
-                "  {phase:<8} {:>7.2} Hz {:>11} {:>14.2} % {:>15.2} % {:>15.2} {:>9.1} {:>10.1}",
+                "  {phase:<8} {:>7.2} Hz {:>11} {:>14.2} % {:>15.2} % {:>15.2} {:>9.1} {:>10.1} {:>13.2} % {:>7.2}×",
                 figures.mean_pose_hz,
                 figures.late_ticks,
                 cpu_reading.percent,
                 cpu_reading.tick_percent,
                 cpu_reading.switches as f64 / figures.loops.max(1) as f64,
                 rss_mb,
-                peak_mb
+                peak_mb,
+                reference_percent,
+                ratio
             );
         }
     }
     let mut worst_median_cpu: f64 = 0.0;
-    for (phase, samples) in ["idle", "driven"].iter().zip(&mut cpu_by_phase) {
-        samples.sort_by(f64::total_cmp);
-        let median = samples[samples.len() / 2];
-        worst_median_cpu = worst_median_cpu.max(median);
+    for (phase, samples) in ["idle", "driven"].iter().zip(&mut by_phase) {
+        let (cpu, minimum) = median_and_min(&mut samples.cpu);
+        let (reference_cpu, _) = median_and_min(&mut samples.reference);
+        let (ratio, _) = median_and_min(&mut samples.ratio);
+        worst_median_cpu = worst_median_cpu.max(cpu);
         println!(
-            "  {phase}: CPU median {median:.2} %, minimum {:.2} % of a core over {} windows",
-            samples[0],
-            samples.len()
+            "  {phase}: CPU median {cpu:.2} %, minimum {minimum:.2} % of a core over {} windows; reference median {reference_cpu:.2} %; robot / reference median {ratio:.2}×",
+            samples.cpu.len()
         );
     }
     let cpu_met = verdict(worst_median_cpu <= ROBOT_CPU_TARGET_PERCENT);
@@ -219,15 +250,46 @@ async fn one_robot_process(
         "  CPU {worst_median_cpu:.2} % of a core, the higher median (target ≤ {ROBOT_CPU_TARGET_PERCENT} %): {cpu_met}"
     );
     println!(
-        "  (CPU is the scheduler's run time of every thread, /proc/<pid>/task/*/schedstat; the\n   tick-sampled utime + stime is shown as a cross-check: 10 ms steps, biased high for a\n   loop woken by the timer tick. Switches per loop, from /proc/<pid>/task/*/status, count\n   the thread wakeups the design costs and do not depend on how busy the machine is.)"
+        "  (CPU is the scheduler's run time of every thread, /proc/<pid>/task/*/schedstat; the\n   tick-sampled utime + stime is shown as a cross-check: 10 ms steps, biased high for a\n   loop woken by the timer tick. Switches per loop, from /proc/<pid>/task/*/status, count\n   the thread wakeups the design costs and do not depend on how busy the machine is;\n   neither does the ratio to the reference loop, much.)"
     );
     println!("  RSS {worst_rss_mb:.1} MB (target ≤ {ROBOT_RSS_TARGET_MB} MB): {rss_met}");
     child.stop(Duration::from_secs(10))?;
+    reference.stop().await?;
     Ok(())
 }
 
-/// Goals at 25 Hz (40 ms), a slow spin in place so the robot stays on the field.
-fn spawn_goal_stream(session: Session, robot_id: RobotId) -> tokio::task::JoinHandle<()> {
+/// One phase's readings, one per window.
+#[derive(Default)]
+struct PhaseSamples {
+    /// The robot's CPU, % of a core.
+    cpu: Vec<f64>,
+    /// The reference loop's CPU, % of a core.
+    reference: Vec<f64>,
+    /// Robot / reference, per window.
+    ratio: Vec<f64>,
+}
+
+impl PhaseSamples {
+    fn push(&mut self, cpu: f64, reference: f64, ratio: f64) {
+        self.cpu.push(cpu);
+        self.reference.push(reference);
+        self.ratio.push(ratio);
+    }
+}
+
+/// The median and the minimum of a non-empty sample (sorted in place).
+fn median_and_min(samples: &mut [f64]) -> (f64, f64) {
+    samples.sort_by(f64::total_cmp);
+    (samples[samples.len() / 2], samples[0])
+}
+
+/// Goals at 25 Hz (40 ms), a slow spin in place so the robot stays on the field; each is
+/// also written to the reference loop.
+fn spawn_goal_stream(
+    session: Session,
+    robot_id: RobotId,
+    reference: Poker,
+) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
         let key = robot_key(&robot_id, RobotTopic::CmdVel);
         let mut interval = tokio::time::interval(Duration::from_millis(40));
@@ -244,6 +306,7 @@ fn spawn_goal_stream(session: Session, robot_id: RobotId) -> tokio::task::JoinHa
                 stamp_ms: None,
             };
             if let Ok(payload) = proto::encode(&goal) {
+                reference.poke(&payload).await;
                 let _ = session.put(&key, payload).await;
             }
         }

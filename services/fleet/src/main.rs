@@ -11,6 +11,7 @@ mod calibrate_cmd;
 mod coordinator_cmd;
 mod net;
 mod replay;
+mod runtime;
 mod sim_cmd;
 
 /// Fleet service for holonomic X-drive robots over Zenoh.
@@ -122,6 +123,9 @@ struct ReplayArgs {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    // Before anything starts a thread: see `runtime`.
+    let zenoh_layout =
+        matches!(cli.command, Command::Robot(_)).then(runtime::prefer_single_thread_zenoh);
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -129,31 +133,18 @@ fn main() -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
+    if let Some(layout) = zenoh_layout {
+        tracing::debug!(?layout, "zenoh runtime layout");
+    }
     match cli.command {
         Command::Replay(args) => run_replay(args),
         Command::Calibrate(args) => calibrate_cmd::run(args),
-        Command::Demo(args) => run_async(None, coordinator_cmd::run_demo(args)),
-        Command::Coordinator(args) => run_async(None, coordinator_cmd::run_coordinator(args)),
-        // One robot is one paced task: a single worker owns both the timer and the loop, so a
-        // tick wakes one thread of ours, not a worker that then wakes another.
-        Command::Robot(args) => run_async(Some(1), sim_cmd::run_robot(args)),
-        Command::Sim(args) => run_async(None, sim_cmd::run_sim(args)),
+        Command::Demo(args) => runtime::run_async(coordinator_cmd::run_demo(args)),
+        Command::Coordinator(args) => runtime::run_async(coordinator_cmd::run_coordinator(args)),
+        // One robot, one thread: the loop shares zenoh's only runtime (see `runtime`).
+        Command::Robot(args) => runtime::run_on_zenoh_runtime(sim_cmd::run_robot(args)),
+        Command::Sim(args) => runtime::run_async(sim_cmd::run_sim(args)),
     }
-}
-
-/// Runs `main` as a task on a multi-thread tokio runtime (zenoh needs one) with `workers`
-/// worker threads (default: one per core). The task is spawned rather than driven by
-/// `block_on`, so the main thread only waits for it and is not woken at every tick.
-fn run_async<F>(workers: Option<usize>, main: F) -> anyhow::Result<()>
-where
-    F: Future<Output = anyhow::Result<()>> + Send + 'static,
-{
-    let mut builder = tokio::runtime::Builder::new_multi_thread();
-    if let Some(workers) = workers {
-        builder.worker_threads(workers);
-    }
-    let runtime = builder.enable_all().build().context("starting tokio")?;
-    runtime.block_on(async { tokio::spawn(main).await.context("main task panicked")? })
 }
 
 fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
