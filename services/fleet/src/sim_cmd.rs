@@ -91,9 +91,11 @@ pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
     let options = args.session.options(default_client());
     let session = options.open().await?;
     let shutdown = shutdown_on_signal();
+    // One robot per process: a kernel timer of its own wakes the loop exactly once a tick.
     let service = robot::RobotServiceConfig {
         robot: robot_config,
         start_pose: start,
+        pacing: robot::Pacing::KernelTimer,
         ..robot::RobotServiceConfig::new(robot_id)
     };
     let result = robot::run(service, session.clone(), hardware, shutdown).await;

@@ -26,10 +26,21 @@ fn thread_names(pid: u32) -> anyhow::Result<Vec<String>> {
     Ok(names)
 }
 
+/// How many `timerfd`s the process holds, from `/proc/<pid>/fd`.
+fn open_timerfds(pid: u32) -> anyhow::Result<usize> {
+    let mut count = 0;
+    for fd in std::fs::read_dir(format!("/proc/{pid}/fd"))? {
+        let target = std::fs::read_link(fd?.path()).unwrap_or_default();
+        count += usize::from(target.to_string_lossy() == "anon_inode:[timerfd]");
+    }
+    Ok(count)
+}
+
 /// The process declares its token, publishes poses at 40 Hz from zenoh's one runtime (no
-/// `tx`/`rx`/`net`/`acc` threads), drives toward a floor `+x` goal, and on SIGTERM exits 0
-/// and takes its token with it. Fails if the single-thread layout is lost, the loop does
-/// not keep its rate on it, or the process does not shut down cleanly.
+/// `tx`/`rx`/`net`/`acc` threads) paced by a kernel timer, drives toward a floor `+x` goal,
+/// and on SIGTERM exits 0 and takes its token with it. Fails if the single-thread layout or
+/// the kernel timer is lost, the loop does not keep its rate, or the process does not shut
+/// down cleanly.
 #[tokio::test(flavor = "multi_thread")]
 async fn fleet_robot_runs_on_one_zenoh_thread_and_stops_on_sigterm() -> anyhow::Result<()> {
     let net = TestNet::start().await?;
@@ -59,6 +70,7 @@ async fn fleet_robot_runs_on_one_zenoh_thread_and_stops_on_sigterm() -> anyhow::
         .collect();
     assert!(zenoh_elsewhere.is_empty(), "zenoh runtimes not handed over: {names:?}");
     assert!(names.iter().any(|name| name.starts_with("app-")), "no zenoh app thread: {names:?}");
+    assert!(open_timerfds(pid)? == 1, "the loop is not paced by its own kernel timer");
 
     let since = Instant::now();
     tokio::time::sleep(Duration::from_secs(2)).await;

@@ -27,6 +27,7 @@ use zenoh::qos::{CongestionControl, Priority};
 
 use crate::core::{CoreConfig, EstopScope, RobotCore};
 use crate::hardware::{Hardware, tick_with};
+use crate::pacer::{Pacer, Pacing};
 
 /// Messages kept between ticks; beyond it the oldest are dropped (and counted as rejected).
 pub const INBOX_CAPACITY: usize = 64;
@@ -48,6 +49,9 @@ pub struct RobotServiceConfig {
     /// the lowest latency. A process hosting hundreds of robots on one session turns it off
     /// so zenoh batches their samples instead of waking its TX thread per message.
     pub express: bool,
+    /// What wakes the loop: the runtime's timer wheel (default, for many robots per
+    /// process) or a kernel timer of its own (one robot per process).
+    pub pacing: Pacing,
 }
 
 impl RobotServiceConfig {
@@ -60,6 +64,7 @@ impl RobotServiceConfig {
             integrator: Integrator::Exact,
             status_period_s: 0.5,
             express: true,
+            pacing: Pacing::Runtime,
         }
     }
 }
@@ -76,6 +81,9 @@ pub enum ServiceError {
     /// A payload could not be encoded.
     #[error(transparent)]
     Encode(#[from] proto::ProtoError),
+    /// The loop's clock could not be started or read.
+    #[error("loop clock: {0}")]
+    Clock(#[source] std::io::Error),
 }
 
 fn zenoh_error(error: impl std::fmt::Display) -> ServiceError {
@@ -203,8 +211,7 @@ pub async fn run<H: Hardware>(
         .map_err(zenoh_error)?;
 
     let period = Duration::from_secs_f64(drive.loop_period_s());
-    let mut interval = tokio::time::interval(period);
-    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut pacer = Pacer::start(config.pacing, period).map_err(ServiceError::Clock)?;
     let epoch = Instant::now();
     let mut last_tick = epoch;
     let mut last_status: Option<Instant> = None;
@@ -212,10 +219,15 @@ pub async fn run<H: Hardware>(
     let status_period = Duration::from_secs_f64(config.status_period_s.clamp(0.05, 0.5));
     tracing::info!(robot = %id, "robot service running");
 
+    let mut stopped_by: Option<ServiceError> = None;
     loop {
-        tokio::select! {
+        let tick = tokio::select! {
             _ = shutdown.cancelled() => break,
-            _ = interval.tick() => {}
+            tick = pacer.tick() => tick,
+        };
+        if let Err(error) = tick {
+            stopped_by = Some(ServiceError::Clock(error));
+            break;
         }
         let now = Instant::now();
         let dt_s = now.duration_since(last_tick).as_secs_f64();
@@ -273,6 +285,10 @@ pub async fn run<H: Hardware>(
     }
 
     hardware.write_motor_powers([0.0; 4]);
+    if let Some(error) = stopped_by {
+        tracing::error!(robot = %id, %error, "robot service stopped, motors off");
+        return Err(error);
+    }
     tracing::info!(robot = %id, "robot service stopped");
     Ok(RunReport { counters: core.counters() })
 }
