@@ -39,6 +39,30 @@ pub struct GroundTruth {
     pub velocity_robot: Twist,
 }
 
+/// Owns a run's hardware and writes zero powers when it is dropped, so that whatever ends
+/// the run leaves the motors off: shutdown, an error, a panic that unwinds, or the caller
+/// dropping the run's future (an aborted task, a lost `select!`).
+pub(crate) struct MotorsOffOnDrop<H: Hardware>(pub(crate) H);
+
+impl<H: Hardware> std::ops::Deref for MotorsOffOnDrop<H> {
+    type Target = H;
+    fn deref(&self) -> &H {
+        &self.0
+    }
+}
+
+impl<H: Hardware> std::ops::DerefMut for MotorsOffOnDrop<H> {
+    fn deref_mut(&mut self) -> &mut H {
+        &mut self.0
+    }
+}
+
+impl<H: Hardware> Drop for MotorsOffOnDrop<H> {
+    fn drop(&mut self) {
+        self.0.write_motor_powers([0.0; 4]);
+    }
+}
+
 /// One loop against `hardware`: advance it by `dt_s`, read the encoder deltas, run
 /// [`RobotCore::tick`](crate::RobotCore::tick) at loop time `now_s`, write the powers.
 /// The zenoh service and the network-free simulations both step through here.

@@ -26,7 +26,7 @@ use zenoh::bytes::Encoding;
 use zenoh::qos::{CongestionControl, Priority};
 
 use crate::core::{CoreConfig, EstopScope, RobotCore};
-use crate::hardware::{Hardware, tick_with};
+use crate::hardware::{Hardware, MotorsOffOnDrop, tick_with};
 use crate::pacer::{Pacer, Pacing};
 
 /// Messages kept between ticks; beyond it the oldest are dropped (and counted as rejected).
@@ -128,12 +128,17 @@ pub fn wall_clock_ms() -> u64 {
 
 /// Runs one robot until `shutdown` is cancelled, then stops the motors and undeclares its
 /// zenoh entities. The caller owns (and closes) `session`; many robots may share one.
+///
+/// The motors are also stopped on every other way out: an error, a panic that unwinds, or
+/// the caller dropping this future.
 pub async fn run<H: Hardware>(
     config: RobotServiceConfig,
     session: Session,
-    mut hardware: H,
+    hardware: H,
     shutdown: CancellationToken,
 ) -> Result<RunReport, ServiceError> {
+    // From here on, every way out of this function (including a dropped future) stops the motors.
+    let mut hardware = MotorsOffOnDrop(hardware);
     let drive = crate::config::drive_config(&config.robot)?;
     let core_config = CoreConfig {
         integrator: config.integrator,
@@ -236,7 +241,7 @@ pub async fn run<H: Hardware>(
         let now_s = now.duration_since(epoch).as_secs_f64();
         drain_inbox(&inbox, &mut core, epoch, &mut reject_log, id);
 
-        let out = tick_with(&mut core, &mut hardware, now_s, dt_s);
+        let out = tick_with(&mut core, &mut *hardware, now_s, dt_s);
 
         let seq = core.counters().loops;
         let stamp_ms = wall_clock_ms();
@@ -284,7 +289,7 @@ pub async fn run<H: Hardware>(
         }
     }
 
-    hardware.write_motor_powers([0.0; 4]);
+    drop(hardware);
     if let Some(error) = stopped_by {
         tracing::error!(robot = %id, %error, "robot service stopped, motors off");
         return Err(error);
@@ -426,7 +431,112 @@ impl RateLimitedLog {
 
 #[cfg(test)]
 mod tests {
-    use super::late_ticks;
+    use std::sync::{Arc, Mutex};
+    use std::time::Duration;
+
+    use drive::{WheelPowers, WheelTicks};
+    use proto::{Frame, RobotId, RobotTopic, VelocityGoal, robot_key};
+    use tokio_util::sync::CancellationToken;
+    use zenoh::bytes::Encoding;
+
+    use super::{RobotServiceConfig, late_ticks, run, wall_clock_ms};
+    use crate::hardware::Hardware;
+
+    /// Hardware that records every write and, if asked, panics at the first read after
+    /// it has been driven.
+    #[derive(Clone, Default)]
+    struct Recorder {
+        writes: Arc<Mutex<Vec<WheelPowers>>>,
+        panic_once_driven: bool,
+    }
+
+    impl Recorder {
+        fn driven(&self) -> bool {
+            self.writes
+                .lock()
+                .expect("writes")
+                .iter()
+                .any(|powers| powers.iter().any(|p| *p != 0.0))
+        }
+        fn last_write(&self) -> Option<WheelPowers> {
+            self.writes.lock().expect("writes").last().copied()
+        }
+    }
+
+    impl Hardware for Recorder {
+        fn read_encoder_deltas(&mut self) -> WheelTicks {
+            assert!(!(self.panic_once_driven && self.driven()), "encoder bus fault (test)");
+            [0; 4]
+        }
+        fn write_motor_powers(&mut self, powers: WheelPowers) {
+            self.writes.lock().expect("writes").push(powers);
+        }
+    }
+
+    /// How a run is ended in [`the_motors_stop_however_the_run_ends`].
+    #[derive(Debug, Clone, Copy)]
+    enum Ending {
+        /// The caller drops the future mid-loop (here: aborts its task).
+        Dropped,
+        /// The hardware panics mid-loop.
+        Panic,
+        /// The shutdown token, the graceful path.
+        Shutdown,
+    }
+
+    /// Drives a robot on a lone peer session (goals are delivered locally) until its motors
+    /// run, ends the run one way, and checks the last power written is zero. Fails if any
+    /// way out leaves the motors at the last commanded powers.
+    #[tokio::test(flavor = "multi_thread")]
+    async fn the_motors_stop_however_the_run_ends() {
+        for ending in [Ending::Dropped, Ending::Panic, Ending::Shutdown] {
+            let session = transport::SessionOptions::default().open().await.expect("session");
+            let id = RobotId::new("guard").expect("id");
+            let hardware = Recorder {
+                panic_once_driven: matches!(ending, Ending::Panic),
+                ..Recorder::default()
+            };
+            let shutdown = CancellationToken::new();
+            let task = tokio::spawn(run(
+                RobotServiceConfig::new(id.clone()),
+                session.clone(),
+                hardware.clone(),
+                shutdown.clone(),
+            ));
+            let key = robot_key(&id, RobotTopic::CmdVel);
+            let mut seq = 0;
+            while !hardware.driven() {
+                seq += 1;
+                assert!(seq < 200, "{ending:?}: the motors never ran");
+                let goal = VelocityGoal {
+                    frame: Frame::Robot,
+                    vx_m_per_s: 0.3,
+                    vy_m_per_s: 0.0,
+                    omega_rad_per_s: 0.0,
+                    ttl_ms: 500,
+                    seq,
+                    sender: "test".into(),
+                    stamp_ms: Some(wall_clock_ms()),
+                };
+                let payload = proto::encode(&goal).expect("encode");
+                session.put(&key, payload).encoding(Encoding::APPLICATION_JSON).await.expect("put");
+                tokio::time::sleep(Duration::from_millis(25)).await;
+            }
+            match ending {
+                Ending::Dropped => {
+                    task.abort();
+                    assert!(task.await.expect_err("aborted").is_cancelled());
+                }
+                Ending::Panic => assert!(task.await.expect_err("panicked").is_panic()),
+                Ending::Shutdown => {
+                    shutdown.cancel();
+                    task.await.expect("joined").expect("clean stop");
+                }
+            }
+            assert_eq!(hardware.last_write(), Some([0.0; 4]), "{ending:?}");
+            session.close().await.expect("close");
+        }
+    }
 
     #[test]
     fn late_ticks_are_counted_not_bunched() {
