@@ -1,7 +1,9 @@
 // The field map in metres (floor frame F, +X right, +Y up), drawn from the store by the
 // animation loop on two stacked canvases:
 //   - background (`canvas.map-bg`): grid, field, axes, scale bar (cached offscreen, rebuilt
-//     when the view changes) and the fading trails, redrawn at most every TRAIL_REDRAW_MS;
+//     when the view changes) and the fading trails, redrawn at most every TRAIL_REDRAW_MS,
+//     by trails_worker.js where the browser can transfer a canvas (so the main thread only
+//     copies the trail ring buffers), else here;
 //   - foreground (`#map`, transparent, takes the input): goals, ground-truth ghosts, robots,
 //     labels and the goal being placed, redrawn whenever the store changed.
 // Robots and ghosts are blitted from pre-rendered sprites, one per look and heading step,
@@ -9,12 +11,8 @@
 // path fills (this matters on software-rendered canvases).
 
 import { goalIsActive, TRAIL_CAP, wrapAngle } from './store.js';
+import { packTrails, STATE_COLORS, strokeTrails } from './trails.js';
 
-export const STATE_COLORS = {
-  online: { stroke: '#3ecf8e', fill: 'rgba(62, 207, 142, 0.16)', trail: '62, 207, 142' },
-  stale: { stroke: '#f0b429', fill: 'rgba(240, 180, 41, 0.14)', trail: '240, 180, 41' },
-  offline: { stroke: '#5c6773', fill: 'rgba(92, 103, 115, 0.10)', trail: '92, 103, 115' },
-};
 const SELECT_COLOR = '#58a6ff';
 const GOAL_COLOR = '#c084fc';
 const GHOST_COLOR = '#7dd3fc';
@@ -25,7 +23,6 @@ const FIELD_EDGE = '#3b4a5c';
 const MIN_SCALE = 15; // px per m
 const MAX_SCALE = 2500;
 const DRAG_THRESHOLD_PX = 6;
-const TRAIL_CHUNKS = 6;
 const TRAIL_REDRAW_MS = 100;
 /** Sprites are pre-rotated in steps of 360° / HEADING_STEPS (3°). */
 const HEADING_STEPS = 120;
@@ -98,14 +95,20 @@ export class MapView {
     this.ox = 0; // CSS px of the floor origin
     this.oy = 0;
     this.userMoved = false;
-    this.staticCanvas = document.createElement('canvas');
     this.staticDirty = true;
-    // The background layer: a second canvas under the foreground one.
+    // The background layer: a second canvas under the foreground one. Where the browser can
+    // hand a canvas to a worker, trails_worker.js draws it, so that stroking the trails
+    // never costs the page a frame; else it is drawn here.
     this.bgCanvas = document.createElement('canvas');
     this.bgCanvas.className = 'map-bg';
     this.bgCanvas.setAttribute('aria-hidden', 'true');
     canvas.before(this.bgCanvas);
-    this.bgCtx = this.bgCanvas.getContext('2d');
+    this.bgWorker = this.startBackgroundWorker();
+    this.bgCtx = this.bgWorker ? null : this.bgCanvas.getContext('2d');
+    this.bgBusy = false; // a draw was posted to the worker and is not `drawn` yet
+    this.bgStatic = null; // the static picture, as an ImageBitmap not yet sent to the worker
+    // The static picture, cached: an OffscreenCanvas whose bitmap goes to the worker.
+    this.staticCanvas = this.bgWorker ? new OffscreenCanvas(1, 1) : document.createElement('canvas');
     this.bgDirty = true;
     this.bgAt = -Infinity;
     this.bgVersion = -1;
@@ -154,8 +157,11 @@ export class MapView {
     this.canvas.style.height = `${h}px`;
     this.staticCanvas.width = this.canvas.width;
     this.staticCanvas.height = this.canvas.height;
-    this.bgCanvas.width = this.canvas.width;
-    this.bgCanvas.height = this.canvas.height;
+    if (!this.bgWorker) {
+      // The worker sizes its canvas itself (with each draw).
+      this.bgCanvas.width = this.canvas.width;
+      this.bgCanvas.height = this.canvas.height;
+    }
     this.bgCanvas.style.width = `${w}px`;
     this.bgCanvas.style.height = `${h}px`;
     if (!this.userMoved || !center) {
@@ -370,12 +376,17 @@ export class MapView {
     }
     if (this.staticDirty) {
       this.drawStatic();
+      if (this.bgWorker) {
+        this.bgStatic?.close();
+        this.bgStatic = this.staticCanvas.transferToImageBitmap();
+      }
       this.staticDirty = false;
       this.bgDirty = true;
       this.dirty = true;
     }
     const version = this.store.version;
-    if (this.bgDirty || (version !== this.bgVersion && now - this.bgAt >= TRAIL_REDRAW_MS)) {
+    const bgDue = this.bgDirty || (version !== this.bgVersion && now - this.bgAt >= TRAIL_REDRAW_MS);
+    if (bgDue && !this.bgBusy) {
       this.drawBackground();
       this.bgDirty = false;
       this.bgAt = now;
@@ -387,12 +398,47 @@ export class MapView {
     this.draw();
   }
 
+  /** The worker that draws the background layer, or null where the browser has none. */
+  startBackgroundWorker() {
+    if (typeof this.bgCanvas.transferControlToOffscreen !== 'function' || typeof OffscreenCanvas !== 'function') {
+      return null;
+    }
+    let worker;
+    try {
+      worker = new Worker(new URL('./trails_worker.js', import.meta.url), { type: 'module' });
+    } catch (err) {
+      console.warn('map: no background worker, drawing trails on the main thread:', err);
+      return null;
+    }
+    const offscreen = this.bgCanvas.transferControlToOffscreen();
+    worker.postMessage({ type: 'init', canvas: offscreen }, [offscreen]);
+    worker.onmessage = () => {
+      this.bgBusy = false;
+    };
+    worker.onerror = (ev) => console.error(`map: background worker failed: ${ev.message}`);
+    return worker;
+  }
+
+  /** The static picture and a snapshot of the trails, drawn by the worker or here. */
   drawBackground() {
+    const trails = this.layers.trails ? packTrails(this.store.robots.values(), this.store.selected(), TRAIL_CAP) : null;
+    const view = { ox: this.ox, oy: this.oy, scale: this.scale };
+    if (this.bgWorker) {
+      const background = this.bgStatic;
+      this.bgStatic = null;
+      const transfer = [];
+      if (background) transfer.push(background);
+      if (trails) transfer.push(trails.points.buffer);
+      const { width, height } = this.canvas;
+      this.bgBusy = true;
+      this.bgWorker.postMessage({ type: 'draw', width, height, dpr: this.dpr, view, trails, background }, transfer);
+      return;
+    }
     const ctx = this.bgCtx;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
     ctx.drawImage(this.staticCanvas, 0, 0);
     ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
-    if (this.layers.trails) this.drawTrails(ctx, this.store.robots, this.store.selected());
+    if (trails) strokeTrails(ctx, view, trails);
   }
 
   drawStatic() {
@@ -560,47 +606,6 @@ export class MapView {
         ctx.textBaseline = 'bottom';
         ctx.fillStyle = '#ffffff';
         ctx.fillText(`heading ${deg.toFixed(0)}°`, sx + 10, sy - 6);
-      }
-    }
-  }
-
-  drawTrails(ctx, robots, selected) {
-    ctx.lineWidth = 1.5;
-    ctx.lineJoin = 'bevel';
-    ctx.lineCap = 'butt';
-    const { ox, oy, scale } = this;
-    for (const state of ['offline', 'stale', 'online', 'selected']) {
-      const chunks = [];
-      for (let k = 0; k < TRAIL_CHUNKS; k++) chunks.push(new Path2D());
-      let any = false;
-      for (const r of robots.values()) {
-        const isSel = r === selected;
-        if (state === 'selected' ? !isSel : isSel || r.state !== state) continue;
-        const n = r.trailLen;
-        if (n < 2) continue;
-        any = true;
-        const start = (r.trailHead - n + TRAIL_CAP) % TRAIL_CAP;
-        for (let k = 0; k < TRAIL_CHUNKS; k++) {
-          const a = Math.floor((k * (n - 1)) / TRAIL_CHUNKS);
-          const b = Math.floor(((k + 1) * (n - 1)) / TRAIL_CHUNKS);
-          if (b <= a) continue;
-          const path = chunks[k];
-          for (let i = a; i <= b; i++) {
-            const j = ((start + i) % TRAIL_CAP) * 2;
-            const sx = ox + r.trail[j] * scale;
-            const sy = oy - r.trail[j + 1] * scale;
-            if (i === a) path.moveTo(sx, sy);
-            else path.lineTo(sx, sy);
-          }
-        }
-      }
-      if (!any) continue;
-      const rgb = state === 'selected' ? '88, 166, 255' : STATE_COLORS[state].trail;
-      const boost = state === 'selected' ? 1.5 : 1;
-      for (let k = 0; k < TRAIL_CHUNKS; k++) {
-        const alpha = Math.min(1, (0.04 + (0.5 * (k + 1)) / TRAIL_CHUNKS) * boost);
-        ctx.strokeStyle = `rgba(${rgb}, ${alpha.toFixed(3)})`;
-        ctx.stroke(chunks[k]);
       }
     }
   }

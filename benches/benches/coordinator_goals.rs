@@ -8,16 +8,12 @@
 
 use std::time::{Duration, Instant};
 
+use benches::percentile;
 use proto::{GoalState, WatchdogState};
 use serde_json::json;
 use tests::fleet::TestFleet;
 
 const LATENCY_SAMPLES: usize = 100;
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    let idx = ((sorted.len() as f64 - 1.0) * p).round() as usize;
-    sorted[idx.min(sorted.len() - 1)]
-}
 
 async fn goal_latency(fleet: &TestFleet) -> anyhow::Result<Vec<f64>> {
     let status = fleet.status_watch("r0").ok_or_else(|| anyhow::anyhow!("no status watch"))?;

@@ -4,7 +4,7 @@
 //!   allocations counted on that path.
 //! - `kinematics_accuracy`: the `KINEMATICS.md` accuracy course, `seed` against `exact`.
 //!
-//! The library part holds [`CountingAllocator`], shared by the benches.
+//! The library part holds what the benches share: [`CountingAllocator`] and [`percentile`].
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -21,7 +21,7 @@ impl CountingAllocator {
     }
 }
 
-// The only unsafe code in the workspace: every call is forwarded to the system allocator.
+// Every call is forwarded to the system allocator.
 #[allow(unsafe_code)]
 unsafe impl GlobalAlloc for CountingAllocator {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
@@ -38,4 +38,10 @@ unsafe impl GlobalAlloc for CountingAllocator {
         // SAFETY: forwarded unchanged.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
+}
+
+/// The `p` quantile (0 ..= 1) of a sorted, non-empty sample, by nearest rank.
+pub fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let idx = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[idx.min(sorted.len() - 1)]
 }

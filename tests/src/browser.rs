@@ -5,7 +5,8 @@
 //! `/status`, and opens a session on a fresh Chromium profile with the browser log on. The
 //! methods are the few WebDriver commands a test needs: navigate, read text, click an element,
 //! move and click the mouse at an offset from an element's centre, run a script, take a
-//! screenshot and read the console. Each is bounded by [`COMMAND_TIMEOUT`].
+//! screenshot, read the console, and send a DevTools command (for benchmarks' metrics).
+//! Each is bounded by [`COMMAND_TIMEOUT`].
 //!
 //! [`browser_available`] is the skip policy: without the binaries a test prints one
 //! `SKIPPED` line and passes, except when `CI` is set, where it fails.
@@ -316,27 +317,44 @@ impl Browser {
     /// W3C WebDriver has no log command; chromedriver keeps the legacy
     /// `POST /session/{id}/se/log {"type": "browser"}`, which hands out each entry once.
     pub async fn log(&self) -> anyhow::Result<Vec<LogEntry>> {
-        let session = self
-            .run("reading the session id", self.client.session_id())
-            .await?
-            .context("no WebDriver session")?;
-        let reply: Value = self
-            .driver_http
-            .post(format!("{}/session/{session}/se/log", self.driver_url))
-            .json(&json!({ "type": "browser" }))
-            .send()
-            .await
-            .context("reading the browser log")?
-            .error_for_status()
-            .context("reading the browser log")?
-            .json()
-            .await
-            .context("reading the browser log")?;
-        let fresh: Vec<LogEntry> = serde_json::from_value(reply["value"].clone())
+        let reply = self
+            .driver_post("reading the browser log", "se/log", json!({ "type": "browser" }))
+            .await?;
+        let fresh: Vec<LogEntry> = serde_json::from_value(reply.clone())
             .with_context(|| format!("decoding the browser log: {reply}"))?;
         let mut log = self.log.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         log.extend(fresh);
         Ok(log.clone())
+    }
+
+    /// Runs the Chrome DevTools Protocol command `command` (e.g. `Performance.getMetrics`)
+    /// with `params` on the page, through chromedriver's
+    /// `POST /session/{id}/goog/cdp/execute`, and returns its result.
+    pub async fn cdp(&self, command: &str, params: Value) -> anyhow::Result<Value> {
+        let body = json!({ "cmd": command, "params": params });
+        self.driver_post(&format!("DevTools {command}"), "goog/cdp/execute", body).await
+    }
+
+    /// `POST /session/{id}/{path}` to chromedriver, for the commands fantoccini has no
+    /// method for; returns the reply's `value`.
+    async fn driver_post(&self, what: &str, path: &str, body: Value) -> anyhow::Result<Value> {
+        let session = self
+            .run("reading the session id", self.client.session_id())
+            .await?
+            .context("no WebDriver session")?;
+        let mut reply: Value = self
+            .driver_http
+            .post(format!("{}/session/{session}/{path}", self.driver_url))
+            .json(&body)
+            .send()
+            .await
+            .with_context(|| what.to_owned())?
+            .error_for_status()
+            .with_context(|| what.to_owned())?
+            .json()
+            .await
+            .with_context(|| what.to_owned())?;
+        Ok(reply["value"].take())
     }
 
     /// Ends the session (Chromium quits), then chromedriver.
