@@ -23,7 +23,9 @@
 //! `DASHBOARD_BENCH_S` sets the measured time (default 60 s; 600 for the 10-minute session),
 //! `DASHBOARD_BENCH_ROBOTS` the fleet size (default 100). `DASHBOARD_BENCH_PROFILE=1` adds a
 //! DevTools CPU profile of one more window and prints the functions with the most self
-//! time. `DASHBOARD_BENCH_LAYERS_OFF=goals,ghosts` turns those map layers off (`trails`,
+//! time. `DASHBOARD_BENCH_HEAP_SITES=1` samples allocations over the measured windows and
+//! prints where the memory still live at the end was allocated (a leak shows up there).
+//! `DASHBOARD_BENCH_LAYERS_OFF=goals,ghosts` turns those map layers off (`trails`,
 //! `goals`, `ghosts`, `robots`, `labels`), to tell what each costs. Without Chromium it prints `SKIPPED` and exits 0.
 
 use std::time::{Duration, Instant};
@@ -265,6 +267,44 @@ async fn print_profile(browser: &Browser) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Where the sampled memory that is still live was allocated: the sampling heap profile's
+/// sites with the most retained bytes (their own frame and its caller).
+async fn print_heap_sites(browser: &Browser) -> anyhow::Result<()> {
+    browser.cdp("HeapProfiler.collectGarbage", json!({})).await?;
+    let reply = browser.cdp("HeapProfiler.getSamplingProfile", json!({})).await?;
+    browser.cdp("HeapProfiler.stopSampling", json!({})).await?;
+    fn frame_name(node: &Value) -> String {
+        let frame = &node["callFrame"];
+        let function =
+            frame["functionName"].as_str().filter(|f| !f.is_empty()).unwrap_or("(anonymous)");
+        let url = frame["url"].as_str().unwrap_or("");
+        let file = url.rsplit('/').next().unwrap_or(url);
+        format!("{function} {file}:{}", frame["lineNumber"].as_i64().unwrap_or(0) + 1)
+    }
+    fn walk(node: &Value, caller: &str, sites: &mut Vec<(f64, String)>) {
+        let name = frame_name(node);
+        let self_bytes = node["selfSize"].as_f64().unwrap_or(0.0);
+        if self_bytes > 0.0 {
+            sites.push((self_bytes, format!("{name}  ← {caller}")));
+        }
+        for child in node["children"].as_array().into_iter().flatten() {
+            walk(child, &name, sites);
+        }
+    }
+    let mut sites = Vec::new();
+    walk(&reply["profile"]["head"], "", &mut sites);
+    sites.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let total: f64 = sites.iter().map(|site| site.0).sum();
+    println!(
+        "  live memory allocated during the windows (sampled, after GC): {:.1} kB; top sites:",
+        total / 1e3
+    );
+    for (bytes, site) in sites.iter().take(15) {
+        println!("    {:>8.1} kB  {site}", bytes / 1e3);
+    }
+    Ok(())
+}
+
 struct Window {
     frames: Frames,
     heap_mb: f64,
@@ -330,6 +370,11 @@ async fn measure(
     println!(
         "     window   fps  p50 ms  p99 ms  max ms  dropped  long tasks  main thread  script/style/layout  heap after GC (MB)  DOM nodes  cached bitmaps  WS msg/s  WS kB/s"
     );
+    let heap_sites = std::env::var_os("DASHBOARD_BENCH_HEAP_SITES").is_some_and(|v| v == "1");
+    if heap_sites {
+        browser.cdp("HeapProfiler.enable", json!({})).await?;
+        browser.cdp("HeapProfiler.startSampling", json!({ "samplingInterval": 4096 })).await?;
+    }
     let n_windows = (measured.as_secs_f64() / WINDOW.as_secs_f64()).ceil().max(1.0) as usize;
     let mut windows: Vec<Window> = Vec::with_capacity(n_windows);
     for window_idx in 0..n_windows {
@@ -366,6 +411,9 @@ async fn measure(
         if goals.is_finished() {
             break;
         }
+    }
+    if heap_sites {
+        print_heap_sites(browser).await?;
     }
     if std::env::var_os("DASHBOARD_BENCH_PROFILE").is_some_and(|v| v == "1") {
         print_profile(browser).await?;
