@@ -24,23 +24,24 @@ const STATES = ['offline', 'stale', 'online', 'selected'];
  * @returns {{points: Float32Array, runs: {state: string, offset: number, n: number}[]}}
  */
 export function packTrails(robots, selected, cap) {
+  const picked = [];
   const runs = [];
   let total = 0;
   for (const r of robots) {
     if (r.trailLen < 2) continue;
     const state = r === selected ? 'selected' : STATE_COLORS[r.state] ? r.state : 'offline';
-    runs.push({ robot: r, state, offset: total, n: r.trailLen });
+    picked.push(r);
+    runs.push({ state, offset: total, n: r.trailLen });
     total += r.trailLen;
   }
   const points = new Float32Array(total * 2);
-  for (const run of runs) {
-    const r = run.robot;
-    const start = (r.trailHead - run.n + cap) % cap;
-    const firstPart = Math.min(run.n, cap - start);
-    points.set(r.trail.subarray(start * 2, (start + firstPart) * 2), run.offset * 2);
-    if (firstPart < run.n) points.set(r.trail.subarray(0, (run.n - firstPart) * 2), (run.offset + firstPart) * 2);
-    delete run.robot;
-  }
+  picked.forEach((r, k) => {
+    const { offset, n } = runs[k];
+    const start = (r.trailHead - n + cap) % cap;
+    const firstPart = Math.min(n, cap - start);
+    points.set(r.trail.subarray(start * 2, (start + firstPart) * 2), offset * 2);
+    if (firstPart < n) points.set(r.trail.subarray(0, (n - firstPart) * 2), (offset + firstPart) * 2);
+  });
   return { points, runs };
 }
 

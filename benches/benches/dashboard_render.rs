@@ -32,6 +32,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use benches::percentile;
+use proto::{FieldInfo, FleetSnapshot};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
@@ -48,9 +49,8 @@ const WARM_UP: Duration = Duration::from_secs(5);
 const GOAL_PERIOD: Duration = Duration::from_secs(3);
 /// A laptop-sized window.
 const VIEWPORT: Viewport = Viewport { width_px: 1366, height_px: 768 };
-/// Goals stay this far inside the 3.66 m field, m.
+/// Goals stay this far inside the coordinator's field, m.
 const FIELD_MARGIN_M: f64 = 0.4;
-const FIELD_M: f64 = 3.66;
 /// A frame interval beyond this many blank-page median intervals is a dropped frame.
 const DROPPED_FACTOR: f64 = 1.5;
 /// Frame-rate verdict: the dashboard keeps at least this share of the blank page's rate.
@@ -209,18 +209,37 @@ async fn heap_after_gc_mb(browser: &Browser) -> anyhow::Result<f64> {
 }
 
 /// Every `GOAL_PERIOD`, a fresh random goal for every robot, until cancelled.
-async fn drive_goals(api: Api, ids: Vec<String>, mut rng: ChaCha8Rng) -> anyhow::Result<()> {
+async fn drive_goals(
+    api: Api,
+    ids: Vec<String>,
+    field: FieldInfo,
+    mut rng: ChaCha8Rng,
+) -> anyhow::Result<()> {
     let mut ticker = tokio::time::interval(GOAL_PERIOD);
     loop {
         ticker.tick().await;
         for id in &ids {
             let goal = json!({
-                "x_m": rng.random_range(FIELD_MARGIN_M..FIELD_M - FIELD_MARGIN_M),
-                "y_m": rng.random_range(FIELD_MARGIN_M..FIELD_M - FIELD_MARGIN_M),
+                "x_m": rng.random_range(FIELD_MARGIN_M..field.width_m - FIELD_MARGIN_M),
+                "y_m": rng.random_range(FIELD_MARGIN_M..field.height_m - FIELD_MARGIN_M),
                 "heading_rad": rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
             });
             api.post_goal(id, goal).await?;
         }
+    }
+}
+
+/// A DevTools profile node's function, as `name file:line` (just `name` for native code).
+fn frame_name(node: &Value) -> String {
+    let frame = &node["callFrame"];
+    let function =
+        frame["functionName"].as_str().filter(|f| !f.is_empty()).unwrap_or("(anonymous)");
+    let url = frame["url"].as_str().unwrap_or("");
+    let file = url.rsplit('/').next().unwrap_or(url);
+    if file.is_empty() {
+        function.to_owned()
+    } else {
+        format!("{function} {file}:{}", frame["lineNumber"].as_i64().unwrap_or(0) + 1)
     }
 }
 
@@ -234,20 +253,8 @@ async fn print_profile(browser: &Browser) -> anyhow::Result<()> {
     let profile = browser.cdp("Profiler.stop", json!({})).await?;
     let profile = &profile["profile"];
     let nodes = profile["nodes"].as_array().context("profile nodes")?;
-    let name_of = |node: &Value| {
-        let frame = &node["callFrame"];
-        let function =
-            frame["functionName"].as_str().filter(|f| !f.is_empty()).unwrap_or("(anonymous)");
-        let url = frame["url"].as_str().unwrap_or("");
-        let file = url.rsplit('/').next().unwrap_or(url);
-        if file.is_empty() {
-            function.to_owned()
-        } else {
-            format!("{function} {file}:{}", frame["lineNumber"].as_i64().unwrap_or(0) + 1)
-        }
-    };
     let names: std::collections::HashMap<i64, String> =
-        nodes.iter().filter_map(|node| Some((node["id"].as_i64()?, name_of(node)))).collect();
+        nodes.iter().filter_map(|node| Some((node["id"].as_i64()?, frame_name(node)))).collect();
     let samples = profile["samples"].as_array().context("profile samples")?;
     let deltas = profile["timeDeltas"].as_array().context("profile time deltas")?;
     let mut self_us: std::collections::HashMap<&str, f64> = std::collections::HashMap::new();
@@ -273,14 +280,6 @@ async fn print_heap_sites(browser: &Browser) -> anyhow::Result<()> {
     browser.cdp("HeapProfiler.collectGarbage", json!({})).await?;
     let reply = browser.cdp("HeapProfiler.getSamplingProfile", json!({})).await?;
     browser.cdp("HeapProfiler.stopSampling", json!({})).await?;
-    fn frame_name(node: &Value) -> String {
-        let frame = &node["callFrame"];
-        let function =
-            frame["functionName"].as_str().filter(|f| !f.is_empty()).unwrap_or("(anonymous)");
-        let url = frame["url"].as_str().unwrap_or("");
-        let file = url.rsplit('/').next().unwrap_or(url);
-        format!("{function} {file}:{}", frame["lineNumber"].as_i64().unwrap_or(0) + 1)
-    }
     fn walk(node: &Value, caller: &str, sites: &mut Vec<(f64, String)>) {
         let name = frame_name(node);
         let self_bytes = node["selfSize"].as_f64().unwrap_or(0.0);
@@ -351,9 +350,13 @@ async fn measure(
             .await?;
         println!("  map layers off: {layers:?}");
     }
+    let snapshot = fleet.api.get("/api/fleet").await?;
+    let snapshot: FleetSnapshot = serde_json::from_value(snapshot.body)
+        .with_context(|| format!("GET /api/fleet answered {}", snapshot.status))?;
     let goals = tokio::spawn(drive_goals(
         fleet.api.clone(),
         fleet.robot_ids(),
+        snapshot.field,
         ChaCha8Rng::seed_from_u64(5),
     ));
     browser.cdp("Performance.enable", json!({})).await?;
