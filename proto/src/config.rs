@@ -11,7 +11,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::decode::{Validate, check_positive};
+use crate::decode::{Validate, check_positive, check_positive_at_most};
 use crate::error::ProtoError;
 
 /// Drive configuration of one robot (wheel geometry, motor model, loop timing, limits).
@@ -65,7 +65,16 @@ pub struct RobotConfig {
     /// `None` (the default): derived by the service from the wheel model.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_omega_rad_per_s: Option<f64>,
+    /// Radius of the robot's footprint, a circle around the chassis centre that covers the
+    /// chassis and its wheels, in m (0 < r <= [`MAX_FOOTPRINT_RADIUS_M`]). The simulator
+    /// collides footprints; the coordinator keeps them apart. Default 0.23: the default
+    /// chassis puts its wheel contacts 0.2 m from the centre, and a 4 in wheel standing
+    /// tangentially there reaches `hypot(0.2, 0.0508) + 15 mm` ≈ 0.222 m.
+    pub footprint_radius_m: f64,
 }
+
+/// Largest accepted [`RobotConfig::footprint_radius_m`], in m.
+pub const MAX_FOOTPRINT_RADIUS_M: f64 = 2.0;
 
 impl RobotConfig {
     /// The documented JSON example, also checked by the unit tests.
@@ -89,6 +98,7 @@ impl RobotConfig {
         "cmd_timeout_ms",
         "max_speed_m_per_s",
         "max_omega_rad_per_s",
+        "footprint_radius_m",
     ];
 
     /// Parses and validates a TOML configuration; missing keys take their defaults.
@@ -140,6 +150,7 @@ impl Default for RobotConfig {
             cmd_timeout_ms: 100,
             max_speed_m_per_s: None,
             max_omega_rad_per_s: None,
+            footprint_radius_m: 0.23,
         }
     }
 }
@@ -174,7 +185,11 @@ impl Validate for RobotConfig {
         if let Some(max_omega) = self.max_omega_rad_per_s {
             check_positive("max_omega_rad_per_s", max_omega)?;
         }
-        Ok(())
+        check_positive_at_most(
+            "footprint_radius_m",
+            self.footprint_radius_m,
+            MAX_FOOTPRINT_RADIUS_M,
+        )
     }
 }
 
@@ -283,6 +298,8 @@ mod tests {
             ("cmd_timeout_ms = 2.5", "toml", None),
             ("max_speed_m_per_s = 0", "not_positive", Some("max_speed_m_per_s")),
             ("max_omega_rad_per_s = -1", "not_positive", Some("max_omega_rad_per_s")),
+            ("footprint_radius_m = 0", "not_positive", Some("footprint_radius_m")),
+            ("footprint_radius_m = 2.5", "out_of_range", Some("footprint_radius_m")),
             ("wheel_diamter_m = 0.1", "unknown_config_key", Some("wheel_diamter_m")),
             ("[drive]\nwheel_diameter_m = 0.1", "unknown_config_key", Some("drive")),
             ("max_power = \"127\"", "toml", None),

@@ -49,11 +49,14 @@ pub enum RobotTopic {
     /// `…/config`: a queryable served by the robot; a `get` on it is answered with the
     /// robot's [`crate::RobotConfig`] JSON.
     Config,
+    /// `…/contacts`: a new contact of the robot's footprint with another robot or the wall,
+    /// [`crate::ContactEvent`] JSON, robot → fleet, when it happens.
+    Contacts,
 }
 
 impl RobotTopic {
     /// Every topic, in declaration order.
-    pub const ALL: [RobotTopic; 7] = [
+    pub const ALL: [RobotTopic; 8] = [
         RobotTopic::Pose,
         RobotTopic::CmdVel,
         RobotTopic::Status,
@@ -61,10 +64,11 @@ impl RobotTopic {
         RobotTopic::Alive,
         RobotTopic::Estop,
         RobotTopic::Config,
+        RobotTopic::Contacts,
     ];
 
-    /// The key chunk of the topic: `pose`, `cmd_vel`, `status`, `truth`, `alive`, `estop`
-    /// or `config`.
+    /// The key chunk of the topic: `pose`, `cmd_vel`, `status`, `truth`, `alive`, `estop`,
+    /// `config` or `contacts`.
     pub fn suffix(self) -> &'static str {
         match self {
             RobotTopic::Pose => "pose",
@@ -74,6 +78,7 @@ impl RobotTopic {
             RobotTopic::Alive => "alive",
             RobotTopic::Estop => "estop",
             RobotTopic::Config => "config",
+            RobotTopic::Contacts => "contacts",
         }
     }
 
@@ -153,6 +158,7 @@ mod tests {
             (RobotTopic::Alive, "fleet/v1/robots/r1/alive"),
             (RobotTopic::Estop, "fleet/v1/robots/r1/estop"),
             (RobotTopic::Config, "fleet/v1/robots/r1/config"),
+            (RobotTopic::Contacts, "fleet/v1/robots/r1/contacts"),
         ];
         for (topic, key) in expected {
             assert_eq!(robot_key(&r1, topic), key);

@@ -23,6 +23,7 @@
 //! | `fleet/v1/robots/{id}/cmd_vel` | [`VelocityGoal`] JSON | coordinator / operator → robot |
 //! | `fleet/v1/robots/{id}/estop` | [`EstopCommand`] JSON | operator / coordinator → one robot |
 //! | `fleet/v1/robots/{id}/config` | queryable, replies [`RobotConfig`] JSON | fleet asks (`get`), robot answers |
+//! | `fleet/v1/robots/{id}/contacts` | [`ContactEvent`] JSON | robot → fleet, at each new contact |
 //! | [`FLEET_ESTOP_KEY`] `fleet/v1/estop` | [`EstopCommand`] JSON | operator / coordinator → every robot |
 //!
 //! [`DriveGoal`] and [`GoalStatus`] are the coordinator's goal API types; they are not
@@ -31,7 +32,7 @@
 //! # Layout
 //!
 //! - [`keys`]: the key space. [`robot_id`]: [`RobotId`] and the name rules.
-//! - [`pose`], [`velocity`], [`estop`], [`status`], [`config`], [`goal`]: one wire type each
+//! - [`pose`], [`velocity`], [`estop`], [`status`], [`config`], [`goal`], [`contact`]: one wire type each
 //!   (with its enums). Each type has an `EXAMPLE_JSON` constant, shown in its docs and
 //!   checked by its tests (the files in `proto/wire_examples/`).
 //! - [`fleet`]: the coordinator's fleet view, WebSocket events and REST bodies.
@@ -45,6 +46,7 @@ macro_rules! wire_example {
 }
 
 pub mod config;
+pub mod contact;
 pub mod decode;
 pub mod error;
 pub mod estop;
@@ -56,7 +58,8 @@ pub mod robot_id;
 pub mod status;
 pub mod velocity;
 
-pub use config::RobotConfig;
+pub use config::{MAX_FOOTPRINT_RADIUS_M, RobotConfig};
+pub use contact::{ContactEvent, ContactWith};
 pub use decode::{MAX_REASON_CHARS, Validate, decode, encode};
 pub use error::ProtoError;
 pub use estop::EstopCommand;

@@ -75,6 +75,11 @@ pub struct RobotStatus {
     pub applied_goals: u64,
     /// Control loops run.
     pub loops: u64,
+    /// Contacts (collisions with another robot or the field wall) the hardware reported
+    /// since the robot started; each is also an event on `fleet/v1/robots/{id}/contacts`.
+    /// The simulator detects them; hardware without bumpers reports 0.
+    #[serde(default)]
+    pub contacts: u64,
     /// The message of the last rejected goal, at most 256 characters; `None` if none yet.
     #[serde(default)]
     pub last_reject_reason: Option<String>,
@@ -113,6 +118,7 @@ mod tests {
         assert_eq!(status.estop, EstopState::default());
         assert!(!status.estop.engaged());
         assert_eq!(status.applied_goals, 1180);
+        assert_eq!(status.contacts, 1);
         assert_eq!(status.config, RobotConfig::default());
         let again: RobotStatus = decode(&encode(&status)?)?;
         assert_eq!(again, status);

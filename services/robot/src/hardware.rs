@@ -4,6 +4,7 @@
 //! simulator (`sim_agent::SimHardware`) is the implementation shipped now.
 
 use drive::{Pose2, Twist, WheelPowers, WheelTicks};
+use proto::RobotId;
 
 /// Motors and encoders of one X-drive, wheel order as in `KINEMATICS.md`.
 pub trait Hardware: Send {
@@ -26,6 +27,25 @@ pub trait Hardware: Send {
 
     /// Applies motor powers in `−max_power ..= max_power` (positive drives along `e_i`).
     fn write_motor_powers(&mut self, powers: WheelPowers);
+
+    /// Appends the contacts that began since the previous call to `out` (read and clear).
+    /// The simulator's shared world reports footprint collisions; a robot with bumpers could
+    /// report those. The default reports none. Called once per tick, after the powers are
+    /// written; `out` is reused, so the call need not allocate.
+    fn take_contacts(&mut self, out: &mut Vec<Contact>) {
+        let _ = out;
+    }
+}
+
+/// A contact of the robot's footprint that the hardware detected.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Contact {
+    /// The other robot, or `None` for the field's wall.
+    pub other_robot_id: Option<RobotId>,
+    /// Where it touched, floor frame `[x, y]`, m.
+    pub point_floor_m: [f64; 2],
+    /// Closing speed of the two bodies along the contact normal when they met, m/s.
+    pub relative_speed_m_per_s: f64,
 }
 
 /// The true state of the chassis.

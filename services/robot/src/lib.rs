@@ -4,17 +4,19 @@
 //!   watchdog, e-stop latch, mix → desaturate → slew. No I/O, no clock.
 //! - [`hardware`]: the [`Hardware`] trait, the boundary to motors and encoders.
 //! - [`config`]: wire configuration → drive configuration.
+//! - [`messages`]: the wire messages the robot publishes, built from the loop's state.
 //! - [`service`]: the zenoh shell, [`run`]`(config, session, hardware, shutdown)`.
 //! - [`pacer`]: what wakes the loop each period ([`Pacing`]).
 
 pub mod config;
 pub mod core;
 pub mod hardware;
+pub mod messages;
 pub mod pacer;
 pub mod service;
 
 pub use config::{RobotConfigError, drive_config, drive_params, load_toml};
 pub use core::{CoreConfig, EstopScope, GoalRejection, RobotCore, TickOutput};
-pub use hardware::{GroundTruth, Hardware, tick_with};
+pub use hardware::{Contact, GroundTruth, Hardware, tick_with};
 pub use pacer::Pacing;
 pub use service::{RobotServiceConfig, RunReport, ServiceError, run, wall_clock_ms};

@@ -14,10 +14,9 @@ use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use drive::{Integrator, Pose2, Twist};
+use drive::{Integrator, Pose2};
 use proto::{
-    EstopCommand, FLEET_ESTOP_KEY, Pose, RobotConfig, RobotId, RobotStatus, RobotTopic,
-    VelocityGoal, robot_key,
+    EstopCommand, FLEET_ESTOP_KEY, RobotConfig, RobotId, RobotTopic, VelocityGoal, robot_key,
 };
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
@@ -26,7 +25,8 @@ use zenoh::bytes::Encoding;
 use zenoh::qos::{CongestionControl, Priority};
 
 use crate::core::{CoreConfig, EstopScope, RobotCore};
-use crate::hardware::{Hardware, MotorsOffOnDrop, tick_with};
+use crate::hardware::{Contact, Hardware, MotorsOffOnDrop, tick_with};
+use crate::messages::{contact_event, odometry_pose, published_config, status_message, truth_pose};
 use crate::pacer::{Pacer, Pacing};
 
 /// Messages kept between ticks; beyond it the oldest are dropped (and counted as rejected).
@@ -167,6 +167,10 @@ pub async fn run<H: Hardware>(
         publisher(RobotTopic::Truth, Priority::DataHigh, false).await.map_err(zenoh_error)?;
     let status_pub =
         publisher(RobotTopic::Status, Priority::DataHigh, false).await.map_err(zenoh_error)?;
+    let contacts_pub =
+        publisher(RobotTopic::Contacts, Priority::DataHigh, false).await.map_err(zenoh_error)?;
+    // What the robot publishes as its configuration: the file's, with the limits in force.
+    let robot_config = published_config(&config.robot, &core_config);
 
     let goal_inbox = inbox.clone();
     let _goal_sub = session
@@ -191,7 +195,7 @@ pub async fn run<H: Hardware>(
         .await
         .map_err(zenoh_error)?;
 
-    let config_json = proto::encode(&config.robot)?;
+    let config_json = proto::encode(&robot_config)?;
     // Reply on the robot's own key, not the query's: a wildcard query then gets one
     // distinguishable answer per robot.
     let config_key = robot_key(id, RobotTopic::Config);
@@ -222,6 +226,9 @@ pub async fn run<H: Hardware>(
     let mut last_status: Option<Instant> = None;
     let mut reject_log = RateLimitedLog::new(Duration::from_secs(1));
     let status_period = Duration::from_secs_f64(config.status_period_s.clamp(0.05, 0.5));
+    let mut contacts: Vec<Contact> = Vec::new();
+    let mut contacts_total: u64 = 0;
+    let mut last_status_contacts: u64 = 0;
     tracing::info!(robot = %id, "robot service running");
 
     let mut stopped_by: Option<ServiceError> = None;
@@ -242,37 +249,33 @@ pub async fn run<H: Hardware>(
         drain_inbox(&inbox, &mut core, epoch, &mut reject_log, id);
 
         let out = tick_with(&mut core, &mut *hardware, now_s, dt_s);
+        hardware.take_contacts(&mut contacts);
 
         let seq = core.counters().loops;
         let stamp_ms = wall_clock_ms();
+        // Contacts are rare: each goes out at once, as its own event.
+        for contact in contacts.drain(..) {
+            contacts_total += 1;
+            let event = contact_event(id, contacts_total, stamp_ms, &contact, contacts_total);
+            if let Err(error) = contacts_pub.put(proto::encode(&event)?).await {
+                tracing::debug!(%error, "contact publish failed");
+            }
+        }
+        let new_contacts = contacts_total > last_status_contacts;
         // Everything is encoded before the first put, then the observers' samples (truth,
         // status) are queued first and the express pose last: the pose's flush carries them
         // in the same batch, usually one write per tick.
-        let pose = proto::encode(&pose_message(
-            id,
-            seq,
-            stamp_ms,
-            out.odometry.pose,
-            out.odometry.velocity_floor,
-            out.odometry.velocity_robot,
-            out.odometry.slip_residual_m,
-        ))?;
+        let pose = proto::encode(&odometry_pose(id, seq, stamp_ms, &out.odometry))?;
         let truth = match hardware.ground_truth() {
-            Some(truth) => Some(proto::encode(&pose_message(
-                id,
-                seq,
-                stamp_ms,
-                truth.pose,
-                truth.velocity_floor,
-                truth.velocity_robot,
-                0.0,
-            ))?),
+            Some(truth) => Some(proto::encode(&truth_pose(id, seq, stamp_ms, &truth))?),
             None => None,
         };
         let status_due = last_status.is_none_or(|at| now.duration_since(at) >= status_period);
-        let status = if out.status_changed || status_due {
+        let status = if out.status_changed || status_due || new_contacts {
             last_status = Some(now);
-            Some(proto::encode(&status_message(id, seq, stamp_ms, &core, &config.robot))?)
+            last_status_contacts = contacts_total;
+            let status = status_message(id, seq, stamp_ms, &core, &robot_config, contacts_total);
+            Some(proto::encode(&status)?)
         } else {
             None
         };
@@ -348,60 +351,6 @@ fn drain_inbox(
                 reject_log.warn(id, &rejection);
             }
         }
-    }
-}
-
-/// One `Pose` message: the odometry estimate (with its slip residual) or the ground truth
-/// (residual 0) share the wire shape.
-fn pose_message(
-    id: &RobotId,
-    seq: u64,
-    stamp_ms: u64,
-    pose: Pose2,
-    velocity_floor: Twist,
-    velocity_robot: Twist,
-    slip_residual_m: f64,
-) -> Pose {
-    Pose {
-        robot_id: id.clone(),
-        seq,
-        stamp_ms,
-        x_m: pose.x_m,
-        y_m: pose.y_m,
-        heading_rad: pose.heading_rad,
-        vx_m_per_s: velocity_floor.vx_m_per_s,
-        vy_m_per_s: velocity_floor.vy_m_per_s,
-        omega_rad_per_s: velocity_floor.omega_rad_per_s,
-        vx_robot_m_per_s: velocity_robot.vx_m_per_s,
-        vy_robot_m_per_s: velocity_robot.vy_m_per_s,
-        slip_residual_m,
-    }
-}
-
-fn status_message(
-    id: &RobotId,
-    seq: u64,
-    stamp_ms: u64,
-    core: &RobotCore,
-    config: &RobotConfig,
-) -> RobotStatus {
-    let counters = core.counters();
-    let step = core.last_step();
-    RobotStatus {
-        robot_id: id.clone(),
-        seq,
-        stamp_ms,
-        motor_powers: core.powers(),
-        watchdog: core.watchdog(),
-        estop: core.estop(),
-        slip_residual_m: step.slip_residual_m,
-        slip_detected: step.slip_detected,
-        late_ticks: counters.late_ticks,
-        rejected_goals: counters.rejected_goals,
-        applied_goals: counters.applied_goals,
-        loops: counters.loops,
-        last_reject_reason: core.last_reject_reason().map(str::to_owned),
-        config: config.clone(),
     }
 }
 

@@ -268,6 +268,7 @@ fn status_and_truth_are_kept_for_the_view() {
         rejected_goals: 0,
         applied_goals: 0,
         loops: 1,
+        contacts: 0,
         last_reject_reason: None,
         config: proto::RobotConfig::default(),
     };

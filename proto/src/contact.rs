@@ -1,0 +1,109 @@
+//! [`ContactEvent`]: a robot's footprint touched another robot's or the field's wall.
+//!
+//! Published by the robot on `fleet/v1/robots/{id}/contacts` when its hardware reports a new
+//! contact (the simulator's shared world does; so could bumpers). A contact between two
+//! robots is reported by both, each on its own key. The same count is in the robot's status
+//! ([`crate::RobotStatus::contacts`]) and in the coordinator's `/metrics`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::decode::{Validate, check_finite, check_range};
+use crate::error::ProtoError;
+use crate::robot_id::RobotId;
+
+/// What a robot's footprint touched. Serialized lowercase.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ContactWith {
+    /// Another robot's footprint ([`ContactEvent::other_robot_id`] names it).
+    Robot,
+    /// The field's perimeter wall.
+    Wall,
+}
+
+/// One new contact: where it happened and how fast the bodies closed.
+///
+/// Valid (see [`Validate`]) when the position is finite, `relative_speed_m_per_s` is finite
+/// and `>= 0`, and `other_robot_id` is present exactly when `with` is `robot`.
+///
+/// Example ([`ContactEvent::EXAMPLE_JSON`]):
+#[doc = concat!("```json\n", wire_example!("contact_event.json"), "```")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContactEvent {
+    /// The robot reporting the contact.
+    pub robot_id: RobotId,
+    /// Sequence number, +1 per contact event of this robot.
+    pub seq: u64,
+    /// Sender's wall clock when the contact began, in ms since the Unix epoch.
+    pub stamp_ms: u64,
+    /// What the footprint touched.
+    pub with: ContactWith,
+    /// The other robot, for a robot-robot contact.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub other_robot_id: Option<RobotId>,
+    /// Contact point along the floor frame's X axis, in m.
+    pub x_m: f64,
+    /// Contact point along the floor frame's Y axis, in m.
+    pub y_m: f64,
+    /// Closing speed of the two bodies along the contact normal when they met, in m/s (>= 0).
+    pub relative_speed_m_per_s: f64,
+    /// This robot's contacts since it started, this one included.
+    pub contacts_total: u64,
+}
+
+impl ContactEvent {
+    /// The documented JSON example, also checked by the unit tests.
+    pub const EXAMPLE_JSON: &'static str = wire_example!("contact_event.json");
+}
+
+impl Validate for ContactEvent {
+    fn validate(&self) -> Result<(), ProtoError> {
+        check_finite("x_m", self.x_m)?;
+        check_finite("y_m", self.y_m)?;
+        check_range("relative_speed_m_per_s", self.relative_speed_m_per_s, 0.0, f64::MAX)?;
+        match (self.with, &self.other_robot_id) {
+            (ContactWith::Robot, Some(_)) | (ContactWith::Wall, None) => Ok(()),
+            (ContactWith::Robot, None) => Err(ProtoError::Json {
+                message: "`other_robot_id` is required when `with` is \"robot\"".into(),
+            }),
+            (ContactWith::Wall, Some(_)) => Err(ProtoError::Json {
+                message: "`other_robot_id` must be absent when `with` is \"wall\"".into(),
+            }),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{decode, encode};
+
+    #[test]
+    fn example_parses_and_round_trips() -> Result<(), ProtoError> {
+        let event: ContactEvent = decode(ContactEvent::EXAMPLE_JSON.as_bytes())?;
+        assert_eq!(event.with, ContactWith::Robot);
+        assert_eq!(event.other_robot_id.as_ref().map(RobotId::as_str), Some("r1"));
+        assert_eq!(event.contacts_total, 3);
+        let again: ContactEvent = decode(&encode(&event)?)?;
+        assert_eq!(again, event);
+        Ok(())
+    }
+
+    #[test]
+    fn rejects_inconsistent_or_bad_events() -> Result<(), ProtoError> {
+        let event: ContactEvent = decode(ContactEvent::EXAMPLE_JSON.as_bytes())?;
+        let wall_with_robot = ContactEvent { with: ContactWith::Wall, ..event.clone() };
+        assert_eq!(wall_with_robot.validate().map_err(|e| e.kind()), Err("json"));
+        let robot_without_id = ContactEvent { other_robot_id: None, ..event.clone() };
+        assert_eq!(robot_without_id.validate().map_err(|e| e.kind()), Err("json"));
+        let wall = ContactEvent { with: ContactWith::Wall, other_robot_id: None, ..event.clone() };
+        assert_eq!(wall.validate(), Ok(()));
+        let negative = ContactEvent { relative_speed_m_per_s: -0.1, ..event.clone() };
+        assert_eq!(negative.validate().map_err(|e| e.kind()), Err("out_of_range"));
+        let nan = ContactEvent { x_m: f64::NAN, ..event };
+        assert_eq!(nan.validate(), Err(ProtoError::NonFinite { field: "x_m" }));
+        Ok(())
+    }
+}
