@@ -10,7 +10,8 @@
 //! | `POST /api/robots/{id}/goal` | [`DriveGoal`](crate::DriveGoal) | 202 [`GoalStatus`](crate::GoalStatus) |
 //! | `GET /api/robots/{id}/goal` | – | the current or last [`GoalStatus`](crate::GoalStatus) |
 //! | `DELETE /api/robots/{id}/goal` | – | the canceled [`GoalStatus`](crate::GoalStatus) |
-//! | `POST /api/robots/{id}/velocity` | [`TeleopRequest`] | 202 the forwarded [`VelocityGoal`](crate::VelocityGoal) |
+//! | `DELETE /api/robots/{id}` | – | 204: an offline robot leaves the fleet view |
+//! | `POST /api/robots/{id}/velocity` | [`TeleopRequest`] | 202 [`TeleopReply`] |
 //! | `POST /api/estop`, `DELETE /api/estop` | optional [`EstopRequest`] | [`EstopView`] |
 //! | `GET /api/fleet` | – | [`FleetSnapshot`] |
 //!
@@ -19,13 +20,14 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::contact::ContactEvent;
 use crate::decode::Validate;
 use crate::error::ProtoError;
 use crate::goal::GoalStatus;
 use crate::pose::Pose;
 use crate::robot_id::RobotId;
 use crate::status::RobotStatus;
-use crate::velocity::{Frame, MAX_TTL_MS, MIN_TTL_MS};
+use crate::velocity::{Frame, MAX_TTL_MS, MIN_TTL_MS, VelocityGoal};
 
 /// A robot's presence as the coordinator sees it.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -58,6 +60,16 @@ pub struct RobotView {
     pub status: Option<RobotStatus>,
     /// Current or last goal.
     pub goal: Option<GoalStatus>,
+    /// Footprint radius the coordinator keeps clear, m: the robot's own (from its status),
+    /// or the default robot's until its status arrives.
+    pub footprint_radius_m: f64,
+    /// True while collision avoidance holds the robot back (its command differs from what
+    /// its goal or teleop asked for).
+    #[serde(default)]
+    pub held_back: bool,
+    /// Contact events the robot reported since the coordinator started.
+    #[serde(default)]
+    pub contacts: u64,
 }
 
 /// The field robots drive on: x in `[0, width_m]`, y in `[0, height_m]`, floor frame.
@@ -144,6 +156,23 @@ pub enum FleetEvent {
         /// New state.
         engaged: bool,
     },
+    /// A robot reported a new contact (with another robot or the wall).
+    Contact {
+        /// The contact.
+        contact: ContactEvent,
+    },
+    /// Collision avoidance started or stopped holding a robot back.
+    HeldBack {
+        /// The robot.
+        robot_id: RobotId,
+        /// Whether its command now differs from what its goal or teleop asked for.
+        held_back: bool,
+    },
+    /// An offline robot was removed from the fleet view (`DELETE /api/robots/{id}`).
+    RobotRemoved {
+        /// The robot.
+        robot_id: RobotId,
+    },
     /// This client fell behind and skipped `missed` events; a snapshot follows.
     Lagged {
         /// Events skipped.
@@ -175,7 +204,10 @@ pub enum ClientMessage {
     Resync,
 }
 
-/// Body of `POST /api/robots/{id}/velocity`: a direct velocity goal, forwarded with its ttl.
+/// Body of `POST /api/robots/{id}/velocity` (and the WebSocket's `velocity` message): a
+/// teleop velocity. The coordinator keeps it in force for `ttl_ms`, sending it every loop
+/// through collision avoidance (like a goal's controller output); the robot's watchdog stops
+/// the robot 100 ms after the last one. A newer request replaces it; a goal preempts it.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TeleopRequest {
@@ -187,8 +219,21 @@ pub struct TeleopRequest {
     pub vy_m_per_s: f64,
     /// Rotation rate, rad/s, counter-clockwise positive.
     pub omega_rad_per_s: f64,
-    /// How long the goal stays valid after the robot receives it, ms (1 ..= 10000).
+    /// How long the coordinator keeps applying this velocity, ms (1 ..= 10000).
     pub ttl_ms: u32,
+}
+
+/// Reply of `POST /api/robots/{id}/velocity`: what was sent to the robot at once.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TeleopReply {
+    /// The velocity goal sent now (floor frame, after collision avoidance).
+    pub sent: VelocityGoal,
+    /// True when collision avoidance limited the request (`sent` differs from it).
+    pub limited: bool,
+    /// Until when the coordinator keeps applying the request: its wall clock, ms since the
+    /// Unix epoch.
+    pub until_ms: u64,
 }
 
 impl Validate for TeleopRequest {

@@ -65,7 +65,7 @@ pub use error::ProtoError;
 pub use estop::EstopCommand;
 pub use fleet::{
     ApiErrorBody, ClientMessage, EstopRequest, EstopView, FieldInfo, FleetEvent, FleetSnapshot,
-    RobotState, RobotView, TeleopRequest,
+    RobotState, RobotView, TeleopReply, TeleopRequest,
 };
 pub use goal::{DriveGoal, GoalState, GoalStatus};
 pub use keys::{

@@ -1,5 +1,6 @@
 //! `fleet sim`: N simulated robots in one process, each running the real robot-service loop
-//! (`robot::run`) over its own [`SimHardware`].
+//! (`robot::run`) over its own body in one [`SharedWorld`]: they share the walled field and
+//! collide with each other and the wall.
 //!
 //! By default all robots share one zenoh session (cheap: one connection to the router); one
 //! session per robot is available for realism, and saturates a 2-core machine near 1,000
@@ -14,8 +15,10 @@ use transport::SessionOptions;
 use zenoh::Session;
 
 use crate::config::{SimConfig, SimConfigError};
-use crate::hardware::SimHardware;
-use crate::start::start_poses;
+use crate::physics::SimRobot;
+use crate::shared::{DEFAULT_STEP_PERIOD, SharedWorld};
+use crate::start::{StartError, start_poses};
+use crate::world::{WorldConfig, WorldError};
 
 /// The default field: the VEX field, 3.66 m square.
 pub const VEX_FIELD_M: f64 = 3.66;
@@ -51,9 +54,20 @@ impl SimFleetConfig {
         }
     }
 
-    /// Each robot's start pose (distinct, inside the field).
-    pub fn start_poses(&self) -> Vec<Pose2> {
-        start_poses(self.robot_ids.len(), self.field_width_m, self.field_height_m)
+    /// Each robot's start pose, footprints clear of each other and of the wall, or the
+    /// error naming the field the fleet would need.
+    pub fn start_poses(&self) -> Result<Vec<Pose2>, StartError> {
+        start_poses(
+            self.robot_ids.len(),
+            self.field_width_m,
+            self.field_height_m,
+            self.robot.footprint_radius_m,
+        )
+    }
+
+    /// The shared world of the fleet: its field, walled.
+    pub fn world(&self) -> WorldConfig {
+        WorldConfig::new(self.field_width_m, self.field_height_m)
     }
 }
 
@@ -94,6 +108,12 @@ pub enum SimFleetError {
     /// A robot task panicked.
     #[error("robot task failed: {0}")]
     Join(String),
+    /// The fleet does not fit on the field.
+    #[error(transparent)]
+    Start(#[from] StartError),
+    /// A robot could not be put into the world (a duplicate id, an overlap).
+    #[error(transparent)]
+    World(#[from] WorldError),
 }
 
 /// Runs every robot until `shutdown`; returns their reports in id order.
@@ -104,12 +124,14 @@ pub async fn run(
 ) -> Result<Vec<(RobotId, RunReport)>, SimFleetError> {
     let drive = robot::drive_config(&config.robot)?;
     config.sim.validate()?;
+    let world = SharedWorld::new(config.world())?;
     let mut tasks = JoinSet::new();
     for (robot_idx, (robot_id, start)) in
-        config.robot_ids.iter().cloned().zip(config.start_poses()).enumerate()
+        config.robot_ids.iter().cloned().zip(config.start_poses()?).enumerate()
     {
         let sim = SimConfig { seed: config.sim.seed.wrapping_add(robot_idx as u64), ..config.sim };
-        let hardware = SimHardware::new(drive, sim, start)?;
+        let body = SimRobot::new(drive, sim, start)?;
+        let hardware = world.add_robot(robot_id.clone(), body, config.robot.footprint_radius_m)?;
         let service = RobotServiceConfig {
             robot: config.robot.clone(),
             start_pose: start,
@@ -132,6 +154,9 @@ pub async fn run(
                 .map_err(|source| SimFleetError::Service { robot_id, source })
         });
     }
+    // The world steps until the last robot has stopped (its motors written off).
+    let world_stop = shutdown.child_token();
+    let world_task = tokio::spawn(world.run(DEFAULT_STEP_PERIOD, world_stop.clone()));
     let mut reports = Vec::with_capacity(config.robot_ids.len());
     let mut first_error = None;
     while let Some(joined) = tasks.join_next().await {
@@ -147,6 +172,10 @@ pub async fn run(
                 first_error.get_or_insert(SimFleetError::Join(error.to_string()));
             }
         }
+    }
+    world_stop.cancel();
+    if let Err(error) = world_task.await {
+        first_error.get_or_insert(SimFleetError::Join(error.to_string()));
     }
     if let Some(error) = first_error {
         return Err(error);

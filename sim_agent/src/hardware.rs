@@ -55,11 +55,16 @@ impl robot::Hardware for SimHardware {
     }
 
     fn ground_truth(&self) -> Option<robot::GroundTruth> {
-        Some(robot::GroundTruth {
-            pose: self.sim.truth_pose(),
-            velocity_floor: self.sim.truth_twist_floor(),
-            velocity_robot: self.sim.truth_twist_robot(),
-        })
+        Some(ground_truth(&self.sim))
+    }
+}
+
+/// The true pose and velocities of `sim`.
+pub fn ground_truth(sim: &SimRobot) -> robot::GroundTruth {
+    robot::GroundTruth {
+        pose: sim.truth_pose(),
+        velocity_floor: sim.truth_twist_floor(),
+        velocity_robot: sim.truth_twist_robot(),
     }
 }
 

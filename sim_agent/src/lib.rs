@@ -36,6 +36,10 @@
 //! - [`encoder`]: quantized, noisy, read-and-clear encoders.
 //! - [`hardware`]: [`SimHardware`], a `SimRobot` as `robot::Hardware`.
 //! - [`start`]: [`start_poses`], default start positions for a fleet.
+//! - [`shared`]: [`SharedWorld`], a world stepped in real time by its own task, and
+//!   [`WorldHardware`], one robot's body in it as `robot::Hardware` (no I/O, but a clock).
+//! - [`world`]: [`World`], every robot of one process on one walled field, where footprints
+//!   collide (impulses with friction) and every contact is an event.
 //! - [`offline`]: [`OfflineRobot`], a robot loop and its simulated hardware stepped together
 //!   with an explicit `dt_s` (network-free simulations).
 //! - [`fleet`]: N simulated robots, each running `robot::run`, on zenoh.
@@ -47,7 +51,9 @@ pub mod encoder;
 pub mod hardware;
 pub mod offline;
 pub mod physics;
+pub mod shared;
 pub mod start;
+pub mod world;
 
 /// The multi-robot `fleet sim` runner over zenoh (the only module here that does I/O).
 pub mod fleet;
@@ -57,4 +63,9 @@ pub use encoder::Encoders;
 pub use hardware::SimHardware;
 pub use offline::OfflineRobot;
 pub use physics::{SLIP_THRESHOLD_M_PER_S, SimRobot};
-pub use start::{START_MARGIN_M, START_SPACING_M, start_poses};
+pub use shared::{SharedWorld, WorldHardware};
+pub use start::{
+    MIN_START_CLEARANCE_M, START_SPACING_M, START_WALL_CLEARANCE_M, StartError, fitting_field_m,
+    start_poses,
+};
+pub use world::{World, WorldConfig, WorldContact, WorldError};

@@ -43,7 +43,8 @@
 //! 6. **Encoders** count *wheel rotation*, `w_i'·h / (π·D·(1 + ε_i)) · ticks_per_rev`, not
 //!    ground motion: slip shows up as odometry error and in `ρ` ([`crate::encoder`]).
 //!
-//! No heap allocation: a sub-step is a few hundred floating-point operations.
+//! No heap allocation: a sub-step is a few hundred floating-point operations. The linear
+//! algebra (the 4×4 solve, rotations) is nalgebra's.
 //!
 //! The geometry is the drive configuration's nominal hardware: `wheel_diameter_m` (not
 //! multiplied by `wheel_scale`, which is the estimator's calibration), `ticks_per_rev`,
@@ -55,6 +56,7 @@ use std::f64::consts::PI;
 use drive::geometry::WHEEL_DRIVE_DIRECTIONS;
 use drive::odometry::integrate;
 use drive::{BodyDelta, DriveConfig, Integrator, Pose2, Twist, WheelPowers, WheelTicks};
+use nalgebra::{Matrix4, Rotation2, Vector2, Vector4};
 
 use crate::config::{SimConfig, SimConfigError};
 use crate::encoder::Encoders;
@@ -189,9 +191,9 @@ impl SimRobot {
 
     /// True chassis twist in the robot frame (m/s along robot X and Y, rad/s).
     pub fn truth_twist_robot(&self) -> Twist {
-        let [vx, vy] = self.velocity_floor_m_per_s;
-        let (vx_robot, vy_robot) = rotate(-self.pose.heading_rad, vx, vy);
-        Twist::new(vx_robot, vy_robot, self.omega_rad_per_s)
+        let velocity_robot =
+            Rotation2::new(self.pose.heading_rad).inverse_transform_vector(&self.velocity_floor());
+        Twist::new(velocity_robot.x, velocity_robot.y, self.omega_rad_per_s)
     }
 
     /// True chassis twist in the floor frame (m/s along floor x and y, rad/s).
@@ -293,13 +295,20 @@ impl SimRobot {
     }
 
     fn substep(&mut self, h_s: f64) {
+        let pending = self.drive_substep(h_s);
+        self.finish_substep(pending, h_s);
+    }
+
+    /// The first half of a sub-step of `h_s`: motors and wheel contact forces give the wheels'
+    /// and the chassis' velocities at the end of the sub-step. The pose has not moved yet;
+    /// a shared world may still change the chassis velocity ([`SimRobot::apply_impulse`])
+    /// before [`SimRobot::finish_substep`] moves it.
+    pub(crate) fn drive_substep(&mut self, h_s: f64) -> PendingSubstep {
         let plant = &self.plant;
         let r_m = plant.center_to_wheel_m;
         // θ is held fixed over the sub-step: one rotation, used both ways.
-        let (sin, cos) = self.pose.heading_rad.sin_cos();
-        let [vx_floor, vy_floor] = self.velocity_floor_m_per_s;
-        let (vx_robot, vy_robot) =
-            (cos * vx_floor + sin * vy_floor, -sin * vx_floor + cos * vy_floor);
+        let floor_from_robot = Rotation2::new(self.pose.heading_rad);
+        let velocity_robot = floor_from_robot.inverse_transform_vector(&self.velocity_floor());
         let omega = self.omega_rad_per_s;
 
         // 1. Motors with implicit back-EMF damping; the wheels' speeds with no contact force.
@@ -314,8 +323,7 @@ impl SimRobot {
                 (plant.wheel_mass_kg * self.wheel_speeds_m_per_s[wheel_idx] + h_s * drive_n)
                     / effective_mass_kg;
             compliance[wheel_idx] = h_s / effective_mass_kg;
-            let [ex, ey] = WHEEL_DRIVE_DIRECTIONS[wheel_idx];
-            let ground_m_per_s = r_m * omega + ex * vx_robot + ey * vy_robot;
+            let ground_m_per_s = ground_speed_m_per_s(wheel_idx, r_m, &velocity_robot, omega);
             rolling_gap[wheel_idx] = unloaded_m_per_s[wheel_idx] - ground_m_per_s;
         }
 
@@ -329,35 +337,59 @@ impl SimRobot {
         }
         let (forces_n, grips) = solve_contacts(&system, &rolling_gap, &plant.friction_limit_n);
 
-        // 4. Apply the forces.
-        let mut force_x_robot_n = 0.0;
-        let mut force_y_robot_n = 0.0;
+        // 4. Apply the forces to the wheels and the chassis.
+        let mut force_robot_n = Vector2::zeros();
         for (wheel_idx, force_n) in forces_n.iter().enumerate() {
-            let [ex, ey] = WHEEL_DRIVE_DIRECTIONS[wheel_idx];
-            force_x_robot_n += force_n * ex;
-            force_y_robot_n += force_n * ey;
+            force_robot_n += wheel_direction(wheel_idx) * *force_n;
             self.wheel_speeds_m_per_s[wheel_idx] =
-                unloaded_m_per_s[wheel_idx] - compliance[wheel_idx] * force_n;
+                flush_tiny(unloaded_m_per_s[wheel_idx] - compliance[wheel_idx] * force_n);
         }
         let torque_n_m = r_m * forces_n.iter().sum::<f64>();
-        let vx_robot = vx_robot + h_s * force_x_robot_n / plant.mass_kg;
-        let vy_robot = vy_robot + h_s * force_y_robot_n / plant.mass_kg;
-        let omega = omega + h_s * torque_n_m / plant.yaw_inertia_kg_m2;
-        self.velocity_floor_m_per_s =
-            [cos * vx_robot - sin * vy_robot, sin * vx_robot + cos * vy_robot];
+        let velocity_robot =
+            (velocity_robot + force_robot_n * (h_s / plant.mass_kg)).map(flush_tiny);
+        let omega = flush_tiny(omega + h_s * torque_n_m / plant.yaw_inertia_kg_m2);
+        let velocity_floor = floor_from_robot * velocity_robot;
+        self.velocity_floor_m_per_s = [velocity_floor.x, velocity_floor.y];
         self.omega_rad_per_s = omega;
         self.contact_forces_n = forces_n;
+        PendingSubstep { floor_from_robot, velocity_robot, omega_rad_per_s: omega, grips }
+    }
+
+    /// Changes the chassis velocity by an impulse on its centre (`impulse_floor_n_s`, floor
+    /// frame, N·s) and an angular impulse (`angular_impulse_n_m_s`, N·m·s) between the two
+    /// halves of a sub-step: a contact with another body. The wheels' speeds do not jump, so
+    /// the next sub-step's traction fights the change and the wheels slip if it is too much.
+    pub(crate) fn apply_impulse(
+        &mut self,
+        pending: &mut PendingSubstep,
+        impulse_floor_n_s: Vector2<f64>,
+        angular_impulse_n_m_s: f64,
+    ) {
+        let dv_floor = impulse_floor_n_s / self.plant.mass_kg;
+        let d_omega = angular_impulse_n_m_s / self.plant.yaw_inertia_kg_m2;
+        pending.velocity_robot += pending.floor_from_robot.inverse_transform_vector(&dv_floor);
+        pending.omega_rad_per_s += d_omega;
+        self.velocity_floor_m_per_s[0] += dv_floor.x;
+        self.velocity_floor_m_per_s[1] += dv_floor.y;
+        self.omega_rad_per_s = pending.omega_rad_per_s;
+    }
+
+    /// The second half of a sub-step: the pose moves with the chassis velocity (exact
+    /// constant-twist step), slip is measured against the ground under each wheel, and the
+    /// encoders count the wheels' rotation.
+    pub(crate) fn finish_substep(&mut self, pending: PendingSubstep, h_s: f64) {
+        let r_m = self.plant.center_to_wheel_m;
+        let PendingSubstep { velocity_robot, omega_rad_per_s: omega, grips, .. } = pending;
         let delta = BodyDelta {
-            dx_robot_m: vx_robot * h_s,
-            dy_robot_m: vy_robot * h_s,
+            dx_robot_m: velocity_robot.x * h_s,
+            dy_robot_m: velocity_robot.y * h_s,
             dheading_rad: omega * h_s,
         };
         self.pose = integrate(self.pose, delta, Integrator::Exact);
 
         // 5. Slip, against the ground speeds the solve made the rolling wheels meet.
         for wheel_idx in 0..4 {
-            let [ex, ey] = WHEEL_DRIVE_DIRECTIONS[wheel_idx];
-            let ground_m_per_s = r_m * omega + ex * vx_robot + ey * vy_robot;
+            let ground_m_per_s = ground_speed_m_per_s(wheel_idx, r_m, &velocity_robot, omega);
             let slip_m_per_s = self.wheel_speeds_m_per_s[wheel_idx] - ground_m_per_s;
             self.slip_speeds_m_per_s[wheel_idx] = slip_m_per_s;
             let sliding = matches!(grips[wheel_idx], Grip::Sliding { .. }) && slip_m_per_s != 0.0;
@@ -371,6 +403,53 @@ impl SimRobot {
         self.encoders.accumulate(rotation_ticks);
         self.elapsed_s += h_s;
     }
+
+    /// Chassis velocity in the floor frame, m/s.
+    pub(crate) fn velocity_floor(&self) -> Vector2<f64> {
+        Vector2::new(self.velocity_floor_m_per_s[0], self.velocity_floor_m_per_s[1])
+    }
+
+    /// Mass of the whole robot, kg.
+    pub fn mass_kg(&self) -> f64 {
+        self.plant.mass_kg
+    }
+
+    /// Yaw inertia about the chassis centre, kg·m².
+    pub fn yaw_inertia_kg_m2(&self) -> f64 {
+        self.plant.yaw_inertia_kg_m2
+    }
+}
+
+/// A sub-step between [`SimRobot::drive_substep`] and [`SimRobot::finish_substep`]: the
+/// chassis velocity the pose will move with, in the robot frame of the sub-step's start.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PendingSubstep {
+    floor_from_robot: Rotation2<f64>,
+    velocity_robot: Vector2<f64>,
+    omega_rad_per_s: f64,
+    grips: [Grip; 4],
+}
+
+/// Wheel `wheel_idx`'s drive direction `e_i` in the robot frame.
+fn wheel_direction(wheel_idx: usize) -> Vector2<f64> {
+    let [ex, ey] = WHEEL_DRIVE_DIRECTIONS[wheel_idx];
+    Vector2::new(ex, ey)
+}
+
+/// The speed of the ground under wheel `wheel_idx` along `e_i`, `g_i = R_m·ω + e_i · v_R`.
+fn ground_speed_m_per_s(
+    wheel_idx: usize,
+    center_to_wheel_m: f64,
+    velocity_robot: &Vector2<f64>,
+    omega_rad_per_s: f64,
+) -> f64 {
+    center_to_wheel_m * omega_rad_per_s + wheel_direction(wheel_idx).dot(velocity_robot)
+}
+
+/// A speed whose magnitude has decayed below any physical meaning (1e-12 m/s or rad/s) is
+/// exactly 0, so that a robot at rest publishes 0 rather than a tail of denormal numbers.
+fn flush_tiny(value: f64) -> f64 {
+    if value.abs() < 1e-12 { 0.0 } else { value }
 }
 
 impl Plant {
@@ -472,11 +551,11 @@ fn solve_with_grips(
         Grip::Rolling => None,
         Grip::Sliding { sign } => Some(sign * limit_n[i]),
     });
-    let mut matrix = [[0.0; 4]; 4];
-    let mut rhs = [0.0; 4];
+    let mut matrix = Matrix4::zeros();
+    let mut rhs = Vector4::zeros();
     for row_idx in 0..4 {
         if let Some(force_n) = fixed[row_idx] {
-            matrix[row_idx][row_idx] = 1.0;
+            matrix[(row_idx, row_idx)] = 1.0;
             rhs[row_idx] = force_n;
             continue;
         }
@@ -484,51 +563,17 @@ fn solve_with_grips(
         for col_idx in 0..4 {
             match fixed[col_idx] {
                 Some(force_n) => rhs[row_idx] -= system[row_idx][col_idx] * force_n,
-                None => matrix[row_idx][col_idx] = system[row_idx][col_idx],
+                None => matrix[(row_idx, col_idx)] = system[row_idx][col_idx],
             }
         }
     }
-    cholesky_solve(matrix, rhs)
-}
-
-/// `x` with `M·x = r` for a symmetric positive definite 4×4 `M` (Cholesky `M = L·Lᵀ`, in place).
-#[allow(clippy::needless_range_loop)] // Index loops read like the textbook algorithm.
-fn cholesky_solve(mut m: [[f64; 4]; 4], mut r: [f64; 4]) -> [f64; 4] {
-    for k in 0..4 {
-        let mut pivot = m[k][k];
-        for p in 0..k {
-            pivot -= m[k][p] * m[k][p];
-        }
-        // Positive for a positive definite matrix; the floor only guards against round-off.
-        let pivot = pivot.max(f64::MIN_POSITIVE).sqrt();
-        m[k][k] = pivot;
-        for i in k + 1..4 {
-            let mut sum = m[i][k];
-            for p in 0..k {
-                sum -= m[i][p] * m[k][p];
-            }
-            m[i][k] = sum / pivot;
-        }
-    }
-    for i in 0..4 {
-        for p in 0..i {
-            r[i] -= m[i][p] * r[p];
-        }
-        r[i] /= m[i][i];
-    }
-    for i in (0..4).rev() {
-        for p in i + 1..4 {
-            r[i] -= m[p][i] * r[p];
-        }
-        r[i] /= m[i][i];
-    }
-    r
-}
-
-/// `floor_from_robot(θ) · (x, y)` on plain numbers (a negative angle gives `robot_from_floor`).
-fn rotate(angle_rad: f64, x: f64, y: f64) -> (f64, f64) {
-    let (sin, cos) = angle_rad.sin_cos();
-    (cos * x - sin * y, sin * x + cos * y)
+    // The matrix is symmetric positive definite, so Cholesky succeeds; LU only guards against
+    // round-off making it numerically indefinite.
+    let solution = match matrix.cholesky() {
+        Some(cholesky) => cholesky.solve(&rhs),
+        None => matrix.lu().solve(&rhs).unwrap_or_else(Vector4::zeros),
+    };
+    [solution[0], solution[1], solution[2], solution[3]]
 }
 
 #[cfg(test)]

@@ -15,13 +15,20 @@ use std::time::Duration;
 use anyhow::Context;
 use drive::Pose2;
 use futures::{SinkExt, StreamExt};
-use proto::{FleetEvent, GoalState, GoalStatus, Pose, RobotId, RobotStatus, RobotTopic, RobotView};
+use proto::{
+    FleetEvent, GoalState, GoalStatus, Pose, RobotConfig, RobotId, RobotStatus, RobotTopic,
+    RobotView,
+};
 use serde_json::Value;
+use sim_agent::{SharedWorld, WorldConfig};
 use tokio_util::sync::CancellationToken;
 
 use crate::robots::{RobotHandle, SimRobotOptions, spawn_sim_robot_with};
 use crate::wait::{POLL_INTERVAL, wait_until, within};
 use crate::{TestNet, Watch};
+
+/// The test field: the VEX field, 3.66 m square.
+pub const FIELD_M: f64 = 3.66;
 
 /// Longest time for one HTTP request.
 pub const HTTP_TIMEOUT: Duration = Duration::from_secs(5);
@@ -40,6 +47,9 @@ pub struct TestFleet {
     observer: zenoh::Session,
     shutdown: CancellationToken,
     coordinator: Option<coordinator::RunningCoordinator>,
+    world: SharedWorld,
+    world_stop: CancellationToken,
+    world_task: Option<tokio::task::JoinHandle<()>>,
 }
 
 /// Options of a test fleet.
@@ -47,6 +57,8 @@ pub struct TestFleet {
 pub struct FleetOptions {
     /// API token of the coordinator.
     pub api_token: Option<String>,
+    /// Configurations of particular robots (by id); the others get the default robot.
+    pub robots: BTreeMap<String, RobotConfig>,
 }
 
 impl TestFleet {
@@ -66,6 +78,11 @@ impl TestFleet {
         let running = coordinator::start(config, net.router().clone(), shutdown.clone()).await?;
         let http_addr = running.http_addr;
         let observer = net.client().await?;
+        let world = SharedWorld::new(WorldConfig::new(FIELD_M, FIELD_M))?;
+        let world_stop = CancellationToken::new();
+        let world_task = tokio::spawn(
+            world.clone().run(sim_agent::shared::DEFAULT_STEP_PERIOD, world_stop.clone()),
+        );
         let mut fleet = TestFleet {
             api: Api::new(http_addr, options.api_token),
             http_addr,
@@ -76,10 +93,17 @@ impl TestFleet {
             shutdown,
             coordinator: Some(running),
             net,
+            world,
+            world_stop,
+            world_task: Some(world_task),
         };
-        let starts = sim_agent::start_poses(n, 3.66, 3.66);
-        for (robot_idx, start) in starts.into_iter().enumerate() {
-            fleet.spawn(&format!("r{robot_idx}"), start).await?;
+        let configs: Vec<RobotConfig> = (0..n)
+            .map(|idx| options.robots.get(&format!("r{idx}")).cloned().unwrap_or_default())
+            .collect();
+        let largest_m = configs.iter().map(|c| c.footprint_radius_m).fold(0.0, f64::max);
+        let starts = sim_agent::start_poses(n, FIELD_M, FIELD_M, largest_m)?;
+        for (robot_idx, (start, robot)) in starts.into_iter().zip(configs).enumerate() {
+            fleet.spawn_with(&format!("r{robot_idx}"), start, robot).await?;
         }
         for robot_idx in 0..n {
             fleet.wait_state(&format!("r{robot_idx}"), "online", Duration::from_secs(10)).await?;
@@ -87,9 +111,25 @@ impl TestFleet {
         Ok(fleet)
     }
 
-    /// Spawns (or respawns) robot `id` at `start` and watches its truth and status.
+    /// Spawns robot `id` at `start` in the fleet's world (or respawns it on its body, where
+    /// it is now) and watches its truth and status.
     pub async fn spawn(&mut self, id: &str, start: Pose2) -> anyhow::Result<()> {
-        let options = SimRobotOptions { start_pose: start, ..SimRobotOptions::new(id)? };
+        self.spawn_with(id, start, RobotConfig::default()).await
+    }
+
+    /// As [`TestFleet::spawn`] with a configuration of its own.
+    pub async fn spawn_with(
+        &mut self,
+        id: &str,
+        start: Pose2,
+        robot: RobotConfig,
+    ) -> anyhow::Result<()> {
+        let options = SimRobotOptions {
+            start_pose: start,
+            robot,
+            world: Some(self.world.clone()),
+            ..SimRobotOptions::new(id)?
+        };
         let handle = spawn_sim_robot_with(&self.net, options).await?;
         let truth = Watch::subscribe(&self.observer, handle.key(RobotTopic::Truth)).await?;
         let status = Watch::subscribe(&self.observer, handle.key(RobotTopic::Status)).await?;
@@ -107,6 +147,11 @@ impl TestFleet {
     pub async fn kill(&mut self, id: &str) -> anyhow::Result<()> {
         let handle = self.robots.remove(id).with_context(|| format!("no robot {id}"))?;
         handle.kill().await
+    }
+
+    /// The world the fleet's robots share (contacts, overlaps).
+    pub fn world(&self) -> &SharedWorld {
+        &self.world
     }
 
     /// Ids of the robots spawned, sorted.
@@ -208,6 +253,10 @@ impl TestFleet {
         self.shutdown.cancel();
         if let Some(running) = self.coordinator.take() {
             within(Duration::from_secs(10), "stopping the coordinator", running.wait()).await?;
+        }
+        self.world_stop.cancel();
+        if let Some(task) = self.world_task.take() {
+            within(Duration::from_secs(5), "stopping the world", task).await??;
         }
         self.truths.clear();
         self.statuses.clear();

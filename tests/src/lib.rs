@@ -32,6 +32,9 @@
 //! - [`fleet`]: [`TestFleet`](fleet::TestFleet), a coordinator and N agents, with HTTP
 //!   ([`Api`](fleet::Api)) and WebSocket ([`WsClient`](fleet::WsClient)) clients.
 //! - [`wait`]: [`wait_until`] and [`within`], polling and deadlines with clear errors.
+//! - [`virtual_fleet`]: [`VirtualFleet`](virtual_fleet::VirtualFleet), the coordinator's
+//!   fleet core, the robots' loops and the shared world stepped together in virtual time
+//!   (network-free multi-robot simulations).
 //! - [`browser`]: [`Browser`](browser::Browser), headless Chromium under chromedriver over
 //!   WebDriver, for the dashboard's real-browser test.
 //!
@@ -46,6 +49,7 @@ pub mod commands;
 pub mod fleet;
 pub mod net;
 pub mod robots;
+pub mod virtual_fleet;
 pub mod wait;
 pub mod watch;
 

@@ -12,7 +12,7 @@ use anyhow::Context;
 use drive::Pose2;
 use proto::{RobotConfig, RobotId, RobotTopic, robot_key};
 use robot::{RobotServiceConfig, RunReport, ServiceError};
-use sim_agent::{SimConfig, SimHardware};
+use sim_agent::{SharedWorld, SimConfig, SimHardware, SimRobot};
 use tokio::task::JoinHandle;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
@@ -52,6 +52,10 @@ pub struct SimRobotOptions {
     pub status_period_s: f64,
     /// Own or shared session.
     pub session: RobotSession,
+    /// The world the robot lives in, shared with other robots: `None` (the default) gives it
+    /// a world of its own with no walls (`SimHardware`). A robot whose id already has a body
+    /// in the world gets that body back, where it is now (a restart).
+    pub world: Option<SharedWorld>,
 }
 
 impl SimRobotOptions {
@@ -65,6 +69,7 @@ impl SimRobotOptions {
             sim: SimConfig::default(),
             status_period_s: 0.5,
             session: RobotSession::Own,
+            world: None,
         })
     }
 }
@@ -88,19 +93,36 @@ pub async fn spawn_sim_robot_with(
     options: SimRobotOptions,
 ) -> anyhow::Result<RobotHandle> {
     let drive = robot::drive_config(&options.robot).context("the robot configuration")?;
-    let hardware = SimHardware::new(drive, options.sim, options.start_pose)?;
     let (session, owns_session) = match options.session {
         RobotSession::Own => (net.client().await?, true),
         RobotSession::Shared(session) => (session, false),
     };
-    let service = RobotServiceConfig {
-        robot: options.robot,
+    let mut service = RobotServiceConfig {
+        robot: options.robot.clone(),
         start_pose: options.start_pose,
         status_period_s: options.status_period_s,
         ..RobotServiceConfig::new(options.id.clone())
     };
     let shutdown = CancellationToken::new();
-    let task = tokio::spawn(robot::run(service, session.clone(), hardware, shutdown.clone()));
+    let task = match &options.world {
+        None => {
+            let hardware = SimHardware::new(drive, options.sim, options.start_pose)?;
+            tokio::spawn(robot::run(service, session.clone(), hardware, shutdown.clone()))
+        }
+        Some(world) => {
+            let hardware = match world.attach(&options.id) {
+                Some((hardware, here)) => {
+                    service.start_pose = here;
+                    hardware
+                }
+                None => {
+                    let body = SimRobot::new(drive, options.sim, options.start_pose)?;
+                    world.add_robot(options.id.clone(), body, options.robot.footprint_radius_m)?
+                }
+            };
+            tokio::spawn(robot::run(service, session.clone(), hardware, shutdown.clone()))
+        }
+    };
     let mut handle =
         RobotHandle { id: options.id, shutdown, task: Some(task), session, owns_session };
     handle.wait_ready(net.router()).await?;

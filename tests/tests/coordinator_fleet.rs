@@ -335,7 +335,11 @@ async fn bad_input_over_http_and_websocket_moves_nothing_and_crashes_nothing() -
 
 #[tokio::test(flavor = "multi_thread")]
 async fn openapi_covers_every_route_and_the_token_guards_writes() -> anyhow::Result<()> {
-    let fleet = TestFleet::start_with(1, FleetOptions { api_token: Some("s3cret".into()) }).await?;
+    let fleet = TestFleet::start_with(
+        1,
+        FleetOptions { api_token: Some("s3cret".into()), ..FleetOptions::default() },
+    )
+    .await?;
     let spec = fleet.api.get("/api/openapi.json").await?.body;
     assert!(spec["openapi"].as_str().is_some_and(|v| v.starts_with("3.1")), "{}", spec["openapi"]);
     let routes = [

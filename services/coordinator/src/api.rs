@@ -17,7 +17,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use proto::{
     ApiErrorBody, DriveGoal, EstopRequest, EstopView, FleetSnapshot, GoalStatus, RobotId,
-    RobotView, TeleopRequest, VelocityGoal,
+    RobotView, TeleopReply, TeleopRequest,
 };
 use serde::de::DeserializeOwned;
 use subtle::ConstantTimeEq;
@@ -46,6 +46,7 @@ pub fn router(state: AppState) -> Router {
     let write = Router::new()
         .route("/api/robots/{id}/goal", post(post_goal).delete(delete_goal))
         .route("/api/robots/{id}/velocity", post(post_velocity))
+        .route("/api/robots/{id}", axum::routing::delete(delete_robot))
         .route("/api/estop", post(post_estop).delete(delete_estop))
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
     let read = Router::new()
@@ -68,7 +69,7 @@ pub fn router(state: AppState) -> Router {
 #[derive(OpenApi)]
 #[openapi(
     info(title = "xdrive fleet coordinator", description = "REST and WebSocket API of the X-drive fleet. Units are in field names; frames follow KINEMATICS.md."),
-    paths(get_robots, get_robot, post_goal, get_goal, delete_goal, post_velocity, post_estop, delete_estop, get_fleet, crate::ws::ws_doc, openapi_json, healthz, metrics),
+    paths(get_robots, get_robot, delete_robot, post_goal, get_goal, delete_goal, post_velocity, post_estop, delete_estop, get_fleet, crate::ws::ws_doc, openapi_json, healthz, metrics),
     components(schemas(proto::FleetEvent, proto::ClientMessage)),
     modifiers(&BearerAuth)
 )]
@@ -185,7 +186,24 @@ async fn get_robot(
     counted(&state, view.ok_or(crate::fleet::FleetError::UnknownRobot(robot_id))).map(Json)
 }
 
-/// Drive the robot to a pose in the floor frame; preempts its current goal.
+/// Remove an offline robot from the fleet view (it was taken off the field): it stops being an
+/// obstacle to the others. 409 while it is online or stale.
+#[utoipa::path(delete, path = "/api/robots/{id}", params(("id" = String, Path)),
+    responses((status = 204, description = "removed"), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody),
+        (status = 409, body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+async fn delete_robot(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    let robot_id = robot_id(&id, &state)?;
+    let result = state.fleet.ask(|reply| ApiRequest::RemoveRobot(robot_id, reply)).await?;
+    counted(&state, result).map(|()| StatusCode::NO_CONTENT)
+}
+
+/// Drive the robot to a pose in the floor frame; preempts its current goal or teleop. The
+/// target must keep the robot's footprint inside the walls (422), and must not overlap the
+/// target of another robot's active goal (409).
 #[utoipa::path(post, path = "/api/robots/{id}/goal", params(("id" = String, Path)), request_body = DriveGoal,
     responses((status = 202, body = GoalStatus), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
         (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 413, body = ApiErrorBody),
@@ -227,16 +245,19 @@ async fn delete_goal(
     counted(&state, result).map(Json)
 }
 
-/// A direct teleop velocity goal, forwarded with its ttl; preempts the current goal.
+/// Teleop: a velocity the coordinator keeps applying for `ttl_ms`, through collision
+/// avoidance like a goal's, so it cannot drive the robot into another; preempts the current
+/// goal. The reply says what was sent and whether avoidance limited it. Refused (422) beyond
+/// the robot's own published limits; 409 for an offline robot or under the fleet e-stop.
 #[utoipa::path(post, path = "/api/robots/{id}/velocity", params(("id" = String, Path)), request_body = TeleopRequest,
-    responses((status = 202, body = VelocityGoal), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
+    responses((status = 202, body = TeleopReply), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
         (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_velocity(
     State(state): State<AppState>,
     Path(id): Path<String>,
     body: Result<Bytes, BytesRejection>,
-) -> Result<(StatusCode, Json<VelocityGoal>), ApiError> {
+) -> Result<(StatusCode, Json<TeleopReply>), ApiError> {
     let robot_id = robot_id(&id, &state)?;
     let request: TeleopRequest = decode_body(&state, body)?;
     let result = state.fleet.ask(|reply| ApiRequest::Teleop(robot_id, request, reply)).await?;
@@ -306,8 +327,8 @@ async fn healthz(State(state): State<AppState>) -> Result<&'static str, ApiError
 /// lagged frames.
 #[utoipa::path(get, path = "/metrics", responses((status = 200, description = "Prometheus text format")))]
 async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
-    let (counters, robots) = state.fleet.ask(ApiRequest::Counters).await?;
-    let text = state.fleet.metrics.render(&counters, robots);
+    let fleet = state.fleet.ask(ApiRequest::Counters).await?;
+    let text = state.fleet.metrics.render(&fleet);
     Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text).into_response())
 }
 

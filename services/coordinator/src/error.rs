@@ -52,6 +52,11 @@ impl From<FleetError> for ApiError {
             FleetError::Unavailable { .. } => (StatusCode::CONFLICT, "robot_unavailable"),
             FleetError::Estopped => (StatusCode::CONFLICT, "estopped"),
             FleetError::InvalidGoal(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_goal"),
+            FleetError::TargetConflict { .. } => (StatusCode::CONFLICT, "target_conflict"),
+            FleetError::BeyondLimits(_) => {
+                (StatusCode::UNPROCESSABLE_ENTITY, "beyond_robot_limits")
+            }
+            FleetError::NotOffline(_) => (StatusCode::CONFLICT, "robot_not_offline"),
         };
         Self::new(status, kind, error.to_string())
     }

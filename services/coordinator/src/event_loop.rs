@@ -13,8 +13,9 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use proto::{
-    DriveGoal, EstopCommand, FLEET_ESTOP_KEY, FleetEvent, FleetSnapshot, GoalStatus, Pose, RobotId,
-    RobotStatus, RobotTopic, RobotView, TeleopRequest, VelocityGoal, robot_key, robot_wildcard,
+    ContactEvent, DriveGoal, EstopCommand, FLEET_ESTOP_KEY, FleetEvent, FleetSnapshot, GoalStatus,
+    Pose, RobotId, RobotStatus, RobotTopic, RobotView, TeleopReply, TeleopRequest, VelocityGoal,
+    robot_key, robot_wildcard,
 };
 use tokio::sync::{broadcast, mpsc, oneshot};
 use tokio_util::sync::CancellationToken;
@@ -50,11 +51,28 @@ pub enum ApiRequest {
     /// Cancel the goal.
     CancelGoal(RobotId, Reply<Result<GoalStatus, FleetError>>),
     /// Teleop velocity.
-    Teleop(RobotId, TeleopRequest, Reply<Result<VelocityGoal, FleetError>>),
+    Teleop(RobotId, TeleopRequest, Reply<Result<TeleopReply, FleetError>>),
+    /// Remove an offline robot from the fleet view.
+    RemoveRobot(RobotId, Reply<Result<(), FleetError>>),
     /// Engage or release the fleet e-stop; replies with the new state.
     Estop(bool, Reply<bool>),
     /// Counters for metrics.
-    Counters(Reply<(FleetCounters, usize)>),
+    Counters(Reply<FleetMetrics>),
+}
+
+/// What `/metrics` reads from the fleet loop.
+#[derive(Debug, Clone, Default)]
+pub struct FleetMetrics {
+    /// Goal and input counters.
+    pub counters: FleetCounters,
+    /// Robots in the fleet view.
+    pub robots: usize,
+    /// Robots held back by collision avoidance in the last plan.
+    pub held_back: usize,
+    /// Contact events per robot.
+    pub contacts_by_robot: Vec<(RobotId, u64)>,
+    /// How long the last tick took (presence, controllers, avoidance, commands), s.
+    pub last_tick_s: f64,
 }
 
 /// Something zenoh delivered.
@@ -63,6 +81,7 @@ enum Ingress {
     Pose(Pose),
     Truth(Pose),
     Status(Box<RobotStatus>),
+    Contact(Box<ContactEvent>),
     Alive(RobotId, bool),
 }
 
@@ -124,6 +143,9 @@ pub async fn start(
             let ingress = match topic {
                 RobotTopic::Pose => proto::decode::<Pose>(&bytes).map(Ingress::Pose),
                 RobotTopic::Truth => proto::decode::<Pose>(&bytes).map(Ingress::Truth),
+                RobotTopic::Contacts => {
+                    proto::decode::<ContactEvent>(&bytes).map(|c| Ingress::Contact(Box::new(c)))
+                }
                 _ => proto::decode::<RobotStatus>(&bytes).map(|s| Ingress::Status(Box::new(s))),
             };
             match ingress {
@@ -139,6 +161,7 @@ pub async fn start(
     let pose_sub = subscribe(RobotTopic::Pose).await.map_err(zenoh_error)?;
     let truth_sub = subscribe(RobotTopic::Truth).await.map_err(zenoh_error)?;
     let status_sub = subscribe(RobotTopic::Status).await.map_err(zenoh_error)?;
+    let contacts_sub = subscribe(RobotTopic::Contacts).await.map_err(zenoh_error)?;
     // Presence changes are rare and must never be lost: an unbounded channel of their own.
     let (presence_tx, presence_rx) = mpsc::unbounded_channel();
     let alive_metrics = metrics.clone();
@@ -173,10 +196,11 @@ pub async fn start(
         estop_publisher,
         cmd_publishers: HashMap::new(),
         last_estop_announce: None,
+        last_tick_s: 0.0,
     };
     let task = tokio::spawn(async move {
         // The subscribers live as long as the loop.
-        let _subscribers = (pose_sub, truth_sub, status_sub, alive_sub);
+        let _subscribers = (pose_sub, truth_sub, status_sub, contacts_sub, alive_sub);
         event_loop.run(ingress_rx, presence_rx, request_rx, shutdown).await;
     });
     Ok((handle, task))
@@ -189,6 +213,7 @@ struct EventLoop {
     estop_publisher: Publisher<'static>,
     cmd_publishers: HashMap<RobotId, Publisher<'static>>,
     last_estop_announce: Option<Instant>,
+    last_tick_s: f64,
 }
 
 impl EventLoop {
@@ -213,6 +238,7 @@ impl EventLoop {
                     let dt_s = now.duration_since(last_tick).as_secs_f64();
                     last_tick = now;
                     let effects = self.fleet.tick(now_ms(), dt_s);
+                    self.last_tick_s = now.elapsed().as_secs_f64();
                     self.apply(effects).await;
                     self.reannounce_estop().await;
                 }
@@ -231,6 +257,7 @@ impl EventLoop {
                 Vec::new()
             }
             Ingress::Status(status) => self.fleet.on_status(*status, now_ms),
+            Ingress::Contact(contact) => self.fleet.on_contact(*contact),
             Ingress::Alive(robot_id, alive) => self.fleet.on_alive(robot_id, alive, now_ms),
         };
         self.apply(effects).await;
@@ -267,8 +294,21 @@ impl EventLoop {
                 self.last_estop_announce = Some(Instant::now());
                 let _ = reply.send(self.fleet.estop_engaged());
             }
+            ApiRequest::RemoveRobot(robot_id, reply) => {
+                let result = self.fleet.remove_robot(&robot_id).map(|effects| ((), effects));
+                if result.is_ok() {
+                    self.cmd_publishers.remove(&robot_id);
+                }
+                let _ = reply.send(self.split(result).await);
+            }
             ApiRequest::Counters(reply) => {
-                let _ = reply.send((self.fleet.counters(), self.fleet.robot_count()));
+                let _ = reply.send(FleetMetrics {
+                    counters: self.fleet.counters(),
+                    robots: self.fleet.robot_count(),
+                    held_back: self.fleet.held_back_count(),
+                    contacts_by_robot: self.fleet.contacts_by_robot(),
+                    last_tick_s: self.last_tick_s,
+                });
             }
         }
     }

@@ -9,17 +9,31 @@
 //! when the liveliness token is gone or after 1 s without a pose. A robot is never removed.
 //!
 //! Goals: `accepted → active → succeeded | aborted(reason) | canceled | preempted`; every goal
-//! reaches exactly one terminal state. While active, the `drive` P-controller runs each tick on
-//! the robot's latest pose and its output goes out as a floor-frame velocity goal with a short
-//! ttl and a rising seq.
+//! reaches exactly one terminal state.
+//!
+//! Motion has one path ([`motion`]): each tick, the `drive` P-controller gives every robot
+//! with an active goal its preferred velocity, teleop commands give theirs, the avoidance
+//! step ([`crate::avoidance`]) turns them into velocities that keep every footprint clear of
+//! every other robot and of the wall, and those go out as floor-frame velocity goals with a
+//! short ttl and a rising seq. Each robot's own limits and footprint come from the
+//! configuration in its status.
 
 use std::collections::BTreeMap;
 
-use drive::{ControllerConfig, GoalPhase, GoalPose, GoalTracker, Pose2};
+use drive::{ControllerConfig, GoalPose, GoalTracker};
 use proto::{
-    DriveGoal, FieldInfo, FleetEvent, FleetSnapshot, Frame, GoalState, GoalStatus, Pose, RobotId,
-    RobotState, RobotStatus, RobotView, TeleopRequest, VelocityGoal,
+    ContactEvent, ContactWith, DriveGoal, FieldInfo, FleetEvent, FleetSnapshot, Frame, GoalState,
+    GoalStatus, Pose, RobotId, RobotState, RobotStatus, RobotView, TeleopReply, TeleopRequest,
+    VelocityGoal,
 };
+
+use crate::avoidance::{Avoidance, AvoidanceConfig};
+
+mod motion;
+
+/// Footprint radius assumed for a robot whose status has not arrived yet, m (the default
+/// robot's).
+pub const DEFAULT_FOOTPRINT_RADIUS_M: f64 = 0.23;
 
 /// Settings of the fleet core.
 #[derive(Debug, Clone)]
@@ -37,8 +51,11 @@ pub struct FleetConfig {
     /// Sender name on velocity goals; unique per coordinator incarnation so that a restarted
     /// coordinator's seq is never "stale" to the robots.
     pub sender: String,
-    /// Controller defaults (a goal's own tolerances and timeout override them).
+    /// Controller defaults (a goal's own tolerances and timeout override them); its
+    /// `v_max` and `ω_max` are capped further by each robot's own limits.
     pub controller: ControllerConfig,
+    /// The avoidance step between the P-controller and `cmd_vel`.
+    pub avoidance: AvoidanceConfig,
 }
 
 impl FleetConfig {
@@ -52,6 +69,7 @@ impl FleetConfig {
             command_ttl_ms: 150,
             sender,
             controller: ControllerConfig { timeout_s: 30.0, ..ControllerConfig::default() },
+            avoidance: AvoidanceConfig::default(),
         }
     }
 }
@@ -90,6 +108,27 @@ pub enum FleetError {
     /// The fleet-wide e-stop is engaged.
     #[error("the fleet e-stop is engaged; release it first")]
     Estopped,
+    /// The goal's target footprint overlaps the target of another robot's active goal.
+    #[error(
+        "the target is {distance_m:.3} m from the target of robot `{other}`'s active goal \
+         {other_goal_id}; their footprints need {needed_m:.3} m"
+    )]
+    TargetConflict {
+        /// The robot whose goal holds the target.
+        other: RobotId,
+        /// Its goal.
+        other_goal_id: u64,
+        /// Distance between the two targets, m.
+        distance_m: f64,
+        /// Distance their footprints (with the avoidance margin) need, m.
+        needed_m: f64,
+    },
+    /// A teleop velocity beyond the robot's own published limits.
+    #[error(transparent)]
+    BeyondLimits(proto::ProtoError),
+    /// Only an offline robot can be removed from the field.
+    #[error("robot `{0}` is not offline; only offline robots can be removed")]
+    NotOffline(RobotId),
 }
 
 #[derive(Debug, Clone)]
@@ -97,6 +136,13 @@ struct GoalRecord {
     status: GoalStatus,
     /// Present while the goal is active.
     tracker: Option<GoalTracker>,
+}
+
+/// A teleop velocity in force until `until_ms`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct TeleopCommand {
+    request: TeleopRequest,
+    until_ms: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -109,6 +155,13 @@ struct RobotEntry {
     alive: bool,
     state: RobotState,
     goal: Option<GoalRecord>,
+    teleop: Option<TeleopCommand>,
+    /// The floor-frame velocity last commanded, while the coordinator drives the robot.
+    commanded_m_per_s: Option<[f64; 2]>,
+    /// Whether avoidance held the robot back in the last plan.
+    held_back: bool,
+    /// Contact events received from the robot.
+    contacts: u64,
 }
 
 impl RobotEntry {
@@ -122,8 +175,52 @@ impl RobotEntry {
             alive: false,
             state: RobotState::Offline,
             goal: None,
+            teleop: None,
+            commanded_m_per_s: None,
+            held_back: false,
+            contacts: 0,
         }
     }
+
+    /// The robot's limits and footprint, from its published configuration.
+    fn limits(&self, controller: &ControllerConfig) -> RobotLimits {
+        let config = self.status.as_ref().map(|status| &status.config);
+        let published_speed = config.and_then(|c| c.max_speed_m_per_s);
+        let published_omega = config.and_then(|c| c.max_omega_rad_per_s);
+        let defaults = proto::RobotConfig::default();
+        RobotLimits {
+            footprint_radius_m: config.map_or(DEFAULT_FOOTPRINT_RADIUS_M, |c| c.footprint_radius_m),
+            wheel_free_speed_m_per_s: config
+                .map_or(defaults.wheel_free_speed_m_per_s, |c| c.wheel_free_speed_m_per_s),
+            center_to_wheel_m: config.map_or(defaults.center_to_wheel_m, |c| c.center_to_wheel_m),
+            max_speed_m_per_s: published_speed
+                .map_or(controller.v_max_m_per_s, |v| v.min(controller.v_max_m_per_s)),
+            max_omega_rad_per_s: published_omega
+                .map_or(controller.omega_max_rad_per_s, |w| w.min(controller.omega_max_rad_per_s)),
+            published_speed_m_per_s: published_speed,
+            published_omega_rad_per_s: published_omega,
+        }
+    }
+
+    fn active_goal(&self) -> Option<&GoalRecord> {
+        self.goal.as_ref().filter(|record| record.tracker.is_some())
+    }
+}
+
+/// What the coordinator assumes of one robot's motion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RobotLimits {
+    footprint_radius_m: f64,
+    /// Wheel surface speed at full power, m/s (the envelope's `w_max`).
+    wheel_free_speed_m_per_s: f64,
+    /// Chassis centre to wheel contact, m.
+    center_to_wheel_m: f64,
+    /// The speed the coordinator commands at most: the robot's limit, within the controller's.
+    max_speed_m_per_s: f64,
+    max_omega_rad_per_s: f64,
+    /// What the robot itself accepts (from its status), if known.
+    published_speed_m_per_s: Option<f64>,
+    published_omega_rad_per_s: Option<f64>,
 }
 
 /// Counts of goal outcomes and ingested inputs, for metrics.
@@ -141,6 +238,10 @@ pub struct FleetCounters {
     pub goals_canceled: u64,
     /// Goals preempted.
     pub goals_preempted: u64,
+    /// Contact events robots reported with another robot (each robot of a pair reports one).
+    pub contacts_robot: u64,
+    /// Contact events robots reported with the wall.
+    pub contacts_wall: u64,
 }
 
 /// The fleet's state.
@@ -154,13 +255,13 @@ pub struct Fleet {
     pending_poses: BTreeMap<RobotId, Pose>,
     pending_truths: BTreeMap<RobotId, Pose>,
     counters: FleetCounters,
+    avoidance: Avoidance,
 }
 
 impl Fleet {
     /// An empty fleet.
     pub fn new(config: FleetConfig) -> Self {
         Self {
-            config,
             robots: BTreeMap::new(),
             estop_engaged: false,
             next_goal_id: 1,
@@ -168,6 +269,8 @@ impl Fleet {
             pending_poses: BTreeMap::new(),
             pending_truths: BTreeMap::new(),
             counters: FleetCounters::default(),
+            avoidance: Avoidance::new(config.avoidance),
+            config,
         }
     }
 
@@ -183,9 +286,19 @@ impl Fleet {
     pub fn estop_engaged(&self) -> bool {
         self.estop_engaged
     }
-    /// Number of robots ever seen.
+    /// Number of robots in the fleet view.
     pub fn robot_count(&self) -> usize {
         self.robots.len()
+    }
+
+    /// Number of robots that avoidance held back in the last plan.
+    pub fn held_back_count(&self) -> usize {
+        self.robots.values().filter(|entry| entry.held_back).count()
+    }
+
+    /// Contact events per robot, in id order.
+    pub fn contacts_by_robot(&self) -> Vec<(RobotId, u64)> {
+        self.robots.iter().map(|(id, entry)| (id.clone(), entry.contacts)).collect()
     }
 
     /// An odometry pose arrived.
@@ -216,6 +329,31 @@ impl Fleet {
         vec![Effect::Broadcast(FleetEvent::Status { status })]
     }
 
+    /// A contact event arrived: counted for the robot and broadcast.
+    pub fn on_contact(&mut self, contact: ContactEvent) -> Vec<Effect> {
+        let entry = self.robots.entry(contact.robot_id.clone()).or_insert_with(RobotEntry::new);
+        entry.contacts += 1;
+        match contact.with {
+            ContactWith::Robot => self.counters.contacts_robot += 1,
+            ContactWith::Wall => self.counters.contacts_wall += 1,
+        }
+        vec![Effect::Broadcast(FleetEvent::Contact { contact })]
+    }
+
+    /// Removes an offline robot from the fleet view (an operator took it off the field): it
+    /// is no longer an obstacle to the others. A robot that comes back is listed again.
+    pub fn remove_robot(&mut self, robot_id: &RobotId) -> Result<Vec<Effect>, FleetError> {
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        if entry.state != RobotState::Offline {
+            return Err(FleetError::NotOffline(robot_id.clone()));
+        }
+        self.robots.remove(robot_id);
+        self.pending_poses.remove(robot_id);
+        self.pending_truths.remove(robot_id);
+        Ok(vec![Effect::Broadcast(FleetEvent::RobotRemoved { robot_id: robot_id.clone() })])
+    }
+
     /// A liveliness token appeared (`alive`) or disappeared.
     pub fn on_alive(&mut self, robot_id: RobotId, alive: bool, now_ms: u64) -> Vec<Effect> {
         let entry = self.robots.entry(robot_id.clone()).or_insert_with(RobotEntry::new);
@@ -228,8 +366,14 @@ impl Fleet {
         effects
     }
 
-    /// Accepts a goal for `robot_id`, preempting any active one, and runs the first control
-    /// step at once (no waiting for the next tick).
+    /// Accepts a goal for `robot_id`, preempting any active goal or teleop, and runs the first
+    /// control step at once (no waiting for the next tick).
+    ///
+    /// Refused: an invalid goal, or one whose target footprint would cross the field's wall
+    /// (422); an unknown robot (404); an offline robot, one without a pose, the fleet e-stop,
+    /// or a target whose footprint overlaps another active goal's target (409). A target
+    /// where an idle robot stands is accepted: it may be about to leave (as in a swap); if it
+    /// stays, the goal ends `blocked`.
     pub fn set_goal(
         &mut self,
         robot_id: &RobotId,
@@ -254,10 +398,14 @@ impl Fleet {
                 reason: "no pose yet",
             });
         }
+        let limits = entry.limits(&self.config.controller);
+        self.check_target(robot_id, &goal, limits.footprint_radius_m)?;
         let controller = ControllerConfig {
             tolerance_m: goal.tolerance_m.unwrap_or(self.config.controller.tolerance_m),
             tolerance_rad: goal.tolerance_rad.unwrap_or(self.config.controller.tolerance_rad),
             timeout_s: goal.timeout_s.unwrap_or(self.config.controller.timeout_s),
+            v_max_m_per_s: limits.max_speed_m_per_s,
+            omega_max_rad_per_s: limits.max_omega_rad_per_s,
             ..self.config.controller
         };
         let target = GoalPose { x_m: goal.x_m, y_m: goal.y_m, heading_rad: goal.heading_rad };
@@ -288,10 +436,55 @@ impl Fleet {
         self.counters.goals_accepted += 1;
         effects.push(Effect::Broadcast(FleetEvent::Goal { goal: status.clone() }));
         if let Some(entry) = self.robots.get_mut(robot_id) {
+            entry.teleop = None;
             entry.goal = Some(GoalRecord { status: status.clone(), tracker: Some(tracker) });
         }
-        self.step_goal(robot_id, 0.0, now_ms, &mut effects);
+        self.drive(now_ms, 0.0, Some(robot_id), &mut effects);
         Ok((status, effects))
+    }
+
+    /// The target must keep the robot's footprint inside the walls and clear of every other
+    /// active goal's target footprint (with the avoidance margin, which is what the two
+    /// robots need to stand there at once).
+    fn check_target(
+        &self,
+        robot_id: &RobotId,
+        goal: &DriveGoal,
+        radius_m: f64,
+    ) -> Result<(), FleetError> {
+        let field = self.config.field;
+        for (field_name, value, extent) in
+            [("x_m", goal.x_m, field.width_m), ("y_m", goal.y_m, field.height_m)]
+        {
+            if value < radius_m || value > extent - radius_m {
+                return Err(FleetError::InvalidGoal(proto::ProtoError::OutOfRange {
+                    field: field_name,
+                    value,
+                    min: radius_m,
+                    max: extent - radius_m,
+                }));
+            }
+        }
+        let margin_m = self.config.avoidance.safety_margin_m;
+        for (other_id, other) in &self.robots {
+            if other_id == robot_id {
+                continue;
+            }
+            let Some(record) = other.active_goal() else { continue };
+            let other_radius_m = other.limits(&self.config.controller).footprint_radius_m;
+            let needed_m = radius_m + other_radius_m + 2.0 * margin_m;
+            let distance_m =
+                (record.status.goal.x_m - goal.x_m).hypot(record.status.goal.y_m - goal.y_m);
+            if distance_m < needed_m {
+                return Err(FleetError::TargetConflict {
+                    other: other_id.clone(),
+                    other_goal_id: record.status.goal_id,
+                    distance_m,
+                    needed_m,
+                });
+            }
+        }
+        Ok(())
     }
 
     /// The robot's current or last goal.
@@ -324,32 +517,68 @@ impl Fleet {
         Ok((self.goal(robot_id)?, effects))
     }
 
-    /// A direct teleop velocity: preempts any active goal and is forwarded with its ttl.
+    /// A teleop velocity: preempts any active goal and stays in force for its `ttl_ms`. Like
+    /// a goal's P-controller output, it goes through the avoidance step every tick, so an
+    /// operator cannot drive the robot into another one; the outcome says whether this first
+    /// command was limited.
+    ///
+    /// Refused: a velocity beyond the robot's own published limits (422), an unknown robot
+    /// (404), an offline robot, one without a pose, or the fleet e-stop (409).
     pub fn teleop(
         &mut self,
         robot_id: &RobotId,
         request: TeleopRequest,
         now_ms: u64,
-    ) -> Result<(VelocityGoal, Vec<Effect>), FleetError> {
+    ) -> Result<(TeleopReply, Vec<Effect>), FleetError> {
         proto::Validate::validate(&request)?;
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        let limits = entry.limits(&self.config.controller);
+        let speed_m_per_s = request.vx_m_per_s.hypot(request.vy_m_per_s);
+        let accepted_speed = limits.published_speed_m_per_s.unwrap_or(f64::INFINITY);
+        let accepted_omega = limits.published_omega_rad_per_s.unwrap_or(f64::INFINITY);
+        if speed_m_per_s > accepted_speed {
+            return Err(FleetError::BeyondLimits(proto::ProtoError::OutOfRange {
+                field: "speed_m_per_s",
+                value: speed_m_per_s,
+                min: 0.0,
+                max: accepted_speed,
+            }));
+        }
+        if request.omega_rad_per_s.abs() > accepted_omega {
+            return Err(FleetError::BeyondLimits(proto::ProtoError::OutOfRange {
+                field: "omega_rad_per_s",
+                value: request.omega_rad_per_s,
+                min: -accepted_omega,
+                max: accepted_omega,
+            }));
+        }
         if self.estop_engaged {
             return Err(FleetError::Estopped);
         }
-        if !self.robots.contains_key(robot_id) {
-            return Err(FleetError::UnknownRobot(robot_id.clone()));
+        if entry.state == RobotState::Offline {
+            return Err(FleetError::Unavailable {
+                robot_id: robot_id.clone(),
+                reason: "it is offline",
+            });
+        }
+        if entry.pose.is_none() {
+            return Err(FleetError::Unavailable {
+                robot_id: robot_id.clone(),
+                reason: "no pose yet",
+            });
         }
         let mut effects = Vec::new();
         self.end_goal(robot_id, GoalState::Preempted, Some("teleop".into()), now_ms, &mut effects);
-        let goal = self.velocity_goal(
-            request.frame,
-            request.vx_m_per_s,
-            request.vy_m_per_s,
-            request.omega_rad_per_s,
-            request.ttl_ms,
-            now_ms,
-        );
-        effects.push(Effect::SendVelocity(robot_id.clone(), goal.clone()));
-        Ok((goal, effects))
+        let until_ms = now_ms.saturating_add(u64::from(request.ttl_ms));
+        if let Some(entry) = self.robots.get_mut(robot_id) {
+            entry.teleop = Some(TeleopCommand { request, until_ms });
+        }
+        let planned = self.drive(now_ms, 0.0, Some(robot_id), &mut effects).ok_or_else(|| {
+            FleetError::Unavailable { robot_id: robot_id.clone(), reason: "no pose yet" }
+        })?;
+        let reply = TeleopReply { sent: planned.sent, limited: planned.limited, until_ms };
+        Ok((reply, effects))
     }
 
     /// Engages or releases the fleet e-stop. Engaging aborts every active goal.
@@ -362,6 +591,7 @@ impl Fleet {
         if engaged {
             let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
             for robot_id in ids {
+                self.stop_teleop(&robot_id, now_ms, &mut effects);
                 self.end_goal(
                     &robot_id,
                     GoalState::Aborted,
@@ -374,14 +604,15 @@ impl Fleet {
         effects
     }
 
-    /// One loop period: presence, controller steps, the batched poses.
+    /// One loop period: presence, the motion path (controller, teleop, avoidance, commands),
+    /// the batched poses.
     pub fn tick(&mut self, now_ms: u64, dt_s: f64) -> Vec<Effect> {
         let mut effects = Vec::new();
         let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
         for robot_id in &ids {
             self.update_presence(robot_id, now_ms, &mut effects);
-            self.step_goal(robot_id, dt_s, now_ms, &mut effects);
         }
+        self.drive(now_ms, dt_s, None, &mut effects);
         if !self.pending_poses.is_empty() || !self.pending_truths.is_empty() {
             let poses = std::mem::take(&mut self.pending_poses).into_values().collect();
             let truths = std::mem::take(&mut self.pending_truths).into_values().collect();
@@ -392,12 +623,12 @@ impl Fleet {
 
     /// One robot's view.
     pub fn robot(&self, robot_id: &RobotId) -> Option<RobotView> {
-        self.robots.get(robot_id).map(|entry| view(robot_id, entry))
+        self.robots.get(robot_id).map(|entry| view(robot_id, entry, &self.config.controller))
     }
 
     /// Every robot, sorted by id.
     pub fn robots(&self) -> Vec<RobotView> {
-        self.robots.iter().map(|(id, entry)| view(id, entry)).collect()
+        self.robots.iter().map(|(id, entry)| view(id, entry, &self.config.controller)).collect()
     }
 
     /// The whole fleet.
@@ -456,6 +687,7 @@ impl Fleet {
             last_seen_ms: entry.last_seen_ms,
         }));
         if state == RobotState::Offline {
+            self.stop_teleop(robot_id, now_ms, effects);
             self.end_goal(
                 robot_id,
                 GoalState::Aborted,
@@ -464,42 +696,6 @@ impl Fleet {
                 effects,
             );
         }
-    }
-
-    fn step_goal(&mut self, robot_id: &RobotId, dt_s: f64, now_ms: u64, effects: &mut Vec<Effect>) {
-        let Some(entry) = self.robots.get_mut(robot_id) else { return };
-        let (Some(pose), Some(record)) = (entry.pose.as_ref(), entry.goal.as_mut()) else { return };
-        let Some(tracker) = record.tracker.as_mut() else { return };
-        let estimate = Pose2::new(pose.x_m, pose.y_m, pose.heading_rad);
-        let output = tracker.step(&estimate, dt_s);
-        record.status.distance_m = Some(output.distance_m);
-        record.status.heading_error_rad = Some(output.heading_error_rad);
-        let (state, reason) = match output.phase {
-            GoalPhase::Active => (GoalState::Active, None),
-            GoalPhase::Succeeded => (GoalState::Succeeded, None),
-            GoalPhase::Aborted(reason) => (GoalState::Aborted, Some(reason.to_string())),
-        };
-        let changed = record.status.state != state;
-        if state.is_terminal() {
-            self.end_goal(robot_id, state, reason, now_ms, effects);
-            return;
-        }
-        if changed {
-            record.status.state = state;
-            record.status.updated_ms = now_ms;
-            effects.push(Effect::Broadcast(FleetEvent::Goal { goal: record.status.clone() }));
-        }
-        let command = output.command_floor;
-        let ttl_ms = self.config.command_ttl_ms;
-        let goal = self.velocity_goal(
-            Frame::Floor,
-            command.vx_m_per_s,
-            command.vy_m_per_s,
-            command.omega_rad_per_s,
-            ttl_ms,
-            now_ms,
-        );
-        effects.push(Effect::SendVelocity(robot_id.clone(), goal));
     }
 
     /// Ends the robot's active goal (if any) in `state`; a goal that had been driving the
@@ -519,6 +715,10 @@ impl Fleet {
         if record.tracker.take().is_none() {
             return;
         }
+        let Some(record) = self.robots.get_mut(robot_id).and_then(|entry| entry.goal.as_mut())
+        else {
+            return;
+        };
         record.status.state = state;
         record.status.reason = reason;
         record.status.updated_ms = now_ms;
@@ -532,14 +732,39 @@ impl Fleet {
         }
         effects.push(Effect::Broadcast(FleetEvent::Goal { goal: status }));
         if state != GoalState::Preempted {
-            let stop =
-                self.velocity_goal(Frame::Floor, 0.0, 0.0, 0.0, self.config.command_ttl_ms, now_ms);
-            effects.push(Effect::SendVelocity(robot_id.clone(), stop));
+            self.send_stop(robot_id, now_ms, effects);
         }
+    }
+
+    /// Ends the robot's teleop command (if any) with one zero velocity.
+    fn stop_teleop(&mut self, robot_id: &RobotId, now_ms: u64, effects: &mut Vec<Effect>) {
+        let had_teleop =
+            self.robots.get_mut(robot_id).is_some_and(|entry| entry.teleop.take().is_some());
+        if had_teleop {
+            self.send_stop(robot_id, now_ms, effects);
+        }
+    }
+
+    /// One zero velocity, so the robot stops now rather than at its watchdog; the robot is
+    /// no longer driven.
+    fn send_stop(&mut self, robot_id: &RobotId, now_ms: u64, effects: &mut Vec<Effect>) {
+        if let Some(entry) = self.robots.get_mut(robot_id) {
+            entry.commanded_m_per_s = None;
+            if entry.held_back {
+                entry.held_back = false;
+                effects.push(Effect::Broadcast(FleetEvent::HeldBack {
+                    robot_id: robot_id.clone(),
+                    held_back: false,
+                }));
+            }
+        }
+        let stop =
+            self.velocity_goal(Frame::Floor, 0.0, 0.0, 0.0, self.config.command_ttl_ms, now_ms);
+        effects.push(Effect::SendVelocity(robot_id.clone(), stop));
     }
 }
 
-fn view(robot_id: &RobotId, entry: &RobotEntry) -> RobotView {
+fn view(robot_id: &RobotId, entry: &RobotEntry, controller: &ControllerConfig) -> RobotView {
     RobotView {
         robot_id: robot_id.clone(),
         state: entry.state,
@@ -548,6 +773,9 @@ fn view(robot_id: &RobotId, entry: &RobotEntry) -> RobotView {
         truth: entry.truth.clone(),
         status: entry.status.clone(),
         goal: entry.goal.as_ref().map(|record| record.status.clone()),
+        footprint_radius_m: entry.limits(controller).footprint_radius_m,
+        held_back: entry.held_back,
+        contacts: entry.contacts,
     }
 }
 

@@ -22,6 +22,7 @@ use zenoh::Session;
 
 pub mod api;
 pub mod assets;
+pub mod avoidance;
 pub mod error;
 pub mod event_loop;
 pub mod fleet;

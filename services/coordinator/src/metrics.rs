@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use crate::fleet::FleetCounters;
+use crate::event_loop::FleetMetrics;
 
 /// Counters shared by the API, the WebSocket tasks and the event loop.
 #[derive(Debug, Default)]
@@ -27,7 +27,9 @@ impl Metrics {
     }
 
     /// Prometheus text exposition.
-    pub fn render(&self, fleet: &FleetCounters, robots: usize) -> String {
+    pub fn render(&self, metrics: &FleetMetrics) -> String {
+        let fleet = &metrics.counters;
+        let robots = metrics.robots;
         let mut out = String::new();
         let mut metric = |name: &str, kind: &str, help: &str, samples: &[(String, u64)]| {
             let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
@@ -44,8 +46,29 @@ impl Metrics {
         metric(
             "fleet_robots",
             "gauge",
-            "Robots ever seen (never removed).",
+            "Robots in the fleet view (offline ones stay until removed).",
             &[(String::new(), robots as u64)],
+        );
+        metric(
+            "fleet_contacts_total",
+            "counter",
+            "Contact events robots reported, by what they touched (each robot of a pair reports one).",
+            &[
+                ("{with=\"robot\"}".to_owned(), fleet.contacts_robot),
+                ("{with=\"wall\"}".to_owned(), fleet.contacts_wall),
+            ],
+        );
+        let per_robot: Vec<(String, u64)> = metrics
+            .contacts_by_robot
+            .iter()
+            .map(|(robot_id, n)| (format!("{{robot_id=\"{robot_id}\"}}"), *n))
+            .collect();
+        metric("fleet_robot_contacts_total", "counter", "Contact events per robot.", &per_robot);
+        metric(
+            "fleet_avoidance_held_back",
+            "gauge",
+            "Robots held back by collision avoidance in the last plan.",
+            &[(String::new(), metrics.held_back as u64)],
         );
         let goals = [
             ("accepted", fleet.goals_accepted),
@@ -80,6 +103,12 @@ impl Metrics {
             "counter",
             "Frames skipped by slow WebSocket clients.",
             &[(String::new(), self.ws_lagged_frames.load(Ordering::Relaxed))],
+        );
+        metric(
+            "fleet_tick_duration_microseconds",
+            "gauge",
+            "Duration of the last fleet tick: presence, controllers, avoidance, commands.",
+            &[(String::new(), (metrics.last_tick_s * 1e6).round() as u64)],
         );
         metric(
             "fleet_ingress_dropped_total",

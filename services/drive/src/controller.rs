@@ -47,6 +47,14 @@ pub struct ControllerConfig {
     /// Lever arm that turns heading error into distance for the progress measure, m.
     /// Default 0.2 (the default `center_to_wheel_m`).
     pub heading_lever_m: f64,
+    /// Time without `blocked_min_progress_m` of progress after which a robot that was held
+    /// back meanwhile gives up, s (reason `blocked`). Default 8.
+    pub blocked_after_s: f64,
+    /// Progress that restarts the blocked clock, m of `|e_F| + R_m·|e_θ|`. Default 0.05.
+    pub blocked_min_progress_m: f64,
+    /// Largest speed at which the robot counts as settled in tolerance, m/s (when the caller
+    /// reports the speed). Default 0.05.
+    pub settle_max_speed_m_per_s: f64,
 }
 
 impl Default for ControllerConfig {
@@ -64,6 +72,9 @@ impl Default for ControllerConfig {
             stall_window_s: 1.5,
             stall_min_progress_m: 0.005,
             heading_lever_m: 0.2,
+            blocked_after_s: 8.0,
+            blocked_min_progress_m: 0.05,
+            settle_max_speed_m_per_s: 0.05,
         }
     }
 }
@@ -84,6 +95,9 @@ impl ControllerConfig {
             ("stall_window_s", self.stall_window_s),
             ("stall_min_progress_m", self.stall_min_progress_m),
             ("heading_lever_m", self.heading_lever_m),
+            ("blocked_after_s", self.blocked_after_s),
+            ("blocked_min_progress_m", self.blocked_min_progress_m),
+            ("settle_max_speed_m_per_s", self.settle_max_speed_m_per_s),
         ];
         for (field, value) in checks {
             if !(value.is_finite() && value > 0.0) {
@@ -112,6 +126,8 @@ pub enum AbortReason {
     Timeout,
     /// No progress within `stall_window_s`.
     Stalled,
+    /// No progress within `blocked_after_s` while held back (other robots in the way).
+    Blocked,
 }
 
 impl std::fmt::Display for AbortReason {
@@ -119,6 +135,7 @@ impl std::fmt::Display for AbortReason {
         f.write_str(match self {
             AbortReason::Timeout => "timeout",
             AbortReason::Stalled => "stalled",
+            AbortReason::Blocked => "blocked",
         })
     }
 }
@@ -183,8 +200,26 @@ pub struct GoalTracker {
     phase: GoalPhase,
     elapsed_s: f64,
     in_tolerance_s: f64,
+    /// Best `|e_F| + R_m·|e_θ|` so far, and the time since it improved by the stall step.
     best_progress_metric_m: f64,
     since_progress_s: f64,
+    /// The same with the blocked step.
+    best_blocked_metric_m: f64,
+    since_blocked_progress_s: f64,
+    /// Time since the caller last reported the robot held back, s.
+    since_held_s: f64,
+}
+
+/// What the caller knows of the robot at one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Observation {
+    /// The latest pose estimate.
+    pub pose: Pose2,
+    /// Its translation speed, m/s, if known.
+    pub speed_m_per_s: Option<f64>,
+    /// Whether collision avoidance held it back since the previous step (its command
+    /// differed from the P law's).
+    pub held_back: bool,
 }
 
 /// A goal or controller configuration that cannot be tracked.
@@ -222,11 +257,22 @@ impl GoalTracker {
             in_tolerance_s: 0.0,
             best_progress_metric_m: f64::INFINITY,
             since_progress_s: 0.0,
+            best_blocked_metric_m: f64::INFINITY,
+            since_blocked_progress_s: 0.0,
+            since_held_s: f64::INFINITY,
         })
     }
 
     /// One control step from the latest pose estimate, `dt_s` after the previous one.
     pub fn step(&mut self, pose: &Pose2, dt_s: f64) -> ControllerOutput {
+        self.observe(&Observation { pose: *pose, speed_m_per_s: None, held_back: false }, dt_s)
+    }
+
+    /// As [`GoalTracker::step`] with more of what the caller knows: the robot's speed (it
+    /// settles only below `settle_max_speed_m_per_s`) and whether avoidance held it back
+    /// (lack of progress then counts toward `blocked_after_s` instead of the stall window).
+    pub fn observe(&mut self, observation: &Observation, dt_s: f64) -> ControllerOutput {
+        let pose = &observation.pose;
         let distance_m = (self.goal.x_m - pose.x_m).hypot(self.goal.y_m - pose.y_m);
         let heading_error_rad = wrap_angle_rad(self.goal.heading_rad - pose.heading_rad);
         let output = |command_floor, phase| ControllerOutput {
@@ -243,23 +289,43 @@ impl GoalTracker {
 
         let in_tolerance = distance_m <= self.config.tolerance_m
             && heading_error_rad.abs() <= self.config.tolerance_rad;
-        self.in_tolerance_s = if in_tolerance { self.in_tolerance_s + dt_s } else { 0.0 };
+        let slow = observation
+            .speed_m_per_s
+            .is_none_or(|speed| speed <= self.config.settle_max_speed_m_per_s);
+        self.in_tolerance_s = if in_tolerance && slow { self.in_tolerance_s + dt_s } else { 0.0 };
 
         let metric_m = distance_m + self.config.heading_lever_m * heading_error_rad.abs();
-        if metric_m < self.best_progress_metric_m - self.config.stall_min_progress_m
-            || self.best_progress_metric_m.is_infinite()
-        {
-            self.best_progress_metric_m = metric_m;
-            self.since_progress_s = 0.0;
-        } else if !in_tolerance {
-            self.since_progress_s += dt_s;
-        }
+        let progress = |best: &mut f64, since: &mut f64, step_m: f64| {
+            if metric_m < *best - step_m || best.is_infinite() {
+                *best = metric_m;
+                *since = 0.0;
+            } else if !in_tolerance {
+                *since += dt_s;
+            }
+        };
+        progress(
+            &mut self.best_progress_metric_m,
+            &mut self.since_progress_s,
+            self.config.stall_min_progress_m,
+        );
+        progress(
+            &mut self.best_blocked_metric_m,
+            &mut self.since_blocked_progress_s,
+            self.config.blocked_min_progress_m,
+        );
+        self.since_held_s = if observation.held_back { 0.0 } else { self.since_held_s + dt_s };
+        // Held back at some point since the progress clock last restarted, or not at all.
+        let held_while_blocked = self.since_held_s < self.since_blocked_progress_s;
+        let free_while_stalled = self.since_held_s >= self.since_progress_s;
 
         self.phase = if in_tolerance && self.in_tolerance_s >= self.config.settle_s {
             GoalPhase::Succeeded
         } else if self.elapsed_s >= self.config.timeout_s {
             GoalPhase::Aborted(AbortReason::Timeout)
-        } else if self.since_progress_s >= self.config.stall_window_s {
+        } else if held_while_blocked && self.since_blocked_progress_s >= self.config.blocked_after_s
+        {
+            GoalPhase::Aborted(AbortReason::Blocked)
+        } else if free_while_stalled && self.since_progress_s >= self.config.stall_window_s {
             GoalPhase::Aborted(AbortReason::Stalled)
         } else {
             GoalPhase::Active
@@ -273,6 +339,10 @@ impl GoalTracker {
     /// The goal's phase.
     pub fn phase(&self) -> GoalPhase {
         self.phase
+    }
+    /// The controller configuration it runs with.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.config
     }
     /// The goal.
     pub fn goal(&self) -> &GoalPose {

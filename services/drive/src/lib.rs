@@ -17,6 +17,7 @@
 //! - [`slew`]: the per-second slew-rate limiter.
 //! - [`lag`]: motor lag feedforward, so the wheels follow the slew-limited ramp.
 //! - [`controller`]: the point-to-point P-controller and its goal status.
+//! - [`envelope`]: which body velocities the four wheels can do together (for planners).
 //! - [`calibration`]: `K` and wheel scale from logged runs.
 //!
 //! Conventions (from `KINEMATICS.md`): floor frame F, robot frame R with +Y to the front,
@@ -27,6 +28,7 @@ pub mod angle;
 pub mod calibration;
 pub mod config;
 pub mod controller;
+pub mod envelope;
 pub mod geometry;
 pub mod lag;
 pub mod mixer;
@@ -38,7 +40,8 @@ pub mod slip;
 pub use angle::wrap_angle_rad;
 pub use config::{ConfigError, DriveConfig, DriveParams};
 pub use controller::{
-    AbortReason, ControllerConfig, ControllerOutput, GoalPhase, GoalPose, GoalTracker,
+    AbortReason, ControllerConfig, ControllerOutput, GoalPhase, GoalPose, GoalTracker, Observation,
+    p_control,
 };
 pub use geometry::{Pose2, Twist, WheelDistances, WheelPowers, WheelTicks};
 pub use lag::LagFeedforward;

@@ -88,8 +88,16 @@ pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
         .await
         .context("connecting the simulated robots")?;
     let shutdown = shutdown_on_signal();
-    let config =
-        CoordinatorConfig { api_token: args.api_token, ..CoordinatorConfig::new(args.http) };
+    // The VEX field, or a larger square one when the robots would not fit on it with clearance
+    // between their footprints.
+    let footprint_radius_m = proto::RobotConfig::default().footprint_radius_m;
+    let side_m = sim_agent::fleet::VEX_FIELD_M
+        .max(sim_agent::fitting_field_m(args.robots, footprint_radius_m));
+    let config = CoordinatorConfig {
+        api_token: args.api_token,
+        field: FieldInfo { width_m: side_m, height_m: side_m },
+        ..CoordinatorConfig::new(args.http)
+    };
     let running = coordinator::start(config, router.clone(), shutdown.clone())
         .await
         .with_context(|| format!("starting the coordinator on {}", args.http))?;
@@ -98,9 +106,14 @@ pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
             encoder_noise_ticks: args.encoder_noise_ticks,
             ..Default::default()
         },
+        field_width_m: side_m,
+        field_height_m: side_m,
         ..SimFleetConfig::new(args.robots)
     };
     println!("fleet demo: {} simulated robots, zenoh router on {endpoint}", args.robots);
+    if side_m > sim_agent::fleet::VEX_FIELD_M {
+        println!("field:     {side_m:.2} m square, to fit {} robots with clearance", args.robots);
+    }
     println!("dashboard: http://{}/", running.http_addr);
     println!("API:       http://{}/api/robots   (OpenAPI: /api/openapi.json)", running.http_addr);
     println!("Ctrl-C to stop.");

@@ -108,6 +108,89 @@ fn a_robot_that_cannot_move_stalls() {
     assert!((1.5..1.6).contains(&t_s), "stalled after {t_s} s");
 }
 
+/// Steps a tracker at a standstill, `held(t_s)` saying whether avoidance holds the robot
+/// back, until it ends or `max_s` passes; returns the phase and when.
+fn standstill(
+    tracker: &mut GoalTracker,
+    held: impl Fn(f64) -> bool,
+    max_s: f64,
+) -> (GoalPhase, f64) {
+    let stuck = Pose2::default();
+    let mut t_s = 0.0;
+    while t_s < max_s {
+        let observation = Observation { pose: stuck, speed_m_per_s: None, held_back: held(t_s) };
+        let phase = tracker.observe(&observation, 0.025).phase;
+        t_s += 0.025;
+        if phase.is_terminal() {
+            return (phase, t_s);
+        }
+    }
+    (tracker.phase(), t_s)
+}
+
+#[test]
+fn a_held_back_robot_waits_then_ends_blocked_not_stalled() {
+    let goal = GoalPose { x_m: 1.0, y_m: 0.0, heading_rad: 0.0 };
+    let config = ControllerConfig::default();
+    let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+    let (phase, t_s) = standstill(&mut tracker, |_| true, 20.0);
+    assert_eq!(phase, GoalPhase::Aborted(AbortReason::Blocked));
+    assert!((config.blocked_after_s..config.blocked_after_s + 0.1).contains(&t_s), "{t_s} s");
+    assert_eq!(AbortReason::Blocked.to_string(), "blocked");
+    // Held back only once, early: still waiting, not stalled, since no progress came after.
+    // (The blocked clock started at the first step, so it ends at the same time.)
+    let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+    let (phase, t_s) = standstill(&mut tracker, |t_s| t_s < 0.1, 20.0);
+    assert_eq!(phase, GoalPhase::Aborted(AbortReason::Blocked), "{t_s} s");
+    // Never held back: the plain stall window.
+    let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+    let (phase, t_s) = standstill(&mut tracker, |_| false, 20.0);
+    assert_eq!(phase, GoalPhase::Aborted(AbortReason::Stalled));
+    assert!(t_s < 1.6, "{t_s} s");
+}
+
+#[test]
+fn creeping_while_held_back_still_ends_blocked() {
+    // 3 mm of progress per second: more than the stall step, less than the blocked step.
+    let goal = GoalPose { x_m: 1.0, y_m: 0.0, heading_rad: 0.0 };
+    let config = ControllerConfig::default();
+    let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+    let mut t_s = 0.0;
+    let phase = loop {
+        let pose = Pose2::new(0.003 * t_s, 0.0, 0.0);
+        let observation = Observation { pose, speed_m_per_s: Some(0.003), held_back: true };
+        let phase = tracker.observe(&observation, 0.025).phase;
+        t_s += 0.025;
+        if phase.is_terminal() || t_s > 30.0 {
+            break phase;
+        }
+    };
+    assert_eq!(phase, GoalPhase::Aborted(AbortReason::Blocked), "{t_s} s");
+}
+
+#[test]
+fn passing_through_the_target_fast_is_not_settling() {
+    let goal = GoalPose { x_m: 1.0, y_m: 0.0, heading_rad: 0.0 };
+    let config = ControllerConfig::default();
+    let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+    // Inside tolerance for 0.2 s (twice the settle time), but at 0.2 m/s.
+    for _ in 0..8 {
+        let observation = Observation {
+            pose: Pose2::new(1.0, 0.0, 0.0),
+            speed_m_per_s: Some(0.2),
+            held_back: true,
+        };
+        assert_eq!(tracker.observe(&observation, 0.025).phase, GoalPhase::Active);
+    }
+    let slow = Observation {
+        pose: Pose2::new(1.0, 0.0, 0.0),
+        speed_m_per_s: Some(0.01),
+        held_back: false,
+    };
+    let phases: Vec<_> = (0..5).map(|_| tracker.observe(&slow, 0.025).phase).collect();
+    assert_eq!(phases.last(), Some(&GoalPhase::Succeeded), "{phases:?}");
+}
+
 #[test]
 fn timeout_aborts_and_terminal_phase_is_final() {
     let config = ControllerConfig { timeout_s: 0.5, ..ControllerConfig::default() };

@@ -1,0 +1,597 @@
+//! Reciprocal collision avoidance between the P-controller and `cmd_vel`: for every robot
+//! the coordinator drives, the velocity closest to its preferred one that keeps its footprint
+//! clear of every other robot (and the field's wall) for a short time horizon.
+//!
+//! The method is ORCA (optimal reciprocal collision avoidance, van den Berg et al.), through
+//! [`dodgy_2d`], a maintained Rust port of RVO2: each pair of cooperating robots takes half
+//! of the avoidance, so neither has to know the other's plan. A holonomic X-drive can take
+//! any direction the solver picks, which is why ORCA fits it directly.
+//!
+//! - **Who counts.** Every robot with a known pose is in the plan: robots driven to a goal
+//!   cooperate (they share the avoidance); teleoperated robots are, to the others, obstacles
+//!   moving at their velocity; idle, e-stopped, stale and offline robots are obstacles at
+//!   their last pose.
+//! - **Right of way.** Of two goal-driven robots, the one with the older goal takes the
+//!   smaller share of their avoidance ([`AvoidanceConfig::yield_share`] goes to the other):
+//!   in a crowd, someone always goes first, which loosens jams that an even split holds.
+//! - **Horizon.** A robot near its target looks ahead only as long as it still moves (down to
+//!   half a second): a robot that is about to stop need not avoid what would happen after.
+//! - **Teleop is slowed, never steered.** An operator expects the robot to go where the
+//!   stick points, or to stop: a teleoperated robot keeps its direction and gets the largest
+//!   share of its speed that keeps it clear of every robot and the wall for
+//!   [`AvoidanceConfig::teleop_horizon_s`]. Driven straight at a robot, it slows as the gap
+//!   closes and stops short of it.
+//! - **Footprints** are the robots' own radii plus [`AvoidanceConfig::safety_margin_m`], the
+//!   allowance for what ORCA's model leaves out: the loop's latency, the slew-limited ramps
+//!   and odometry error.
+//! - **The wall** is a closed obstacle around the field (clockwise, so it keeps robots in).
+//! - **Neighbour search** is a uniform grid whose cells are as wide as the farthest a robot
+//!   can reach within the horizon, so a plan costs O(n · neighbours), not O(n²); each robot
+//!   considers at most [`AvoidanceConfig::max_neighbours`] nearest robots in reach.
+//! - **Symmetry.** Perfectly symmetric encounters (two robots swapping head-on) give ORCA no
+//!   reason to pick a side, and they can stall facing each other. A robot that ORCA all but
+//!   stops while another robot is ahead of it therefore keeps right: its preferred velocity,
+//!   and the current velocity ORCA builds its constraints from, are turned clockwise by
+//!   [`AvoidanceConfig::keep_right_rad`]. ORCA picks the side of each pairwise constraint
+//!   from the relative velocity, so both agree on the right-hand side and slide past each
+//!   other. (Keeping right all the time turns a crowd into a slow vortex; only the stuck
+//!   ones lean.)
+//!
+//! Pure: no clock, no I/O; deterministic for the same input (dodgy only draws a random
+//! direction for two footprints whose centres coincide, which valid poses never give).
+
+use std::borrow::Cow;
+
+use dodgy_2d::{Agent, AvoidanceOptions, Obstacle, Vec2};
+use proto::FieldInfo;
+
+/// Below this share of its preferred speed, a robot counts as stuck (and keeps right).
+const STUCK_SHARE: f32 = 0.3;
+/// A robot asked for less than this is not stuck, just arriving, m/s.
+const STUCK_MIN_SPEED_M_PER_S: f32 = 0.05;
+
+/// Tuning of the avoidance step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AvoidanceConfig {
+    /// Off: every robot gets its preferred velocity (tests use it to show contacts happen).
+    /// Default on.
+    pub enabled: bool,
+    /// How far ahead collisions with other robots are avoided, s. Default 1.5.
+    pub time_horizon_s: f64,
+    /// How far ahead collisions with the wall are avoided, s. Default 0.4.
+    pub wall_time_horizon_s: f64,
+    /// Added to every footprint radius, m. Default 0.05.
+    pub safety_margin_m: f64,
+    /// Most robots one robot avoids at once (the nearest in reach). Default 10.
+    pub max_neighbours: usize,
+    /// A robot whose chosen velocity differs from its preferred one by more than this is
+    /// reported as held back by avoidance, m/s. Default 0.05.
+    pub held_back_m_per_s: f64,
+    /// The "pass on the right" turn of a stuck robot's preferred velocity while another robot
+    /// is ahead within reach, rad. Default 0.25 (≈ 14°).
+    pub keep_right_rad: f64,
+    /// How far ahead a teleoperated robot must stay clear at the speed it is given, s: it
+    /// closes a gap at most at `gap / teleop_horizon_s`. Default 1.0.
+    pub teleop_horizon_s: f64,
+    /// Keep right only when the plain answer all but stops the robot (below 30 % of its
+    /// preferred speed); false: whenever another robot is ahead. Default true.
+    pub keep_right_only_when_stuck: bool,
+    /// Two robots inside each other's safety margin part over this long, s. Default 0.25.
+    pub margin_recovery_s: f64,
+    /// Share of a pair's avoidance that the robot without the right of way takes, in
+    /// `[0.5, 0.99]` (0.5: both alike). Default 0.8.
+    pub yield_share: f64,
+}
+
+impl Default for AvoidanceConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            time_horizon_s: 1.5,
+            wall_time_horizon_s: 0.4,
+            safety_margin_m: 0.05,
+            max_neighbours: 10,
+            held_back_m_per_s: 0.05,
+            keep_right_rad: 0.25,
+            teleop_horizon_s: 1.0,
+            keep_right_only_when_stuck: true,
+            margin_recovery_s: 0.25,
+            yield_share: 0.8,
+        }
+    }
+}
+
+/// What a robot is to the plan this tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// Not driven by the coordinator: an obstacle at its pose, moving at its velocity.
+    Obstacle,
+    /// Driven to a goal: cooperates with the other goal-driven robots.
+    Goal,
+    /// Teleoperated: avoids every other robot fully, and is an obstacle to them.
+    Teleop,
+}
+
+/// One robot as the planner sees it. Floor frame, SI units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanAgent {
+    /// Chassis centre, m.
+    pub position_m: [f64; 2],
+    /// Current velocity, m/s: the last commanded one for robots the coordinator drives, the
+    /// measured one for the others.
+    pub velocity_m_per_s: [f64; 2],
+    /// Footprint radius, m (the margin is added by the planner).
+    pub radius_m: f64,
+    /// Top translation speed, m/s.
+    pub max_speed_m_per_s: f64,
+    /// Where it wants to go, m/s (ignored for obstacles).
+    pub preferred_m_per_s: [f64; 2],
+    /// How it takes part.
+    pub role: Role,
+    /// Right of way among goal-driven robots: lower goes first (the coordinator uses the goal
+    /// id, so older goals go first).
+    pub priority: u64,
+    /// How far ahead this robot avoids the others, s: at most
+    /// [`AvoidanceConfig::time_horizon_s`]; less for a robot that will have stopped sooner
+    /// (it is close to its target), since a collision after that is none.
+    pub horizon_s: f64,
+}
+
+/// The planner's answer for one driven robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Avoided {
+    /// The velocity to command, m/s, floor frame.
+    pub velocity_m_per_s: [f64; 2],
+    /// Whether it differs from the preferred velocity by more than
+    /// [`AvoidanceConfig::held_back_m_per_s`].
+    pub held_back: bool,
+}
+
+/// The avoidance step, with buffers reused from tick to tick.
+#[derive(Debug, Clone, Default)]
+pub struct Avoidance {
+    config: AvoidanceConfig,
+    cells: Vec<Vec<usize>>,
+    candidates: Vec<(f32, usize)>,
+}
+
+impl Avoidance {
+    /// A planner with `config`.
+    pub fn new(config: AvoidanceConfig) -> Self {
+        Self { config, cells: Vec::new(), candidates: Vec::new() }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &AvoidanceConfig {
+        &self.config
+    }
+
+    /// Plans every driven robot of `agents` (or only `agents[only]`), on `field`, for a
+    /// loop of `dt_s`. `out[i]` is `Some` for each planned robot and `None` for the rest.
+    pub fn plan(
+        &mut self,
+        agents: &[PlanAgent],
+        field: FieldInfo,
+        dt_s: f64,
+        only: Option<usize>,
+        out: &mut Vec<Option<Avoided>>,
+    ) {
+        out.clear();
+        out.resize(agents.len(), None);
+        let planned =
+            |idx: usize| agents[idx].role != Role::Obstacle && only.is_none_or(|o| o == idx);
+        if !self.config.enabled {
+            for idx in (0..agents.len()).filter(|idx| planned(*idx)) {
+                let agent = &agents[idx];
+                let velocity = clamp_speed(agent.preferred_m_per_s, agent.max_speed_m_per_s);
+                out[idx] = Some(Avoided { velocity_m_per_s: velocity, held_back: false });
+            }
+            return;
+        }
+        let margin_m = self.config.safety_margin_m;
+        let fastest_m_per_s = agents.iter().map(|a| a.max_speed_m_per_s).fold(0.0, f64::max);
+        let largest_m = agents.iter().map(|a| a.radius_m).fold(0.0, f64::max) + margin_m;
+        // Farthest two robots can close in on each other within the horizon, rim to rim.
+        let reach_m = 2.0 * largest_m + 2.0 * fastest_m_per_s * self.config.time_horizon_s;
+        let grid = self.build_grid(agents, field, reach_m);
+        let wall = [Cow::Owned(Obstacle::Closed {
+            vertices: vec![
+                Vec2::new(0.0, 0.0),
+                Vec2::new(0.0, field.height_m as f32),
+                Vec2::new(field.width_m as f32, field.height_m as f32),
+                Vec2::new(field.width_m as f32, 0.0),
+            ],
+        })];
+        // Inside each other's margins (not touching yet), robots part over this long rather
+        // than in one loop: the margin is an allowance, not a wall.
+        let time_step = dt_s.max(self.config.margin_recovery_s).max(1e-3) as f32;
+        let mut neighbours: Vec<Cow<'_, Agent>> = Vec::with_capacity(self.config.max_neighbours);
+        for idx in (0..agents.len()).filter(|idx| planned(*idx)) {
+            let agent = &agents[idx];
+            self.gather_candidates(agents, &grid, idx, reach_m);
+            if agent.role == Role::Teleop {
+                out[idx] = Some(self.slow_down(agents, idx, field));
+                continue;
+            }
+            neighbours.clear();
+            let mut someone_ahead = false;
+            let preferred = vec2(agent.preferred_m_per_s);
+            for &(_, other_idx) in &self.candidates {
+                let other = &agents[other_idx];
+                // Goal-driven robots share the avoidance, the one with the right of way taking
+                // the smaller part; the solver takes it all from the rest. My share is
+                // 1 / (1 + theirs).
+                let yielding = self.config.yield_share.clamp(0.5, 0.99);
+                let responsibility = match (agent.role, other.role) {
+                    (Role::Goal, Role::Goal) if other.priority < agent.priority => {
+                        ((1.0 - yielding) / yielding) as f32
+                    }
+                    (Role::Goal, Role::Goal) if other.priority > agent.priority => {
+                        (yielding / (1.0 - yielding)) as f32
+                    }
+                    (Role::Goal, Role::Goal) => 1.0,
+                    _ => 0.0,
+                };
+                let offset = vec2(other.position_m) - vec2(agent.position_m);
+                someone_ahead |= offset.dot(preferred) > 0.0;
+                neighbours.push(Cow::Owned(orca_agent(other, margin_m, responsibility)));
+            }
+            let options = AvoidanceOptions {
+                obstacle_margin: (agent.radius_m + margin_m) as f32,
+                time_horizon: agent.horizon_s.clamp(0.1, self.config.time_horizon_s) as f32,
+                obstacle_time_horizon: self.config.wall_time_horizon_s as f32,
+            };
+            let max_speed = agent.max_speed_m_per_s as f32;
+            let me = orca_agent(agent, margin_m, 1.0);
+            let mut chosen = me.compute_avoiding_velocity(
+                &neighbours,
+                &wall,
+                preferred,
+                max_speed,
+                time_step,
+                &options,
+            );
+            // Keep right when the plain answer all but stops the robot: both what it wants and
+            // where ORCA takes it to be heading lean right, so that the side of every pairwise
+            // constraint is the right-hand one.
+            let stuck = chosen.length() < STUCK_SHARE * preferred.length().min(max_speed)
+                && preferred.length() > STUCK_MIN_SPEED_M_PER_S;
+            if someone_ahead && (stuck || !self.config.keep_right_only_when_stuck) {
+                let keep_right = Vec2::from_angle(-self.config.keep_right_rad as f32);
+                let leaning = Agent { velocity: keep_right.rotate(me.velocity), ..me.clone() };
+                chosen = leaning.compute_avoiding_velocity(
+                    &neighbours,
+                    &wall,
+                    keep_right.rotate(preferred),
+                    max_speed,
+                    time_step,
+                    &options,
+                );
+            }
+            let velocity = if chosen.is_finite() {
+                clamp_speed([f64::from(chosen.x), f64::from(chosen.y)], agent.max_speed_m_per_s)
+            } else {
+                [0.0, 0.0]
+            };
+            let wanted = clamp_speed(agent.preferred_m_per_s, agent.max_speed_m_per_s);
+            let difference = (velocity[0] - wanted[0]).hypot(velocity[1] - wanted[1]);
+            out[idx] = Some(Avoided {
+                velocity_m_per_s: velocity,
+                held_back: difference > self.config.held_back_m_per_s,
+            });
+        }
+    }
+
+    /// The teleop guard: `agents[idx]`'s preferred velocity scaled down to the largest share
+    /// (in steps of 5 %) that keeps it clear of the candidates and the wall for the teleop
+    /// horizon, each candidate moving at its own velocity.
+    fn slow_down(&self, agents: &[PlanAgent], idx: usize, field: FieldInfo) -> Avoided {
+        let agent = &agents[idx];
+        let margin_m = self.config.safety_margin_m;
+        let horizon_s = self.config.teleop_horizon_s;
+        let wanted = clamp_speed(agent.preferred_m_per_s, agent.max_speed_m_per_s);
+        let clear = |share: f64| {
+            let velocity = [wanted[0] * share, wanted[1] * share];
+            let walls_clear = wall_gaps(agent.position_m, agent.radius_m + margin_m, field)
+                .iter()
+                .all(|(gap_m, normal)| {
+                    let closing = velocity[0] * normal[0] + velocity[1] * normal[1];
+                    closing <= 0.0 || closing * horizon_s <= gap_m.max(0.0)
+                });
+            walls_clear
+                && self.candidates.iter().all(|&(_, other_idx)| {
+                    let other = &agents[other_idx];
+                    let reach_m = agent.radius_m + other.radius_m + 2.0 * margin_m;
+                    let offset = [
+                        other.position_m[0] - agent.position_m[0],
+                        other.position_m[1] - agent.position_m[1],
+                    ];
+                    let closing = [
+                        other.velocity_m_per_s[0] - velocity[0],
+                        other.velocity_m_per_s[1] - velocity[1],
+                    ];
+                    !collides_within(offset, closing, reach_m, horizon_s)
+                })
+        };
+        let share = (0..=20).rev().map(|step| f64::from(step) / 20.0).find(|share| clear(*share));
+        let share = share.unwrap_or(0.0);
+        let velocity = [wanted[0] * share, wanted[1] * share];
+        let difference = (1.0 - share) * wanted[0].hypot(wanted[1]);
+        Avoided {
+            velocity_m_per_s: velocity,
+            held_back: difference > self.config.held_back_m_per_s,
+        }
+    }
+
+    /// The other robots within reach of `agents[idx]`, nearest first, at most
+    /// `max_neighbours`, into `self.candidates`.
+    fn gather_candidates(&mut self, agents: &[PlanAgent], grid: &Grid, idx: usize, reach_m: f64) {
+        self.candidates.clear();
+        let position = vec2(agents[idx].position_m);
+        let (cx, cy) = grid.cell_of(agents[idx].position_m);
+        let reach_sq = (reach_m * reach_m) as f32;
+        for ny in cy.saturating_sub(1)..=(cy + 1).min(grid.ny - 1) {
+            for nx in cx.saturating_sub(1)..=(cx + 1).min(grid.nx - 1) {
+                for &other_idx in &self.cells[ny * grid.nx + nx] {
+                    if other_idx == idx {
+                        continue;
+                    }
+                    let distance_sq =
+                        (vec2(agents[other_idx].position_m) - position).length_squared();
+                    if distance_sq <= reach_sq {
+                        self.candidates.push((distance_sq, other_idx));
+                    }
+                }
+            }
+        }
+        let keep = self.config.max_neighbours;
+        if self.candidates.len() > keep {
+            self.candidates.select_nth_unstable_by(keep, |a, b| a.0.total_cmp(&b.0));
+            self.candidates.truncate(keep);
+        }
+        // Deterministic order whatever the selection did.
+        self.candidates.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    }
+
+    fn build_grid(&mut self, agents: &[PlanAgent], field: FieldInfo, cell_m: f64) -> Grid {
+        let cell_m = cell_m.max(0.1);
+        let nx = ((field.width_m / cell_m).ceil() as usize).clamp(1, 128);
+        let ny = ((field.height_m / cell_m).ceil() as usize).clamp(1, 128);
+        let grid = Grid {
+            nx,
+            ny,
+            cell_x_m: field.width_m / nx as f64,
+            cell_y_m: field.height_m / ny as f64,
+        };
+        self.cells.resize_with(nx * ny, Vec::new);
+        self.cells.truncate(nx * ny);
+        for cell in &mut self.cells {
+            cell.clear();
+        }
+        for (idx, agent) in agents.iter().enumerate() {
+            let (cx, cy) = grid.cell_of(agent.position_m);
+            self.cells[cy * nx + cx].push(idx);
+        }
+        grid
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Grid {
+    nx: usize,
+    ny: usize,
+    cell_x_m: f64,
+    cell_y_m: f64,
+}
+
+impl Grid {
+    fn cell_of(&self, position_m: [f64; 2]) -> (usize, usize) {
+        let index = |value: f64, cell: f64, n: usize| {
+            if value.is_finite() && value > 0.0 { ((value / cell) as usize).min(n - 1) } else { 0 }
+        };
+        (index(position_m[0], self.cell_x_m, self.nx), index(position_m[1], self.cell_y_m, self.ny))
+    }
+}
+
+/// Whether a circle of radius `reach_m` around `offset` (relative position), moving at
+/// `velocity` relative to the origin, comes within reach of the origin in `[0, horizon_s]`;
+/// already within reach, whether it is getting closer.
+fn collides_within(offset: [f64; 2], velocity: [f64; 2], reach_m: f64, horizon_s: f64) -> bool {
+    let a = velocity[0] * velocity[0] + velocity[1] * velocity[1];
+    let b = 2.0 * (offset[0] * velocity[0] + offset[1] * velocity[1]);
+    let c = offset[0] * offset[0] + offset[1] * offset[1] - reach_m * reach_m;
+    if c <= 0.0 {
+        return b < 0.0;
+    }
+    let discriminant = b * b - 4.0 * a * c;
+    if a <= f64::EPSILON || discriminant < 0.0 {
+        return false;
+    }
+    let first_contact_s = (-b - discriminant.sqrt()) / (2.0 * a);
+    (0.0..=horizon_s).contains(&first_contact_s)
+}
+
+/// The gap between a circle at `position_m` of `radius_m` and each wall of `field`, with the
+/// wall's outward normal.
+fn wall_gaps(position_m: [f64; 2], radius_m: f64, field: FieldInfo) -> [(f64, [f64; 2]); 4] {
+    let [x, y] = position_m;
+    [
+        (x - radius_m, [-1.0, 0.0]),
+        (field.width_m - x - radius_m, [1.0, 0.0]),
+        (y - radius_m, [0.0, -1.0]),
+        (field.height_m - y - radius_m, [0.0, 1.0]),
+    ]
+}
+
+fn orca_agent(agent: &PlanAgent, margin_m: f64, responsibility: f32) -> Agent {
+    Agent {
+        position: vec2(agent.position_m),
+        velocity: vec2(agent.velocity_m_per_s),
+        radius: (agent.radius_m + margin_m) as f32,
+        avoidance_responsibility: responsibility,
+    }
+}
+
+fn vec2(value: [f64; 2]) -> Vec2 {
+    Vec2::new(value[0] as f32, value[1] as f32)
+}
+
+/// `velocity` scaled down to at most `max_speed_m_per_s` (a hair under it, so that the
+/// robot's own limit check, which lets the limit itself pass, never sees more).
+fn clamp_speed(velocity: [f64; 2], max_speed_m_per_s: f64) -> [f64; 2] {
+    let speed = velocity[0].hypot(velocity[1]);
+    let cap = max_speed_m_per_s * (1.0 - 1e-6);
+    if speed > cap && speed > 0.0 {
+        [velocity[0] * cap / speed, velocity[1] * cap / speed]
+    } else {
+        velocity
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FIELD: FieldInfo = FieldInfo { width_m: 3.66, height_m: 3.66 };
+
+    fn agent(x: f64, y: f64, preferred: [f64; 2], role: Role) -> PlanAgent {
+        PlanAgent {
+            position_m: [x, y],
+            velocity_m_per_s: if role == Role::Obstacle { [0.0, 0.0] } else { preferred },
+            radius_m: 0.23,
+            max_speed_m_per_s: 0.74,
+            preferred_m_per_s: preferred,
+            role,
+            priority: 0,
+            horizon_s: 1.5,
+        }
+    }
+
+    fn plan(agents: &[PlanAgent], config: AvoidanceConfig) -> Vec<Option<Avoided>> {
+        let mut out = Vec::new();
+        Avoidance::new(config).plan(agents, FIELD, 0.025, None, &mut out);
+        out
+    }
+
+    #[test]
+    fn a_free_robot_keeps_its_preferred_velocity() {
+        let out = plan(
+            &[agent(1.0, 1.0, [0.5, 0.0], Role::Goal), agent(3.0, 3.0, [0.0, 0.0], Role::Obstacle)],
+            AvoidanceConfig::default(),
+        );
+        let avoided = out[0].expect("planned");
+        assert!((avoided.velocity_m_per_s[0] - 0.5).abs() < 1e-3, "{avoided:?}");
+        assert!(!avoided.held_back);
+        assert_eq!(out[1], None, "obstacles are not planned");
+    }
+
+    #[test]
+    fn a_robot_heading_for_a_parked_one_slows_or_turns_away() {
+        let out = plan(
+            &[
+                agent(1.0, 1.83, [0.7, 0.0], Role::Goal),
+                agent(1.6, 1.83, [0.0, 0.0], Role::Obstacle),
+            ],
+            AvoidanceConfig::default(),
+        );
+        let avoided = out[0].expect("planned");
+        assert!(avoided.held_back, "{avoided:?}");
+        // Closing at 0.7 m/s with 0.04 m of clearance beyond the margins is not allowed.
+        assert!(avoided.velocity_m_per_s[0] < 0.2, "{avoided:?}");
+    }
+
+    #[test]
+    fn head_on_robots_both_give_way_to_opposite_sides() {
+        let out = plan(
+            &[agent(1.2, 1.83, [0.7, 0.0], Role::Goal), agent(2.4, 1.83, [-0.7, 0.0], Role::Goal)],
+            AvoidanceConfig::default(),
+        );
+        let (a, b) = (out[0].expect("a"), out[1].expect("b"));
+        assert!(a.held_back && b.held_back);
+        assert!(a.velocity_m_per_s[1] * b.velocity_m_per_s[1] < 0.0, "{a:?} {b:?}");
+    }
+
+    #[test]
+    fn robots_stuck_face_to_face_keep_right() {
+        // At rest, nose to nose, each wanting the other's place.
+        let mut a = agent(1.5, 1.83, [0.7, 0.0], Role::Goal);
+        let mut b = agent(2.07, 1.83, [-0.7, 0.0], Role::Goal);
+        a.velocity_m_per_s = [0.0, 0.0];
+        b.velocity_m_per_s = [0.0, 0.0];
+        let out = plan(&[a, b], AvoidanceConfig::default());
+        let (a, b) = (out[0].expect("a"), out[1].expect("b"));
+        // Each leans to its own right: a (going +x) to −y, b (going −x) to +y.
+        assert!(a.velocity_m_per_s[1] < 0.0 && b.velocity_m_per_s[1] > 0.0, "{a:?} {b:?}");
+    }
+
+    #[test]
+    fn teleop_keeps_its_direction_and_slows_for_what_is_ahead() {
+        let parked = agent(1.8, 1.83, [0.0, 0.0], Role::Obstacle);
+        let far =
+            plan(&[agent(0.5, 1.83, [0.6, 0.0], Role::Teleop), parked], AvoidanceConfig::default());
+        let far = far[0].expect("planned");
+        assert_eq!(far.velocity_m_per_s, [0.6, 0.0], "1.3 m away: no need to slow");
+        assert!(!far.held_back);
+        let near =
+            plan(&[agent(1.2, 1.83, [0.6, 0.0], Role::Teleop), parked], AvoidanceConfig::default());
+        let near = near[0].expect("planned");
+        assert!(near.held_back, "{near:?}");
+        // 0.04 m of gap beyond the margins: at most 0.04 m/s toward it, and never sideways.
+        assert!(near.velocity_m_per_s[0] <= 0.04 + 1e-9, "{near:?}");
+        assert_eq!(near.velocity_m_per_s[1], 0.0);
+        let away = plan(
+            &[agent(1.2, 1.83, [-0.6, 0.0], Role::Teleop), parked],
+            AvoidanceConfig::default(),
+        );
+        assert_eq!(away[0].expect("planned").velocity_m_per_s, [-0.6, 0.0], "backing off is free");
+    }
+
+    #[test]
+    fn the_wall_caps_the_speed_toward_it() {
+        let out = plan(&[agent(0.3, 1.83, [-0.7, 0.0], Role::Goal)], AvoidanceConfig::default());
+        let avoided = out[0].expect("planned");
+        assert!(avoided.velocity_m_per_s[0] > -0.1, "{avoided:?}");
+    }
+
+    #[test]
+    fn disabled_avoidance_passes_the_preferred_velocity_through_capped() {
+        let config = AvoidanceConfig { enabled: false, ..AvoidanceConfig::default() };
+        let out = plan(
+            &[
+                agent(1.0, 1.83, [2.0, 0.0], Role::Goal),
+                agent(1.3, 1.83, [0.0, 0.0], Role::Obstacle),
+            ],
+            config,
+        );
+        let avoided = out[0].expect("planned");
+        assert!((avoided.velocity_m_per_s[0] - 0.74).abs() < 1e-5, "{avoided:?}");
+        assert!(!avoided.held_back);
+    }
+
+    #[test]
+    fn only_plans_the_one_asked_for() {
+        let agents =
+            [agent(1.0, 1.0, [0.5, 0.0], Role::Goal), agent(2.5, 2.5, [0.5, 0.0], Role::Goal)];
+        let mut out = Vec::new();
+        Avoidance::new(AvoidanceConfig::default()).plan(&agents, FIELD, 0.025, Some(1), &mut out);
+        assert_eq!(out[0], None);
+        assert!(out[1].is_some());
+    }
+
+    #[test]
+    fn a_crowd_plans_with_bounded_neighbours() {
+        // 400 robots on a 20 m field: each considers at most 10 others.
+        let field = FieldInfo { width_m: 20.0, height_m: 20.0 };
+        let agents: Vec<PlanAgent> = (0..400)
+            .map(|i| {
+                let (x, y) = (0.5 + (i % 20) as f64 * 0.95, 0.5 + (i / 20) as f64 * 0.95);
+                agent(x, y, [0.3, 0.2], Role::Goal)
+            })
+            .collect();
+        let mut out = Vec::new();
+        let mut planner = Avoidance::new(AvoidanceConfig::default());
+        planner.plan(&agents, field, 0.025, None, &mut out);
+        assert!(out.iter().all(Option::is_some));
+        assert!(planner.candidates.len() <= 10);
+    }
+}

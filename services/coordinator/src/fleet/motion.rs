@@ -1,0 +1,247 @@
+//! The one motion path of the fleet: preferred velocities (the P-controller for goals, the
+//! operator's for teleop), then the avoidance step, then `cmd_vel`. Goals and teleop (and
+//! anything else that moves a robot) go through [`Fleet::drive`], so nothing reaches a robot
+//! without passing the avoidance step.
+
+use drive::envelope::{max_speed_along, omega_headroom_rad_per_s};
+use drive::{GoalPhase, Observation, Pose2};
+use proto::{FleetEvent, Frame, GoalState, Pose, RobotId, TeleopRequest, VelocityGoal};
+
+use super::{Effect, Fleet, RobotLimits};
+use crate::avoidance::{PlanAgent, Role};
+
+/// What [`Fleet::drive`] sent to the one robot it was asked about.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct Planned {
+    /// The velocity goal sent (floor frame, after avoidance).
+    pub(super) sent: VelocityGoal,
+    /// Whether avoidance limited it (it differs from what was asked for).
+    pub(super) limited: bool,
+}
+
+/// A goal whose tracker reached its end in this step.
+struct Ended {
+    robot_id: RobotId,
+    state: GoalState,
+    reason: Option<String>,
+}
+
+impl Fleet {
+    /// Plans and commands every robot the coordinator drives (or only `only`), `dt_s` after
+    /// the previous tick, and returns what was sent to `only`, if it was planned.
+    ///
+    /// Every robot with a pose takes part: driven robots get a command, the others are
+    /// obstacles (see [`crate::avoidance`]). With `only`, the other goals' controllers are not
+    /// stepped; the robots keep their last commanded velocities in the plan.
+    pub(super) fn drive(
+        &mut self,
+        now_ms: u64,
+        dt_s: f64,
+        only: Option<&RobotId>,
+        effects: &mut Vec<Effect>,
+    ) -> Option<Planned> {
+        let expired: Vec<RobotId> = self
+            .robots
+            .iter()
+            .filter(|(id, entry)| {
+                only.is_none_or(|only| only == *id)
+                    && entry.teleop.is_some_and(|teleop| teleop.until_ms <= now_ms)
+            })
+            .map(|(id, _)| id.clone())
+            .collect();
+        for robot_id in &expired {
+            self.stop_teleop(robot_id, now_ms, effects);
+        }
+
+        let mut ids = Vec::with_capacity(self.robots.len());
+        let mut agents = Vec::with_capacity(self.robots.len());
+        let mut wanted = Vec::with_capacity(self.robots.len());
+        let mut ended = Vec::new();
+        let controller = self.config.controller;
+        for (robot_id, entry) in &mut self.robots {
+            let Some(pose) = entry.pose.as_ref() else { continue };
+            let limits = entry.limits(&controller);
+            let here = only.is_none_or(|only| only == robot_id);
+            let held_back = entry.held_back;
+            let mut horizon_s = self.config.avoidance.time_horizon_s;
+            let (role, preferred, direct, omega) = if let Some(record) = entry.goal.as_mut()
+                && let Some(tracker) = record.tracker.as_mut()
+            {
+                if here {
+                    let observation = Observation {
+                        pose: Pose2::new(pose.x_m, pose.y_m, pose.heading_rad),
+                        speed_m_per_s: Some(pose.vx_m_per_s.hypot(pose.vy_m_per_s)),
+                        held_back,
+                    };
+                    let output = tracker.observe(&observation, dt_s);
+                    record.status.distance_m = Some(output.distance_m);
+                    record.status.heading_error_rad = Some(output.heading_error_rad);
+                    match output.phase {
+                        GoalPhase::Active => {
+                            if record.status.state != GoalState::Active {
+                                record.status.state = GoalState::Active;
+                                record.status.updated_ms = now_ms;
+                                effects.push(Effect::Broadcast(FleetEvent::Goal {
+                                    goal: record.status.clone(),
+                                }));
+                            }
+                        }
+                        GoalPhase::Succeeded => {
+                            ended.push(Ended {
+                                robot_id: robot_id.clone(),
+                                state: GoalState::Succeeded,
+                                reason: None,
+                            });
+                            continue;
+                        }
+                        GoalPhase::Aborted(reason) => {
+                            ended.push(Ended {
+                                robot_id: robot_id.clone(),
+                                state: GoalState::Aborted,
+                                reason: Some(reason.to_string()),
+                            });
+                            continue;
+                        }
+                    }
+                    let direct = output.command_floor;
+                    let command = direct;
+                    let speed = command.vx_m_per_s.hypot(command.vy_m_per_s);
+                    // It will be at its target in about `distance / speed` (plus braking).
+                    if speed > 0.0 {
+                        horizon_s =
+                            horizon_s.min(MIN_GOAL_HORIZON_S.max(output.distance_m / speed));
+                    }
+                    let preferred = [command.vx_m_per_s, command.vy_m_per_s];
+                    (
+                        Role::Goal,
+                        preferred,
+                        [direct.vx_m_per_s, direct.vy_m_per_s],
+                        command.omega_rad_per_s,
+                    )
+                } else {
+                    (Role::Goal, [0.0, 0.0], [0.0, 0.0], 0.0)
+                }
+            } else if let Some(teleop) = entry.teleop {
+                let request = teleop.request;
+                let asked = floor_velocity(&request, pose);
+                (Role::Teleop, asked, asked, request.omega_rad_per_s)
+            } else {
+                (Role::Obstacle, [0.0, 0.0], [0.0, 0.0], 0.0)
+            };
+            let velocity_m_per_s = match (role, entry.commanded_m_per_s) {
+                (Role::Obstacle, _) | (_, None) => [pose.vx_m_per_s, pose.vy_m_per_s],
+                (_, Some(commanded)) => commanded,
+            };
+            agents.push(PlanAgent {
+                position_m: [pose.x_m, pose.y_m],
+                velocity_m_per_s,
+                radius_m: limits.footprint_radius_m,
+                max_speed_m_per_s: speed_cap(&limits, preferred, pose.heading_rad),
+                preferred_m_per_s: preferred,
+                role,
+                priority: entry.goal.as_ref().map_or(u64::MAX, |record| record.status.goal_id),
+                horizon_s,
+            });
+            ids.push(robot_id.clone());
+            wanted.push((limits, omega, pose.heading_rad, direct));
+        }
+        for Ended { robot_id, state, reason } in ended {
+            self.end_goal(&robot_id, state, reason, now_ms, effects);
+        }
+
+        let only_idx = match only {
+            Some(only) => Some(ids.iter().position(|id| id == only)?),
+            None => None,
+        };
+        let mut planned = Vec::new();
+        let plan_dt_s = dt_s.max(self.config.loop_period_s);
+        self.avoidance.plan(&agents, self.config.field, plan_dt_s, only_idx, &mut planned);
+
+        let mut outcome = None;
+        for (idx, avoided) in planned.iter().enumerate() {
+            let Some(avoided) = avoided else { continue };
+            let robot_id = &ids[idx];
+            let (limits, omega, heading_rad, direct) = wanted[idx];
+            let (velocity, omega) = feasible(&limits, avoided.velocity_m_per_s, omega, heading_rad);
+            // Held back: the robot is sent something else than its goal or teleop asks for
+            // (avoidance changed it, or the traffic schedule makes it wait or go round).
+            let (asked, _) = feasible(&limits, direct, 0.0, heading_rad);
+            let held_back = (velocity[0] - asked[0]).hypot(velocity[1] - asked[1])
+                > self.config.avoidance.held_back_m_per_s;
+            let ttl_ms = self.config.command_ttl_ms;
+            let goal =
+                self.velocity_goal(Frame::Floor, velocity[0], velocity[1], omega, ttl_ms, now_ms);
+            if let Some(entry) = self.robots.get_mut(robot_id) {
+                entry.commanded_m_per_s = Some(velocity);
+                if entry.held_back != held_back {
+                    entry.held_back = held_back;
+                    effects.push(Effect::Broadcast(FleetEvent::HeldBack {
+                        robot_id: robot_id.clone(),
+                        held_back,
+                    }));
+                }
+            }
+            if Some(idx) == only_idx {
+                outcome = Some(Planned { sent: goal.clone(), limited: held_back });
+            }
+            effects.push(Effect::SendVelocity(robot_id.clone(), goal));
+        }
+        outcome
+    }
+}
+
+/// The shortest avoidance horizon of a robot close to its target, s.
+const MIN_GOAL_HORIZON_S: f64 = 0.5;
+
+/// Share of the wheels' speed that translation is planned with; the rest stays free for
+/// turning, so the robot does what was planned instead of desaturating it.
+const TRANSLATION_SHARE: f64 = 0.85;
+
+/// `v_floor` in the robot frame at heading `heading_rad`.
+fn robot_frame(v_floor: [f64; 2], heading_rad: f64) -> [f64; 2] {
+    let (sin, cos) = heading_rad.sin_cos();
+    [cos * v_floor[0] + sin * v_floor[1], -sin * v_floor[0] + cos * v_floor[1]]
+}
+
+/// The fastest the robot is asked to translate in the direction of `v_floor`: its own limit,
+/// within its wheels' envelope in that direction (less the share kept for turning).
+fn speed_cap(limits: &RobotLimits, v_floor: [f64; 2], heading_rad: f64) -> f64 {
+    let along = max_speed_along(robot_frame(v_floor, heading_rad), limits.wheel_free_speed_m_per_s);
+    limits.max_speed_m_per_s.min(TRANSLATION_SHARE * along)
+}
+
+/// `v_floor` scaled into the envelope, and the rotation that fits beside it: what the robot
+/// will do exactly, with no desaturation.
+fn feasible(
+    limits: &RobotLimits,
+    v_floor: [f64; 2],
+    omega_rad_per_s: f64,
+    heading_rad: f64,
+) -> ([f64; 2], f64) {
+    let cap = speed_cap(limits, v_floor, heading_rad);
+    let speed = v_floor[0].hypot(v_floor[1]);
+    let velocity =
+        if speed > cap { [v_floor[0] * cap / speed, v_floor[1] * cap / speed] } else { v_floor };
+    let headroom = omega_headroom_rad_per_s(
+        robot_frame(velocity, heading_rad),
+        limits.wheel_free_speed_m_per_s,
+        limits.center_to_wheel_m,
+    );
+    let omega_cap = limits.max_omega_rad_per_s.min(headroom);
+    (velocity, omega_rad_per_s.clamp(-omega_cap, omega_cap))
+}
+
+/// A teleop request's translation in the floor frame: a robot-frame request is turned with
+/// the robot's latest heading (`v_F = floor_from_robot(θ) · v_R`).
+fn floor_velocity(request: &TeleopRequest, pose: &Pose) -> [f64; 2] {
+    match request.frame {
+        Frame::Floor => [request.vx_m_per_s, request.vy_m_per_s],
+        Frame::Robot => {
+            let (sin, cos) = pose.heading_rad.sin_cos();
+            [
+                cos * request.vx_m_per_s - sin * request.vy_m_per_s,
+                sin * request.vx_m_per_s + cos * request.vy_m_per_s,
+            ]
+        }
+    }
+}

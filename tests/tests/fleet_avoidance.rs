@@ -1,0 +1,246 @@
+//! Network-free multi-robot simulations: the coordinator's fleet core, the robots' loops and
+//! the shared world stepped together in virtual time ([`VirtualFleet`]), seeded.
+//!
+//! Robots driven to crossing goals never touch (0 contacts), every goal ends, symmetric
+//! swaps do not deadlock, teleop cannot drive into a robot, a fleet with a slower and a
+//! larger robot works, and with avoidance turned off the same swaps collide, counted, which
+//! shows that the contact detector sees them.
+
+use std::f64::consts::PI;
+
+use coordinator::avoidance::AvoidanceConfig;
+use drive::Pose2;
+use proto::{DriveGoal, Frame, GoalState, RobotConfig, RobotId, TeleopRequest};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use sim_agent::WorldContact;
+use sim_agent::world::Touched;
+use tests::virtual_fleet::{VirtualFleet, VirtualFleetConfig, VirtualRobotSpec};
+
+const FIELD_M: f64 = 3.66;
+const CENTER_M: f64 = FIELD_M / 2.0;
+
+fn goal(x_m: f64, y_m: f64, heading_rad: f64) -> DriveGoal {
+    DriveGoal { x_m, y_m, heading_rad, tolerance_m: None, tolerance_rad: None, timeout_s: None }
+}
+
+/// `n` robots evenly on a circle of `radius_m` around the field's centre, each facing a
+/// direction of its own.
+fn circle(n: usize, radius_m: f64, seed: u64) -> anyhow::Result<Vec<VirtualRobotSpec>> {
+    (0..n)
+        .map(|idx| {
+            let angle = 2.0 * PI * idx as f64 / n as f64;
+            let start = Pose2::new(
+                CENTER_M + radius_m * angle.cos(),
+                CENTER_M + radius_m * angle.sin(),
+                0.7 * idx as f64,
+            );
+            VirtualRobotSpec::new(idx, start, seed)
+        })
+        .collect()
+}
+
+fn robot_contacts(contacts: &[WorldContact]) -> usize {
+    contacts.iter().filter(|contact| matches!(contact.other, Touched::Body(_))).count()
+}
+
+/// What an antipodal swap did.
+struct Swap {
+    fleet: VirtualFleet,
+    ended: bool,
+    elapsed_s: f64,
+}
+
+/// Every robot of a circle drives to the point opposite it, keeping its heading.
+fn antipodal_swap(n: usize, radius_m: f64, avoidance: AvoidanceConfig) -> anyhow::Result<Swap> {
+    let mut config = VirtualFleetConfig::with_robots(circle(n, radius_m, n as u64)?);
+    config.avoidance = avoidance;
+    let mut fleet = VirtualFleet::new(config)?;
+    for id in fleet.robot_ids() {
+        let start = fleet.truth(&id);
+        let target =
+            goal(2.0 * CENTER_M - start.x_m, 2.0 * CENTER_M - start.y_m, start.heading_rad);
+        fleet.set_goal(&id, target)?;
+    }
+    let ids = fleet.robot_ids();
+    let started_s = fleet.now_s();
+    let ended = fleet.run_until(90.0, |fleet| {
+        ids.iter().all(|id| fleet.goal(id).is_some_and(|goal| goal.state.is_terminal()))
+    });
+    let elapsed_s = fleet.now_s() - started_s;
+    Ok(Swap { fleet, ended, elapsed_s })
+}
+
+#[test]
+fn antipodal_swaps_of_2_4_8_and_16_robots_succeed_without_a_contact() -> anyhow::Result<()> {
+    for (n, radius_m) in [(2, 1.2), (4, 1.3), (8, 1.4), (16, 1.45)] {
+        let swap = antipodal_swap(n, radius_m, AvoidanceConfig::default())?;
+        let fleet = &swap.fleet;
+        assert!(swap.ended, "{n} robots: not every goal ended within 90 s");
+        for id in fleet.robot_ids() {
+            let goal = fleet.goal(&id).expect("goal");
+            assert_eq!(goal.state, GoalState::Succeeded, "{n} robots, {id}: {goal:?}");
+            let truth = fleet.truth(&id);
+            let error_m = (truth.x_m - goal.goal.x_m).hypot(truth.y_m - goal.goal.y_m);
+            assert!(error_m < 0.04, "{n} robots, {id}: truth {error_m:.3} m from its target");
+        }
+        assert_eq!(fleet.contacts().len(), 0, "{n} robots: {:?}", fleet.contacts());
+        println!(
+            "{n:2} robots: swapped in {:.1} s, closest rims {:.3} m",
+            swap.elapsed_s,
+            fleet.min_gap_m()
+        );
+        assert!(fleet.min_gap_m() > 0.0);
+    }
+    Ok(())
+}
+
+#[test]
+fn without_avoidance_the_same_swaps_collide_and_every_contact_is_counted() -> anyhow::Result<()> {
+    let off = AvoidanceConfig { enabled: false, ..AvoidanceConfig::default() };
+    for (n, radius_m) in [(2, 1.2), (4, 1.3)] {
+        let swap = antipodal_swap(n, radius_m, off)?;
+        let fleet = &swap.fleet;
+        let touches = robot_contacts(fleet.contacts());
+        assert!(touches > 0, "{n} robots drove through the centre without a contact");
+        // The coordinator heard of each from both robots of the pair.
+        let counters = fleet.fleet().counters();
+        assert_eq!(counters.contacts_robot, 2 * touches as u64, "{n} robots");
+        let per_robot: u64 = fleet.fleet().robots().iter().map(|view| view.contacts).sum();
+        assert_eq!(per_robot, counters.contacts_robot + counters.contacts_wall);
+        assert!(fleet.world().max_overlap_m() < 0.003, "{}", fleet.world().max_overlap_m());
+        println!("{n} robots without avoidance: {touches} robot-robot contacts");
+    }
+    Ok(())
+}
+
+/// A random target for robot `idx` that keeps its footprint (and the avoidance margin) off
+/// the wall and away from the other targets of the round.
+fn random_target(rng: &mut ChaCha8Rng, taken: &[(f64, f64)]) -> (f64, f64) {
+    let inset = 0.23 + 0.06;
+    loop {
+        let candidate =
+            (rng.random_range(inset..FIELD_M - inset), rng.random_range(inset..FIELD_M - inset));
+        if taken.iter().all(|(x, y)| (x - candidate.0).hypot(y - candidate.1) >= 0.6) {
+            return candidate;
+        }
+    }
+}
+
+#[test]
+fn sixteen_robots_through_a_hundred_rounds_of_random_goals_never_touch() -> anyhow::Result<()> {
+    let seed = 1611;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut fleet = VirtualFleet::new(VirtualFleetConfig::grid(16, seed)?)?;
+    let ids = fleet.robot_ids();
+    let (mut succeeded, mut blocked, mut total) = (0, 0, 0);
+    for round in 0..100 {
+        let mut taken = Vec::new();
+        for id in &ids {
+            let (x_m, y_m) = random_target(&mut rng, &taken);
+            taken.push((x_m, y_m));
+            fleet.set_goal(id, goal(x_m, y_m, rng.random_range(-PI..PI)))?;
+        }
+        let ended = fleet.run_until(45.0, |fleet| {
+            ids.iter().all(|id| fleet.goal(id).is_some_and(|goal| goal.state.is_terminal()))
+        });
+        assert!(ended, "seed {seed}, round {round}: a goal is stuck");
+        for id in &ids {
+            let status = fleet.goal(id).expect("goal");
+            total += 1;
+            match (status.state, status.reason.as_deref()) {
+                (GoalState::Succeeded, _) => succeeded += 1,
+                (GoalState::Aborted, Some("blocked")) => blocked += 1,
+                other => panic!("seed {seed}, round {round}, {id}: ended {other:?}"),
+            }
+        }
+        assert_eq!(fleet.contacts().len(), 0, "seed {seed}, round {round}: {:?}", fleet.contacts());
+    }
+    let share = f64::from(succeeded) / f64::from(total);
+    println!(
+        "16 robots, 100 rounds: {succeeded}/{total} succeeded ({:.1} %), {blocked} blocked, \
+         closest rims {:.3} m",
+        100.0 * share,
+        fleet.min_gap_m()
+    );
+    assert!(share >= 0.99, "only {:.1} % succeeded", 100.0 * share);
+    Ok(())
+}
+
+#[test]
+fn teleop_straight_at_a_parked_robot_stops_short_of_it() -> anyhow::Result<()> {
+    let robots = vec![
+        VirtualRobotSpec::new(0, Pose2::new(1.0, CENTER_M, 0.0), 7)?,
+        VirtualRobotSpec::new(1, Pose2::new(2.2, CENTER_M, 0.0), 7)?,
+    ];
+    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
+    let driver = RobotId::new("r0")?;
+    // An operator holding the stick: a request every 100 ms, each good for 300 ms, straight
+    // at r1 (the robot's +X is the floor's +X at heading 0).
+    let request = TeleopRequest {
+        frame: Frame::Robot,
+        vx_m_per_s: 0.6,
+        vy_m_per_s: 0.0,
+        omega_rad_per_s: 0.0,
+        ttl_ms: 300,
+    };
+    let mut limited = 0;
+    for _ in 0..50 {
+        let reply = fleet.teleop(&driver, request)?;
+        limited += usize::from(reply.limited);
+        fleet.run_until(0.1, |_| false);
+    }
+    let gap_m = fleet.truth(&RobotId::new("r1")?).x_m - fleet.truth(&driver).x_m - 0.46;
+    println!("teleop: stopped {gap_m:.3} m short, {limited} of 50 requests limited");
+    assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
+    assert!(gap_m > 0.0 && gap_m < 0.3, "it drove up to the other robot: gap {gap_m:.3} m");
+    assert!(limited > 0, "the replies say the command was limited");
+    // The parked robot was never pushed.
+    assert!((fleet.truth(&RobotId::new("r1")?).x_m - 2.2).abs() < 1e-6);
+    Ok(())
+}
+
+#[test]
+fn a_slower_and_a_larger_robot_swap_with_the_rest() -> anyhow::Result<()> {
+    let mut robots = circle(6, 1.35, 42)?;
+    robots[0].robot = RobotConfig { max_speed_m_per_s: Some(0.3), ..RobotConfig::default() };
+    robots[1].robot = RobotConfig { footprint_radius_m: 0.32, ..RobotConfig::default() };
+    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
+    let ids = fleet.robot_ids();
+    for id in &ids {
+        let start = fleet.truth(id);
+        fleet.set_goal(id, goal(2.0 * CENTER_M - start.x_m, 2.0 * CENTER_M - start.y_m, 0.0))?;
+    }
+    let ended = fleet.run_until(90.0, |fleet| {
+        ids.iter().all(|id| fleet.goal(id).is_some_and(|goal| goal.state.is_terminal()))
+    });
+    assert!(ended);
+    for id in &ids {
+        assert_eq!(fleet.goal(id).map(|goal| goal.state), Some(GoalState::Succeeded), "{id}");
+        // Each robot accepted every command: the coordinator kept to its own limits.
+        assert_eq!(fleet.core(id).counters().rejected_goals, 0, "{id}");
+    }
+    let views = fleet.fleet().robots();
+    assert_eq!(views[1].footprint_radius_m, 0.32, "the larger footprint came from its status");
+    assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
+    println!("mixed fleet: closest rims {:.3} m", fleet.min_gap_m());
+    Ok(())
+}
+
+#[test]
+fn a_target_held_by_a_parked_robot_is_accepted_then_ends_blocked() -> anyhow::Result<()> {
+    let robots = vec![
+        VirtualRobotSpec::new(0, Pose2::new(1.0, CENTER_M, 0.0), 3)?,
+        VirtualRobotSpec::new(1, Pose2::new(2.5, CENTER_M, 0.0), 3)?,
+    ];
+    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
+    let r0 = RobotId::new("r0")?;
+    fleet.set_goal(&r0, goal(2.5, CENTER_M, 0.0))?;
+    let ended =
+        fleet.run_until(30.0, |fleet| fleet.goal(&r0).is_some_and(|g| g.state.is_terminal()));
+    assert!(ended);
+    let status = fleet.goal(&r0).expect("goal");
+    assert_eq!((status.state, status.reason.as_deref()), (GoalState::Aborted, Some("blocked")));
+    assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
+    Ok(())
+}
