@@ -388,11 +388,11 @@ impl SimRobot {
         self.pose = integrate(self.pose, delta, Integrator::Exact);
 
         // 5. Slip, against the ground speeds the solve made the rolling wheels meet.
-        for wheel_idx in 0..4 {
+        for (wheel_idx, grip) in grips.iter().enumerate() {
             let ground_m_per_s = ground_speed_m_per_s(wheel_idx, r_m, &velocity_robot, omega);
             let slip_m_per_s = self.wheel_speeds_m_per_s[wheel_idx] - ground_m_per_s;
             self.slip_speeds_m_per_s[wheel_idx] = slip_m_per_s;
-            let sliding = matches!(grips[wheel_idx], Grip::Sliding { .. }) && slip_m_per_s != 0.0;
+            let sliding = matches!(grip, Grip::Sliding { .. }) && slip_m_per_s != 0.0;
             self.slipping[wheel_idx] = sliding || slip_m_per_s.abs() > SLIP_THRESHOLD_M_PER_S;
             self.slip_distance_m += slip_m_per_s.abs() * h_s;
         }

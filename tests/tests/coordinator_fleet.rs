@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use proto::{FleetEvent, GoalState, Pose, RobotState};
 use serde_json::json;
-use tests::fleet::{FleetOptions, TestFleet, WsClient};
+use tests::fleet::{FIELD_M, FleetOptions, TestFleet, WsClient};
 use tests::speed_m_per_s;
 
 /// Worst-direction wheel-limited speed of the default robot (a diagonal: one wheel pair at
@@ -33,13 +33,25 @@ async fn every_robot_reaches_its_goal(n: usize) -> anyhow::Result<()> {
     .await?;
     let mut targets = Vec::new();
     let mut bound = Duration::ZERO;
-    for (robot_idx, id) in fleet.robot_ids().iter().enumerate() {
-        let start = fleet.truth(id).expect("truth");
-        // A move of 0.4–0.8 m in a direction that depends on the robot, kept inside the field.
-        let angle = robot_idx as f64 * 2.399;
-        let reach = 0.4 + 0.4 * ((robot_idx % 3) as f64 / 2.0);
-        let x_m = (start.x_m + reach * angle.cos()).clamp(0.3, 3.36);
-        let y_m = (start.y_m + reach * angle.sin()).clamp(0.3, 3.36);
+    let starts: Vec<Pose> =
+        fleet.robot_ids().iter().map(|id| fleet.truth(id).expect("truth")).collect();
+    // The whole formation moves 0.5 m in one direction that keeps every target inside the field,
+    // each robot turning by its own angle: targets stay as far apart as the starts, so the
+    // coordinator accepts them all and the robots share the field without meeting.
+    let (shift_x_m, shift_y_m) = (0..18)
+        .map(|turn| {
+            let angle = 0.4 + f64::from(turn) * 0.35;
+            (0.5 * angle.cos(), 0.5 * angle.sin())
+        })
+        .find(|(dx, dy)| {
+            starts.iter().all(|p| {
+                (0.3..=FIELD_M - 0.3).contains(&(p.x_m + dx))
+                    && (0.3..=FIELD_M - 0.3).contains(&(p.y_m + dy))
+            })
+        })
+        .expect("a shift that keeps the formation on the field");
+    for (robot_idx, (id, start)) in fleet.robot_ids().iter().zip(&starts).enumerate() {
+        let (x_m, y_m) = (start.x_m + shift_x_m, start.y_m + shift_y_m);
         let heading_rad = wrap(start.heading_rad + 1.2 - 0.3 * robot_idx as f64);
         let distance = (x_m - start.x_m).hypot(y_m - start.y_m);
         bound = bound.max(time_bound(distance, wrap(heading_rad - start.heading_rad).abs()));
@@ -87,6 +99,10 @@ async fn every_robot_reaches_its_goal(n: usize) -> anyhow::Result<()> {
     }
     assert!(ws.events().iter().filter(|e| matches!(e, FleetEvent::Poses { .. })).count() > 20);
     assert_eq!(fleet.api.metric("fleet_goals_total{outcome=\"succeeded\"}").await?, n as f64);
+    // The robots share one world: none touched another or the wall on the way.
+    let contacts = fleet.world().take_events();
+    assert!(contacts.is_empty(), "{contacts:?}");
+    assert_eq!(fleet.api.metric("fleet_contacts_total").await?, 0.0);
     drop(ws);
     fleet.stop().await
 }
@@ -237,14 +253,27 @@ async fn estop_zeroes_every_robot_within_150_ms_and_release_restores_goals() -> 
         fleet.status("r0").is_some_and(|s| !s.estop.fleet)
     })
     .await?;
+    // The other robots stay parked where the e-stop left them: send r0 0.4 m along the axis
+    // direction with the most room around it.
     let now = fleet.truth("r0").expect("truth");
-    fleet
-        .api
-        .post_goal(
-            "r0",
-            json!({"x_m": now.x_m, "y_m": (now.y_m + 0.4).min(3.3), "heading_rad": 0.0}),
-        )
-        .await?;
+    let others: Vec<Pose> = fleet
+        .robot_ids()
+        .iter()
+        .filter(|id| *id != "r0")
+        .filter_map(|id| fleet.truth(id))
+        .collect();
+    let (x_m, y_m) = [(0.4, 0.0), (-0.4, 0.0), (0.0, 0.4), (0.0, -0.4)]
+        .iter()
+        .map(|(dx, dy)| (now.x_m + dx, now.y_m + dy))
+        .filter(|(x, y)| (0.3..=FIELD_M - 0.3).contains(x) && (0.3..=FIELD_M - 0.3).contains(y))
+        .max_by(|a, b| {
+            let room = |(x, y): &(f64, f64)| {
+                others.iter().map(|p| (p.x_m - x).hypot(p.y_m - y)).fold(f64::INFINITY, f64::min)
+            };
+            room(a).total_cmp(&room(b))
+        })
+        .expect("a target on the field");
+    fleet.api.post_goal("r0", json!({"x_m": x_m, "y_m": y_m, "heading_rad": 0.0})).await?;
     assert_eq!(
         fleet.wait_goal_terminal("r0", Duration::from_secs(10)).await?.state,
         GoalState::Succeeded

@@ -593,8 +593,9 @@ async fn malformed_goals_are_counted_and_ignored() -> anyhow::Result<()> {
     net.close().await
 }
 
-/// The `…/config` queryable answers a `get` with the robot's own `RobotConfig` JSON, on its
-/// own key; a wildcard `get` reaches every robot, each answering with its own config.
+/// The `…/config` queryable answers a `get` with the robot's own `RobotConfig` JSON (its file,
+/// with the speed limits it derived filled in), on its own key; a wildcard `get` reaches every
+/// robot, each answering with its own config.
 #[tokio::test(flavor = "multi_thread")]
 async fn config_queryable_answers_with_the_robot_config() -> anyhow::Result<()> {
     let configs = [
@@ -622,6 +623,14 @@ async fn config_queryable_answers_with_the_robot_config() -> anyhow::Result<()> 
     for (name, config) in &configs {
         robots.push(spawn_sim_robot(&net, name, Pose2::new(1.0, 1.0, 0.0), config.clone()).await?);
     }
+    // What each publishes: the limits it runs with, derived where the file left them out.
+    let configs = configs.map(|(name, config)| {
+        let drive = robot::drive_config(&config).expect("valid");
+        let core = robot::CoreConfig::from_robot_config(&config, drive);
+        (name, robot::messages::published_config(&config, &core))
+    });
+    assert_eq!(configs[0].1.max_speed_m_per_s, Some(0.5), "as given");
+    assert!(configs[0].1.max_omega_rad_per_s.is_some(), "derived");
     let client = net.client().await?;
     let ask = |key: String, consolidation: ConsolidationMode| {
         let client = client.clone();
