@@ -3,6 +3,14 @@
 //! Bodies are read as bytes (size-limited) and decoded with `proto::decode`, so every bad
 //! input — broken JSON, strings for numbers, missing fields, `1e400`, NaN — becomes a JSON
 //! [`ApiError`] with a 4xx status and is counted in the metrics; nothing reaches the fleet.
+//!
+//! Write routes are guarded against cross-site requests from the pages an operator's browser
+//! opens, with or without a token: a request that carries an `Origin` must come from the
+//! coordinator's own origin or one the operator listed ([`AppState::allowed_origins`]), or
+//! it is refused with 403 (`bad_origin`); and a body must be `Content-Type: application/json`,
+//! or it is refused with 415 (`unsupported_media_type`), so no form or `text/plain` request,
+//! which a browser sends without a CORS preflight, is ever decoded. Requests with no
+//! `Origin` (curl, scripts) are not browser requests and pass that check.
 
 use std::sync::Arc;
 
@@ -36,6 +44,9 @@ pub struct AppState {
     pub fleet: FleetHandle,
     /// Bearer token for write routes (and the WebSocket), if configured.
     pub api_token: Option<Arc<str>>,
+    /// Origins besides the coordinator's own allowed to write and to open the WebSocket,
+    /// normalized by [`normalize_origin`].
+    pub allowed_origins: Arc<[String]>,
     /// Cancelled at shutdown; WebSocket sessions (which axum's graceful shutdown does not
     /// track) close on it.
     pub shutdown: tokio_util::sync::CancellationToken,
@@ -47,7 +58,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/robots/{id}/goal", post(post_goal).delete(delete_goal))
         .route("/api/robots/{id}/velocity", post(post_velocity))
         .route("/api/estop", post(post_estop).delete(delete_estop))
-        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
+        .route_layer(middleware::from_fn_with_state(state.clone(), guard_write));
     let read = Router::new()
         .route("/api/robots", get(get_robots))
         .route("/api/robots/{id}", get(get_robot))
@@ -128,16 +139,109 @@ fn counted<T>(
     })
 }
 
-async fn require_token(
+/// Every write: the origin, the body's media type, then the token.
+async fn guard_write(
     State(state): State<AppState>,
     headers: HeaderMap,
     request: Request,
     next: Next,
 ) -> Response {
-    match check_token(&state, &headers, None) {
+    let checked = check_origin(&state, &headers, "http")
+        .and_then(|()| check_content_type(&state, &headers))
+        .and_then(|()| check_token(&state, &headers, None));
+    match checked {
         Ok(()) => next.run(request).await,
         Err(error) => error.into_response(),
     }
+}
+
+/// `origin` as browsers send it: lowercase `http(s)://host[:port]` without a default port
+/// or trailing slash. Errors say what is wrong (a path, another scheme, no host).
+pub fn normalize_origin(origin: &str) -> Result<String, String> {
+    let lower = origin.trim().to_ascii_lowercase();
+    let origin = lower.strip_suffix('/').unwrap_or(&lower);
+    let (scheme, authority) = origin
+        .split_once("://")
+        .ok_or_else(|| format!("`{origin}` is not an origin: expected scheme://host[:port]"))?;
+    if !matches!(scheme, "http" | "https") {
+        return Err(format!("`{origin}`: an origin's scheme is http or https"));
+    }
+    if authority.is_empty() || authority.contains(['/', '?', '#', '@', ' ']) {
+        return Err(format!("`{origin}`: an origin is scheme://host[:port], with no path"));
+    }
+    let default_port = if scheme == "http" { ":80" } else { ":443" };
+    let authority = authority.strip_suffix(default_port).unwrap_or(authority);
+    Ok(format!("{scheme}://{authority}"))
+}
+
+/// Whether `origin` (normalized) is the origin the request was sent to: its `Host`.
+fn is_same_origin(origin: &str, headers: &HeaderMap) -> bool {
+    let Some(host) = headers.get(header::HOST).and_then(|value| value.to_str().ok()) else {
+        return false;
+    };
+    ["http", "https"].into_iter().any(|scheme| {
+        normalize_origin(&format!("{scheme}://{host}")).is_ok_and(|own| own == origin)
+    })
+}
+
+/// A request with an `Origin` header (a browser's) must come from the coordinator's own
+/// origin or a listed one; one without (curl, scripts) passes. Refusals are 403
+/// `bad_origin`, counted under `source`.
+pub fn check_origin(
+    state: &AppState,
+    headers: &HeaderMap,
+    source: &'static str,
+) -> Result<(), ApiError> {
+    let Some(value) = headers.get(header::ORIGIN) else { return Ok(()) };
+    let origin = value.to_str().ok().and_then(|value| normalize_origin(value).ok());
+    let allowed = origin.as_deref().is_some_and(|origin| {
+        is_same_origin(origin, headers) || state.allowed_origins.iter().any(|o| o == origin)
+    });
+    if allowed {
+        return Ok(());
+    }
+    state.fleet.metrics.reject(source, "bad_origin");
+    let shown = String::from_utf8_lossy(value.as_bytes()).chars().take(100).collect::<String>();
+    Err(ApiError::new(
+        StatusCode::FORBIDDEN,
+        "bad_origin",
+        format!(
+            "requests from the page at `{shown}` are refused: only this coordinator's own \
+             pages and the origins it was started with (--allow-origin) may write or watch"
+        ),
+    ))
+}
+
+/// A write's body must be `Content-Type: application/json`; a write with no body may omit
+/// the header. Refusals are 415 `unsupported_media_type`.
+fn check_content_type(state: &AppState, headers: &HeaderMap) -> Result<(), ApiError> {
+    let detail = match headers.get(header::CONTENT_TYPE) {
+        Some(value) => {
+            let media_type = value
+                .to_str()
+                .ok()
+                .and_then(|value| value.split(';').next())
+                .map(|media_type| media_type.trim().to_ascii_lowercase());
+            if media_type.as_deref() == Some("application/json") {
+                return Ok(());
+            }
+            let shown =
+                String::from_utf8_lossy(value.as_bytes()).chars().take(100).collect::<String>();
+            format!("Content-Type `{shown}` is not accepted: send application/json")
+        }
+        None => {
+            let has_body = headers.contains_key(header::TRANSFER_ENCODING)
+                || headers.get(header::CONTENT_LENGTH).is_some_and(|length| {
+                    length.to_str().ok().and_then(|n| n.parse::<u64>().ok()) != Some(0)
+                });
+            if !has_body {
+                return Ok(());
+            }
+            "a request body needs Content-Type: application/json".to_owned()
+        }
+    };
+    state.fleet.metrics.reject("http", "unsupported_media_type");
+    Err(ApiError::new(StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type", detail))
 }
 
 /// Checks `Authorization: Bearer TOKEN` (or `query_token`) against the configured token in
@@ -188,8 +292,8 @@ async fn get_robot(
 /// Drive the robot to a pose in the floor frame; preempts its current goal.
 #[utoipa::path(post, path = "/api/robots/{id}/goal", params(("id" = String, Path)), request_body = DriveGoal,
     responses((status = 202, body = GoalStatus), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
-        (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 413, body = ApiErrorBody),
-        (status = 422, body = ApiErrorBody)),
+        (status = 403, body = ApiErrorBody), (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody),
+        (status = 413, body = ApiErrorBody), (status = 415, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_goal(
     State(state): State<AppState>,
@@ -216,7 +320,8 @@ async fn get_goal(
 
 /// Cancel the robot's goal: it is sent zero velocity, then nothing.
 #[utoipa::path(delete, path = "/api/robots/{id}/goal", params(("id" = String, Path)),
-    responses((status = 200, body = GoalStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody)),
+    responses((status = 200, body = GoalStatus), (status = 401, body = ApiErrorBody), (status = 403, body = ApiErrorBody),
+        (status = 404, body = ApiErrorBody), (status = 415, body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn delete_goal(
     State(state): State<AppState>,
@@ -230,7 +335,8 @@ async fn delete_goal(
 /// A direct teleop velocity goal, forwarded with its ttl; preempts the current goal.
 #[utoipa::path(post, path = "/api/robots/{id}/velocity", params(("id" = String, Path)), request_body = TeleopRequest,
     responses((status = 202, body = VelocityGoal), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
-        (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
+        (status = 403, body = ApiErrorBody), (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody),
+        (status = 415, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_velocity(
     State(state): State<AppState>,
@@ -259,7 +365,8 @@ async fn set_estop(
 
 /// Engage the fleet-wide e-stop: every robot latches at zero power; active goals abort.
 #[utoipa::path(post, path = "/api/estop", request_body(content = Option<EstopRequest>),
-    responses((status = 200, body = EstopView), (status = 401, body = ApiErrorBody)), security((), ("bearer" = [])))]
+    responses((status = 200, body = EstopView), (status = 401, body = ApiErrorBody), (status = 403, body = ApiErrorBody),
+        (status = 415, body = ApiErrorBody)), security((), ("bearer" = [])))]
 async fn post_estop(
     State(state): State<AppState>,
     body: Result<Bytes, BytesRejection>,
@@ -268,7 +375,8 @@ async fn post_estop(
 }
 
 /// Release the fleet-wide e-stop (robots stay at zero until they get fresh goals).
-#[utoipa::path(delete, path = "/api/estop", request_body(content = Option<EstopRequest>), responses((status = 200, body = EstopView), (status = 401, body = ApiErrorBody)),
+#[utoipa::path(delete, path = "/api/estop", request_body(content = Option<EstopRequest>), responses((status = 200, body = EstopView), (status = 401, body = ApiErrorBody),
+        (status = 403, body = ApiErrorBody), (status = 415, body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn delete_estop(
     State(state): State<AppState>,
@@ -330,4 +438,40 @@ async fn method_not_allowed(method: Method, uri: Uri) -> Response {
         format!("{method} is not allowed on {}", uri.path()),
     )
     .into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{is_same_origin, normalize_origin};
+    use axum::http::{HeaderMap, HeaderValue, header};
+
+    #[test]
+    fn origins_are_normalized_and_checked() {
+        assert_eq!(normalize_origin("HTTP://Ops.Example:80/").as_deref(), Ok("http://ops.example"));
+        assert_eq!(
+            normalize_origin("https://ops.example:443").as_deref(),
+            Ok("https://ops.example")
+        );
+        assert_eq!(
+            normalize_origin("https://ops.example:8443").as_deref(),
+            Ok("https://ops.example:8443")
+        );
+        for bad in
+            ["ops.example", "ftp://ops.example", "http://", "http://a/b", "null", "http://u@h"]
+        {
+            assert!(normalize_origin(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn the_same_origin_is_the_host_the_request_came_to() {
+        let mut headers = HeaderMap::new();
+        headers.insert(header::HOST, HeaderValue::from_static("127.0.0.1:8080"));
+        assert!(is_same_origin("http://127.0.0.1:8080", &headers));
+        assert!(is_same_origin("https://127.0.0.1:8080", &headers));
+        assert!(!is_same_origin("http://evil.example", &headers));
+        assert!(!is_same_origin("http://127.0.0.1:8080.evil.example", &headers));
+        assert!(!is_same_origin("http://127.0.0.1:8081", &headers));
+        assert!(!is_same_origin("http://127.0.0.1:8080", &HeaderMap::new()), "no Host");
+    }
 }

@@ -37,17 +37,21 @@ pub struct CoordinatorConfig {
     pub field: FieldInfo,
     /// Bearer token for write routes and the WebSocket; `None` leaves the API open.
     pub api_token: Option<String>,
+    /// Origins besides the coordinator's own whose browser pages may write and open the
+    /// WebSocket, e.g. `https://ops.example:8443` (see [`api::normalize_origin`]).
+    pub allowed_origins: Vec<String>,
     /// The robots' loop period, s.
     pub loop_period_s: f64,
 }
 
 impl CoordinatorConfig {
-    /// Defaults: the VEX field, 25 ms loops, no token.
+    /// Defaults: the VEX field, 25 ms loops, no token, no other origins.
     pub fn new(http_addr: SocketAddr) -> Self {
         Self {
             http_addr,
             field: FieldInfo { width_m: 3.66, height_m: 3.66 },
             api_token: None,
+            allowed_origins: Vec::new(),
             loop_period_s: 0.025,
         }
     }
@@ -103,6 +107,11 @@ pub async fn start(
     let state = api::AppState {
         fleet: handle.clone(),
         api_token: config.api_token.map(Arc::from),
+        allowed_origins: config
+            .allowed_origins
+            .iter()
+            .map(|origin| api::normalize_origin(origin).unwrap_or_else(|_| origin.clone()))
+            .collect(),
         shutdown: shutdown.clone(),
     };
     let app = api::router(state);

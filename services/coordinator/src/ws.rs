@@ -6,22 +6,24 @@
 //! missed (`lagged`), and gets a fresh snapshot. It never slows other clients or the loop.
 //!
 //! Clients may send `velocity` (teleop) and `resync`; a bad message gets an `error` frame with
-//! a 4xx status and the socket stays open. When a token is configured the socket needs
-//! `?token=` and a same-origin `Origin` header.
+//! a 4xx status and the socket stays open. A browser's handshake (one with an `Origin`) must
+//! come from the coordinator's own origin or a listed one, with or without a token (so no
+//! other site's page can watch or drive the fleet); when a token is configured the socket
+//! also needs `?token=`.
 
 use std::sync::atomic::Ordering;
 
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
 use axum::extract::{Query, State};
-use axum::http::{HeaderMap, StatusCode, header};
+use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use proto::{ClientMessage, FleetEvent};
 use serde::Deserialize;
 use tokio::sync::broadcast::error::RecvError;
 use tokio_util::sync::CancellationToken;
 
-use crate::api::{AppState, check_token};
+use crate::api::{AppState, check_origin, check_token};
 use crate::error::ApiError;
 use crate::event_loop::{ApiRequest, FleetHandle};
 
@@ -48,21 +50,12 @@ pub async fn ws_handler(
     headers: HeaderMap,
     upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Response {
-    if state.api_token.is_some() {
-        if let Err(error) = check_token(&state, &headers, query.token.as_deref()) {
-            return error.into_response();
-        }
-        if !same_origin(&headers) {
-            state.fleet.metrics.reject("ws", "bad_origin");
-            return ApiError::new(
-                StatusCode::FORBIDDEN,
-                "bad_origin",
-                "the Origin header must match the Host",
-            )
-            .into_response();
-        }
+    if let Err(error) = check_origin(&state, &headers, "ws")
+        .and_then(|()| check_token(&state, &headers, query.token.as_deref()))
+    {
+        return error.into_response();
     }
-    // The token is checked before the upgrade, so a plain GET learns whether it is accepted.
+    // The checks come before the upgrade, so a plain GET learns whether it is accepted.
     let upgrade = match upgrade {
         Ok(upgrade) => upgrade,
         Err(rejection) => {
@@ -79,20 +72,6 @@ pub async fn ws_handler(
     upgrade
         .max_message_size(MAX_CLIENT_MESSAGE_BYTES)
         .on_upgrade(move |socket| client(socket, fleet, shutdown))
-}
-
-/// `Origin: http(s)://HOST` must name the `Host` the request came to.
-fn same_origin(headers: &HeaderMap) -> bool {
-    let host = headers.get(header::HOST).and_then(|v| v.to_str().ok());
-    let origin = headers.get(header::ORIGIN).and_then(|v| v.to_str().ok());
-    match (host, origin) {
-        (Some(host), Some(origin)) => {
-            origin.strip_prefix("http://").or_else(|| origin.strip_prefix("https://")) == Some(host)
-        }
-        // Non-browser clients send no Origin; the token already authenticated them.
-        (_, None) => true,
-        _ => false,
-    }
 }
 
 async fn send_event(socket: &mut WebSocket, event: &FleetEvent) -> bool {
@@ -159,26 +138,4 @@ async fn on_client_message(socket: &mut WebSocket, fleet: &FleetHandle, bytes: &
     }
     send_event(socket, &FleetEvent::Error { status: error.status.as_u16(), error: error.body() })
         .await
-}
-
-#[cfg(test)]
-mod tests {
-    use super::same_origin;
-    use axum::http::{HeaderMap, HeaderValue, header};
-
-    #[test]
-    fn origin_must_match_host() {
-        let headers = |origin: Option<&'static str>| {
-            let mut map = HeaderMap::new();
-            map.insert(header::HOST, HeaderValue::from_static("127.0.0.1:8080"));
-            if let Some(origin) = origin {
-                map.insert(header::ORIGIN, HeaderValue::from_static(origin));
-            }
-            map
-        };
-        assert!(same_origin(&headers(Some("http://127.0.0.1:8080"))));
-        assert!(same_origin(&headers(None)));
-        assert!(!same_origin(&headers(Some("http://evil.example"))));
-        assert!(!same_origin(&headers(Some("http://127.0.0.1:8080.evil.example"))));
-    }
 }

@@ -2,14 +2,21 @@
 //! embedded default: coordinator + simulated fleet in one process, nothing to install).
 
 use std::net::SocketAddr;
+use std::path::PathBuf;
 
 use anyhow::Context;
 use coordinator::CoordinatorConfig;
 use proto::FieldInfo;
 use sim_agent::fleet::{Sessions, SimFleetConfig};
-use transport::SessionOptions;
+use tokio_util::sync::CancellationToken;
+use transport::{Mode, Overrides, SessionOptions, ZenohConfigFile};
 
-use crate::net::{DEFAULT_ROUTER_ENDPOINT, SessionArgs, shutdown_on_signal};
+use crate::net::{DEFAULT_ROUTER_ENDPOINT, SessionArgs, load_zenoh_config, shutdown_on_signal};
+
+/// `--allow-origin`: an origin, checked and normalized.
+fn origin_arg(origin: &str) -> Result<String, String> {
+    coordinator::api::normalize_origin(origin)
+}
 
 /// `fleet coordinator`.
 #[derive(Debug, clap::Args)]
@@ -20,6 +27,10 @@ pub struct CoordinatorArgs {
     /// Bearer token required on write routes and the WebSocket.
     #[arg(long, env = "FLEET_API_TOKEN", hide_env_values = true)]
     api_token: Option<String>,
+    /// Another origin whose pages may write and open the WebSocket, e.g.
+    /// `https://ops.example:8443` (repeatable); the coordinator's own origin always may.
+    #[arg(long = "allow-origin", value_name = "ORIGIN", value_parser = origin_arg)]
+    allowed_origins: Vec<String>,
     /// Field width (floor X), m.
     #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
     field_width_m: f64,
@@ -42,6 +53,9 @@ pub struct DemoArgs {
     /// Bearer token required on write routes and the WebSocket.
     #[arg(long, env = "FLEET_API_TOKEN", hide_env_values = true)]
     api_token: Option<String>,
+    /// Another origin whose pages may write and open the WebSocket (repeatable).
+    #[arg(long = "allow-origin", value_name = "ORIGIN", value_parser = origin_arg)]
+    allowed_origins: Vec<String>,
     /// Encoder noise of the simulated robots, ticks.
     #[arg(long, default_value_t = 0.0)]
     encoder_noise_ticks: f64,
@@ -49,6 +63,16 @@ pub struct DemoArgs {
     /// zenohd); by default a loopback port the OS picks.
     #[arg(long, value_name = "ENDPOINT")]
     zenoh_listen: Option<String>,
+    /// A standard zenoh JSON5 configuration for the demo's zenoh session (the embedded
+    /// router, which the simulated robots then share); `--zenoh-listen` overrides its
+    /// listen endpoints.
+    #[arg(long, value_name = "FILE", conflicts_with = "secure")]
+    zenoh_config: Option<PathBuf>,
+    /// Run the secure profile (`fleet secure init`, written to a temporary directory): a TLS
+    /// router with client certificates, passwords and access control, the coordinator and
+    /// each robot on its own credentials.
+    #[arg(long, conflicts_with = "zenoh_listen")]
+    secure: bool,
 }
 
 fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
@@ -59,12 +83,13 @@ fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
 }
 
 pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
-    let options = args.session.options(SessionOptions::router(DEFAULT_ROUTER_ENDPOINT));
+    let options = args.session.options(SessionOptions::router(DEFAULT_ROUTER_ENDPOINT))?;
     let session = options.open().await?;
     let shutdown = shutdown_on_signal();
     let config = CoordinatorConfig {
         field: field(args.field_width_m, args.field_height_m)?,
         api_token: args.api_token,
+        allowed_origins: args.allowed_origins,
         ..CoordinatorConfig::new(args.http)
     };
     let result = coordinator::run(config, session.clone(), shutdown).await;
@@ -72,11 +97,48 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
     Ok(result?)
 }
 
+fn demo_fleet(args: &DemoArgs) -> SimFleetConfig {
+    SimFleetConfig {
+        sim: sim_agent::SimConfig {
+            encoder_noise_ticks: args.encoder_noise_ticks,
+            ..Default::default()
+        },
+        ..SimFleetConfig::new(args.robots)
+    }
+}
+
+fn demo_coordinator(args: &DemoArgs) -> CoordinatorConfig {
+    CoordinatorConfig {
+        api_token: args.api_token.clone(),
+        allowed_origins: args.allowed_origins.clone(),
+        ..CoordinatorConfig::new(args.http)
+    }
+}
+
+fn print_urls(http_addr: SocketAddr) {
+    println!("dashboard: http://{http_addr}/");
+    println!("API:       http://{http_addr}/api/robots   (OpenAPI: /api/openapi.json)");
+    println!("Ctrl-C to stop.");
+}
+
+async fn close_all(sessions: impl IntoIterator<Item = zenoh::Session>) -> anyhow::Result<()> {
+    for session in sessions {
+        session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
+    }
+    Ok(())
+}
+
 pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
+    if args.secure {
+        return run_secure_demo(args).await;
+    }
+    if let Some(file) = load_zenoh_config(args.zenoh_config.as_deref())? {
+        return run_demo_with_file(args, file).await;
+    }
     // The coordinator's session is the router, on a loopback port the OS picks; the robots
     // are its clients. Nothing else to install or start.
-    let endpoint = match args.zenoh_listen {
-        Some(endpoint) => endpoint,
+    let endpoint = match &args.zenoh_listen {
+        Some(endpoint) => endpoint.clone(),
         None => transport::free_loopback_endpoint()?,
     };
     let router = SessionOptions::router(endpoint.clone())
@@ -87,30 +149,143 @@ pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
         .open()
         .await
         .context("connecting the simulated robots")?;
+    let banner =
+        format!("fleet demo: {} simulated robots, zenoh router on {endpoint}", args.robots);
+    let served = serve_demo(&args, &router, &robots, &banner).await;
+    close_all([robots, router]).await?;
+    served
+}
+
+/// The coordinator on `coordinator` and the simulated fleet on `robots`, until Ctrl-C.
+async fn serve_demo(
+    args: &DemoArgs,
+    coordinator: &zenoh::Session,
+    robots: &zenoh::Session,
+    banner: &str,
+) -> anyhow::Result<()> {
     let shutdown = shutdown_on_signal();
-    let config =
-        CoordinatorConfig { api_token: args.api_token, ..CoordinatorConfig::new(args.http) };
-    let running = coordinator::start(config, router.clone(), shutdown.clone())
+    let running = coordinator::start(demo_coordinator(args), coordinator.clone(), shutdown.clone())
         .await
         .with_context(|| format!("starting the coordinator on {}", args.http))?;
-    let fleet = SimFleetConfig {
-        sim: sim_agent::SimConfig {
-            encoder_noise_ticks: args.encoder_noise_ticks,
-            ..Default::default()
-        },
-        ..SimFleetConfig::new(args.robots)
-    };
-    println!("fleet demo: {} simulated robots, zenoh router on {endpoint}", args.robots);
-    println!("dashboard: http://{}/", running.http_addr);
-    println!("API:       http://{}/api/robots   (OpenAPI: /api/openapi.json)", running.http_addr);
-    println!("Ctrl-C to stop.");
+    println!("{banner}");
+    print_urls(running.http_addr);
     let sim =
-        sim_agent::fleet::run(fleet, Sessions::Shared(robots.clone()), shutdown.clone()).await;
+        sim_agent::fleet::run(demo_fleet(args), Sessions::Shared(robots.clone()), shutdown.clone())
+            .await;
     shutdown.cancel();
     running.wait().await;
-    for session in [robots, router] {
-        session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
-    }
     sim?;
+    Ok(())
+}
+
+/// `fleet demo --zenoh-config FILE`: the file configures the demo's one session, a router
+/// (the mode is forced), listening where `--zenoh-listen`, else the file, else a free
+/// loopback port says; the coordinator and the simulated robots share it.
+async fn run_demo_with_file(args: DemoArgs, file: ZenohConfigFile) -> anyhow::Result<()> {
+    let path = file.path().display().to_string();
+    let options = SessionOptions {
+        overrides: Overrides {
+            mode: Some(Mode::Router),
+            listen: args.zenoh_listen.clone().map(|endpoint| vec![endpoint]),
+            ..Overrides::default()
+        },
+        ..SessionOptions::router(transport::free_loopback_endpoint()?).with_zenoh_config(Some(file))
+    };
+    let listen = options.to_config()?.get_json("listen/endpoints").unwrap_or_default();
+    let router = options
+        .open()
+        .await
+        .with_context(|| format!("starting the embedded router from {path}"))?;
+    let banner =
+        format!("fleet demo: {} simulated robots, zenoh router on {listen} ({path})", args.robots);
+    let served = serve_demo(&args, &router, &router, &banner).await;
+    close_all([router]).await?;
+    served
+}
+
+/// `fleet demo --secure`: `fleet secure init` into a temporary directory, then the router,
+/// the coordinator and every robot each on its own session with its own files, as separate
+/// machines would run them.
+async fn run_secure_demo(args: DemoArgs) -> anyhow::Result<()> {
+    let dir = tempfile::Builder::new().prefix("fleet-demo-secure-").tempdir()?;
+    let port = transport::free_loopback_endpoint()?
+        .rsplit(':')
+        .next()
+        .and_then(|port| port.parse::<u16>().ok())
+        .context("a free loopback port")?;
+    let fleet = demo_fleet(&args);
+    let spec = secure::ProfileSpec {
+        router_hosts: vec!["127.0.0.1".to_owned()],
+        port,
+        listen: Some(secure::tls_endpoint("127.0.0.1", port)),
+        ..secure::ProfileSpec::new(dir.path(), fleet.robot_ids.clone())
+    };
+    let profile = secure::init(&spec, secure::OffsetDateTime::now_utc())
+        .context("writing the secure profile")?;
+    let open = |path: PathBuf, what: String| async move {
+        let file = ZenohConfigFile::load(&path)?;
+        SessionOptions::default()
+            .with_zenoh_config(Some(file))
+            .open()
+            .await
+            .with_context(|| format!("opening {what}'s session from {}", path.display()))
+    };
+    let router = open(profile.router.clone(), "the router".into()).await?;
+    let coordinator_session = open(profile.coordinator.clone(), "the coordinator".into()).await?;
+    let shutdown = shutdown_on_signal();
+    let running =
+        coordinator::start(demo_coordinator(&args), coordinator_session.clone(), shutdown.clone())
+            .await
+            .with_context(|| format!("starting the coordinator on {}", args.http))?;
+    let mut robot_sessions = Vec::with_capacity(profile.robots.len());
+    let mut robots = tokio::task::JoinSet::new();
+    for (robot_idx, ((robot_id, path), start)) in
+        profile.robots.iter().zip(fleet.start_poses()).enumerate()
+    {
+        let session = open(path.clone(), format!("robot {robot_id}")).await?;
+        robot_sessions.push(session.clone());
+        let sim = sim_agent::SimConfig { seed: robot_idx as u64, ..fleet.sim };
+        let hardware = crate::sim_cmd::sim_hardware(&fleet.robot, sim, start)?;
+        let service = robot::RobotServiceConfig {
+            robot: fleet.robot.clone(),
+            start_pose: start,
+            ..robot::RobotServiceConfig::new(robot_id.clone())
+        };
+        robots.spawn(run_robot_until(service, session, hardware, shutdown.clone()));
+    }
+    println!(
+        "fleet demo --secure: {} simulated robots, TLS router on {} (profile in {})",
+        args.robots,
+        profile.listen_endpoint,
+        profile.dir.display()
+    );
+    println!("observer (read-only) config: {} (deleted on exit)", profile.observer.display());
+    print_urls(running.http_addr);
+    let mut first_error = None;
+    while let Some(joined) = robots.join_next().await {
+        let result = joined.map_err(anyhow::Error::from).and_then(|result| result);
+        if let Err(error) = result {
+            shutdown.cancel();
+            first_error.get_or_insert(error);
+        }
+    }
+    shutdown.cancel();
+    running.wait().await;
+    close_all(robot_sessions.into_iter().chain([coordinator_session, router])).await?;
+    drop(dir);
+    first_error.map_or(Ok(()), Err)
+}
+
+/// One robot service until `shutdown` (or its error).
+async fn run_robot_until(
+    service: robot::RobotServiceConfig,
+    session: zenoh::Session,
+    hardware: sim_agent::SimHardware,
+    shutdown: CancellationToken,
+) -> anyhow::Result<()> {
+    let id = service.robot_id.clone();
+    robot::run(service, session, hardware, shutdown)
+        .await
+        .with_context(|| format!("robot {id}"))?;
     Ok(())
 }

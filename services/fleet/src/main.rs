@@ -11,7 +11,9 @@ mod calibrate_cmd;
 mod coordinator_cmd;
 mod net;
 mod replay;
+mod router_cmd;
 mod runtime;
+mod secure_cmd;
 mod sim_cmd;
 
 /// Fleet service for holonomic X-drive robots over Zenoh.
@@ -32,6 +34,10 @@ enum Command {
     Robot(sim_cmd::RobotArgs),
     /// N simulated robots in one process, each running the robot-service loop.
     Sim(sim_cmd::SimArgs),
+    /// A plain zenoh router (zenohd without plugins).
+    Router(router_cmd::RouterArgs),
+    /// Secure deployments: certificates, passwords, per-role zenoh configs.
+    Secure(secure_cmd::SecureArgs),
     /// Calibrate K and the wheel scale: in simulation, or from logged ticks.
     Calibrate(calibrate_cmd::CalibrateArgs),
     /// Offline odometry from logged per-loop encoder deltas (CSV `d0,d1,d2,d3`).
@@ -144,6 +150,8 @@ fn main() -> anyhow::Result<()> {
         // One robot, one thread: the loop shares zenoh's only runtime (see `runtime`).
         Command::Robot(args) => runtime::run_on_zenoh_runtime(sim_cmd::run_robot(args)),
         Command::Sim(args) => runtime::run_async(sim_cmd::run_sim(args)),
+        Command::Router(args) => runtime::run_async(router_cmd::run_router(args)),
+        Command::Secure(args) => secure_cmd::run(args),
     }
 }
 

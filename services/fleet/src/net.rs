@@ -1,11 +1,18 @@
 //! Command-line flags shared by every process that opens a zenoh session, and Ctrl-C.
 
-use tokio_util::sync::CancellationToken;
-use transport::{Mode, SessionOptions};
+use std::path::PathBuf;
 
-/// `--mode`, `--connect`, `--listen`, `--multicast-scouting`.
+use anyhow::Context;
+use tokio_util::sync::CancellationToken;
+use transport::{Mode, Overrides, SessionOptions, ZenohConfigFile};
+
+/// `--zenoh-config`, `--mode`, `--connect`, `--listen`, `--multicast-scouting`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct SessionArgs {
+    /// A standard zenoh JSON5 configuration (as `zenohd -c` reads); the flags below override
+    /// what they name, and the file overrides this process's defaults.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
     /// Zenoh mode of this process.
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
@@ -32,23 +39,32 @@ pub enum ModeArg {
 }
 
 impl SessionArgs {
-    /// The options, with `default` filling what the flags leave out (no endpoints at all
-    /// means the default's endpoints).
-    pub fn options(&self, default: SessionOptions) -> SessionOptions {
-        let mode = match self.mode {
-            Some(ModeArg::Peer) => Mode::Peer,
-            Some(ModeArg::Client) => Mode::Client,
-            Some(ModeArg::Router) => Mode::Router,
-            None => default.mode,
+    /// The options: `default` (this process's defaults), the `--zenoh-config` file over it,
+    /// the flags over both (see `transport` for the order).
+    pub fn options(&self, default: SessionOptions) -> anyhow::Result<SessionOptions> {
+        let file = load_zenoh_config(self.zenoh_config.as_deref())?;
+        let overrides = Overrides {
+            mode: self.mode.map(|mode| match mode {
+                ModeArg::Peer => Mode::Peer,
+                ModeArg::Client => Mode::Client,
+                ModeArg::Router => Mode::Router,
+            }),
+            connect: (!self.connect.is_empty()).then(|| self.connect.clone()),
+            listen: (!self.listen.is_empty()).then(|| self.listen.clone()),
+            multicast_scouting: self.multicast_scouting.then_some(true),
         };
-        let explicit = !self.connect.is_empty() || !self.listen.is_empty();
-        SessionOptions {
-            mode,
-            connect: if explicit { self.connect.clone() } else { default.connect },
-            listen: if explicit { self.listen.clone() } else { default.listen },
-            multicast_scouting: self.multicast_scouting,
-        }
+        Ok(SessionOptions { overrides, ..default.with_zenoh_config(file) })
     }
+}
+
+/// Reads `--zenoh-config FILE`, if given.
+pub fn load_zenoh_config(
+    path: Option<&std::path::Path>,
+) -> anyhow::Result<Option<ZenohConfigFile>> {
+    path.map(|path| {
+        ZenohConfigFile::load(path).with_context(|| format!("--zenoh-config {}", path.display()))
+    })
+    .transpose()
 }
 
 /// Default router endpoint of the multi-process layout.

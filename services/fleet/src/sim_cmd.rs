@@ -80,15 +80,24 @@ fn default_client() -> SessionOptions {
     SessionOptions::client(DEFAULT_ROUTER_ENDPOINT)
 }
 
+/// A simulated robot's hardware: `robot` (validated) over `sim`, starting at `start`.
+pub fn sim_hardware(
+    robot: &proto::RobotConfig,
+    sim: sim_agent::SimConfig,
+    start: drive::Pose2,
+) -> anyhow::Result<sim_agent::SimHardware> {
+    let drive = robot::drive_config(robot).context("invalid robot configuration")?;
+    Ok(sim_agent::SimHardware::new(drive, sim, start)?)
+}
+
 pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
     let HardwareArg::Sim = args.hardware;
     let robot_id = RobotId::new(args.id.clone()).context("--id")?;
     let robot_config = args.drive.robot_config()?;
-    let drive = robot::drive_config(&robot_config).context("invalid robot configuration")?;
     let start = drive::Pose2::new(args.x_m, args.y_m, args.heading_rad);
     let sim = sim_agent::SimConfig { seed: args.seed, ..Default::default() };
-    let hardware = sim_agent::SimHardware::new(drive, sim, start)?;
-    let options = args.session.options(default_client());
+    let hardware = sim_hardware(&robot_config, sim, start)?;
+    let options = args.session.options(default_client())?;
     let session = options.open().await?;
     let shutdown = shutdown_on_signal();
     // One robot per process: a kernel timer of its own wakes the loop exactly once a tick.
@@ -127,7 +136,7 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         field_height_m: args.field_height_m,
         express: args.express,
     };
-    let options = args.session.options(default_client());
+    let options = args.session.options(default_client())?;
     let shutdown = shutdown_on_signal();
     tracing::info!(
         robots = config.robot_ids.len(),

@@ -1,11 +1,26 @@
 //! # transport: how every fleet process opens its Zenoh session
 //!
-//! One place that turns `--mode`, `--connect`, `--listen` into a `zenoh::Config`, with
-//! multicast scouting off unless asked for and `scouting/delay` 0 (otherwise each peer session
-//! waits ≈ 0.4 s scouting). Tests and the embedded demo listen on loopback with a port the OS
-//! picked ([`free_loopback_endpoint`]).
+//! One place that turns `--zenoh-config`, `--mode`, `--connect`, `--listen` into a
+//! `zenoh::Config`, with multicast scouting off unless asked for and `scouting/delay` 0
+//! (otherwise each peer session waits ≈ 0.4 s scouting). Tests and the embedded demo listen
+//! on loopback with a port the OS picked ([`free_loopback_endpoint`]).
+//!
+//! # Which setting wins
+//! From lowest to highest: zenoh's own defaults; the process's defaults (the
+//! [`SessionOptions`] fields: mode, the endpoint pair, multicast scouting off, scouting delay
+//! 0); the zenoh configuration file ([`ZenohConfigFile`], `--zenoh-config`); the command-line
+//! flags ([`Overrides`]). A file or flag changes only what it names, with one rule for
+//! endpoints: `connect/endpoints` and `listen/endpoints` are one setting as far as the
+//! process's defaults go, so a file or a flag that names either list gets neither default
+//! list (a client's `--connect` does not inherit a default listener). A list that a flag
+//! does not name keeps the file's value, or is empty when the flags name the other list and
+//! the file names neither.
 
 use zenoh::Session;
+
+mod file;
+
+pub use file::ZenohConfigFile;
 
 /// The role a session plays in the Zenoh network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -29,17 +44,38 @@ impl Mode {
     }
 }
 
-/// Options for opening a session.
+/// Options for opening a session: the process's defaults, an optional zenoh configuration
+/// file over them, and the command line's [`Overrides`] over both (see the crate docs).
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct SessionOptions {
-    /// Session mode.
+    /// Session mode, unless the file or an override names one.
     pub mode: Mode,
-    /// Endpoints to connect to, e.g. `tcp/192.168.1.10:7447`.
+    /// Endpoints to connect to, e.g. `tcp/192.168.1.10:7447`, unless the file or an
+    /// override names any endpoints.
     pub connect: Vec<String>,
-    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`.
+    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`, unless the file or an override
+    /// names any endpoints.
     pub listen: Vec<String>,
-    /// Multicast scouting (off by default: explicit endpoints are predictable).
+    /// Multicast scouting (off by default: explicit endpoints are predictable), unless the
+    /// file or an override names it.
     pub multicast_scouting: bool,
+    /// A standard zenoh configuration under everything else (`--zenoh-config`).
+    pub zenoh_config: Option<ZenohConfigFile>,
+    /// What the command line named: these win over the file.
+    pub overrides: Overrides,
+}
+
+/// Settings named on the command line; `None` leaves the file's value (or the default).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Overrides {
+    /// `--mode`.
+    pub mode: Option<Mode>,
+    /// `--connect` (repeatable).
+    pub connect: Option<Vec<String>>,
+    /// `--listen` (repeatable).
+    pub listen: Option<Vec<String>>,
+    /// `--multicast-scouting`.
+    pub multicast_scouting: Option<bool>,
 }
 
 /// A session could not be configured or opened.
@@ -59,6 +95,14 @@ pub enum TransportError {
     /// No free loopback port.
     #[error("no free loopback port: {0}")]
     Port(#[from] std::io::Error),
+    /// A zenoh configuration file could not be read or was rejected.
+    #[error("zenoh config file {}: {message}", path.display())]
+    File {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        message: String,
+    },
 }
 
 impl SessionOptions {
@@ -72,16 +116,52 @@ impl SessionOptions {
         Self { mode: Mode::Client, connect: vec![connect.into()], ..Self::default() }
     }
 
-    /// The zenoh configuration these options describe.
+    /// The same options over the zenoh configuration `file`.
+    pub fn with_zenoh_config(self, file: Option<ZenohConfigFile>) -> Self {
+        Self { zenoh_config: file, ..self }
+    }
+
+    /// The zenoh configuration these options describe (see the crate docs for the order).
     pub fn to_config(&self) -> Result<zenoh::Config, TransportError> {
-        let mut config = zenoh::Config::default();
-        let settings: [(&'static str, serde_json::Value); 5] = [
-            ("mode", self.mode.as_str().into()),
-            ("connect/endpoints", self.connect.clone().into()),
-            ("listen/endpoints", self.listen.clone().into()),
-            ("scouting/multicast/enabled", self.multicast_scouting.into()),
-            ("scouting/delay", 0.into()),
+        let file = self.zenoh_config.as_ref();
+        let names = |key: &str| file.is_some_and(|file| file.names(key));
+        let mut config = match file {
+            Some(file) => file.zenoh_config()?,
+            None => zenoh::Config::default(),
+        };
+        let overrides = &self.overrides;
+        let mut settings: Vec<(&'static str, serde_json::Value)> = Vec::new();
+        if let Some(mode) = overrides.mode {
+            settings.push(("mode", mode.as_str().into()));
+        } else if !names("mode") {
+            settings.push(("mode", self.mode.as_str().into()));
+        }
+        let endpoint_lists = [
+            ("connect/endpoints", &overrides.connect, &self.connect),
+            ("listen/endpoints", &overrides.listen, &self.listen),
         ];
+        let flags_name_endpoints = overrides.connect.is_some() || overrides.listen.is_some();
+        let file_names_endpoints = endpoint_lists.iter().any(|(key, _, _)| names(key));
+        for (key, flag, default) in endpoint_lists {
+            let value = match flag {
+                Some(list) => Some(list.clone()),
+                None if names(key) => None,
+                None if flags_name_endpoints => Some(Vec::new()),
+                None if file_names_endpoints => None,
+                None => Some(default.clone()),
+            };
+            if let Some(list) = value {
+                settings.push((key, list.into()));
+            }
+        }
+        if let Some(on) = overrides.multicast_scouting {
+            settings.push(("scouting/multicast/enabled", on.into()));
+        } else if !names("scouting/multicast/enabled") {
+            settings.push(("scouting/multicast/enabled", self.multicast_scouting.into()));
+        }
+        if !names("scouting/delay") {
+            settings.push(("scouting/delay", 0.into()));
+        }
         for (key, value) in settings {
             config
                 .insert_json5(key, &value.to_string())
@@ -108,6 +188,108 @@ pub fn free_loopback_endpoint() -> Result<String, TransportError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `key` of `config` as JSON.
+    fn get(config: &zenoh::Config, key: &str) -> serde_json::Value {
+        let json = config.get_json(key).expect(key);
+        serde_json::from_str(&json).expect("json")
+    }
+
+    fn file(text: &str) -> ZenohConfigFile {
+        ZenohConfigFile::parse("test.json5", text).expect("a valid file")
+    }
+
+    #[test]
+    fn without_a_file_the_defaults_and_flags_hold_as_before() {
+        let default = SessionOptions::router("tcp/127.0.0.1:7447");
+        let config = default.to_config().expect("config");
+        assert_eq!(get(&config, "mode"), "router");
+        assert_eq!(get(&config, "listen/endpoints"), serde_json::json!(["tcp/127.0.0.1:7447"]));
+        assert_eq!(get(&config, "connect/endpoints"), serde_json::json!([]));
+        assert_eq!(get(&config, "scouting/multicast/enabled"), false);
+        assert_eq!(get(&config, "scouting/delay"), 0);
+        // `--connect` alone replaces both default lists (no inherited listener).
+        let flags = SessionOptions {
+            overrides: Overrides {
+                connect: Some(vec!["tcp/10.0.0.1:7447".into()]),
+                multicast_scouting: Some(true),
+                ..Overrides::default()
+            },
+            ..default
+        };
+        let config = flags.to_config().expect("config");
+        assert_eq!(get(&config, "connect/endpoints"), serde_json::json!(["tcp/10.0.0.1:7447"]));
+        assert_eq!(get(&config, "listen/endpoints"), serde_json::json!([]));
+        assert_eq!(get(&config, "scouting/multicast/enabled"), true);
+    }
+
+    #[test]
+    fn the_file_wins_over_the_defaults_and_the_flags_over_the_file() {
+        let text = r#"{
+            // a comment, as JSON5 allows
+            mode: "client",
+            connect: { endpoints: ["tcp/10.0.0.2:7447"] },
+            scouting: { multicast: { enabled: true }, delay: 250 },
+            transport: { unicast: { max_sessions: 7 } },
+        }"#;
+        let default = SessionOptions::router("tcp/127.0.0.1:7447");
+        let options = default.clone().with_zenoh_config(Some(file(text)));
+        let config = options.to_config().expect("config");
+        assert_eq!(get(&config, "mode"), "client");
+        assert_eq!(get(&config, "connect/endpoints"), serde_json::json!(["tcp/10.0.0.2:7447"]));
+        // The file names an endpoint list, so the default listener is not added.
+        assert_ne!(get(&config, "listen/endpoints"), serde_json::json!(["tcp/127.0.0.1:7447"]));
+        assert_eq!(get(&config, "scouting/multicast/enabled"), true, "the file turned it on");
+        assert_eq!(get(&config, "scouting/delay"), 250);
+        assert_eq!(get(&config, "transport/unicast/max_sessions"), 7, "any zenoh option");
+
+        let flagged = SessionOptions {
+            overrides: Overrides {
+                mode: Some(Mode::Peer),
+                listen: Some(vec!["tcp/127.0.0.1:0".into()]),
+                ..Overrides::default()
+            },
+            ..options
+        };
+        let config = flagged.to_config().expect("config");
+        assert_eq!(get(&config, "mode"), "peer");
+        assert_eq!(get(&config, "listen/endpoints"), serde_json::json!(["tcp/127.0.0.1:0"]));
+        assert_eq!(
+            get(&config, "connect/endpoints"),
+            serde_json::json!(["tcp/10.0.0.2:7447"]),
+            "a flag changes only what it names"
+        );
+    }
+
+    #[test]
+    fn a_file_silent_on_our_settings_gets_the_defaults() {
+        let quiet = file(r#"{ transport: { link: { tx: { lease: 5000 } } } }"#);
+        let options = SessionOptions::client("tcp/127.0.0.1:7447").with_zenoh_config(Some(quiet));
+        let config = options.to_config().expect("config");
+        assert_eq!(get(&config, "mode"), "client");
+        assert_eq!(get(&config, "connect/endpoints"), serde_json::json!(["tcp/127.0.0.1:7447"]));
+        assert_eq!(get(&config, "scouting/multicast/enabled"), false, "off unless turned on");
+        assert_eq!(get(&config, "scouting/delay"), 0);
+        assert_eq!(get(&config, "transport/link/tx/lease"), 5000);
+    }
+
+    #[test]
+    fn bad_files_are_clear_errors() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let missing = ZenohConfigFile::load(dir.path().join("absent.json5")).expect_err("absent");
+        assert!(missing.to_string().contains("absent.json5"), "{missing}");
+        for (text, says) in [
+            ("{ mode: ", "JSON5"),
+            ("[1, 2]", "object"),
+            (r#"{ mode: "sideways" }"#, "sideways"),
+            (r#"{ no_such_setting: 1 }"#, "no_such_setting"),
+        ] {
+            let path = dir.path().join("bad.json5");
+            std::fs::write(&path, text).expect("write");
+            let error = ZenohConfigFile::load(&path).expect_err(text).to_string();
+            assert!(error.contains("bad.json5") && error.contains(says), "{text}: {error}");
+        }
+    }
 
     #[test]
     fn options_build_a_config() {
