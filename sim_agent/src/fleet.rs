@@ -6,6 +6,9 @@
 //! session per robot is available for realism, and saturates a 2-core machine near 1,000
 //! robots.
 
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
 use drive::Pose2;
 use proto::{RobotConfig, RobotId};
 use robot::{RobotServiceConfig, RunReport};
@@ -83,6 +86,9 @@ pub enum Sessions {
     Shared(Session),
     /// Each robot opens its own session with these options (closed when it stops).
     PerRobot(SessionOptions),
+    /// Each robot opens its own session with its own options, e.g. its own certificate and
+    /// credentials (closed when it stops).
+    Individual(Arc<BTreeMap<RobotId, SessionOptions>>),
 }
 
 /// Why the fleet stopped with an error.
@@ -105,6 +111,9 @@ pub enum SimFleetError {
     /// A per-robot session did not open.
     #[error(transparent)]
     Transport(#[from] transport::TransportError),
+    /// [`Sessions::Individual`] has no session options for this robot.
+    #[error("no zenoh session options for robot {0}")]
+    NoSession(RobotId),
     /// A robot task panicked.
     #[error("robot task failed: {0}")]
     Join(String),
@@ -144,6 +153,10 @@ pub async fn run(
             let (session, owned) = match sessions {
                 Sessions::Shared(session) => (session, false),
                 Sessions::PerRobot(options) => (options.open().await?, true),
+                Sessions::Individual(options) => match options.get(&robot_id) {
+                    Some(options) => (options.open().await?, true),
+                    None => return Err(SimFleetError::NoSession(robot_id)),
+                },
             };
             let result = robot::run(service, session.clone(), hardware, shutdown).await;
             if owned && let Err(error) = session.close().await {
