@@ -4,10 +4,10 @@
 // requestAnimationFrame loop draws the map every frame the data changed, the plot at
 // ~20 Hz and the table/side panel at ~10 Hz. Messages never touch the DOM directly.
 
-import { Api, ApiError, FleetSocket, adoptTokenFromUrl, formatError, getToken, promptForToken } from './api.js';
+import { Api, ApiError, FleetSocket, adoptTokenFromUrl, formatDetail, formatError, getToken, promptForToken } from './api.js';
 import { Store, goalIsActive } from './store.js';
 import { MapView } from './map.js';
-import { RobotTable, estopText, fmtDeg, fmtNum, goalText, stateText } from './table.js';
+import { RobotTable, estopText, fmtAge, fmtDeg, fmtNum, goalText, stateText } from './table.js';
 import { LivePlot } from './plot.js';
 import { Teleop } from './teleop.js';
 
@@ -80,8 +80,24 @@ async function sendGoal(id, x, y, heading) {
     notify(`Goal sent to ${id}: (${body.x_m.toFixed(2)}, ${body.y_m.toFixed(2)}) m, ${fmtDeg(heading)}°`, 'ok');
   } catch (e) {
     if (e instanceof ApiError && e.status) markReachable();
-    reportError(e, `Goal for ${id}`);
+    if (e instanceof ApiError && (e.status === 409 || e.status === 422)) {
+      // Refused: a target conflict (another goal's target footprint is there) or a target
+      // the robot's footprint would not fit (across the wall). The server's message says.
+      notify(`Goal for ${id} refused (${e.status} ${e.kind}): ${formatDetail(e.detail)}${wallHint(id, x, y)}`, 'error');
+    } else {
+      reportError(e, `Goal for ${id}`);
+    }
   }
+}
+
+/** Why a target inside the field can still be refused: the footprint would cross the wall. */
+function wallHint(id, x, y) {
+  const r = store.robots.get(id);
+  if (!r) return '';
+  const f = r.footprint();
+  const { width_m: w, height_m: h } = store.field;
+  const crosses = x < f || y < f || x > w - f || y > h - f;
+  return crosses ? ` (${id}'s footprint, ${f.toFixed(2)} m in radius, would cross the wall there)` : '';
 }
 
 async function cancelGoal() {
@@ -158,6 +174,15 @@ function handleMessage(msg) {
     case 'estop':
       store.setEstop(!!msg.engaged);
       break;
+    case 'contact':
+      store.applyContact(msg.contact);
+      break;
+    case 'held_back':
+      store.applyHeldBack(msg.robot_id, msg.held_back);
+      break;
+    case 'robot_removed':
+      store.removeRobot(msg.robot_id);
+      break;
     case 'lagged':
       notify(`The live view fell behind (${msg.missed} events skipped) and is resyncing.`, 'info');
       break;
@@ -195,6 +220,9 @@ const plot = new LivePlot($('plot'), store);
 const teleop = new Teleop(store, socket, {
   onInfo: (text) => notify(text, 'info'),
   onChange: (actions) => renderTeleop(actions),
+});
+store.on('held_back', (id) => {
+  if (id === teleop.robotId) renderTeleopState();
 });
 
 // Header: connection and e-stop react immediately.
@@ -241,6 +269,22 @@ function renderTeleop(actions) {
   for (const el of document.querySelectorAll('#teleop-keys [data-key]')) {
     el.classList.toggle('held', actions.has(el.dataset.key));
   }
+  renderTeleopState();
+}
+
+// Teleop goes through collision avoidance: while avoidance holds the driven robot back
+// (its `held_back`, from the WebSocket), the indicator says the command is limited.
+const teleopStateEl = $('teleop-state');
+let teleopState = 'idle';
+function renderTeleopState() {
+  const id = teleop.robotId;
+  const r = id === null ? null : store.robots.get(id);
+  const state = id === null ? 'idle' : r && r.heldBack ? 'limited' : 'driving';
+  if (state === teleopState) return;
+  teleopState = state;
+  teleopStateEl.textContent = state === 'limited' ? 'limited by avoidance' : state;
+  teleopStateEl.className = `teleop-state ${state}`;
+  document.body.classList.toggle('teleop-limited', state === 'limited');
 }
 
 // Side panel details of the selected robot (10 Hz).
@@ -249,6 +293,8 @@ const detail = {
   vel: $('sel-vel'),
   state: $('sel-state'),
   goal: $('sel-goal'),
+  avoid: $('sel-avoid'),
+  contacts: $('sel-contacts'),
   health: $('sel-health'),
   counters: $('sel-counters'),
   reject: $('sel-reject'),
@@ -277,6 +323,10 @@ function renderSelected() {
     goal += `  → (${g.x_m.toFixed(2)}, ${g.y_m.toFixed(2)}) ${fmtDeg(g.heading_rad)}°`;
   }
   setText(detail.goal, goal);
+  setText(detail.avoid, r ? (r.heldBack ? 'held back by avoidance' : 'clear') : '—');
+  detail.avoid.classList.toggle('held', !!r && r.heldBack);
+  setText(detail.contacts, r ? contactsText(r) : '—');
+  detail.contacts.classList.toggle('hit', !!r && r.contacts > 0);
   setText(detail.health, st
     ? `watchdog ${st.watchdog} · e-stop ${estopText(st)} · ${st.slip_detected ? 'SLIP' : 'no slip'}`
     : '—');
@@ -301,6 +351,17 @@ function renderSelected() {
   }
 }
 
+function contactsText(r) {
+  const c = r.lastContact;
+  let text = `${r.contacts}`;
+  if (c) {
+    const what = c.with === 'wall' ? 'the wall' : c.other ?? 'a robot';
+    const speed = Number.isFinite(c.speed) ? ` at ${c.speed.toFixed(2)} m/s` : '';
+    text += ` · last with ${what}${speed}, ${fmtAge(performance.now() - c.at)}`;
+  }
+  return text;
+}
+
 // Header counts (10 Hz).
 const countsEl = $('fleet-counts');
 function renderCounts() {
@@ -313,8 +374,9 @@ function renderCounts() {
     else offline++;
   }
   const n = store.robots.size;
+  const held = store.heldBack.size;
   setText(countsEl, store.haveSnapshot
-    ? `${n} robot${n === 1 ? '' : 's'} · ${online} online · ${stale} stale · ${offline} offline`
+    ? `${n} robot${n === 1 ? '' : 's'} · ${online} online · ${stale} stale · ${offline} offline${held ? ` · ${held} held back` : ''}`
     : 'waiting for fleet…');
 }
 
@@ -347,6 +409,7 @@ function loop(now) {
     guard('the side panel', () => {
       renderSelected();
       renderCounts();
+      renderTeleopState();
     });
   }
 }

@@ -4,18 +4,29 @@
 //     when the view changes) and the fading trails, redrawn at most every TRAIL_REDRAW_MS,
 //     by trails_worker.js where the browser can transfer a canvas (so the main thread only
 //     copies the trail ring buffers), else here;
-//   - foreground (`#map`, transparent, takes the input): goals, ground-truth ghosts, robots,
-//     labels and the goal being placed, redrawn whenever the store changed.
-// Robots and ghosts are blitted from pre-rendered sprites, one per look and heading step,
-// so a frame with 100 robots is ~200 plain image copies instead of ~1000 anti-aliased
-// path fills (this matters on software-rendered canvases).
+//   - foreground (`#map`, transparent, takes the input): goals and their target footprints,
+//     ground-truth ghosts, robots, the held-back rings, labels, contact flashes and the goal
+//     being placed, redrawn whenever the store changed (and, while a contact flashes, at
+//     most every FLASH_FRAME_MS).
+// Every robot is drawn to scale as its footprint, the circle collision avoidance keeps
+// clear, with the chassis, the wheels and the heading marker inside. Robots and ghosts are
+// blitted from pre-rendered sprites, one per look, size and heading step, so a frame with
+// 100 robots is ~200 plain image copies instead of ~1000 anti-aliased path fills (this
+// matters on software-rendered canvases). The rings (held back, target footprints) are
+// one path and one stroke per kind, whatever the number of robots.
 
-import { goalIsActive, TRAIL_CAP, wrapAngle } from './store.js';
+import { FLASH_CAP, FLASH_MS, goalIsActive, TRAIL_CAP, wrapAngle } from './store.js';
 import { packTrails, STATE_COLORS, strokeTrails } from './trails.js';
 
 const SELECT_COLOR = '#58a6ff';
 const GOAL_COLOR = '#c084fc';
 const GHOST_COLOR = '#7dd3fc';
+/** Ring around a robot that collision avoidance holds back. */
+export const HELD_COLOR = '#fb923c';
+/** A contact: the expanding ring at the contact point and the robots' outline. */
+export const FLASH_COLOR = '#ff3d7f';
+/** A target footprint that would cross the wall (the coordinator refuses it). */
+const BAD_TARGET_COLOR = '#f87171';
 const BG = '#0b0f14';
 const FIELD_FILL = '#111821';
 const FIELD_EDGE = '#3b4a5c';
@@ -24,6 +35,8 @@ const MIN_SCALE = 15; // px per m
 const MAX_SCALE = 2500;
 const DRAG_THRESHOLD_PX = 6;
 const TRAIL_REDRAW_MS = 100;
+/** While a contact flashes, the foreground is redrawn at least this often, ms. */
+const FLASH_FRAME_MS = 30;
 /** Sprites are pre-rotated in steps of 360° / HEADING_STEPS (3°). */
 const HEADING_STEPS = 120;
 /** Sprite cache budget, bytes; beyond it, sprites are drawn rotated instead of cached. */
@@ -114,10 +127,13 @@ export class MapView {
     this.bgVersion = -1;
     this.dirty = true;
     this.lastVersion = -1;
+    this.lastDrawAt = -Infinity;
+    this.flashDrawn = false; // the last frame drew a flash (so one more clears it)
     this.gesture = null; // {mode: 'pan'|'goal'|'maybe-pan', ...}
     this.hoverId = null;
     this.cursor = '';
     this.sprites = new Map(); // robot/ghost bitmaps for the current zoom
+    this.looks = new Map(); // robot id -> its sprite keys and painters (see lookOf)
     this.spriteBytes = 0;
     this.newSprites = 0;
     this.spriteScale = 0;
@@ -214,28 +230,21 @@ export class MapView {
 
   // ---- hit testing --------------------------------------------------------------------
 
-  /** The robot whose chassis contains the floor point, nearest centre first. */
+  /** The robot whose footprint contains the floor point, nearest centre first. */
   robotAt(x, y) {
     let best = null;
     let bestD = Infinity;
-    const minHalf = 9 / this.scale; // keep robots clickable when zoomed out
+    const minRadius = 9 / this.scale; // keep robots clickable when zoomed out
     for (const r of this.store.robots.values()) {
       const p = r.pose;
       if (!p) continue;
       const dx = x - p.x_m;
       const dy = y - p.y_m;
-      const c = Math.cos(p.heading_rad);
-      const s = Math.sin(p.heading_rad);
-      // robot_from_floor(θ) · d
-      const lx = c * dx + s * dy;
-      const ly = -s * dx + c * dy;
-      const half = Math.max(r.centerToWheel() * SQRT1_2 + 0.02, minHalf);
-      if (Math.abs(lx) <= half && Math.abs(ly) <= half) {
-        const d = dx * dx + dy * dy;
-        if (d < bestD) {
-          bestD = d;
-          best = r;
-        }
+      const d = dx * dx + dy * dy;
+      const radius = Math.max(r.footprint(), minRadius);
+      if (d <= radius * radius && d < bestD) {
+        bestD = d;
+        best = r;
       }
     }
     return best;
@@ -392,10 +401,13 @@ export class MapView {
       this.bgAt = now;
       this.bgVersion = version;
     }
-    if (!this.dirty && this.lastVersion === version) return;
+    const flashing = (now < this.store.flashes.activeUntil || this.flashDrawn)
+      && now - this.lastDrawAt >= FLASH_FRAME_MS;
+    if (!this.dirty && this.lastVersion === version && !flashing) return;
     this.lastVersion = version;
     this.dirty = false;
-    this.draw();
+    this.lastDrawAt = now;
+    this.draw(now);
   }
 
   /** The worker that draws the background layer, or null where the browser has none. */
@@ -566,7 +578,7 @@ export class MapView {
     }
   }
 
-  draw() {
+  draw(now = performance.now()) {
     const ctx = this.ctx;
     const { dpr } = this;
     this.newSprites = 0;
@@ -579,22 +591,40 @@ export class MapView {
     const selected = selectedId === null ? null : robots.get(selectedId) ?? null;
 
     if (this.layers.goals) {
+      this.drawTargetFootprints(ctx, robots, selected);
       for (const r of robots.values()) {
         if (r !== selected && goalIsActive(r.goal)) this.drawGoal(ctx, r, false);
       }
       if (selected && goalIsActive(selected.goal)) this.drawGoal(ctx, selected, true);
     }
     if (this.layers.ghosts) this.drawGhosts(ctx, robots);
-    if (this.layers.robots) this.drawRobots(ctx, robots, selected);
+    if (this.layers.robots) {
+      this.drawRobots(ctx, robots, selected);
+      this.drawHeldBack(ctx, robots);
+    }
     if (this.layers.labels) this.drawLabels(ctx, robots, selectedId);
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    this.flashDrawn = this.drawFlashes(ctx, robots, now);
 
-    // The goal being placed.
+    // The goal being placed, with the selected robot's footprint there (red where it would
+    // cross the wall: the coordinator refuses such a goal).
     const g = this.gesture;
     if (g && g.mode === 'goal') {
       const heading = g.dragging
         ? headingFromVector(g.ex - g.wx, g.ey - g.wy)
         : selected && selected.pose ? selected.pose.heading_rad : 0;
+      if (selected) {
+        const f = selected.footprint();
+        const field = this.store.field;
+        const fits = g.wx >= f && g.wy >= f && g.wx <= field.width_m - f && g.wy <= field.height_m - f;
+        ctx.beginPath();
+        ctx.arc(this.ox + g.wx * this.scale, this.oy - g.wy * this.scale, f * this.scale, 0, Math.PI * 2);
+        ctx.setLineDash([6, 4]);
+        ctx.lineWidth = 1.5;
+        ctx.strokeStyle = fits ? 'rgba(255, 255, 255, 0.8)' : BAD_TARGET_COLOR;
+        ctx.stroke();
+        ctx.setLineDash([]);
+      }
       this.drawTarget(ctx, g.wx, g.wy, heading, '#ffffff', true);
       if (g.dragging) {
         this.drawArrow(ctx, g.wx, g.wy, g.ex, g.ey, '#ffffff', null);
@@ -627,6 +657,112 @@ export class MapView {
     }
     this.drawTarget(ctx, g.x_m, g.y_m, g.heading_rad, GOAL_COLOR, sel);
     ctx.globalAlpha = 1;
+  }
+
+  /** The footprints of the active goals' targets: one faint path for all, the selected
+   * robot's dashed on top. */
+  drawTargetFootprints(ctx, robots, selected) {
+    const { ox, oy, scale } = this;
+    ctx.beginPath();
+    let any = false;
+    for (const r of robots.values()) {
+      if (r === selected || !goalIsActive(r.goal) || !r.goal.goal) continue;
+      const g = r.goal.goal;
+      const sx = ox + g.x_m * scale;
+      const sy = oy - g.y_m * scale;
+      const rad = r.footprint() * scale;
+      ctx.moveTo(sx + rad, sy);
+      ctx.arc(sx, sy, rad, 0, Math.PI * 2);
+      any = true;
+    }
+    if (any) {
+      ctx.lineWidth = 1;
+      ctx.strokeStyle = 'rgba(192, 132, 252, 0.35)';
+      ctx.stroke();
+    }
+    if (selected && goalIsActive(selected.goal) && selected.goal.goal) {
+      const g = selected.goal.goal;
+      ctx.beginPath();
+      ctx.arc(ox + g.x_m * scale, oy - g.y_m * scale, selected.footprint() * scale, 0, Math.PI * 2);
+      ctx.setLineDash([6, 4]);
+      ctx.lineWidth = 1.5;
+      ctx.strokeStyle = GOAL_COLOR;
+      ctx.stroke();
+      ctx.setLineDash([]);
+    }
+  }
+
+  /** An orange ring just outside the footprint of every robot avoidance holds back. */
+  drawHeldBack(ctx, robots) {
+    const held = this.store.heldBack;
+    if (held.size === 0) return;
+    const { ox, oy, scale } = this;
+    ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
+    ctx.beginPath();
+    for (const id of held) {
+      const p = robots.get(id)?.pose;
+      if (!p) continue;
+      const sx = ox + p.x_m * scale;
+      const sy = oy - p.y_m * scale;
+      const rad = robots.get(id).footprint() * scale + 3.5;
+      ctx.moveTo(sx + rad, sy);
+      ctx.arc(sx, sy, rad, 0, Math.PI * 2);
+    }
+    ctx.lineWidth = 3;
+    ctx.strokeStyle = HELD_COLOR;
+    ctx.stroke();
+  }
+
+  /**
+   * The contacts of the last FLASH_MS: a ring expanding from each contact point, and the
+   * outline of the robots involved, fading out. Returns whether anything was drawn.
+   */
+  drawFlashes(ctx, robots, now) {
+    const flashes = this.store.flashes;
+    if (now >= flashes.activeUntil) return false;
+    const { ox, oy, scale } = this;
+    let drawn = false;
+    ctx.strokeStyle = FLASH_COLOR;
+    ctx.fillStyle = FLASH_COLOR;
+    for (let i = 0; i < FLASH_CAP; i++) {
+      const age = now - flashes.at[i];
+      if (!(age >= 0 && age < FLASH_MS)) continue;
+      drawn = true;
+      const t = age / FLASH_MS;
+      const fade = 1 - t;
+      const sx = ox + flashes.x[i] * scale;
+      const sy = oy - flashes.y[i] * scale;
+      // The ring: from 5 cm to 40 cm (at least 6 → 36 px, so it shows when zoomed out).
+      const ease = 1 - fade * fade;
+      const rad = Math.max(6, 0.05 * scale) + ease * Math.max(30, 0.35 * scale);
+      ctx.globalAlpha = fade;
+      ctx.lineWidth = 3.5 - 2 * t;
+      ctx.beginPath();
+      ctx.arc(sx, sy, rad, 0, Math.PI * 2);
+      ctx.stroke();
+      if (t < 0.35) {
+        ctx.beginPath();
+        ctx.arc(sx, sy, Math.max(3, 0.025 * scale), 0, Math.PI * 2);
+        ctx.fill();
+      }
+      // The robots' outlines, pulsing twice as they fade.
+      ctx.globalAlpha = fade * (0.65 + 0.35 * Math.cos(t * 4 * Math.PI));
+      ctx.lineWidth = 3;
+      ctx.beginPath();
+      for (let k = 0; k < 2; k++) {
+        const id = k === 0 ? flashes.robot[i] : flashes.other[i];
+        const r = id === null ? undefined : robots.get(id);
+        if (!r || !r.pose) continue;
+        const rx = ox + r.pose.x_m * scale;
+        const ry = oy - r.pose.y_m * scale;
+        const rr = r.footprint() * scale;
+        ctx.moveTo(rx + rr, ry);
+        ctx.arc(rx, ry, rr, 0, Math.PI * 2);
+      }
+      ctx.stroke();
+    }
+    ctx.globalAlpha = 1;
+    return drawn;
   }
 
   // ---- sprites ------------------------------------------------------------------------
@@ -685,19 +821,27 @@ export class MapView {
     ctx.drawImage(base.canvas, -base.half, -base.half);
   }
 
-  paintRobot(look, R, D) {
+  /** A robot: its footprint (radius F, filled, in the look's colour), and inside it the
+   * chassis (centre to wheel R), the wheels (diameter D) and the front marker. */
+  paintRobot(look, R, D, F) {
     return (ctx, px) => {
       const half = R * SQRT1_2;
       const col = look === 'selected' ? null : STATE_COLORS[look] ?? STATE_COLORS.offline;
       const stroke = col ? col.stroke : SELECT_COLOR;
       const offline = look === 'offline';
       ctx.beginPath();
-      chassisPath(ctx, half);
+      ctx.arc(0, 0, F, 0, Math.PI * 2);
       ctx.fillStyle = col ? col.fill : 'rgba(88, 166, 255, 0.2)';
       ctx.fill();
       ctx.lineWidth = (col ? 1.5 : 2) * px;
       ctx.strokeStyle = stroke;
       ctx.stroke();
+      ctx.beginPath();
+      chassisPath(ctx, half);
+      ctx.globalAlpha = 0.55;
+      ctx.lineWidth = px;
+      ctx.stroke();
+      ctx.globalAlpha = 1;
       // Wheels: centred on the contact points R·(±1, ±1)/√2, rolling along the tangent e_i.
       const L = D / 2;
       const W = 0.018;
@@ -731,13 +875,13 @@ export class MapView {
     };
   }
 
-  paintGhost(faint, dashed, R) {
+  /** A ground-truth ghost: the footprint's outline and a line to the front. */
+  paintGhost(faint, dashed, F) {
     return (ctx, px) => {
-      const half = R * SQRT1_2;
       ctx.beginPath();
-      chassisPath(ctx, half);
+      ctx.arc(0, 0, F, 0, Math.PI * 2);
       ctx.moveTo(0, 0);
-      ctx.lineTo(0, half * 0.85);
+      ctx.lineTo(0, F * 0.85);
       if (dashed) ctx.setLineDash([4 * px, 3 * px]);
       ctx.lineWidth = 1.25 * px;
       ctx.strokeStyle = GHOST_COLOR;
@@ -746,14 +890,46 @@ export class MapView {
     };
   }
 
+  /**
+   * Robot `r`'s sprite keys, extents and painters for its look now, made again only when
+   * the look or a size changed, so that a frame allocates nothing per robot.
+   */
+  lookOf(r, look, dashed) {
+    const R = r.centerToWheel();
+    const D = r.wheelDiameter();
+    const F = r.footprint();
+    const faint = r.state === 'offline';
+    let c = this.looks.get(r.id);
+    if (c && c.look === look && c.R === R && c.D === D && c.F === F && c.faint === faint && c.dashed === dashed) {
+      return c;
+    }
+    if (!c && this.looks.size > 2 * this.store.robots.size + 16) this.looks.clear();
+    c = {
+      look, R, D, F, faint, dashed,
+      key: `robot|${look}|${R}|${D}|${F}`,
+      extent: Math.max(F, R + 0.03),
+      paint: this.paintRobot(look, R, D, F),
+      ghostKey: `ghost|${faint}|${dashed}|${F}`,
+      ghostExtent: F + 0.01,
+      ghostPaint: this.paintGhost(faint, dashed, F),
+    };
+    this.looks.set(r.id, c);
+    return c;
+  }
+
+  /** The robot's look: its state's, or `selected`. */
+  static lookName(r, selected) {
+    return r === selected ? 'selected' : STATE_COLORS[r.state] ? r.state : 'offline';
+  }
+
   drawGhosts(ctx, robots) {
-    const dashed = this.scale * 0.2 >= 30; // dashes only read when the robot is big enough
+    const dashed = this.scale * 0.23 >= 35; // dashes only read when the robot is big enough
+    const selected = this.store.selected();
     for (const r of robots.values()) {
       const t = r.truth;
       if (!t) continue;
-      const R = r.centerToWheel();
-      const faint = r.state === 'offline';
-      this.blit(ctx, `ghost|${faint}|${dashed}|${R}`, R + 0.01, this.paintGhost(faint, dashed, R), t.x_m, t.y_m, t.heading_rad);
+      const c = this.lookOf(r, MapView.lookName(r, selected), dashed);
+      this.blit(ctx, c.ghostKey, c.ghostExtent, c.ghostPaint, t.x_m, t.y_m, t.heading_rad);
     }
   }
 
@@ -762,35 +938,39 @@ export class MapView {
     const hover = this.hoverId !== null ? robots.get(this.hoverId) : null;
     ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
     // Halo of the hovered and the selected robot, under the bodies.
-    for (const [r, isSel] of [[hover, false], [selected, true]]) {
+    for (let k = 0; k < 2; k++) {
+      const isSel = k === 1;
+      const r = isSel ? selected : hover;
       if (!r || !r.pose || (!isSel && r === selected)) continue;
-      const [X, Y] = this.toScreen(r.pose.x_m, r.pose.y_m);
+      const X = this.ox + r.pose.x_m * s;
+      const Y = this.oy - r.pose.y_m * s;
       ctx.beginPath();
-      ctx.arc(X, Y, (r.centerToWheel() + 0.05) * s, 0, Math.PI * 2);
+      ctx.arc(X, Y, r.footprint() * s + 7, 0, Math.PI * 2);
       ctx.fillStyle = isSel ? 'rgba(88, 166, 255, 0.14)' : 'rgba(200, 215, 235, 0.07)';
       ctx.fill();
       ctx.lineWidth = isSel ? 2 : 1;
       ctx.strokeStyle = isSel ? SELECT_COLOR : 'rgba(200, 215, 235, 0.35)';
       ctx.stroke();
     }
-    let slips = null;
-    for (const pass of [0, 1]) {
+    let slips = false;
+    const dashed = this.scale * 0.23 >= 35;
+    for (let pass = 0; pass < 2; pass++) {
       for (const r of robots.values()) {
         const p = r.pose;
         if (!p || (r === selected) !== (pass === 1)) continue; // the selected one on top
-        const look = r === selected ? 'selected' : STATE_COLORS[r.state] ? r.state : 'offline';
-        const R = r.centerToWheel();
-        const D = r.wheelDiameter();
-        this.blit(ctx, `robot|${look}|${R}|${D}`, R + 0.03, this.paintRobot(look, R, D), p.x_m, p.y_m, p.heading_rad);
-        if (r.status && r.status.slip_detected) (slips ??= []).push(r);
+        const c = this.lookOf(r, MapView.lookName(r, selected), dashed);
+        this.blit(ctx, c.key, c.extent, c.paint, p.x_m, p.y_m, p.heading_rad);
+        if (r.status && r.status.slip_detected) slips = true;
       }
     }
     ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
     if (slips) {
       // Slip: a red dot in the middle of the chassis.
       ctx.beginPath();
-      for (const r of slips) {
-        const [X, Y] = this.toScreen(r.pose.x_m, r.pose.y_m);
+      for (const r of robots.values()) {
+        if (!r.pose || !r.status || !r.status.slip_detected) continue;
+        const X = this.ox + r.pose.x_m * s;
+        const Y = this.oy - r.pose.y_m * s;
         const rad = Math.max(2.5, r.centerToWheel() * SQRT1_2 * 0.18 * s);
         ctx.moveTo(X + rad, Y);
         ctx.arc(X, Y, rad, 0, Math.PI * 2);
@@ -845,9 +1025,10 @@ export class MapView {
     for (const r of robots.values()) {
       const p = r.pose;
       if (!p) continue;
-      const [sx, sy] = this.toScreen(p.x_m, p.y_m);
+      const sx = this.ox + p.x_m * scale;
+      const sy = this.oy - p.y_m * scale;
       if (sx < -50 || sy < -50 || sx > this.w + 50 || sy > this.h + 50) continue;
-      const off = (r.centerToWheel() + 0.06) * scale;
+      const off = r.footprint() * scale + 9;
       const sel = r.id === selectedId;
       const sp = sel
         ? this.label(r.id, selFont, '#e6f0ff')

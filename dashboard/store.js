@@ -15,6 +15,16 @@ const HISTORY_MIN_DT_MS = 20;
 
 export const DEFAULT_CENTER_TO_WHEEL_M = 0.2;
 export const DEFAULT_WHEEL_DIAMETER_M = 0.1016;
+/** The default robot's footprint radius, m (the coordinator's default too). */
+export const DEFAULT_FOOTPRINT_RADIUS_M = 0.23;
+/** How long a contact flashes on the map, ms. */
+export const FLASH_MS = 1000;
+/** Contact flashes kept (a ring buffer: the oldest is overwritten). */
+export const FLASH_CAP = 16;
+/** The two robots of a contact both report it: a report this close in time (ms) and space
+ * (m) to the other robot's is the same contact, and flashes once. */
+const PAIR_WINDOW_MS = 500;
+const PAIR_DISTANCE_M = 0.1;
 
 const TERMINAL_GOAL_STATES = new Set(['succeeded', 'aborted', 'canceled', 'preempted']);
 
@@ -50,6 +60,14 @@ export class RobotEntry {
     this.goal = null;
     this.goalReceivedAt = 0; // performance.now() of the last goal message
     this.poseReceivedAt = 0; // performance.now() of the last pose
+    /** Footprint radius from the coordinator's view (until the robot's status says), m. */
+    this.viewFootprintM = NaN;
+    /** Collision avoidance is holding the robot back. */
+    this.heldBack = false;
+    /** Contacts the robot reported since the coordinator started. */
+    this.contacts = 0;
+    /** The latest contact: {with, other, speed, at (performance.now())}, or null. */
+    this.lastContact = null;
 
     this.trail = new Float32Array(TRAIL_CAP * 2);
     this.trailHead = 0; // next write index
@@ -66,6 +84,14 @@ export class RobotEntry {
   centerToWheel() {
     const r = this.status?.config?.center_to_wheel_m;
     return Number.isFinite(r) && r > 0 ? r : DEFAULT_CENTER_TO_WHEEL_M;
+  }
+
+  /** Footprint radius, m: the robot's own (its status config), else the coordinator's
+   * view, else the default robot's. */
+  footprint() {
+    const f = this.status?.config?.footprint_radius_m;
+    if (Number.isFinite(f) && f > 0) return f;
+    return Number.isFinite(this.viewFootprintM) && this.viewFootprintM > 0 ? this.viewFootprintM : DEFAULT_FOOTPRINT_RADIUS_M;
   }
 
   wheelDiameter() {
@@ -136,6 +162,51 @@ class Emitter {
   }
 }
 
+/**
+ * The recent contacts, for the map's flashes: a fixed ring buffer of FLASH_CAP entries in
+ * typed arrays (plus two id arrays), so a burst of contacts never grows memory. Times are
+ * this page's performance.now() at arrival: a robot's own stamp is another host's clock.
+ */
+export class ContactFlashes {
+  constructor() {
+    this.at = new Float64Array(FLASH_CAP).fill(-Infinity);
+    this.x = new Float64Array(FLASH_CAP);
+    this.y = new Float64Array(FLASH_CAP);
+    this.wall = new Uint8Array(FLASH_CAP);
+    this.robot = new Array(FLASH_CAP).fill(null);
+    this.other = new Array(FLASH_CAP).fill(null);
+    this.head = 0; // next write index
+    /** performance.now() until which some flash is still showing. */
+    this.activeUntil = -Infinity;
+    /** Flashes recorded since the page loaded (pair reports counted once). */
+    this.total = 0;
+  }
+
+  /** Records a contact at `now`; false when it is the other robot's report of one already
+   * recorded. */
+  push(now, x, y, robot, other) {
+    if (other !== null) {
+      for (let i = 0; i < FLASH_CAP; i++) {
+        if (now - this.at[i] <= PAIR_WINDOW_MS && this.robot[i] === other && this.other[i] === robot
+            && Math.hypot(this.x[i] - x, this.y[i] - y) <= PAIR_DISTANCE_M) {
+          return false;
+        }
+      }
+    }
+    const i = this.head;
+    this.at[i] = now;
+    this.x[i] = x;
+    this.y[i] = y;
+    this.wall[i] = other === null ? 1 : 0;
+    this.robot[i] = robot;
+    this.other[i] = other;
+    this.head = (i + 1) % FLASH_CAP;
+    this.activeUntil = now + FLASH_MS;
+    this.total++;
+    return true;
+  }
+}
+
 export class Store extends Emitter {
   constructor() {
     super();
@@ -150,6 +221,10 @@ export class Store extends Emitter {
     this.haveSnapshot = false;
     this.connection = 'connecting';
     this.selectedId = null;
+    /** Ids of the robots collision avoidance holds back. */
+    this.heldBack = new Set();
+    /** Recent contacts, for the map's flashes. */
+    this.flashes = new ContactFlashes();
     /** Bumped on every data change (the map redraws when it moves). */
     this.version = 0;
     /** Bumped when robots are added or removed (the table re-orders rows). */
@@ -195,6 +270,9 @@ export class Store extends Emitter {
       r.truth = view.truth ?? null;
       r.status = view.status ?? null;
       r.goal = view.goal ?? null;
+      r.viewFootprintM = Number.isFinite(view.footprint_radius_m) ? view.footprint_radius_m : NaN;
+      this.setHeldBack(r, view.held_back === true);
+      if (Number.isFinite(view.contacts) && view.contacts >= 0) r.contacts = view.contacts;
       r.goalReceivedAt = now;
       r.poseReceivedAt = now;
       if (r.pose) {
@@ -203,7 +281,10 @@ export class Store extends Emitter {
       }
     }
     for (const id of [...this.robots.keys()]) {
-      if (!seen.has(id)) this.robots.delete(id);
+      if (!seen.has(id)) {
+        this.robots.delete(id);
+        this.heldBack.delete(id);
+      }
     }
     if (this.order.length !== this.robots.size) {
       this.order = [...this.robots.keys()].sort(compareIds);
@@ -252,7 +333,8 @@ export class Store extends Emitter {
     // The map shows only the slip flag and the geometry of a status: redraw for those.
     if (!prev || prev.slip_detected !== status.slip_detected
         || prev.config?.center_to_wheel_m !== status.config?.center_to_wheel_m
-        || prev.config?.wheel_diameter_m !== status.config?.wheel_diameter_m) {
+        || prev.config?.wheel_diameter_m !== status.config?.wheel_diameter_m
+        || prev.config?.footprint_radius_m !== status.config?.footprint_radius_m) {
       this.version++;
     }
   }
@@ -278,6 +360,53 @@ export class Store extends Emitter {
     r.goalReceivedAt = performance.now();
     this.version++;
     this.emit('goal', goal);
+  }
+
+  /**
+   * A contact a robot reported: counted for it (as the coordinator counts it) and, unless
+   * its pair's report is already there, flashed at the contact point.
+   */
+  applyContact(contact) {
+    if (!contact || typeof contact.robot_id !== 'string') return;
+    const now = performance.now();
+    const r = this.ensureRobot(contact.robot_id);
+    r.contacts++;
+    const other = contact.with === 'robot' && typeof contact.other_robot_id === 'string' ? contact.other_robot_id : null;
+    const speed = Number.isFinite(contact.relative_speed_m_per_s) ? contact.relative_speed_m_per_s : NaN;
+    r.lastContact = { with: other === null ? 'wall' : 'robot', other, speed, at: now };
+    if (Number.isFinite(contact.x_m) && Number.isFinite(contact.y_m)) {
+      this.flashes.push(now, contact.x_m, contact.y_m, r.id, other);
+    }
+    this.version++;
+    this.emit('contact', r.id);
+  }
+
+  /** Collision avoidance started (`held` true) or stopped holding a robot back. */
+  applyHeldBack(id, held) {
+    if (typeof id !== 'string') return;
+    const r = this.ensureRobot(id);
+    if (this.setHeldBack(r, held === true)) this.version++;
+  }
+
+  setHeldBack(r, held) {
+    if (r.heldBack === held) return false;
+    r.heldBack = held;
+    if (held) this.heldBack.add(r.id);
+    else this.heldBack.delete(r.id);
+    this.emit('held_back', r.id);
+    return true;
+  }
+
+  /** An offline robot was removed from the fleet (`DELETE /api/robots/{id}`). */
+  removeRobot(id) {
+    if (typeof id !== 'string' || !this.robots.has(id)) return;
+    this.robots.delete(id);
+    this.heldBack.delete(id);
+    this.order = this.order.filter((other) => other !== id);
+    this.structureVersion++;
+    this.version++;
+    if (this.selectedId === id) this.select(null);
+    this.emit('robot_removed', id);
   }
 
   setEstop(engaged) {

@@ -3,7 +3,7 @@
 
 import { goalIsActive, wrapAngle } from './store.js';
 
-const COLUMNS = ['id', 'x', 'y', 'heading', 'speed', 'state', 'goal', 'slip', 'watchdog', 'estop', 'odom'];
+const COLUMNS = ['id', 'x', 'y', 'heading', 'speed', 'state', 'goal', 'avoid', 'contacts', 'slip', 'watchdog', 'estop', 'odom'];
 
 const DASH = '—';
 
@@ -43,6 +43,11 @@ export function goalText(goal, withDistance = false) {
   return text;
 }
 
+/** The avoidance cell: `held back` while collision avoidance holds the robot back. */
+export function avoidText(r) {
+  return r.heldBack ? 'held back' : 'clear';
+}
+
 export function estopText(status) {
   if (!status || !status.estop) return DASH;
   const { fleet, robot } = status.estop;
@@ -75,6 +80,8 @@ export class RobotTable {
     store.on('select', (id) => this.markSelected(id));
     store.on('goal', (goal) => this.dirty.add(goal.robot_id));
     store.on('robot_state', (id) => this.dirty.add(id));
+    store.on('held_back', (id) => this.dirty.add(id));
+    store.on('contact', (id) => this.dirty.add(id));
   }
 
   makeRow(id) {
@@ -187,10 +194,10 @@ export class RobotTable {
     if (!row || !r) return;
     const p = r.pose;
     const st = r.status;
-    const rowClass = `state-${r.state}`;
+    const rowClass = `state-${r.state}${r.heldBack ? ' held-back' : ''}`;
     if (row.rowClass !== rowClass) {
-      if (row.rowClass) row.tr.classList.remove(row.rowClass);
-      row.tr.classList.add(rowClass);
+      if (row.rowClass) row.tr.classList.remove(...row.rowClass.split(' '));
+      row.tr.classList.add(...rowClass.split(' '));
       row.rowClass = rowClass;
     }
     this.set(row, 'id', id);
@@ -203,6 +210,8 @@ export class RobotTable {
     const gt = goalText(goal);
     this.set(row, 'goal', gt, goal ? `g-${goal.state}` : '');
     if (row.cells.goal.title !== gt) row.cells.goal.title = goal ? gt : '';
+    this.set(row, 'avoid', avoidText(r), r.heldBack ? 'held' : '');
+    this.set(row, 'contacts', String(r.contacts), r.contacts > 0 ? 'hit' : '');
     this.set(row, 'slip', st ? (st.slip_detected ? 'slip' : 'ok') : DASH, st && st.slip_detected ? 'bad' : '');
     this.set(row, 'watchdog', st ? st.watchdog : DASH, st ? `wd-${st.watchdog}` : '');
     const es = estopText(st);

@@ -2,6 +2,11 @@
 // (−X), D/→ right (+X), Q counter-clockwise (+ω), E clockwise. While keys are held a
 // `velocity` message goes over the WebSocket every 100 ms; when they are released (or the
 // window loses focus) one zero-velocity message is sent and sending stops.
+//
+// The coordinator passes teleop through collision avoidance like a goal: a command that
+// would drive the robot into another one (or the wall) is cut, and the robot's `held_back`
+// (a WebSocket event) says so; the page shows it beside the keys (`#teleop-state`).
+// `robotId` is the robot being driven, null when no key is held.
 
 const PERIOD_MS = 100;
 const TTL_MS = 250;
@@ -62,13 +67,13 @@ export class Teleop {
     const id = ev.code || ev.key;
     if (this.held.has(id)) return; // auto-repeat
     this.held.set(id, action);
-    this.hooks.onChange(this.actions());
     if (!this.timer) {
       this.robotId = robot.id;
       this.warned = false;
       this.tick();
       this.timer = setInterval(() => this.tick(), PERIOD_MS);
     }
+    this.hooks.onChange(this.actions());
   }
 
   onKeyUp(ev) {

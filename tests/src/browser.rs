@@ -4,8 +4,9 @@
 //! [`Browser::launch`] starts chromedriver on a free loopback port, waits until it answers
 //! `/status`, and opens a session on a fresh Chromium profile with the browser log on. The
 //! methods are the few WebDriver commands a test needs: navigate, read text, click an element,
-//! move and click the mouse at an offset from an element's centre, run a script, take a
-//! screenshot, read the console, and send a DevTools command (for benchmarks' metrics).
+//! move and click the mouse at an offset from an element's centre, turn the mouse wheel there,
+//! hold keys down and release them, run a script, take a screenshot, read the console, and
+//! send a DevTools command (for benchmarks' metrics).
 //! Each is bounded by [`COMMAND_TIMEOUT`].
 //!
 //! [`browser_available`] is the skip policy: without the binaries a test prints one
@@ -24,7 +25,10 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use anyhow::Context;
-use fantoccini::actions::{InputSource, MOUSE_BUTTON_LEFT, MouseActions, PointerAction};
+use fantoccini::actions::{
+    InputSource, KeyAction, KeyActions, MOUSE_BUTTON_LEFT, MouseActions, PointerAction,
+    WheelAction, WheelActions,
+};
 use fantoccini::{Client, ClientBuilder, Locator};
 use hyper_util::client::legacy::connect::HttpConnector;
 use serde::Deserialize;
@@ -235,6 +239,57 @@ impl Browser {
     /// and clicks the left button there (pointer down, pointer up).
     pub async fn click_at(&self, css: &str, dx_px: f64, dy_px: f64) -> anyhow::Result<()> {
         self.mouse(css, dx_px, dy_px, true).await
+    }
+
+    /// Turns the mouse wheel by `delta_y_px` (negative: away from the user, which zooms in
+    /// on a map) with the pointer at (`dx_px`, `dy_px`) from the centre of the element
+    /// matching `css`.
+    pub async fn wheel(
+        &self,
+        css: &str,
+        dx_px: f64,
+        dy_px: f64,
+        delta_y_px: i64,
+    ) -> anyhow::Result<()> {
+        let centre = self
+            .script(
+                "const r = document.querySelector(arguments[0]).getBoundingClientRect();
+                 return [r.left + r.width / 2, r.top + r.height / 2];",
+                vec![json!(css)],
+            )
+            .await?;
+        let (Some(x), Some(y)) = (centre[0].as_f64(), centre[1].as_f64()) else {
+            anyhow::bail!("no centre for {css}: {centre}");
+        };
+        let what =
+            format!("wheel {delta_y_px} px at ({dx_px}, {dy_px}) px from the centre of {css}");
+        let mut wheel = WheelActions::new("wheel".to_owned());
+        wheel.push(WheelAction::Scroll {
+            duration: None,
+            x: (x + dx_px).round() as i64,
+            y: (y + dy_px).round() as i64,
+            delta_x: 0,
+            delta_y: delta_y_px,
+        });
+        self.run(&what, self.client.perform_actions(wheel)).await
+    }
+
+    /// Presses `key` (a character, or a WebDriver key code such as `'\u{E00C}'` for Escape)
+    /// and keeps it down until [`Browser::release_keys`].
+    pub async fn key_down(&self, key: char) -> anyhow::Result<()> {
+        let keys = KeyActions::new("keyboard".to_owned()).then(KeyAction::Down { value: key });
+        self.run(&format!("pressing {key:?}"), self.client.perform_actions(keys)).await
+    }
+
+    /// Releases every key and button held (the page gets their `keyup`).
+    pub async fn release_keys(&self) -> anyhow::Result<()> {
+        self.run("releasing the keys", self.client.release_actions()).await
+    }
+
+    /// Presses and releases `key`.
+    pub async fn press_key(&self, key: char) -> anyhow::Result<()> {
+        self.key_down(key).await?;
+        self.release_keys().await
     }
 
     /// Waits until the text of `css` is `expected`; the error shows the last text seen.

@@ -14,19 +14,32 @@
 //!   `tests/screenshots/dashboard.png` that README shows).
 //! - [`dashboard_reconnects_after_a_coordinator_restart`]: the page says `disconnected`
 //!   when the coordinator goes away and reconnects by itself when it is back.
+//! - [`dashboard_shows_footprints_contacts_and_avoidance`] (issue 11), with one robot larger
+//!   than the others: every robot is drawn as its footprint to scale, at two zoom levels
+//!   (measured in the map canvas's pixels against the coordinator's `footprint_radius_m`);
+//!   keyboard teleop straight at a parked robot is held back by collision avoidance and the
+//!   page says so on the map (an orange ring, measured in pixels), in the table, in the side
+//!   panel and beside the teleop keys, then clears; a robot pushed into another by a
+//!   `cmd_vel` published straight over zenoh (bypassing the coordinator) makes a contact
+//!   that flashes on the map (pixels of the flash colour around the contact, gone again
+//!   after the flash) and is counted in the table as the coordinator counts it; goals the
+//!   coordinator refuses (the footprint across the wall: 422; a target on another goal's
+//!   target: 409) show its message in a toast; a crashed robot removed with
+//!   `DELETE /api/robots/{id}` leaves the store, the table and the map.
 //!
 //! Without Chromium the tests print one `SKIPPED` line and pass, except when `CI` is set
 //! (see [`tests::browser::browser_available`]).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use proto::{GoalState, GoalStatus, Pose};
+use proto::{GoalState, GoalStatus, Pose, RobotConfig, RobotId};
 use serde_json::{Value, json};
 use tests::browser::{Browser, LogEntry, Viewport, browser_available, save_png};
-use tests::fleet::TestFleet;
-use tests::{motors_off, speed_m_per_s, wait_until};
+use tests::fleet::{FleetOptions, TestFleet};
+use tests::{GOAL_PERIOD, GoalStream, floor_goal, motors_off, speed_m_per_s, wait_until};
 
 /// The browser window: a laptop screen.
 const VIEWPORT: Viewport = Viewport { width_px: 1440, height_px: 900 };
@@ -39,9 +52,16 @@ const FIRST_TARGET_M: (f64, f64) = (0.35, 0.35);
 /// How much closer to the clicked point r0 must get, m.
 const PROGRESS_M: f64 = 0.2;
 
+/// The larger robot of the footprint test, and its footprint radius, m (the others have
+/// the default robot's, 0.23 m).
+const LARGE_ROBOT: &str = "r3";
+const LARGE_FOOTPRINT_M: f64 = 0.30;
+
 #[tokio::test(flavor = "multi_thread")]
 async fn dashboard_controls_the_fleet() -> anyhow::Result<()> {
-    let Some(mut dashboard) = Dashboard::open("dashboard_controls_the_fleet").await? else {
+    let Some(mut dashboard) =
+        Dashboard::open("dashboard_controls_the_fleet", FleetOptions::default()).await?
+    else {
         return Ok(());
     };
     let outcome = controls(&mut dashboard).await;
@@ -50,12 +70,31 @@ async fn dashboard_controls_the_fleet() -> anyhow::Result<()> {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn dashboard_reconnects_after_a_coordinator_restart() -> anyhow::Result<()> {
-    let Some(mut dashboard) =
-        Dashboard::open("dashboard_reconnects_after_a_coordinator_restart").await?
+    let Some(mut dashboard) = Dashboard::open(
+        "dashboard_reconnects_after_a_coordinator_restart",
+        FleetOptions::default(),
+    )
+    .await?
     else {
         return Ok(());
     };
     let outcome = reconnects(&mut dashboard).await;
+    dashboard.finish(outcome).await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn dashboard_shows_footprints_contacts_and_avoidance() -> anyhow::Result<()> {
+    let large = RobotConfig { footprint_radius_m: LARGE_FOOTPRINT_M, ..RobotConfig::default() };
+    let options = FleetOptions {
+        robots: BTreeMap::from([(LARGE_ROBOT.to_owned(), large)]),
+        ..FleetOptions::default()
+    };
+    let Some(mut dashboard) =
+        Dashboard::open("dashboard_shows_footprints_contacts_and_avoidance", options).await?
+    else {
+        return Ok(());
+    };
+    let outcome = coordination(&mut dashboard).await;
     dashboard.finish(outcome).await
 }
 
@@ -309,6 +348,524 @@ async fn reconnects(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Installs `window.__mapProbe`, the test's reader of the map's foreground canvas (the page
+/// itself has no such code): each reading runs after the page's next animation frame, so
+/// that what it reads is what the page drew from the state it reads beside it. The colours
+/// come from the page's own `map.js`.
+const MAP_PROBE: &str = r"
+    return import('/map.js').then((mapModule) => {
+        const hex = (c) => [1, 3, 5].map((i) => parseInt(c.slice(i, i + 2), 16));
+        const dash = window.fleetDashboard;
+        const map = dash.map;
+        const colors = { flash: hex(mapModule.FLASH_COLOR), held: hex(mapModule.HELD_COLOR) };
+        const device = (x, y) => [Math.round((map.ox + x * map.scale) * map.dpr),
+                                  Math.round((map.oy - y * map.scale) * map.dpr)];
+        const square = (x, y, halfM) => {
+            const [cx, cy] = device(x, y);
+            const half = Math.ceil(halfM * map.scale * map.dpr);
+            const size = 2 * half + 1;
+            return { cx, cy, half, size, data: map.ctx.getImageData(cx - half, cy - half, size, size).data };
+        };
+        window.__mapProbe = {
+            afterFrame(read) {
+                return new Promise((resolve) => requestAnimationFrame(() => requestAnimationFrame(() => resolve(read()))));
+            },
+            pose(id) {
+                const r = dash.store.robots.get(id);
+                return r && r.pose ? { x: r.pose.x_m, y: r.pose.y_m } : null;
+            },
+            // How far the drawing around robot `id` reaches left and right of its centre
+            // along the row through it, device px (a run of 4 blank pixels ends it).
+            drawnRadius(id) {
+                const p = this.pose(id);
+                if (!p) return null;
+                const { half, size, data } = square(p.x, p.y, 0.6);
+                const row = half * size;
+                const reach = (dir) => {
+                    let last = 0;
+                    let blank = 0;
+                    for (let k = 0; k <= half; k++) {
+                        if (data[(row + half + dir * k) * 4 + 3] > 8) { last = k; blank = 0; }
+                        else if (++blank >= 4) break;
+                    }
+                    return last;
+                };
+                return { left: reach(-1), right: reach(1), px_per_m: map.scale * map.dpr };
+            },
+            // Pixels of colour `name` (within 24 per channel, alpha >= 64) in the square of
+            // half side `halfM` around the floor point.
+            colour(name, x, y, halfM) {
+                const [r, g, b] = colors[name];
+                const { data } = square(x, y, halfM);
+                let n = 0;
+                for (let i = 0; i < data.length; i += 4) {
+                    if (data[i + 3] >= 64 && Math.abs(data[i] - r) <= 24 && Math.abs(data[i + 1] - g) <= 24
+                        && Math.abs(data[i + 2] - b) <= 24) n++;
+                }
+                return n;
+            },
+            // Pixels with anything drawn (alpha > 8) within `radiusM` of the floor point.
+            inked(x, y, radiusM) {
+                const { half, size, data } = square(x, y, radiusM);
+                const rad = radiusM * map.scale * map.dpr;
+                let n = 0;
+                for (let j = 0; j < size; j++) {
+                    for (let i = 0; i < size; i++) {
+                        if ((i - half) ** 2 + (j - half) ** 2 <= rad * rad && data[(j * size + i) * 4 + 3] > 8) n++;
+                    }
+                }
+                return n;
+            },
+        };
+        return true;
+    });
+";
+
+/// Runs `reading` (a call on the probe, e.g. `drawnRadius(arguments[0])`) after the page's
+/// next frame.
+async fn probe(browser: &Browser, reading: &str, args: Vec<Value>) -> anyhow::Result<Value> {
+    let script = format!("const p = window.__mapProbe; return p.afterFrame(() => p.{reading});");
+    browser.script(&script, args).await
+}
+
+/// Pixels of the probe's colour `name` around the floor point, after the next frame.
+async fn colour_pixels(
+    browser: &Browser,
+    name: &str,
+    (x_m, y_m): (f64, f64),
+    half_m: f64,
+) -> anyhow::Result<u64> {
+    let value = probe(
+        browser,
+        "colour(arguments[0], arguments[1], arguments[2], arguments[3])",
+        vec![json!(name), json!(x_m), json!(y_m), json!(half_m)],
+    )
+    .await?;
+    value.as_u64().with_context(|| format!("colour count: {value}"))
+}
+
+/// Drawn pixels within `radius_m` of the floor point, after the next frame.
+async fn inked_pixels(
+    browser: &Browser,
+    (x_m, y_m): (f64, f64),
+    radius_m: f64,
+) -> anyhow::Result<u64> {
+    let value = probe(
+        browser,
+        "inked(arguments[0], arguments[1], arguments[2])",
+        vec![json!(x_m), json!(y_m), json!(radius_m)],
+    )
+    .await?;
+    value.as_u64().with_context(|| format!("inked count: {value}"))
+}
+
+/// Polls `read` every 50 ms until `condition` holds for its value, for at most `timeout`.
+async fn wait_pixels<F, Fut>(
+    timeout: Duration,
+    what: &str,
+    mut read: F,
+    condition: impl Fn(u64) -> bool,
+) -> anyhow::Result<u64>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = anyhow::Result<u64>>,
+{
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        let seen = read().await?;
+        if condition(seen) {
+            return Ok(seen);
+        }
+        if tokio::time::Instant::now() >= deadline {
+            anyhow::bail!(
+                "timed out after {:.2} s waiting until {what}; last count {seen} px",
+                timeout.as_secs_f64()
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Measures robot `id`'s drawn radius against its footprint (the coordinator's
+/// `footprint_radius_m`): the outline's outer edge lies half a stroke (0.75 px) outside the
+/// footprint circle, plus anti-aliasing; anything else is not to scale. Returns the drawn
+/// radius, device px.
+async fn check_drawn_to_scale(
+    browser: &Browser,
+    id: &str,
+    footprint_m: f64,
+) -> anyhow::Result<f64> {
+    let seen = probe(browser, "drawnRadius(arguments[0])", vec![json!(id)]).await?;
+    let number = |key: &str| seen[key].as_f64().with_context(|| format!("{key} of {id}: {seen}"));
+    let (left, right, px_per_m) = (number("left")?, number("right")?, number("px_per_m")?);
+    // A pixel k px from the centre pixel reaches k + 0.5 px from the centre.
+    let drawn_px = (left + right) / 2.0 + 0.5;
+    let expected_px = footprint_m * px_per_m;
+    anyhow::ensure!(
+        (-1.0..=2.5).contains(&(drawn_px - expected_px)),
+        "{id} is drawn {drawn_px:.1} px in radius ({left} px left, {right} px right of its centre); \
+         its {footprint_m} m footprint at {px_per_m:.1} px/m is {expected_px:.1} px"
+    );
+    Ok(drawn_px)
+}
+
+/// A robot's position in the page's store (what the map draws).
+async fn page_pose(browser: &Browser, id: &str) -> anyhow::Result<(f64, f64)> {
+    let pose =
+        browser.script("return window.__mapProbe.pose(arguments[0]);", vec![json!(id)]).await?;
+    match (pose["x"].as_f64(), pose["y"].as_f64()) {
+        (Some(x_m), Some(y_m)) => Ok((x_m, y_m)),
+        _ => anyhow::bail!("the page has no pose for {id}: {pose}"),
+    }
+}
+
+/// The table's `column` text for every robot, by id.
+async fn column(browser: &Browser, column: &str) -> anyhow::Result<Value> {
+    browser
+        .script(
+            "const out = {};
+             for (const tr of document.querySelectorAll('#robot-table tbody tr[data-robot-id]')) {
+                 out[tr.getAttribute('data-robot-id')] = tr.querySelector('td.c-' + arguments[0]).textContent;
+             }
+             return out;",
+            vec![json!(column)],
+        )
+        .await
+}
+
+/// The page's avoidance indicators for robot `id`: its table cell, the side panel, the
+/// teleop indicator.
+async fn avoidance_texts(browser: &Browser, id: &str) -> anyhow::Result<Value> {
+    browser
+        .script(
+            "const row = document.querySelector(`#robot-table tbody tr[data-robot-id=\"${arguments[0]}\"]`);
+             return [row.querySelector('td.c-avoid').textContent,
+                     document.getElementById('sel-avoid').textContent,
+                     document.getElementById('teleop-state').textContent];",
+            vec![json!(id)],
+        )
+        .await
+}
+
+async fn wait_avoidance_texts(
+    browser: &Browser,
+    id: &str,
+    expected: [&str; 3],
+    timeout: Duration,
+) -> anyhow::Result<()> {
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        let seen = avoidance_texts(browser, id).await?;
+        if seen == json!(expected) {
+            return Ok(());
+        }
+        if tokio::time::Instant::now() >= deadline {
+            anyhow::bail!(
+                "timed out after {:.2} s waiting until {id}'s avoidance cell, side panel and \
+                 teleop indicator say {expected:?}; they say {seen}",
+                timeout.as_secs_f64()
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Waits for a toast whose text contains every one of `parts`, and returns its text.
+async fn wait_toast(
+    browser: &Browser,
+    parts: &[&str],
+    timeout: Duration,
+) -> anyhow::Result<String> {
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        let texts = browser
+            .script(
+                "return [...document.querySelectorAll('#messages .toast')].map((t) => t.dataset.text);",
+                Vec::new(),
+            )
+            .await?;
+        let found = texts
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(Value::as_str)
+            .find(|text| parts.iter().all(|part| text.contains(part)));
+        if let Some(text) = found {
+            return Ok(text.to_owned());
+        }
+        if tokio::time::Instant::now() >= deadline {
+            anyhow::bail!(
+                "timed out after {:.2} s waiting for a toast with {parts:?}; toasts {texts}",
+                timeout.as_secs_f64()
+            );
+        }
+        tokio::time::sleep(PAGE_POLL).await;
+    }
+}
+
+const PAGE_POLL: Duration = Duration::from_millis(50);
+/// The WebDriver key code of Escape.
+const ESCAPE: char = '\u{E00C}';
+
+async fn coordination(dashboard: &mut Dashboard) -> anyhow::Result<()> {
+    dashboard.load().await?;
+    let Dashboard { fleet, browser, started } = dashboard;
+    let browser: &Browser = browser;
+    assert_clean_log(browser.log().await?, "after the page loaded")?;
+    check_eq("the probe", browser.script(MAP_PROBE, Vec::new()).await?, json!(true))?;
+    let ids = fleet.robot_ids();
+    let zero: BTreeMap<&str, &str> = ids.iter().map(|id| (id.as_str(), "0")).collect();
+    check_eq("the contacts column", column(browser, "contacts").await?, json!(zero))?;
+    let clear: BTreeMap<&str, &str> = ids.iter().map(|id| (id.as_str(), "clear")).collect();
+    check_eq("the avoidance column", column(browser, "avoid").await?, json!(clear))?;
+
+    // ---- footprints to scale, at the fitted zoom and twice as close ----------------------
+    let mut footprints = BTreeMap::new();
+    for id in &ids {
+        footprints.insert(id.clone(), fleet.api.robot(id).await?.footprint_radius_m);
+    }
+    check_eq("r3's footprint in the fleet view", footprints[LARGE_ROBOT], LARGE_FOOTPRINT_M)?;
+    let mut report = Vec::new();
+    for zoom in ["fitted", "zoomed in"] {
+        if zoom == "zoomed in" {
+            let before =
+                browser.script("return window.fleetDashboard.map.scale;", Vec::new()).await?;
+            let aim = aim_at(browser, FIELD_CENTRE_M, FIELD_CENTRE_M).await?;
+            // exp(462 · 0.0015) ≈ 2: twice as close, around the fleet's centre.
+            browser.wheel("#map", aim.dx_px, aim.dy_px, -462).await?;
+            let script = format!(
+                "return window.fleetDashboard.map.scale >= 1.4 * {}",
+                before.as_f64().unwrap_or(f64::INFINITY)
+            );
+            browser.wait_script(Duration::from_secs(3), "the map zoomed in", &script).await?;
+        }
+        for id in [ids[0].as_str(), LARGE_ROBOT] {
+            let drawn_px = check_drawn_to_scale(browser, id, footprints[id]).await?;
+            report.push(format!("{id} {:.2} m → {drawn_px:.1} px ({zoom})", footprints[id]));
+        }
+    }
+    browser.click("#fit-view").await?;
+    step(started, &format!("footprints to scale: {}", report.join(", ")));
+
+    // ---- teleop straight at a parked robot: held back by avoidance --------------------------
+    // r0 and r2 start 0.68 m apart on the same x, r2 in front of r0 (+Y, heading 0).
+    let (driven, parked) = ("r0", "r2");
+    let driven_at = page_pose(browser, driven).await?;
+    check_eq(
+        "the held-back ring before teleop",
+        colour_pixels(browser, "held", driven_at, 0.45).await?,
+        0,
+    )?;
+    browser.click(&row(driven)).await?;
+    browser.wait_text("#selected-robot", driven, Duration::from_secs(2)).await?;
+    browser.key_down('w').await?;
+    let held = wait_avoidance_texts(
+        browser,
+        driven,
+        ["held back", "held back by avoidance", "limited by avoidance"],
+        Duration::from_secs(6),
+    )
+    .await;
+    let ring = match held {
+        Ok(()) => {
+            let at = page_pose(browser, driven).await?;
+            wait_pixels(
+                Duration::from_secs(2),
+                "the map draws the held-back ring",
+                || colour_pixels(browser, "held", at, 0.45),
+                |n| n >= 300,
+            )
+            .await
+        }
+        Err(error) => Err(error),
+    };
+    let view = fleet.api.robot(driven).await;
+    let released = browser.release_keys().await;
+    let ring = ring?;
+    released?;
+    anyhow::ensure!(view?.held_back, "the page shows {driven} held back, the coordinator does not");
+    wait_avoidance_texts(browser, driven, ["clear", "clear", "idle"], Duration::from_secs(3))
+        .await?;
+    let at = page_pose(browser, driven).await?;
+    wait_pixels(
+        Duration::from_secs(2),
+        "the held-back ring is gone",
+        || colour_pixels(browser, "held", at, 0.45),
+        |n| n == 0,
+    )
+    .await?;
+    for id in [driven, parked] {
+        check_eq(
+            &format!("{id}'s contacts after the teleop"),
+            fleet.api.robot(id).await?.contacts,
+            0,
+        )?;
+    }
+    browser.press_key(ESCAPE).await?;
+    browser.wait_text("#selected-robot", "none", Duration::from_secs(2)).await?;
+    step(
+        started,
+        &format!(
+            "teleop {driven} at {parked}: held back (table, panel, 'limited by avoidance', a {ring} px ring), \
+             cleared on release, 0 contacts"
+        ),
+    );
+
+    // ---- a contact flashes: r1 pushed into r0 straight over zenoh ---------------------------
+    let (pusher, pushed) = ("r1", "r0");
+    let from = fleet.truth(pusher).context("r1 has no truth")?;
+    let to = fleet.truth(pushed).context("r0 has no truth")?;
+    let middle = ((from.x_m + to.x_m) / 2.0, (from.y_m + to.y_m) / 2.0);
+    check_eq(
+        "flash pixels before the contact",
+        colour_pixels(browser, "flash", middle, 0.7).await?,
+        0,
+    )?;
+    let (dx, dy) = (to.x_m - from.x_m, to.y_m - from.y_m);
+    let norm = dx.hypot(dy);
+    let push = floor_goal(0.25 * dx / norm, 0.25 * dy / norm, 0.0);
+    let session = fleet.net.client().await?;
+    let stream = GoalStream::start(session, RobotId::new(pusher)?, push, GOAL_PERIOD);
+    let flash = wait_pixels(
+        Duration::from_secs(8),
+        "a contact flash on the map",
+        || colour_pixels(browser, "flash", middle, 0.7),
+        |n| n >= 40,
+    )
+    .await;
+    let flashed_at = Instant::now();
+    let stopped = stream.stop().await;
+    let flash = flash?;
+    stopped?;
+    let mut counts = BTreeMap::new();
+    for id in [pusher, pushed] {
+        let contacts = fleet.api.robot(id).await?.contacts;
+        anyhow::ensure!(
+            contacts >= 1,
+            "the map flashed, but the coordinator counts {contacts} contacts of {id}"
+        );
+        counts.insert(id, contacts);
+    }
+    // The table counts as the coordinator does (the robots settle: read both until they agree).
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
+    loop {
+        let table = column(browser, "contacts").await?;
+        let mut api = BTreeMap::new();
+        for id in &ids {
+            api.insert(id.clone(), fleet.api.robot(id).await?.contacts.to_string());
+        }
+        if table == json!(api) {
+            break;
+        }
+        anyhow::ensure!(
+            tokio::time::Instant::now() < deadline,
+            "the contacts column says {table}, the coordinator {api:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let gone = wait_pixels(
+        Duration::from_secs(4),
+        "the flash is over",
+        || colour_pixels(browser, "flash", middle, 0.7),
+        |n| n == 0,
+    )
+    .await?;
+    check_eq("flash pixels at the end", gone, 0)?;
+    step(
+        started,
+        &format!(
+            "contact {pusher} → {pushed}: a {flash} px flash, gone {:.2} s later; contacts {counts:?} in the table as in the fleet view",
+            flashed_at.elapsed().as_secs_f64()
+        ),
+    );
+
+    // ---- goals the coordinator refuses: the server's message in a toast ---------------------
+    browser.click(&row("r0")).await?;
+    browser.wait_text("#selected-robot", "r0", Duration::from_secs(2)).await?;
+    let wall = aim_at(browser, 0.12, 1.0).await?;
+    browser.click_at("#map", wall.dx_px, wall.dy_px).await?;
+    let toast = wait_toast(
+        browser,
+        &[
+            "Goal for r0 refused (422 invalid_goal)",
+            "`x_m`",
+            "outside the allowed range",
+            "would cross the wall",
+        ],
+        Duration::from_secs(3),
+    )
+    .await?;
+    step(started, &format!("goal across the wall: toast {toast:?}"));
+    fleet.api.post_goal("r1", json!({"x_m": 0.6, "y_m": 3.0, "heading_rad": 0.0})).await?;
+    let taken = aim_at(browser, 0.75, 3.0).await?;
+    browser.click_at("#map", taken.dx_px, taken.dy_px).await?;
+    let toast = wait_toast(
+        browser,
+        &["Goal for r0 refused (409 target_conflict)", "`r1`"],
+        Duration::from_secs(3),
+    )
+    .await?;
+    let canceled = fleet.api.delete("/api/robots/r1/goal").await?;
+    check_eq("canceling r1's goal", canceled.status, 200)?;
+    let r0_goal = fleet.api.get("/api/robots/r0/goal").await?;
+    check_eq("r0's goal after the refusals", r0_goal.status, 404)?;
+    browser.press_key(ESCAPE).await?;
+    step(started, &format!("goal on r1's target: toast {toast:?}"));
+
+    // ---- a crashed robot, removed from the fleet, leaves the page ---------------------------
+    let removed = LARGE_ROBOT;
+    let last_at = page_pose(browser, removed).await?;
+    fleet.kill(removed).await?;
+    browser
+        .wait_text_where(
+            &cell(removed, "state"),
+            Duration::from_secs(5),
+            "starts with offline",
+            |t| t.starts_with("offline"),
+        )
+        .await?;
+    let before = inked_pixels(browser, last_at, LARGE_FOOTPRINT_M).await?;
+    anyhow::ensure!(before > 500, "offline {removed} is not drawn: {before} px at its pose");
+    let reply = fleet.api.delete(&format!("/api/robots/{removed}")).await?;
+    check_eq(&format!("DELETE /api/robots/{removed}"), reply.status, 204)?;
+    let script = format!(
+        "return document.querySelectorAll('[data-robot-id]').length === {}
+             && !window.fleetDashboard.store.robots.has('{removed}');",
+        N_ROBOTS - 1
+    );
+    browser
+        .wait_script(
+            Duration::from_secs(3),
+            "the removed robot leaves the table and the store",
+            &script,
+        )
+        .await?;
+    let after = inked_pixels(browser, last_at, LARGE_FOOTPRINT_M).await?;
+    check_eq(&format!("pixels drawn where {removed} was"), after, 0)?;
+    let counts = browser.text("#fleet-counts").await?.unwrap_or_default();
+    anyhow::ensure!(counts.starts_with("3 robots"), "the header says {counts:?}");
+    step(
+        started,
+        &format!("{removed} removed: gone from the table, the store and the map ({before} → 0 px)"),
+    );
+
+    // The refused goals are 4xx replies, which Chrome logs as failed loads (SEVERE): exactly
+    // those, for r0's goal, are expected; anything else fails.
+    let (expected, others): (Vec<LogEntry>, Vec<LogEntry>) =
+        browser.log().await?.into_iter().partition(|entry| {
+            entry.message.contains("/api/robots/r0/goal")
+                && (entry.message.contains("409") || entry.message.contains("422"))
+        });
+    assert_clean_log(others, "at the end")?;
+    if let Some(first) = expected.first() {
+        println!("  {} expected entries for the refused goals, e.g. {first}", expected.len());
+    }
+    Ok(())
+}
+
+/// The centre of the test field, m.
+const FIELD_CENTRE_M: f64 = tests::fleet::FIELD_M / 2.0;
+
 /// The fleet, the browser, and a clock for the step log.
 struct Dashboard {
     fleet: TestFleet,
@@ -318,12 +875,12 @@ struct Dashboard {
 
 impl Dashboard {
     /// Starts the fleet and the browser; `None` when the browser is missing (skip).
-    async fn open(test_name: &str) -> anyhow::Result<Option<Dashboard>> {
+    async fn open(test_name: &str, options: FleetOptions) -> anyhow::Result<Option<Dashboard>> {
         if !browser_available(test_name)? {
             return Ok(None);
         }
         let started = Instant::now();
-        let fleet = TestFleet::start(N_ROBOTS).await?;
+        let fleet = TestFleet::start_with(N_ROBOTS, options).await?;
         let browser = match Browser::launch(VIEWPORT).await {
             Ok(browser) => browser,
             Err(error) => {
