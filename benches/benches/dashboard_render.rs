@@ -208,7 +208,9 @@ async fn heap_after_gc_mb(browser: &Browser) -> anyhow::Result<f64> {
     Ok(used_bytes / 1e6)
 }
 
-/// Every `GOAL_PERIOD`, a fresh random goal for every robot, until cancelled.
+/// Every `GOAL_PERIOD`, a fresh random goal for every robot, until cancelled. A target the
+/// coordinator refuses because it overlaps another active goal's target footprint (409
+/// `target_conflict`) is skipped: that robot keeps its last goal until the next round.
 async fn drive_goals(
     api: Api,
     ids: Vec<String>,
@@ -224,7 +226,14 @@ async fn drive_goals(
                 "y_m": rng.random_range(FIELD_MARGIN_M..field.height_m - FIELD_MARGIN_M),
                 "heading_rad": rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
             });
-            api.post_goal(id, goal).await?;
+            let reply = api.post(&format!("/api/robots/{id}/goal"), &goal).await?;
+            let conflict = reply.status == 409 && reply.body["error"] == "target_conflict";
+            anyhow::ensure!(
+                reply.status == 202 || conflict,
+                "goal for {id} refused: {} {}",
+                reply.status,
+                reply.body
+            );
         }
     }
 }
