@@ -52,11 +52,14 @@ pub enum RobotTopic {
     /// `…/contacts`: a new contact of the robot's footprint with another robot or the wall,
     /// [`crate::ContactEvent`] JSON, robot → fleet, when it happens.
     Contacts,
+    /// `…/ticks`: the loop's raw encoder deltas, [`crate::Ticks`] JSON, robot → fleet, every
+    /// loop, only when the robot runs with ticks publishing on (off by default).
+    Ticks,
 }
 
 impl RobotTopic {
     /// Every topic, in declaration order.
-    pub const ALL: [RobotTopic; 8] = [
+    pub const ALL: [RobotTopic; 9] = [
         RobotTopic::Pose,
         RobotTopic::CmdVel,
         RobotTopic::Status,
@@ -65,10 +68,11 @@ impl RobotTopic {
         RobotTopic::Estop,
         RobotTopic::Config,
         RobotTopic::Contacts,
+        RobotTopic::Ticks,
     ];
 
     /// The key chunk of the topic: `pose`, `cmd_vel`, `status`, `truth`, `alive`, `estop`,
-    /// `config` or `contacts`.
+    /// `config`, `contacts` or `ticks`.
     pub fn suffix(self) -> &'static str {
         match self {
             RobotTopic::Pose => "pose",
@@ -79,6 +83,23 @@ impl RobotTopic {
             RobotTopic::Estop => "estop",
             RobotTopic::Config => "config",
             RobotTopic::Contacts => "contacts",
+            RobotTopic::Ticks => "ticks",
+        }
+    }
+
+    /// `true` for the topics the robot itself puts samples on (`pose`, `truth`, `status`,
+    /// `contacts`, `ticks`); `false` for commands to the robot (`cmd_vel`, `estop`), its
+    /// liveliness token (`alive`) and its queryable (`config`).
+    pub fn published_by_robot(self) -> bool {
+        match self {
+            RobotTopic::Pose
+            | RobotTopic::Truth
+            | RobotTopic::Status
+            | RobotTopic::Contacts
+            | RobotTopic::Ticks => true,
+            RobotTopic::CmdVel | RobotTopic::Estop | RobotTopic::Alive | RobotTopic::Config => {
+                false
+            }
         }
     }
 
@@ -159,6 +180,7 @@ mod tests {
             (RobotTopic::Estop, "fleet/v1/robots/r1/estop"),
             (RobotTopic::Config, "fleet/v1/robots/r1/config"),
             (RobotTopic::Contacts, "fleet/v1/robots/r1/contacts"),
+            (RobotTopic::Ticks, "fleet/v1/robots/r1/ticks"),
         ];
         for (topic, key) in expected {
             assert_eq!(robot_key(&r1, topic), key);
@@ -182,6 +204,16 @@ mod tests {
             assert_eq!(topic.to_string(), topic.suffix());
         }
         assert_eq!(RobotTopic::from_suffix("Pose"), None);
+    }
+
+    #[test]
+    fn robot_publications_are_not_commands() {
+        let published: Vec<&str> = RobotTopic::ALL
+            .into_iter()
+            .filter(|topic| topic.published_by_robot())
+            .map(RobotTopic::suffix)
+            .collect();
+        assert_eq!(published, ["pose", "status", "truth", "contacts", "ticks"]);
     }
 
     #[test]

@@ -24,15 +24,22 @@
 //! | `fleet/v1/robots/{id}/estop` | [`EstopCommand`] JSON | operator / coordinator → one robot |
 //! | `fleet/v1/robots/{id}/config` | queryable, replies [`RobotConfig`] JSON | fleet asks (`get`), robot answers |
 //! | `fleet/v1/robots/{id}/contacts` | [`ContactEvent`] JSON | robot → fleet, at each new contact |
+//! | `fleet/v1/robots/{id}/ticks` | [`Ticks`] JSON (raw encoder deltas) | robot → fleet, every loop, only with `--publish-ticks` |
 //! | [`FLEET_ESTOP_KEY`] `fleet/v1/estop` | [`EstopCommand`] JSON | operator / coordinator → every robot |
 //!
 //! [`DriveGoal`] and [`GoalStatus`] are the coordinator's goal API types; they are not
-//! published on a zenoh key of their own.
+//! published on a zenoh key of their own. [`ApiExchange`] (a write request to the
+//! coordinator's API and its response) is not on zenoh either: the coordinator hands it to an
+//! in-process observer, the recorder of `fleet coordinator --record`.
+//!
+//! A status with [`RobotStatus::replay`] set comes from `fleet play` republishing a
+//! recording, not from a robot: the coordinator refuses goals and teleop to that id.
 //!
 //! # Layout
 //!
 //! - [`keys`]: the key space. [`robot_id`]: [`RobotId`] and the name rules.
-//! - [`pose`], [`velocity`], [`estop`], [`status`], [`config`], [`goal`], [`contact`]: one wire type each
+//! - [`pose`], [`velocity`], [`estop`], [`status`], [`config`], [`goal`], [`contact`],
+//!   [`ticks`], [`api_exchange`]: one wire type each
 //!   (with its enums). Each type has an `EXAMPLE_JSON` constant, shown in its docs and
 //!   checked by its tests (the files in `proto/wire_examples/`).
 //! - [`fleet`]: the coordinator's fleet view, WebSocket events and REST bodies.
@@ -45,6 +52,7 @@ macro_rules! wire_example {
     };
 }
 
+pub mod api_exchange;
 pub mod config;
 pub mod contact;
 pub mod decode;
@@ -56,8 +64,10 @@ pub mod keys;
 pub mod pose;
 pub mod robot_id;
 pub mod status;
+pub mod ticks;
 pub mod velocity;
 
+pub use api_exchange::ApiExchange;
 pub use config::{MAX_FOOTPRINT_RADIUS_M, RobotConfig};
 pub use contact::{ContactEvent, ContactWith};
 pub use decode::{MAX_REASON_CHARS, Validate, decode, encode};
@@ -75,4 +85,5 @@ pub use keys::{
 pub use pose::Pose;
 pub use robot_id::{DEFAULT_SENDER, MAX_NAME_CHARS, RobotId, validate_sender};
 pub use status::{EstopState, RobotStatus, WatchdogState};
+pub use ticks::Ticks;
 pub use velocity::{Frame, MAX_TTL_MS, MIN_TTL_MS, VelocityGoal};

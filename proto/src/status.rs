@@ -85,6 +85,11 @@ pub struct RobotStatus {
     pub last_reject_reason: Option<String>,
     /// The configuration the robot runs with.
     pub config: RobotConfig,
+    /// `true` when this status was republished from a recording by `fleet play`, not sent by
+    /// a running robot. The coordinator refuses goals and teleop to a robot whose latest
+    /// status says so. Robots always send `false`; absent means `false`.
+    #[serde(default)]
+    pub replay: bool,
 }
 
 impl RobotStatus {
@@ -120,8 +125,21 @@ mod tests {
         assert_eq!(status.applied_goals, 1180);
         assert_eq!(status.contacts, 1);
         assert_eq!(status.config, RobotConfig::default());
+        assert!(!status.replay);
         let again: RobotStatus = decode(&encode(&status)?)?;
         assert_eq!(again, status);
+        Ok(())
+    }
+
+    #[test]
+    fn replay_defaults_to_false_and_round_trips() -> Result<(), ProtoError> {
+        let without = RobotStatus::EXAMPLE_JSON.replace("\"replay\": false,", "");
+        assert_ne!(without, RobotStatus::EXAMPLE_JSON, "the example names the field");
+        assert!(!decode::<RobotStatus>(without.as_bytes())?.replay);
+        let played = RobotStatus::EXAMPLE_JSON.replace("\"replay\": false", "\"replay\": true");
+        let status: RobotStatus = decode(played.as_bytes())?;
+        assert!(status.replay);
+        assert!(decode::<RobotStatus>(&encode(&status)?)?.replay);
         Ok(())
     }
 

@@ -36,6 +36,9 @@ pub struct SimFleetConfig {
     /// Express publishing of poses and truths (see `robot::RobotServiceConfig::express`).
     /// Off by default here: hundreds of robots on one session are cheaper batched.
     pub express: bool,
+    /// Every robot publishes its raw encoder deltas on `…/ticks`
+    /// (see `robot::RobotServiceConfig::publish_ticks`). Off by default.
+    pub publish_ticks: bool,
 }
 
 impl SimFleetConfig {
@@ -48,6 +51,7 @@ impl SimFleetConfig {
             field_width_m: VEX_FIELD_M,
             field_height_m: VEX_FIELD_M,
             express: false,
+            publish_ticks: false,
         }
     }
 
@@ -114,6 +118,7 @@ pub async fn run(
             robot: config.robot.clone(),
             start_pose: start,
             express: config.express,
+            publish_ticks: config.publish_ticks,
             ..RobotServiceConfig::new(robot_id.clone())
         };
         let sessions = sessions.clone();

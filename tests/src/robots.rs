@@ -52,6 +52,8 @@ pub struct SimRobotOptions {
     pub status_period_s: f64,
     /// Own or shared session.
     pub session: RobotSession,
+    /// Publish the raw encoder deltas on `…/ticks` (off by default, as in the service).
+    pub publish_ticks: bool,
 }
 
 impl SimRobotOptions {
@@ -65,6 +67,7 @@ impl SimRobotOptions {
             sim: SimConfig::default(),
             status_period_s: 0.5,
             session: RobotSession::Own,
+            publish_ticks: false,
         })
     }
 }
@@ -97,6 +100,7 @@ pub async fn spawn_sim_robot_with(
         robot: options.robot,
         start_pose: options.start_pose,
         status_period_s: options.status_period_s,
+        publish_ticks: options.publish_ticks,
         ..RobotServiceConfig::new(options.id.clone())
     };
     let shutdown = CancellationToken::new();

@@ -39,6 +39,8 @@ pub struct AppState {
     /// Cancelled at shutdown; WebSocket sessions (which axum's graceful shutdown does not
     /// track) close on it.
     pub shutdown: tokio_util::sync::CancellationToken,
+    /// Receives every write request and its response ([`observe_writes`]), if set.
+    pub api_observer: Option<crate::ApiObserver>,
 }
 
 /// The whole HTTP surface: API, WebSocket, metrics, health, dashboard.
@@ -47,7 +49,8 @@ pub fn router(state: AppState) -> Router {
         .route("/api/robots/{id}/goal", post(post_goal).delete(delete_goal))
         .route("/api/robots/{id}/velocity", post(post_velocity))
         .route("/api/estop", post(post_estop).delete(delete_estop))
-        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
+        .route_layer(middleware::from_fn_with_state(state.clone(), require_token))
+        .route_layer(middleware::from_fn_with_state(state.clone(), observe_writes));
     let read = Router::new()
         .route("/api/robots", get(get_robots))
         .route("/api/robots/{id}", get(get_robot))
@@ -138,6 +141,48 @@ async fn require_token(
         Ok(()) => next.run(request).await,
         Err(error) => error.into_response(),
     }
+}
+
+/// Hands each write request and its response to `api_observer` (the recorder's `api` channel):
+/// the outermost layer of the write routes, so refused requests (401, 4xx) are kept too.
+/// Without an observer it only passes the request on. A full observer channel drops the
+/// exchange (counted by the observer); the API never waits for it.
+async fn observe_writes(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let Some(observer) = state.api_observer.clone() else { return next.run(request).await };
+    let stamp_ms = crate::event_loop::now_ms();
+    let method = request.method().to_string();
+    let path = request.uri().path().to_owned();
+    let (parts, body) = request.into_parts();
+    let response = match axum::body::to_bytes(body, MAX_BODY_BYTES).await {
+        Ok(bytes) => {
+            let request_body = proto::ApiExchange::body_value(&bytes);
+            let response =
+                next.run(Request::from_parts(parts, axum::body::Body::from(bytes))).await;
+            Ok((request_body, response))
+        }
+        Err(error) => {
+            state.fleet.metrics.reject("http", "body_too_large");
+            let detail = format!("{error} (limit {MAX_BODY_BYTES} bytes)");
+            Err(ApiError::new(StatusCode::PAYLOAD_TOO_LARGE, "body_too_large", detail))
+        }
+    };
+    let (request_body, response) = match response {
+        Ok(done) => done,
+        Err(error) => (serde_json::Value::Null, error.into_response()),
+    };
+    // The write routes' own small JSON bodies: collecting them cannot fail or grow unbounded.
+    let (parts, body) = response.into_parts();
+    let bytes = axum::body::to_bytes(body, usize::MAX).await.unwrap_or_default();
+    let exchange = proto::ApiExchange {
+        stamp_ms,
+        method,
+        path,
+        status: parts.status.as_u16(),
+        request: request_body,
+        response: proto::ApiExchange::body_value(&bytes),
+    };
+    observer.offer(exchange);
+    Response::from_parts(parts, axum::body::Body::from(bytes))
 }
 
 /// Checks `Authorization: Bearer TOKEN` (or `query_token`) against the configured token in

@@ -51,6 +51,7 @@ impl From<FleetError> for ApiError {
             FleetError::NoGoal(_) => (StatusCode::NOT_FOUND, "no_goal"),
             FleetError::Unavailable { .. } => (StatusCode::CONFLICT, "robot_unavailable"),
             FleetError::Estopped => (StatusCode::CONFLICT, "estopped"),
+            FleetError::Replay(_) => (StatusCode::CONFLICT, "robot_is_replay"),
             FleetError::InvalidGoal(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_goal"),
         };
         Self::new(status, kind, error.to_string())

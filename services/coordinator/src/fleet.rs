@@ -90,6 +90,9 @@ pub enum FleetError {
     /// The fleet-wide e-stop is engaged.
     #[error("the fleet e-stop is engaged; release it first")]
     Estopped,
+    /// The robot's latest status says it is played back from a recording (`fleet play`).
+    #[error("robot `{0}` is a recording played back, not a robot; it takes no commands")]
+    Replay(RobotId),
 }
 
 #[derive(Debug, Clone)]
@@ -242,6 +245,7 @@ impl Fleet {
         }
         let entry =
             self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        refuse_replay(robot_id, entry)?;
         if entry.state == RobotState::Offline {
             return Err(FleetError::Unavailable {
                 robot_id: robot_id.clone(),
@@ -335,9 +339,9 @@ impl Fleet {
         if self.estop_engaged {
             return Err(FleetError::Estopped);
         }
-        if !self.robots.contains_key(robot_id) {
-            return Err(FleetError::UnknownRobot(robot_id.clone()));
-        }
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        refuse_replay(robot_id, entry)?;
         let mut effects = Vec::new();
         self.end_goal(robot_id, GoalState::Preempted, Some("teleop".into()), now_ms, &mut effects);
         let goal = self.velocity_goal(
@@ -536,6 +540,14 @@ impl Fleet {
                 self.velocity_goal(Frame::Floor, 0.0, 0.0, 0.0, self.config.command_ttl_ms, now_ms);
             effects.push(Effect::SendVelocity(robot_id.clone(), stop));
         }
+    }
+}
+
+/// Commands never go to a robot whose latest status says it is a recording played back.
+fn refuse_replay(robot_id: &RobotId, entry: &RobotEntry) -> Result<(), FleetError> {
+    match &entry.status {
+        Some(status) if status.replay => Err(FleetError::Replay(robot_id.clone())),
+        _ => Ok(()),
     }
 }
 

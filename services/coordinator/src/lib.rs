@@ -39,6 +39,41 @@ pub struct CoordinatorConfig {
     pub api_token: Option<String>,
     /// The robots' loop period, s.
     pub loop_period_s: f64,
+    /// Where each write request to the API and its response go, if anywhere (the recorder of
+    /// `fleet coordinator --record`).
+    pub api_observer: Option<ApiObserver>,
+}
+
+/// The API's hook for observers: every write request and its response, as
+/// [`proto::ApiExchange`]s, into a bounded channel. Offered with `try_send`: a full channel
+/// drops the exchange and counts it ([`ApiObserver::dropped`]); the API never waits.
+#[derive(Debug, Clone)]
+pub struct ApiObserver {
+    sender: tokio::sync::mpsc::Sender<proto::ApiExchange>,
+    dropped: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl ApiObserver {
+    /// An observer and the receiving end of its channel of `capacity` exchanges.
+    pub fn channel(
+        capacity: usize,
+    ) -> (ApiObserver, tokio::sync::mpsc::Receiver<proto::ApiExchange>) {
+        let (sender, receiver) = tokio::sync::mpsc::channel(capacity.max(1));
+        (ApiObserver { sender, dropped: Arc::default() }, receiver)
+    }
+
+    /// Offers one exchange without waiting; counts it as dropped when the channel is full or
+    /// its receiver is gone.
+    pub fn offer(&self, exchange: proto::ApiExchange) {
+        if self.sender.try_send(exchange).is_err() {
+            self.dropped.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+
+    /// Exchanges dropped so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(std::sync::atomic::Ordering::Relaxed)
+    }
 }
 
 impl CoordinatorConfig {
@@ -49,6 +84,7 @@ impl CoordinatorConfig {
             field: FieldInfo { width_m: 3.66, height_m: 3.66 },
             api_token: None,
             loop_period_s: 0.025,
+            api_observer: None,
         }
     }
 }
@@ -104,6 +140,7 @@ pub async fn start(
         fleet: handle.clone(),
         api_token: config.api_token.map(Arc::from),
         shutdown: shutdown.clone(),
+        api_observer: config.api_observer,
     };
     let app = api::router(state);
     let tasks = TaskTracker::new();

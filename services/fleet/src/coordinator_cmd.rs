@@ -26,6 +26,10 @@ pub struct CoordinatorArgs {
     /// Field height (floor Y), m.
     #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
     field_height_m: f64,
+    /// Record the fleet, the API's write requests and responses, and the goal events into
+    /// this MCAP file (finished at Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "FILE")]
+    record: Option<std::path::PathBuf>,
     #[command(flatten)]
     session: SessionArgs,
 }
@@ -49,6 +53,9 @@ pub struct DemoArgs {
     /// zenohd); by default a loopback port the OS picks.
     #[arg(long, value_name = "ENDPOINT")]
     zenoh_listen: Option<String>,
+    /// The simulated robots publish their raw encoder deltas on `…/ticks` (for `fleet record`).
+    #[arg(long)]
+    publish_ticks: bool,
 }
 
 fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
@@ -67,9 +74,15 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         api_token: args.api_token,
         ..CoordinatorConfig::new(args.http)
     };
-    let result = coordinator::run(config, session.clone(), shutdown).await;
+    let result = match args.record {
+        Some(out) => {
+            crate::record_cmd::run_recorded_coordinator(config, out, session.clone(), shutdown)
+                .await
+        }
+        None => coordinator::run(config, session.clone(), shutdown).await.map_err(Into::into),
+    };
     session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
-    Ok(result?)
+    result
 }
 
 pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
@@ -98,6 +111,7 @@ pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
             encoder_noise_ticks: args.encoder_noise_ticks,
             ..Default::default()
         },
+        publish_ticks: args.publish_ticks,
         ..SimFleetConfig::new(args.robots)
     };
     println!("fleet demo: {} simulated robots, zenoh router on {endpoint}", args.robots);

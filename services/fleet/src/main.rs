@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 mod calibrate_cmd;
 mod coordinator_cmd;
 mod net;
+mod record_cmd;
 mod replay;
 mod runtime;
 mod sim_cmd;
@@ -34,8 +35,13 @@ enum Command {
     Sim(sim_cmd::SimArgs),
     /// Calibrate K and the wheel scale: in simulation, or from logged ticks.
     Calibrate(calibrate_cmd::CalibrateArgs),
-    /// Offline odometry from logged per-loop encoder deltas (CSV `d0,d1,d2,d3`).
+    /// Offline odometry from logged per-loop encoder deltas (CSV `d0,d1,d2,d3`, or a
+    /// robot's recorded ticks in an MCAP recording).
     Replay(ReplayArgs),
+    /// Record the fleet's keys into an MCAP file (opens in Foxglove).
+    Record(record_cmd::RecordArgs),
+    /// Play an MCAP recording back onto zenoh (played-back robots are marked as replay).
+    Play(record_cmd::PlayArgs),
 }
 
 /// Odometry integrator choice on the command line.
@@ -74,11 +80,19 @@ struct DriveArgs {
     /// Heading calibration K, rad per metre of summed wheel distance.
     #[arg(long, value_name = "K", allow_negative_numbers = true)]
     k: Option<f64>,
+    /// Wheel distance calibration factor (from `fleet calibrate`).
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    wheel_scale: Option<f64>,
 }
 
 impl DriveArgs {
     /// The wire configuration: the file (or defaults), then the flags.
     fn robot_config(&self) -> anyhow::Result<proto::RobotConfig> {
+        self.robot_config_over(proto::RobotConfig::default())
+    }
+
+    /// The wire configuration: the file (or else `base`), then the flags.
+    fn robot_config_over(&self, base: proto::RobotConfig) -> anyhow::Result<proto::RobotConfig> {
         let mut config = match &self.config {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
@@ -86,8 +100,11 @@ impl DriveArgs {
                 proto::RobotConfig::from_toml_str(&text)
                     .with_context(|| format!("parsing robot config {}", path.display()))?
             }
-            None => proto::RobotConfig::default(),
+            None => base,
         };
+        if let Some(v) = self.wheel_scale {
+            config.wheel_scale = v;
+        }
         if let Some(v) = self.ticks_per_rev {
             config.ticks_per_rev = v;
         }
@@ -112,9 +129,20 @@ impl DriveArgs {
 #[derive(Debug, clap::Args)]
 struct ReplayArgs {
     /// CSV of per-loop tick deltas with header `d0,d1,d2,d3`.
-    #[arg(long, value_name = "FILE")]
-    ticks: PathBuf,
-    /// Odometry integrator.
+    #[arg(long, value_name = "FILE", required_unless_present = "mcap", conflicts_with = "mcap")]
+    ticks: Option<PathBuf>,
+    /// An MCAP recording holding the robot's ticks (the robot ran with `--publish-ticks`);
+    /// its recorded configuration is the default, the flags below override it.
+    #[arg(long, value_name = "FILE", requires = "robot")]
+    mcap: Option<PathBuf>,
+    /// (with --mcap) The robot whose odometry is replayed.
+    #[arg(long, value_name = "ID", requires = "mcap")]
+    robot: Option<String>,
+    /// (with --mcap) Also write the robot's recorded ticks as CSV `d0,d1,d2,d3`, for
+    /// `fleet calibrate --straight-ticks/--spin-ticks`.
+    #[arg(long, value_name = "FILE", requires = "mcap")]
+    ticks_out: Option<PathBuf>,
+    /// Odometry integrator (the robot service runs `exact`).
     #[arg(long, value_enum, default_value = "exact")]
     integrator: IntegratorArg,
     #[command(flatten)]
@@ -144,15 +172,34 @@ fn main() -> anyhow::Result<()> {
         // One robot, one thread: the loop shares zenoh's only runtime (see `runtime`).
         Command::Robot(args) => runtime::run_on_zenoh_runtime(sim_cmd::run_robot(args)),
         Command::Sim(args) => runtime::run_async(sim_cmd::run_sim(args)),
+        Command::Record(args) => runtime::run_async(record_cmd::run_record(args)),
+        Command::Play(args) => runtime::run_async(record_cmd::run_play(args)),
     }
 }
 
 fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
+    if let (Some(mcap), Some(robot)) = (&args.mcap, &args.robot) {
+        let config = |recorded: Option<proto::RobotConfig>| {
+            if recorded.is_none() && args.drive.config.is_none() {
+                tracing::warn!("no status of {robot} recorded: replaying with the default robot");
+            }
+            args.drive.robot_config_over(recorded.unwrap_or_default())
+        };
+        let integrator = args.integrator.into();
+        return record_cmd::run_mcap_replay(
+            mcap,
+            robot,
+            integrator,
+            config,
+            args.ticks_out.as_deref(),
+        );
+    }
+    let ticks = args.ticks.context("--ticks FILE or --mcap FILE --robot ID is required")?;
     let config = args.drive.drive_config()?;
-    let file = std::fs::File::open(&args.ticks)
-        .with_context(|| format!("opening {}", args.ticks.display()))?;
+    let file =
+        std::fs::File::open(&ticks).with_context(|| format!("opening {}", ticks.display()))?;
     let stdout = std::io::BufWriter::new(std::io::stdout().lock());
     replay::replay(std::io::BufReader::new(file), stdout, config, args.integrator.into())
-        .with_context(|| format!("replaying {}", args.ticks.display()))?;
+        .with_context(|| format!("replaying {}", ticks.display()))?;
     Ok(())
 }

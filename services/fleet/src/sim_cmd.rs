@@ -30,6 +30,10 @@ pub struct RobotArgs {
     /// Simulator seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Publish each loop's raw encoder deltas on `…/ticks` (for `fleet record` and
+    /// `fleet replay --mcap`).
+    #[arg(long)]
+    publish_ticks: bool,
     #[command(flatten)]
     drive: DriveArgs,
     #[command(flatten)]
@@ -70,6 +74,9 @@ pub struct SimArgs {
     /// message); by default the fleet's samples are batched.
     #[arg(long)]
     express: bool,
+    /// Every robot publishes its raw encoder deltas on `…/ticks` (for `fleet record`).
+    #[arg(long)]
+    publish_ticks: bool,
     #[command(flatten)]
     drive: DriveArgs,
     #[command(flatten)]
@@ -96,6 +103,7 @@ pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
         robot: robot_config,
         start_pose: start,
         pacing: robot::Pacing::KernelTimer,
+        publish_ticks: args.publish_ticks,
         ..robot::RobotServiceConfig::new(robot_id)
     };
     let result = robot::run(service, session.clone(), hardware, shutdown).await;
@@ -126,6 +134,7 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         field_width_m: args.field_width_m,
         field_height_m: args.field_height_m,
         express: args.express,
+        publish_ticks: args.publish_ticks,
     };
     let options = args.session.options(default_client());
     let shutdown = shutdown_on_signal();

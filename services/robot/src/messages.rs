@@ -3,7 +3,7 @@
 //! the same thing.
 
 use drive::{OdometryStep, Pose2, Twist};
-use proto::{ContactEvent, ContactWith, Pose, RobotConfig, RobotId, RobotStatus};
+use proto::{ContactEvent, ContactWith, Pose, RobotConfig, RobotId, RobotStatus, Ticks};
 
 use crate::core::{CoreConfig, RobotCore};
 use crate::hardware::{Contact, GroundTruth};
@@ -51,6 +51,13 @@ fn pose_message(
     }
 }
 
+/// One loop's encoder deltas as a `Ticks` message: `seq` is the loop number (the same as
+/// the loop's pose), `dt_s` the loop time the odometry used.
+pub fn ticks_message(id: &RobotId, seq: u64, stamp_ms: u64, ticks: [i32; 4], dt_s: f64) -> Ticks {
+    let [d0, d1, d2, d3] = ticks;
+    Ticks { robot_id: id.clone(), seq, stamp_ms, dt_s, d0, d1, d2, d3 }
+}
+
 /// The robot's status after its last tick. `contacts` is the count of contacts taken from
 /// the hardware so far.
 pub fn status_message(
@@ -79,6 +86,7 @@ pub fn status_message(
         contacts,
         last_reject_reason: core.last_reject_reason().map(str::to_owned),
         config: config.clone(),
+        replay: false,
     }
 }
 

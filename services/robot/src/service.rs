@@ -4,8 +4,9 @@
 //! (they never block zenoh's RX thread); the loop drains the inbox at each tick. Each tick:
 //! advance the hardware (simulated physics), read the encoder deltas, [`RobotCore::tick`],
 //! write the motor powers, then publish: the ground truth (where the hardware knows it) and the
-//! status (at `status_period_s`, or at once when it changed) are queued first, and the pose
-//! last, whose express flush usually sends all three in one batch.
+//! status (at `status_period_s`, or at once when it changed) are queued first, then the raw
+//! encoder deltas when ticks publishing is on, and the pose last, whose express flush usually
+//! sends them all in one batch.
 //!
 //! Presence is the liveliness token `…/alive`; the configuration answers queries on
 //! `…/config`.
@@ -26,7 +27,9 @@ use zenoh::qos::{CongestionControl, Priority};
 
 use crate::core::{CoreConfig, EstopScope, RobotCore};
 use crate::hardware::{Contact, Hardware, MotorsOffOnDrop, tick_with};
-use crate::messages::{contact_event, odometry_pose, published_config, status_message, truth_pose};
+use crate::messages::{
+    contact_event, odometry_pose, published_config, status_message, ticks_message, truth_pose,
+};
 use crate::pacer::{Pacer, Pacing};
 
 /// Messages kept between ticks; beyond it the oldest are dropped (and counted as rejected).
@@ -52,6 +55,9 @@ pub struct RobotServiceConfig {
     /// What wakes the loop: the runtime's timer wheel (default, for many robots per
     /// process) or a kernel timer of its own (one robot per process).
     pub pacing: Pacing,
+    /// Publish each loop's raw encoder deltas on `…/ticks` (for recording and offline
+    /// odometry); off by default. When off, the loop does not even build the message.
+    pub publish_ticks: bool,
 }
 
 impl RobotServiceConfig {
@@ -65,6 +71,7 @@ impl RobotServiceConfig {
             status_period_s: 0.5,
             express: true,
             pacing: Pacing::Runtime,
+            publish_ticks: false,
         }
     }
 }
@@ -169,6 +176,12 @@ pub async fn run<H: Hardware>(
         publisher(RobotTopic::Status, Priority::DataHigh, false).await.map_err(zenoh_error)?;
     let contacts_pub =
         publisher(RobotTopic::Contacts, Priority::DataHigh, false).await.map_err(zenoh_error)?;
+    // Declared only when asked for: with it off, nothing in the loop changes.
+    let ticks_pub = if config.publish_ticks {
+        Some(publisher(RobotTopic::Ticks, Priority::DataHigh, false).await.map_err(zenoh_error)?)
+    } else {
+        None
+    };
     // What the robot publishes as its configuration: the file's, with the limits in force.
     let robot_config = published_config(&config.robot, &core_config);
 
@@ -270,6 +283,11 @@ pub async fn run<H: Hardware>(
             Some(truth) => Some(proto::encode(&truth_pose(id, seq, stamp_ms, &truth))?),
             None => None,
         };
+        // The deltas and the loop time exactly as the odometry used them.
+        let ticks = match ticks_pub {
+            Some(_) => Some(proto::encode(&ticks_message(id, seq, stamp_ms, out.ticks, dt_s))?),
+            None => None,
+        };
         let status_due = last_status.is_none_or(|at| now.duration_since(at) >= status_period);
         let status = if out.status_changed || status_due || new_contacts {
             last_status = Some(now);
@@ -281,11 +299,12 @@ pub async fn run<H: Hardware>(
         };
         // Congestion control is Drop: a failed put is a dropped sample, not an error to stop for.
         for (publisher, payload, what) in [
-            (&truth_pub, truth, "truth"),
-            (&status_pub, status, "status"),
-            (&pose_pub, Some(pose), "pose"),
+            (Some(&truth_pub), truth, "truth"),
+            (Some(&status_pub), status, "status"),
+            (ticks_pub.as_ref(), ticks, "ticks"),
+            (Some(&pose_pub), Some(pose), "pose"),
         ] {
-            let Some(payload) = payload else { continue };
+            let (Some(publisher), Some(payload)) = (publisher, payload) else { continue };
             if let Err(error) = publisher.put(payload).await {
                 tracing::debug!(%error, "{what} publish failed");
             }

@@ -271,6 +271,7 @@ fn status_and_truth_are_kept_for_the_view() {
         contacts: 0,
         last_reject_reason: None,
         config: proto::RobotConfig::default(),
+        replay: false,
     };
     fleet.on_status(status, 5);
     let view = fleet.robot(&id("r1")).expect("listed");
