@@ -69,15 +69,13 @@ fn without_ansi(line: &str) -> String {
 }
 
 /// Reads a file from the start with the `mcap` crate's linear reader, as far as it goes:
-/// (topic, data) of every message, and the error that ended it, if any.
-fn read_linear(path: &Path) -> anyhow::Result<(Vec<(String, Vec<u8>)>, Option<String>)> {
+/// the topic of every message, and the error that ended it, if any.
+fn read_linear(path: &Path) -> anyhow::Result<(Vec<String>, Option<String>)> {
     let file = BufReader::new(std::fs::File::open(path)?);
     let mut messages = Vec::new();
     for message in mcap::io::MessageReader::new(file) {
         match message {
-            Ok(message) => {
-                messages.push((message.channel.topic.clone(), message.data.into_owned()))
-            }
+            Ok(message) => messages.push(message.channel.topic.clone()),
             Err(error) => return Ok((messages, Some(error.to_string()))),
         }
     }
@@ -141,7 +139,7 @@ async fn a_killed_recorder_leaves_readable_chunks_that_replay_exactly() -> anyho
         "{} messages read back, {flushed_before_kill} flushed before the kill",
         messages.len()
     );
-    let ticks = messages.iter().filter(|(topic, _)| topic == "fleet/v1/robots/r0/ticks").count();
+    let ticks = messages.iter().filter(|topic| *topic == "fleet/v1/robots/r0/ticks").count();
     assert!(ticks >= 80, "{ticks} ticks read back");
 
     let output = Command::new(env!("CARGO_BIN_EXE_fleet"))

@@ -26,3 +26,22 @@ pub mod play;
 pub mod record;
 pub mod replay;
 pub mod schemas;
+
+/// Runs `work` on a thread of its own named `name`, handing it a stop flag; its result comes
+/// on the returned receiver (which errors if `work` panicked). The recorder's writer and the
+/// player run this way, off the async runtime, and end when the flag is set.
+pub(crate) fn spawn_worker<T: Send + 'static>(
+    name: &str,
+    work: impl FnOnce(&std::sync::atomic::AtomicBool) -> T + Send + 'static,
+) -> std::io::Result<(
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+    tokio::sync::oneshot::Receiver<T>,
+)> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let thread_stop = stop.clone();
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+    std::thread::Builder::new().name(name.into()).spawn(move || {
+        let _ = done_tx.send(work(&thread_stop));
+    })?;
+    Ok((stop, done_rx))
+}

@@ -23,7 +23,6 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -112,15 +111,10 @@ pub async fn run(
     // Fail on an unreadable file now, not in the thread.
     std::fs::File::open(&config.file)
         .map_err(|source| FileError::Open { path: config.file.clone(), source })?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let thread_stop = stop.clone();
-    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-    std::thread::Builder::new()
-        .name("player".into())
-        .spawn(move || {
-            let _ = done_tx.send(Player::new(&config, &session, &thread_stop).play(&config));
-        })
-        .map_err(|error| PlayError::Thread(error.to_string()))?;
+    let (stop, done_rx) = crate::spawn_worker("player", move |stop| {
+        Player::new(&config, &session, stop).play(&config)
+    })
+    .map_err(|error| PlayError::Thread(error.to_string()))?;
     // The thread sees shutdown through `stop`, between two samples.
     let watcher = tokio::spawn(async move {
         shutdown.cancelled().await;

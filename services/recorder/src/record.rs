@@ -148,15 +148,10 @@ pub async fn run(
     let sink = McapSink::create(&out)?;
     let (sender, receiver) = std::sync::mpsc::sync_channel(queue_capacity.max(1));
     let queue = Queue { sender, received: Arc::default(), dropped: Arc::default() };
-    let stop = Arc::new(AtomicBool::new(false));
-    let writer_stop = stop.clone();
-    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-    std::thread::Builder::new()
-        .name("recorder".into())
-        .spawn(move || {
-            let _ = done_tx.send(write_loop(sink, receiver, field, flush_interval, &writer_stop));
-        })
-        .map_err(|error| RecordError::Thread(error.to_string()))?;
+    let (stop, done_rx) = crate::spawn_worker("recorder", move |stop| {
+        write_loop(sink, receiver, field, flush_interval, stop)
+    })
+    .map_err(|error| RecordError::Thread(error.to_string()))?;
 
     let zenoh_error = |error: zenoh::Error| RecordError::Zenoh(error.to_string());
     let mut subscribers = Vec::new();
