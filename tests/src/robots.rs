@@ -56,6 +56,8 @@ pub struct SimRobotOptions {
     /// a world of its own with no walls (`SimHardware`). A robot whose id already has a body
     /// in the world gets that body back, where it is now (a restart).
     pub world: Option<SharedWorld>,
+    /// Publish the raw encoder deltas on `…/ticks` (off by default, as in the service).
+    pub publish_ticks: bool,
 }
 
 impl SimRobotOptions {
@@ -70,6 +72,7 @@ impl SimRobotOptions {
             status_period_s: 0.5,
             session: RobotSession::Own,
             world: None,
+            publish_ticks: false,
         })
     }
 }
@@ -101,6 +104,7 @@ pub async fn spawn_sim_robot_with(
         robot: options.robot.clone(),
         start_pose: options.start_pose,
         status_period_s: options.status_period_s,
+        publish_ticks: options.publish_ticks,
         ..RobotServiceConfig::new(options.id.clone())
     };
     let shutdown = CancellationToken::new();

@@ -129,6 +129,9 @@ pub enum FleetError {
     /// Only an offline robot can be removed from the field.
     #[error("robot `{0}` is not offline; only offline robots can be removed")]
     NotOffline(RobotId),
+    /// The robot's latest status says it is played back from a recording (`fleet play`).
+    #[error("robot `{0}` is a recording played back, not a robot; it takes no commands")]
+    Replay(RobotId),
 }
 
 #[derive(Debug, Clone)]
@@ -386,6 +389,7 @@ impl Fleet {
         }
         let entry =
             self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        refuse_replay(robot_id, entry)?;
         if entry.state == RobotState::Offline {
             return Err(FleetError::Unavailable {
                 robot_id: robot_id.clone(),
@@ -568,6 +572,7 @@ impl Fleet {
                 reason: "no pose yet",
             });
         }
+        refuse_replay(robot_id, entry)?;
         let mut effects = Vec::new();
         self.end_goal(robot_id, GoalState::Preempted, Some("teleop".into()), now_ms, &mut effects);
         let until_ms = now_ms.saturating_add(u64::from(request.ttl_ms));
@@ -761,6 +766,14 @@ impl Fleet {
         let stop =
             self.velocity_goal(Frame::Floor, 0.0, 0.0, 0.0, self.config.command_ttl_ms, now_ms);
         effects.push(Effect::SendVelocity(robot_id.clone(), stop));
+    }
+}
+
+/// Commands never go to a robot whose latest status says it is a recording played back.
+fn refuse_replay(robot_id: &RobotId, entry: &RobotEntry) -> Result<(), FleetError> {
+    match &entry.status {
+        Some(status) if status.replay => Err(FleetError::Replay(robot_id.clone())),
+        _ => Ok(()),
     }
 }
 

@@ -36,6 +36,10 @@ pub struct CoordinatorArgs {
     /// Field height (floor Y), m.
     #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
     field_height_m: f64,
+    /// Record the fleet, the API's write requests and responses, and the goal events into
+    /// this MCAP file (finished at Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "FILE")]
+    record: Option<std::path::PathBuf>,
     #[command(flatten)]
     session: SessionArgs,
 }
@@ -72,6 +76,9 @@ pub struct DemoArgs {
     /// each robot on its own credentials.
     #[arg(long, conflicts_with = "zenoh_listen")]
     secure: bool,
+    /// The simulated robots publish their raw encoder deltas on `…/ticks` (for `fleet record`).
+    #[arg(long)]
+    publish_ticks: bool,
 }
 
 fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
@@ -91,9 +98,15 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         allowed_origins: args.allowed_origins,
         ..CoordinatorConfig::new(args.http)
     };
-    let result = coordinator::run(config, session.clone(), shutdown).await;
+    let result = match args.record {
+        Some(out) => {
+            crate::record_cmd::run_recorded_coordinator(config, out, session.clone(), shutdown)
+                .await
+        }
+        None => coordinator::run(config, session.clone(), shutdown).await.map_err(Into::into),
+    };
     session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
-    Ok(result?)
+    result
 }
 
 /// The demo's square field: the VEX field, or a larger one when the robots would not fit on
@@ -112,6 +125,7 @@ fn demo_fleet(args: &DemoArgs) -> SimFleetConfig {
         },
         field_width_m: side_m,
         field_height_m: side_m,
+        publish_ticks: args.publish_ticks,
         ..SimFleetConfig::new(args.robots)
     }
 }
