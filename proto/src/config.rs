@@ -7,7 +7,8 @@
 //!
 //! **Unknown keys:** the TOML path rejects them ([`ProtoError::UnknownConfigKey`]), because
 //! a misspelt key in a hand-written file would silently keep the default. The JSON path
-//! ignores them, like every wire type, so that an older fleet can read a newer robot.
+//! stays lenient and ignores them, like every report (only commands refuse unknown fields),
+//! so that an older fleet can read a newer robot's configuration.
 
 use serde::{Deserialize, Serialize};
 

@@ -2,9 +2,12 @@
 //!
 //! Decoding is "parse, don't validate": [`decode()`] returns a value only if serde_json accepts
 //! the bytes *and* the value passes its [`Validate`] check, so a service never acts on a NaN
-//! speed or a zero time-to-live. Unknown JSON fields are ignored (forward compatibility);
-//! missing required fields are errors. This module also holds the small range checks the
-//! wire types share.
+//! speed or a zero time-to-live. Every message is a JSON object: any other document is
+//! refused ([`ProtoError::NotAnObject`]), so serde's positional form of a struct (`[1, 2, 3]`
+//! for a goal) never reaches a robot. Commands refuse unknown fields
+//! ([`ProtoError::UnknownField`]); reports and configurations ignore them (see the crate
+//! documentation). Missing required fields are errors. This module also holds the small
+//! range checks the wire types share.
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -25,13 +28,68 @@ pub trait Validate {
 
 /// Decodes JSON `bytes` into a `T` and validates it.
 ///
-/// Errors with [`ProtoError::Json`] for anything serde_json rejects (malformed JSON, `NaN`
-/// tokens, wrong types, missing fields, overflowing numbers such as `1e400`, invalid robot
-/// ids), then with the [`Validate`] error of `T`. Never panics, whatever the bytes.
+/// Errors with [`ProtoError::NotAnObject`] for well-formed JSON that is not an object, with
+/// [`ProtoError::UnknownField`] for a field a command does not know, with
+/// [`ProtoError::Json`] for anything else serde_json rejects (malformed JSON, `NaN` tokens,
+/// wrong types, missing fields, overflowing numbers such as `1e400`, invalid robot ids), then
+/// with the [`Validate`] error of `T`. Never panics, whatever the bytes.
 pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, ProtoError> {
+    let first = bytes.iter().copied().find(|byte| !byte.is_ascii_whitespace());
+    if first != Some(b'{') {
+        // Not an object: broken JSON (serde's error says where) or another kind of value.
+        return Err(match serde_json::from_slice::<serde::de::IgnoredAny>(bytes) {
+            Ok(_) => ProtoError::NotAnObject { found: json_kind(first) },
+            Err(error) => ProtoError::json(&error),
+        });
+    }
     let value: T = serde_json::from_slice(bytes).map_err(|error| ProtoError::json(&error))?;
     value.validate()?;
     Ok(value)
+}
+
+/// Deserializes a `u32` from any JSON number with no fractional part (`300` or `300.0`: JSON
+/// Schema counts both as the integer 300), refusing fractions, negatives and overflows.
+pub(crate) fn whole_u32<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<u32, D::Error> {
+    struct Whole;
+
+    impl serde::de::Visitor<'_> for Whole {
+        type Value = u32;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("a whole number from 0 to 4294967295")
+        }
+
+        fn visit_u64<E: serde::de::Error>(self, value: u64) -> Result<u32, E> {
+            u32::try_from(value).map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(value), &self))
+        }
+
+        fn visit_i64<E: serde::de::Error>(self, value: i64) -> Result<u32, E> {
+            u32::try_from(value).map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(value), &self))
+        }
+
+        fn visit_f64<E: serde::de::Error>(self, value: f64) -> Result<u32, E> {
+            let whole = value.fract() == 0.0 && (0.0..=f64::from(u32::MAX)).contains(&value);
+            if whole {
+                // Exact: a whole number within u32's range.
+                Ok(value as u32)
+            } else {
+                Err(E::invalid_value(serde::de::Unexpected::Float(value), &self))
+            }
+        }
+    }
+
+    deserializer.deserialize_any(Whole)
+}
+
+/// The kind of a well-formed JSON document that is not an object, from its first byte.
+fn json_kind(first: Option<u8>) -> &'static str {
+    match first {
+        Some(b'[') => "array",
+        Some(b'"') => "string",
+        Some(b't' | b'f') => "boolean",
+        Some(b'n') => "null",
+        _ => "number",
+    }
 }
 
 /// Encodes `value` as compact JSON.
@@ -118,6 +176,71 @@ mod tests {
             check_positive_at_most("d", -1.0, 1.0).map_err(|error| error.kind()),
             Err("not_positive")
         );
+    }
+
+    #[derive(Debug, PartialEq, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Command {
+        #[allow(dead_code)]
+        a_m: f64,
+    }
+
+    impl Validate for Command {
+        fn validate(&self) -> Result<(), ProtoError> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn only_objects_decode() {
+        assert!(decode::<Command>(br#" {"a_m": 1}"#).is_ok());
+        for (bytes, found) in [
+            (&b"[1]"[..], "array"),
+            (b" \"x\"", "string"),
+            (b"1.5", "number"),
+            (b"-2", "number"),
+            (b"true", "boolean"),
+            (b"null", "null"),
+        ] {
+            assert_eq!(decode::<Command>(bytes), Err(ProtoError::NotAnObject { found }));
+        }
+        // Broken JSON keeps serde's message, whatever its first byte.
+        for broken in [&b"[1,"[..], b"nul", b"", b"\xff{"] {
+            assert_eq!(decode::<Command>(broken).map_err(|error| error.kind()), Err("json"));
+        }
+    }
+
+    #[derive(Debug, PartialEq, serde::Deserialize)]
+    struct Ttl {
+        #[serde(deserialize_with = "whole_u32")]
+        ttl_ms: u32,
+    }
+
+    impl Validate for Ttl {
+        fn validate(&self) -> Result<(), ProtoError> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn whole_numbers_may_be_written_as_floats() {
+        for (json, ttl_ms) in [(r#"{"ttl_ms":300}"#, 300), (r#"{"ttl_ms":300.0}"#, 300), (r#"{"ttl_ms":5302e0}"#, 5302)] {
+            assert_eq!(decode::<Ttl>(json.as_bytes()), Ok(Ttl { ttl_ms }), "{json}");
+        }
+        for json in [r#"{"ttl_ms":1.5}"#, r#"{"ttl_ms":-1}"#, r#"{"ttl_ms":-1.0}"#, r#"{"ttl_ms":4294967296}"#, r#"{"ttl_ms":1e10}"#, r#"{"ttl_ms":"300"}"#] {
+            assert_eq!(decode::<Ttl>(json.as_bytes()).map_err(|error| error.kind()), Err("json"), "{json}");
+        }
+    }
+
+    #[test]
+    fn unknown_fields_are_named() {
+        match decode::<Command>(br#"{"a_m": 1, "a": 2}"#) {
+            Err(error @ ProtoError::UnknownField { .. }) => {
+                assert_eq!((error.kind(), error.field()), ("unknown_field", Some("a")));
+                assert!(error.to_string().contains("expected `a_m`"), "{error}");
+            }
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]

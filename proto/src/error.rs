@@ -23,6 +23,25 @@ pub enum ProtoError {
         /// serde_json's description, with line and column.
         message: String,
     },
+    /// The bytes are valid JSON but not an object: every message of this crate is a JSON
+    /// object, so an array (serde's positional form of a struct), a string, a number, a
+    /// boolean or `null` is refused before serde sees it.
+    #[error("expected a JSON object, got {found}")]
+    NotAnObject {
+        /// What the document is instead: `"array"`, `"string"`, `"number"`, `"boolean"` or
+        /// `"null"`.
+        found: &'static str,
+    },
+    /// A command has a field its type does not know (most likely a typo, such as
+    /// `tolerance` for `tolerance_m`, which would otherwise be dropped without a word).
+    /// Commands refuse unknown fields; reports and configurations ignore them.
+    #[error("{message}")]
+    UnknownField {
+        /// The unknown field (cut to 80 characters).
+        field: String,
+        /// serde_json's description: the field and the ones expected, with the position.
+        message: String,
+    },
     /// A value could not be serialized (not expected for this crate's types).
     #[error("cannot encode message: {message}")]
     Encode {
@@ -112,12 +131,14 @@ pub enum ProtoError {
 impl ProtoError {
     /// Short, stable, machine-readable tag of the variant, for counting rejects by kind.
     ///
-    /// One of `"json"`, `"encode"`, `"non_finite"`, `"out_of_range"`, `"not_positive"`,
+    /// One of `"json"`, `"not_an_object"`, `"unknown_field"`, `"encode"`, `"non_finite"`, `"out_of_range"`, `"not_positive"`,
     /// `"invalid_robot_id"`, `"invalid_name"`, `"too_long"`, `"invalid_key"`, `"toml"`,
     /// `"unknown_config_key"`.
     pub fn kind(&self) -> &'static str {
         match self {
             ProtoError::Json { .. } => "json",
+            ProtoError::NotAnObject { .. } => "not_an_object",
+            ProtoError::UnknownField { .. } => "unknown_field",
             ProtoError::Encode { .. } => "encode",
             ProtoError::NonFinite { .. } => "non_finite",
             ProtoError::OutOfRange { .. } => "out_of_range",
@@ -134,7 +155,8 @@ impl ProtoError {
     /// The name of the offending field, when the error is about one field.
     ///
     /// `"robot_id"` for [`ProtoError::InvalidRobotId`], the key for
-    /// [`ProtoError::UnknownConfigKey`], `None` for whole-document errors (JSON, TOML, keys).
+    /// [`ProtoError::UnknownConfigKey`], the field for [`ProtoError::UnknownField`], `None`
+    /// for whole-document errors (JSON, not an object, TOML, keys).
     pub fn field(&self) -> Option<&str> {
         match self {
             ProtoError::NonFinite { field }
@@ -144,16 +166,29 @@ impl ProtoError {
             | ProtoError::TooLong { field, .. } => Some(field),
             ProtoError::InvalidRobotId { .. } => Some("robot_id"),
             ProtoError::UnknownConfigKey { key } => Some(key),
+            ProtoError::UnknownField { field, .. } => Some(field),
             ProtoError::Json { .. }
+            | ProtoError::NotAnObject { .. }
             | ProtoError::Encode { .. }
             | ProtoError::InvalidKey { .. }
             | ProtoError::Toml { .. } => None,
         }
     }
 
-    /// Maps a serde_json decoding error.
+    /// Maps a serde_json decoding error; a `deny_unknown_fields` refusal becomes
+    /// [`ProtoError::UnknownField`] naming the field.
     pub(crate) fn json(error: &serde_json::Error) -> Self {
-        ProtoError::Json { message: error.to_string() }
+        let message = error.to_string();
+        // serde's message for `deny_unknown_fields` is "unknown field `NAME`, expected …";
+        // serde_json exposes no structured form of it.
+        let unknown = message
+            .strip_prefix("unknown field `")
+            .and_then(|rest| rest.split_once('`'))
+            .map(|(field, _)| echo(field));
+        match unknown {
+            Some(field) => ProtoError::UnknownField { field, message },
+            None => ProtoError::Json { message },
+        }
     }
 }
 

@@ -15,20 +15,23 @@ use crate::robot_id::{default_sender, validate_sender};
 ///
 /// Valid when `sender` follows the robot-id rules and `reason` is at most
 /// [`crate::MAX_REASON_CHARS`] characters. `sender` defaults to `"anonymous"`, `reason`
-/// to `None`.
+/// to `None`. A command: unknown fields are refused ([`ProtoError::UnknownField`]).
 ///
 /// Example ([`EstopCommand::EXAMPLE_JSON`]):
 #[doc = concat!("```json\n", wire_example!("estop_command.json"), "```")]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EstopCommand {
     /// `true` engages (latches) the stop, `false` releases it.
     pub engaged: bool,
     /// Who sent the command: 1..=64 characters of `[A-Za-z0-9_-]`, default `"anonymous"`.
     #[serde(default = "default_sender")]
+    #[cfg_attr(feature = "openapi", schema(pattern = "^[A-Za-z0-9_-]{1,64}$", min_length = 1, max_length = 64))]
     pub sender: String,
     /// Free-text reason for logs and the dashboard, at most 256 characters.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(max_length = 256))]
     pub reason: Option<String>,
 }
 

@@ -12,12 +12,17 @@
 //! | `DELETE /api/robots/{id}/goal` | – | the canceled [`GoalStatus`](crate::GoalStatus) |
 //! | `POST /api/robots/{id}/velocity` | [`TeleopRequest`] | 202 the forwarded [`VelocityGoal`](crate::VelocityGoal) |
 //! | `POST /api/estop`, `DELETE /api/estop` | optional [`EstopRequest`] | [`EstopView`] |
+//! | `POST /api/robots/{id}/estop`, `DELETE /api/robots/{id}/estop` | optional [`EstopRequest`] | [`EstopView`] of that robot |
 //! | `GET /api/fleet` | – | [`FleetSnapshot`] |
 //!
 //! Errors are [`ApiErrorBody`] with a 4xx status. Write routes take `Authorization: Bearer
 //! TOKEN` when the coordinator has a token; the WebSocket takes `?token=TOKEN`.
+//!
+//! Request bodies and WebSocket client messages are commands: they must be JSON objects and
+//! refuse unknown fields, naming the field ([`ProtoError::UnknownField`]).
 
 use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
 
 use crate::decode::Validate;
 use crate::error::ProtoError;
@@ -58,6 +63,15 @@ pub struct RobotView {
     pub status: Option<RobotStatus>,
     /// Current or last goal.
     pub goal: Option<GoalStatus>,
+    /// The coordinator holds this robot's own e-stop engaged
+    /// (`POST /api/robots/{id}/estop`, until `DELETE`). What the robot reports is in
+    /// `status.estop`; goals are refused while either says engaged.
+    #[serde(default)]
+    pub estop_engaged: bool,
+    /// Two robot processes are publishing under this id (poses or statuses from two
+    /// incarnations interleave); goals are refused until only one is left.
+    #[serde(default)]
+    pub duplicate_id: bool,
 }
 
 /// The field robots drive on: x in `[0, width_m]`, y in `[0, height_m]`, floor frame.
@@ -70,20 +84,24 @@ pub struct FieldInfo {
     pub height_m: f64,
 }
 
-/// The fleet-wide e-stop state.
+/// An e-stop's state after a request: the fleet-wide one (`/api/estop`) or one robot's
+/// (`/api/robots/{id}/estop`).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EstopView {
-    /// True while the fleet-wide e-stop is latched.
+    /// True while the e-stop is latched.
     pub engaged: bool,
 }
 
-/// Optional body of `POST /api/estop` / `DELETE /api/estop`.
+/// Optional body of the e-stop routes (`/api/estop`, `/api/robots/{id}/estop`): an empty
+/// body or a JSON object.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EstopRequest {
     /// Free text for the log, ≤ 256 chars.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(max_length = 256))]
     pub reason: Option<String>,
 }
 
@@ -159,9 +177,14 @@ pub enum FleetEvent {
 }
 
 /// A message from a WebSocket client to the coordinator, tagged by `type`.
+///
+/// A command: unknown fields are refused. It is decoded through a JSON object
+/// ([`ClientMessage::try_from`]) rather than by serde's derive, because serde's
+/// `deny_unknown_fields` neither sees through `#[serde(flatten)]` nor applies to the unit
+/// variants of an internally tagged enum (`{"type":"resync","x":1}` would pass).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "type", rename_all = "snake_case")]
+#[serde(tag = "type", rename_all = "snake_case", try_from = "Map<String, Value>")]
 pub enum ClientMessage {
     /// Teleop: a short-ttl velocity goal for one robot (as `POST .../velocity`).
     Velocity {
@@ -175,9 +198,45 @@ pub enum ClientMessage {
     Resync,
 }
 
+impl TryFrom<Map<String, Value>> for ClientMessage {
+    type Error = serde_json::Error;
+
+    fn try_from(mut object: Map<String, Value>) -> Result<Self, Self::Error> {
+        use serde::de::Error as _;
+        let kind = match object.remove("type") {
+            Some(Value::String(kind)) => kind,
+            Some(other) => {
+                return Err(serde_json::Error::custom(format!(
+                    "invalid type: `type` must be a string, got {other}"
+                )));
+            }
+            None => return Err(serde_json::Error::missing_field("type")),
+        };
+        match kind.as_str() {
+            "velocity" => {
+                let robot_id = object.remove("robot_id").ok_or_else(|| {
+                    serde_json::Error::missing_field("robot_id")
+                })?;
+                Ok(ClientMessage::Velocity {
+                    robot_id: serde_json::from_value(robot_id)?,
+                    velocity: serde_json::from_value(Value::Object(object))?,
+                })
+            }
+            "resync" => match object.keys().next() {
+                None => Ok(ClientMessage::Resync),
+                Some(field) => Err(serde_json::Error::unknown_field(field, &["type"])),
+            },
+            other => Err(serde_json::Error::unknown_variant(other, &["velocity", "resync"])),
+        }
+    }
+}
+
 /// Body of `POST /api/robots/{id}/velocity`: a direct velocity goal, forwarded with its ttl.
+///
+/// A command: unknown fields are refused ([`ProtoError::UnknownField`]).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TeleopRequest {
     /// Frame of the velocity.
     pub frame: Frame,
@@ -187,7 +246,10 @@ pub struct TeleopRequest {
     pub vy_m_per_s: f64,
     /// Rotation rate, rad/s, counter-clockwise positive.
     pub omega_rad_per_s: f64,
-    /// How long the goal stays valid after the robot receives it, ms (1 ..= 10000).
+    /// How long the goal stays valid after the robot receives it, ms (1 ..= 10000). A whole
+    /// number; JSON's `300.0` is the integer 300, as JSON Schema has it.
+    #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 10000))]
+    #[serde(deserialize_with = "crate::decode::whole_u32")]
     pub ttl_ms: u32,
 }
 

@@ -27,12 +27,15 @@ pub const MAX_GOAL_TIMEOUT_S: f64 = 3600.0;
 /// `None` tolerances and timeout mean "the service's default". Valid (see [`Validate`])
 /// when every number is finite, `0 < tolerance_m <= 1`, `0 < tolerance_rad <= π` and
 /// `0 < timeout_s <= 3600`. Whether the target lies on the field is checked separately by
-/// [`DriveGoal::validate_in_field`], because only the service knows the field size.
+/// [`DriveGoal::validate_in_field`], because only the service knows the field size (the
+/// coordinator's OpenAPI document states its field as the bounds of `x_m` and `y_m`).
+/// A command: unknown fields are refused ([`ProtoError::UnknownField`]).
 ///
 /// Example ([`DriveGoal::EXAMPLE_JSON`]):
 #[doc = concat!("```json\n", wire_example!("drive_goal.json"), "```")]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DriveGoal {
     /// Target position along F's X axis, in m.
     pub x_m: f64,
@@ -43,12 +46,15 @@ pub struct DriveGoal {
     pub heading_rad: f64,
     /// Success when the position error is at most this, in m (0 < t <= 1).
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0.0, maximum = 1.0))]
     pub tolerance_m: Option<f64>,
     /// Success when the wrapped heading error is at most this, in rad (0 < t <= π).
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0.0, maximum = 3.141592653589793))]
     pub tolerance_rad: Option<f64>,
     /// Abort when not succeeded this long after acceptance, in s (0 < t <= 3600).
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0.0, maximum = 3600.0))]
     pub timeout_s: Option<f64>,
 }
 

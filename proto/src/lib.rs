@@ -6,8 +6,17 @@
 //! validates it) and encoded with [`encode`]. Units and frames are in the field names
 //! (`x_m`, `omega_rad_per_s`, `ttl_ms`) and follow KINEMATICS.md: floor frame F, robot
 //! frame R (+Y forward, +X right), heading = angle from F to R, counter-clockwise.
-//! JSON decoding ignores unknown fields (forward compatibility) but requires every
-//! required field.
+//! Every message is a JSON object (arrays and scalars are refused, so serde's positional form
+//! of a struct never decodes) and every required field must be there. Unknown fields:
+//! - **commands refuse them**, naming the field ([`ProtoError::UnknownField`]): a misspelt
+//!   `tolerance` for `tolerance_m` must not be dropped without a word. Commands are
+//!   [`VelocityGoal`] (`cmd_vel`), [`EstopCommand`] (`estop`), and the coordinator's request
+//!   bodies and WebSocket client messages ([`DriveGoal`], [`TeleopRequest`], [`EstopRequest`],
+//!   [`ClientMessage`]);
+//! - **reports and configurations ignore them**, for forward compatibility (an older fleet
+//!   reads a newer robot): [`Pose`], [`RobotStatus`], [`RobotConfig`] (as JSON; its TOML file
+//!   refuses unknown keys, see [`config`]), [`ContactEvent`], [`GoalStatus`] and the
+//!   coordinator's views and events.
 //!
 //! # Key space
 //!
@@ -73,6 +82,6 @@ pub use keys::{
     robot_wildcard,
 };
 pub use pose::Pose;
-pub use robot_id::{DEFAULT_SENDER, MAX_NAME_CHARS, RobotId, validate_sender};
+pub use robot_id::{DEFAULT_SENDER, MAX_NAME_CHARS, NAME_PATTERN, RobotId, validate_sender};
 pub use status::{EstopState, RobotStatus, WatchdogState};
 pub use velocity::{Frame, MAX_TTL_MS, MIN_TTL_MS, VelocityGoal};

@@ -48,6 +48,11 @@ pub struct Pose {
     /// Slip residual of the last loop, `ρ = Δs_0 − Δs_1 + Δs_2 − Δs_3`, in m.
     /// Zero for rigid rolling and always 0 in ground truth.
     pub slip_residual_m: f64,
+    /// Random number the robot service draws when it starts, the same on every pose and
+    /// status of that run; 0 when the sender does not set it. Two incarnations interleaving
+    /// under one `robot_id` mean two processes use the id (the coordinator flags it).
+    #[serde(default)]
+    pub incarnation: u64,
 }
 
 impl Pose {

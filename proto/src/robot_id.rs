@@ -5,6 +5,7 @@
 //! [`crate::keys`] can put it into a key without escaping. The same rules apply to the
 //! `sender` fields of commands (see [`validate_sender`]).
 
+use std::cmp::Ordering;
 use std::fmt;
 use std::str::FromStr;
 
@@ -15,6 +16,9 @@ use crate::error::{ProtoError, echo};
 /// Longest robot id or sender name, in characters.
 pub const MAX_NAME_CHARS: usize = 64;
 
+/// The robot-id rules as a regular expression, for schemas (OpenAPI `pattern`).
+pub const NAME_PATTERN: &str = "^[A-Za-z0-9_-]{1,64}$";
+
 /// `sender` of a command that does not name one.
 pub const DEFAULT_SENDER: &str = "anonymous";
 
@@ -23,8 +27,14 @@ pub const DEFAULT_SENDER: &str = "anonymous";
 /// **Invariant:** a `RobotId` value is always valid, whether built with [`RobotId::new`],
 /// parsed with [`str::parse`] or deserialized (an invalid id is a deserialization error).
 /// It serializes as a plain JSON string, e.g. `"r1"`.
+///
+/// Ids sort in natural order ([`Ord`]): runs of digits compare by their numeric value, so
+/// `r2` comes before `r10`, and every `BTreeMap` and sort of the fleet lists `r0, r1, r2, …,
+/// r10`. Ids equal as numbers (`r01`, `r1`) are then ordered by their text, so two ids
+/// compare equal only when they are the same id.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", schema(value_type = String, pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0"))]
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct RobotId(String);
 
@@ -76,6 +86,60 @@ fn check_name(name: &str) -> Result<(), &'static str> {
         return Err("must be at most 64 characters long");
     }
     Ok(())
+}
+
+impl Ord for RobotId {
+    fn cmp(&self, other: &Self) -> Ordering {
+        natural_cmp(&self.0, &other.0).then_with(|| self.0.cmp(&other.0))
+    }
+}
+
+impl PartialOrd for RobotId {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+/// Natural order of two ASCII names: runs of digits compare by numeric value (leading zeros
+/// ignored), every other byte by its value. A run of digits sorts where a digit byte would
+/// in ASCII: after `-`, before `A`, `_` and `a`.
+///
+/// Hand-written rather than taken from a crate: the common natural-sort crates treat `r01`
+/// and `r1` as equal, which an `Ord` consistent with `Eq` must not (a `BTreeMap` would merge
+/// two robots); the caller breaks those ties by the text.
+fn natural_cmp(a: &str, b: &str) -> Ordering {
+    let (mut a, mut b) = (a.as_bytes(), b.as_bytes());
+    loop {
+        match (a.first(), b.first()) {
+            (None, None) => return Ordering::Equal,
+            (None, Some(_)) => return Ordering::Less,
+            (Some(_), None) => return Ordering::Greater,
+            (Some(x), Some(y)) if x.is_ascii_digit() && y.is_ascii_digit() => {
+                let (digits_a, rest_a) = a.split_at(a.iter().take_while(|c| c.is_ascii_digit()).count());
+                let (digits_b, rest_b) = b.split_at(b.iter().take_while(|c| c.is_ascii_digit()).count());
+                let value_a = trim_zeros(digits_a);
+                let value_b = trim_zeros(digits_b);
+                // Without leading zeros, the longer run is the larger number.
+                let order = value_a.len().cmp(&value_b.len()).then_with(|| value_a.cmp(value_b));
+                if order != Ordering::Equal {
+                    return order;
+                }
+                (a, b) = (rest_a, rest_b);
+            }
+            (Some(x), Some(y)) => {
+                if x != y {
+                    return x.cmp(y);
+                }
+                (a, b) = (&a[1..], &b[1..]);
+            }
+        }
+    }
+}
+
+/// `digits` without its leading zeros.
+fn trim_zeros(digits: &[u8]) -> &[u8] {
+    let zeros = digits.iter().take_while(|c| **c == b'0').count();
+    &digits[zeros..]
 }
 
 impl fmt::Display for RobotId {
@@ -164,13 +228,39 @@ mod tests {
         Ok(())
     }
 
-    #[test]
-    fn ordering_is_by_string() -> Result<(), ProtoError> {
-        let mut ids = [RobotId::new("r2")?, RobotId::new("r10")?, RobotId::new("a")?];
+    fn sorted(names: &[&str]) -> Vec<String> {
+        let mut ids: Vec<RobotId> =
+            names.iter().map(|name| RobotId::new(*name)).collect::<Result<_, _>>().expect("ids");
         ids.sort();
-        let names: Vec<&str> = ids.iter().map(RobotId::as_str).collect();
-        assert_eq!(names, ["a", "r10", "r2"]);
-        Ok(())
+        ids.into_iter().map(String::from).collect()
+    }
+
+    #[test]
+    fn ordering_is_natural() {
+        assert_eq!(
+            sorted(&["r10", "r2", "r1", "a", "r0", "r11", "r9", "r100"]),
+            ["a", "r0", "r1", "r2", "r9", "r10", "r11", "r100"]
+        );
+        // Numbers anywhere in the id, and longer than any integer type.
+        assert_eq!(sorted(&["b2-x10", "b2-x9", "b10-x1"]), ["b2-x9", "b2-x10", "b10-x1"]);
+        let huge = format!("r{}", "9".repeat(40));
+        let huger = format!("r1{}", "0".repeat(40));
+        assert_eq!(sorted(&[&huger, &huge]), [huge.clone(), huger.clone()]);
+        // Equal numbers: the text decides, so distinct ids never compare equal.
+        assert_eq!(sorted(&["r1", "r01", "r001"]), ["r001", "r01", "r1"]);
+        let (r1, r01) = (RobotId::new("r1").expect("id"), RobotId::new("r01").expect("id"));
+        assert_ne!(r1.cmp(&r01), Ordering::Equal);
+        // A digit run sorts where a digit would in ASCII: after '-', before 'A', '_', 'a'.
+        assert_eq!(sorted(&["r_", "ra", "r5", "r-", "rA"]), ["r-", "r5", "rA", "r_", "ra"]);
+        assert_eq!(sorted(&["r", "r0"]), ["r", "r0"]);
+    }
+
+    #[test]
+    fn a_btree_map_lists_robots_in_natural_order() {
+        let map: std::collections::BTreeMap<RobotId, usize> =
+            (0..12).map(|idx| (RobotId::new(format!("r{idx}")).expect("id"), idx)).collect();
+        let order: Vec<usize> = map.into_values().collect();
+        assert_eq!(order, (0..12).collect::<Vec<_>>());
     }
 
     #[test]

@@ -85,6 +85,9 @@ pub struct RobotStatus {
     pub last_reject_reason: Option<String>,
     /// The configuration the robot runs with.
     pub config: RobotConfig,
+    /// The robot service's run, as in [`crate::Pose::incarnation`] (0 when not set).
+    #[serde(default)]
+    pub incarnation: u64,
 }
 
 impl RobotStatus {

@@ -35,12 +35,14 @@ pub enum Frame {
 ///
 /// Valid (see [`Validate`]) when every number is finite, `ttl_ms` is in
 /// [`MIN_TTL_MS`]`..=`[`MAX_TTL_MS`] and `sender` follows the robot-id rules.
-/// `sender` defaults to `"anonymous"` and `stamp_ms` to `None` when absent.
+/// `sender` defaults to `"anonymous"` and `stamp_ms` to `None` when absent. A command:
+/// unknown fields are refused ([`ProtoError::UnknownField`]).
 ///
 /// Example ([`VelocityGoal::EXAMPLE_JSON`]):
 #[doc = concat!("```json\n", wire_example!("velocity_goal.json"), "```")]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct VelocityGoal {
     /// Frame of `vx_m_per_s` and `vy_m_per_s`.
     pub frame: Frame,
@@ -51,11 +53,13 @@ pub struct VelocityGoal {
     /// Rotation rate, counter-clockwise positive, in rad/s (the same in both frames).
     pub omega_rad_per_s: f64,
     /// How long the goal stays valid after it is received, in ms (1..=10 000).
+    #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 10000))]
     pub ttl_ms: u32,
     /// Sender's sequence number; lets the robot drop stale or reordered goals per sender.
     pub seq: u64,
     /// Who sent the goal: 1..=64 characters of `[A-Za-z0-9_-]`, default `"anonymous"`.
     #[serde(default = "default_sender")]
+    #[cfg_attr(feature = "openapi", schema(pattern = "^[A-Za-z0-9_-]{1,64}$", min_length = 1, max_length = 64))]
     pub sender: String,
     /// Sender's wall clock when the goal was sent, in ms since the Unix epoch, if known.
     #[serde(default)]

@@ -2,8 +2,8 @@
 //! which asserts the error kind, the field it names and (optionally) a message fragment.
 
 use proto::{
-    DriveGoal, EstopCommand, GoalStatus, Pose, ProtoError, RobotConfig, RobotStatus, Validate,
-    VelocityGoal, decode,
+    ClientMessage, DriveGoal, EstopCommand, EstopRequest, GoalStatus, Pose, ProtoError,
+    RobotConfig, RobotStatus, TeleopRequest, Validate, VelocityGoal, decode,
 };
 use serde::de::DeserializeOwned;
 use serde_json::Value;
@@ -114,9 +114,11 @@ fn bad_velocity_goals_are_rejected() {
     let cases = vec![
         json_case("empty input", cmd, Vec::new(), "EOF"),
         json_case("broken JSON", cmd, br#"{"frame":"floor","#.to_vec(), "EOF"),
-        json_case("empty array", cmd, b"[]".to_vec(), "invalid length"),
-        json_case("string document", cmd, b"\"floor\"".to_vec(), "invalid type"),
-        json_case("null document", cmd, b"null".to_vec(), "invalid type"),
+        case("empty array", cmd, b"[]".to_vec(), "not_an_object", None),
+        case("positional array", cmd, br#"["floor",0.3,-0.1,0.5,200,7]"#.to_vec(), "not_an_object", None),
+        case("string document", cmd, b"\"floor\"".to_vec(), "not_an_object", None),
+        case("null document", cmd, b"null".to_vec(), "not_an_object", None),
+        case("misspelt field", cmd, with_raw(goal, "ttl", "300"), "unknown_field", Some("ttl")),
         json_case("not UTF-8", cmd, vec![0xff, 0xfe, b'{'], "expected value"),
         json_case("trailing garbage", cmd, format!("{goal} x").into_bytes(), "trailing"),
         json_case("string for number", cmd, with_raw(goal, "vx_m_per_s", "\"0.3\""), "invalid type"),
@@ -212,9 +214,14 @@ fn bad_poses_statuses_and_goals_are_rejected() {
         case("goal tolerance too big", drive_goal, with_raw(DriveGoal::EXAMPLE_JSON, "tolerance_m", "2"), "out_of_range", Some("tolerance_m")),
         case("goal zero timeout", drive_goal, with_raw(DriveGoal::EXAMPLE_JSON, "timeout_s", "0"), "not_positive", Some("timeout_s")),
         json_case("goal missing x", drive_goal, without(DriveGoal::EXAMPLE_JSON, "x_m"), "missing field `x_m`"),
+        case("goal as array", drive_goal, b"[1,2,3]".to_vec(), "not_an_object", None),
+        case("goal as number", drive_goal, b"1".to_vec(), "not_an_object", None),
+        case("goal misspelt tolerance", drive_goal, with_raw(DriveGoal::EXAMPLE_JSON, "tolerance", "0.01"), "unknown_field", Some("tolerance")),
         json_case("goal state unknown", goal_status, with_raw(GoalStatus::EXAMPLE_JSON, "state", "\"done\""), "unknown variant"),
         case("goal status negative distance", goal_status, with_raw(GoalStatus::EXAMPLE_JSON, "distance_m", "-0.1"), "out_of_range", Some("distance_m")),
         json_case("estop missing engaged", estop, without(EstopCommand::EXAMPLE_JSON, "engaged"), "missing field `engaged`"),
+        case("estop unknown field", estop, with_raw(EstopCommand::EXAMPLE_JSON, "force", "true"), "unknown_field", Some("force")),
+        case("estop as array", estop, br#"[true]"#.to_vec(), "not_an_object", None),
         json_case("estop engaged as string", estop, with_raw(EstopCommand::EXAMPLE_JSON, "engaged", "\"yes\""), "invalid type"),
         case("estop long reason", estop, with_raw(EstopCommand::EXAMPLE_JSON, "reason", &long_reason), "too_long", Some("reason")),
         case("estop bad sender", estop, with_raw(EstopCommand::EXAMPLE_JSON, "sender", "\"a*\""), "invalid_name", Some("sender")),
@@ -222,15 +229,41 @@ fn bad_poses_statuses_and_goals_are_rejected() {
     check(&cases);
 }
 
+/// Reports and configurations ignore unknown fields, so an older fleet reads a newer robot.
 #[test]
-fn unknown_fields_are_ignored_everywhere() -> Result<(), ProtoError> {
+fn reports_ignore_unknown_fields() -> Result<(), ProtoError> {
     let extra = r#"{"added_in_v1_1": true}"#;
     decode::<Pose>(&with_raw(Pose::EXAMPLE_JSON, "future", extra))?;
-    decode::<VelocityGoal>(&with_raw(VelocityGoal::EXAMPLE_JSON, "future", extra))?;
-    decode::<EstopCommand>(&with_raw(EstopCommand::EXAMPLE_JSON, "future", extra))?;
     decode::<RobotConfig>(&with_raw(RobotConfig::EXAMPLE_JSON, "future", extra))?;
     decode::<RobotStatus>(&with_raw(RobotStatus::EXAMPLE_JSON, "future", extra))?;
-    decode::<DriveGoal>(&with_raw(DriveGoal::EXAMPLE_JSON, "future", extra))?;
     decode::<GoalStatus>(&with_raw(GoalStatus::EXAMPLE_JSON, "future", extra))?;
     Ok(())
+}
+
+/// Commands refuse unknown fields and name them: a typo must not be dropped without a word.
+#[test]
+fn commands_refuse_unknown_fields() {
+    let teleop = r#"{"frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":200}"#;
+    let ws_velocity = r#"{"type":"velocity","robot_id":"r0","frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":200}"#;
+    let unknown = |name, decoder, bytes| case(name, decoder, bytes, "unknown_field", Some("future"));
+    #[rustfmt::skip]
+    let cases = vec![
+        unknown("cmd_vel", decode_as::<VelocityGoal> as Decoder, with_raw(VelocityGoal::EXAMPLE_JSON, "future", "1")),
+        unknown("estop", decode_as::<EstopCommand>, with_raw(EstopCommand::EXAMPLE_JSON, "future", "1")),
+        unknown("REST goal", decode_as::<DriveGoal>, with_raw(DriveGoal::EXAMPLE_JSON, "future", "1")),
+        unknown("REST velocity", decode_as::<TeleopRequest>, with_raw(teleop, "future", "1")),
+        unknown("REST e-stop body", decode_as::<EstopRequest>, with_raw("{}", "future", "1")),
+        unknown("WebSocket velocity", decode_as::<ClientMessage>, with_raw(ws_velocity, "future", "1")),
+        unknown("WebSocket resync", decode_as::<ClientMessage>, br#"{"type":"resync","future":1}"#.to_vec()),
+        case("WebSocket array", decode_as::<ClientMessage>, br#"["resync"]"#.to_vec(), "not_an_object", None),
+        json_case("WebSocket unknown type", decode_as::<ClientMessage>, br#"{"type":"launch"}"#.to_vec(), "unknown variant"),
+        json_case("WebSocket type missing", decode_as::<ClientMessage>, br#"{"robot_id":"r0"}"#.to_vec(), "missing field `type`"),
+        json_case("WebSocket type not a string", decode_as::<ClientMessage>, br#"{"type":1}"#.to_vec(), "must be a string"),
+        json_case("WebSocket velocity without robot", decode_as::<ClientMessage>, without(ws_velocity, "robot_id"), "missing field `robot_id`"),
+        json_case("WebSocket velocity bad robot", decode_as::<ClientMessage>, with_raw(ws_velocity, "robot_id", "\"a b\""), "invalid robot id"),
+    ];
+    check(&cases);
+    let ok: Result<ClientMessage, _> = decode(ws_velocity.as_bytes());
+    assert!(matches!(ok, Ok(ClientMessage::Velocity { .. })), "{ok:?}");
+    assert_eq!(decode::<ClientMessage>(br#"{"type":"resync"}"#), Ok(ClientMessage::Resync));
 }

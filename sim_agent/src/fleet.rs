@@ -94,14 +94,30 @@ pub enum SimFleetError {
     /// A robot task panicked.
     #[error("robot task failed: {0}")]
     Join(String),
+    /// Two robots of the fleet were given the same id.
+    #[error("robot id `{0}` is given twice; every simulated robot needs its own id")]
+    DuplicateId(RobotId),
+}
+
+/// The first id that appears twice in `ids`, if any.
+pub fn first_duplicate(ids: &[RobotId]) -> Option<&RobotId> {
+    let mut seen = std::collections::HashSet::with_capacity(ids.len());
+    ids.iter().find(|id| !seen.insert(*id))
 }
 
 /// Runs every robot until `shutdown`; returns their reports in id order.
+///
+/// Refuses a fleet that gives one id to two robots ([`SimFleetError::DuplicateId`]); each
+/// robot also refuses to start when its id is already live on the network (see
+/// `robot::run`).
 pub async fn run(
     config: SimFleetConfig,
     sessions: Sessions,
     shutdown: CancellationToken,
 ) -> Result<Vec<(RobotId, RunReport)>, SimFleetError> {
+    if let Some(id) = first_duplicate(&config.robot_ids) {
+        return Err(SimFleetError::DuplicateId(id.clone()));
+    }
     let drive = robot::drive_config(&config.robot)?;
     config.sim.validate()?;
     let mut tasks = JoinSet::new();
@@ -153,4 +169,30 @@ pub async fn run(
     }
     reports.sort_by(|a, b| a.0.cmp(&b.0));
     Ok(reports)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ids(names: &[&str]) -> Vec<RobotId> {
+        names.iter().map(|name| RobotId::new(*name).expect("id")).collect()
+    }
+
+    #[test]
+    fn duplicate_ids_are_found() {
+        assert_eq!(first_duplicate(&ids(&["r0", "r1", "r2"])), None);
+        assert_eq!(first_duplicate(&ids(&["r0", "r1", "r0"])).map(RobotId::as_str), Some("r0"));
+        assert_eq!(first_duplicate(&default_robot_ids(500)), None);
+    }
+
+    /// The fleet refuses before it opens or declares anything: a session-per-robot fleet
+    /// whose endpoint does not exist still fails on the ids, at once.
+    #[tokio::test]
+    async fn a_fleet_with_a_duplicate_id_does_not_start() {
+        let config = SimFleetConfig { robot_ids: ids(&["r0", "r0"]), ..SimFleetConfig::new(0) };
+        let sessions = Sessions::PerRobot(SessionOptions::client("tcp/127.0.0.1:1"));
+        let result = run(config, sessions, CancellationToken::new()).await;
+        assert!(matches!(result, Err(SimFleetError::DuplicateId(ref id)) if id.as_str() == "r0"));
+    }
 }

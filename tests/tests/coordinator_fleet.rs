@@ -268,7 +268,7 @@ async fn bad_input_over_http_and_websocket_moves_nothing_and_crashes_nothing() -
         ("missing field", "/api/robots/r0/goal", br#"{"x_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 422),
         ("outside the field", "/api/robots/r0/goal", br#"{"x_m": 9.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 422),
         ("unknown robot", "/api/robots/ghost/goal", br#"{"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 404),
-        ("invalid robot id", "/api/robots/r%20zero/goal", br#"{"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 404),
+        ("invalid robot id", "/api/robots/r%20zero/goal", br#"{"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 400),
         ("oversized body", "/api/robots/r0/goal", oversized.into_bytes(), 413),
         ("broken JSON", "/api/robots/r0/goal", br#"{"x_m": 1.0,"#.to_vec(), 400),
         ("teleop NaN", "/api/robots/r0/velocity", br#"{"frame":"robot","vx_m_per_s":NaN,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":100}"#.to_vec(), 400),

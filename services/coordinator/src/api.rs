@@ -1,36 +1,53 @@
 //! The REST API (axum) and its generated OpenAPI 3.1 document.
 //!
 //! Bodies are read as bytes (size-limited) and decoded with `proto::decode`, so every bad
-//! input — broken JSON, strings for numbers, missing fields, `1e400`, NaN — becomes a JSON
-//! [`ApiError`] with a 4xx status and is counted in the metrics; nothing reaches the fleet.
+//! input — broken JSON, an array or a scalar for an object, an unknown field, strings for
+//! numbers, missing fields, `1e400`, NaN — becomes a JSON [`ApiError`] with a 4xx status and
+//! is counted in the metrics; nothing reaches the fleet.
+//!
+//! Limits:
+//! - **Body size:** at most [`MAX_BODY_BYTES`] on every route: a larger `Content-Length` is
+//!   refused with 413 before any handler runs, and the routes that read a body stop reading
+//!   at the limit whatever the framing (chunked bodies too).
+//! - **Rate:** write routes (goals, velocities, e-stops) allow each client address a burst
+//!   and a sustained rate ([`crate::rate_limit`]); past it they answer 429 with
+//!   `Retry-After` (seconds). Reads are not limited.
+//! - **CORS:** off. No `Access-Control-Allow-*` header is ever sent, so a browser page from
+//!   another origin cannot read the API's answers; the dashboard is served from the same
+//!   origin and needs none.
+//! - **Secrets:** the API token is never logged, and neither `Debug` of [`AppState`] nor of
+//!   the coordinator's configuration shows it.
 
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::sync::Arc;
 
 use axum::Json;
 use axum::Router;
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
-use axum::extract::{DefaultBodyLimit, Path, Request, State};
-use axum::http::{HeaderMap, Method, StatusCode, Uri, header};
+use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, Request, State};
+use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, Uri, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use proto::{
-    ApiErrorBody, DriveGoal, EstopRequest, EstopView, FleetSnapshot, GoalStatus, RobotId,
-    RobotView, TeleopRequest, VelocityGoal,
+    ApiErrorBody, DriveGoal, EstopRequest, EstopView, FieldInfo, FleetSnapshot, GoalStatus,
+    RobotId, RobotView, TeleopRequest, VelocityGoal,
 };
 use serde::de::DeserializeOwned;
+use serde_json::Value;
 use subtle::ConstantTimeEq;
 use utoipa::OpenApi;
 
 use crate::error::ApiError;
 use crate::event_loop::{ApiRequest, FleetHandle};
+use crate::rate_limit::ClientLimiter;
 
 /// Largest accepted request body, bytes.
 pub const MAX_BODY_BYTES: usize = 16 * 1024;
 
-/// Shared state of the HTTP handlers.
-#[derive(Debug, Clone)]
+/// Shared state of the HTTP handlers. Its `Debug` never shows the token.
+#[derive(Clone)]
 pub struct AppState {
     /// The fleet loop.
     pub fleet: FleetHandle,
@@ -39,6 +56,20 @@ pub struct AppState {
     /// Cancelled at shutdown; WebSocket sessions (which axum's graceful shutdown does not
     /// track) close on it.
     pub shutdown: tokio_util::sync::CancellationToken,
+    /// The field goals must lie in (stated as the goal's bounds in the OpenAPI document).
+    pub field: FieldInfo,
+    /// The write routes' per-client rate limit, if any.
+    pub limiter: Option<Arc<ClientLimiter>>,
+}
+
+impl std::fmt::Debug for AppState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AppState")
+            .field("api_token", &self.api_token.as_ref().map(|_| "<redacted>"))
+            .field("field", &self.field)
+            .field("limiter", &self.limiter)
+            .finish_non_exhaustive()
+    }
 }
 
 /// The whole HTTP surface: API, WebSocket, metrics, health, dashboard.
@@ -46,8 +77,11 @@ pub fn router(state: AppState) -> Router {
     let write = Router::new()
         .route("/api/robots/{id}/goal", post(post_goal).delete(delete_goal))
         .route("/api/robots/{id}/velocity", post(post_velocity))
+        .route("/api/robots/{id}/estop", post(post_robot_estop).delete(delete_robot_estop))
         .route("/api/estop", post(post_estop).delete(delete_estop))
-        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
+        .route_layer(middleware::from_fn_with_state(state.clone(), require_token))
+        // Outermost: a client over its rate is refused before its token is even checked.
+        .route_layer(middleware::from_fn_with_state(state.clone(), limit_rate));
     let read = Router::new()
         .route("/api/robots", get(get_robots))
         .route("/api/robots/{id}", get(get_robot))
@@ -61,16 +95,25 @@ pub fn router(state: AppState) -> Router {
         .fallback(fallback)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(middleware::from_fn_with_state(state.clone(), limit_body))
         .with_state(state)
 }
 
-/// The generated OpenAPI document.
+/// The generated OpenAPI document (without the per-run field bounds: see
+/// [`openapi_document`]).
 #[derive(OpenApi)]
 #[openapi(
-    info(title = "xdrive fleet coordinator", description = "REST and WebSocket API of the X-drive fleet. Units are in field names; frames follow KINEMATICS.md."),
-    paths(get_robots, get_robot, post_goal, get_goal, delete_goal, post_velocity, post_estop, delete_estop, get_fleet, crate::ws::ws_doc, openapi_json, healthz, metrics),
+    info(title = "xdrive fleet coordinator", description = "REST and WebSocket API of the X-drive fleet. Units are in field names (x_m, ttl_ms); the floor frame F is fixed to the field, the robot frame R has +Y to the front and +X to the right, headings are counter-clockwise from F to R. Request bodies are JSON objects and refuse unknown fields. Write routes are rate-limited per client (429 with Retry-After); every route refuses bodies over 16 KiB (413)."),
+    paths(get_robots, get_robot, post_goal, get_goal, delete_goal, post_velocity, post_robot_estop, delete_robot_estop, post_estop, delete_estop, get_fleet, crate::ws::ws_doc, openapi_json, healthz, metrics),
     components(schemas(proto::FleetEvent, proto::ClientMessage)),
-    modifiers(&BearerAuth)
+    tags(
+        (name = "robots", description = "The fleet view: every robot ever seen."),
+        (name = "goals", description = "Point-to-point goals and teleop velocities."),
+        (name = "estop", description = "Emergency stops: the whole fleet, or one robot."),
+        (name = "live", description = "The WebSocket: a snapshot, then events."),
+        (name = "service", description = "Health, metrics and this document."),
+    ),
+    modifiers(&BearerAuth, &SharedResponses)
 )]
 pub struct ApiDoc;
 
@@ -87,14 +130,99 @@ impl utoipa::Modify for BearerAuth {
     }
 }
 
+/// Adds the statuses that come from the layers rather than the handlers: 413 (body limit)
+/// everywhere, 503 (shutting down) on every route that asks the fleet loop, and 401 (token)
+/// and 429 (rate limit, with `Retry-After`) on the write routes (those with a security
+/// requirement).
+struct SharedResponses;
+
+impl utoipa::Modify for SharedResponses {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::{HeaderBuilder, ObjectBuilder, RefOr, ResponseBuilder, Type};
+        let error = |description: &str| {
+            ResponseBuilder::new()
+                .description(description)
+                .content("application/json", utoipa::openapi::Content::new(Some(RefOr::Ref(utoipa::openapi::Ref::from_schema_name("ApiErrorBody")))))
+        };
+        for (path, item) in &mut openapi.paths.paths {
+            let asks_the_loop = !matches!(path.as_str(), "/api/openapi.json" | "/api/ws");
+            for operation in [&mut item.get, &mut item.post, &mut item.delete].into_iter().flatten() {
+                let responses = &mut operation.responses.responses;
+                let mut add = |status: &str, response: ResponseBuilder| {
+                    responses.entry(status.to_owned()).or_insert_with(|| response.build().into());
+                };
+                add("413", error("Request body over 16 KiB (`body_too_large`)."));
+                if asks_the_loop {
+                    add("503", error("The coordinator is shutting down (`shutting_down`)."));
+                }
+                if operation.security.is_some() {
+                    add("401", error("A valid `Authorization: Bearer TOKEN` is required (`unauthorized`); only when the coordinator has a token."));
+                    let retry_after = HeaderBuilder::new()
+                        .schema(ObjectBuilder::new().schema_type(Type::Integer).minimum(Some(1)))
+                        .description(Some("Seconds until the next write request fits."))
+                        .build();
+                    add(
+                        "429",
+                        error("Too many write requests from this client (`rate_limited`).")
+                            .header("Retry-After", retry_after),
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// The OpenAPI document of this coordinator: [`ApiDoc`] with the goal's `x_m` and `y_m`
+/// bounded by `field`, and the e-stop bodies marked optional (an empty body or an object).
+pub fn openapi_document(field: FieldInfo) -> Result<Value, serde_json::Error> {
+    let mut doc = serde_json::to_value(ApiDoc::openapi())?;
+    let goal = &mut doc["components"]["schemas"]["DriveGoal"]["properties"];
+    for (axis, extent) in [("x_m", field.width_m), ("y_m", field.height_m)] {
+        goal[axis]["minimum"] = Value::from(0.0);
+        goal[axis]["maximum"] = Value::from(extent);
+    }
+    for path in ["/api/estop", "/api/robots/{id}/estop"] {
+        for method in ["post", "delete"] {
+            if let Some(body) = doc["paths"][path][method].get_mut("requestBody") {
+                body["required"] = Value::Bool(false);
+            }
+        }
+    }
+    camel_case_links(&mut doc);
+    Ok(doc)
+}
+
+/// utoipa 5.5 serializes a Link Object's fields in snake case (`operation_id`); OpenAPI
+/// spells them `operationId`, `operationRef`, `requestBody`, and tools (Schemathesis'
+/// stateful phase) ignore a link without them.
+fn camel_case_links(doc: &mut Value) {
+    let Some(paths) = doc["paths"].as_object_mut() else { return };
+    let operations = paths.values_mut().filter_map(Value::as_object_mut).flat_map(|item| item.values_mut());
+    for operation in operations {
+        let Some(responses) = operation["responses"].as_object_mut() else { continue };
+        for response in responses.values_mut() {
+            let Some(links) = response.get_mut("links").and_then(Value::as_object_mut) else { continue };
+            for link in links.values_mut().filter_map(Value::as_object_mut) {
+                for (snake, camel) in [("operation_id", "operationId"), ("operation_ref", "operationRef"), ("request_body", "requestBody")] {
+                    if let Some(value) = link.remove(snake) {
+                        link.insert(camel.to_owned(), value);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Parses a robot id from the path: a malformed one is a 400, not an unknown robot.
 fn robot_id(raw: &str, state: &AppState) -> Result<RobotId, ApiError> {
     RobotId::new(raw).map_err(|error| {
         state.fleet.metrics.reject("http", "invalid_robot_id");
-        ApiError::new(StatusCode::NOT_FOUND, "unknown_robot", error.to_string())
+        ApiError::new(StatusCode::BAD_REQUEST, "invalid_robot_id", error.to_string())
     })
 }
 
-/// Decodes a body, turning every failure into a counted 4xx.
+/// Decodes a body, turning every failure into a counted 4xx (the metric's `kind` is the
+/// reply's `error`, as on the WebSocket).
 fn decode_body<T: DeserializeOwned + proto::Validate>(
     state: &AppState,
     body: Result<Bytes, BytesRejection>,
@@ -110,8 +238,9 @@ fn decode_body<T: DeserializeOwned + proto::Validate>(
         ApiError::new(status, kind, format!("{rejection} (limit {MAX_BODY_BYTES} bytes)"))
     })?;
     proto::decode::<T>(&bytes).map_err(|error| {
-        state.fleet.metrics.reject("http", error.kind());
-        ApiError::from_decode(&bytes, error)
+        let error = ApiError::from_decode(&bytes, error);
+        state.fleet.metrics.reject("http", error.kind);
+        error
     })
 }
 
@@ -140,6 +269,64 @@ async fn require_token(
     }
 }
 
+/// The client's address, from the connection (unspecified when the router is served
+/// without connection info).
+fn client_ip(request: &Request) -> IpAddr {
+    request
+        .extensions()
+        .get::<ConnectInfo<SocketAddr>>()
+        .map_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED), |ConnectInfo(addr)| addr.ip())
+}
+
+async fn limit_rate(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let Some(limiter) = state.limiter.as_deref() else { return next.run(request).await };
+    match limiter.check(client_ip(&request)) {
+        Ok(()) => next.run(request).await,
+        Err(wait) => {
+            state.fleet.metrics.reject("http", "rate_limited");
+            let limit = limiter.limit();
+            let retry_after_s = wait.as_secs_f64().ceil().max(1.0) as u64;
+            let error = ApiError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "rate_limited",
+                format!(
+                    "more than {} write requests per second (burst {}) from this client; retry in {retry_after_s} s",
+                    limit.per_s, limit.burst
+                ),
+            );
+            let mut response = error.into_response();
+            response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(retry_after_s));
+            response
+        }
+    }
+}
+
+/// Every route: a declared body over [`MAX_BODY_BYTES`] is refused before any handler runs.
+async fn limit_body(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let declared = request
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|value| value.to_str().ok())
+        .and_then(|value| value.trim().parse::<u64>().ok());
+    if declared.is_some_and(|len| len > MAX_BODY_BYTES as u64) {
+        state.fleet.metrics.reject("http", "body_too_large");
+        return ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "body_too_large",
+            format!("the request body is over the limit of {MAX_BODY_BYTES} bytes"),
+        )
+        .into_response();
+    }
+    next.run(request).await
+}
+
+/// The token of an `Authorization` header value `Bearer TOKEN`; the scheme is
+/// case-insensitive (RFC 9110 §11.1) and any run of spaces may follow it.
+fn bearer_token(value: &str) -> Option<&str> {
+    let (scheme, token) = value.trim().split_once(' ')?;
+    scheme.eq_ignore_ascii_case("bearer").then(|| token.trim_start())
+}
+
 /// Checks `Authorization: Bearer TOKEN` (or `query_token`) against the configured token in
 /// constant time. Open when no token is configured.
 pub fn check_token(
@@ -151,7 +338,7 @@ pub fn check_token(
     let presented = headers
         .get(header::AUTHORIZATION)
         .and_then(|value| value.to_str().ok())
-        .and_then(|value| value.strip_prefix("Bearer "))
+        .and_then(bearer_token)
         .or(query_token);
     let ok = presented.is_some_and(|token| bool::from(token.as_bytes().ct_eq(expected.as_bytes())));
     if ok {
@@ -166,16 +353,29 @@ pub fn check_token(
     }
 }
 
-/// Every robot ever seen, sorted by id.
-#[utoipa::path(get, path = "/api/robots", responses((status = 200, body = [RobotView])))]
+/// Every robot ever seen, in natural id order (r0, r1, r2, …, r10).
+#[utoipa::path(get, path = "/api/robots", tag = "robots",
+    responses((status = 200, body = [RobotView],
+        links(("GetRobot" = (operation_id = "get_robot", parameters(("id" = "$response.body#/0/robot_id"))))))))]
 async fn get_robots(State(state): State<AppState>) -> Result<Json<Vec<RobotView>>, ApiError> {
     let snapshot = state.fleet.ask(ApiRequest::Snapshot).await?;
     Ok(Json(snapshot.robots))
 }
 
 /// One robot: pose, velocity, state, last seen, status, goal (and truth when simulated).
-#[utoipa::path(get, path = "/api/robots/{id}", params(("id" = String, Path)),
-    responses((status = 200, body = RobotView), (status = 404, body = ApiErrorBody)))]
+#[utoipa::path(get, path = "/api/robots/{id}", tag = "robots",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    responses(
+        (status = 200, body = RobotView, links(
+            ("GetGoal" = (operation_id = "get_goal", parameters(("id" = "$response.body#/robot_id")))),
+            ("PostGoal" = (operation_id = "post_goal", parameters(("id" = "$response.body#/robot_id")))),
+            ("DeleteGoal" = (operation_id = "delete_goal", parameters(("id" = "$response.body#/robot_id")))),
+            ("PostVelocity" = (operation_id = "post_velocity", parameters(("id" = "$response.body#/robot_id")))),
+            ("PostRobotEstop" = (operation_id = "post_robot_estop", parameters(("id" = "$response.body#/robot_id")))),
+            ("DeleteRobotEstop" = (operation_id = "delete_robot_estop", parameters(("id" = "$response.body#/robot_id")))),
+        )),
+        (status = 400, description = "Not a valid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "No robot with this id was ever seen (`unknown_robot`).", body = ApiErrorBody)))]
 async fn get_robot(
     State(state): State<AppState>,
     Path(id): Path<String>,
@@ -186,10 +386,23 @@ async fn get_robot(
 }
 
 /// Drive the robot to a pose in the floor frame; preempts its current goal.
-#[utoipa::path(post, path = "/api/robots/{id}/goal", params(("id" = String, Path)), request_body = DriveGoal,
-    responses((status = 202, body = GoalStatus), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
-        (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 413, body = ApiErrorBody),
-        (status = 422, body = ApiErrorBody)),
+///
+/// `x_m` and `y_m` must lie on the field (see the schema's bounds); refused with 409 while
+/// the fleet e-stop or the robot's own e-stop is engaged (as the coordinator set it or as the
+/// robot reports it), while the robot is offline or has no pose yet, or while two robot
+/// processes publish under its id.
+#[utoipa::path(post, path = "/api/robots/{id}/goal", tag = "goals",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    request_body = DriveGoal,
+    responses(
+        (status = 202, body = GoalStatus, links(
+            ("GetGoal" = (operation_id = "get_goal", parameters(("id" = "$response.body#/robot_id")))),
+            ("DeleteGoal" = (operation_id = "delete_goal", parameters(("id" = "$response.body#/robot_id")))),
+        )),
+        (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
+        (status = 409, description = "The robot cannot take goals now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`.", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not a valid goal (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_goal(
     State(state): State<AppState>,
@@ -202,9 +415,12 @@ async fn post_goal(
     counted(&state, result).map(|status| (StatusCode::ACCEPTED, Json(status)))
 }
 
-/// The robot's current or last goal.
-#[utoipa::path(get, path = "/api/robots/{id}/goal", params(("id" = String, Path)),
-    responses((status = 200, body = GoalStatus), (status = 404, body = ApiErrorBody)))]
+/// The robot's current or last goal (a canceled or finished goal stays readable).
+#[utoipa::path(get, path = "/api/robots/{id}/goal", tag = "goals",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    responses((status = 200, body = GoalStatus),
+        (status = 400, description = "Not a valid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`), or it never had a goal (`no_goal`).", body = ApiErrorBody)))]
 async fn get_goal(
     State(state): State<AppState>,
     Path(id): Path<String>,
@@ -214,9 +430,13 @@ async fn get_goal(
     counted(&state, result).map(Json)
 }
 
-/// Cancel the robot's goal: it is sent zero velocity, then nothing.
-#[utoipa::path(delete, path = "/api/robots/{id}/goal", params(("id" = String, Path)),
-    responses((status = 200, body = GoalStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody)),
+/// Cancel the robot's goal: it is sent zero velocity, then nothing. A goal that already
+/// ended is returned unchanged.
+#[utoipa::path(delete, path = "/api/robots/{id}/goal", tag = "goals",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    responses((status = 200, body = GoalStatus),
+        (status = 400, description = "Not a valid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`), or it never had a goal (`no_goal`).", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn delete_goal(
     State(state): State<AppState>,
@@ -228,9 +448,14 @@ async fn delete_goal(
 }
 
 /// A direct teleop velocity goal, forwarded with its ttl; preempts the current goal.
-#[utoipa::path(post, path = "/api/robots/{id}/velocity", params(("id" = String, Path)), request_body = TeleopRequest,
-    responses((status = 202, body = VelocityGoal), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
-        (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
+#[utoipa::path(post, path = "/api/robots/{id}/velocity", tag = "goals",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    request_body = TeleopRequest,
+    responses((status = 202, body = VelocityGoal),
+        (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
+        (status = 409, description = "The robot cannot be driven now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`.", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not a valid velocity (`invalid_body`, `invalid_goal`).", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_velocity(
     State(state): State<AppState>,
@@ -243,23 +468,35 @@ async fn post_velocity(
     counted(&state, result).map(|goal| (StatusCode::ACCEPTED, Json(goal)))
 }
 
+/// The optional body of an e-stop route: empty, or an [`EstopRequest`] object.
+fn estop_reason(
+    state: &AppState,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Option<String>, ApiError> {
+    match body {
+        Ok(bytes) if bytes.iter().all(u8::is_ascii_whitespace) => Ok(None),
+        body => Ok(decode_body::<EstopRequest>(state, body)?.reason),
+    }
+}
+
 async fn set_estop(
     state: &AppState,
     engaged: bool,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Json<EstopView>, ApiError> {
-    let reason = match body {
-        Ok(bytes) if bytes.is_empty() => None,
-        body => decode_body::<EstopRequest>(state, body)?.reason,
-    };
+    let reason = estop_reason(state, body)?;
     tracing::warn!(engaged, reason = reason.as_deref().unwrap_or(""), "fleet e-stop via API");
     let engaged = state.fleet.ask(|reply| ApiRequest::Estop(engaged, reply)).await?;
     Ok(Json(EstopView { engaged }))
 }
 
 /// Engage the fleet-wide e-stop: every robot latches at zero power; active goals abort.
-#[utoipa::path(post, path = "/api/estop", request_body(content = Option<EstopRequest>),
-    responses((status = 200, body = EstopView), (status = 401, body = ApiErrorBody)), security((), ("bearer" = [])))]
+#[utoipa::path(post, path = "/api/estop", tag = "estop",
+    request_body(content = EstopRequest, description = "Optional: an empty body, or a JSON object."),
+    responses((status = 200, body = EstopView),
+        (status = 400, description = "Malformed JSON (`malformed_json`) or an unreadable body (`unreadable_body`).", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not an e-stop request (`invalid_body`): not an object, an unknown field, a reason over 256 characters.", body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
 async fn post_estop(
     State(state): State<AppState>,
     body: Result<Bytes, BytesRejection>,
@@ -268,7 +505,11 @@ async fn post_estop(
 }
 
 /// Release the fleet-wide e-stop (robots stay at zero until they get fresh goals).
-#[utoipa::path(delete, path = "/api/estop", request_body(content = Option<EstopRequest>), responses((status = 200, body = EstopView), (status = 401, body = ApiErrorBody)),
+#[utoipa::path(delete, path = "/api/estop", tag = "estop",
+    request_body(content = EstopRequest, description = "Optional: an empty body, or a JSON object."),
+    responses((status = 200, body = EstopView),
+        (status = 400, description = "Malformed JSON (`malformed_json`) or an unreadable body (`unreadable_body`).", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not an e-stop request (`invalid_body`).", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn delete_estop(
     State(state): State<AppState>,
@@ -277,17 +518,70 @@ async fn delete_estop(
     set_estop(&state, false, body).await
 }
 
+async fn set_robot_estop(
+    state: &AppState,
+    id: &str,
+    engaged: bool,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<EstopView>, ApiError> {
+    let robot_id = robot_id(id, state)?;
+    let reason = estop_reason(state, body)?;
+    tracing::warn!(robot = %robot_id, engaged, reason = reason.as_deref().unwrap_or(""), "robot e-stop via API");
+    let result =
+        state.fleet.ask(|reply| ApiRequest::RobotEstop(robot_id, engaged, reply)).await?;
+    counted(state, result).map(|engaged| Json(EstopView { engaged }))
+}
+
+/// Engage one robot's own e-stop (published on `fleet/v1/robots/{id}/estop`): it latches at
+/// zero power and its active goal aborts. The coordinator holds it (re-announced every 0.5 s)
+/// until `DELETE`; goals and velocities to the robot get 409 meanwhile.
+#[utoipa::path(post, path = "/api/robots/{id}/estop", tag = "estop",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    request_body(content = EstopRequest, description = "Optional: an empty body, or a JSON object."),
+    responses((status = 200, body = EstopView),
+        (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "No robot with this id was ever seen (`unknown_robot`).", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not an e-stop request (`invalid_body`).", body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+async fn post_robot_estop(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<EstopView>, ApiError> {
+    set_robot_estop(&state, &id, true, body).await
+}
+
+/// Release one robot's own e-stop, whoever engaged it (this API or a command over Zenoh).
+/// Goals are accepted again once the robot's status reports it released.
+#[utoipa::path(delete, path = "/api/robots/{id}/estop", tag = "estop",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    request_body(content = EstopRequest, description = "Optional: an empty body, or a JSON object."),
+    responses((status = 200, body = EstopView),
+        (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "No robot with this id was ever seen (`unknown_robot`).", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not an e-stop request (`invalid_body`).", body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+async fn delete_robot_estop(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<EstopView>, ApiError> {
+    set_robot_estop(&state, &id, false, body).await
+}
+
 /// The whole fleet: robots, field, e-stop.
-#[utoipa::path(get, path = "/api/fleet", responses((status = 200, body = FleetSnapshot)))]
+#[utoipa::path(get, path = "/api/fleet", tag = "robots", responses((status = 200, body = FleetSnapshot)))]
 async fn get_fleet(State(state): State<AppState>) -> Result<Json<FleetSnapshot>, ApiError> {
     Ok(Json(state.fleet.ask(ApiRequest::Snapshot).await?))
 }
 
 /// This document.
-#[utoipa::path(get, path = "/api/openapi.json", responses((status = 200, description = "OpenAPI 3.1 document")))]
-async fn openapi_json() -> Response {
-    match ApiDoc::openapi().to_json() {
-        Ok(json) => ([(header::CONTENT_TYPE, "application/json")], json).into_response(),
+#[utoipa::path(get, path = "/api/openapi.json", tag = "service",
+    responses((status = 200, description = "OpenAPI 3.1 document", content_type = "application/json", body = Object),
+        (status = 500, description = "The document could not be generated (`openapi`).", body = ApiErrorBody)))]
+async fn openapi_json(State(state): State<AppState>) -> Response {
+    match openapi_document(state.field) {
+        Ok(document) => Json(document).into_response(),
         Err(error) => {
             ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "openapi", error.to_string())
                 .into_response()
@@ -296,15 +590,17 @@ async fn openapi_json() -> Response {
 }
 
 /// Liveness: 200 while the fleet loop runs.
-#[utoipa::path(get, path = "/healthz", responses((status = 200, description = "ok"), (status = 503, body = ApiErrorBody)))]
+#[utoipa::path(get, path = "/healthz", tag = "service",
+    responses((status = 200, description = "ok", content_type = "text/plain", body = String)))]
 async fn healthz(State(state): State<AppState>) -> Result<&'static str, ApiError> {
     state.fleet.ask(ApiRequest::Counters).await?;
     Ok("ok")
 }
 
 /// Prometheus metrics: poses ingested, goals by outcome, rejected inputs, WebSocket clients,
-/// lagged frames.
-#[utoipa::path(get, path = "/metrics", responses((status = 200, description = "Prometheus text format")))]
+/// lagged frames, duplicate robot ids.
+#[utoipa::path(get, path = "/metrics", tag = "service",
+    responses((status = 200, description = "Prometheus text format", content_type = "text/plain", body = String)))]
 async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
     let (counters, robots) = state.fleet.ask(ApiRequest::Counters).await?;
     let text = state.fleet.metrics.render(&counters, robots);
@@ -330,4 +626,46 @@ async fn method_not_allowed(method: Method, uri: Uri) -> Response {
         format!("{method} is not allowed on {}", uri.path()),
     )
     .into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_bearer_scheme_is_case_insensitive() {
+        for value in ["Bearer s3cret", "bearer s3cret", "BEARER s3cret", "bEaReR   s3cret", " Bearer s3cret "] {
+            assert_eq!(bearer_token(value), Some("s3cret"), "{value:?}");
+        }
+        for value in ["Basic s3cret", "Bearers3cret", "Bearer", "", "Token s3cret"] {
+            assert_ne!(bearer_token(value), Some("s3cret"), "{value:?}");
+        }
+    }
+
+    #[test]
+    fn the_document_states_the_field_and_optional_estop_bodies() -> Result<(), serde_json::Error> {
+        let doc = openapi_document(FieldInfo { width_m: 5.0, height_m: 2.5 })?;
+        let goal = &doc["components"]["schemas"]["DriveGoal"]["properties"];
+        assert_eq!((goal["x_m"]["minimum"].as_f64(), goal["x_m"]["maximum"].as_f64()), (Some(0.0), Some(5.0)));
+        assert_eq!(goal["y_m"]["maximum"].as_f64(), Some(2.5));
+        assert_eq!(goal["tolerance_m"]["exclusiveMinimum"].as_f64(), Some(0.0), "{goal}");
+        for path in ["/api/estop", "/api/robots/{id}/estop"] {
+            for method in ["post", "delete"] {
+                let operation = &doc["paths"][path][method];
+                assert_eq!(operation["requestBody"]["required"], false, "{method} {path}");
+                for status in ["200", "401", "413", "422", "429", "503"] {
+                    assert!(operation["responses"][status].is_object(), "{method} {path} {status}");
+                }
+            }
+        }
+        let read = &doc["paths"]["/api/robots"]["get"]["responses"];
+        assert!(read["413"].is_object() && read["429"].is_null() && read["401"].is_null());
+        let link = &doc["paths"]["/api/robots/{id}"]["get"]["responses"]["200"]["links"]["PostGoal"];
+        assert_eq!(link["operationId"], "post_goal", "{link}");
+        assert!(link.get("operation_id").is_none(), "{link}");
+        let tags: Vec<&str> =
+            doc["tags"].as_array().into_iter().flatten().filter_map(|t| t["name"].as_str()).collect();
+        assert!(tags.iter().all(|tag| !tag.contains("::")), "{tags:?}");
+        Ok(())
+    }
 }

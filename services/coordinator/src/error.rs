@@ -51,6 +51,8 @@ impl From<FleetError> for ApiError {
             FleetError::NoGoal(_) => (StatusCode::NOT_FOUND, "no_goal"),
             FleetError::Unavailable { .. } => (StatusCode::CONFLICT, "robot_unavailable"),
             FleetError::Estopped => (StatusCode::CONFLICT, "estopped"),
+            FleetError::RobotEstopped { .. } => (StatusCode::CONFLICT, "robot_estopped"),
+            FleetError::DuplicateId(_) => (StatusCode::CONFLICT, "duplicate_robot_id"),
             FleetError::InvalidGoal(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_goal"),
         };
         Self::new(status, kind, error.to_string())

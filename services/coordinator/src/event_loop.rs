@@ -53,6 +53,8 @@ pub enum ApiRequest {
     Teleop(RobotId, TeleopRequest, Reply<Result<VelocityGoal, FleetError>>),
     /// Engage or release the fleet e-stop; replies with the new state.
     Estop(bool, Reply<bool>),
+    /// Engage or release one robot's e-stop; replies with its new state.
+    RobotEstop(RobotId, bool, Reply<Result<bool, FleetError>>),
     /// Counters for metrics.
     Counters(Reply<(FleetCounters, usize)>),
 }
@@ -267,6 +269,10 @@ impl EventLoop {
                 self.last_estop_announce = Some(Instant::now());
                 let _ = reply.send(self.fleet.estop_engaged());
             }
+            ApiRequest::RobotEstop(robot_id, engaged, reply) => {
+                let result = self.fleet.set_robot_estop(&robot_id, engaged, now_ms);
+                let _ = reply.send(self.split(result).await);
+            }
             ApiRequest::Counters(reply) => {
                 let _ = reply.send((self.fleet.counters(), self.fleet.robot_count()));
             }
@@ -287,6 +293,9 @@ impl EventLoop {
             match effect {
                 Effect::SendVelocity(robot_id, goal) => self.send_velocity(robot_id, &goal).await,
                 Effect::SendEstop(engaged) => self.send_estop(engaged).await,
+                Effect::SendRobotEstop(robot_id, engaged) => {
+                    self.send_robot_estop(&robot_id, engaged).await;
+                }
                 Effect::Broadcast(event) => self.broadcast(&event),
             }
         }
@@ -329,14 +338,39 @@ impl EventLoop {
         }
     }
 
+    /// One robot's e-stop, on its own key (rare: a plain `put`, no declared publisher).
+    async fn send_robot_estop(&self, robot_id: &RobotId, engaged: bool) {
+        let command =
+            EstopCommand { engaged, sender: self.fleet.config().sender.clone(), reason: None };
+        let Ok(payload) = proto::encode(&command) else { return };
+        let put = self
+            .session
+            .put(robot_key(robot_id, RobotTopic::Estop), payload)
+            .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::RealTime)
+            .await;
+        if let Err(error) = put {
+            tracing::error!(robot = %robot_id, %error, engaged, "publishing a robot e-stop failed");
+        }
+    }
+
+    /// Re-announces the latched e-stops (the fleet's and each held robot one) for robots
+    /// that (re)start, every [`ESTOP_REANNOUNCE`].
     async fn reannounce_estop(&mut self) {
-        if !self.fleet.estop_engaged() {
+        let robot_estops = self.fleet.robot_estops();
+        if !self.fleet.estop_engaged() && robot_estops.is_empty() {
             return;
         }
         let due = self.last_estop_announce.is_none_or(|at| at.elapsed() >= ESTOP_REANNOUNCE);
         if due {
             self.last_estop_announce = Some(Instant::now());
-            self.send_estop(true).await;
+            if self.fleet.estop_engaged() {
+                self.send_estop(true).await;
+            }
+            for robot_id in robot_estops {
+                self.send_robot_estop(&robot_id, true).await;
+            }
         }
     }
 

@@ -15,6 +15,7 @@
 
 use std::collections::BTreeMap;
 
+use crate::incarnation::Incarnations;
 use drive::{ControllerConfig, GoalPhase, GoalPose, GoalTracker, Pose2};
 use proto::{
     DriveGoal, FieldInfo, FleetEvent, FleetSnapshot, Frame, GoalState, GoalStatus, Pose, RobotId,
@@ -63,6 +64,8 @@ pub enum Effect {
     SendVelocity(RobotId, VelocityGoal),
     /// Publish the fleet-wide e-stop state.
     SendEstop(bool),
+    /// Publish one robot's e-stop state on its `…/estop` key.
+    SendRobotEstop(RobotId, bool),
     /// Broadcast to WebSocket clients.
     Broadcast(FleetEvent),
 }
@@ -90,6 +93,19 @@ pub enum FleetError {
     /// The fleet-wide e-stop is engaged.
     #[error("the fleet e-stop is engaged; release it first")]
     Estopped,
+    /// The robot's own e-stop is engaged, or the robot reports a latched e-stop.
+    #[error("robot `{robot_id}` is e-stopped ({by}); release it first")]
+    RobotEstopped {
+        /// The robot.
+        robot_id: RobotId,
+        /// Who holds it: the coordinator, or the robot's report of its fleet or robot latch.
+        by: &'static str,
+    },
+    /// Two robot processes publish under this id.
+    #[error(
+        "two robot processes are publishing as `{0}`; goals are refused until only one is left"
+    )]
+    DuplicateId(RobotId),
 }
 
 #[derive(Debug, Clone)]
@@ -109,6 +125,10 @@ struct RobotEntry {
     alive: bool,
     state: RobotState,
     goal: Option<GoalRecord>,
+    /// The robot-service runs heard under this id (duplicate detection).
+    incarnations: Incarnations,
+    /// The coordinator holds this robot's own e-stop engaged.
+    estop_engaged: bool,
 }
 
 impl RobotEntry {
@@ -122,6 +142,8 @@ impl RobotEntry {
             alive: false,
             state: RobotState::Offline,
             goal: None,
+            incarnations: Incarnations::default(),
+            estop_engaged: false,
         }
     }
 }
@@ -141,6 +163,9 @@ pub struct FleetCounters {
     pub goals_canceled: u64,
     /// Goals preempted.
     pub goals_preempted: u64,
+    /// Robots flagged now as published by two processes (a gauge, filled by
+    /// [`Fleet::counters`]).
+    pub duplicate_id_robots: u64,
 }
 
 /// The fleet's state.
@@ -177,7 +202,7 @@ impl Fleet {
     }
     /// Counters for metrics.
     pub fn counters(&self) -> FleetCounters {
-        self.counters
+        FleetCounters { duplicate_id_robots: self.duplicate_id_count(), ..self.counters }
     }
     /// Whether the fleet e-stop is engaged.
     pub fn estop_engaged(&self) -> bool {
@@ -194,6 +219,7 @@ impl Fleet {
         let entry = self.robots.entry(pose.robot_id.clone()).or_insert_with(RobotEntry::new);
         entry.last_pose_ms = Some(now_ms);
         entry.last_seen_ms = Some(now_ms);
+        entry.incarnations.observe(pose.incarnation, now_ms);
         entry.pose = Some(pose.clone());
         self.pending_poses.insert(pose.robot_id.clone(), pose.clone());
         let mut effects = Vec::new();
@@ -212,6 +238,7 @@ impl Fleet {
     pub fn on_status(&mut self, status: RobotStatus, now_ms: u64) -> Vec<Effect> {
         let entry = self.robots.entry(status.robot_id.clone()).or_insert_with(RobotEntry::new);
         entry.last_seen_ms = Some(now_ms);
+        entry.incarnations.observe(status.incarnation, now_ms);
         entry.status = Some(status.clone());
         vec![Effect::Broadcast(FleetEvent::Status { status })]
     }
@@ -253,6 +280,9 @@ impl Fleet {
                 robot_id: robot_id.clone(),
                 reason: "no pose yet",
             });
+        }
+        if let Some(refusal) = self.robot_refusal(robot_id) {
+            return Err(refusal);
         }
         let controller = ControllerConfig {
             tolerance_m: goal.tolerance_m.unwrap_or(self.config.controller.tolerance_m),
@@ -337,6 +367,9 @@ impl Fleet {
         }
         if !self.robots.contains_key(robot_id) {
             return Err(FleetError::UnknownRobot(robot_id.clone()));
+        }
+        if let Some(refusal) = self.robot_refusal(robot_id) {
+            return Err(refusal);
         }
         let mut effects = Vec::new();
         self.end_goal(robot_id, GoalState::Preempted, Some("teleop".into()), now_ms, &mut effects);
@@ -548,8 +581,12 @@ fn view(robot_id: &RobotId, entry: &RobotEntry) -> RobotView {
         truth: entry.truth.clone(),
         status: entry.status.clone(),
         goal: entry.goal.as_ref().map(|record| record.status.clone()),
+        estop_engaged: entry.estop_engaged,
+        duplicate_id: entry.incarnations.duplicate(),
     }
 }
+
+mod safety;
 
 #[cfg(test)]
 mod tests;

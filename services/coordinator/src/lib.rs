@@ -5,9 +5,10 @@
 //!
 //! # Layout
 //! - [`fleet`]: the pure core ([`fleet::Fleet`]): presence, goal lifecycles, the P-controller
-//!   per robot. No I/O, no clock.
+//!   per robot, per-robot e-stops. No I/O, no clock. [`incarnation`]: duplicate robot ids.
 //! - [`event_loop`]: the one task that owns the `Fleet`; zenoh in, effects out.
-//! - [`api`]: REST routes, auth, OpenAPI. [`ws`]: the WebSocket. [`error`]: `ApiError`.
+//! - [`api`]: REST routes, auth, body limits, OpenAPI. [`rate_limit`]: the per-client limit
+//!   of write routes. [`ws`]: the WebSocket. [`error`]: `ApiError`.
 //! - [`metrics`]: Prometheus text. [`assets`]: the embedded dashboard.
 //!
 //! [`start`] binds and spawns everything and returns the bound address; [`run`] waits too.
@@ -25,11 +26,13 @@ pub mod assets;
 pub mod error;
 pub mod event_loop;
 pub mod fleet;
+pub mod incarnation;
 pub mod metrics;
+pub mod rate_limit;
 pub mod ws;
 
-/// What the coordinator needs.
-#[derive(Debug, Clone)]
+/// What the coordinator needs. Its `Debug` never shows the API token.
+#[derive(Clone)]
 pub struct CoordinatorConfig {
     /// HTTP listen address (port 0 picks a free one).
     pub http_addr: SocketAddr,
@@ -39,16 +42,31 @@ pub struct CoordinatorConfig {
     pub api_token: Option<String>,
     /// The robots' loop period, s.
     pub loop_period_s: f64,
+    /// Per-client limit of write requests (429 past it); `None` turns it off.
+    pub write_rate_limit: Option<rate_limit::WriteRateLimit>,
+}
+
+impl std::fmt::Debug for CoordinatorConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CoordinatorConfig")
+            .field("http_addr", &self.http_addr)
+            .field("field", &self.field)
+            .field("api_token", &self.api_token.as_ref().map(|_| "<redacted>"))
+            .field("loop_period_s", &self.loop_period_s)
+            .field("write_rate_limit", &self.write_rate_limit)
+            .finish_non_exhaustive()
+    }
 }
 
 impl CoordinatorConfig {
-    /// Defaults: the VEX field, 25 ms loops, no token.
+    /// Defaults: the VEX field, 25 ms loops, no token, the default write rate limit.
     pub fn new(http_addr: SocketAddr) -> Self {
         Self {
             http_addr,
             field: FieldInfo { width_m: 3.66, height_m: 3.66 },
             api_token: None,
             loop_period_s: 0.025,
+            write_rate_limit: Some(rate_limit::WriteRateLimit::default()),
         }
     }
 }
@@ -104,6 +122,8 @@ pub async fn start(
         fleet: handle.clone(),
         api_token: config.api_token.map(Arc::from),
         shutdown: shutdown.clone(),
+        field: config.field,
+        limiter: config.write_rate_limit.map(|limit| Arc::new(rate_limit::ClientLimiter::new(limit))),
     };
     let app = api::router(state);
     let tasks = TaskTracker::new();
@@ -114,6 +134,8 @@ pub async fn start(
     });
     let serve_shutdown = shutdown.clone();
     tasks.spawn(async move {
+        // The client's address keys the write rate limit.
+        let app = app.into_make_service_with_connect_info::<SocketAddr>();
         let served = axum::serve(listener, app)
             .with_graceful_shutdown(serve_shutdown.cancelled_owned())
             .await;

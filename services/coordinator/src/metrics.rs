@@ -20,7 +20,9 @@ pub struct Metrics {
 }
 
 impl Metrics {
-    /// Counts one rejected input from `source` ("http", "ws", "zenoh") of `kind`.
+    /// Counts one rejected input from `source` ("http", "ws", "zenoh") of `kind`. For HTTP
+    /// and the WebSocket, `kind` is the `error` of the reply (`malformed_json`,
+    /// `invalid_body`, `unknown_robot`, …), so one error has one label on both.
     pub fn reject(&self, source: &'static str, kind: &'static str) {
         let mut rejected = self.rejected.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         *rejected.entry((source, kind)).or_default() += 1;
@@ -56,6 +58,12 @@ impl Metrics {
         ]
         .map(|(outcome, n)| (format!("{{outcome=\"{outcome}\"}}"), n));
         metric("fleet_goals_total", "counter", "Goals by outcome.", &goals);
+        metric(
+            "fleet_duplicate_robot_ids",
+            "gauge",
+            "Robot ids published by two robot processes now (goals to them are refused).",
+            &[(String::new(), fleet.duplicate_id_robots)],
+        );
         let rejected: Vec<(String, u64)> = self
             .rejected
             .lock()

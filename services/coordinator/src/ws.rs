@@ -6,11 +6,15 @@
 //! missed (`lagged`), and gets a fresh snapshot. It never slows other clients or the loop.
 //!
 //! Clients may send `velocity` (teleop) and `resync`; a bad message gets an `error` frame with
-//! a 4xx status and the socket stays open. When a token is configured the socket needs
-//! `?token=` and a same-origin `Origin` header.
+//! a 4xx status and the socket stays open. That includes a message over
+//! [`MAX_CLIENT_MESSAGE_BYTES`] (413, `message_too_large`): the socket reads messages up to
+//! [`MAX_WIRE_MESSAGE_BYTES`] so that it can answer them, and only a message beyond that
+//! closes it, with close code 1009 ("message too big"). When a token is configured the
+//! socket needs `?token=` and a same-origin `Origin` header.
 
 use std::sync::atomic::Ordering;
 
+use axum::extract::rejection::QueryRejection;
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
 use axum::extract::{Query, State};
@@ -25,8 +29,11 @@ use crate::api::{AppState, check_token};
 use crate::error::ApiError;
 use crate::event_loop::{ApiRequest, FleetHandle};
 
-/// Largest accepted client message, bytes.
+/// Largest accepted client message, bytes; a longer one gets an `error` frame (413).
 pub const MAX_CLIENT_MESSAGE_BYTES: usize = 4 * 1024;
+
+/// Largest message the socket reads at all, bytes: beyond it the socket closes with 1009.
+pub const MAX_WIRE_MESSAGE_BYTES: usize = 64 * 1024;
 
 /// Query parameters of the WebSocket.
 #[derive(Debug, Deserialize)]
@@ -35,19 +42,31 @@ pub struct WsQuery {
     token: Option<String>,
 }
 
-/// The WebSocket: a snapshot, then `FleetEvent`s; accepts `ClientMessage`s.
-#[utoipa::path(get, path = "/api/ws", params(("token" = Option<String>, Query, description = "API token, when configured")),
+/// The WebSocket: a snapshot, then `FleetEvent`s; accepts `ClientMessage`s (at most
+/// 4 096 bytes each: a longer one gets an `error` frame and the socket stays open).
+#[utoipa::path(get, path = "/api/ws", tag = "live", params(("token" = Option<String>, Query, description = "API token, when configured")),
     responses((status = 101, description = "Switching to the WebSocket protocol; frames are FleetEvent JSON", body = proto::FleetEvent),
-        (status = 401, body = proto::ApiErrorBody), (status = 403, body = proto::ApiErrorBody)))]
+        (status = 400, description = "Unreadable query string (`invalid_query`).", body = proto::ApiErrorBody),
+        (status = 401, description = "A valid token is required (`unauthorized`); only when the coordinator has one.", body = proto::ApiErrorBody),
+        (status = 403, description = "The Origin does not match the Host (`bad_origin`); only when the coordinator has a token.", body = proto::ApiErrorBody),
+        (status = 426, description = "Not a WebSocket handshake (`websocket_required`).", body = proto::ApiErrorBody)))]
 pub fn ws_doc() {}
 
 /// Upgrades to the fleet WebSocket after the token and origin checks.
 pub async fn ws_handler(
     State(state): State<AppState>,
-    Query(query): Query<WsQuery>,
+    query: Result<Query<WsQuery>, QueryRejection>,
     headers: HeaderMap,
     upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Response {
+    let query = match query {
+        Ok(Query(query)) => query,
+        Err(rejection) => {
+            state.fleet.metrics.reject("ws", "invalid_query");
+            return ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", rejection.body_text())
+                .into_response();
+        }
+    };
     if state.api_token.is_some() {
         if let Err(error) = check_token(&state, &headers, query.token.as_deref()) {
             return error.into_response();
@@ -66,6 +85,7 @@ pub async fn ws_handler(
     let upgrade = match upgrade {
         Ok(upgrade) => upgrade,
         Err(rejection) => {
+            state.fleet.metrics.reject("ws", "websocket_required");
             return ApiError::new(
                 StatusCode::UPGRADE_REQUIRED,
                 "websocket_required",
@@ -77,7 +97,8 @@ pub async fn ws_handler(
     let fleet = state.fleet.clone();
     let shutdown = state.shutdown.clone();
     upgrade
-        .max_message_size(MAX_CLIENT_MESSAGE_BYTES)
+        .max_message_size(MAX_WIRE_MESSAGE_BYTES)
+        .max_frame_size(MAX_WIRE_MESSAGE_BYTES)
         .on_upgrade(move |socket| client(socket, fleet, shutdown))
 }
 
@@ -134,7 +155,11 @@ async fn client(mut socket: WebSocket, fleet: FleetHandle, shutdown: Cancellatio
             message = socket.recv() => match message {
                 Some(Ok(Message::Text(text))) => open = on_client_message(&mut socket, &fleet, text.as_bytes()).await,
                 Some(Ok(Message::Binary(bytes))) => open = on_client_message(&mut socket, &fleet, &bytes).await,
-                Some(Ok(Message::Close(_))) | None | Some(Err(_)) => open = false,
+                Some(Err(error)) => {
+                    close_after_read_error(&mut socket, &fleet, &error).await;
+                    open = false;
+                }
+                Some(Ok(Message::Close(_))) | None => open = false,
                 Some(Ok(_)) => {}
             },
         }
@@ -142,7 +167,34 @@ async fn client(mut socket: WebSocket, fleet: FleetHandle, shutdown: Cancellatio
     fleet.metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
 }
 
+/// A read failed: past [`MAX_WIRE_MESSAGE_BYTES`] (tungstenite's capacity error) the socket
+/// closes with 1009 "message too big", on a protocol error with 1002; either is counted.
+async fn close_after_read_error(socket: &mut WebSocket, fleet: &FleetHandle, error: &axum::Error) {
+    let text = error.to_string();
+    // tungstenite's `CapacityError`: "Space limit exceeded: Message too long: N > M".
+    let (code, kind) = if text.contains("Space limit exceeded") || text.contains("too long") {
+        (close_code::SIZE, "message_too_large")
+    } else {
+        (close_code::PROTOCOL, "protocol_error")
+    };
+    fleet.metrics.reject("ws", kind);
+    let reason: String = text.chars().take(100).collect();
+    let _ = socket.send(Message::Close(Some(CloseFrame { code, reason: reason.into() }))).await;
+}
+
 async fn on_client_message(socket: &mut WebSocket, fleet: &FleetHandle, bytes: &[u8]) -> bool {
+    if bytes.len() > MAX_CLIENT_MESSAGE_BYTES {
+        let error = ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "message_too_large",
+            format!(
+                "the message is {} bytes; at most {MAX_CLIENT_MESSAGE_BYTES} are accepted",
+                bytes.len()
+            ),
+        );
+        fleet.metrics.reject("ws", error.kind);
+        return send_event(socket, &FleetEvent::Error { status: 413, error: error.body() }).await;
+    }
     let error = match proto::decode::<ClientMessage>(bytes) {
         Ok(ClientMessage::Resync) => return send_snapshot(socket, fleet).await,
         Ok(ClientMessage::Velocity { robot_id, velocity }) => {

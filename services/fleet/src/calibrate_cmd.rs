@@ -61,27 +61,27 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
             ..Default::default()
         };
         let report = calibrate_in_sim(core, true_drive, sim, plan)?;
-        println!(
+        say!(
             "calibration in simulation (true wheels {:+.1} %):",
             args.sim_wheel_diameter_error * 100.0
         );
-        println!(
+        say!(
             "  straight run: {:.3} m measured, ticks {:?}",
             report.straight.reference, report.straight.total_ticks
         );
-        println!(
+        say!(
             "  spin run:     {:.3} rad measured, ticks {:?}",
             report.spin.reference, report.spin.total_ticks
         );
-        println!("  {:<22} {:>12} {:>12} {:>12}", "", "configured", "calibrated", "true");
-        println!(
+        say!("  {:<22} {:>12} {:>12} {:>12}", "", "configured", "calibrated", "true");
+        say!(
             "  {:<22} {:>12.5} {:>12.5} {:>12.5}",
             "heading_gain_per_m (K)",
             report.configured_heading_gain_per_m,
             report.calibrated_heading_gain_per_m,
             true_drive.heading_gain_per_m()
         );
-        println!(
+        say!(
             "  {:<22} {:>12.5} {:>12.5} {:>12.5}",
             "wheel_scale",
             report.configured_wheel_scale,
@@ -96,24 +96,24 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
     if let (Some(path), Some(distance_m)) = (&args.straight_ticks, args.straight_distance_m) {
         let ticks = sum_ticks(path)?;
         scale = wheel_scale_from_straight(ticks, distance_m, &configured)?;
-        println!("straight run {}: ticks {ticks:?} over {distance_m} m", path.display());
+        say!("straight run {}: ticks {ticks:?} over {distance_m} m", path.display());
     }
     if let (Some(path), Some(angle_rad)) = (&args.spin_ticks, args.spin_angle_rad) {
         let ticks = sum_ticks(path)?;
         let rescaled = configured.with_calibration(k, scale)?;
         k = heading_gain_from_spin(ticks, angle_rad, &rescaled)?;
-        println!("spin run {}: ticks {ticks:?} over {angle_rad} rad", path.display());
+        say!("spin run {}: ticks {ticks:?} over {angle_rad} rad", path.display());
     }
     if args.straight_ticks.is_none() && args.spin_ticks.is_none() {
         anyhow::bail!(
             "nothing to calibrate: pass --sim, or --straight-ticks/--spin-ticks with their measurements"
         );
     }
-    println!(
+    say!(
         "heading_gain_per_m: configured {:.5}, calibrated {k:.5}",
         configured.heading_gain_per_m()
     );
-    println!(
+    say!(
         "wheel_scale:        configured {:.5}, calibrated {scale:.5}",
         configured.params().wheel_scale
     );
@@ -122,7 +122,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
 }
 
 fn print_toml(k: f64, scale: f64) {
-    println!("\n# add to robot.toml:\nheading_gain_per_m = {k:.6}\nwheel_scale = {scale:.6}");
+    say!("\n# add to robot.toml:\nheading_gain_per_m = {k:.6}\nwheel_scale = {scale:.6}");
 }
 
 fn sum_ticks(path: &PathBuf) -> anyhow::Result<[i64; 4]> {

@@ -1,14 +1,26 @@
 //! `fleet`: the one command line of the X-drive fleet service.
 //!
 //! Each subcommand is a thin shell: it parses arguments, sets up logging and calls a library.
+//! Nothing here may die, abort or wedge because stdout or stderr is a closed or stalled pipe:
+//! logs go through [`logging`], and the few lines printed for people through
+//! [`logging::print_line`].
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 
+/// `println!` that never panics (a closed stdout loses the line): see
+/// [`logging::print_line`].
+macro_rules! say {
+    ($($arg:tt)*) => {
+        $crate::logging::print_line(&format!($($arg)*))
+    };
+}
+
 mod calibrate_cmd;
 mod coordinator_cmd;
+mod logging;
 mod net;
 mod replay;
 mod runtime;
@@ -121,22 +133,30 @@ struct ReplayArgs {
     drive: DriveArgs,
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     // Before anything starts a thread: see `runtime`.
     let zenoh_layout =
         matches!(cli.command, Command::Robot(_)).then(runtime::prefer_single_thread_zenoh);
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    logging::init();
     if let Some(layout) = zenoh_layout {
         tracing::debug!(?layout, "zenoh runtime layout");
     }
-    match cli.command {
+    let code = match run(cli.command) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(error) => {
+            // Through the log queue, whatever RUST_LOG says: returning the error from `main`
+            // would have std write it to stderr directly, which blocks on a stalled pipe.
+            logging::print_error(&format!("Error: {error:#}"));
+            std::process::ExitCode::FAILURE
+        }
+    };
+    logging::flush(std::time::Duration::from_millis(500));
+    code
+}
+
+fn run(command: Command) -> anyhow::Result<()> {
+    match command {
         Command::Replay(args) => run_replay(args),
         Command::Calibrate(args) => calibrate_cmd::run(args),
         Command::Demo(args) => runtime::run_async(coordinator_cmd::run_demo(args)),
@@ -152,7 +172,11 @@ fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
     let file = std::fs::File::open(&args.ticks)
         .with_context(|| format!("opening {}", args.ticks.display()))?;
     let stdout = std::io::BufWriter::new(std::io::stdout().lock());
-    replay::replay(std::io::BufReader::new(file), stdout, config, args.integrator.into())
-        .with_context(|| format!("replaying {}", args.ticks.display()))?;
-    Ok(())
+    match replay::replay(std::io::BufReader::new(file), stdout, config, args.integrator.into()) {
+        // The reader has gone (`fleet replay … | head`): what it read was written; stop quietly.
+        Err(replay::ReplayError::Io(error)) if error.kind() == std::io::ErrorKind::BrokenPipe => {
+            Ok(())
+        }
+        result => result.map(drop).with_context(|| format!("replaying {}", args.ticks.display())),
+    }
 }

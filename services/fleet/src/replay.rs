@@ -1,7 +1,9 @@
 //! `fleet replay`: offline odometry from logged per-loop encoder deltas.
 //!
-//! Input: CSV with header `d0,d1,d2,d3`, one loop per row, integer tick deltas of wheels 0–3.
-//! Output: CSV `loop,x_m,y_m,heading_rad,slip_residual_m`, one row per input row.
+//! Input: CSV with header `d0,d1,d2,d3`, one loop per row, integer tick deltas of wheels 0–3
+//! (32-bit: ±2 147 483 647), UTF-8 with or without a byte-order mark.
+//! Output: CSV `loop,x_m,y_m,heading_rad,slip_residual_m`, one row per input row, six
+//! decimals, never `-0.000000`.
 
 use std::io::{BufRead, Write};
 
@@ -37,6 +39,8 @@ pub fn for_each_row(
 ) -> Result<u64, ReplayError> {
     let mut lines = input.lines();
     let header = lines.next().transpose()?.unwrap_or_default();
+    // Spreadsheets often save UTF-8 with a byte-order mark.
+    let header = header.strip_prefix('\u{feff}').map(str::to_owned).unwrap_or(header);
     let header_fields: Vec<&str> = header.split(',').map(str::trim).collect();
     if header_fields != ["d0", "d1", "d2", "d3"] {
         return Err(ReplayError::BadHeader { found: header });
@@ -73,8 +77,11 @@ pub fn replay(
         if write_result.is_ok() {
             write_result = writeln!(
                 output,
-                "{loop_idx},{:.6},{:.6},{:.6},{:.6}",
-                step.pose.x_m, step.pose.y_m, step.pose.heading_rad, step.slip_residual_m
+                "{loop_idx},{},{},{},{}",
+                fixed6(step.pose.x_m),
+                fixed6(step.pose.y_m),
+                fixed6(step.pose.heading_rad),
+                fixed6(step.slip_residual_m)
             );
         }
         loop_idx += 1;
@@ -84,6 +91,16 @@ pub fn replay(
     Ok(loop_idx)
 }
 
+/// `value` with six decimals; a value that rounds to zero prints `0.000000`, whatever its
+/// sign (`{:.6}` writes `-0.000000` for −1e-9).
+fn fixed6(value: f64) -> String {
+    let text = format!("{value:.6}");
+    match text.strip_prefix('-') {
+        Some(magnitude) if magnitude.bytes().all(|b| b == b'0' || b == b'.') => magnitude.to_owned(),
+        _ => text,
+    }
+}
+
 fn parse_row(line: &str) -> Result<[i32; 4], String> {
     let fields: Vec<&str> = line.split(',').map(str::trim).collect();
     if fields.len() != 4 {
@@ -91,9 +108,13 @@ fn parse_row(line: &str) -> Result<[i32; 4], String> {
     }
     let mut ticks = [0_i32; 4];
     for (wheel_idx, field) in fields.iter().enumerate() {
-        ticks[wheel_idx] = field
-            .parse::<i32>()
-            .map_err(|_| format!("d{wheel_idx} = `{field}` is not an integer tick count"))?;
+        ticks[wheel_idx] = field.parse::<i32>().map_err(|error| match error.kind() {
+            std::num::IntErrorKind::PosOverflow | std::num::IntErrorKind::NegOverflow => format!(
+                "d{wheel_idx} = `{field}` is out of range: a tick delta is at most ±{} per loop",
+                i32::MAX
+            ),
+            _ => format!("d{wheel_idx} = `{field}` is not an integer tick count"),
+        })?;
     }
     Ok(ticks)
 }
@@ -129,7 +150,10 @@ mod tests {
             ("d0,d1,d2,d3\n1,2,3,4\n1,2,x,4\n", 3, "d2"),
             ("d0,d1,d2,d3\n1,2,3\n", 2, "4 fields"),
             ("d0,d1,d2,d3\n1,2,3,4\n\n1.5,2,3,4\n", 4, "d0"),
-            ("d0,d1,d2,d3\n99999999999,0,0,0\n", 2, "d0"),
+            ("d0,d1,d2,d3\n99999999999,0,0,0\n", 2, "out of range"),
+            ("d0,d1,d2,d3\n0,2147483648,0,0\n", 2, "d1 = `2147483648` is out of range"),
+            ("d0,d1,d2,d3\n0,0,-2147483649,0\n", 2, "d2 = `-2147483649` is out of range"),
+            ("d0,d1,d2,d3\n0,0,0,1e3\n", 2, "not an integer"),
         ];
         for (input, line, needle) in cases {
             match run(input) {
@@ -141,5 +165,33 @@ mod tests {
             }
         }
         assert!(matches!(run("a,b,c,d\n1,2,3,4\n"), Err(ReplayError::BadHeader { .. })));
+    }
+
+    #[test]
+    fn a_byte_order_mark_is_accepted() {
+        let (loops, _) = run("\u{feff}d0,d1,d2,d3\n20,-20,-20,20\n").expect("a BOM before the header");
+        assert_eq!(loops, 1);
+        assert_eq!(run("\u{feff}d0,d1,d2,d3\n1,2,3,4\n").map(|(loops, _)| loops).ok(), Some(1));
+        assert!(run("d0,\u{feff}d1,d2,d3\n1,2,3,4\n").is_err(), "only a leading BOM");
+    }
+
+    #[test]
+    fn values_that_round_to_zero_have_no_sign() {
+        assert_eq!(fixed6(-1e-9), "0.000000");
+        assert_eq!(fixed6(-0.0), "0.000000");
+        assert_eq!(fixed6(-0.0000004), "0.000000");
+        assert_eq!(fixed6(-0.000002), "-0.000002");
+        assert_eq!(fixed6(-12.5), "-12.500000");
+        assert_eq!(fixed6(3.0), "3.000000");
+        // A square drive back to the start leaves tiny negative residues.
+        let mut csv = String::from("d0,d1,d2,d3\n");
+        for _ in 0..10 {
+            csv.push_str("20,-20,-20,20\n");
+        }
+        for _ in 0..10 {
+            csv.push_str("-20,20,20,-20\n");
+        }
+        let (_, out) = run(&csv).expect("valid");
+        assert!(!out.contains("-0.000000"), "{out}");
     }
 }

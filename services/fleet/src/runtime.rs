@@ -81,8 +81,14 @@ where
         .enable_all()
         .build()
         .context("starting tokio")?;
-    runtime.block_on(async { tokio::spawn(main).await.context("main task panicked")? })
+    let result = runtime.block_on(async { tokio::spawn(main).await.context("main task panicked")? });
+    // Tasks still running (a zenoh callback's, a blocking read) never hold up the exit.
+    runtime.shutdown_timeout(EXIT_TIMEOUT);
+    result
 }
+
+/// How long the runtime may take to stop its remaining tasks once `main` has returned.
+pub const EXIT_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(300);
 
 #[cfg(test)]
 mod tests {

@@ -6,7 +6,26 @@ use sim_agent::fleet::{Sessions, SimFleetConfig};
 use transport::SessionOptions;
 
 use crate::DriveArgs;
-use crate::net::{DEFAULT_ROUTER_ENDPOINT, SessionArgs, shutdown_on_signal};
+use crate::coordinator_cmd::ended_by_itself;
+use crate::net::{
+    CloseFirst, DEFAULT_ROUTER_ENDPOINT, SessionArgs, close_sessions, shutdown_on_signal,
+    shutdown_on_signal_after, unless_shut_down, wind_down,
+};
+
+/// Most simulated robots one process runs (`--robots` of `fleet sim` and `fleet demo`).
+pub const MAX_ROBOTS: usize = 10_000;
+
+/// `--robots`: a count in `1..=MAX_ROBOTS`, with a clear error otherwise.
+pub fn parse_robot_count(text: &str) -> Result<usize, String> {
+    let count: u64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{text}` is not a whole number of robots (1 to {MAX_ROBOTS})"))?;
+    match usize::try_from(count) {
+        Ok(count) if (1..=MAX_ROBOTS).contains(&count) => Ok(count),
+        _ => Err(format!("{count} robots: one process runs 1 to {MAX_ROBOTS}")),
+    }
+}
 
 /// `fleet robot`: one robot service.
 #[derive(Debug, clap::Args)]
@@ -45,8 +64,8 @@ enum HardwareArg {
 /// `fleet sim`: N simulated robots in one process.
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
-    /// Number of robots (ids r0, r1, …) unless `--ids` is given.
-    #[arg(long, default_value_t = 4)]
+    /// Number of robots (ids r0, r1, …), 1 to 10 000, unless `--ids` is given.
+    #[arg(long, default_value = "4", value_parser = parse_robot_count, allow_negative_numbers = true)]
     robots: usize,
     /// Comma-separated robot ids (overrides `--robots`).
     #[arg(long, value_delimiter = ',')]
@@ -89,8 +108,10 @@ pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
     let sim = sim_agent::SimConfig { seed: args.seed, ..Default::default() };
     let hardware = sim_agent::SimHardware::new(drive, sim, start)?;
     let options = args.session.options(default_client());
-    let session = options.open().await?;
+    // Signals are honoured from here on, while the session opens too.
     let shutdown = shutdown_on_signal();
+    let Some(session) = unless_shut_down(&shutdown, options.open()).await else { return Ok(()) };
+    let session = session?;
     // One robot per process: a kernel timer of its own wakes the loop exactly once a tick.
     let service = robot::RobotServiceConfig {
         robot: robot_config,
@@ -98,10 +119,14 @@ pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
         pacing: robot::Pacing::KernelTimer,
         ..robot::RobotServiceConfig::new(robot_id)
     };
-    let result = robot::run(service, session.clone(), hardware, shutdown).await;
-    session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
-    let report = result?;
-    tracing::info!(?report, "robot stopped");
+    // `robot::run` stops at the shutdown token; dropped after the grace (still starting up),
+    // its guard stops the motors all the same.
+    let result = wind_down(&shutdown, robot::run(service, session.clone(), hardware, shutdown.clone())).await;
+    close_sessions([session]).await;
+    if let Some(result) = result {
+        let report = result?;
+        tracing::info!(?report, "robot stopped");
+    }
     Ok(())
 }
 
@@ -127,21 +152,40 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         field_height_m: args.field_height_m,
         express: args.express,
     };
+    anyhow::ensure!(
+        config.robot_ids.len() <= MAX_ROBOTS,
+        "{} robots: one process runs 1 to {MAX_ROBOTS}",
+        config.robot_ids.len()
+    );
+    if let Some(id) = sim_agent::fleet::first_duplicate(&config.robot_ids) {
+        anyhow::bail!("--ids: robot id `{id}` is given twice; every robot needs its own id");
+    }
     let options = args.session.options(default_client());
-    let shutdown = shutdown_on_signal();
+    // Signals are honoured from here on: while the session opens, and while thousands of
+    // robots declare themselves (those still starting are dropped, which stops their
+    // motors). A robot failing stops the fleet through `shutdown`, a child token:
+    // `close_first` alone says whether a signal came.
+    // A shared session is closed at a signal before the robots hear of it.
+    let close_first = CloseFirst::default();
+    let signal = shutdown_on_signal_after(close_first.clone());
+    let shutdown = signal.child_token();
     tracing::info!(
         robots = config.robot_ids.len(),
         per_robot = args.session_per_robot,
         "simulated fleet starting"
     );
     if args.session_per_robot {
-        sim_agent::fleet::run(config, Sessions::PerRobot(options), shutdown).await?;
-    } else {
-        let session = options.open().await?;
-        let result =
-            sim_agent::fleet::run(config, Sessions::Shared(session.clone()), shutdown).await;
-        session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
-        result?;
+        let run = sim_agent::fleet::run(config, Sessions::PerRobot(options), shutdown.clone());
+        let result = wind_down(&shutdown, run).await;
+        return ended_by_itself(result, close_first.signalled());
     }
-    Ok(())
+    let Some(session) = unless_shut_down(&shutdown, options.open()).await else {
+        return Ok(());
+    };
+    let session = session?;
+    close_first.add(session.clone());
+    let run = sim_agent::fleet::run(config, Sessions::Shared(session.clone()), shutdown.clone());
+    let result = wind_down(&shutdown, run).await;
+    close_sessions([session]).await;
+    ended_by_itself(result, close_first.signalled())
 }

@@ -96,3 +96,115 @@ fn calibrate_in_simulation_recovers_the_wheel_error() {
         .expect("a wheel_scale line");
     assert!((scale - 1.02).abs() < 0.01 * 1.02, "wheel_scale {scale}\n{stdout}");
 }
+
+/// `fleet --help` lists only subcommands that exist (it used to list a `bench`).
+#[test]
+fn help_lists_only_subcommands_that_exist() {
+    let output = fleet().arg("--help").output().expect("runs");
+    let help = String::from_utf8_lossy(&output.stdout).into_owned();
+    assert!(!help.contains("bench"), "{help}");
+    let commands: Vec<&str> = help
+        .lines()
+        .skip_while(|line| !line.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|line| line.starts_with("  "))
+        .filter_map(|line| line.split_whitespace().next())
+        .filter(|command| *command != "help")
+        .collect();
+    assert!(commands.len() >= 6, "{help}");
+    for command in commands {
+        let sub = fleet().args([command, "--help"]).output().expect("runs");
+        assert!(sub.status.success(), "`fleet {command} --help` fails: it is listed but does not exist");
+    }
+}
+
+/// `--robots` is bounded with a clear error, before anything starts or is printed.
+#[test]
+fn robot_counts_are_bounded() {
+    for command in ["demo", "sim"] {
+        for count in ["0", "10001", "4294967296", "100000", "-1", "four"] {
+            let output = fleet().args([command, "--robots", count]).output().expect("runs");
+            let stderr = String::from_utf8_lossy(&output.stderr);
+            assert_eq!(output.status.code(), Some(2), "{command} --robots {count}: {stderr}");
+            assert!(stderr.contains("1 to 10000"), "{command} --robots {count}: {stderr}");
+            assert!(output.stdout.is_empty(), "{command} --robots {count} printed a banner");
+        }
+    }
+}
+
+/// An invalid argument is reported before the demo prints its banner (or starts anything).
+#[test]
+fn argument_errors_come_before_the_banner() {
+    let output = fleet()
+        .args(["demo", "--encoder-noise-ticks=-1", "--http", "127.0.0.1:0"])
+        .output()
+        .expect("runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("encoder_noise_ticks"), "{stderr}");
+    assert!(output.stdout.is_empty(), "banner printed: {}", String::from_utf8_lossy(&output.stdout));
+}
+
+/// `--http localhost:PORT` is a valid address: the demo starts and serves on loopback.
+#[test]
+fn http_takes_a_host_name() {
+    use std::io::BufRead;
+    let mut child = fleet()
+        .args(["demo", "--robots", "1", "--http", "localhost:0"])
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("spawns");
+    let stdout = child.stdout.take().expect("stdout");
+    let (lines, banner) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+            let _ = lines.send(line);
+        }
+    });
+    let mut dashboard = None;
+    while let Ok(line) = banner.recv_timeout(std::time::Duration::from_secs(30)) {
+        if let Some(url) = line.strip_prefix("dashboard: ") {
+            dashboard = Some(url.to_owned());
+            break;
+        }
+    }
+    let _ = std::process::Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
+    let status = child.wait().expect("waits");
+    let url = dashboard.expect("the demo printed its dashboard URL");
+    assert!(url.starts_with("http://127.0.0.1:") && !url.ends_with(":0/"), "{url}");
+    assert!(status.success(), "{status}");
+}
+
+/// `fleet sim --ids r0,r0` refuses at once.
+#[test]
+fn a_sim_refuses_duplicate_ids() {
+    let started = std::time::Instant::now();
+    let output = fleet().args(["sim", "--ids", "r0,r1,r0"]).output().expect("runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("`r0` is given twice"), "{stderr}");
+    assert!(started.elapsed() < std::time::Duration::from_secs(5));
+}
+
+/// `replay` takes a UTF-8 byte-order mark, names an out-of-range delta as such, and never
+/// prints `-0.000000`.
+#[test]
+fn replay_reads_spreadsheet_csv_and_prints_clean_numbers() {
+    let dir = std::env::temp_dir().join(format!("fleet-cli-bom-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp");
+    let bom = dir.join("bom.csv");
+    std::fs::write(&bom, "\u{feff}d0,d1,d2,d3\n20,-20,-20,20\n").expect("write");
+    let output = fleet().args(["replay", "--ticks"]).arg(&bom).output().expect("runs");
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let big = dir.join("big.csv");
+    std::fs::write(&big, "d0,d1,d2,d3\n2147483648,0,0,0\n").expect("write");
+    let output = fleet().args(["replay", "--ticks"]).arg(&big).output().expect("runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success());
+    assert!(stderr.contains("out of range") && !stderr.contains("not an integer"), "{stderr}");
+    let square = fleet().args(["replay", "--ticks", &example("square_drive.csv")]).output().expect("runs");
+    let stdout = String::from_utf8_lossy(&square.stdout);
+    assert!(!stdout.contains("-0.000000"), "a signed zero in the output");
+}

@@ -48,6 +48,7 @@ fn pose_message(
         vx_robot_m_per_s: velocity_robot.vx_m_per_s,
         vy_robot_m_per_s: velocity_robot.vy_m_per_s,
         slip_residual_m,
+        incarnation: 0,
     }
 }
 
@@ -79,6 +80,7 @@ pub fn status_message(
         contacts,
         last_reject_reason: core.last_reject_reason().map(str::to_owned),
         config: config.clone(),
+        incarnation: 0,
     }
 }
 

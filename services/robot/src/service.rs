@@ -8,7 +8,10 @@
 //! last, whose express flush usually sends all three in one batch.
 //!
 //! Presence is the liveliness token `…/alive`; the configuration answers queries on
-//! `…/config`.
+//! `…/config`. A robot refuses to start when its id's token already exists (another process
+//! runs under that id: [`ServiceError::DuplicateId`]). Every pose and status carries the
+//! run's random `incarnation`, so the coordinator can tell two processes under one id apart
+//! without comparing clocks.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
@@ -16,7 +19,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use drive::{Integrator, Pose2};
 use proto::{
-    EstopCommand, FLEET_ESTOP_KEY, RobotConfig, RobotId, RobotTopic, VelocityGoal, robot_key,
+    EstopCommand, FLEET_ESTOP_KEY, Pose, RobotConfig, RobotId, RobotStatus, RobotTopic,
+    VelocityGoal, robot_key,
 };
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
@@ -31,6 +35,13 @@ use crate::pacer::{Pacer, Pacing};
 
 /// Messages kept between ticks; beyond it the oldest are dropped (and counted as rejected).
 pub const INBOX_CAPACITY: usize = 64;
+
+/// How long the start-up check waits for the network to list its id's liveliness tokens.
+pub const ID_CHECK_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// Pause before the start-up check asks again: a process under the same id that has just
+/// stopped may still be withdrawing its token. Only a token seen both times refuses the start.
+pub const ID_CHECK_RETRY: Duration = Duration::from_millis(300);
 
 /// What a robot service needs to run.
 #[derive(Debug, Clone)]
@@ -84,6 +95,11 @@ pub enum ServiceError {
     /// The loop's clock could not be started or read.
     #[error("loop clock: {0}")]
     Clock(#[source] std::io::Error),
+    /// Another robot process already runs under this id (its liveliness token exists).
+    #[error(
+        "robot id `{0}` is already in use: its liveliness token exists on the network; stop the other process or pick another --id"
+    )]
+    DuplicateId(RobotId),
 }
 
 fn zenoh_error(error: impl std::fmt::Display) -> ServiceError {
@@ -146,6 +162,15 @@ pub async fn run<H: Hardware>(
     };
     let mut core = RobotCore::new(core_config, config.start_pose);
     let id = &config.robot_id;
+    // Start-up honours the shutdown too: a robot asked to stop before it has declared
+    // anything (thousands of robots starting in one process) stops at once.
+    tokio::select! {
+        biased;
+        _ = shutdown.cancelled() => return Ok(RunReport { counters: core.counters() }),
+        checked = refuse_duplicate_id(&session, id) => checked?,
+    }
+    // This run, on every pose and status: lets the fleet spot a second process under `id`.
+    let incarnation = rand::random::<u64>() | 1;
     let inbox: SharedInbox = Arc::default();
 
     let publisher = |topic: RobotTopic, priority: Priority, express: bool| {
@@ -265,7 +290,8 @@ pub async fn run<H: Hardware>(
         // Everything is encoded before the first put, then the observers' samples (truth,
         // status) are queued first and the express pose last: the pose's flush carries them
         // in the same batch, usually one write per tick.
-        let pose = proto::encode(&odometry_pose(id, seq, stamp_ms, &out.odometry))?;
+        let pose =
+            proto::encode(&Pose { incarnation, ..odometry_pose(id, seq, stamp_ms, &out.odometry) })?;
         let truth = match hardware.ground_truth() {
             Some(truth) => Some(proto::encode(&truth_pose(id, seq, stamp_ms, &truth))?),
             None => None,
@@ -275,7 +301,7 @@ pub async fn run<H: Hardware>(
             last_status = Some(now);
             last_status_contacts = contacts_total;
             let status = status_message(id, seq, stamp_ms, &core, &robot_config, contacts_total);
-            Some(proto::encode(&status)?)
+            Some(proto::encode(&RobotStatus { incarnation, ..status })?)
         } else {
             None
         };
@@ -299,6 +325,31 @@ pub async fn run<H: Hardware>(
     }
     tracing::info!(robot = %id, "robot service stopped");
     Ok(RunReport { counters: core.counters() })
+}
+
+/// Errors with [`ServiceError::DuplicateId`] when `id`'s liveliness token is on the network
+/// now and still there [`ID_CHECK_RETRY`] later.
+async fn refuse_duplicate_id(session: &Session, id: &RobotId) -> Result<(), ServiceError> {
+    let key = robot_key(id, RobotTopic::Alive);
+    for attempt in 0..2 {
+        if attempt > 0 {
+            tokio::time::sleep(ID_CHECK_RETRY).await;
+        }
+        let replies = session
+            .liveliness()
+            .get(&key)
+            .timeout(ID_CHECK_TIMEOUT)
+            .await
+            .map_err(zenoh_error)?;
+        let mut live = false;
+        while let Ok(reply) = replies.recv_async().await {
+            live |= reply.result().is_ok();
+        }
+        if !live {
+            return Ok(());
+        }
+    }
+    Err(ServiceError::DuplicateId(id.clone()))
 }
 
 /// Ticks that a loop iteration `dt_s` after the previous one stands for beyond itself:

@@ -25,6 +25,7 @@ fn pose(robot: &str, x_m: f64, y_m: f64, heading_rad: f64) -> Pose {
         vx_robot_m_per_s: 0.0,
         vy_robot_m_per_s: 0.0,
         slip_residual_m: 0.0,
+        incarnation: 0,
     }
 }
 
@@ -102,7 +103,7 @@ fn snapshots_are_sorted_by_id() {
     }
     let ids: Vec<String> =
         fleet.snapshot(0).robots.iter().map(|r| r.robot_id.to_string()).collect();
-    assert_eq!(ids, ["a", "r1", "r10", "r2"]);
+    assert_eq!(ids, ["a", "r1", "r2", "r10"], "natural order");
 }
 
 /// Moves the robot's pose by the commanded floor velocity each tick (a perfect robot).
@@ -271,6 +272,7 @@ fn status_and_truth_are_kept_for_the_view() {
         contacts: 0,
         last_reject_reason: None,
         config: proto::RobotConfig::default(),
+        incarnation: 0,
     };
     fleet.on_status(status, 5);
     let view = fleet.robot(&id("r1")).expect("listed");

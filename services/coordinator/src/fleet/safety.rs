@@ -1,0 +1,242 @@
+//! Who may not take commands: one robot's own e-stop (held by the coordinator, or reported
+//! latched by the robot) and ids published by two robot processes.
+//!
+//! Kept apart from the goal and teleop paths of [`Fleet`]: they call
+//! [`Fleet::robot_refusal`] once, before they accept anything.
+
+use proto::{GoalState, RobotId};
+
+use super::{Effect, Fleet, FleetError};
+
+impl Fleet {
+    /// Engages or releases robot `robot_id`'s own e-stop (its `…/estop` key). Engaging aborts
+    /// its active goal; the coordinator then holds the stop (re-announced by the event loop,
+    /// see [`Fleet::robot_estops`]) until it is released here. Releasing also clears a stop
+    /// engaged by someone else over zenoh. Replies with the new state.
+    ///
+    /// Refused only for a robot never seen ([`FleetError::UnknownRobot`]); an offline robot
+    /// can be e-stopped, and gets the stop when it comes back.
+    pub fn set_robot_estop(
+        &mut self,
+        robot_id: &RobotId,
+        engaged: bool,
+        now_ms: u64,
+    ) -> Result<(bool, Vec<Effect>), FleetError> {
+        let entry = self
+            .robots
+            .get_mut(robot_id)
+            .ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        entry.estop_engaged = engaged;
+        let mut effects = vec![Effect::SendRobotEstop(robot_id.clone(), engaged)];
+        if engaged {
+            self.end_goal(
+                robot_id,
+                GoalState::Aborted,
+                Some("robot e-stop".into()),
+                now_ms,
+                &mut effects,
+            );
+        }
+        Ok((engaged, effects))
+    }
+
+    /// The robots whose own e-stop the coordinator holds engaged, in id order.
+    pub fn robot_estops(&self) -> Vec<RobotId> {
+        self.robots
+            .iter()
+            .filter(|(_, entry)| entry.estop_engaged)
+            .map(|(robot_id, _)| robot_id.clone())
+            .collect()
+    }
+
+    /// Robots flagged now as published by two processes.
+    pub fn duplicate_id_count(&self) -> u64 {
+        self.robots.values().filter(|entry| entry.incarnations.duplicate()).count() as u64
+    }
+
+    /// Why `robot_id` must not take a goal or a velocity now, if it must not: two processes
+    /// under its id, its own e-stop held by the coordinator, or an e-stop (fleet or robot
+    /// scope) its latest status reports latched.
+    pub fn robot_refusal(&self, robot_id: &RobotId) -> Option<FleetError> {
+        let entry = self.robots.get(robot_id)?;
+        let estopped = |by| Some(FleetError::RobotEstopped { robot_id: robot_id.clone(), by });
+        if entry.incarnations.duplicate() {
+            return Some(FleetError::DuplicateId(robot_id.clone()));
+        }
+        if entry.estop_engaged {
+            return estopped("held by the coordinator: DELETE /api/robots/{id}/estop releases it");
+        }
+        let reported = entry.status.as_ref().map(|status| status.estop).unwrap_or_default();
+        if reported.robot {
+            return estopped("the robot reports its own e-stop latched");
+        }
+        if reported.fleet {
+            return estopped("the robot reports the fleet e-stop latched");
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use proto::{
+        DriveGoal, EstopState, FieldInfo, Frame, Pose, RobotConfig, RobotStatus, TeleopRequest,
+        WatchdogState,
+    };
+
+    use super::*;
+    use crate::fleet::FleetConfig;
+
+    fn id(name: &str) -> RobotId {
+        RobotId::new(name).expect("id")
+    }
+
+    fn pose(robot: &str, incarnation: u64) -> Pose {
+        Pose {
+            robot_id: id(robot),
+            seq: 0,
+            stamp_ms: 0,
+            x_m: 1.0,
+            y_m: 1.0,
+            heading_rad: 0.0,
+            vx_m_per_s: 0.0,
+            vy_m_per_s: 0.0,
+            omega_rad_per_s: 0.0,
+            vx_robot_m_per_s: 0.0,
+            vy_robot_m_per_s: 0.0,
+            slip_residual_m: 0.0,
+            incarnation,
+        }
+    }
+
+    fn status(robot: &str, estop: EstopState) -> RobotStatus {
+        RobotStatus {
+            robot_id: id(robot),
+            seq: 0,
+            stamp_ms: 0,
+            motor_powers: [0.0; 4],
+            watchdog: WatchdogState::Idle,
+            estop,
+            slip_residual_m: 0.0,
+            slip_detected: false,
+            late_ticks: 0,
+            rejected_goals: 0,
+            applied_goals: 0,
+            loops: 0,
+            contacts: 0,
+            last_reject_reason: None,
+            config: RobotConfig::default(),
+            incarnation: 7,
+        }
+    }
+
+    /// A fleet with robot `r0` online at (1, 1).
+    fn fleet_with_r0() -> Fleet {
+        let field = FieldInfo { width_m: 3.66, height_m: 3.66 };
+        let mut fleet = Fleet::new(FleetConfig::new(field, "coord-test".into()));
+        fleet.on_alive(id("r0"), true, 0);
+        fleet.on_pose(pose("r0", 7), 0);
+        fleet
+    }
+
+    fn goal() -> DriveGoal {
+        DriveGoal {
+            x_m: 2.0,
+            y_m: 1.0,
+            heading_rad: 0.0,
+            tolerance_m: None,
+            tolerance_rad: None,
+            timeout_s: None,
+        }
+    }
+
+    fn teleop() -> TeleopRequest {
+        TeleopRequest {
+            frame: Frame::Robot,
+            vx_m_per_s: 0.1,
+            vy_m_per_s: 0.0,
+            omega_rad_per_s: 0.0,
+            ttl_ms: 100,
+        }
+    }
+
+    #[test]
+    fn a_robot_estop_aborts_the_goal_refuses_commands_until_released() {
+        let mut fleet = fleet_with_r0();
+        let (accepted, _) = fleet.set_goal(&id("r0"), goal(), 10).expect("accepted");
+        let (engaged, effects) = fleet.set_robot_estop(&id("r0"), true, 20).expect("known");
+        assert!(engaged);
+        assert_eq!(effects.first(), Some(&Effect::SendRobotEstop(id("r0"), true)));
+        let goal_status = fleet.goal(&id("r0")).expect("kept");
+        assert_eq!((goal_status.goal_id, goal_status.state), (accepted.goal_id, GoalState::Aborted));
+        assert!(
+            effects.iter().any(|e| matches!(e, Effect::SendVelocity(_, v) if v.vx_m_per_s == 0.0)),
+            "the aborted goal sends one stop"
+        );
+        assert_eq!(fleet.robot_estops(), vec![id("r0")]);
+        assert!(fleet.robot(&id("r0")).expect("view").estop_engaged);
+        assert!(matches!(
+            fleet.set_goal(&id("r0"), goal(), 30),
+            Err(FleetError::RobotEstopped { .. })
+        ));
+        assert!(matches!(
+            fleet.teleop(&id("r0"), teleop(), 30),
+            Err(FleetError::RobotEstopped { .. })
+        ));
+        let (engaged, effects) = fleet.set_robot_estop(&id("r0"), false, 40).expect("known");
+        assert!(!engaged);
+        assert_eq!(effects, vec![Effect::SendRobotEstop(id("r0"), false)]);
+        assert!(fleet.robot_estops().is_empty());
+        assert!(fleet.set_goal(&id("r0"), goal(), 50).is_ok());
+        assert!(matches!(
+            fleet.set_robot_estop(&id("ghost"), true, 60),
+            Err(FleetError::UnknownRobot(_))
+        ));
+    }
+
+    #[test]
+    fn an_estop_the_robot_reports_refuses_goals() {
+        for estop in [EstopState { fleet: false, robot: true }, EstopState { fleet: true, robot: false }] {
+            let mut fleet = fleet_with_r0();
+            fleet.on_status(status("r0", estop), 5);
+            let refused = fleet.set_goal(&id("r0"), goal(), 10);
+            assert!(matches!(refused, Err(FleetError::RobotEstopped { .. })), "{estop:?}: {refused:?}");
+            fleet.on_status(status("r0", EstopState::default()), 20);
+            assert!(fleet.set_goal(&id("r0"), goal(), 30).is_ok(), "{estop:?}: released");
+        }
+    }
+
+    #[test]
+    fn an_id_from_two_processes_is_flagged_counted_and_refused() {
+        let mut fleet = fleet_with_r0();
+        // Two processes: incarnations 7 and 9 interleave.
+        for (at_ms, incarnation) in [(25, 9), (30, 7), (50, 9), (55, 7)] {
+            fleet.on_pose(pose("r0", incarnation), at_ms);
+        }
+        assert!(fleet.robot(&id("r0")).expect("view").duplicate_id);
+        assert_eq!(fleet.counters().duplicate_id_robots, 1);
+        assert!(matches!(fleet.set_goal(&id("r0"), goal(), 60), Err(FleetError::DuplicateId(_))));
+        assert!(matches!(fleet.teleop(&id("r0"), teleop(), 60), Err(FleetError::DuplicateId(_))));
+        // One of them stops: the flag clears once the window has passed without it.
+        let mut at_ms = 55;
+        while at_ms < 55 + crate::incarnation::DUPLICATE_WINDOW_MS + 100 {
+            at_ms += 25;
+            fleet.on_pose(pose("r0", 9), at_ms);
+        }
+        assert!(!fleet.robot(&id("r0")).expect("view").duplicate_id);
+        assert_eq!(fleet.counters().duplicate_id_robots, 0);
+        assert!(fleet.set_goal(&id("r0"), goal(), at_ms).is_ok());
+    }
+
+    #[test]
+    fn a_restarted_robot_is_not_a_duplicate() {
+        let mut fleet = fleet_with_r0();
+        fleet.on_pose(pose("r0", 7), 25);
+        // The process restarts with a new incarnation and the old one is never heard again.
+        for at_ms in [400, 425, 450] {
+            fleet.on_pose(pose("r0", 11), at_ms);
+        }
+        assert!(!fleet.robot(&id("r0")).expect("view").duplicate_id);
+        assert!(fleet.set_goal(&id("r0"), goal(), 460).is_ok());
+    }
+}
