@@ -49,7 +49,9 @@ pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, ProtoEr
 
 /// Deserializes a `u32` from any JSON number with no fractional part (`300` or `300.0`: JSON
 /// Schema counts both as the integer 300), refusing fractions, negatives and overflows.
-pub(crate) fn whole_u32<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<u32, D::Error> {
+pub(crate) fn whole_u32<'de, D: serde::Deserializer<'de>>(
+    deserializer: D,
+) -> Result<u32, D::Error> {
     struct Whole;
 
     impl serde::de::Visitor<'_> for Whole {
@@ -60,11 +62,13 @@ pub(crate) fn whole_u32<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Re
         }
 
         fn visit_u64<E: serde::de::Error>(self, value: u64) -> Result<u32, E> {
-            u32::try_from(value).map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(value), &self))
+            u32::try_from(value)
+                .map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(value), &self))
         }
 
         fn visit_i64<E: serde::de::Error>(self, value: i64) -> Result<u32, E> {
-            u32::try_from(value).map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(value), &self))
+            u32::try_from(value)
+                .map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(value), &self))
         }
 
         fn visit_f64<E: serde::de::Error>(self, value: f64) -> Result<u32, E> {
@@ -224,11 +228,26 @@ mod tests {
 
     #[test]
     fn whole_numbers_may_be_written_as_floats() {
-        for (json, ttl_ms) in [(r#"{"ttl_ms":300}"#, 300), (r#"{"ttl_ms":300.0}"#, 300), (r#"{"ttl_ms":5302e0}"#, 5302)] {
+        for (json, ttl_ms) in [
+            (r#"{"ttl_ms":300}"#, 300),
+            (r#"{"ttl_ms":300.0}"#, 300),
+            (r#"{"ttl_ms":5302e0}"#, 5302),
+        ] {
             assert_eq!(decode::<Ttl>(json.as_bytes()), Ok(Ttl { ttl_ms }), "{json}");
         }
-        for json in [r#"{"ttl_ms":1.5}"#, r#"{"ttl_ms":-1}"#, r#"{"ttl_ms":-1.0}"#, r#"{"ttl_ms":4294967296}"#, r#"{"ttl_ms":1e10}"#, r#"{"ttl_ms":"300"}"#] {
-            assert_eq!(decode::<Ttl>(json.as_bytes()).map_err(|error| error.kind()), Err("json"), "{json}");
+        for json in [
+            r#"{"ttl_ms":1.5}"#,
+            r#"{"ttl_ms":-1}"#,
+            r#"{"ttl_ms":-1.0}"#,
+            r#"{"ttl_ms":4294967296}"#,
+            r#"{"ttl_ms":1e10}"#,
+            r#"{"ttl_ms":"300"}"#,
+        ] {
+            assert_eq!(
+                decode::<Ttl>(json.as_bytes()).map_err(|error| error.kind()),
+                Err("json"),
+                "{json}"
+            );
         }
     }
 

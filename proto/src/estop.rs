@@ -27,7 +27,10 @@ pub struct EstopCommand {
     pub engaged: bool,
     /// Who sent the command: 1..=64 characters of `[A-Za-z0-9_-]`, default `"anonymous"`.
     #[serde(default = "default_sender")]
-    #[cfg_attr(feature = "openapi", schema(pattern = "^[A-Za-z0-9_-]{1,64}$", min_length = 1, max_length = 64))]
+    #[cfg_attr(
+        feature = "openapi",
+        schema(pattern = "^[A-Za-z0-9_-]{1,64}$", min_length = 1, max_length = 64)
+    )]
     pub sender: String,
     /// Free-text reason for logs and the dashboard, at most 256 characters.
     #[serde(default)]

@@ -214,9 +214,9 @@ impl TryFrom<Map<String, Value>> for ClientMessage {
         };
         match kind.as_str() {
             "velocity" => {
-                let robot_id = object.remove("robot_id").ok_or_else(|| {
-                    serde_json::Error::missing_field("robot_id")
-                })?;
+                let robot_id = object
+                    .remove("robot_id")
+                    .ok_or_else(|| serde_json::Error::missing_field("robot_id"))?;
                 Ok(ClientMessage::Velocity {
                     robot_id: serde_json::from_value(robot_id)?,
                     velocity: serde_json::from_value(Value::Object(object))?,

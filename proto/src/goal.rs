@@ -49,8 +49,9 @@ pub struct DriveGoal {
     #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0.0, maximum = 1.0))]
     pub tolerance_m: Option<f64>,
     /// Success when the wrapped heading error is at most this, in rad (0 < t <= π).
+    // The coordinator's OpenAPI document adds `maximum: π` (utoipa takes literals only).
     #[serde(default)]
-    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0.0, maximum = 3.141592653589793))]
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0.0))]
     pub tolerance_rad: Option<f64>,
     /// Abort when not succeeded this long after acceptance, in s (0 < t <= 3600).
     #[serde(default)]

@@ -115,8 +115,10 @@ fn natural_cmp(a: &str, b: &str) -> Ordering {
             (None, Some(_)) => return Ordering::Less,
             (Some(_), None) => return Ordering::Greater,
             (Some(x), Some(y)) if x.is_ascii_digit() && y.is_ascii_digit() => {
-                let (digits_a, rest_a) = a.split_at(a.iter().take_while(|c| c.is_ascii_digit()).count());
-                let (digits_b, rest_b) = b.split_at(b.iter().take_while(|c| c.is_ascii_digit()).count());
+                let (digits_a, rest_a) =
+                    a.split_at(a.iter().take_while(|c| c.is_ascii_digit()).count());
+                let (digits_b, rest_b) =
+                    b.split_at(b.iter().take_while(|c| c.is_ascii_digit()).count());
                 let value_a = trim_zeros(digits_a);
                 let value_b = trim_zeros(digits_b);
                 // Without leading zeros, the longer run is the larger number.

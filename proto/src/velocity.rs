@@ -59,7 +59,10 @@ pub struct VelocityGoal {
     pub seq: u64,
     /// Who sent the goal: 1..=64 characters of `[A-Za-z0-9_-]`, default `"anonymous"`.
     #[serde(default = "default_sender")]
-    #[cfg_attr(feature = "openapi", schema(pattern = "^[A-Za-z0-9_-]{1,64}$", min_length = 1, max_length = 64))]
+    #[cfg_attr(
+        feature = "openapi",
+        schema(pattern = "^[A-Za-z0-9_-]{1,64}$", min_length = 1, max_length = 64)
+    )]
     pub sender: String,
     /// Sender's wall clock when the goal was sent, in ms since the Unix epoch, if known.
     #[serde(default)]

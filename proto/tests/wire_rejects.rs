@@ -243,9 +243,11 @@ fn reports_ignore_unknown_fields() -> Result<(), ProtoError> {
 /// Commands refuse unknown fields and name them: a typo must not be dropped without a word.
 #[test]
 fn commands_refuse_unknown_fields() {
-    let teleop = r#"{"frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":200}"#;
+    let teleop =
+        r#"{"frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":200}"#;
     let ws_velocity = r#"{"type":"velocity","robot_id":"r0","frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":200}"#;
-    let unknown = |name, decoder, bytes| case(name, decoder, bytes, "unknown_field", Some("future"));
+    let unknown =
+        |name, decoder, bytes| case(name, decoder, bytes, "unknown_field", Some("future"));
     #[rustfmt::skip]
     let cases = vec![
         unknown("cmd_vel", decode_as::<VelocityGoal> as Decoder, with_raw(VelocityGoal::EXAMPLE_JSON, "future", "1")),

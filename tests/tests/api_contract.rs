@@ -49,6 +49,9 @@ fn near_goal(fleet: &TestFleet, id: &str) -> Value {
     json!({"x_m": truth.x_m, "y_m": (truth.y_m + 0.2).min(3.4), "heading_rad": 0.0})
 }
 
+/// A body a route refuses: (what, path, body, status, `error`, a part of `detail`).
+type RejectCase = (&'static str, &'static str, &'static [u8], u16, &'static str, &'static str);
+
 #[tokio::test(flavor = "multi_thread")]
 async fn bodies_are_objects_and_commands_refuse_unknown_fields() -> anyhow::Result<()> {
     let fleet = TestFleet::start(1).await?;
@@ -57,7 +60,7 @@ async fn bodies_are_objects_and_commands_refuse_unknown_fields() -> anyhow::Resu
         fleet.api.send(reqwest::Method::POST, path, Some(body.to_vec()))
     };
     #[rustfmt::skip]
-    let cases: Vec<(&str, &str, &[u8], u16, &str, &str)> = vec![
+    let cases: Vec<RejectCase> = vec![
         ("goal as array (serde's positional form)", "/api/robots/r0/goal", b"[1,2,3]", 422, "invalid_body", "JSON object, got array"),
         ("goal as number", "/api/robots/r0/goal", b"42", 422, "invalid_body", "got number"),
         ("goal as string", "/api/robots/r0/goal", b"\"go\"", 422, "invalid_body", "got string"),
@@ -70,6 +73,8 @@ async fn bodies_are_objects_and_commands_refuse_unknown_fields() -> anyhow::Resu
         ("e-stop reason as object", "/api/estop", br#"{"reason":{}}"#, 422, "invalid_body", "invalid type"),
         ("e-stop null body", "/api/estop", b"null", 422, "invalid_body", "got null"),
         ("robot e-stop unknown field", "/api/robots/r0/estop", br#"{"why":"x"}"#, 422, "invalid_body", "unknown field `why`"),
+        ("robot e-stop whitespace body (not an empty one)", "/api/robots/r0/estop", b"\r", 400, "malformed_json", "EOF"),
+        ("e-stop whitespace body (not an empty one)", "/api/estop", b" \n", 400, "malformed_json", "EOF"),
     ];
     for (name, path, body, status, kind, detail) in cases {
         let reply = post(path, body).await?;
@@ -94,7 +99,10 @@ async fn bodies_are_objects_and_commands_refuse_unknown_fields() -> anyhow::Resu
     }
     wait_until(Duration::from_secs(3), "three error frames", || ws_errors(&ws).len() == 3).await?;
     let errors = ws_errors(&ws);
-    assert!(errors.iter().all(|(status, kind, _)| *status == 422 && kind == "invalid_body"), "{errors:?}");
+    assert!(
+        errors.iter().all(|(status, kind, _)| *status == 422 && kind == "invalid_body"),
+        "{errors:?}"
+    );
     assert!(errors[0].2.contains("got array"), "{errors:?}");
     assert!(errors[1].2.contains("unknown field `now`"), "{errors:?}");
     assert!(errors[2].2.contains("unknown field `turbo`"), "{errors:?}");
@@ -116,9 +124,15 @@ async fn ids_tokens_and_reject_labels_are_consistent() -> anyhow::Result<()> {
         (reqwest::Method::POST, "/api/robots/%C3%A9/velocity"),
         (reqwest::Method::POST, "/api/robots/a%20b/estop"),
     ] {
-        let body = (method == reqwest::Method::POST).then(|| serde_json::to_vec(&goal)).transpose()?;
+        let body =
+            (method == reqwest::Method::POST).then(|| serde_json::to_vec(&goal)).transpose()?;
         let reply = fleet.api.send(method.clone(), path, body).await?;
-        assert_eq!((reply.status, reply.body["error"].as_str()), (400, Some("invalid_robot_id")), "{method} {path}: {}", reply.body);
+        assert_eq!(
+            (reply.status, reply.body["error"].as_str()),
+            (400, Some("invalid_robot_id")),
+            "{method} {path}: {}",
+            reply.body
+        );
     }
     assert_eq!(fleet.api.get("/api/robots/ghost").await?.body["error"], "unknown_robot");
 
@@ -135,16 +149,32 @@ async fn ids_tokens_and_reject_labels_are_consistent() -> anyhow::Result<()> {
 
     // One label for one error, over HTTP and the WebSocket.
     let ws = WsClient::connect(fleet.http_addr, Some("s3cret")).await?;
-    ws.wait_for(Duration::from_secs(3), "a snapshot", |e| matches!(e, FleetEvent::Snapshot { .. })).await?;
-    let http_before = fleet.api.metric(r#"fleet_rejected_inputs_total{source="http",kind="malformed_json"}"#).await?;
-    let ws_before = fleet.api.metric(r#"fleet_rejected_inputs_total{source="ws",kind="malformed_json"}"#).await?;
-    let broken = fleet.api.send(reqwest::Method::POST, "/api/robots/r0/goal", Some(b"{\"x_m\": 1,".to_vec())).await?;
+    ws.wait_for(Duration::from_secs(3), "a snapshot", |e| matches!(e, FleetEvent::Snapshot { .. }))
+        .await?;
+    let http_before = fleet
+        .api
+        .metric(r#"fleet_rejected_inputs_total{source="http",kind="malformed_json"}"#)
+        .await?;
+    let ws_before = fleet
+        .api
+        .metric(r#"fleet_rejected_inputs_total{source="ws",kind="malformed_json"}"#)
+        .await?;
+    let broken = fleet
+        .api
+        .send(reqwest::Method::POST, "/api/robots/r0/goal", Some(b"{\"x_m\": 1,".to_vec()))
+        .await?;
     assert_eq!((broken.status, broken.body["error"].as_str()), (400, Some("malformed_json")));
     ws.send("{\"type\": ")?;
     wait_until(Duration::from_secs(3), "the error frame", || !ws_errors(&ws).is_empty()).await?;
     assert_eq!(ws_errors(&ws)[0].1, "malformed_json");
-    let http_after = fleet.api.metric(r#"fleet_rejected_inputs_total{source="http",kind="malformed_json"}"#).await?;
-    let ws_after = fleet.api.metric(r#"fleet_rejected_inputs_total{source="ws",kind="malformed_json"}"#).await?;
+    let http_after = fleet
+        .api
+        .metric(r#"fleet_rejected_inputs_total{source="http",kind="malformed_json"}"#)
+        .await?;
+    let ws_after = fleet
+        .api
+        .metric(r#"fleet_rejected_inputs_total{source="ws",kind="malformed_json"}"#)
+        .await?;
     assert_eq!((http_after - http_before, ws_after - ws_before), (1.0, 1.0));
     drop(ws);
     fleet.stop().await
@@ -158,7 +188,12 @@ async fn a_robot_estop_is_engaged_and_released_over_rest() -> anyhow::Result<()>
     let goal = near_goal(&fleet, "r0");
     let accepted = fleet.api.post_goal("r0", goal.clone()).await?;
     let reply = fleet.api.post("/api/robots/r0/estop", &json!({"reason": "test"})).await?;
-    assert_eq!((reply.status, reply.body["engaged"].as_bool()), (200, Some(true)), "{}", reply.body);
+    assert_eq!(
+        (reply.status, reply.body["engaged"].as_bool()),
+        (200, Some(true)),
+        "{}",
+        reply.body
+    );
     wait_until(Duration::from_secs(2), "r0 latched at zero power", || {
         fleet.status("r0").is_some_and(|s| s.estop.robot && tests::motors_off(&s))
     })
@@ -167,8 +202,14 @@ async fn a_robot_estop_is_engaged_and_released_over_rest() -> anyhow::Result<()>
     assert_eq!((ended.goal_id, ended.state), (accepted.goal_id, proto::GoalState::Aborted));
     assert!(fleet.api.robot("r0").await?.estop_engaged);
     let refused = fleet.api.post("/api/robots/r0/goal", &goal).await?;
-    assert_eq!((refused.status, refused.body["error"].as_str()), (409, Some("robot_estopped")), "{}", refused.body);
-    let teleop = json!({"frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":100});
+    assert_eq!(
+        (refused.status, refused.body["error"].as_str()),
+        (409, Some("robot_estopped")),
+        "{}",
+        refused.body
+    );
+    let teleop =
+        json!({"frame":"robot","vx_m_per_s":0.1,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":100});
     assert_eq!(fleet.api.post("/api/robots/r0/velocity", &teleop).await?.status, 409);
     // r1 is not affected.
     assert!(fleet.status("r1").is_some_and(|s| !s.estop.robot));
@@ -185,13 +226,21 @@ async fn a_robot_estop_is_engaged_and_released_over_rest() -> anyhow::Result<()>
     // Engaged over Zenoh, not by the coordinator: its status says so, goals get 409 …
     let operator = fleet.net.client().await?;
     send_estop(&operator, &EstopTarget::Robot(RobotId::new("r0")?), true).await?;
-    wait_until(Duration::from_secs(2), "r0 latched by the operator", || fleet.status("r0").is_some_and(|s| s.estop.robot)).await?;
+    wait_until(Duration::from_secs(2), "r0 latched by the operator", || {
+        fleet.status("r0").is_some_and(|s| s.estop.robot)
+    })
+    .await?;
     view_until(&fleet, "r0", "the coordinator seeing r0 latched", |view| {
         view.status.as_ref().is_some_and(|s| s.estop.robot) && !view.estop_engaged
     })
     .await?;
     let refused = fleet.api.post("/api/robots/r0/goal", &goal).await?;
-    assert_eq!((refused.status, refused.body["error"].as_str()), (409, Some("robot_estopped")), "{}", refused.body);
+    assert_eq!(
+        (refused.status, refused.body["error"].as_str()),
+        (409, Some("robot_estopped")),
+        "{}",
+        refused.body
+    );
     // … and DELETE over REST releases it.
     assert_eq!(fleet.api.delete("/api/robots/r0/estop").await?.status, 200);
     view_until(&fleet, "r0", "the coordinator seeing r0 released", |view| {
@@ -222,21 +271,35 @@ async fn an_id_published_by_two_processes_is_flagged_and_refused() -> anyhow::Re
             while !stop.is_cancelled() {
                 seq += 1;
                 // Another robot under the same id, 0.5 m away, with a stamp from the past.
-                let pose = Pose { seq, stamp_ms: 1, x_m: real.x_m + 0.5, incarnation: 0x5eed, ..real.clone() };
+                let pose = Pose {
+                    seq,
+                    stamp_ms: 1,
+                    x_m: real.x_m + 0.5,
+                    incarnation: 0x5eed,
+                    ..real.clone()
+                };
                 let _ = impostor.put(&key, proto::encode(&pose).unwrap_or_default()).await;
                 tokio::time::sleep(Duration::from_millis(25)).await;
             }
         })
     };
-    let view = view_until(&fleet, "r0", "r0 flagged as a duplicate", |view| view.duplicate_id).await?;
+    let view =
+        view_until(&fleet, "r0", "r0 flagged as a duplicate", |view| view.duplicate_id).await?;
     assert!(view.duplicate_id);
     assert_eq!(fleet.api.metric("fleet_duplicate_robot_ids").await?, 1.0);
     let refused = fleet.api.post("/api/robots/r0/goal", &goal).await?;
-    assert_eq!((refused.status, refused.body["error"].as_str()), (409, Some("duplicate_robot_id")), "{}", refused.body);
+    assert_eq!(
+        (refused.status, refused.body["error"].as_str()),
+        (409, Some("duplicate_robot_id")),
+        "{}",
+        refused.body
+    );
     stop.cancel();
     publishing.await?;
     let cleared = Instant::now();
-    let deadline = cleared + Duration::from_millis(coordinator::incarnation::DUPLICATE_WINDOW_MS) + Duration::from_secs(2);
+    let deadline = cleared
+        + Duration::from_millis(coordinator::incarnation::DUPLICATE_WINDOW_MS)
+        + Duration::from_secs(2);
     while fleet.api.robot("r0").await?.duplicate_id {
         anyhow::ensure!(Instant::now() < deadline, "the flag never cleared");
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -251,12 +314,25 @@ async fn an_id_published_by_two_processes_is_flagged_and_refused() -> anyhow::Re
 #[tokio::test(flavor = "multi_thread")]
 async fn a_robot_refuses_to_start_under_a_live_id() -> anyhow::Result<()> {
     let net = tests::TestNet::start().await?;
-    let first = tests::spawn_sim_robot(&net, "twin", drive::Pose2::default(), proto::RobotConfig::default()).await?;
+    let first = tests::spawn_sim_robot(
+        &net,
+        "twin",
+        drive::Pose2::default(),
+        proto::RobotConfig::default(),
+    )
+    .await?;
     let started = Instant::now();
     // The harness reports ready once the id's token is live, which the first one's is: watch
     // the second one's task instead.
-    let second = tests::spawn_sim_robot(&net, "twin", drive::Pose2::default(), proto::RobotConfig::default()).await?;
-    wait_until(Duration::from_secs(3), "the second robot to give up", || !second.is_running()).await?;
+    let second = tests::spawn_sim_robot(
+        &net,
+        "twin",
+        drive::Pose2::default(),
+        proto::RobotConfig::default(),
+    )
+    .await?;
+    wait_until(Duration::from_secs(3), "the second robot to give up", || !second.is_running())
+        .await?;
     let refused = started.elapsed();
     let error = match second.stop().await {
         Ok(report) => anyhow::bail!("a second robot ran as `twin`: {report:?}"),
@@ -267,7 +343,13 @@ async fn a_robot_refuses_to_start_under_a_live_id() -> anyhow::Result<()> {
     assert!(first.is_running(), "the first robot is untouched");
     // Once the first has stopped, the id is free again.
     first.stop().await?;
-    let again = tests::spawn_sim_robot(&net, "twin", drive::Pose2::default(), proto::RobotConfig::default()).await?;
+    let again = tests::spawn_sim_robot(
+        &net,
+        "twin",
+        drive::Pose2::default(),
+        proto::RobotConfig::default(),
+    )
+    .await?;
     again.stop().await?;
     net.close().await
 }
@@ -275,7 +357,8 @@ async fn a_robot_refuses_to_start_under_a_live_id() -> anyhow::Result<()> {
 /// A client message over 4 096 bytes gets an error frame and the socket stays open; one
 /// over the wire limit (64 KiB) closes it with 1009 "message too big".
 #[tokio::test(flavor = "multi_thread")]
-async fn oversized_websocket_messages_get_an_error_frame_and_the_socket_stays_open() -> anyhow::Result<()> {
+async fn oversized_websocket_messages_get_an_error_frame_and_the_socket_stays_open()
+-> anyhow::Result<()> {
     let fleet = TestFleet::start(1).await?;
     let url = format!("ws://{}/api/ws", fleet.http_addr);
     let (mut socket, _) = tokio_tungstenite::connect_async(url.as_str()).await?;
@@ -287,13 +370,18 @@ async fn oversized_websocket_messages_get_an_error_frame_and_the_socket_stays_op
     let deadline = Instant::now() + Duration::from_secs(5);
     while snapshots < 2 || !saw_error {
         anyhow::ensure!(Instant::now() < deadline, "error {saw_error}, snapshots {snapshots}");
-        let Some(message) = tokio::time::timeout(Duration::from_secs(5), socket.next()).await? else {
+        let Some(message) = tokio::time::timeout(Duration::from_secs(5), socket.next()).await?
+        else {
             anyhow::bail!("the socket closed after an oversized message");
         };
         if let Message::Text(text) = message? {
             match serde_json::from_str::<FleetEvent>(&text)? {
                 FleetEvent::Error { status, error } => {
-                    assert_eq!((status, error.error.as_str()), (413, "message_too_large"), "{error:?}");
+                    assert_eq!(
+                        (status, error.error.as_str()),
+                        (413, "message_too_large"),
+                        "{error:?}"
+                    );
                     saw_error = true;
                 }
                 FleetEvent::Snapshot { .. } => snapshots += 1,
@@ -303,7 +391,8 @@ async fn oversized_websocket_messages_get_an_error_frame_and_the_socket_stays_op
     }
     socket.send(Message::Text("y".repeat(70 * 1024).into())).await?;
     let mut close_code = None;
-    while let Ok(Some(message)) = tokio::time::timeout(Duration::from_secs(5), socket.next()).await {
+    while let Ok(Some(message)) = tokio::time::timeout(Duration::from_secs(5), socket.next()).await
+    {
         match message {
             Ok(Message::Close(frame)) => {
                 close_code = frame.map(|frame| u16::from(frame.code));
@@ -314,7 +403,13 @@ async fn oversized_websocket_messages_get_an_error_frame_and_the_socket_stays_op
         }
     }
     assert_eq!(close_code, Some(1009), "closed with 1009 past the wire limit");
-    assert!(fleet.api.metric(r#"fleet_rejected_inputs_total{source="ws",kind="message_too_large"}"#).await? >= 2.0);
+    assert!(
+        fleet
+            .api
+            .metric(r#"fleet_rejected_inputs_total{source="ws",kind="message_too_large"}"#)
+            .await?
+            >= 2.0
+    );
     fleet.stop().await
 }
 
@@ -332,7 +427,11 @@ async fn writes_are_rate_limited_bodies_are_bounded_and_cors_is_off() -> anyhow:
         match reply.status().as_u16() {
             404 => {}
             429 => {
-                let retry_after = reply.headers().get("retry-after").and_then(|v| v.to_str().ok()).map(str::to_owned);
+                let retry_after = reply
+                    .headers()
+                    .get("retry-after")
+                    .and_then(|v| v.to_str().ok())
+                    .map(str::to_owned);
                 let body: Value = reply.json().await?;
                 limited = Some((n, retry_after, body));
                 break;
@@ -340,23 +439,45 @@ async fn writes_are_rate_limited_bodies_are_bounded_and_cors_is_off() -> anyhow:
             other => anyhow::bail!("write {n}: status {other}"),
         }
     }
-    let (n, retry_after, body) = limited.ok_or_else(|| anyhow::anyhow!("400 writes in {:?}, never limited", started.elapsed()))?;
-    assert!(n >= coordinator::rate_limit::DEFAULT_WRITE_BURST as usize, "limited after only {n} writes");
+    let (n, retry_after, body) = limited
+        .ok_or_else(|| anyhow::anyhow!("400 writes in {:?}, never limited", started.elapsed()))?;
+    assert!(
+        n >= coordinator::rate_limit::DEFAULT_WRITE_BURST as usize,
+        "limited after only {n} writes"
+    );
     assert_eq!(body["error"], "rate_limited", "{body}");
-    assert!(retry_after.as_deref().and_then(|v| v.parse::<u64>().ok()).is_some_and(|s| s >= 1), "{retry_after:?}");
+    assert!(
+        retry_after.as_deref().and_then(|v| v.parse::<u64>().ok()).is_some_and(|s| s >= 1),
+        "{retry_after:?}"
+    );
     // Reads are not limited, and the bucket refills.
     for _ in 0..50 {
         assert_eq!(client.get(format!("{base}/api/robots")).send().await?.status(), 200);
     }
     tokio::time::sleep(Duration::from_millis(200)).await;
     assert_eq!(client.delete(format!("{base}/api/robots/ghost/goal")).send().await?.status(), 404);
-    assert!(fleet.api.metric(r#"fleet_rejected_inputs_total{source="http",kind="rate_limited"}"#).await? >= 1.0);
+    assert!(
+        fleet
+            .api
+            .metric(r#"fleet_rejected_inputs_total{source="http",kind="rate_limited"}"#)
+            .await?
+            >= 1.0
+    );
 
     // Every route refuses a body over 16 KiB, reads included.
     let big = vec![b' '; 20 * 1024];
-    for (method, path) in [("GET", "/api/robots"), ("GET", "/healthz"), ("GET", "/api/openapi.json"), ("DELETE", "/api/robots/r0/goal")] {
+    for (method, path) in [
+        ("GET", "/api/robots"),
+        ("GET", "/healthz"),
+        ("GET", "/api/openapi.json"),
+        ("DELETE", "/api/robots/r0/goal"),
+    ] {
         let method = reqwest::Method::from_bytes(method.as_bytes())?;
-        let reply = client.request(method.clone(), format!("{base}{path}")).body(big.clone()).send().await?;
+        let reply = client
+            .request(method.clone(), format!("{base}{path}"))
+            .body(big.clone())
+            .send()
+            .await?;
         assert_eq!(reply.status(), 413, "{method} {path}");
     }
 
@@ -367,15 +488,24 @@ async fn writes_are_rate_limited_bodies_are_bounded_and_cors_is_off() -> anyhow:
         .header("access-control-request-method", "POST")
         .send()
         .await?;
-    let simple = client.get(format!("{base}/api/robots")).header("origin", "http://evil.example").send().await?;
+    let simple = client
+        .get(format!("{base}/api/robots"))
+        .header("origin", "http://evil.example")
+        .send()
+        .await?;
     for reply in [&preflight, &simple] {
-        let cors: Vec<_> = reply.headers().keys().filter(|name| name.as_str().starts_with("access-control-")).collect();
+        let cors: Vec<_> = reply
+            .headers()
+            .keys()
+            .filter(|name| name.as_str().starts_with("access-control-"))
+            .collect();
         assert!(cors.is_empty(), "CORS headers sent: {cors:?}");
     }
     // Methods a route does not have are 405 with an Allow header.
     let patch = client.patch(format!("{base}/api/estop")).send().await?;
     assert_eq!(patch.status(), 405);
-    let allow = patch.headers().get("allow").and_then(|v| v.to_str().ok()).unwrap_or_default().to_owned();
+    let allow =
+        patch.headers().get("allow").and_then(|v| v.to_str().ok()).unwrap_or_default().to_owned();
     assert!(allow.contains("POST") && allow.contains("DELETE"), "Allow: {allow:?}");
     fleet.stop().await
 }
@@ -394,15 +524,34 @@ async fn the_openapi_document_states_the_bounds_and_statuses() -> anyhow::Result
     assert_eq!(goal["timeout_s"]["maximum"].as_f64(), Some(3600.0));
     assert_eq!(schemas["DriveGoal"]["additionalProperties"], false, "unknown fields are refused");
     let teleop = &schemas["TeleopRequest"]["properties"];
-    assert_eq!((teleop["ttl_ms"]["minimum"].as_u64(), teleop["ttl_ms"]["maximum"].as_u64()), (Some(1), Some(10_000)));
+    assert_eq!(
+        (teleop["ttl_ms"]["minimum"].as_u64(), teleop["ttl_ms"]["maximum"].as_u64()),
+        (Some(1), Some(10_000))
+    );
     assert_eq!(schemas["EstopRequest"]["properties"]["reason"]["maxLength"].as_u64(), Some(256));
     assert_eq!(schemas["RobotId"]["pattern"].as_str(), Some(proto::NAME_PATTERN));
     let routes = [
         ("get", "/api/robots/{id}", &["200", "400", "404", "413", "503"][..]),
-        ("post", "/api/robots/{id}/goal", &["202", "400", "401", "404", "409", "413", "422", "429", "503"]),
-        ("post", "/api/robots/{id}/velocity", &["202", "400", "401", "404", "409", "413", "422", "429", "503"]),
-        ("post", "/api/robots/{id}/estop", &["200", "400", "401", "404", "413", "422", "429", "503"]),
-        ("delete", "/api/robots/{id}/estop", &["200", "400", "401", "404", "413", "422", "429", "503"]),
+        (
+            "post",
+            "/api/robots/{id}/goal",
+            &["202", "400", "401", "404", "409", "413", "422", "429", "503"],
+        ),
+        (
+            "post",
+            "/api/robots/{id}/velocity",
+            &["202", "400", "401", "404", "409", "413", "422", "429", "503"],
+        ),
+        (
+            "post",
+            "/api/robots/{id}/estop",
+            &["200", "400", "401", "404", "413", "422", "429", "503"],
+        ),
+        (
+            "delete",
+            "/api/robots/{id}/estop",
+            &["200", "400", "401", "404", "413", "422", "429", "503"],
+        ),
         ("post", "/api/estop", &["200", "400", "401", "413", "422", "429", "503"]),
         ("delete", "/api/estop", &["200", "400", "401", "413", "422", "429", "503"]),
         ("get", "/api/ws", &["101", "400", "401", "403", "413", "426"]),
@@ -413,9 +562,18 @@ async fn the_openapi_document_states_the_bounds_and_statuses() -> anyhow::Result
             assert!(operation["responses"][status].is_object(), "{method} {path}: no {status}");
         }
         let tags = operation["tags"].as_array().cloned().unwrap_or_default();
-        assert!(tags.iter().all(|tag| tag.as_str().is_some_and(|t| !t.contains("::"))), "{method} {path}: {tags:?}");
-        if let Some(parameter) = operation["parameters"].as_array().and_then(|p| p.first()).filter(|p| p["in"] == "path") {
-            assert_eq!(parameter["schema"]["pattern"].as_str(), Some(proto::NAME_PATTERN), "{method} {path}");
+        assert!(
+            tags.iter().all(|tag| tag.as_str().is_some_and(|t| !t.contains("::"))),
+            "{method} {path}: {tags:?}"
+        );
+        if let Some(parameter) =
+            operation["parameters"].as_array().and_then(|p| p.first()).filter(|p| p["in"] == "path")
+        {
+            assert_eq!(
+                parameter["schema"]["pattern"].as_str(),
+                Some(proto::NAME_PATTERN),
+                "{method} {path}"
+            );
         }
     }
     fleet.stop().await

@@ -140,13 +140,17 @@ impl utoipa::Modify for SharedResponses {
     fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
         use utoipa::openapi::{HeaderBuilder, ObjectBuilder, RefOr, ResponseBuilder, Type};
         let error = |description: &str| {
-            ResponseBuilder::new()
-                .description(description)
-                .content("application/json", utoipa::openapi::Content::new(Some(RefOr::Ref(utoipa::openapi::Ref::from_schema_name("ApiErrorBody")))))
+            ResponseBuilder::new().description(description).content(
+                "application/json",
+                utoipa::openapi::Content::new(Some(RefOr::Ref(
+                    utoipa::openapi::Ref::from_schema_name("ApiErrorBody"),
+                ))),
+            )
         };
         for (path, item) in &mut openapi.paths.paths {
             let asks_the_loop = !matches!(path.as_str(), "/api/openapi.json" | "/api/ws");
-            for operation in [&mut item.get, &mut item.post, &mut item.delete].into_iter().flatten() {
+            for operation in [&mut item.get, &mut item.post, &mut item.delete].into_iter().flatten()
+            {
                 let responses = &mut operation.responses.responses;
                 let mut add = |status: &str, response: ResponseBuilder| {
                     responses.entry(status.to_owned()).or_insert_with(|| response.build().into());
@@ -156,7 +160,12 @@ impl utoipa::Modify for SharedResponses {
                     add("503", error("The coordinator is shutting down (`shutting_down`)."));
                 }
                 if operation.security.is_some() {
-                    add("401", error("A valid `Authorization: Bearer TOKEN` is required (`unauthorized`); only when the coordinator has a token."));
+                    add(
+                        "401",
+                        error(
+                            "A valid `Authorization: Bearer TOKEN` is required (`unauthorized`); only when the coordinator has a token.",
+                        ),
+                    );
                     let retry_after = HeaderBuilder::new()
                         .schema(ObjectBuilder::new().schema_type(Type::Integer).minimum(Some(1)))
                         .description(Some("Seconds until the next write request fits."))
@@ -181,6 +190,7 @@ pub fn openapi_document(field: FieldInfo) -> Result<Value, serde_json::Error> {
         goal[axis]["minimum"] = Value::from(0.0);
         goal[axis]["maximum"] = Value::from(extent);
     }
+    goal["tolerance_rad"]["maximum"] = Value::from(std::f64::consts::PI);
     for path in ["/api/estop", "/api/robots/{id}/estop"] {
         for method in ["post", "delete"] {
             if let Some(body) = doc["paths"][path][method].get_mut("requestBody") {
@@ -197,13 +207,20 @@ pub fn openapi_document(field: FieldInfo) -> Result<Value, serde_json::Error> {
 /// stateful phase) ignore a link without them.
 fn camel_case_links(doc: &mut Value) {
     let Some(paths) = doc["paths"].as_object_mut() else { return };
-    let operations = paths.values_mut().filter_map(Value::as_object_mut).flat_map(|item| item.values_mut());
+    let operations =
+        paths.values_mut().filter_map(Value::as_object_mut).flat_map(|item| item.values_mut());
     for operation in operations {
         let Some(responses) = operation["responses"].as_object_mut() else { continue };
         for response in responses.values_mut() {
-            let Some(links) = response.get_mut("links").and_then(Value::as_object_mut) else { continue };
+            let Some(links) = response.get_mut("links").and_then(Value::as_object_mut) else {
+                continue;
+            };
             for link in links.values_mut().filter_map(Value::as_object_mut) {
-                for (snake, camel) in [("operation_id", "operationId"), ("operation_ref", "operationRef"), ("request_body", "requestBody")] {
+                for (snake, camel) in [
+                    ("operation_id", "operationId"),
+                    ("operation_ref", "operationRef"),
+                    ("request_body", "requestBody"),
+                ] {
                     if let Some(value) = link.remove(snake) {
                         link.insert(camel.to_owned(), value);
                     }
@@ -468,13 +485,15 @@ async fn post_velocity(
     counted(&state, result).map(|goal| (StatusCode::ACCEPTED, Json(goal)))
 }
 
-/// The optional body of an e-stop route: empty, or an [`EstopRequest`] object.
+/// The optional body of an e-stop route: empty (no byte at all), or an [`EstopRequest`]
+/// object. Whitespace alone is not an empty body: it is malformed JSON, like any other text
+/// that is not an object.
 fn estop_reason(
     state: &AppState,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Option<String>, ApiError> {
     match body {
-        Ok(bytes) if bytes.iter().all(u8::is_ascii_whitespace) => Ok(None),
+        Ok(bytes) if bytes.is_empty() => Ok(None),
         body => Ok(decode_body::<EstopRequest>(state, body)?.reason),
     }
 }
@@ -527,8 +546,7 @@ async fn set_robot_estop(
     let robot_id = robot_id(id, state)?;
     let reason = estop_reason(state, body)?;
     tracing::warn!(robot = %robot_id, engaged, reason = reason.as_deref().unwrap_or(""), "robot e-stop via API");
-    let result =
-        state.fleet.ask(|reply| ApiRequest::RobotEstop(robot_id, engaged, reply)).await?;
+    let result = state.fleet.ask(|reply| ApiRequest::RobotEstop(robot_id, engaged, reply)).await?;
     counted(state, result).map(|engaged| Json(EstopView { engaged }))
 }
 
@@ -634,7 +652,13 @@ mod tests {
 
     #[test]
     fn the_bearer_scheme_is_case_insensitive() {
-        for value in ["Bearer s3cret", "bearer s3cret", "BEARER s3cret", "bEaReR   s3cret", " Bearer s3cret "] {
+        for value in [
+            "Bearer s3cret",
+            "bearer s3cret",
+            "BEARER s3cret",
+            "bEaReR   s3cret",
+            " Bearer s3cret ",
+        ] {
             assert_eq!(bearer_token(value), Some("s3cret"), "{value:?}");
         }
         for value in ["Basic s3cret", "Bearers3cret", "Bearer", "", "Token s3cret"] {
@@ -646,9 +670,14 @@ mod tests {
     fn the_document_states_the_field_and_optional_estop_bodies() -> Result<(), serde_json::Error> {
         let doc = openapi_document(FieldInfo { width_m: 5.0, height_m: 2.5 })?;
         let goal = &doc["components"]["schemas"]["DriveGoal"]["properties"];
-        assert_eq!((goal["x_m"]["minimum"].as_f64(), goal["x_m"]["maximum"].as_f64()), (Some(0.0), Some(5.0)));
+        assert_eq!(
+            (goal["x_m"]["minimum"].as_f64(), goal["x_m"]["maximum"].as_f64()),
+            (Some(0.0), Some(5.0))
+        );
         assert_eq!(goal["y_m"]["maximum"].as_f64(), Some(2.5));
         assert_eq!(goal["tolerance_m"]["exclusiveMinimum"].as_f64(), Some(0.0), "{goal}");
+        assert_eq!(goal["tolerance_rad"]["maximum"].as_f64(), Some(std::f64::consts::PI));
+        assert_eq!(goal["tolerance_rad"]["exclusiveMinimum"].as_f64(), Some(0.0), "{goal}");
         for path in ["/api/estop", "/api/robots/{id}/estop"] {
             for method in ["post", "delete"] {
                 let operation = &doc["paths"][path][method];
@@ -660,11 +689,16 @@ mod tests {
         }
         let read = &doc["paths"]["/api/robots"]["get"]["responses"];
         assert!(read["413"].is_object() && read["429"].is_null() && read["401"].is_null());
-        let link = &doc["paths"]["/api/robots/{id}"]["get"]["responses"]["200"]["links"]["PostGoal"];
+        let link =
+            &doc["paths"]["/api/robots/{id}"]["get"]["responses"]["200"]["links"]["PostGoal"];
         assert_eq!(link["operationId"], "post_goal", "{link}");
         assert!(link.get("operation_id").is_none(), "{link}");
-        let tags: Vec<&str> =
-            doc["tags"].as_array().into_iter().flatten().filter_map(|t| t["name"].as_str()).collect();
+        let tags: Vec<&str> = doc["tags"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|t| t["name"].as_str())
+            .collect();
         assert!(tags.iter().all(|tag| !tag.contains("::")), "{tags:?}");
         Ok(())
     }

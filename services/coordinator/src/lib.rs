@@ -123,7 +123,9 @@ pub async fn start(
         api_token: config.api_token.map(Arc::from),
         shutdown: shutdown.clone(),
         field: config.field,
-        limiter: config.write_rate_limit.map(|limit| Arc::new(rate_limit::ClientLimiter::new(limit))),
+        limiter: config
+            .write_rate_limit
+            .map(|limit| Arc::new(rate_limit::ClientLimiter::new(limit))),
     };
     let app = api::router(state);
     let tasks = TaskTracker::new();

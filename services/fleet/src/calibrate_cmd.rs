@@ -67,11 +67,13 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
         );
         say!(
             "  straight run: {:.3} m measured, ticks {:?}",
-            report.straight.reference, report.straight.total_ticks
+            report.straight.reference,
+            report.straight.total_ticks
         );
         say!(
             "  spin run:     {:.3} rad measured, ticks {:?}",
-            report.spin.reference, report.spin.total_ticks
+            report.spin.reference,
+            report.spin.total_ticks
         );
         say!("  {:<22} {:>12} {:>12} {:>12}", "", "configured", "calibrated", "true");
         say!(

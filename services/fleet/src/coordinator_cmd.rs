@@ -163,7 +163,8 @@ pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
         Some(Ok(running)) => running,
         Some(Err(error)) => {
             close_sessions([robots, router]).await;
-            return Err(error).with_context(|| format!("starting the coordinator on {}", args.http));
+            return Err(error)
+                .with_context(|| format!("starting the coordinator on {}", args.http));
         }
         None => {
             close_sessions([robots, router]).await;

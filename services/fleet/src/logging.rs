@@ -18,9 +18,9 @@
 //! stalled stdout, or panics on a closed one) and waits up to 1.1 s.
 
 use std::io::Write;
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
-use std::sync::OnceLock;
 use std::time::Duration;
 
 /// Log lines queued for the writer thread at most; more are dropped (and counted).
@@ -66,8 +66,9 @@ fn write_lines(entries: Receiver<Entry>, mut out: impl Write) {
 /// A queue of `capacity` lines to a new writer thread over `out`.
 fn spawn_writer(capacity: usize, out: impl Write + Send + 'static) -> SyncSender<Entry> {
     let (sender, entries) = mpsc::sync_channel(capacity);
-    let spawned =
-        std::thread::Builder::new().name("log-writer".into()).spawn(move || write_lines(entries, out));
+    let spawned = std::thread::Builder::new()
+        .name("log-writer".into())
+        .spawn(move || write_lines(entries, out));
     if spawned.is_err() {
         // No thread, no logs: the receiver is gone, so every line counts as dropped.
         FAILED.fetch_add(1, Ordering::Relaxed);
@@ -158,7 +159,8 @@ pub fn flush(timeout: Duration) {
     let (dropped, failed) = (dropped_lines(), failed_writes());
     if dropped + failed > 0 {
         // Through the queue too: a direct write could block on a stalled stderr.
-        let line = format!("fleet: {dropped} log lines dropped (queue full), {failed} failed writes\n");
+        let line =
+            format!("fleet: {dropped} log lines dropped (queue full), {failed} failed writes\n");
         let _ = queue.try_send(Entry::Line(line.into_bytes()));
     }
 }

@@ -138,7 +138,9 @@ pub fn shutdown_on_signal_after(close_first: CloseFirst) -> CancellationToken {
         Ok(_) => {
             let _ = ready.recv_timeout(Duration::from_secs(2));
         }
-        Err(error) => tracing::warn!(%error, "no signal thread: Ctrl-C and SIGTERM kill the process"),
+        Err(error) => {
+            tracing::warn!(%error, "no signal thread: Ctrl-C and SIGTERM kill the process")
+        }
     }
     token
 }
@@ -168,7 +170,10 @@ async fn wait_for_signal(registered: std::sync::mpsc::SyncSender<()>) {
 }
 
 /// Runs `step` unless `shutdown` comes first: `None` when it did (the step is dropped).
-pub async fn unless_shut_down<F: Future>(shutdown: &CancellationToken, step: F) -> Option<F::Output> {
+pub async fn unless_shut_down<F: Future>(
+    shutdown: &CancellationToken,
+    step: F,
+) -> Option<F::Output> {
     tokio::select! {
         biased;
         _ = shutdown.cancelled() => None,
@@ -187,7 +192,10 @@ pub async fn wind_down<F: Future>(shutdown: &CancellationToken, part: F) -> Opti
     match tokio::time::timeout(SHUTDOWN_GRACE, part).await {
         Ok(output) => Some(output),
         Err(_) => {
-            tracing::warn!(grace_s = SHUTDOWN_GRACE.as_secs_f64(), "still busy after the shutdown grace; dropped");
+            tracing::warn!(
+                grace_s = SHUTDOWN_GRACE.as_secs_f64(),
+                "still busy after the shutdown grace; dropped"
+            );
             None
         }
     }

@@ -96,7 +96,9 @@ pub fn replay(
 fn fixed6(value: f64) -> String {
     let text = format!("{value:.6}");
     match text.strip_prefix('-') {
-        Some(magnitude) if magnitude.bytes().all(|b| b == b'0' || b == b'.') => magnitude.to_owned(),
+        Some(magnitude) if magnitude.bytes().all(|b| b == b'0' || b == b'.') => {
+            magnitude.to_owned()
+        }
         _ => text,
     }
 }
@@ -169,7 +171,8 @@ mod tests {
 
     #[test]
     fn a_byte_order_mark_is_accepted() {
-        let (loops, _) = run("\u{feff}d0,d1,d2,d3\n20,-20,-20,20\n").expect("a BOM before the header");
+        let (loops, _) =
+            run("\u{feff}d0,d1,d2,d3\n20,-20,-20,20\n").expect("a BOM before the header");
         assert_eq!(loops, 1);
         assert_eq!(run("\u{feff}d0,d1,d2,d3\n1,2,3,4\n").map(|(loops, _)| loops).ok(), Some(1));
         assert!(run("d0,\u{feff}d1,d2,d3\n1,2,3,4\n").is_err(), "only a leading BOM");

@@ -81,7 +81,8 @@ where
         .enable_all()
         .build()
         .context("starting tokio")?;
-    let result = runtime.block_on(async { tokio::spawn(main).await.context("main task panicked")? });
+    let result =
+        runtime.block_on(async { tokio::spawn(main).await.context("main task panicked")? });
     // Tasks still running (a zenoh callback's, a blocking read) never hold up the exit.
     runtime.shutdown_timeout(EXIT_TIMEOUT);
     result

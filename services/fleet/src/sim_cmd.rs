@@ -121,7 +121,9 @@ pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
     };
     // `robot::run` stops at the shutdown token; dropped after the grace (still starting up),
     // its guard stops the motors all the same.
-    let result = wind_down(&shutdown, robot::run(service, session.clone(), hardware, shutdown.clone())).await;
+    let result =
+        wind_down(&shutdown, robot::run(service, session.clone(), hardware, shutdown.clone()))
+            .await;
     close_sessions([session]).await;
     if let Some(result) = result {
         let report = result?;

@@ -114,7 +114,10 @@ fn help_lists_only_subcommands_that_exist() {
     assert!(commands.len() >= 6, "{help}");
     for command in commands {
         let sub = fleet().args([command, "--help"]).output().expect("runs");
-        assert!(sub.status.success(), "`fleet {command} --help` fails: it is listed but does not exist");
+        assert!(
+            sub.status.success(),
+            "`fleet {command} --help` fails: it is listed but does not exist"
+        );
     }
 }
 
@@ -142,7 +145,11 @@ fn argument_errors_come_before_the_banner() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("encoder_noise_ticks"), "{stderr}");
-    assert!(output.stdout.is_empty(), "banner printed: {}", String::from_utf8_lossy(&output.stdout));
+    assert!(
+        output.stdout.is_empty(),
+        "banner printed: {}",
+        String::from_utf8_lossy(&output.stdout)
+    );
 }
 
 /// `--http localhost:PORT` is a valid address: the demo starts and serves on loopback.
@@ -204,7 +211,8 @@ fn replay_reads_spreadsheet_csv_and_prints_clean_numbers() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success());
     assert!(stderr.contains("out of range") && !stderr.contains("not an integer"), "{stderr}");
-    let square = fleet().args(["replay", "--ticks", &example("square_drive.csv")]).output().expect("runs");
+    let square =
+        fleet().args(["replay", "--ticks", &example("square_drive.csv")]).output().expect("runs");
     let stdout = String::from_utf8_lossy(&square.stdout);
     assert!(!stdout.contains("-0.000000"), "a signed zero in the output");
 }

@@ -85,7 +85,10 @@ fn spawn(
 async fn a_robot_keeps_driving(output: Output, log: &str) -> anyhow::Result<()> {
     let net = TestNet::start().await?;
     let observer = net.client().await?;
-    let id = RobotId::new(format!("pipe-{}", if output == Output::Closed { "closed" } else { "stalled" }))?;
+    let id = RobotId::new(format!(
+        "pipe-{}",
+        if output == Output::Closed { "closed" } else { "stalled" }
+    ))?;
     let poses: Watch<Pose> = Watch::subscribe(&observer, robot_key(&id, RobotTopic::Pose)).await?;
     let truth: Watch<Pose> = Watch::subscribe(&observer, robot_key(&id, RobotTopic::Truth)).await?;
     let args = ["robot", "--id", id.as_str(), "--mode", "client", "--connect", net.endpoint()];
@@ -102,32 +105,38 @@ async fn a_robot_keeps_driving(output: Output, log: &str) -> anyhow::Result<()> 
     assert!(rate_hz > 36.0, "{output:?}: pose rate {rate_hz:.1} Hz with its logs going nowhere");
     assert!(child.exited()?.is_none(), "{output:?}: the robot died");
     let start_x_m = truth.latest().map_or(f64::NAN, |pose| pose.x_m);
-    let goals = GoalStream::start(observer.clone(), id.clone(), floor_goal(0.3, 0.0, 0.0), GOAL_PERIOD);
+    let goals =
+        GoalStream::start(observer.clone(), id.clone(), floor_goal(0.3, 0.0, 0.0), GOAL_PERIOD);
     tokio::time::sleep(Duration::from_secs(1)).await;
     goals.stop().await?;
     let moved_x_m = truth.latest().map_or(f64::NAN, |pose| pose.x_m) - start_x_m;
     assert!(moved_x_m > 0.1, "{output:?}: moved {moved_x_m:.3} m in 1 s of 0.3 m/s goals");
     let (status, took) = child.terminate(Duration::from_secs(2)).await?;
     assert!(status.success(), "{output:?}: exit {status} after SIGTERM");
-    println!("robot, output {output:?}, RUST_LOG={log}: {rate_hz:.1} Hz, exit 0 {took:.2?} after SIGTERM");
+    println!(
+        "robot, output {output:?}, RUST_LOG={log}: {rate_hz:.1} Hz, exit 0 {took:.2?} after SIGTERM"
+    );
     net.close().await
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn a_robot_logging_into_a_closed_pipe_keeps_driving_and_stops_on_sigterm() -> anyhow::Result<()> {
+async fn a_robot_logging_into_a_closed_pipe_keeps_driving_and_stops_on_sigterm()
+-> anyhow::Result<()> {
     a_robot_keeps_driving(Output::Closed, "debug").await
 }
 
 /// Zenoh's trace logging fills a 64 KiB pipe buffer within a second; nobody reads it.
 #[tokio::test(flavor = "multi_thread")]
-async fn a_robot_logging_into_a_stalled_pipe_keeps_driving_and_stops_on_sigterm() -> anyhow::Result<()> {
+async fn a_robot_logging_into_a_stalled_pipe_keeps_driving_and_stops_on_sigterm()
+-> anyhow::Result<()> {
     a_robot_keeps_driving(Output::Stalled, "trace").await
 }
 
 /// The coordinator with its logs into a closed pipe keeps answering (requests that log a
 /// WARN included) and exits 0 on SIGTERM within 2 s.
 #[tokio::test(flavor = "multi_thread")]
-async fn a_coordinator_logging_into_a_closed_pipe_keeps_serving_and_stops_on_sigterm() -> anyhow::Result<()> {
+async fn a_coordinator_logging_into_a_closed_pipe_keeps_serving_and_stops_on_sigterm()
+-> anyhow::Result<()> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let http = format!("127.0.0.1:{port}");
     let zenoh = transport::free_loopback_endpoint()?;
@@ -156,8 +165,10 @@ async fn a_coordinator_logging_into_a_closed_pipe_keeps_serving_and_stops_on_sig
 
 /// `fleet sim --robots 1 --mode peer 2>&1 | head -2` aborted with exit 134.
 #[tokio::test(flavor = "multi_thread")]
-async fn a_sim_logging_into_a_closed_pipe_keeps_running_and_stops_on_sigterm() -> anyhow::Result<()> {
-    let (mut child, _) = spawn(&["sim", "--robots", "1", "--mode", "peer"], "debug", Output::Closed)?;
+async fn a_sim_logging_into_a_closed_pipe_keeps_running_and_stops_on_sigterm() -> anyhow::Result<()>
+{
+    let (mut child, _) =
+        spawn(&["sim", "--robots", "1", "--mode", "peer"], "debug", Output::Closed)?;
     tokio::time::sleep(Duration::from_secs(3)).await;
     assert_eq!(child.exited()?, None, "the sim died with its logs going nowhere");
     let (status, took) = child.terminate(Duration::from_secs(2)).await?;
@@ -186,7 +197,10 @@ fn replay_into_a_reader_that_goes_away_exits_quietly() -> anyhow::Result<()> {
         .spawn()?;
     let stdout = child.stdout.take().ok_or_else(|| anyhow::anyhow!("no stdout"))?;
     let mut lines = BufReader::new(stdout).lines();
-    assert_eq!(lines.next().transpose()?.as_deref(), Some("loop,x_m,y_m,heading_rad,slip_residual_m"));
+    assert_eq!(
+        lines.next().transpose()?.as_deref(),
+        Some("loop,x_m,y_m,heading_rad,slip_residual_m")
+    );
     assert!(lines.next().transpose()?.is_some_and(|row| row.starts_with("0,")));
     drop(lines);
     let output = child.wait_with_output()?;

@@ -79,7 +79,8 @@ async fn the_api_token_never_reaches_a_log_line() -> anyhow::Result<()> {
     let client = reqwest::Client::builder().timeout(Duration::from_secs(2)).build()?;
     let base = format!("http://{http}");
     let deadline = Instant::now() + Duration::from_secs(20);
-    while !client.get(format!("{base}/healthz")).send().await.is_ok_and(|r| r.status().is_success()) {
+    while !client.get(format!("{base}/healthz")).send().await.is_ok_and(|r| r.status().is_success())
+    {
         anyhow::ensure!(Instant::now() < deadline, "the coordinator never answered");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
@@ -104,6 +105,11 @@ async fn the_api_token_never_reaches_a_log_line() -> anyhow::Result<()> {
     let _ = std::fs::remove_file(&log_path);
     assert!(text.lines().count() > 100, "trace logging wrote {} lines", text.lines().count());
     let leaks: Vec<&str> = text.lines().filter(|line| line.contains(SECRET)).collect();
-    assert!(leaks.is_empty(), "the token is in {} log lines, e.g. {:?}", leaks.len(), leaks.first());
+    assert!(
+        leaks.is_empty(),
+        "the token is in {} log lines, e.g. {:?}",
+        leaks.len(),
+        leaks.first()
+    );
     Ok(())
 }

@@ -290,8 +290,10 @@ pub async fn run<H: Hardware>(
         // Everything is encoded before the first put, then the observers' samples (truth,
         // status) are queued first and the express pose last: the pose's flush carries them
         // in the same batch, usually one write per tick.
-        let pose =
-            proto::encode(&Pose { incarnation, ..odometry_pose(id, seq, stamp_ms, &out.odometry) })?;
+        let pose = proto::encode(&Pose {
+            incarnation,
+            ..odometry_pose(id, seq, stamp_ms, &out.odometry)
+        })?;
         let truth = match hardware.ground_truth() {
             Some(truth) => Some(proto::encode(&truth_pose(id, seq, stamp_ms, &truth))?),
             None => None,
@@ -335,12 +337,8 @@ async fn refuse_duplicate_id(session: &Session, id: &RobotId) -> Result<(), Serv
         if attempt > 0 {
             tokio::time::sleep(ID_CHECK_RETRY).await;
         }
-        let replies = session
-            .liveliness()
-            .get(&key)
-            .timeout(ID_CHECK_TIMEOUT)
-            .await
-            .map_err(zenoh_error)?;
+        let replies =
+            session.liveliness().get(&key).timeout(ID_CHECK_TIMEOUT).await.map_err(zenoh_error)?;
         let mut live = false;
         while let Ok(reply) = replies.recv_async().await {
             live |= reply.result().is_ok();

@@ -168,7 +168,10 @@ mod tests {
         assert!(engaged);
         assert_eq!(effects.first(), Some(&Effect::SendRobotEstop(id("r0"), true)));
         let goal_status = fleet.goal(&id("r0")).expect("kept");
-        assert_eq!((goal_status.goal_id, goal_status.state), (accepted.goal_id, GoalState::Aborted));
+        assert_eq!(
+            (goal_status.goal_id, goal_status.state),
+            (accepted.goal_id, GoalState::Aborted)
+        );
         assert!(
             effects.iter().any(|e| matches!(e, Effect::SendVelocity(_, v) if v.vx_m_per_s == 0.0)),
             "the aborted goal sends one stop"
@@ -196,11 +199,16 @@ mod tests {
 
     #[test]
     fn an_estop_the_robot_reports_refuses_goals() {
-        for estop in [EstopState { fleet: false, robot: true }, EstopState { fleet: true, robot: false }] {
+        for estop in
+            [EstopState { fleet: false, robot: true }, EstopState { fleet: true, robot: false }]
+        {
             let mut fleet = fleet_with_r0();
             fleet.on_status(status("r0", estop), 5);
             let refused = fleet.set_goal(&id("r0"), goal(), 10);
-            assert!(matches!(refused, Err(FleetError::RobotEstopped { .. })), "{estop:?}: {refused:?}");
+            assert!(
+                matches!(refused, Err(FleetError::RobotEstopped { .. })),
+                "{estop:?}: {refused:?}"
+            );
             fleet.on_status(status("r0", EstopState::default()), 20);
             assert!(fleet.set_goal(&id("r0"), goal(), 30).is_ok(), "{estop:?}: released");
         }
