@@ -90,6 +90,9 @@ pub struct RobotStatus {
     /// status says so. Robots always send `false`; absent means `false`.
     #[serde(default)]
     pub replay: bool,
+    /// The robot service's run, as in [`crate::Pose::incarnation`] (0 when not set).
+    #[serde(default)]
+    pub incarnation: u64,
 }
 
 impl RobotStatus {

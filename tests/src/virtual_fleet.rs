@@ -364,6 +364,11 @@ impl VirtualFleet {
                         robot.core.set_estop(EstopScope::Fleet, engaged);
                     }
                 }
+                Effect::SendRobotEstop(robot_id, engaged) => {
+                    if let Some(robot) = self.robots.iter_mut().find(|robot| robot.id == robot_id) {
+                        robot.core.set_estop(EstopScope::Robot, engaged);
+                    }
+                }
                 Effect::Broadcast(FleetEvent::Goal { goal }) => self.goal_events.push(goal),
                 Effect::Broadcast(_) => {}
             }

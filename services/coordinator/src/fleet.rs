@@ -20,6 +20,7 @@
 
 use std::collections::BTreeMap;
 
+use crate::incarnation::Incarnations;
 use drive::{ControllerConfig, GoalPose, GoalTracker};
 use proto::{
     ContactEvent, ContactWith, DriveGoal, FieldInfo, FleetEvent, FleetSnapshot, Frame, GoalState,
@@ -81,6 +82,8 @@ pub enum Effect {
     SendVelocity(RobotId, VelocityGoal),
     /// Publish the fleet-wide e-stop state.
     SendEstop(bool),
+    /// Publish one robot's e-stop state on its `…/estop` key.
+    SendRobotEstop(RobotId, bool),
     /// Broadcast to WebSocket clients.
     Broadcast(FleetEvent),
 }
@@ -132,6 +135,19 @@ pub enum FleetError {
     /// The robot's latest status says it is played back from a recording (`fleet play`).
     #[error("robot `{0}` is a recording played back, not a robot; it takes no commands")]
     Replay(RobotId),
+    /// The robot's own e-stop is engaged, or the robot reports a latched e-stop.
+    #[error("robot `{robot_id}` is e-stopped ({by}); release it first")]
+    RobotEstopped {
+        /// The robot.
+        robot_id: RobotId,
+        /// Who holds it: the coordinator, or the robot's report of its fleet or robot latch.
+        by: &'static str,
+    },
+    /// Two robot processes publish under this id.
+    #[error(
+        "two robot processes are publishing as `{0}`; goals are refused until only one is left"
+    )]
+    DuplicateId(RobotId),
 }
 
 #[derive(Debug, Clone)]
@@ -165,6 +181,10 @@ struct RobotEntry {
     held_back: bool,
     /// Contact events received from the robot.
     contacts: u64,
+    /// The robot-service runs heard under this id (duplicate detection).
+    incarnations: Incarnations,
+    /// The coordinator holds this robot's own e-stop engaged.
+    estop_engaged: bool,
 }
 
 impl RobotEntry {
@@ -182,6 +202,8 @@ impl RobotEntry {
             commanded_m_per_s: None,
             held_back: false,
             contacts: 0,
+            incarnations: Incarnations::default(),
+            estop_engaged: false,
         }
     }
 
@@ -245,6 +267,9 @@ pub struct FleetCounters {
     pub contacts_robot: u64,
     /// Contact events robots reported with the wall.
     pub contacts_wall: u64,
+    /// Robots flagged now as published by two processes (a gauge, filled by
+    /// [`Fleet::counters`]).
+    pub duplicate_id_robots: u64,
 }
 
 /// The fleet's state.
@@ -283,7 +308,7 @@ impl Fleet {
     }
     /// Counters for metrics.
     pub fn counters(&self) -> FleetCounters {
-        self.counters
+        FleetCounters { duplicate_id_robots: self.duplicate_id_count(), ..self.counters }
     }
     /// Whether the fleet e-stop is engaged.
     pub fn estop_engaged(&self) -> bool {
@@ -310,6 +335,7 @@ impl Fleet {
         let entry = self.robots.entry(pose.robot_id.clone()).or_insert_with(RobotEntry::new);
         entry.last_pose_ms = Some(now_ms);
         entry.last_seen_ms = Some(now_ms);
+        entry.incarnations.observe(pose.incarnation, now_ms);
         entry.pose = Some(pose.clone());
         self.pending_poses.insert(pose.robot_id.clone(), pose.clone());
         let mut effects = Vec::new();
@@ -328,6 +354,7 @@ impl Fleet {
     pub fn on_status(&mut self, status: RobotStatus, now_ms: u64) -> Vec<Effect> {
         let entry = self.robots.entry(status.robot_id.clone()).or_insert_with(RobotEntry::new);
         entry.last_seen_ms = Some(now_ms);
+        entry.incarnations.observe(status.incarnation, now_ms);
         entry.status = Some(status.clone());
         vec![Effect::Broadcast(FleetEvent::Status { status })]
     }
@@ -401,6 +428,9 @@ impl Fleet {
                 robot_id: robot_id.clone(),
                 reason: "no pose yet",
             });
+        }
+        if let Some(refusal) = self.robot_refusal(robot_id) {
+            return Err(refusal);
         }
         let limits = entry.limits(&self.config.controller);
         self.check_target(robot_id, &goal, limits.footprint_radius_m)?;
@@ -573,6 +603,9 @@ impl Fleet {
             });
         }
         refuse_replay(robot_id, entry)?;
+        if let Some(refusal) = self.robot_refusal(robot_id) {
+            return Err(refusal);
+        }
         let mut effects = Vec::new();
         self.end_goal(robot_id, GoalState::Preempted, Some("teleop".into()), now_ms, &mut effects);
         let until_ms = now_ms.saturating_add(u64::from(request.ttl_ms));
@@ -789,8 +822,12 @@ fn view(robot_id: &RobotId, entry: &RobotEntry, controller: &ControllerConfig) -
         footprint_radius_m: entry.limits(controller).footprint_radius_m,
         held_back: entry.held_back,
         contacts: entry.contacts,
+        estop_engaged: entry.estop_engaged,
+        duplicate_id: entry.incarnations.duplicate(),
     }
 }
+
+mod safety;
 
 #[cfg(test)]
 mod tests;
