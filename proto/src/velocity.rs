@@ -64,7 +64,11 @@ pub struct VelocityGoal {
         schema(pattern = "^[A-Za-z0-9_-]{1,64}$", min_length = 1, max_length = 64)
     )]
     pub sender: String,
-    /// Sender's wall clock when the goal was sent, in ms since the Unix epoch, if known.
+    /// Sender's wall clock when the goal was sent, in ms since the Unix epoch, if known. The
+    /// robot never compares it with its own clock: it refuses a goal that arrives more than
+    /// `ttl_ms` later than the fastest delivery it has seen from the same `sender` (delayed in
+    /// transit), and the first stamped goal from a sender only calibrates that (it is refused
+    /// with `calibrating`). Leave it out for one-shot commands.
     #[serde(default)]
     pub stamp_ms: Option<u64>,
 }

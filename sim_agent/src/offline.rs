@@ -44,7 +44,7 @@ impl OfflineRobot {
 
     /// Offers a goal as if it had just arrived.
     pub fn offer(&mut self, goal: &VelocityGoal) -> Result<(), GoalRejection> {
-        self.core.offer_goal(goal, self.now_s, 0)
+        self.core.offer_goal(goal, self.now_s)
     }
 
     /// One loop of `dt_s`.

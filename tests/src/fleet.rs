@@ -50,6 +50,7 @@ pub struct TestFleet {
     world: SharedWorld,
     world_stop: CancellationToken,
     world_task: Option<tokio::task::JoinHandle<()>>,
+    clock_offsets_ms: BTreeMap<String, i64>,
 }
 
 /// Options of a test fleet.
@@ -59,6 +60,9 @@ pub struct FleetOptions {
     pub api_token: Option<String>,
     /// Configurations of particular robots (by id); the others get the default robot.
     pub robots: BTreeMap<String, RobotConfig>,
+    /// How far particular robots' wall clocks are from the host's, ms (robots on machines
+    /// whose clocks are off); the others' are right.
+    pub clock_offsets_ms: BTreeMap<String, i64>,
 }
 
 impl TestFleet {
@@ -96,6 +100,7 @@ impl TestFleet {
             world,
             world_stop,
             world_task: Some(world_task),
+            clock_offsets_ms: options.clock_offsets_ms,
         };
         let configs: Vec<RobotConfig> = (0..n)
             .map(|idx| options.robots.get(&format!("r{idx}")).cloned().unwrap_or_default())
@@ -128,6 +133,7 @@ impl TestFleet {
             start_pose: start,
             robot,
             world: Some(self.world.clone()),
+            wall_clock_offset_ms: self.clock_offsets_ms.get(id).copied().unwrap_or(0),
             ..SimRobotOptions::new(id)?
         };
         let handle = spawn_sim_robot_with(&self.net, options).await?;

@@ -58,6 +58,8 @@ pub struct SimRobotOptions {
     pub world: Option<SharedWorld>,
     /// Publish the raw encoder deltas on `…/ticks` (off by default, as in the service).
     pub publish_ticks: bool,
+    /// How far the robot's wall clock is from the host's, ms (a robot on another machine).
+    pub wall_clock_offset_ms: i64,
 }
 
 impl SimRobotOptions {
@@ -73,6 +75,7 @@ impl SimRobotOptions {
             session: RobotSession::Own,
             world: None,
             publish_ticks: false,
+            wall_clock_offset_ms: 0,
         })
     }
 }
@@ -105,6 +108,7 @@ pub async fn spawn_sim_robot_with(
         start_pose: options.start_pose,
         status_period_s: options.status_period_s,
         publish_ticks: options.publish_ticks,
+        wall_clock_offset_ms: options.wall_clock_offset_ms,
         ..RobotServiceConfig::new(options.id.clone())
     };
     let shutdown = CancellationToken::new();

@@ -195,12 +195,11 @@ impl VirtualFleet {
     pub fn step(&mut self) {
         let dt_s = self.loop_period_s;
         let received_s = self.now_s();
-        let wall_ms = self.now_ms();
         self.in_flight.push_back(std::mem::take(&mut self.outgoing));
         while self.in_flight.len() > self.command_delay_loops {
             for (idx, goal) in self.in_flight.pop_front().unwrap_or_default() {
                 // A rejected goal is counted by the robot itself, as on the real one.
-                let _ = self.robots[idx].core.offer_goal(&goal, received_s, wall_ms);
+                let _ = self.robots[idx].core.offer_goal(&goal, received_s);
             }
         }
         self.world.step(dt_s);

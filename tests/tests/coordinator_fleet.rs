@@ -412,3 +412,28 @@ async fn openapi_covers_every_route_and_the_token_guards_writes() -> anyhow::Res
     drop(ws);
     fleet.stop().await
 }
+
+/// Robots whose wall clocks are 2 s behind and 2 s ahead of the coordinator's (robots on
+/// other machines) follow its goals: nothing compares two hosts' clocks.
+#[tokio::test(flavor = "multi_thread")]
+async fn robots_with_clocks_two_seconds_off_either_way_follow_goals() -> anyhow::Result<()> {
+    let options = FleetOptions {
+        clock_offsets_ms: [("r0".to_owned(), -2_000), ("r1".to_owned(), 2_000)].into(),
+        ..FleetOptions::default()
+    };
+    let fleet = TestFleet::start_with(2, options).await?;
+    for id in ["r0", "r1"] {
+        let start = fleet.truth(id).expect("truth");
+        // Both the same way, so their targets stay as far apart as their starts.
+        let y_m = start.y_m + 0.5;
+        fleet.api.post_goal(id, json!({"x_m": start.x_m, "y_m": y_m, "heading_rad": 0.3})).await?;
+    }
+    for id in ["r0", "r1"] {
+        let goal = fleet.wait_goal_terminal(id, Duration::from_secs(10)).await?;
+        assert_eq!(goal.state, GoalState::Succeeded, "{id}: {goal:?}");
+        let status = fleet.status(id).expect("status");
+        // At most the one goal that calibrated the coordinator's delivery time was refused.
+        assert!(status.rejected_goals <= 1, "{id}: {status:?}");
+    }
+    fleet.stop().await
+}

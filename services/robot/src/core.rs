@@ -13,12 +13,12 @@
 //! Motion safety:
 //! - a goal is live from its receipt for `min(ttl_ms, cmd_timeout)`; with no live goal the
 //!   powers are 0 on the next tick and stay 0 until a fresh goal arrives (the watchdog);
-//! - a goal with a stale `stamp_ms`, or a `seq` not newer than the last one accepted from its
-//!   sender, is rejected; so is anything non-finite or beyond the configured limits;
+//! - a goal with a `seq` not newer than the last one accepted from its sender is rejected, and
+//!   so is one that arrived later than its `ttl_ms` beyond the fastest delivery seen from that
+//!   sender (judged without comparing the two hosts' clocks: see [`senders`]); so is anything
+//!   non-finite or beyond the configured limits;
 //! - an e-stop (fleet-wide or this robot's) latches the powers at 0 and drops the current goal
 //!   until that scope is explicitly released.
-
-use std::collections::BTreeMap;
 
 use drive::{
     DriveConfig, Integrator, LagFeedforward, Mixer, Odometry, OdometryStep, Pose2, SlewLimiter,
@@ -26,9 +26,10 @@ use drive::{
 };
 use proto::{EstopState, Frame, ProtoError, VelocityGoal, WatchdogState};
 
-/// Largest number of distinct senders whose last `seq` is remembered; the oldest is
-/// forgotten beyond it (bounded memory however many senders appear).
-pub const MAX_TRACKED_SENDERS: usize = 256;
+pub mod senders;
+
+pub use senders::{LATE_GOALS_BEFORE_RELEARN, MAX_TRACKED_SENDERS};
+use senders::{Senders, Timing};
 
 /// Settings of the core, derived from the robot's configuration.
 #[derive(Debug, Clone, Copy)]
@@ -86,14 +87,23 @@ pub enum GoalRejection {
         /// Last accepted seq.
         last: u64,
     },
-    /// `stamp_ms` is older than its ttl on arrival.
-    #[error("expired on arrival: {age_ms} ms old with ttl {ttl_ms} ms")]
+    /// Arrived more than its ttl later than the fastest delivery seen from its sender.
+    #[error(
+        "expired on arrival: {late_ms} ms later than `{sender}`'s fastest delivery, ttl {ttl_ms} ms"
+    )]
     Expired {
-        /// Age at receipt, ms.
-        age_ms: u64,
+        /// Sender.
+        sender: String,
+        /// How much later than the sender's fastest delivery, ms.
+        late_ms: u64,
         /// Its ttl, ms.
         ttl_ms: u32,
     },
+    /// The sender's first stamped goal: it only calibrates how late its goals arrive.
+    #[error(
+        "first stamped goal from `{0}`: it calibrates the sender's delivery time and is not applied"
+    )]
+    Calibrating(String),
     /// An e-stop is latched; goals are dropped until it is released.
     #[error("e-stop engaged")]
     Estopped,
@@ -106,6 +116,7 @@ impl GoalRejection {
             GoalRejection::Invalid(error) => error.kind(),
             GoalRejection::StaleSeq { .. } => "stale_seq",
             GoalRejection::Expired { .. } => "expired",
+            GoalRejection::Calibrating(_) => "calibrating",
             GoalRejection::Estopped => "estopped",
         }
     }
@@ -159,8 +170,7 @@ pub struct RobotCore {
     lag: LagFeedforward,
     applied: WheelPowers,
     goal: Option<LiveGoal>,
-    last_seq_by_sender: BTreeMap<String, (u64, u64)>,
-    accept_order: u64,
+    senders: Senders,
     estop: EstopState,
     watchdog: WatchdogState,
     counters: Counters,
@@ -188,8 +198,7 @@ impl RobotCore {
             ),
             applied: [0.0; 4],
             goal: None,
-            last_seq_by_sender: BTreeMap::new(),
-            accept_order: 0,
+            senders: Senders::default(),
             estop: EstopState::default(),
             watchdog: WatchdogState::Idle,
             counters: Counters::default(),
@@ -199,18 +208,17 @@ impl RobotCore {
         }
     }
 
-    /// Offers a decoded goal that arrived at loop time `received_s`. `now_wall_ms` is the
-    /// robot's wall clock, used only to check a goal's optional `stamp_ms`.
+    /// Offers a decoded goal that arrived at loop time `received_s` (the loop's monotonic
+    /// clock: also what a stamped goal's lateness is judged by).
     pub fn offer_goal(
         &mut self,
         goal: &VelocityGoal,
         received_s: f64,
-        now_wall_ms: u64,
     ) -> Result<(), GoalRejection> {
-        let result = self.check_goal(goal, now_wall_ms);
+        let result = self.check_goal(goal, received_s);
         match result {
             Ok(()) => {
-                self.remember_seq(&goal.sender, goal.seq);
+                self.senders.accept(&goal.sender, goal.seq);
                 let live_s = (f64::from(goal.ttl_ms) / 1000.0).min(self.config.cmd_timeout_s);
                 self.goal = Some(LiveGoal {
                     frame: match goal.frame {
@@ -323,47 +331,30 @@ impl RobotCore {
         &self.config
     }
 
-    fn check_goal(&self, goal: &VelocityGoal, now_wall_ms: u64) -> Result<(), GoalRejection> {
+    fn check_goal(&mut self, goal: &VelocityGoal, received_s: f64) -> Result<(), GoalRejection> {
         goal.validate_limits(self.config.max_speed_m_per_s, self.config.max_omega_rad_per_s)?;
         if self.estop.engaged() {
             return Err(GoalRejection::Estopped);
         }
-        if let Some((last, _)) = self.last_seq_by_sender.get(&goal.sender)
-            && goal.seq <= *last
+        if let Some(last) = self.senders.last_seq(&goal.sender)
+            && goal.seq <= last
         {
             return Err(GoalRejection::StaleSeq {
                 sender: goal.sender.clone(),
                 seq: goal.seq,
-                last: *last,
+                last,
             });
         }
-        if let Some(stamp_ms) = goal.stamp_ms {
-            let age_ms = now_wall_ms.saturating_sub(stamp_ms);
-            if age_ms > u64::from(goal.ttl_ms) {
-                return Err(GoalRejection::Expired { age_ms, ttl_ms: goal.ttl_ms });
-            }
+        let Some(stamp_ms) = goal.stamp_ms else { return Ok(()) };
+        match self.senders.judge(&goal.sender, stamp_ms, received_s, goal.ttl_ms) {
+            Timing::OnTime => Ok(()),
+            Timing::Calibrating => Err(GoalRejection::Calibrating(goal.sender.clone())),
+            Timing::Late { late_ms } => Err(GoalRejection::Expired {
+                sender: goal.sender.clone(),
+                late_ms: late_ms as u64,
+                ttl_ms: goal.ttl_ms,
+            }),
         }
-        Ok(())
-    }
-
-    fn remember_seq(&mut self, sender: &str, seq: u64) {
-        self.accept_order += 1;
-        let order = self.accept_order;
-        if let Some(entry) = self.last_seq_by_sender.get_mut(sender) {
-            *entry = (seq, order);
-            return;
-        }
-        if self.last_seq_by_sender.len() >= MAX_TRACKED_SENDERS {
-            let oldest = self
-                .last_seq_by_sender
-                .iter()
-                .min_by_key(|(_, (_, order))| *order)
-                .map(|(sender, _)| sender.clone());
-            if let Some(oldest) = oldest {
-                self.last_seq_by_sender.remove(&oldest);
-            }
-        }
-        self.last_seq_by_sender.insert(sender.to_owned(), (seq, order));
     }
 
     fn record_rejection(&mut self, rejection: &GoalRejection) {

@@ -69,6 +69,10 @@ pub struct RobotServiceConfig {
     /// Publish each loop's raw encoder deltas on `…/ticks` (for recording and offline
     /// odometry); off by default. When off, the loop does not even build the message.
     pub publish_ticks: bool,
+    /// How far this robot's wall clock is from the host's, ms: the `stamp_ms` of what it
+    /// publishes is shifted by it. 0 for a real robot; a simulated one sets it to stand for a
+    /// robot on another machine whose clock is off (nothing compares the two clocks).
+    pub wall_clock_offset_ms: i64,
 }
 
 impl RobotServiceConfig {
@@ -83,6 +87,7 @@ impl RobotServiceConfig {
             express: true,
             pacing: Pacing::Runtime,
             publish_ticks: false,
+            wall_clock_offset_ms: 0,
         }
     }
 }
@@ -290,7 +295,7 @@ pub async fn run<H: Hardware>(
         hardware.take_contacts(&mut contacts);
 
         let seq = core.counters().loops;
-        let stamp_ms = wall_clock_ms();
+        let stamp_ms = wall_clock_ms().saturating_add_signed(config.wall_clock_offset_ms);
         // Contacts are rare: each goes out at once, as its own event.
         for contact in contacts.drain(..) {
             contacts_total += 1;
@@ -396,12 +401,11 @@ fn drain_inbox(
         });
         reject_log.warn(id, &rejection);
     }
-    let now_wall_ms = wall_clock_ms();
     for message in messages {
         match message {
             Inbound::Goal { payload: Ok(goal), received } => {
                 let received_s = received.saturating_duration_since(epoch).as_secs_f64();
-                if let Err(rejection) = core.offer_goal(&goal, received_s, now_wall_ms) {
+                if let Err(rejection) = core.offer_goal(&goal, received_s) {
                     reject_log.warn(id, &rejection);
                 }
             }

@@ -32,7 +32,7 @@ fn is_zero(powers: WheelPowers) -> bool {
 fn a_goal_drives_and_the_watchdog_stops_it() {
     let mut core = core();
     assert!(is_zero(core.tick([0; 4], 0.0, DT_S).powers));
-    core.offer_goal(&goal(1, 0.3), 0.01, 0).expect("accepted");
+    core.offer_goal(&goal(1, 0.3), 0.01).expect("accepted");
     let out = core.tick([0; 4], 0.025, DT_S);
     assert_eq!(out.watchdog, WatchdogState::Ok);
     // Forward: wheels 0 and 3 positive, 1 and 2 negative, ramping under the slew limit.
@@ -59,35 +59,31 @@ fn floor_goals_are_converted_with_the_current_heading() {
     // Floor +X at heading 90° is robot −Y: backwards, wheels 1 and 2 positive.
     let floor_x =
         VelocityGoal { frame: Frame::Floor, vx_m_per_s: 0.3, vy_m_per_s: 0.0, ..goal(1, 0.0) };
-    core.offer_goal(&floor_x, 0.0, 0).expect("accepted");
+    core.offer_goal(&floor_x, 0.0).expect("accepted");
     let p = core.tick([0; 4], 0.01, DT_S).powers;
     assert!(p[1] > 0.0 && p[2] > 0.0 && p[0] < 0.0 && p[3] < 0.0, "{p:?}");
 }
 
 #[test]
 fn stale_replayed_and_invalid_goals_are_never_applied() {
-    let cases: Vec<(&str, VelocityGoal, u64)> = vec![
-        ("nan", VelocityGoal { vx_m_per_s: f64::NAN, ..goal(10, 0.3) }, 0),
-        ("infinite", VelocityGoal { omega_rad_per_s: f64::INFINITY, ..goal(10, 0.0) }, 0),
-        ("over speed limit", goal(10, 5.0), 0),
-        ("over turn limit", VelocityGoal { omega_rad_per_s: 50.0, ..goal(10, 0.0) }, 0),
-        ("ttl 0", VelocityGoal { ttl_ms: 0, ..goal(10, 0.3) }, 0),
-        (
-            "expired stamp",
-            VelocityGoal { stamp_ms: Some(1_000), ttl_ms: 100, ..goal(10, 0.3) },
-            1_200,
-        ),
-        ("replayed seq", goal(5, 0.3), 0),
-        ("older seq", goal(4, 0.3), 0),
-        ("bad sender", VelocityGoal { sender: "no spaces".into(), ..goal(10, 0.3) }, 0),
+    let cases: Vec<(&str, VelocityGoal)> = vec![
+        ("nan", VelocityGoal { vx_m_per_s: f64::NAN, ..goal(10, 0.3) }),
+        ("infinite", VelocityGoal { omega_rad_per_s: f64::INFINITY, ..goal(10, 0.0) }),
+        ("over speed limit", goal(10, 5.0)),
+        ("over turn limit", VelocityGoal { omega_rad_per_s: 50.0, ..goal(10, 0.0) }),
+        ("ttl 0", VelocityGoal { ttl_ms: 0, ..goal(10, 0.3) }),
+        ("first stamped goal", VelocityGoal { stamp_ms: Some(1_000), ..goal(10, 0.3) }),
+        ("replayed seq", goal(5, 0.3)),
+        ("older seq", goal(4, 0.3)),
+        ("bad sender", VelocityGoal { sender: "no spaces".into(), ..goal(10, 0.3) }),
     ];
-    for (name, bad, now_wall_ms) in cases {
+    for (name, bad) in cases {
         let mut core = core();
         // Seq 5 from "test" was accepted and has expired.
-        core.offer_goal(&goal(5, 0.0), 0.0, 0).expect("first goal");
+        core.offer_goal(&goal(5, 0.0), 0.0).expect("first goal");
         core.tick([0; 4], 0.2, DT_S);
         let rejected_before = core.counters().rejected_goals;
-        assert!(core.offer_goal(&bad, 0.2, now_wall_ms).is_err(), "{name} accepted");
+        assert!(core.offer_goal(&bad, 0.2).is_err(), "{name} accepted");
         assert_eq!(core.counters().rejected_goals, rejected_before + 1, "{name} not counted");
         for loop_idx in 0..10 {
             let out = core.tick([0; 4], 0.2 + loop_idx as f64 * DT_S, DT_S);
@@ -97,9 +93,9 @@ fn stale_replayed_and_invalid_goals_are_never_applied() {
     }
     // Another sender's seq space is independent.
     let mut core = core();
-    core.offer_goal(&goal(5, 0.3), 0.0, 0).expect("accepted");
+    core.offer_goal(&goal(5, 0.3), 0.0).expect("accepted");
     let other = VelocityGoal { sender: "other".into(), ..goal(1, 0.3) };
-    core.offer_goal(&other, 0.0, 0).expect("independent seq");
+    core.offer_goal(&other, 0.0).expect("independent seq");
 }
 
 #[test]
@@ -114,22 +110,22 @@ fn undecodable_payloads_are_counted() {
 #[test]
 fn estop_latches_until_released_and_a_fresh_goal_arrives() {
     let mut core = core();
-    core.offer_goal(&goal(1, 0.3), 0.0, 0).expect("accepted");
+    core.offer_goal(&goal(1, 0.3), 0.0).expect("accepted");
     for loop_idx in 0..3 {
         core.tick([0; 4], loop_idx as f64 * 0.02, 0.02);
     }
     assert!(!is_zero(core.powers()));
     assert!(core.set_estop(EstopScope::Fleet, true));
     assert!(is_zero(core.tick([0; 4], 0.07, DT_S).powers), "zero within one loop");
-    assert_eq!(core.offer_goal(&goal(2, 0.3), 0.07, 0), Err(GoalRejection::Estopped));
+    assert_eq!(core.offer_goal(&goal(2, 0.3), 0.07), Err(GoalRejection::Estopped));
     assert!(core.set_estop(EstopScope::Robot, true));
     // Releasing the fleet scope leaves the robot scope latched.
     core.set_estop(EstopScope::Fleet, false);
-    assert!(core.offer_goal(&goal(3, 0.3), 0.08, 0).is_err());
+    assert!(core.offer_goal(&goal(3, 0.3), 0.08).is_err());
     core.set_estop(EstopScope::Robot, false);
     // Released: the goal from before the e-stop does not resume.
     assert!(is_zero(core.tick([0; 4], 0.09, DT_S).powers));
-    core.offer_goal(&goal(4, 0.3), 0.09, 0).expect("fresh goal after release");
+    core.offer_goal(&goal(4, 0.3), 0.09).expect("fresh goal after release");
     assert!(!is_zero(core.tick([0; 4], 0.1, DT_S).powers));
 }
 
@@ -159,7 +155,7 @@ fn watchdog_never_misses_a_deadline() {
                     omega_rad_per_s: rng.random_range(-1.0..1.0),
                     ..goal(seq, rng.random_range(-0.5..0.5))
                 };
-                core.offer_goal(&g, next_goal_s, 0).expect("valid goal");
+                core.offer_goal(&g, next_goal_s).expect("valid goal");
                 deadline_s = next_goal_s + (f64::from(ttl_ms) / 1000.0).min(0.1);
                 next_goal_s += period_s * rng.random_range(0.5..1.5);
             }
@@ -182,7 +178,42 @@ fn sender_memory_is_bounded() {
     let mut core = core();
     for sender_idx in 0..(MAX_TRACKED_SENDERS + 10) {
         let g = VelocityGoal { sender: format!("s{sender_idx}"), ..goal(1, 0.0) };
-        core.offer_goal(&g, 0.0, 0).expect("accepted");
+        core.offer_goal(&g, 0.0).expect("accepted");
     }
-    assert_eq!(core.last_seq_by_sender.len(), MAX_TRACKED_SENDERS);
+    assert_eq!(core.senders.len(), MAX_TRACKED_SENDERS);
+}
+
+/// A sender whose clock is far off either way drives the robot; a goal of its held up in
+/// transit longer than its ttl is never applied, and neither is a replay.
+#[test]
+fn goals_are_judged_by_receipt_and_seq_whatever_the_senders_clock() {
+    for clock_offset_ms in [-2_000_i64, 0, 2_000, 1_700_000_000_000] {
+        let mut core = core();
+        let stamped = |seq: u64, sent_s: f64| VelocityGoal {
+            stamp_ms: Some(((sent_s * 1000.0) as i64 + clock_offset_ms) as u64),
+            ttl_ms: 100,
+            ..goal(seq, 0.3)
+        };
+        let mut now_s = 10.0;
+        let mut moved = 0;
+        for seq in 1..=40 {
+            let offered = core.offer_goal(&stamped(seq, now_s - 0.003), now_s);
+            assert_eq!(offered.is_ok(), seq > 1, "offset {clock_offset_ms} seq {seq}: {offered:?}");
+            if core.tick([0; 4], now_s, DT_S).powers.iter().any(|p| *p != 0.0) {
+                moved += 1;
+            }
+            now_s += DT_S;
+        }
+        assert!(moved > 30, "offset {clock_offset_ms}: moved on {moved} loops");
+        // Sent 0.5 s ago and delivered only now: refused, and the motors stop.
+        let delayed = core.offer_goal(&stamped(41, now_s - 0.5), now_s);
+        assert!(matches!(delayed, Err(GoalRejection::Expired { .. })), "{delayed:?}");
+        let replayed = core.offer_goal(&stamped(40, now_s), now_s);
+        assert!(matches!(replayed, Err(GoalRejection::StaleSeq { .. })), "{replayed:?}");
+        for _ in 0..6 {
+            core.tick([0; 4], now_s, DT_S);
+            now_s += DT_S;
+        }
+        assert!(is_zero(core.tick([0; 4], now_s, DT_S).powers), "offset {clock_offset_ms}");
+    }
 }
