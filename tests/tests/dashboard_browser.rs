@@ -23,7 +23,7 @@
 //!   `cmd_vel` published straight over zenoh (bypassing the coordinator) makes a contact
 //!   that flashes on the map (pixels of the flash colour around the contact, gone again
 //!   after the flash) and is counted in the table as the coordinator counts it; goals the
-//!   coordinator refuses (the footprint across the wall: 422; a target on another goal's
+//!   coordinator refuses (the footprint across the wall: 409 `target_in_wall`; a target on another goal's
 //!   target: 409) show its message in a toast; a crashed robot removed with
 //!   `DELETE /api/robots/{id}` leaves the store, the table and the map.
 //!
@@ -787,7 +787,7 @@ async fn coordination(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     let toast = wait_toast(
         browser,
         &[
-            "Goal for r0 refused (422 invalid_goal)",
+            "Goal for r0 refused (409 target_in_wall)",
             "`x_m`",
             "outside the allowed range",
             "would cross the wall",

@@ -586,8 +586,8 @@ async fn delete_robot(
 /// Drive the robot to a pose in the floor frame; preempts its current goal or teleop.
 ///
 /// `x_m` and `y_m` must lie on the field (see the schema's bounds) with the robot's footprint
-/// clear of the walls (422), and the target must not overlap the target of another robot's
-/// active goal (409 `target_conflict`); refused with 409 while
+/// clear of the walls (409 `target_in_wall`), and the target must not overlap the target of
+/// another robot's active goal (409 `target_conflict`); refused with 409 while
 /// the fleet e-stop or the robot's own e-stop is engaged (as the coordinator set it or as the
 /// robot reports it), while the robot is offline or has no pose yet, or while two robot
 /// processes publish under its id.
@@ -601,8 +601,8 @@ async fn delete_robot(
         )),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot cannot take goals now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `target_conflict`, `robot_is_replay`.", body = ApiErrorBody),
-        (status = 422, description = "Well-formed JSON that is not a valid goal (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a footprint across the wall.", body = ApiErrorBody)),
+        (status = 409, description = "The robot cannot take goals now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `target_conflict`, `target_in_wall` (the robot's footprint would cross the wall), `robot_is_replay`.", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not a valid goal (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_goal(
     State(state): State<AppState>,
@@ -649,16 +649,16 @@ async fn delete_goal(
 
 /// Teleop: a velocity the coordinator keeps applying for `ttl_ms`, through collision
 /// avoidance like a goal's, so it cannot drive the robot into another; preempts the current
-/// goal. The reply says what was sent and whether avoidance limited it. Refused (422) beyond
-/// the robot's own published limits; 409 for an offline robot or under the fleet e-stop.
+/// goal. The reply says what was sent and whether avoidance limited it. Refused with 409 beyond
+/// the robot's own published limits, for an offline robot or under an e-stop.
 #[utoipa::path(post, path = "/api/robots/{id}/velocity", tag = "goals",
     params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
     request_body = TeleopRequest,
     responses((status = 202, body = TeleopReply),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot cannot be driven now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`.", body = ApiErrorBody),
-        (status = 422, description = "Well-formed JSON that is not a valid velocity (`invalid_body`, `invalid_goal`), or beyond the robot's own published limits (`beyond_robot_limits`).", body = ApiErrorBody)),
+        (status = 409, description = "The robot cannot be driven now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `beyond_robot_limits` (faster than the robot's own published limits).", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not a valid velocity (`invalid_body`, `invalid_goal`).", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_velocity(
     State(state): State<AppState>,

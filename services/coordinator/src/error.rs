@@ -56,9 +56,10 @@ impl From<FleetError> for ApiError {
             FleetError::DuplicateId(_) => (StatusCode::CONFLICT, "duplicate_robot_id"),
             FleetError::InvalidGoal(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_goal"),
             FleetError::TargetConflict { .. } => (StatusCode::CONFLICT, "target_conflict"),
-            FleetError::BeyondLimits(_) => {
-                (StatusCode::UNPROCESSABLE_ENTITY, "beyond_robot_limits")
-            }
+            // Both depend on what the robot publishes (its limits, its footprint), not on the
+            // request alone: a conflict with the robot's state, as the schema cannot say them.
+            FleetError::BeyondLimits(_) => (StatusCode::CONFLICT, "beyond_robot_limits"),
+            FleetError::TargetInWall(_) => (StatusCode::CONFLICT, "target_in_wall"),
             FleetError::NotOffline(_) => (StatusCode::CONFLICT, "robot_not_offline"),
         };
         Self::new(status, kind, error.to_string())

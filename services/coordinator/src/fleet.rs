@@ -126,6 +126,10 @@ pub enum FleetError {
         /// Distance their footprints (with the avoidance margin) need, m.
         needed_m: f64,
     },
+    /// A target on the field where this robot's footprint would cross the wall (it depends
+    /// on the robot's published footprint, so it is a conflict with the robot, not a bad body).
+    #[error("this robot's footprint does not fit there: {0}")]
+    TargetInWall(proto::ProtoError),
     /// A teleop velocity beyond the robot's own published limits.
     #[error(transparent)]
     BeyondLimits(proto::ProtoError),
@@ -491,7 +495,7 @@ impl Fleet {
             [("x_m", goal.x_m, field.width_m), ("y_m", goal.y_m, field.height_m)]
         {
             if value < radius_m || value > extent - radius_m {
-                return Err(FleetError::InvalidGoal(proto::ProtoError::OutOfRange {
+                return Err(FleetError::TargetInWall(proto::ProtoError::OutOfRange {
                     field: field_name,
                     value,
                     min: radius_m,
@@ -556,7 +560,7 @@ impl Fleet {
     /// operator cannot drive the robot into another one; the outcome says whether this first
     /// command was limited.
     ///
-    /// Refused: a velocity beyond the robot's own published limits (422), an unknown robot
+    /// Refused: a velocity beyond the robot's own published limits (409), an unknown robot
     /// (404), an offline robot, one without a pose, or the fleet e-stop (409).
     pub fn teleop(
         &mut self,
