@@ -46,7 +46,21 @@ fn fleet(args: &[&str]) -> anyhow::Result<KillOnDrop> {
 fn sigterm_while_thousands_of_robots_start_ends_the_demo_within_2_s() -> anyhow::Result<()> {
     for (what, args) in [
         ("demo", vec!["demo", "--robots", "5000", "--http", "127.0.0.1:0"]),
-        ("sim", vec!["sim", "--robots", "5000", "--mode", "peer"]),
+        // 5 000 robots need a field of about 43 m square to start clear of each other.
+        (
+            "sim",
+            vec![
+                "sim",
+                "--robots",
+                "5000",
+                "--mode",
+                "peer",
+                "--field-width-m",
+                "50",
+                "--field-height-m",
+                "50",
+            ],
+        ),
     ] {
         let mut child = fleet(&args)?;
         std::thread::sleep(Duration::from_millis(1500));
