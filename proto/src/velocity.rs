@@ -67,8 +67,7 @@ pub struct VelocityGoal {
     /// Sender's wall clock when the goal was sent, in ms since the Unix epoch, if known. The
     /// robot never compares it with its own clock: it refuses a goal that arrives more than
     /// `ttl_ms` later than the fastest delivery it has seen from the same `sender` (delayed in
-    /// transit), and the first stamped goal from a sender only calibrates that (it is refused
-    /// with `calibrating`). Leave it out for one-shot commands.
+    /// transit); the first stamped goal from a sender sets that and is judged by receipt.
     #[serde(default)]
     pub stamp_ms: Option<u64>,
 }

@@ -432,8 +432,7 @@ async fn robots_with_clocks_two_seconds_off_either_way_follow_goals() -> anyhow:
         let goal = fleet.wait_goal_terminal(id, Duration::from_secs(10)).await?;
         assert_eq!(goal.state, GoalState::Succeeded, "{id}: {goal:?}");
         let status = fleet.status(id).expect("status");
-        // At most the one goal that calibrated the coordinator's delivery time was refused.
-        assert!(status.rejected_goals <= 1, "{id}: {status:?}");
+        assert_eq!(status.rejected_goals, 0, "{id}: {status:?}");
     }
     fleet.stop().await
 }

@@ -535,11 +535,8 @@ async fn malformed_goals_are_counted_and_ignored() -> anyhow::Result<()> {
             RobotTopic::CmdVel,
             r#"{"frame":"floor","vx_m_per_s":0.3,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":200,"seq":13,"sender":"a/b"}"#,
         ),
-        (
-            "expired stamp",
-            RobotTopic::CmdVel,
-            r#"{"frame":"floor","vx_m_per_s":0.3,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":200,"seq":14,"stamp_ms":1000}"#,
-        ),
+        // A goal held up in transit is judged against its sender's earlier deliveries, not the
+        // robot's clock (a first one cannot be late): see `robot::core::senders`' tests.
         ("e-stop with a string flag", RobotTopic::Estop, r#"{"engaged":"yes"}"#),
     ];
     let net = TestNet::start().await?;

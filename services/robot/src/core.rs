@@ -99,11 +99,6 @@ pub enum GoalRejection {
         /// Its ttl, ms.
         ttl_ms: u32,
     },
-    /// The sender's first stamped goal: it only calibrates how late its goals arrive.
-    #[error(
-        "first stamped goal from `{0}`: it calibrates the sender's delivery time and is not applied"
-    )]
-    Calibrating(String),
     /// An e-stop is latched; goals are dropped until it is released.
     #[error("e-stop engaged")]
     Estopped,
@@ -116,7 +111,6 @@ impl GoalRejection {
             GoalRejection::Invalid(error) => error.kind(),
             GoalRejection::StaleSeq { .. } => "stale_seq",
             GoalRejection::Expired { .. } => "expired",
-            GoalRejection::Calibrating(_) => "calibrating",
             GoalRejection::Estopped => "estopped",
         }
     }
@@ -347,8 +341,8 @@ impl RobotCore {
         }
         let Some(stamp_ms) = goal.stamp_ms else { return Ok(()) };
         match self.senders.judge(&goal.sender, stamp_ms, received_s, goal.ttl_ms) {
-            Timing::OnTime => Ok(()),
-            Timing::Calibrating => Err(GoalRejection::Calibrating(goal.sender.clone())),
+            // A sender's first stamped goal only sets its floor, and is judged by receipt.
+            Timing::OnTime | Timing::Calibrating => Ok(()),
             Timing::Late { late_ms } => Err(GoalRejection::Expired {
                 sender: goal.sender.clone(),
                 late_ms: late_ms as u64,

@@ -7,8 +7,8 @@
 //! its `ttl_ms` above the floor was delayed in transit (a network stall, a buffered burst)
 //! and is refused. Receipt times are the robot's loop clock (monotonic), so the robot's own
 //! wall clock can be off or step without effect.
-//! - The first stamped goal from a sender only sets its floor: nothing is known yet of how
-//!   late it is. It is refused (`calibrating`); the next one, a loop later, is judged.
+//! - The first stamped goal from a sender sets its floor: nothing is known yet of how late it
+//!   is, so it is judged by receipt alone, like an unstamped one (and its `seq`).
 //! - The floor follows slow clock drift (it creeps toward what accepted goals show) and drops
 //!   at once to a faster delivery.
 //! - A sender's clock that steps back makes every goal look late: after
@@ -32,7 +32,7 @@ const FLOOR_DRIFT_GAIN: f64 = 1e-3;
 pub enum Timing {
     /// No `stamp_ms`, or on time: judge by receipt.
     OnTime,
-    /// The sender's first stamped goal: it only sets the floor.
+    /// The sender's first stamped goal: it sets the floor (judged by receipt alone).
     Calibrating,
     /// Arrived `late_ms` above the sender's floor.
     Late {

@@ -72,7 +72,6 @@ fn stale_replayed_and_invalid_goals_are_never_applied() {
         ("over speed limit", goal(10, 5.0)),
         ("over turn limit", VelocityGoal { omega_rad_per_s: 50.0, ..goal(10, 0.0) }),
         ("ttl 0", VelocityGoal { ttl_ms: 0, ..goal(10, 0.3) }),
-        ("first stamped goal", VelocityGoal { stamp_ms: Some(1_000), ..goal(10, 0.3) }),
         ("replayed seq", goal(5, 0.3)),
         ("older seq", goal(4, 0.3)),
         ("bad sender", VelocityGoal { sender: "no spaces".into(), ..goal(10, 0.3) }),
@@ -198,7 +197,7 @@ fn goals_are_judged_by_receipt_and_seq_whatever_the_senders_clock() {
         let mut moved = 0;
         for seq in 1..=40 {
             let offered = core.offer_goal(&stamped(seq, now_s - 0.003), now_s);
-            assert_eq!(offered.is_ok(), seq > 1, "offset {clock_offset_ms} seq {seq}: {offered:?}");
+            assert!(offered.is_ok(), "offset {clock_offset_ms} seq {seq}: {offered:?}");
             if core.tick([0; 4], now_s, DT_S).powers.iter().any(|p| *p != 0.0) {
                 moved += 1;
             }
