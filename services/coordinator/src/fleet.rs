@@ -403,9 +403,9 @@ impl Fleet {
     /// Accepts a goal for `robot_id`, preempting any active goal or teleop, and runs the first
     /// control step at once (no waiting for the next tick).
     ///
-    /// Refused: an invalid goal, or one whose target footprint would cross the field's wall
-    /// (422); an unknown robot (404); an offline robot, one without a pose, the fleet e-stop,
-    /// or a target whose footprint overlaps another active goal's target (409). A target
+    /// Refused: an invalid goal (422); an unknown robot (404); a robot that may not take
+    /// commands now ([`Fleet::commandable`]), a target whose footprint would cross the
+    /// field's wall or overlaps another active goal's target (409). A target
     /// where an idle robot stands is accepted: it may be about to leave (as in a swap); if it
     /// stays, the goal ends `blocked`.
     pub fn set_goal(
@@ -415,27 +415,7 @@ impl Fleet {
         now_ms: u64,
     ) -> Result<(GoalStatus, Vec<Effect>), FleetError> {
         goal.validate_in_field(self.config.field.width_m, self.config.field.height_m)?;
-        if self.estop_engaged {
-            return Err(FleetError::Estopped);
-        }
-        let entry =
-            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
-        refuse_replay(robot_id, entry)?;
-        if entry.state == RobotState::Offline {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "it is offline",
-            });
-        }
-        if entry.pose.is_none() {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "no pose yet",
-            });
-        }
-        if let Some(refusal) = self.robot_refusal(robot_id) {
-            return Err(refusal);
-        }
+        let entry = self.commandable(robot_id)?;
         let limits = entry.limits(&self.config.controller);
         self.check_target(robot_id, &goal, limits.footprint_radius_m)?;
         let controller = ControllerConfig {
@@ -591,25 +571,7 @@ impl Fleet {
                 max: accepted_omega,
             }));
         }
-        if self.estop_engaged {
-            return Err(FleetError::Estopped);
-        }
-        if entry.state == RobotState::Offline {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "it is offline",
-            });
-        }
-        if entry.pose.is_none() {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "no pose yet",
-            });
-        }
-        refuse_replay(robot_id, entry)?;
-        if let Some(refusal) = self.robot_refusal(robot_id) {
-            return Err(refusal);
-        }
+        self.commandable(robot_id)?;
         let mut effects = Vec::new();
         self.end_goal(robot_id, GoalState::Preempted, Some("teleop".into()), now_ms, &mut effects);
         let until_ms = now_ms.saturating_add(u64::from(request.ttl_ms));
@@ -803,6 +765,31 @@ impl Fleet {
         let stop =
             self.velocity_goal(Frame::Floor, 0.0, 0.0, 0.0, self.config.command_ttl_ms, now_ms);
         effects.push(Effect::SendVelocity(robot_id.clone(), stop));
+    }
+}
+
+impl Fleet {
+    /// The entry of `robot_id` if it may take a goal or a velocity now: known, no fleet
+    /// e-stop, not a recording played back, online or stale with a pose, and nothing
+    /// [`Fleet::robot_refusal`] refuses. The one check goals and teleop make.
+    fn commandable(&self, robot_id: &RobotId) -> Result<&RobotEntry, FleetError> {
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        if self.estop_engaged {
+            return Err(FleetError::Estopped);
+        }
+        refuse_replay(robot_id, entry)?;
+        let unavailable = |reason| FleetError::Unavailable { robot_id: robot_id.clone(), reason };
+        if entry.state == RobotState::Offline {
+            return Err(unavailable("it is offline"));
+        }
+        if entry.pose.is_none() {
+            return Err(unavailable("no pose yet"));
+        }
+        match self.robot_refusal(robot_id) {
+            Some(refusal) => Err(refusal),
+            None => Ok(entry),
+        }
     }
 }
 
