@@ -6,9 +6,9 @@
 //! a robot, a fleet with a slower and a larger robot works, and with avoidance turned off
 //! the same swaps collide, counted, which shows that the contact detector sees them.
 //!
-//! The success shares asserted for the 16-robot scenes are what the fleet reaches today
-//! (printed by each test), not the 99 % it should: see README, "Collisions and collision
-//! avoidance".
+//! The success share asserted for the 100 rounds of random goals is what the fleet reaches
+//! today (printed by the test, 97.6 % for this seed), not the 99 % it should: see README, "Collisions
+//! and collision avoidance".
 
 use std::f64::consts::PI;
 
@@ -23,6 +23,8 @@ use tests::virtual_fleet::{VirtualFleet, VirtualFleetConfig, VirtualRobotSpec};
 
 const FIELD_M: f64 = 3.66;
 const CENTER_M: f64 = FIELD_M / 2.0;
+/// Time given to parked robots that made way to come back to their spots, s.
+const SETTLE_S: f64 = 3.0;
 
 fn goal(x_m: f64, y_m: f64, heading_rad: f64) -> DriveGoal {
     DriveGoal { x_m, y_m, heading_rad, tolerance_m: None, tolerance_rad: None, timeout_s: None }
@@ -72,13 +74,15 @@ fn antipodal_swap(n: usize, radius_m: f64, avoidance: AvoidanceConfig) -> anyhow
         ids.iter().all(|id| fleet.goal(id).is_some_and(|goal| goal.state.is_terminal()))
     });
     let elapsed_s = fleet.now_s() - started_s;
+    // Robots that arrived early made way for the last ones: they come back to their spots.
+    fleet.run_until(SETTLE_S, |_| false);
     Ok(Swap { fleet, ended, elapsed_s })
 }
 
 #[test]
 fn antipodal_swaps_of_2_4_8_and_16_robots_end_without_a_contact() -> anyhow::Result<()> {
     // (robots, circle radius, how many must succeed)
-    for (n, radius_m, must_succeed) in [(2, 1.2, 2), (4, 1.3, 4), (8, 1.4, 8), (16, 1.45, 10)] {
+    for (n, radius_m, must_succeed) in [(2, 1.2, 2), (4, 1.3, 4), (8, 1.4, 8), (16, 1.45, 16)] {
         let swap = antipodal_swap(n, radius_m, AvoidanceConfig::default())?;
         let fleet = &swap.fleet;
         assert!(swap.ended, "{n} robots: not every goal ended within 90 s");
@@ -181,7 +185,7 @@ fn sixteen_robots_through_a_hundred_rounds_of_random_goals_never_touch() -> anyh
         100.0 * share,
         fleet.min_gap_m()
     );
-    assert!(share >= 0.5, "only {:.1} % succeeded", 100.0 * share);
+    assert!(share >= 0.97, "only {:.1} % succeeded", 100.0 * share);
     assert!(timed_out * 100 <= total, "{timed_out} of {total} goals timed out");
     Ok(())
 }
@@ -260,6 +264,71 @@ fn a_target_held_by_a_parked_robot_is_accepted_then_ends_blocked() -> anyhow::Re
     assert!(ended);
     let status = fleet.goal(&r0).expect("goal");
     assert_eq!((status.state, status.reason.as_deref()), (GoalState::Aborted, Some("blocked")));
+    assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
+    Ok(())
+}
+
+#[test]
+fn a_parked_robot_makes_way_and_comes_back_to_its_spot() -> anyhow::Result<()> {
+    let robots = vec![
+        VirtualRobotSpec::new(0, Pose2::new(1.5, 1.2, 0.0), 5)?,
+        VirtualRobotSpec::new(1, Pose2::new(0.5, CENTER_M, 0.0), 5)?,
+    ];
+    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
+    let (r0, r1) = (RobotId::new("r0")?, RobotId::new("r1")?);
+    // r0 is driven to the centre and parks there.
+    fleet.set_goal(&r0, goal(CENTER_M, CENTER_M, 0.0))?;
+    let ended =
+        fleet.run_until(20.0, |fleet| fleet.goal(&r0).is_some_and(|g| g.state.is_terminal()));
+    assert!(ended);
+    assert_eq!(fleet.goal(&r0).map(|g| g.state), Some(GoalState::Succeeded));
+    let spot = fleet.truth(&r0);
+    // r1 crosses the field straight through r0's spot.
+    fleet.set_goal(&r1, goal(FIELD_M - 0.5, CENTER_M, 0.0))?;
+    let mut farthest_m: f64 = 0.0;
+    let ended = fleet.run_until(30.0, |fleet| {
+        let now = fleet.truth(&r0);
+        farthest_m = farthest_m.max((now.x_m - spot.x_m).hypot(now.y_m - spot.y_m));
+        fleet.goal(&r1).is_some_and(|g| g.state.is_terminal())
+    });
+    assert!(ended);
+    assert_eq!(fleet.goal(&r1).map(|g| g.state), Some(GoalState::Succeeded));
+    fleet.run_until(SETTLE_S, |_| false);
+    let back = fleet.truth(&r0);
+    let off_m = (back.x_m - spot.x_m).hypot(back.y_m - spot.y_m);
+    println!("make way: r0 moved up to {farthest_m:.3} m aside and came back to {off_m:.3} m");
+    assert!(farthest_m > 0.05, "r0 did not make way ({farthest_m:.3} m)");
+    assert!(off_m < 0.02, "r0 did not come back to its spot: {off_m:.3} m off");
+    assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
+    Ok(())
+}
+
+#[test]
+fn a_row_of_robots_never_driven_is_gone_round_and_none_of_them_moves() -> anyhow::Result<()> {
+    // Five robots the coordinator never drove stand across most of the field, open at the top.
+    let mut robots: Vec<_> = (0..5)
+        .map(|k| VirtualRobotSpec::new(k, Pose2::new(CENTER_M, 0.35 + 0.55 * k as f64, 0.0), 9))
+        .collect::<anyhow::Result<_>>()?;
+    robots.push(VirtualRobotSpec::new(5, Pose2::new(0.6, 1.2, 0.0), 9)?);
+    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
+    let row: Vec<(RobotId, Pose2)> = (0..5)
+        .map(|k| {
+            let id = RobotId::new(format!("r{k}"))?;
+            let start = fleet.truth(&id);
+            Ok((id, start))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let driver = RobotId::new("r5")?;
+    fleet.set_goal(&driver, goal(3.0, 1.2, 0.0))?;
+    let ended =
+        fleet.run_until(40.0, |fleet| fleet.goal(&driver).is_some_and(|g| g.state.is_terminal()));
+    assert!(ended);
+    let status = fleet.goal(&driver).expect("goal");
+    assert_eq!(status.state, GoalState::Succeeded, "{:?}", status.reason);
+    for (id, start) in &row {
+        let now = fleet.truth(id);
+        assert!((now.x_m - start.x_m).hypot(now.y_m - start.y_m) < 1e-3, "{id} was moved");
+    }
     assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
     Ok(())
 }

@@ -45,6 +45,9 @@ use std::borrow::Cow;
 use dodgy_2d::{Agent, AvoidanceOptions, Obstacle, Vec2};
 use proto::FieldInfo;
 
+/// A robot commanded faster than this is on the move, m/s.
+const MOVING_M_PER_S: f64 = 0.05;
+
 /// Below this share of its preferred speed, a robot counts as stuck (and keeps right).
 const STUCK_SHARE: f32 = 0.3;
 /// A robot asked for less than this is not stuck, just arriving, m/s.
@@ -60,7 +63,7 @@ pub struct AvoidanceConfig {
     pub time_horizon_s: f64,
     /// How far ahead collisions with the wall are avoided, s. Default 0.4.
     pub wall_time_horizon_s: f64,
-    /// Added to every footprint radius, m. Default 0.05.
+    /// Added to every footprint radius, m. Default 0.03.
     pub safety_margin_m: f64,
     /// Most robots one robot avoids at once (the nearest in reach). Default 10.
     pub max_neighbours: usize,
@@ -79,8 +82,14 @@ pub struct AvoidanceConfig {
     /// Two robots inside each other's safety margin part over this long, s. Default 0.25.
     pub margin_recovery_s: f64,
     /// Share of a pair's avoidance that the robot without the right of way takes, in
-    /// `[0.5, 0.99]` (0.5: both alike). Default 0.8.
+    /// `[0.5, 0.99]` (0.5: both alike). Default 0.7.
     pub yield_share: f64,
+    /// Robots parked where their last goal left them make way for goal-driven robots (and
+    /// come back); off: they are obstacles like a robot never driven. Default true.
+    pub make_way: bool,
+    /// A goal-driven robot moving within this gap (rim to rim) of a held-back one makes the
+    /// latter wait instead of counting toward `blocked`, m. Default 0.24.
+    pub traffic_gap_m: f64,
 }
 
 impl Default for AvoidanceConfig {
@@ -89,14 +98,16 @@ impl Default for AvoidanceConfig {
             enabled: true,
             time_horizon_s: 1.5,
             wall_time_horizon_s: 0.4,
-            safety_margin_m: 0.05,
+            safety_margin_m: 0.03,
             max_neighbours: 10,
             held_back_m_per_s: 0.05,
             keep_right_rad: 0.25,
             teleop_horizon_s: 1.0,
             keep_right_only_when_stuck: true,
             margin_recovery_s: 0.25,
-            yield_share: 0.8,
+            yield_share: 0.7,
+            make_way: true,
+            traffic_gap_m: 0.24,
         }
     }
 }
@@ -110,6 +121,9 @@ pub enum Role {
     Goal,
     /// Teleoperated: avoids every other robot fully, and is an obstacle to them.
     Teleop,
+    /// Parked after a goal: makes way for goal-driven robots (taking all of the avoidance)
+    /// and returns to its spot; an obstacle to teleoperated robots.
+    Parked,
 }
 
 /// One robot as the planner sees it. Floor frame, SI units.
@@ -145,6 +159,9 @@ pub struct Avoided {
     /// Whether it differs from the preferred velocity by more than
     /// [`AvoidanceConfig::held_back_m_per_s`].
     pub held_back: bool,
+    /// Whether another goal-driven robot within [`AvoidanceConfig::traffic_gap_m`] (rim to
+    /// rim) is on the move: a robot held back then waits for traffic, it is not jammed.
+    pub in_moving_traffic: bool,
 }
 
 /// The avoidance step, with buffers reused from tick to tick.
@@ -184,7 +201,11 @@ impl Avoidance {
             for idx in (0..agents.len()).filter(|idx| planned(*idx)) {
                 let agent = &agents[idx];
                 let velocity = clamp_speed(agent.preferred_m_per_s, agent.max_speed_m_per_s);
-                out[idx] = Some(Avoided { velocity_m_per_s: velocity, held_back: false });
+                out[idx] = Some(Avoided {
+                    velocity_m_per_s: velocity,
+                    held_back: false,
+                    in_moving_traffic: false,
+                });
             }
             return;
         }
@@ -215,6 +236,10 @@ impl Avoidance {
             }
             neighbours.clear();
             let mut someone_ahead = false;
+            let mut in_moving_traffic = false;
+            let traffic_reach_m = |me: &PlanAgent, other: &PlanAgent| {
+                (me.radius_m + other.radius_m + self.config.traffic_gap_m) as f32
+            };
             let preferred = vec2(agent.preferred_m_per_s);
             for &(_, other_idx) in &self.candidates {
                 let other = &agents[other_idx];
@@ -230,11 +255,23 @@ impl Avoidance {
                         (yielding / (1.0 - yielding)) as f32
                     }
                     (Role::Goal, Role::Goal) => 1.0,
+                    // A parked robot makes way: it yields to a goal-driven one as to a robot
+                    // with the right of way.
+                    (Role::Goal, Role::Parked) => (yielding / (1.0 - yielding)) as f32,
+                    (Role::Parked, Role::Goal) => ((1.0 - yielding) / yielding) as f32,
+                    (Role::Parked, Role::Parked) => 1.0,
                     _ => 0.0,
                 };
                 let offset = vec2(other.position_m) - vec2(agent.position_m);
                 someone_ahead |= offset.dot(preferred) > 0.0;
                 neighbours.push(Cow::Owned(orca_agent(other, margin_m, responsibility)));
+                if agent.role == Role::Goal
+                    && other.role == Role::Goal
+                    && offset.length() <= traffic_reach_m(agent, other)
+                    && other.velocity_m_per_s[0].hypot(other.velocity_m_per_s[1]) > MOVING_M_PER_S
+                {
+                    in_moving_traffic = true;
+                }
             }
             let options = AvoidanceOptions {
                 obstacle_margin: (agent.radius_m + margin_m) as f32,
@@ -278,6 +315,7 @@ impl Avoidance {
             out[idx] = Some(Avoided {
                 velocity_m_per_s: velocity,
                 held_back: difference > self.config.held_back_m_per_s,
+                in_moving_traffic,
             });
         }
     }
@@ -320,6 +358,7 @@ impl Avoidance {
         Avoided {
             velocity_m_per_s: velocity,
             held_back: difference > self.config.held_back_m_per_s,
+            in_moving_traffic: false,
         }
     }
 
@@ -536,8 +575,9 @@ mod tests {
             plan(&[agent(1.2, 1.83, [0.6, 0.0], Role::Teleop), parked], AvoidanceConfig::default());
         let near = near[0].expect("planned");
         assert!(near.held_back, "{near:?}");
-        // 0.04 m of gap beyond the margins: at most 0.04 m/s toward it, and never sideways.
-        assert!(near.velocity_m_per_s[0] <= 0.04 + 1e-9, "{near:?}");
+        // 0.08 m of gap beyond the footprints and margins, and a 1 s teleop horizon: at most
+        // 0.08 m/s toward it, and never sideways.
+        assert!(near.velocity_m_per_s[0] <= 0.08 + 1e-9, "{near:?}");
         assert_eq!(near.velocity_m_per_s[1], 0.0);
         let away = plan(
             &[agent(1.2, 1.83, [-0.6, 0.0], Role::Teleop), parked],
@@ -548,9 +588,14 @@ mod tests {
 
     #[test]
     fn the_wall_caps_the_speed_toward_it() {
-        let out = plan(&[agent(0.3, 1.83, [-0.7, 0.0], Role::Goal)], AvoidanceConfig::default());
+        let config = AvoidanceConfig::default();
+        let out = plan(&[agent(0.3, 1.83, [-0.7, 0.0], Role::Goal)], config);
         let avoided = out[0].expect("planned");
-        assert!(avoided.velocity_m_per_s[0] > -0.1, "{avoided:?}");
+        // The gap to the wall beyond footprint and margin, closed over the wall's horizon.
+        let gap_m = 0.3 - 0.23 - config.safety_margin_m;
+        let fastest = gap_m / config.wall_time_horizon_s;
+        assert!(avoided.velocity_m_per_s[0] >= -fastest - 1e-3, "{avoided:?}");
+        assert!(avoided.velocity_m_per_s[0] > -0.7 / 2.0, "{avoided:?}");
     }
 
     #[test]

@@ -29,6 +29,7 @@ use proto::{
 };
 
 use crate::avoidance::{Avoidance, AvoidanceConfig};
+use crate::route::{Router, Standing};
 
 mod motion;
 
@@ -189,6 +190,24 @@ struct RobotEntry {
     incarnations: Incarnations,
     /// The coordinator holds this robot's own e-stop engaged.
     estop_engaged: bool,
+    /// Where the robot's last goal left it: it makes way for robots driven past it and
+    /// comes back there.
+    parked: Parked,
+    /// Whether avoidance saw goal-driven traffic moving close by in the last plan (a robot
+    /// held back then waits; it is not blocked).
+    in_moving_traffic: bool,
+}
+
+/// Whether a robot is parked where its last goal left it (and so makes way for others).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Parked {
+    /// Never driven to a goal by this coordinator, or teleoperated since: it stays an
+    /// obstacle and is never moved.
+    No,
+    /// Its goal ended on the way: it parks where it comes to rest.
+    WhenAtRest,
+    /// Parked on this spot, m (floor frame).
+    At([f64; 2]),
 }
 
 impl RobotEntry {
@@ -208,6 +227,8 @@ impl RobotEntry {
             contacts: 0,
             incarnations: Incarnations::default(),
             estop_engaged: false,
+            parked: Parked::No,
+            in_moving_traffic: false,
         }
     }
 
@@ -288,6 +309,10 @@ pub struct Fleet {
     pending_truths: BTreeMap<RobotId, Pose>,
     counters: FleetCounters,
     avoidance: Avoidance,
+    /// Routes round standing robots (the global half of avoidance).
+    router: Router,
+    /// Standing robots as the router sees them (a buffer reused every tick).
+    standing: Vec<Standing>,
 }
 
 impl Fleet {
@@ -302,6 +327,8 @@ impl Fleet {
             pending_truths: BTreeMap::new(),
             counters: FleetCounters::default(),
             avoidance: Avoidance::new(config.avoidance),
+            router: Router::default(),
+            standing: Vec::new(),
             config,
         }
     }
@@ -577,6 +604,8 @@ impl Fleet {
         let until_ms = now_ms.saturating_add(u64::from(request.ttl_ms));
         if let Some(entry) = self.robots.get_mut(robot_id) {
             entry.teleop = Some(TeleopCommand { request, until_ms });
+            // Where the operator leaves it is no spot the coordinator chose: it stays put.
+            entry.parked = Parked::No;
         }
         let planned = self.drive(now_ms, 0.0, Some(robot_id), &mut effects).ok_or_else(|| {
             FleetError::Unavailable { robot_id: robot_id.clone(), reason: "no pose yet" }
@@ -727,6 +756,14 @@ impl Fleet {
         record.status.reason = reason;
         record.status.updated_ms = now_ms;
         let status = record.status.clone();
+        if let Some(entry) = self.robots.get_mut(robot_id) {
+            // A robot that reached its target parks there; one stopped on the way (canceled,
+            // aborted, preempted) parks where it comes to rest, so the stop comes first.
+            entry.parked = match state {
+                GoalState::Succeeded => Parked::At([status.goal.x_m, status.goal.y_m]),
+                _ => Parked::WhenAtRest,
+            };
+        }
         match state {
             GoalState::Succeeded => self.counters.goals_succeeded += 1,
             GoalState::Aborted => self.counters.goals_aborted += 1,

@@ -30,6 +30,7 @@ pub mod fleet;
 pub mod incarnation;
 pub mod metrics;
 pub mod rate_limit;
+pub mod route;
 pub mod ws;
 
 /// What the coordinator needs. Its `Debug` never shows the API token.

@@ -220,6 +220,10 @@ pub struct Observation {
     /// Whether collision avoidance held it back since the previous step (its command
     /// differed from the P law's).
     pub held_back: bool,
+    /// Whether the robot is held back by traffic that moves (other robots close by are on
+    /// their way): lack of progress is then a wait, not a jam, and counts toward neither
+    /// `blocked_after_s` nor the stall window (the goal's timeout still runs).
+    pub in_moving_traffic: bool,
 }
 
 /// A goal or controller configuration that cannot be tracked.
@@ -265,7 +269,15 @@ impl GoalTracker {
 
     /// One control step from the latest pose estimate, `dt_s` after the previous one.
     pub fn step(&mut self, pose: &Pose2, dt_s: f64) -> ControllerOutput {
-        self.observe(&Observation { pose: *pose, speed_m_per_s: None, held_back: false }, dt_s)
+        self.observe(
+            &Observation {
+                pose: *pose,
+                speed_m_per_s: None,
+                held_back: false,
+                in_moving_traffic: false,
+            },
+            dt_s,
+        )
     }
 
     /// As [`GoalTracker::step`] with more of what the caller knows: the robot's speed (it
@@ -295,14 +307,21 @@ impl GoalTracker {
         self.in_tolerance_s = if in_tolerance && slow { self.in_tolerance_s + dt_s } else { 0.0 };
 
         let metric_m = distance_m + self.config.heading_lever_m * heading_error_rad.abs();
+        let waiting = observation.held_back && observation.in_moving_traffic;
         let progress = |best: &mut f64, since: &mut f64, step_m: f64| {
             if metric_m < *best - step_m || best.is_infinite() {
                 *best = metric_m;
                 *since = 0.0;
-            } else if !in_tolerance {
+            } else if !in_tolerance && !waiting {
                 *since += dt_s;
             }
         };
+        // Avoidance took the robot farther from its target: progress counts from here (a
+        // robot making way, then driving back, is not stalled).
+        if observation.held_back && metric_m > self.best_progress_metric_m {
+            self.best_progress_metric_m = metric_m;
+            self.since_progress_s = 0.0;
+        }
         progress(
             &mut self.best_progress_metric_m,
             &mut self.since_progress_s,

@@ -5,10 +5,13 @@
 
 use drive::envelope::{max_speed_along, omega_headroom_rad_per_s};
 use drive::{GoalPhase, Observation, Pose2};
-use proto::{FleetEvent, Frame, GoalState, Pose, RobotId, TeleopRequest, VelocityGoal};
+use std::collections::BTreeSet;
 
-use super::{Effect, Fleet, RobotLimits};
+use proto::{FleetEvent, Frame, GoalState, Pose, RobotId, RobotState, TeleopRequest, VelocityGoal};
+
+use super::{Effect, Fleet, Parked, RobotLimits};
 use crate::avoidance::{PlanAgent, Role};
+use crate::route::Standing;
 
 /// What [`Fleet::drive`] sent to the one robot it was asked about.
 #[derive(Debug, Clone, PartialEq)]
@@ -57,13 +60,38 @@ impl Fleet {
         let mut agents = Vec::with_capacity(self.robots.len());
         let mut wanted = Vec::with_capacity(self.robots.len());
         let mut ended = Vec::new();
+        // Where each planned goal-driven robot is headed, for the router.
+        let mut targets: Vec<Option<[f64; 2]>> = Vec::with_capacity(self.robots.len());
         let controller = self.config.controller;
+        for entry in self.robots.values_mut() {
+            if entry.parked == Parked::WhenAtRest
+                && let Some(pose) = entry.pose.as_ref()
+                && pose.vx_m_per_s.hypot(pose.vy_m_per_s) < AT_REST_M_PER_S
+            {
+                entry.parked = Parked::At([pose.x_m, pose.y_m]);
+            }
+        }
+        // Robots parked by their last goal that may make way: online, commandable, idle.
+        let make_way: BTreeSet<RobotId> = self
+            .robots
+            .iter()
+            .filter(|(id, entry)| {
+                self.config.avoidance.make_way
+                    && matches!(entry.parked, Parked::At(_))
+                    && entry.teleop.is_none()
+                    && entry.goal.as_ref().is_none_or(|record| record.tracker.is_none())
+                    && entry.state == RobotState::Online
+                    && self.commandable(id).is_ok()
+            })
+            .map(|(id, _)| id.clone())
+            .collect();
         for (robot_id, entry) in &mut self.robots {
             let Some(pose) = entry.pose.as_ref() else { continue };
             let limits = entry.limits(&controller);
             let here = only.is_none_or(|only| only == robot_id);
             let held_back = entry.held_back;
             let mut horizon_s = self.config.avoidance.time_horizon_s;
+            let mut target = None;
             let (role, preferred, direct, omega) = if let Some(record) = entry.goal.as_mut()
                 && let Some(tracker) = record.tracker.as_mut()
             {
@@ -72,6 +100,7 @@ impl Fleet {
                         pose: Pose2::new(pose.x_m, pose.y_m, pose.heading_rad),
                         speed_m_per_s: Some(pose.vx_m_per_s.hypot(pose.vy_m_per_s)),
                         held_back,
+                        in_moving_traffic: entry.in_moving_traffic,
                     };
                     let output = tracker.observe(&observation, dt_s);
                     record.status.distance_m = Some(output.distance_m);
@@ -112,6 +141,7 @@ impl Fleet {
                             horizon_s.min(MIN_GOAL_HORIZON_S.max(output.distance_m / speed));
                     }
                     let preferred = [command.vx_m_per_s, command.vy_m_per_s];
+                    target = Some([record.status.goal.x_m, record.status.goal.y_m]);
                     (
                         Role::Goal,
                         preferred,
@@ -125,6 +155,12 @@ impl Fleet {
                 let request = teleop.request;
                 let asked = floor_velocity(&request, pose);
                 (Role::Teleop, asked, asked, request.omega_rad_per_s)
+            } else if here
+                && make_way.contains(robot_id)
+                && let Parked::At(spot_m) = entry.parked
+            {
+                let back = return_velocity(spot_m, pose);
+                (Role::Parked, back, back, 0.0)
             } else {
                 (Role::Obstacle, [0.0, 0.0], [0.0, 0.0], 0.0)
             };
@@ -139,14 +175,22 @@ impl Fleet {
                 max_speed_m_per_s: speed_cap(&limits, preferred, pose.heading_rad),
                 preferred_m_per_s: preferred,
                 role,
-                priority: entry.goal.as_ref().map_or(u64::MAX, |record| record.status.goal_id),
+                priority: match (role, entry.goal.as_ref()) {
+                    (Role::Goal, Some(record)) => record.status.goal_id,
+                    _ => u64::MAX,
+                },
                 horizon_s,
             });
             ids.push(robot_id.clone());
+            targets.push(target);
             wanted.push((limits, omega, pose.heading_rad, direct));
         }
         for Ended { robot_id, state, reason } in ended {
             self.end_goal(&robot_id, state, reason, now_ms, effects);
+        }
+
+        if self.config.avoidance.enabled {
+            self.route_round_standing(&mut agents, &targets);
         }
 
         let only_idx = match only {
@@ -163,6 +207,10 @@ impl Fleet {
             let robot_id = &ids[idx];
             let (limits, omega, heading_rad, direct) = wanted[idx];
             let (velocity, omega) = feasible(&limits, avoided.velocity_m_per_s, omega, heading_rad);
+            if agents[idx].role == Role::Parked {
+                self.make_way(robot_id, velocity, agents[idx].velocity_m_per_s, now_ms, effects);
+                continue;
+            }
             // Held back: the robot is sent something else than its goal or teleop asks for
             // (avoidance changed it, or the traffic schedule makes it wait or go round).
             let (asked, _) = feasible(&limits, direct, 0.0, heading_rad);
@@ -173,6 +221,7 @@ impl Fleet {
                 self.velocity_goal(Frame::Floor, velocity[0], velocity[1], omega, ttl_ms, now_ms);
             if let Some(entry) = self.robots.get_mut(robot_id) {
                 entry.commanded_m_per_s = Some(velocity);
+                entry.in_moving_traffic = avoided.in_moving_traffic;
                 if entry.held_back != held_back {
                     entry.held_back = held_back;
                     effects.push(Effect::Broadcast(FleetEvent::HeldBack {
@@ -189,6 +238,91 @@ impl Fleet {
         outcome
     }
 }
+
+impl Fleet {
+    /// Commands a parked robot making way (or coming back to its spot) at `velocity`; a robot
+    /// at rest on its spot with nothing to make way for is sent nothing.
+    fn make_way(
+        &mut self,
+        robot_id: &RobotId,
+        velocity: [f64; 2],
+        previous: [f64; 2],
+        now_ms: u64,
+        effects: &mut Vec<Effect>,
+    ) {
+        let at_rest = |v: [f64; 2]| v[0].hypot(v[1]) < AT_REST_M_PER_S;
+        let command = !(at_rest(velocity) && at_rest(previous));
+        if let Some(entry) = self.robots.get_mut(robot_id) {
+            entry.commanded_m_per_s = command.then_some(velocity);
+        }
+        if command {
+            let ttl_ms = self.config.command_ttl_ms;
+            let goal =
+                self.velocity_goal(Frame::Floor, velocity[0], velocity[1], 0.0, ttl_ms, now_ms);
+            effects.push(Effect::SendVelocity(robot_id.clone(), goal));
+        }
+    }
+
+    /// Turns the preferred velocity of every goal-driven robot whose straight line to its
+    /// `targets` entry runs into a standing robot toward the next point of a route round
+    /// them (see [`crate::route`]), keeping its speed.
+    fn route_round_standing(&mut self, agents: &mut [PlanAgent], targets: &[Option<[f64; 2]>]) {
+        let margin_m = self.config.avoidance.safety_margin_m;
+        let field = self.config.field;
+        let standing: Vec<usize> =
+            (0..agents.len()).filter(|idx| agents[*idx].role == Role::Obstacle).collect();
+        if standing.is_empty() {
+            return;
+        }
+        for idx in 0..agents.len() {
+            let Some(target_m) = targets[idx] else { continue };
+            let me = agents[idx];
+            let speed = me.preferred_m_per_s[0].hypot(me.preferred_m_per_s[1]);
+            if me.role != Role::Goal || speed <= 0.0 {
+                continue;
+            }
+            self.standing.clear();
+            self.standing.extend(standing.iter().map(|other| Standing {
+                center_m: agents[*other].position_m,
+                reach_m: me.radius_m + agents[*other].radius_m + 2.0 * margin_m + ROUTE_ALLOWANCE_M,
+            }));
+            let clearance_m = me.radius_m + 0.5 * margin_m;
+            let Some(waypoint) =
+                self.router.waypoint(me.position_m, target_m, clearance_m, &self.standing, field)
+            else {
+                continue;
+            };
+            let toward = [waypoint[0] - me.position_m[0], waypoint[1] - me.position_m[1]];
+            let length = toward[0].hypot(toward[1]);
+            if length > 0.0 {
+                agents[idx].preferred_m_per_s =
+                    [toward[0] * speed / length, toward[1] * speed / length];
+            }
+        }
+    }
+}
+
+/// Slower than this, a robot is at rest, m/s.
+const AT_REST_M_PER_S: f64 = 0.01;
+/// How fast a parked robot that made way comes back to its spot: proportional to the
+/// distance (1/s), at most [`RETURN_MAX_M_PER_S`].
+const RETURN_GAIN_PER_S: f64 = 2.0;
+const RETURN_MAX_M_PER_S: f64 = 0.3;
+
+/// The velocity that brings a parked robot at `pose` back to `spot_m`.
+fn return_velocity(spot_m: [f64; 2], pose: &Pose) -> [f64; 2] {
+    let back = [spot_m[0] - pose.x_m, spot_m[1] - pose.y_m];
+    let distance_m = back[0].hypot(back[1]);
+    if distance_m <= AT_REST_M_PER_S / RETURN_GAIN_PER_S {
+        return [0.0, 0.0];
+    }
+    let speed = (RETURN_GAIN_PER_S * distance_m).min(RETURN_MAX_M_PER_S);
+    [back[0] * speed / distance_m, back[1] * speed / distance_m]
+}
+
+/// How much wider than ORCA's spacing (both footprints and both margins) a route passes a
+/// standing robot, m: a route ORCA can follow without being pushed off it.
+const ROUTE_ALLOWANCE_M: f64 = 0.01;
 
 /// The shortest avoidance horizon of a robot close to its target, s.
 const MIN_GOAL_HORIZON_S: f64 = 0.5;

@@ -118,7 +118,12 @@ fn standstill(
     let stuck = Pose2::default();
     let mut t_s = 0.0;
     while t_s < max_s {
-        let observation = Observation { pose: stuck, speed_m_per_s: None, held_back: held(t_s) };
+        let observation = Observation {
+            pose: stuck,
+            speed_m_per_s: None,
+            held_back: held(t_s),
+            in_moving_traffic: false,
+        };
         let phase = tracker.observe(&observation, 0.025).phase;
         t_s += 0.025;
         if phase.is_terminal() {
@@ -158,7 +163,12 @@ fn creeping_while_held_back_still_ends_blocked() {
     let mut t_s = 0.0;
     let phase = loop {
         let pose = Pose2::new(0.003 * t_s, 0.0, 0.0);
-        let observation = Observation { pose, speed_m_per_s: Some(0.003), held_back: true };
+        let observation = Observation {
+            pose,
+            speed_m_per_s: Some(0.003),
+            held_back: true,
+            in_moving_traffic: false,
+        };
         let phase = tracker.observe(&observation, 0.025).phase;
         t_s += 0.025;
         if phase.is_terminal() || t_s > 30.0 {
@@ -179,6 +189,7 @@ fn passing_through_the_target_fast_is_not_settling() {
             pose: Pose2::new(1.0, 0.0, 0.0),
             speed_m_per_s: Some(0.2),
             held_back: true,
+            in_moving_traffic: false,
         };
         assert_eq!(tracker.observe(&observation, 0.025).phase, GoalPhase::Active);
     }
@@ -186,6 +197,7 @@ fn passing_through_the_target_fast_is_not_settling() {
         pose: Pose2::new(1.0, 0.0, 0.0),
         speed_m_per_s: Some(0.01),
         held_back: false,
+        in_moving_traffic: false,
     };
     let phases: Vec<_> = (0..5).map(|_| tracker.observe(&slow, 0.025).phase).collect();
     assert_eq!(phases.last(), Some(&GoalPhase::Succeeded), "{phases:?}");
@@ -234,4 +246,68 @@ fn p_law_follows_kinematics_md() {
     );
     let bad = ControllerConfig { kp_per_s: -1.0, ..config };
     assert!(GoalTracker::new(GoalPose { x_m: 0.0, y_m: 0.0, heading_rad: 0.0 }, bad).is_err());
+}
+
+#[test]
+fn waiting_in_moving_traffic_is_not_blocked_until_the_traffic_stops() {
+    let goal = GoalPose { x_m: 1.0, y_m: 0.0, heading_rad: 0.0 };
+    let config = ControllerConfig::default();
+    let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+    let mut t_s = 0.0;
+    // Held back for 20 s, with traffic moving by for the first 12 s.
+    let phase = loop {
+        let observation = Observation {
+            pose: Pose2::default(),
+            speed_m_per_s: Some(0.0),
+            held_back: true,
+            in_moving_traffic: t_s < 12.0,
+        };
+        let phase = tracker.observe(&observation, 0.025).phase;
+        t_s += 0.025;
+        if phase.is_terminal() || t_s > 40.0 {
+            break phase;
+        }
+    };
+    assert_eq!(phase, GoalPhase::Aborted(AbortReason::Blocked));
+    let blocked_at_s = 12.0 + config.blocked_after_s;
+    assert!((blocked_at_s - 0.1..blocked_at_s + 0.1).contains(&t_s), "blocked at {t_s} s");
+    // Traffic that never stops: the goal's timeout still ends it.
+    let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+    let waiting = Observation {
+        pose: Pose2::default(),
+        speed_m_per_s: Some(0.0),
+        held_back: true,
+        in_moving_traffic: true,
+    };
+    let phases: Vec<_> = (0..2500).map(|_| tracker.observe(&waiting, 0.025).phase).collect();
+    assert_eq!(phases.last(), Some(&GoalPhase::Aborted(AbortReason::Timeout)));
+}
+
+#[test]
+fn a_robot_driven_back_after_making_way_is_not_stalled() {
+    let goal = GoalPose { x_m: 1.0, y_m: 0.0, heading_rad: 0.0 };
+    let config = ControllerConfig::default();
+    let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+    let observe = |tracker: &mut GoalTracker, x_m: f64, held_back: bool| {
+        let observation = Observation {
+            pose: Pose2::new(x_m, 0.0, 0.0),
+            speed_m_per_s: Some(0.4),
+            held_back,
+            in_moving_traffic: false,
+        };
+        tracker.observe(&observation, 0.025).phase
+    };
+    // Up to 2 cm of the target, then held back and taken 0.9 m away over 3 s, then free and
+    // driving back at 0.4 m/s: active all the way.
+    for step in 0..40 {
+        assert_eq!(observe(&mut tracker, 0.98 * f64::from(step) / 39.0, false), GoalPhase::Active);
+    }
+    for step in 0..120 {
+        let x_m = 0.98 - 0.9 * f64::from(step) / 119.0;
+        assert_eq!(observe(&mut tracker, x_m, true), GoalPhase::Active, "held, step {step}");
+    }
+    for step in 0..80 {
+        let x_m = 0.08 + 0.01 * f64::from(step);
+        assert_eq!(observe(&mut tracker, x_m, false), GoalPhase::Active, "back, step {step}");
+    }
 }
