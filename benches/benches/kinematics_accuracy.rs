@@ -1,5 +1,6 @@
-//! The KINEMATICS.md accuracy figure: 8 m straight across the floor at 0.8 m/s while spinning
-//! at 2 rad/s, R_m = 0.2, 25 ms loops, ideal encoders. `seed` ≈ 200 mm, `exact` ≤ 2 mm.
+//! The accuracy figure (ARCHITECTURE.md, "Conventions" → "The accuracy course"): 8 m straight
+//! across the floor at 0.8 m/s while spinning at 2 rad/s, R_m = 0.2, 25 ms loops, ideal
+//! encoders. `seed` ≈ 200 mm, `exact` ≤ 2 mm.
 
 use drive::Integrator;
 use drive::reference::kinematics_accuracy_course_error_m;

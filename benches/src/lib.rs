@@ -2,7 +2,8 @@
 //!
 //! - `drive_hot_path`: one odometry update plus one mix (criterion), and the heap
 //!   allocations counted on that path.
-//! - `kinematics_accuracy`: the `KINEMATICS.md` accuracy course, `seed` against `exact`.
+//! - `kinematics_accuracy`: the accuracy course (ARCHITECTURE.md, "Conventions" → "The
+//!   accuracy course"), `seed` against `exact`.
 //!
 //! The library part holds what the benches share: [`CountingAllocator`] and [`percentile`].
 

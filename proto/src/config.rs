@@ -2,8 +2,8 @@
 //!
 //! The robot loads it from a TOML file ([`RobotConfig::from_toml_str`]), reports it inside
 //! every [`crate::RobotStatus`] and answers `get` queries on `fleet/v1/robots/{id}/config`
-//! with it as JSON. Every field has a default (the seed hardware of KINEMATICS.md), so an
-//! empty TOML file is the default configuration.
+//! with it as JSON. Every field has a default (the seed's hardware: ARCHITECTURE.md,
+//! "Conventions" → "Default hardware"), so an empty TOML file is the default configuration.
 //!
 //! **Unknown keys:** the TOML path rejects them ([`ProtoError::UnknownConfigKey`]), because
 //! a misspelt key in a hand-written file would silently keep the default. The JSON path
@@ -134,8 +134,9 @@ impl RobotConfig {
 }
 
 impl Default for RobotConfig {
-    /// The seed hardware of KINEMATICS.md: 4 in omni wheels on VEX 393 motors (torque
-    /// gearing, 627.2 ticks/rev), 0.2 m centre-to-wheel, 25 ms loop.
+    /// The seed's hardware (ARCHITECTURE.md, "Conventions" → "Default hardware"): 4 in omni
+    /// wheels on VEX 393 motors (torque gearing, 627.2 ticks/rev), 0.2 m centre-to-wheel,
+    /// 25 ms loop.
     fn default() -> Self {
         RobotConfig {
             wheel_diameter_m: 0.1016,

@@ -1,9 +1,10 @@
 //! Point-to-point goals: [`DriveGoal`] (where to go), [`GoalState`] and [`GoalStatus`]
 //! (how it is going).
 //!
-//! A drive goal is executed by the P-controller of KINEMATICS.md ("Point-to-point
-//! P-controller"), which turns it into a stream of [`crate::VelocityGoal`]s. The goal is in
-//! the floor frame F; the field spans `x_m` in `[0, width]` and `y_m` in `[0, height]`.
+//! A drive goal is executed by the point-to-point P-controller (ARCHITECTURE.md,
+//! "Conventions" → "Point-to-point P-controller"), which turns it into a stream of
+//! [`crate::VelocityGoal`]s. The goal is in the floor frame F; the field spans `x_m` in
+//! `[0, width]` and `y_m` in `[0, height]`.
 
 use std::f64::consts::PI;
 

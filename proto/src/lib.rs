@@ -4,8 +4,9 @@
 //! This crate is the fleet's one serializable boundary. Every key is built and parsed in
 //! [`keys`]; every payload is a type of this crate, decoded with [`decode()`] (which also
 //! validates it) and encoded with [`encode`]. Units and frames are in the field names
-//! (`x_m`, `omega_rad_per_s`, `ttl_ms`) and follow KINEMATICS.md: floor frame F, robot
-//! frame R (+Y forward, +X right), heading = angle from F to R, counter-clockwise.
+//! (`x_m`, `omega_rad_per_s`, `ttl_ms`) and follow ARCHITECTURE.md ("Conventions"): floor
+//! frame F, robot frame R (+Y forward, +X right), heading = angle from F to R,
+//! counter-clockwise.
 //! Every message is a JSON object (arrays and scalars are refused, so serde's positional form
 //! of a struct never decodes) and every required field must be there. Unknown fields:
 //! - **commands refuse them**, naming the field ([`ProtoError::UnknownField`]): a misspelt

@@ -3,8 +3,9 @@
 //!
 //! The same type travels on two keys: `fleet/v1/robots/{id}/pose` (the robot's odometry)
 //! and `fleet/v1/robots/{id}/truth` (simulator ground truth, `slip_residual_m = 0`).
-//! Frames follow KINEMATICS.md: floor frame F fixed to the field, robot frame R with +Y
-//! toward the front and +X to the right, heading = angle from F to R, counter-clockwise.
+//! Frames as in ARCHITECTURE.md ("Conventions" → "Frames"): floor frame F fixed to the field,
+//! robot frame R with +Y toward the front and +X to the right, heading = angle from F to R,
+//! counter-clockwise.
 
 use serde::{Deserialize, Serialize};
 
@@ -96,7 +97,7 @@ mod tests {
 
     #[test]
     fn example_velocities_agree_with_kinematics() -> Result<(), ProtoError> {
-        // v_F = floor_from_robot(θ) · v_R (KINEMATICS.md, "Frames").
+        // v_F = floor_from_robot(θ) · v_R (ARCHITECTURE.md, "Conventions" → "Frames").
         let pose: Pose = decode(Pose::EXAMPLE_JSON.as_bytes())?;
         let (sin, cos) = pose.heading_rad.sin_cos();
         let vx_floor = cos * pose.vx_robot_m_per_s - sin * pose.vy_robot_m_per_s;

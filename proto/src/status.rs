@@ -56,8 +56,9 @@ pub struct RobotStatus {
     pub seq: u64,
     /// Sender's wall clock, in ms since the Unix epoch.
     pub stamp_ms: u64,
-    /// Motor powers applied in the last loop, wheel order 0..=3 as in KINEMATICS.md
-    /// (front-right, front-left, back-left, back-right), each in `-max_power..=max_power`.
+    /// Motor powers applied in the last loop, wheel order 0..=3 as in ARCHITECTURE.md
+    /// ("Conventions" → "Wheels": front-right, front-left, back-left, back-right), each in
+    /// `-max_power..=max_power`.
     pub motor_powers: [f64; 4],
     /// Command watchdog state.
     pub watchdog: WatchdogState,

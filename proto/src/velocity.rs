@@ -17,7 +17,7 @@ pub const MIN_TTL_MS: u32 = 1;
 /// Longest allowed [`VelocityGoal::ttl_ms`], in ms.
 pub const MAX_TTL_MS: u32 = 10_000;
 
-/// The frame a velocity command is expressed in (KINEMATICS.md, "Frames").
+/// The frame a velocity command is expressed in (ARCHITECTURE.md, "Conventions" → "Frames").
 ///
 /// Serialized lowercase: `"robot"` or `"floor"`.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]

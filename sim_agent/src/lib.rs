@@ -27,8 +27,9 @@
 //!   carried, plus optional Gaussian read noise that does not accumulate. Slip therefore
 //!   becomes odometry error, which is what the seed's slew limiter exists to prevent.
 //!
-//! Conventions are `KINEMATICS.md`'s: floor frame F, robot frame R with +Y to the front,
-//! wheels counter-clockwise from front-right, positive power drives along `e_i`.
+//! Conventions are those of ARCHITECTURE.md ("Conventions"): floor frame F, robot frame R
+//! with +Y to the front, wheels counter-clockwise from front-right, positive power drives
+//! along `e_i`.
 //!
 //! # Layout
 //! - [`config`]: [`SimConfig`], the simulator's physical constants, and their validation.

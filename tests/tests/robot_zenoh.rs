@@ -80,10 +80,11 @@ async fn pose_and_truth_are_published_at_40_hz() -> anyhow::Result<()> {
     net.close().await
 }
 
-/// Goals move the ground truth the way KINEMATICS.md says: at θ = 0 a floor `+x` goal drives
-/// floor +x; at θ = π/2 a floor `+x` goal still drives floor +x (the robot converts with its
-/// heading), while a robot `+x` goal (the robot's right) drives floor +y. Three robots on one
-/// shared session. Fails if the frame conversion, the mixer signs or goal routing break.
+/// Goals move the ground truth the way ARCHITECTURE.md ("Conventions" → "Frames") says: at
+/// θ = 0 a floor `+x` goal drives floor +x; at θ = π/2 a floor `+x` goal still drives floor +x
+/// (the robot converts with its heading), while a robot `+x` goal (the robot's right) drives
+/// floor +y. Three robots on one shared session. Fails if the frame conversion, the mixer
+/// signs or goal routing break.
 #[tokio::test(flavor = "multi_thread")]
 async fn velocity_goals_move_the_ground_truth_in_the_right_frame() -> anyhow::Result<()> {
     struct Case {

@@ -1,5 +1,5 @@
-//! Point-to-point P-controller to a goal pose in the floor frame (`KINEMATICS.md`,
-//! "Point-to-point P-controller"), and the goal's status.
+//! Point-to-point P-controller to a goal pose in the floor frame (ARCHITECTURE.md,
+//! "Conventions" → "Point-to-point P-controller"), and the goal's status.
 //!
 //! Each step:
 //! 1. `e_F = goal − position`, `v_F = Kp · e_F`, scaled down to `v_max` keeping its direction

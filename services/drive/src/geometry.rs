@@ -1,6 +1,7 @@
 //! Wheel geometry, frame rotations and the small value types shared by the crate.
 //!
-//! Wheels are numbered counter-clockwise from front-right (`KINEMATICS.md`, "Wheels").
+//! Wheels are numbered counter-clockwise from front-right (ARCHITECTURE.md, "Conventions" →
+//! "Wheels").
 //! Wheel `i` sits at `R_m · c_i` in the robot frame and drives along the unit vector `e_i`,
 //! the counter-clockwise tangent at its corner.
 

@@ -2,7 +2,8 @@
 //!
 //! Odometry, mixing, desaturation, slew limiting, calibration and the point-to-point
 //! P-controller for a robot with four omni wheels at 45° in the corners ("X-drive"),
-//! as described by the Gear Mashers' seed document and fixed by `KINEMATICS.md`.
+//! following the frames, wheel order, signs and equations fixed in ARCHITECTURE.md,
+//! "Conventions".
 //!
 //! **Invariant:** this crate does no I/O, reads no clock and knows nothing of zenoh,
 //! tokio or serde. Every function that depends on time takes `dt_s` as an argument.
@@ -20,8 +21,8 @@
 //! - [`envelope`]: which body velocities the four wheels can do together (for planners).
 //! - [`calibration`]: `K` and wheel scale from logged runs.
 //!
-//! Conventions (from `KINEMATICS.md`): floor frame F, robot frame R with +Y to the front,
-//! heading θ counter-clockwise from F to R, wheels numbered counter-clockwise from
+//! Conventions (ARCHITECTURE.md, "Conventions"): floor frame F, robot frame R with +Y to the
+//! front, heading θ counter-clockwise from F to R, wheels numbered counter-clockwise from
 //! front-right, positive wheel distance moves the contact point along `e_i`.
 
 pub mod angle;

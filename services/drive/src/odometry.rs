@@ -1,6 +1,6 @@
 //! Odometry: per-loop encoder tick deltas to a pose in the floor frame.
 //!
-//! One loop (`KINEMATICS.md`, "Odometry, one loop"):
+//! One loop (ARCHITECTURE.md, "Conventions" → "Odometry, one loop"):
 //! 1. ticks → wheel distances `Δs_i = ticks_i · wheel_m_per_tick`;
 //! 2. heading by formula (2): `Δθ = K · Σ Δs_i`;
 //! 3. translation in the robot frame, the mean of the seed's four corner vectors

@@ -5,9 +5,10 @@
 
 use crate::geometry::{Pose2, WheelDistances, wheel_distances_for_body_motion};
 
-/// The course from `KINEMATICS.md`: straight across the floor along +X at `speed_m_per_s`
-/// while spinning at `omega_rad_per_s`, from the origin at heading 0, for `distance_m`,
-/// sampled every `loop_period_s`. Returns the per-loop wheel distances and the true end pose.
+/// The accuracy course (ARCHITECTURE.md, "Conventions" → "The accuracy course"): straight
+/// across the floor along +X at `speed_m_per_s` while spinning at `omega_rad_per_s`, from the
+/// origin at heading 0, for `distance_m`, sampled every `loop_period_s`. Returns the per-loop
+/// wheel distances and the true end pose.
 pub fn translate_while_spinning(
     distance_m: f64,
     speed_m_per_s: f64,
@@ -39,8 +40,9 @@ pub fn translate_while_spinning(
     (loops, truth)
 }
 
-/// Final position error of `integrator` on the `KINEMATICS.md` accuracy course
-/// (R_m = 0.2, T = 25 ms, 8 m at 0.8 m/s spinning at 2 rad/s, ideal encoders), metres.
+/// Final position error of `integrator` on the accuracy course (ARCHITECTURE.md,
+/// "Conventions" → "The accuracy course": R_m = 0.2, T = 25 ms, 8 m at 0.8 m/s spinning at
+/// 2 rad/s, ideal encoders), metres.
 pub fn kinematics_accuracy_course_error_m(integrator: crate::Integrator) -> f64 {
     let params =
         crate::DriveParams { center_to_wheel_m: 0.2, loop_period_s: 0.025, ..Default::default() };

@@ -6,7 +6,8 @@
 use drive::{Pose2, Twist, WheelPowers, WheelTicks};
 use proto::RobotId;
 
-/// Motors and encoders of one X-drive, wheel order as in `KINEMATICS.md`.
+/// Motors and encoders of one X-drive, wheel order as in ARCHITECTURE.md ("Conventions" →
+/// "Wheels").
 pub trait Hardware: Send {
     /// Moves simulated physics forward by `dt_s` of loop time. Real hardware, where time
     /// passes by itself, ignores it (the default). Called once per tick, before

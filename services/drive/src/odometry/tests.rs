@@ -10,7 +10,7 @@ fn config_r02() -> DriveConfig {
         .expect("valid")
 }
 
-/// One row of the KINEMATICS.md test-vector table.
+/// One row of the test-vector table (ARCHITECTURE.md, "Conventions" → "Test vectors").
 struct Row {
     name: &'static str,
     ds: [f64; 4],
@@ -97,7 +97,8 @@ fn forward_at_heading_zero_moves_along_floor_y_and_ticks_convert() {
 fn kinematics_accuracy_figure() {
     let seed_error_m = reference::kinematics_accuracy_course_error_m(Integrator::Seed);
     let exact_error_m = reference::kinematics_accuracy_course_error_m(Integrator::Exact);
-    // KINEMATICS.md: ≈ 200 mm with `seed`, ≈ 1.7 mm with `exact` (must stay ≤ 2 mm).
+    // ARCHITECTURE.md, "Conventions" → "The accuracy course": ≈ 200 mm with `seed`,
+    // ≈ 1.7 mm with `exact` (must stay ≤ 2 mm).
     assert!((0.15..0.25).contains(&seed_error_m), "seed error {seed_error_m} m");
     assert!(exact_error_m <= 0.002, "exact error {exact_error_m} m");
     assert!(seed_error_m / exact_error_m > 50.0);
