@@ -14,6 +14,11 @@
 //! | `POST /api/robots/{id}/velocity` | [`TeleopRequest`] | 202 [`TeleopReply`] |
 //! | `POST /api/estop`, `DELETE /api/estop` | optional [`EstopRequest`] | [`EstopView`] |
 //! | `GET /api/fleet` | – | [`FleetSnapshot`] |
+//! | `POST`/`GET`/`DELETE /api/robots/{id}/mission` | [`MissionRequest`](crate::MissionRequest) | [`MissionStatus`] |
+//! | `POST /api/robots/{id}/mission/pause`, `…/resume` | – | [`MissionStatus`] |
+//! | `POST /api/robots/{id}/mission/waypoints` | [`MissionAppend`](crate::MissionAppend) | [`MissionStatus`] |
+//! | `PUT /api/robots/{id}/pose` | [`PoseReset`](crate::PoseReset) | 202 [`SetPose`](crate::SetPose) |
+//! | `POST /api/missions`, `GET /api/missions`, `DELETE /api/missions/{mission_id}` | [`MissionRequest`](crate::MissionRequest) | [`MissionStatus`] (or a list) |
 //!
 //! Errors are [`ApiErrorBody`] with a 4xx status. Write routes take `Authorization: Bearer
 //! TOKEN` when the coordinator has a token; the WebSocket takes `?token=TOKEN`.
@@ -24,6 +29,7 @@ use crate::contact::ContactEvent;
 use crate::decode::Validate;
 use crate::error::ProtoError;
 use crate::goal::GoalStatus;
+use crate::mission::MissionStatus;
 use crate::pose::Pose;
 use crate::robot_id::RobotId;
 use crate::status::RobotStatus;
@@ -150,6 +156,12 @@ pub enum FleetEvent {
     Goal {
         /// The goal.
         goal: GoalStatus,
+    },
+    /// A mission changed state (accepted, active, paused, a waypoint reached, an append,
+    /// or its one terminal state).
+    Mission {
+        /// The mission.
+        mission: MissionStatus,
     },
     /// The fleet-wide e-stop changed.
     Estop {

@@ -52,11 +52,14 @@ pub enum RobotTopic {
     /// `…/contacts`: a new contact of the robot's footprint with another robot or the wall,
     /// [`crate::ContactEvent`] JSON, robot → fleet, when it happens.
     Contacts,
+    /// `…/set_pose`: reset the robot's odometry pose, [`crate::SetPose`] JSON, coordinator →
+    /// robot. Applied between two loops; the simulator's ground truth does not move.
+    SetPose,
 }
 
 impl RobotTopic {
     /// Every topic, in declaration order.
-    pub const ALL: [RobotTopic; 8] = [
+    pub const ALL: [RobotTopic; 9] = [
         RobotTopic::Pose,
         RobotTopic::CmdVel,
         RobotTopic::Status,
@@ -65,10 +68,11 @@ impl RobotTopic {
         RobotTopic::Estop,
         RobotTopic::Config,
         RobotTopic::Contacts,
+        RobotTopic::SetPose,
     ];
 
     /// The key chunk of the topic: `pose`, `cmd_vel`, `status`, `truth`, `alive`, `estop`,
-    /// `config` or `contacts`.
+    /// `config`, `contacts` or `set_pose`.
     pub fn suffix(self) -> &'static str {
         match self {
             RobotTopic::Pose => "pose",
@@ -79,6 +83,7 @@ impl RobotTopic {
             RobotTopic::Estop => "estop",
             RobotTopic::Config => "config",
             RobotTopic::Contacts => "contacts",
+            RobotTopic::SetPose => "set_pose",
         }
     }
 
@@ -159,6 +164,7 @@ mod tests {
             (RobotTopic::Estop, "fleet/v1/robots/r1/estop"),
             (RobotTopic::Config, "fleet/v1/robots/r1/config"),
             (RobotTopic::Contacts, "fleet/v1/robots/r1/contacts"),
+            (RobotTopic::SetPose, "fleet/v1/robots/r1/set_pose"),
         ];
         for (topic, key) in expected {
             assert_eq!(robot_key(&r1, topic), key);

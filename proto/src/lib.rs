@@ -24,6 +24,7 @@
 //! | `fleet/v1/robots/{id}/estop` | [`EstopCommand`] JSON | operator / coordinator → one robot |
 //! | `fleet/v1/robots/{id}/config` | queryable, replies [`RobotConfig`] JSON | fleet asks (`get`), robot answers |
 //! | `fleet/v1/robots/{id}/contacts` | [`ContactEvent`] JSON | robot → fleet, at each new contact |
+//! | `fleet/v1/robots/{id}/set_pose` | [`SetPose`] JSON | coordinator → robot (odometry pose reset) |
 //! | [`FLEET_ESTOP_KEY`] `fleet/v1/estop` | [`EstopCommand`] JSON | operator / coordinator → every robot |
 //!
 //! [`DriveGoal`] and [`GoalStatus`] are the coordinator's goal API types; they are not
@@ -35,6 +36,7 @@
 //! - [`pose`], [`velocity`], [`estop`], [`status`], [`config`], [`goal`], [`contact`]: one wire type each
 //!   (with its enums). Each type has an `EXAMPLE_JSON` constant, shown in its docs and
 //!   checked by its tests (the files in `proto/wire_examples/`).
+//! - [`mission`]: missions (waypoints, updates, progress) and the pose reset.
 //! - [`fleet`]: the coordinator's fleet view, WebSocket events and REST bodies.
 //! - [`decode`](mod@decode): [`Validate`], [`decode()`], [`encode`]. [`error`]: [`ProtoError`].
 
@@ -53,6 +55,7 @@ pub mod estop;
 pub mod fleet;
 pub mod goal;
 pub mod keys;
+pub mod mission;
 pub mod pose;
 pub mod robot_id;
 pub mod status;
@@ -71,6 +74,11 @@ pub use goal::{DriveGoal, GoalState, GoalStatus};
 pub use keys::{
     ALL_ROBOT_TOPICS_WILDCARD, FLEET_ESTOP_KEY, KEY_PREFIX, RobotTopic, parse_robot_key, robot_key,
     robot_wildcard,
+};
+pub use mission::{
+    DEFAULT_WAYPOINT_TOLERANCE_M, Forever, MAX_DWELL_S, MAX_MISSION_ROUNDS, MAX_MISSION_WAYPOINTS,
+    MAX_QUEUED_MISSIONS, MissionAppend, MissionRequest, MissionState, MissionStatus, PoseReset,
+    Repeat, SetPose, Waypoint,
 };
 pub use pose::Pose;
 pub use robot_id::{DEFAULT_SENDER, MAX_NAME_CHARS, RobotId, validate_sender};

@@ -385,6 +385,16 @@ async fn openapi_covers_every_route_and_the_token_guards_writes() -> anyhow::Res
         ("get", "/api/openapi.json"),
         ("get", "/healthz"),
         ("get", "/metrics"),
+        ("post", "/api/robots/{id}/mission"),
+        ("get", "/api/robots/{id}/mission"),
+        ("delete", "/api/robots/{id}/mission"),
+        ("post", "/api/robots/{id}/mission/pause"),
+        ("post", "/api/robots/{id}/mission/resume"),
+        ("post", "/api/robots/{id}/mission/waypoints"),
+        ("put", "/api/robots/{id}/pose"),
+        ("post", "/api/missions"),
+        ("get", "/api/missions"),
+        ("delete", "/api/missions/{mission_id}"),
     ];
     for (method, path) in routes {
         assert!(
@@ -400,6 +410,11 @@ async fn openapi_covers_every_route_and_the_token_guards_writes() -> anyhow::Res
     let refused = open.post("/api/robots/r0/goal", &goal).await?;
     assert_eq!((refused.status, refused.body["error"].as_str()), (401, Some("unauthorized")));
     assert_eq!(open.post("/api/estop", &json!({})).await?.status, 401);
+    let mission = json!({"waypoints": [{"x_m": start.x_m, "y_m": start.y_m + 0.2}]});
+    assert_eq!(open.post("/api/robots/r0/mission", &mission).await?.status, 401);
+    assert_eq!(open.post("/api/missions", &mission).await?.status, 401);
+    assert_eq!(open.delete("/api/missions/1").await?.status, 401);
+    assert_eq!(open.get("/api/missions").await?.status, 200);
     let wrong = tests::fleet::Api::new(fleet.http_addr, Some("guess".into()));
     assert_eq!(wrong.post("/api/robots/r0/goal", &goal).await?.status, 401);
     fleet.api.post_goal("r0", goal).await?;

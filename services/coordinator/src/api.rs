@@ -43,13 +43,17 @@ pub struct AppState {
 
 /// The whole HTTP surface: API, WebSocket, metrics, health, dashboard.
 pub fn router(state: AppState) -> Router {
+    // Missions, dispatch and the pose reset (crate::mission_api).
+    let (mission_read, mission_write) = crate::mission_api::routes();
     let write = Router::new()
+        .merge(mission_write)
         .route("/api/robots/{id}/goal", post(post_goal).delete(delete_goal))
         .route("/api/robots/{id}/velocity", post(post_velocity))
         .route("/api/robots/{id}", axum::routing::delete(delete_robot))
         .route("/api/estop", post(post_estop).delete(delete_estop))
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
     let read = Router::new()
+        .merge(mission_read)
         .route("/api/robots", get(get_robots))
         .route("/api/robots/{id}", get(get_robot))
         .route("/api/robots/{id}/goal", get(get_goal))
@@ -69,7 +73,11 @@ pub fn router(state: AppState) -> Router {
 #[derive(OpenApi)]
 #[openapi(
     info(title = "xdrive fleet coordinator", description = "REST and WebSocket API of the X-drive fleet. Units are in field names; frames follow KINEMATICS.md."),
-    paths(get_robots, get_robot, delete_robot, post_goal, get_goal, delete_goal, post_velocity, post_estop, delete_estop, get_fleet, crate::ws::ws_doc, openapi_json, healthz, metrics),
+    paths(get_robots, get_robot, delete_robot, post_goal, get_goal, delete_goal, post_velocity, post_estop, delete_estop, get_fleet, crate::ws::ws_doc, openapi_json, healthz, metrics,
+        crate::mission_api::post_mission, crate::mission_api::get_mission, crate::mission_api::delete_mission,
+        crate::mission_api::pause_mission, crate::mission_api::resume_mission, crate::mission_api::append_waypoints,
+        crate::mission_api::put_pose, crate::mission_api::post_fleet_mission, crate::mission_api::get_missions,
+        crate::mission_api::delete_fleet_mission),
     components(schemas(proto::FleetEvent, proto::ClientMessage)),
     modifiers(&BearerAuth)
 )]
@@ -88,7 +96,7 @@ impl utoipa::Modify for BearerAuth {
     }
 }
 
-fn robot_id(raw: &str, state: &AppState) -> Result<RobotId, ApiError> {
+pub(crate) fn robot_id(raw: &str, state: &AppState) -> Result<RobotId, ApiError> {
     RobotId::new(raw).map_err(|error| {
         state.fleet.metrics.reject("http", "invalid_robot_id");
         ApiError::new(StatusCode::NOT_FOUND, "unknown_robot", error.to_string())
@@ -96,7 +104,7 @@ fn robot_id(raw: &str, state: &AppState) -> Result<RobotId, ApiError> {
 }
 
 /// Decodes a body, turning every failure into a counted 4xx.
-fn decode_body<T: DeserializeOwned + proto::Validate>(
+pub(crate) fn decode_body<T: DeserializeOwned + proto::Validate>(
     state: &AppState,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<T, ApiError> {

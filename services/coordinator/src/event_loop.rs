@@ -14,8 +14,8 @@ use std::time::{Duration, Instant};
 
 use proto::{
     ContactEvent, DriveGoal, EstopCommand, FLEET_ESTOP_KEY, FleetEvent, FleetSnapshot, GoalStatus,
-    Pose, RobotId, RobotStatus, RobotTopic, RobotView, TeleopReply, TeleopRequest, VelocityGoal,
-    robot_key, robot_wildcard,
+    Pose, RobotId, RobotStatus, RobotTopic, RobotView, SetPose, TeleopReply, TeleopRequest,
+    VelocityGoal, robot_key, robot_wildcard,
 };
 use tokio::sync::{broadcast, mpsc, oneshot};
 use tokio_util::sync::CancellationToken;
@@ -58,6 +58,37 @@ pub enum ApiRequest {
     Estop(bool, Reply<bool>),
     /// Counters for metrics.
     Counters(Reply<FleetMetrics>),
+    /// Anything else (missions, pose reset): run on the fleet with the wall clock `now_ms`;
+    /// it sends its own reply and returns the effects to carry out.
+    With(FleetJob),
+}
+
+/// A job run on the fleet inside the loop (see [`ApiRequest::With`]).
+pub struct FleetJob(pub Box<dyn FnOnce(&mut Fleet, u64) -> Vec<Effect> + Send>);
+
+impl std::fmt::Debug for FleetJob {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("FleetJob")
+    }
+}
+
+impl FleetHandle {
+    /// Runs `job` on the fleet (with the wall clock) and waits for its answer; the effects
+    /// it returns alongside are carried out first.
+    pub async fn run<T: Send + 'static>(
+        &self,
+        job: impl FnOnce(&mut Fleet, u64) -> (T, Vec<Effect>) + Send + 'static,
+    ) -> Result<T, LoopGone> {
+        self.ask(|reply| {
+            ApiRequest::With(FleetJob(Box::new(move |fleet, now_ms| {
+                let (value, effects) = job(fleet, now_ms);
+                // A dropped receiver means the HTTP client went away.
+                let _ = reply.send(value);
+                effects
+            })))
+        })
+        .await
+    }
 }
 
 /// What `/metrics` reads from the fleet loop.
@@ -301,6 +332,10 @@ impl EventLoop {
                 }
                 let _ = reply.send(self.split(result).await);
             }
+            ApiRequest::With(FleetJob(job)) => {
+                let effects = job(&mut self.fleet, now_ms);
+                self.apply(effects).await;
+            }
             ApiRequest::Counters(reply) => {
                 let _ = reply.send(FleetMetrics {
                     counters: self.fleet.counters(),
@@ -328,6 +363,9 @@ impl EventLoop {
                 Effect::SendVelocity(robot_id, goal) => self.send_velocity(robot_id, &goal).await,
                 Effect::SendEstop(engaged) => self.send_estop(engaged).await,
                 Effect::Broadcast(event) => self.broadcast(&event),
+                Effect::SendSetPose(robot_id, command) => {
+                    self.send_set_pose(robot_id, &command).await
+                }
             }
         }
     }
@@ -357,6 +395,20 @@ impl EventLoop {
             && let Err(error) = publisher.put(payload).await
         {
             tracing::debug!(robot = %robot_id, %error, "cmd_vel publish failed");
+        }
+    }
+
+    async fn send_set_pose(&mut self, robot_id: RobotId, command: &SetPose) {
+        let Ok(payload) = proto::encode(command) else { return };
+        let put = self
+            .session
+            .put(robot_key(&robot_id, RobotTopic::SetPose), payload)
+            .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::InteractiveHigh)
+            .await;
+        if let Err(error) = put {
+            tracing::warn!(robot = %robot_id, %error, "set_pose publish failed");
         }
     }
 

@@ -23,13 +23,19 @@ use std::collections::BTreeMap;
 use drive::{ControllerConfig, GoalPose, GoalTracker};
 use proto::{
     ContactEvent, ContactWith, DriveGoal, FieldInfo, FleetEvent, FleetSnapshot, Frame, GoalState,
-    GoalStatus, Pose, RobotId, RobotState, RobotStatus, RobotView, TeleopReply, TeleopRequest,
-    VelocityGoal,
+    GoalStatus, MissionState, Pose, RobotId, RobotState, RobotStatus, RobotView, SetPose,
+    TeleopReply, TeleopRequest, VelocityGoal,
 };
 
 use crate::avoidance::{Avoidance, AvoidanceConfig};
 
+mod missions;
 mod motion;
+
+pub use missions::{
+    MAX_KEPT_ENDED_MISSIONS, MissionError, PAUSE_ESTOP, PAUSE_OFFLINE, PAUSE_REQUESTED,
+    POSE_RESET_MAX_OMEGA_RAD_PER_S, POSE_RESET_MAX_SPEED_M_PER_S,
+};
 
 /// Footprint radius assumed for a robot whose status has not arrived yet, m (the default
 /// robot's).
@@ -83,6 +89,8 @@ pub enum Effect {
     SendEstop(bool),
     /// Broadcast to WebSocket clients.
     Broadcast(FleetEvent),
+    /// Publish an odometry pose reset on the robot's `set_pose`.
+    SendSetPose(RobotId, SetPose),
 }
 
 /// A request the core refuses.
@@ -162,6 +170,8 @@ struct RobotEntry {
     held_back: bool,
     /// Contact events received from the robot.
     contacts: u64,
+    /// The robot's current or last mission.
+    mission: Option<u64>,
 }
 
 impl RobotEntry {
@@ -179,6 +189,7 @@ impl RobotEntry {
             commanded_m_per_s: None,
             held_back: false,
             contacts: 0,
+            mission: None,
         }
     }
 
@@ -242,6 +253,16 @@ pub struct FleetCounters {
     pub contacts_robot: u64,
     /// Contact events robots reported with the wall.
     pub contacts_wall: u64,
+    /// Missions given to a robot.
+    pub missions_accepted: u64,
+    /// Missions succeeded.
+    pub missions_succeeded: u64,
+    /// Missions aborted.
+    pub missions_aborted: u64,
+    /// Missions canceled.
+    pub missions_canceled: u64,
+    /// Missions preempted.
+    pub missions_preempted: u64,
 }
 
 /// The fleet's state.
@@ -256,6 +277,10 @@ pub struct Fleet {
     pending_truths: BTreeMap<RobotId, Pose>,
     counters: FleetCounters,
     avoidance: Avoidance,
+    missions: BTreeMap<u64, missions::MissionRecord>,
+    /// Queued missions' ids (fleet dispatch), in arrival order.
+    queue: Vec<u64>,
+    next_mission_id: u64,
 }
 
 impl Fleet {
@@ -270,6 +295,9 @@ impl Fleet {
             pending_truths: BTreeMap::new(),
             counters: FleetCounters::default(),
             avoidance: Avoidance::new(config.avoidance),
+            missions: BTreeMap::new(),
+            queue: Vec::new(),
+            next_mission_id: 1,
             config,
         }
     }
@@ -348,10 +376,14 @@ impl Fleet {
         if entry.state != RobotState::Offline {
             return Err(FleetError::NotOffline(robot_id.clone()));
         }
+        let mut effects = Vec::new();
+        self.end_robot_mission(robot_id, MissionState::Aborted, "robot removed", 0, &mut effects);
         self.robots.remove(robot_id);
         self.pending_poses.remove(robot_id);
         self.pending_truths.remove(robot_id);
-        Ok(vec![Effect::Broadcast(FleetEvent::RobotRemoved { robot_id: robot_id.clone() })])
+        effects.retain(|effect| matches!(effect, Effect::Broadcast(_)));
+        effects.push(Effect::Broadcast(FleetEvent::RobotRemoved { robot_id: robot_id.clone() }));
+        Ok(effects)
     }
 
     /// A liveliness token appeared (`alive`) or disappeared.
@@ -417,6 +449,13 @@ impl Fleet {
             robot_id,
             GoalState::Preempted,
             Some("a new goal arrived".into()),
+            now_ms,
+            &mut effects,
+        );
+        self.end_robot_mission(
+            robot_id,
+            MissionState::Preempted,
+            "a new goal arrived",
             now_ms,
             &mut effects,
         );
@@ -570,6 +609,7 @@ impl Fleet {
         }
         let mut effects = Vec::new();
         self.end_goal(robot_id, GoalState::Preempted, Some("teleop".into()), now_ms, &mut effects);
+        self.end_robot_mission(robot_id, MissionState::Preempted, "teleop", now_ms, &mut effects);
         let until_ms = now_ms.saturating_add(u64::from(request.ttl_ms));
         if let Some(entry) = self.robots.get_mut(robot_id) {
             entry.teleop = Some(TeleopCommand { request, until_ms });
@@ -581,7 +621,8 @@ impl Fleet {
         Ok((reply, effects))
     }
 
-    /// Engages or releases the fleet e-stop. Engaging aborts every active goal.
+    /// Engages or releases the fleet e-stop. Engaging aborts every active goal and pauses
+    /// every running mission (reason `estop`; releasing does not resume them).
     pub fn set_estop(&mut self, engaged: bool, now_ms: u64) -> Vec<Effect> {
         let mut effects = vec![Effect::SendEstop(engaged)];
         if engaged != self.estop_engaged {
@@ -600,6 +641,7 @@ impl Fleet {
                     &mut effects,
                 );
             }
+            self.pause_missions(None, PAUSE_ESTOP, now_ms, &mut effects);
         }
         effects
     }
@@ -612,6 +654,7 @@ impl Fleet {
         for robot_id in &ids {
             self.update_presence(robot_id, now_ms, &mut effects);
         }
+        self.dispatch(now_ms, &mut effects);
         self.drive(now_ms, dt_s, None, &mut effects);
         if !self.pending_poses.is_empty() || !self.pending_truths.is_empty() {
             let poses = std::mem::take(&mut self.pending_poses).into_values().collect();
@@ -695,6 +738,7 @@ impl Fleet {
                 now_ms,
                 effects,
             );
+            self.pause_missions(Some(robot_id), PAUSE_OFFLINE, now_ms, effects);
         }
     }
 

@@ -6,6 +6,8 @@
 //! # Layout
 //! - [`fleet`]: the pure core ([`fleet::Fleet`]): presence, goal lifecycles, the P-controller
 //!   per robot. No I/O, no clock.
+//! - [`mission`]: the pure mission core (waypoints, pass-through speed, rounds) that
+//!   [`fleet`] drives robots with; [`fleet`] owns the missions' life cycles and dispatch.
 //! - [`event_loop`]: the one task that owns the `Fleet`; zenoh in, effects out.
 //! - [`api`]: REST routes, auth, OpenAPI. [`ws`]: the WebSocket. [`error`]: `ApiError`.
 //! - [`metrics`]: Prometheus text. [`assets`]: the embedded dashboard.
@@ -27,6 +29,8 @@ pub mod error;
 pub mod event_loop;
 pub mod fleet;
 pub mod metrics;
+pub mod mission;
+pub mod mission_api;
 pub mod ws;
 
 /// What the coordinator needs.

@@ -79,6 +79,15 @@ impl Metrics {
         ]
         .map(|(outcome, n)| (format!("{{outcome=\"{outcome}\"}}"), n));
         metric("fleet_goals_total", "counter", "Goals by outcome.", &goals);
+        let missions = [
+            ("accepted", fleet.missions_accepted),
+            ("succeeded", fleet.missions_succeeded),
+            ("aborted", fleet.missions_aborted),
+            ("canceled", fleet.missions_canceled),
+            ("preempted", fleet.missions_preempted),
+        ]
+        .map(|(outcome, n)| (format!("{{outcome=\"{outcome}\"}}"), n));
+        metric("fleet_missions_total", "counter", "Missions by outcome.", &missions);
         let rejected: Vec<(String, u64)> = self
             .rejected
             .lock()

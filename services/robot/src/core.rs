@@ -160,6 +160,8 @@ pub struct RobotCore {
     applied: WheelPowers,
     goal: Option<LiveGoal>,
     last_seq_by_sender: BTreeMap<String, (u64, u64)>,
+    /// Last pose-reset `seq` per sender (its own sequence, like `cmd_vel`'s).
+    last_pose_seq_by_sender: BTreeMap<String, u64>,
     accept_order: u64,
     estop: EstopState,
     watchdog: WatchdogState,
@@ -189,6 +191,7 @@ impl RobotCore {
             applied: [0.0; 4],
             goal: None,
             last_seq_by_sender: BTreeMap::new(),
+            last_pose_seq_by_sender: BTreeMap::new(),
             accept_order: 0,
             estop: EstopState::default(),
             watchdog: WatchdogState::Idle,
@@ -228,6 +231,36 @@ impl RobotCore {
                 Err(rejection)
             }
         }
+    }
+
+    /// Applies a pose reset (`fleet/v1/robots/{id}/set_pose`): the odometry estimate jumps to
+    /// the given pose before the next tick. A `seq` not newer than the last pose reset from
+    /// the same sender is refused (replay or reorder); so is an invalid one.
+    pub fn set_pose(&mut self, command: &proto::SetPose) -> Result<(), GoalRejection> {
+        let checked =
+            proto::Validate::validate(command).map_err(GoalRejection::Invalid).and_then(|()| {
+                match self.last_pose_seq_by_sender.get(&command.sender) {
+                    Some(last) if command.seq <= *last => Err(GoalRejection::StaleSeq {
+                        sender: command.sender.clone(),
+                        seq: command.seq,
+                        last: *last,
+                    }),
+                    _ => Ok(()),
+                }
+            });
+        if let Err(rejection) = checked {
+            self.record_rejection(&rejection);
+            return Err(rejection);
+        }
+        if self.last_pose_seq_by_sender.len() >= MAX_TRACKED_SENDERS
+            && !self.last_pose_seq_by_sender.contains_key(&command.sender)
+        {
+            self.last_pose_seq_by_sender.clear();
+        }
+        self.last_pose_seq_by_sender.insert(command.sender.clone(), command.seq);
+        self.odometry.reset(Pose2::new(command.x_m, command.y_m, command.heading_rad));
+        self.status_dirty = true;
+        Ok(())
     }
 
     /// Counts a payload that never became a goal (malformed JSON, wrong types).

@@ -101,6 +101,7 @@ pub struct RunReport {
 enum Inbound {
     Goal { payload: Result<VelocityGoal, proto::ProtoError>, received: Instant },
     Estop { scope: EstopScope, payload: Result<EstopCommand, proto::ProtoError> },
+    SetPose { payload: Result<proto::SetPose, proto::ProtoError> },
 }
 
 #[derive(Default)]
@@ -179,6 +180,15 @@ pub async fn run<H: Hardware>(
             let received = Instant::now();
             let payload = proto::decode::<VelocityGoal>(&sample.payload().to_bytes());
             push(&goal_inbox, Inbound::Goal { payload, received });
+        })
+        .await
+        .map_err(zenoh_error)?;
+    let pose_inbox = inbox.clone();
+    let _set_pose_sub = session
+        .declare_subscriber(robot_key(id, RobotTopic::SetPose))
+        .callback(move |sample| {
+            let payload = proto::decode::<proto::SetPose>(&sample.payload().to_bytes());
+            push(&pose_inbox, Inbound::SetPose { payload });
         })
         .await
         .map_err(zenoh_error)?;
@@ -345,6 +355,16 @@ fn drain_inbox(
                 if core.set_estop(scope, command.engaged) {
                     tracing::warn!(robot = %id, ?scope, engaged = command.engaged, sender = %command.sender, "e-stop");
                 }
+            }
+            Inbound::SetPose { payload: Ok(command) } => match core.set_pose(&command) {
+                Ok(()) => {
+                    tracing::info!(robot = %id, x_m = command.x_m, y_m = command.y_m, heading_rad = command.heading_rad, "odometry pose reset");
+                }
+                Err(rejection) => reject_log.warn(id, &rejection),
+            },
+            Inbound::SetPose { payload: Err(error) } => {
+                let rejection = core.reject_payload(error);
+                reject_log.warn(id, &rejection);
             }
             Inbound::Estop { payload: Err(error), .. } => {
                 let rejection = core.reject_payload(error);

@@ -5,10 +5,13 @@
 
 use drive::envelope::{max_speed_along, omega_headroom_rad_per_s};
 use drive::{GoalPhase, Observation, Pose2};
-use proto::{FleetEvent, Frame, GoalState, Pose, RobotId, TeleopRequest, VelocityGoal};
+use proto::{
+    FleetEvent, Frame, GoalState, MissionState, Pose, RobotId, TeleopRequest, VelocityGoal,
+};
 
 use super::{Effect, Fleet, RobotLimits};
 use crate::avoidance::{PlanAgent, Role};
+use crate::mission::Finish;
 
 /// What [`Fleet::drive`] sent to the one robot it was asked about.
 #[derive(Debug, Clone, PartialEq)]
@@ -57,6 +60,7 @@ impl Fleet {
         let mut agents = Vec::with_capacity(self.robots.len());
         let mut wanted = Vec::with_capacity(self.robots.len());
         let mut ended = Vec::new();
+        let mut ended_missions = Vec::new();
         let controller = self.config.controller;
         for (robot_id, entry) in &mut self.robots {
             let Some(pose) = entry.pose.as_ref() else { continue };
@@ -64,70 +68,103 @@ impl Fleet {
             let here = only.is_none_or(|only| only == robot_id);
             let held_back = entry.held_back;
             let mut horizon_s = self.config.avoidance.time_horizon_s;
-            let (role, preferred, direct, omega) = if let Some(record) = entry.goal.as_mut()
-                && let Some(tracker) = record.tracker.as_mut()
-            {
-                if here {
-                    let observation = Observation {
-                        pose: Pose2::new(pose.x_m, pose.y_m, pose.heading_rad),
-                        speed_m_per_s: Some(pose.vx_m_per_s.hypot(pose.vy_m_per_s)),
-                        held_back,
-                    };
-                    let output = tracker.observe(&observation, dt_s);
-                    record.status.distance_m = Some(output.distance_m);
-                    record.status.heading_error_rad = Some(output.heading_error_rad);
-                    match output.phase {
-                        GoalPhase::Active => {
-                            if record.status.state != GoalState::Active {
-                                record.status.state = GoalState::Active;
-                                record.status.updated_ms = now_ms;
-                                effects.push(Effect::Broadcast(FleetEvent::Goal {
-                                    goal: record.status.clone(),
-                                }));
-                            }
+            let observation = Observation {
+                pose: Pose2::new(pose.x_m, pose.y_m, pose.heading_rad),
+                speed_m_per_s: Some(pose.vx_m_per_s.hypot(pose.vy_m_per_s)),
+                held_back,
+            };
+            let mission = if here {
+                Fleet::step_mission(
+                    &mut self.missions,
+                    entry.mission,
+                    &observation,
+                    dt_s,
+                    now_ms,
+                    effects,
+                )
+            } else {
+                None
+            };
+            let mission_running =
+                entry.mission.and_then(|id| self.missions.get(&id)).is_some_and(|record| {
+                    matches!(record.status.state, MissionState::Accepted | MissionState::Active)
+                });
+            let (role, preferred, direct, omega) =
+                if let Some((command, distance_m, finish)) = mission {
+                    if let Some(finish) = finish {
+                        if let Some(mission_id) = entry.mission {
+                            ended_missions.push((mission_id, finish));
                         }
-                        GoalPhase::Succeeded => {
-                            ended.push(Ended {
-                                robot_id: robot_id.clone(),
-                                state: GoalState::Succeeded,
-                                reason: None,
-                            });
-                            continue;
-                        }
-                        GoalPhase::Aborted(reason) => {
-                            ended.push(Ended {
-                                robot_id: robot_id.clone(),
-                                state: GoalState::Aborted,
-                                reason: Some(reason.to_string()),
-                            });
-                            continue;
-                        }
+                        continue;
                     }
-                    let direct = output.command_floor;
-                    let command = direct;
                     let speed = command.vx_m_per_s.hypot(command.vy_m_per_s);
-                    // It will be at its target in about `distance / speed` (plus braking).
                     if speed > 0.0 {
-                        horizon_s =
-                            horizon_s.min(MIN_GOAL_HORIZON_S.max(output.distance_m / speed));
+                        horizon_s = horizon_s.min(MIN_GOAL_HORIZON_S.max(distance_m / speed));
                     }
                     let preferred = [command.vx_m_per_s, command.vy_m_per_s];
-                    (
-                        Role::Goal,
-                        preferred,
-                        [direct.vx_m_per_s, direct.vy_m_per_s],
-                        command.omega_rad_per_s,
-                    )
-                } else {
+                    (Role::Goal, preferred, preferred, command.omega_rad_per_s)
+                } else if mission_running {
+                    // Another robot's step (`only`): it keeps its last command in the plan.
                     (Role::Goal, [0.0, 0.0], [0.0, 0.0], 0.0)
-                }
-            } else if let Some(teleop) = entry.teleop {
-                let request = teleop.request;
-                let asked = floor_velocity(&request, pose);
-                (Role::Teleop, asked, asked, request.omega_rad_per_s)
-            } else {
-                (Role::Obstacle, [0.0, 0.0], [0.0, 0.0], 0.0)
-            };
+                } else if let Some(record) = entry.goal.as_mut()
+                    && let Some(tracker) = record.tracker.as_mut()
+                {
+                    if here {
+                        let output = tracker.observe(&observation, dt_s);
+                        record.status.distance_m = Some(output.distance_m);
+                        record.status.heading_error_rad = Some(output.heading_error_rad);
+                        match output.phase {
+                            GoalPhase::Active => {
+                                if record.status.state != GoalState::Active {
+                                    record.status.state = GoalState::Active;
+                                    record.status.updated_ms = now_ms;
+                                    effects.push(Effect::Broadcast(FleetEvent::Goal {
+                                        goal: record.status.clone(),
+                                    }));
+                                }
+                            }
+                            GoalPhase::Succeeded => {
+                                ended.push(Ended {
+                                    robot_id: robot_id.clone(),
+                                    state: GoalState::Succeeded,
+                                    reason: None,
+                                });
+                                continue;
+                            }
+                            GoalPhase::Aborted(reason) => {
+                                ended.push(Ended {
+                                    robot_id: robot_id.clone(),
+                                    state: GoalState::Aborted,
+                                    reason: Some(reason.to_string()),
+                                });
+                                continue;
+                            }
+                        }
+                        let direct = output.command_floor;
+                        let command = direct;
+                        let speed = command.vx_m_per_s.hypot(command.vy_m_per_s);
+                        // It will be at its target in about `distance / speed` (plus braking).
+                        if speed > 0.0 {
+                            horizon_s =
+                                horizon_s.min(MIN_GOAL_HORIZON_S.max(output.distance_m / speed));
+                        }
+                        let preferred = [command.vx_m_per_s, command.vy_m_per_s];
+                        (
+                            Role::Goal,
+                            preferred,
+                            [direct.vx_m_per_s, direct.vy_m_per_s],
+                            command.omega_rad_per_s,
+                        )
+                    } else {
+                        (Role::Goal, [0.0, 0.0], [0.0, 0.0], 0.0)
+                    }
+                } else if let Some(teleop) = entry.teleop {
+                    let request = teleop.request;
+                    let asked = floor_velocity(&request, pose);
+                    (Role::Teleop, asked, asked, request.omega_rad_per_s)
+                } else {
+                    (Role::Obstacle, [0.0, 0.0], [0.0, 0.0], 0.0)
+                };
             let velocity_m_per_s = match (role, entry.commanded_m_per_s) {
                 (Role::Obstacle, _) | (_, None) => [pose.vx_m_per_s, pose.vy_m_per_s],
                 (_, Some(commanded)) => commanded,
@@ -139,7 +176,10 @@ impl Fleet {
                 max_speed_m_per_s: speed_cap(&limits, preferred, pose.heading_rad),
                 preferred_m_per_s: preferred,
                 role,
-                priority: entry.goal.as_ref().map_or(u64::MAX, |record| record.status.goal_id),
+                priority: match entry.mission.filter(|_| mission_running) {
+                    Some(mission_id) => mission_id,
+                    None => entry.goal.as_ref().map_or(u64::MAX, |record| record.status.goal_id),
+                },
                 horizon_s,
             });
             ids.push(robot_id.clone());
@@ -147,6 +187,13 @@ impl Fleet {
         }
         for Ended { robot_id, state, reason } in ended {
             self.end_goal(&robot_id, state, reason, now_ms, effects);
+        }
+        for (mission_id, finish) in ended_missions {
+            let (state, reason) = match finish {
+                Finish::Succeeded => (MissionState::Succeeded, None),
+                Finish::Aborted(reason) => (MissionState::Aborted, Some(reason)),
+            };
+            self.end_mission(mission_id, state, reason, now_ms, effects);
         }
 
         let only_idx = match only {

@@ -1,0 +1,691 @@
+//! Missions in the fleet: their life cycles, the fleet queue and dispatch, and the pose reset.
+//!
+//! A mission is `queued` (fleet dispatch, no idle robot), then `accepted` by a robot, `active`
+//! while the robot drives it ([`crate::mission::MissionCore`] gives the preferred velocity
+//! on the one motion path, [`Fleet::drive`]), `paused` and back, and ends in exactly one of
+//! `succeeded`, `aborted`, `canceled`, `preempted`. Every change is a
+//! [`FleetEvent::Mission`].
+//!
+//! - A goal, a teleop command or a new mission for the robot preempts its mission.
+//! - The fleet e-stop pauses active missions (reason `estop`); a robot going offline pauses
+//!   its mission (reason `robot_offline`). They resume only when asked (`resume`), once the
+//!   e-stop is released and the robot is back.
+//! - A paused robot is not driven: it gets one zero velocity and is an obstacle to the others.
+//! - Dispatch (each tick and on submission): the queue's first mission (highest priority,
+//!   FIFO among equals) goes to the idle robot with the shortest estimated time to its first
+//!   waypoint (distance over the robot's speed). Idle: online, with a pose, no active goal,
+//!   teleop or mission, its own e-stop released, and the fleet e-stop released.
+//! - Ended missions are kept for `GET /api/missions`, at most [`MAX_KEPT_ENDED_MISSIONS`].
+
+use drive::ControllerConfig;
+use proto::{
+    FleetEvent, MAX_MISSION_WAYPOINTS, MAX_QUEUED_MISSIONS, MissionAppend, MissionRequest,
+    MissionState, MissionStatus, PoseReset, ProtoError, RobotId, RobotState, SetPose, Waypoint,
+};
+
+use super::{Effect, Fleet, FleetError, GoalState, RobotEntry};
+use crate::mission::{Finish, MissionCore};
+
+/// Ended missions kept for listing; the oldest go first.
+pub const MAX_KEPT_ENDED_MISSIONS: usize = 256;
+/// Fastest a robot may move for its pose to be reset, m/s.
+pub const POSE_RESET_MAX_SPEED_M_PER_S: f64 = 0.02;
+/// Fastest a robot may turn for its pose to be reset, rad/s.
+pub const POSE_RESET_MAX_OMEGA_RAD_PER_S: f64 = 0.05;
+
+/// Pause reason given by `POST …/mission/pause`.
+pub const PAUSE_REQUESTED: &str = "requested";
+/// Pause reason of the fleet e-stop.
+pub const PAUSE_ESTOP: &str = "estop";
+/// Pause reason of a robot that went offline.
+pub const PAUSE_OFFLINE: &str = "robot_offline";
+
+/// A mission request the fleet refuses.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MissionError {
+    /// A refusal shared with goals (unknown robot, offline, e-stop, outside the field).
+    #[error(transparent)]
+    Fleet(#[from] FleetError),
+    /// The robot never had a mission.
+    #[error("robot `{0}` has no mission")]
+    NoMission(RobotId),
+    /// No mission with this id.
+    #[error("no mission {0}")]
+    UnknownMission(u64),
+    /// The update id is not above the mission's.
+    #[error("mission_update_id {given} is stale; the mission is at {current}")]
+    StaleUpdate {
+        /// The id given.
+        given: u64,
+        /// The mission's.
+        current: u64,
+    },
+    /// The mission is not in a state that allows this.
+    #[error("mission {mission_id} is {state:?}; cannot {action}")]
+    WrongState {
+        /// The mission.
+        mission_id: u64,
+        /// Its state.
+        state: MissionState,
+        /// What was asked.
+        action: &'static str,
+    },
+    /// The fleet queue is full.
+    #[error("the mission queue is full ({MAX_QUEUED_MISSIONS} missions)")]
+    QueueFull,
+    /// An append would exceed the waypoint cap.
+    #[error("a mission holds at most {MAX_MISSION_WAYPOINTS} waypoints; this would make {0}")]
+    TooManyWaypoints(usize),
+    /// The robot moves too fast for a pose reset.
+    #[error(
+        "robot `{robot_id}` moves at {speed_m_per_s:.3} m/s, {omega_rad_per_s:.3} rad/s; a pose reset needs it still"
+    )]
+    Moving {
+        /// The robot.
+        robot_id: RobotId,
+        /// Its speed.
+        speed_m_per_s: f64,
+        /// Its turn rate.
+        omega_rad_per_s: f64,
+    },
+    /// The robot is busy (active goal, teleop or mission).
+    #[error("robot `{0}` is driving a goal, a mission or teleop")]
+    Busy(RobotId),
+}
+
+/// One mission: its public status and, once it runs on a robot, its core.
+#[derive(Debug, Clone)]
+pub(super) struct MissionRecord {
+    pub(super) status: MissionStatus,
+    pub(super) core: Option<MissionCore>,
+}
+
+impl Fleet {
+    /// Validates a mission's waypoints against the field: every one keeps a footprint of
+    /// `radius_m` inside the walls.
+    fn check_waypoints(&self, waypoints: &[Waypoint], radius_m: f64) -> Result<(), FleetError> {
+        let field = self.config.field;
+        for waypoint in waypoints {
+            proto::Validate::validate(waypoint)?;
+            for (name, value, extent) in
+                [("x_m", waypoint.x_m, field.width_m), ("y_m", waypoint.y_m, field.height_m)]
+            {
+                if value < radius_m || value > extent - radius_m {
+                    return Err(FleetError::InvalidGoal(ProtoError::OutOfRange {
+                        field: name,
+                        value,
+                        min: radius_m,
+                        max: extent - radius_m,
+                    }));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn new_mission(&mut self, request: MissionRequest, now_ms: u64) -> u64 {
+        let mission_id = self.next_mission_id;
+        self.next_mission_id += 1;
+        let status = MissionStatus {
+            mission_id,
+            robot_id: None,
+            state: MissionState::Queued,
+            reason: None,
+            waypoints: request.waypoints,
+            repeat: request.repeat,
+            priority: request.priority,
+            current_waypoint: 0,
+            round: 1,
+            reached: 0,
+            mission_update_id: 0,
+            distance_m: None,
+            accepted_ms: now_ms,
+            updated_ms: now_ms,
+        };
+        self.missions.insert(mission_id, MissionRecord { status, core: None });
+        self.prune_missions();
+        mission_id
+    }
+
+    fn prune_missions(&mut self) {
+        let ended: Vec<u64> = self
+            .missions
+            .iter()
+            .filter(|(_, record)| record.status.state.is_terminal())
+            .map(|(id, _)| *id)
+            .collect();
+        let excess = ended.len().saturating_sub(MAX_KEPT_ENDED_MISSIONS);
+        for id in ended.into_iter().take(excess) {
+            self.missions.remove(&id);
+        }
+    }
+
+    /// Refuses a robot that cannot take a mission now.
+    fn check_available(&self, robot_id: &RobotId) -> Result<&RobotEntry, FleetError> {
+        if self.estop_engaged {
+            return Err(FleetError::Estopped);
+        }
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        if entry.state == RobotState::Offline {
+            return Err(FleetError::Unavailable {
+                robot_id: robot_id.clone(),
+                reason: "it is offline",
+            });
+        }
+        if entry.pose.is_none() {
+            return Err(FleetError::Unavailable {
+                robot_id: robot_id.clone(),
+                reason: "no pose yet",
+            });
+        }
+        Ok(entry)
+    }
+
+    /// Gives `robot_id` a mission, preempting its goal, teleop or mission, and runs the first
+    /// control step at once.
+    ///
+    /// Refused: invalid waypoints or ones whose footprint would cross the wall (422), an
+    /// unknown robot (404), an offline robot, one without a pose, or the fleet e-stop (409).
+    pub fn start_mission(
+        &mut self,
+        robot_id: &RobotId,
+        request: MissionRequest,
+        now_ms: u64,
+    ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
+        proto::Validate::validate(&request).map_err(FleetError::InvalidGoal)?;
+        let entry = self.check_available(robot_id)?;
+        let radius_m = entry.limits(&self.config.controller).footprint_radius_m;
+        self.check_waypoints(&request.waypoints, radius_m)?;
+        let mut effects = Vec::new();
+        self.preempt_for(robot_id, "a new mission arrived", now_ms, &mut effects);
+        let mission_id = self.new_mission(request, now_ms);
+        self.assign(mission_id, robot_id, now_ms, &mut effects);
+        self.drive(now_ms, 0.0, Some(robot_id), &mut effects);
+        Ok((self.mission_status(mission_id)?, effects))
+    }
+
+    /// Ends what the robot was doing (goal, teleop, mission) because something new arrived.
+    pub(super) fn preempt_for(
+        &mut self,
+        robot_id: &RobotId,
+        reason: &str,
+        now_ms: u64,
+        effects: &mut Vec<Effect>,
+    ) {
+        self.end_goal(robot_id, GoalState::Preempted, Some(reason.into()), now_ms, effects);
+        if let Some(entry) = self.robots.get_mut(robot_id) {
+            entry.teleop = None;
+        }
+        self.end_robot_mission(robot_id, MissionState::Preempted, reason, now_ms, effects);
+    }
+
+    fn assign(
+        &mut self,
+        mission_id: u64,
+        robot_id: &RobotId,
+        now_ms: u64,
+        effects: &mut Vec<Effect>,
+    ) {
+        let Some(entry) = self.robots.get_mut(robot_id) else { return };
+        let limits = entry.limits(&self.config.controller);
+        let controller = ControllerConfig {
+            v_max_m_per_s: limits.max_speed_m_per_s,
+            omega_max_rad_per_s: limits.max_omega_rad_per_s,
+            ..self.config.controller
+        };
+        entry.mission = Some(mission_id);
+        let Some(record) = self.missions.get_mut(&mission_id) else { return };
+        record.core = Some(MissionCore::new(
+            record.status.waypoints.clone(),
+            record.status.repeat.rounds(),
+            controller,
+        ));
+        record.status.robot_id = Some(robot_id.clone());
+        record.status.state = MissionState::Accepted;
+        record.status.updated_ms = now_ms;
+        self.queue.retain(|id| *id != mission_id);
+        self.counters.missions_accepted += 1;
+        effects.push(Effect::Broadcast(FleetEvent::Mission { mission: record.status.clone() }));
+    }
+
+    fn mission_status(&self, mission_id: u64) -> Result<MissionStatus, MissionError> {
+        self.missions
+            .get(&mission_id)
+            .map(|record| record.status.clone())
+            .ok_or(MissionError::UnknownMission(mission_id))
+    }
+
+    fn robot_mission_id(&self, robot_id: &RobotId) -> Result<u64, MissionError> {
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        entry
+            .mission
+            .filter(|id| self.missions.contains_key(id))
+            .ok_or_else(|| MissionError::NoMission(robot_id.clone()))
+    }
+
+    /// The robot's current or last mission.
+    pub fn robot_mission(&self, robot_id: &RobotId) -> Result<MissionStatus, MissionError> {
+        self.mission_status(self.robot_mission_id(robot_id)?)
+    }
+
+    /// Whether the robot has a mission that is not over (accepted, active or paused).
+    pub(super) fn has_open_mission(&self, entry: &RobotEntry) -> bool {
+        entry
+            .mission
+            .and_then(|id| self.missions.get(&id))
+            .is_some_and(|record| !record.status.state.is_terminal())
+    }
+
+    /// Ends the robot's open mission (if any) in `state`.
+    pub(super) fn end_robot_mission(
+        &mut self,
+        robot_id: &RobotId,
+        state: MissionState,
+        reason: &str,
+        now_ms: u64,
+        effects: &mut Vec<Effect>,
+    ) {
+        let Some(mission_id) = self.robots.get(robot_id).and_then(|entry| entry.mission) else {
+            return;
+        };
+        self.end_mission(mission_id, state, Some(reason.into()), now_ms, effects);
+    }
+
+    /// Ends a mission that is not over yet in the terminal `state`; a robot it was driving
+    /// gets one zero velocity (unless something else takes over: `preempted`).
+    pub(super) fn end_mission(
+        &mut self,
+        mission_id: u64,
+        state: MissionState,
+        reason: Option<String>,
+        now_ms: u64,
+        effects: &mut Vec<Effect>,
+    ) {
+        let Some(record) = self.missions.get_mut(&mission_id) else { return };
+        if record.status.state.is_terminal() {
+            return;
+        }
+        let was_driving =
+            matches!(record.status.state, MissionState::Accepted | MissionState::Active);
+        record.status.state = state;
+        record.status.reason = reason;
+        record.status.updated_ms = now_ms;
+        record.core = None;
+        let robot_id = record.status.robot_id.clone();
+        effects.push(Effect::Broadcast(FleetEvent::Mission { mission: record.status.clone() }));
+        self.queue.retain(|id| *id != mission_id);
+        match state {
+            MissionState::Succeeded => self.counters.missions_succeeded += 1,
+            MissionState::Aborted => self.counters.missions_aborted += 1,
+            MissionState::Canceled => self.counters.missions_canceled += 1,
+            MissionState::Preempted => self.counters.missions_preempted += 1,
+            _ => {}
+        }
+        if was_driving
+            && state != MissionState::Preempted
+            && let Some(robot_id) = robot_id
+        {
+            self.send_stop(&robot_id, now_ms, effects);
+        }
+        self.prune_missions();
+    }
+
+    /// Cancels the robot's mission. One that already ended is returned unchanged.
+    pub fn cancel_robot_mission(
+        &mut self,
+        robot_id: &RobotId,
+        now_ms: u64,
+    ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
+        let mission_id = self.robot_mission_id(robot_id)?;
+        self.cancel_mission(mission_id, now_ms)
+    }
+
+    /// Cancels a queued or running mission. One that already ended is returned unchanged.
+    pub fn cancel_mission(
+        &mut self,
+        mission_id: u64,
+        now_ms: u64,
+    ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
+        self.mission_status(mission_id)?;
+        let mut effects = Vec::new();
+        let reason = Some("canceled by request".to_owned());
+        self.end_mission(mission_id, MissionState::Canceled, reason, now_ms, &mut effects);
+        Ok((self.mission_status(mission_id)?, effects))
+    }
+
+    /// Pauses the mission of a robot (reason `requested`): it gets one zero velocity and then
+    /// holds still. Pausing a paused mission is a no-op; an ended one is refused (409).
+    pub fn pause_robot_mission(
+        &mut self,
+        robot_id: &RobotId,
+        now_ms: u64,
+    ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
+        let mission_id = self.robot_mission_id(robot_id)?;
+        let status = self.mission_status(mission_id)?;
+        if status.state.is_terminal() {
+            return Err(MissionError::WrongState {
+                mission_id,
+                state: status.state,
+                action: "pause",
+            });
+        }
+        let mut effects = Vec::new();
+        self.pause_mission(mission_id, PAUSE_REQUESTED, now_ms, &mut effects);
+        Ok((self.mission_status(mission_id)?, effects))
+    }
+
+    /// Pauses a running mission (no-op for any other state).
+    pub(super) fn pause_mission(
+        &mut self,
+        mission_id: u64,
+        reason: &str,
+        now_ms: u64,
+        effects: &mut Vec<Effect>,
+    ) {
+        let Some(record) = self.missions.get_mut(&mission_id) else { return };
+        if !matches!(record.status.state, MissionState::Accepted | MissionState::Active) {
+            return;
+        }
+        record.status.state = MissionState::Paused;
+        record.status.reason = Some(reason.to_owned());
+        record.status.updated_ms = now_ms;
+        if let Some(core) = record.core.as_mut() {
+            core.pause();
+        }
+        effects.push(Effect::Broadcast(FleetEvent::Mission { mission: record.status.clone() }));
+        if let Some(robot_id) = record.status.robot_id.clone() {
+            self.send_stop(&robot_id, now_ms, effects);
+        }
+    }
+
+    /// Pauses every running mission of the fleet (the e-stop) or of one robot (offline).
+    pub(super) fn pause_missions(
+        &mut self,
+        robot_id: Option<&RobotId>,
+        reason: &str,
+        now_ms: u64,
+        effects: &mut Vec<Effect>,
+    ) {
+        let ids: Vec<u64> = self
+            .robots
+            .iter()
+            .filter(|(id, _)| robot_id.is_none_or(|only| only == *id))
+            .filter_map(|(_, entry)| entry.mission)
+            .collect();
+        for mission_id in ids {
+            self.pause_mission(mission_id, reason, now_ms, effects);
+        }
+    }
+
+    /// Resumes a paused mission from where the robot is, toward its current waypoint.
+    /// Refused (409) under the fleet e-stop, for an offline robot, or for a mission that is
+    /// not paused.
+    pub fn resume_robot_mission(
+        &mut self,
+        robot_id: &RobotId,
+        now_ms: u64,
+    ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
+        let mission_id = self.robot_mission_id(robot_id)?;
+        let status = self.mission_status(mission_id)?;
+        if status.state != MissionState::Paused {
+            return Err(MissionError::WrongState {
+                mission_id,
+                state: status.state,
+                action: "resume",
+            });
+        }
+        self.check_available(robot_id)?;
+        let mut effects = Vec::new();
+        self.end_goal(
+            robot_id,
+            GoalState::Preempted,
+            Some("mission resumed".into()),
+            now_ms,
+            &mut effects,
+        );
+        if let Some(entry) = self.robots.get_mut(robot_id) {
+            entry.teleop = None;
+        }
+        if let Some(record) = self.missions.get_mut(&mission_id) {
+            record.status.state = MissionState::Active;
+            record.status.reason = None;
+            record.status.updated_ms = now_ms;
+            effects.push(Effect::Broadcast(FleetEvent::Mission { mission: record.status.clone() }));
+        }
+        self.drive(now_ms, 0.0, Some(robot_id), &mut effects);
+        Ok((self.mission_status(mission_id)?, effects))
+    }
+
+    /// Appends waypoints to the robot's open mission (a VDA 5050 order update): the update id
+    /// must be above the mission's (else 409), the waypoints valid and on the field (422),
+    /// the total within [`MAX_MISSION_WAYPOINTS`] (422). Reached waypoints never change.
+    pub fn append_robot_mission(
+        &mut self,
+        robot_id: &RobotId,
+        append: MissionAppend,
+        now_ms: u64,
+    ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
+        proto::Validate::validate(&append).map_err(FleetError::InvalidGoal)?;
+        let mission_id = self.robot_mission_id(robot_id)?;
+        let status = self.mission_status(mission_id)?;
+        if status.state.is_terminal() {
+            return Err(MissionError::WrongState {
+                mission_id,
+                state: status.state,
+                action: "append",
+            });
+        }
+        if append.mission_update_id <= status.mission_update_id {
+            return Err(MissionError::StaleUpdate {
+                given: append.mission_update_id,
+                current: status.mission_update_id,
+            });
+        }
+        let total = status.waypoints.len() + append.waypoints.len();
+        if total > MAX_MISSION_WAYPOINTS {
+            return Err(MissionError::TooManyWaypoints(total));
+        }
+        let radius_m =
+            self.robots.get(robot_id).map_or(super::DEFAULT_FOOTPRINT_RADIUS_M, |entry| {
+                entry.limits(&self.config.controller).footprint_radius_m
+            });
+        self.check_waypoints(&append.waypoints, radius_m)?;
+        let mut effects = Vec::new();
+        if let Some(record) = self.missions.get_mut(&mission_id) {
+            if let Some(core) = record.core.as_mut() {
+                core.append(&append.waypoints);
+                record.status.waypoints = core.waypoints().to_vec();
+            } else {
+                record.status.waypoints.extend_from_slice(&append.waypoints);
+            }
+            record.status.mission_update_id = append.mission_update_id;
+            record.status.updated_ms = now_ms;
+            effects.push(Effect::Broadcast(FleetEvent::Mission { mission: record.status.clone() }));
+        }
+        Ok((self.mission_status(mission_id)?, effects))
+    }
+
+    /// `POST /api/missions`: a mission for whichever robot is idle and closest in time to
+    /// its first waypoint, now or when one is. Refused: invalid or off-field waypoints (422,
+    /// checked with the default footprint), a full queue (409).
+    pub fn submit_mission(
+        &mut self,
+        request: MissionRequest,
+        now_ms: u64,
+    ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
+        proto::Validate::validate(&request).map_err(FleetError::InvalidGoal)?;
+        self.check_waypoints(&request.waypoints, super::DEFAULT_FOOTPRINT_RADIUS_M)?;
+        if self.queue.len() >= MAX_QUEUED_MISSIONS {
+            return Err(MissionError::QueueFull);
+        }
+        let mission_id = self.new_mission(request, now_ms);
+        let mut effects = Vec::new();
+        if let Some(record) = self.missions.get(&mission_id) {
+            effects.push(Effect::Broadcast(FleetEvent::Mission { mission: record.status.clone() }));
+        }
+        self.queue.push(mission_id);
+        self.dispatch(now_ms, &mut effects);
+        Ok((self.mission_status(mission_id)?, effects))
+    }
+
+    /// Every mission kept (queued, running, recent), by id.
+    pub fn missions(&self) -> Vec<MissionStatus> {
+        self.missions.values().map(|record| record.status.clone()).collect()
+    }
+
+    /// Whether the robot can be given a queued mission.
+    fn is_idle(&self, entry: &RobotEntry) -> bool {
+        !self.estop_engaged
+            && entry.state == RobotState::Online
+            && entry.pose.is_some()
+            && entry.active_goal().is_none()
+            && entry.teleop.is_none()
+            && !self.has_open_mission(entry)
+            && !entry.status.as_ref().is_some_and(|status| status.estop.engaged())
+    }
+
+    /// Assigns queued missions to idle robots: the best queued mission first, each to the
+    /// idle robot with the shortest estimated time to its first waypoint.
+    pub(super) fn dispatch(&mut self, now_ms: u64, effects: &mut Vec<Effect>) {
+        loop {
+            let Some(mission_id) = self
+                .queue
+                .iter()
+                .copied()
+                .filter_map(|id| self.missions.get(&id).map(|record| (id, record.status.priority)))
+                // Highest priority first; the lowest id (the oldest) among equals.
+                .min_by_key(|(id, priority)| (std::cmp::Reverse(*priority), *id))
+                .map(|(id, _)| id)
+            else {
+                return;
+            };
+            let Some(first) =
+                self.missions.get(&mission_id).and_then(|r| r.status.waypoints.first().copied())
+            else {
+                self.queue.retain(|id| *id != mission_id);
+                continue;
+            };
+            let best = self
+                .robots
+                .iter()
+                .filter(|(_, entry)| self.is_idle(entry))
+                .filter_map(|(id, entry)| {
+                    let pose = entry.pose.as_ref()?;
+                    let limits = entry.limits(&self.config.controller);
+                    let distance_m = (first.x_m - pose.x_m).hypot(first.y_m - pose.y_m);
+                    Some((distance_m / limits.max_speed_m_per_s.max(1e-3), id.clone()))
+                })
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            let Some((_, robot_id)) = best else { return };
+            self.assign(mission_id, &robot_id, now_ms, effects);
+            self.drive(now_ms, 0.0, Some(&robot_id), effects);
+        }
+    }
+
+    /// Resets the robot's odometry pose (re-localization): a [`SetPose`] goes to the robot,
+    /// which applies it between two loops. Refused: off-field or non-finite (422), unknown
+    /// robot (404), offline or without a pose, moving faster than
+    /// [`POSE_RESET_MAX_SPEED_M_PER_S`] / [`POSE_RESET_MAX_OMEGA_RAD_PER_S`], or with an
+    /// active goal, teleop or running mission (409).
+    pub fn reset_pose(
+        &mut self,
+        robot_id: &RobotId,
+        pose: PoseReset,
+    ) -> Result<(SetPose, Vec<Effect>), MissionError> {
+        proto::Validate::validate(&pose).map_err(FleetError::InvalidGoal)?;
+        let field = self.config.field;
+        for (name, value, extent) in
+            [("x_m", pose.x_m, field.width_m), ("y_m", pose.y_m, field.height_m)]
+        {
+            if !(0.0..=extent).contains(&value) {
+                return Err(FleetError::InvalidGoal(ProtoError::OutOfRange {
+                    field: name,
+                    value,
+                    min: 0.0,
+                    max: extent,
+                })
+                .into());
+            }
+        }
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        if entry.state == RobotState::Offline {
+            return Err(FleetError::Unavailable {
+                robot_id: robot_id.clone(),
+                reason: "it is offline",
+            }
+            .into());
+        }
+        let Some(current) = entry.pose.as_ref() else {
+            return Err(FleetError::Unavailable {
+                robot_id: robot_id.clone(),
+                reason: "no pose yet",
+            }
+            .into());
+        };
+        let running = entry.mission.and_then(|id| self.missions.get(&id)).is_some_and(|record| {
+            matches!(record.status.state, MissionState::Accepted | MissionState::Active)
+        });
+        if entry.active_goal().is_some() || entry.teleop.is_some() || running {
+            return Err(MissionError::Busy(robot_id.clone()));
+        }
+        let speed_m_per_s = current.vx_m_per_s.hypot(current.vy_m_per_s);
+        let omega_rad_per_s = current.omega_rad_per_s;
+        if speed_m_per_s > POSE_RESET_MAX_SPEED_M_PER_S
+            || omega_rad_per_s.abs() > POSE_RESET_MAX_OMEGA_RAD_PER_S
+        {
+            return Err(MissionError::Moving {
+                robot_id: robot_id.clone(),
+                speed_m_per_s,
+                omega_rad_per_s,
+            });
+        }
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        let command = SetPose {
+            x_m: pose.x_m,
+            y_m: pose.y_m,
+            heading_rad: pose.heading_rad,
+            seq,
+            sender: self.config.sender.clone(),
+        };
+        Ok((command.clone(), vec![Effect::SendSetPose(robot_id.clone(), command)]))
+    }
+
+    /// One mission step for the robot, inside [`Fleet::drive`]: the preferred velocity, or
+    /// `None` when the robot has no running mission. Records progress and what ended.
+    pub(super) fn step_mission(
+        missions: &mut std::collections::BTreeMap<u64, MissionRecord>,
+        mission_id: Option<u64>,
+        observation: &drive::Observation,
+        dt_s: f64,
+        now_ms: u64,
+        effects: &mut Vec<Effect>,
+    ) -> Option<(drive::Twist, f64, Option<Finish>)> {
+        let record = missions.get_mut(&mission_id?)?;
+        if !matches!(record.status.state, MissionState::Accepted | MissionState::Active) {
+            return None;
+        }
+        let core = record.core.as_mut()?;
+        let step = core.step(observation, dt_s);
+        record.status.distance_m = Some(step.distance_m);
+        let mut changed = false;
+        if record.status.state == MissionState::Accepted {
+            record.status.state = MissionState::Active;
+            changed = true;
+        }
+        if step.reached > 0 {
+            record.status.reached = core.reached();
+            record.status.current_waypoint = core.current();
+            record.status.round = core.round();
+            changed = true;
+        }
+        if changed && step.finished.is_none() {
+            record.status.updated_ms = now_ms;
+            effects.push(Effect::Broadcast(FleetEvent::Mission { mission: record.status.clone() }));
+        }
+        Some((step.command_floor, step.distance_m, step.finished))
+    }
+}

@@ -1,0 +1,246 @@
+//! REST routes of missions, fleet dispatch and the pose reset (merged into [`crate::api`]).
+//!
+//! | route | body | reply |
+//! |---|---|---|
+//! | `POST /api/robots/{id}/mission` | [`MissionRequest`] | 202 [`MissionStatus`] |
+//! | `GET /api/robots/{id}/mission` | – | the current or last [`MissionStatus`] |
+//! | `DELETE /api/robots/{id}/mission` | – | the canceled [`MissionStatus`] |
+//! | `POST /api/robots/{id}/mission/pause`, `…/resume` | – | [`MissionStatus`] |
+//! | `POST /api/robots/{id}/mission/waypoints` | [`MissionAppend`] | [`MissionStatus`] |
+//! | `PUT /api/robots/{id}/pose` | [`PoseReset`] | 202 [`SetPose`] (as sent to the robot) |
+//! | `POST /api/missions` | [`MissionRequest`] | 202 [`MissionStatus`] (queued or accepted) |
+//! | `GET /api/missions` | – | `[MissionStatus]` by id |
+//! | `DELETE /api/missions/{mission_id}` | – | the canceled [`MissionStatus`] |
+
+use axum::Json;
+use axum::Router;
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use axum::routing::{get, post, put};
+use proto::{ApiErrorBody, MissionAppend, MissionRequest, MissionStatus, PoseReset, SetPose};
+
+use crate::api::{AppState, decode_body, robot_id};
+use crate::error::ApiError;
+use crate::fleet::{Fleet, MissionError};
+
+/// The routes that change something (behind the token) and the read-only ones.
+pub fn routes() -> (Router<AppState>, Router<AppState>) {
+    let write = Router::new()
+        .route("/api/robots/{id}/mission", post(post_mission).delete(delete_mission))
+        .route("/api/robots/{id}/mission/pause", post(pause_mission))
+        .route("/api/robots/{id}/mission/resume", post(resume_mission))
+        .route("/api/robots/{id}/mission/waypoints", post(append_waypoints))
+        .route("/api/robots/{id}/pose", put(put_pose))
+        .route("/api/missions", post(post_fleet_mission))
+        .route("/api/missions/{mission_id}", axum::routing::delete(delete_fleet_mission));
+    let read = Router::new()
+        .route("/api/robots/{id}/mission", get(get_mission))
+        .route("/api/missions", get(get_missions));
+    (read, write)
+}
+
+impl From<MissionError> for ApiError {
+    fn from(error: MissionError) -> Self {
+        let (status, kind) = match &error {
+            MissionError::Fleet(fleet) => return ApiError::from(fleet.clone()),
+            MissionError::NoMission(_) => (StatusCode::NOT_FOUND, "no_mission"),
+            MissionError::UnknownMission(_) => (StatusCode::NOT_FOUND, "unknown_mission"),
+            MissionError::StaleUpdate { .. } => (StatusCode::CONFLICT, "stale_update"),
+            MissionError::WrongState { .. } => (StatusCode::CONFLICT, "mission_state"),
+            MissionError::QueueFull => (StatusCode::CONFLICT, "queue_full"),
+            MissionError::TooManyWaypoints(_) => {
+                (StatusCode::UNPROCESSABLE_ENTITY, "too_many_waypoints")
+            }
+            MissionError::Moving { .. } => (StatusCode::CONFLICT, "robot_moving"),
+            MissionError::Busy(_) => (StatusCode::CONFLICT, "robot_busy"),
+        };
+        Self::new(status, kind, error.to_string())
+    }
+}
+
+/// Runs `job` on the fleet and counts a refusal like every other bad request.
+async fn on_fleet<T: Send + 'static>(
+    state: &AppState,
+    job: impl FnOnce(&mut Fleet, u64) -> Result<(T, Vec<crate::fleet::Effect>), MissionError>
+    + Send
+    + 'static,
+) -> Result<T, ApiError> {
+    let result = state
+        .fleet
+        .run(move |fleet, now_ms| match job(fleet, now_ms) {
+            Ok((value, effects)) => (Ok(value), effects),
+            Err(error) => (Err(error), Vec::new()),
+        })
+        .await?;
+    result.map_err(|error| {
+        let error = ApiError::from(error);
+        if error.status.is_client_error() {
+            state.fleet.metrics.reject("http", error.kind);
+        }
+        error
+    })
+}
+
+/// Give the robot a mission: waypoints (pass-through unless `stop`; the last always stops)
+/// and `repeat` (a count or `"forever"`). Preempts its goal, teleop or mission. Waypoints
+/// must keep the robot's footprint inside the walls (422); at most 100 waypoints.
+#[utoipa::path(post, path = "/api/robots/{id}/mission", params(("id" = String, Path)), request_body = MissionRequest,
+    responses((status = 202, body = MissionStatus), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
+        (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 413, body = ApiErrorBody),
+        (status = 422, body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+pub(crate) async fn post_mission(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<(StatusCode, Json<MissionStatus>), ApiError> {
+    let robot_id = robot_id(&id, &state)?;
+    let request: MissionRequest = decode_body(&state, body)?;
+    let status =
+        on_fleet(&state, move |fleet, now_ms| fleet.start_mission(&robot_id, request, now_ms))
+            .await?;
+    Ok((StatusCode::ACCEPTED, Json(status)))
+}
+
+/// The robot's current or last mission.
+#[utoipa::path(get, path = "/api/robots/{id}/mission", params(("id" = String, Path)),
+    responses((status = 200, body = MissionStatus), (status = 404, body = ApiErrorBody)))]
+pub(crate) async fn get_mission(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<MissionStatus>, ApiError> {
+    let robot_id = robot_id(&id, &state)?;
+    on_fleet(&state, move |fleet, _| Ok((fleet.robot_mission(&robot_id)?, Vec::new())))
+        .await
+        .map(Json)
+}
+
+/// Cancel the robot's mission (it gets one zero velocity). An ended one is returned as is.
+#[utoipa::path(delete, path = "/api/robots/{id}/mission", params(("id" = String, Path)),
+    responses((status = 200, body = MissionStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+pub(crate) async fn delete_mission(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<MissionStatus>, ApiError> {
+    let robot_id = robot_id(&id, &state)?;
+    on_fleet(&state, move |fleet, now_ms| fleet.cancel_robot_mission(&robot_id, now_ms))
+        .await
+        .map(Json)
+}
+
+/// Pause the robot's mission (reason `requested`): it stops and holds still. 409 for an
+/// ended mission.
+#[utoipa::path(post, path = "/api/robots/{id}/mission/pause", params(("id" = String, Path)),
+    responses((status = 200, body = MissionStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody),
+        (status = 409, body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+pub(crate) async fn pause_mission(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<MissionStatus>, ApiError> {
+    let robot_id = robot_id(&id, &state)?;
+    on_fleet(&state, move |fleet, now_ms| fleet.pause_robot_mission(&robot_id, now_ms))
+        .await
+        .map(Json)
+}
+
+/// Resume a paused mission from where the robot is, toward its current waypoint. 409 when
+/// it is not paused, under the fleet e-stop, or while the robot is offline.
+#[utoipa::path(post, path = "/api/robots/{id}/mission/resume", params(("id" = String, Path)),
+    responses((status = 200, body = MissionStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody),
+        (status = 409, body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+pub(crate) async fn resume_mission(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<MissionStatus>, ApiError> {
+    let robot_id = robot_id(&id, &state)?;
+    on_fleet(&state, move |fleet, now_ms| fleet.resume_robot_mission(&robot_id, now_ms))
+        .await
+        .map(Json)
+}
+
+/// Append waypoints to the robot's mission (an order update): `mission_update_id` must be
+/// above the mission's (409 when stale); reached waypoints never change; the total stays
+/// within 100 (422).
+#[utoipa::path(post, path = "/api/robots/{id}/mission/waypoints", params(("id" = String, Path)), request_body = MissionAppend,
+    responses((status = 200, body = MissionStatus), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
+        (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+pub(crate) async fn append_waypoints(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<MissionStatus>, ApiError> {
+    let robot_id = robot_id(&id, &state)?;
+    let append: MissionAppend = decode_body(&state, body)?;
+    on_fleet(&state, move |fleet, now_ms| fleet.append_robot_mission(&robot_id, append, now_ms))
+        .await
+        .map(Json)
+}
+
+/// Set the robot's odometry pose (re-localization; a simulator's truth does not move). It
+/// goes to the robot on `fleet/v1/robots/{id}/set_pose` and is applied between two loops.
+/// 409 while the robot moves (over 0.02 m/s or 0.05 rad/s), drives a goal, teleop or a
+/// running mission; 422 off the field.
+#[utoipa::path(put, path = "/api/robots/{id}/pose", params(("id" = String, Path)), request_body = PoseReset,
+    responses((status = 202, body = SetPose), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
+        (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+pub(crate) async fn put_pose(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<(StatusCode, Json<SetPose>), ApiError> {
+    let robot_id = robot_id(&id, &state)?;
+    let pose: PoseReset = decode_body(&state, body)?;
+    let sent = on_fleet(&state, move |fleet, _| fleet.reset_pose(&robot_id, pose)).await?;
+    Ok((StatusCode::ACCEPTED, Json(sent)))
+}
+
+/// A mission for the fleet to place: the idle robot with the shortest estimated time to the
+/// first waypoint takes it now, or it waits `queued` (highest `priority` first, FIFO among
+/// equals; at most 64 queued, 409 beyond).
+#[utoipa::path(post, path = "/api/missions", request_body = MissionRequest,
+    responses((status = 202, body = MissionStatus), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
+        (status = 409, body = ApiErrorBody), (status = 413, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+pub(crate) async fn post_fleet_mission(
+    State(state): State<AppState>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<(StatusCode, Json<MissionStatus>), ApiError> {
+    let request: MissionRequest = decode_body(&state, body)?;
+    let status =
+        on_fleet(&state, move |fleet, now_ms| fleet.submit_mission(request, now_ms)).await?;
+    Ok((StatusCode::ACCEPTED, Json(status)))
+}
+
+/// Every mission kept: queued, running and the last 256 ended, by id.
+#[utoipa::path(get, path = "/api/missions", responses((status = 200, body = [MissionStatus])))]
+pub(crate) async fn get_missions(
+    State(state): State<AppState>,
+) -> Result<Json<Vec<MissionStatus>>, ApiError> {
+    on_fleet(&state, |fleet, _| Ok((fleet.missions(), Vec::new()))).await.map(Json)
+}
+
+/// Cancel a queued or running mission. An ended one is returned as is.
+#[utoipa::path(delete, path = "/api/missions/{mission_id}", params(("mission_id" = u64, Path)),
+    responses((status = 200, body = MissionStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+pub(crate) async fn delete_fleet_mission(
+    State(state): State<AppState>,
+    Path(mission_id): Path<String>,
+) -> Result<Json<MissionStatus>, ApiError> {
+    let Ok(mission_id) = mission_id.parse::<u64>() else {
+        state.fleet.metrics.reject("http", "unknown_mission");
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            "unknown_mission",
+            format!("no mission {mission_id:?}"),
+        ));
+    };
+    on_fleet(&state, move |fleet, now_ms| fleet.cancel_mission(mission_id, now_ms)).await.map(Json)
+}

@@ -1,0 +1,384 @@
+//! Missions end to end: a coordinator and simulated robots in one shared world, real zenoh on
+//! loopback, real HTTP and a real WebSocket client.
+
+use std::time::{Duration, Instant};
+
+use proto::{FleetEvent, MissionState, MissionStatus, Pose};
+use serde_json::{Value, json};
+use tests::fleet::{FIELD_M, TestFleet, WsClient};
+
+/// Keeps a coordinate where a footprint (0.23 m) and some slack fit.
+fn inside(value: f64) -> f64 {
+    value.clamp(0.4, FIELD_M - 0.4)
+}
+
+fn moved_m(a: &Pose, b: &Pose) -> f64 {
+    (a.x_m - b.x_m).hypot(a.y_m - b.y_m)
+}
+
+/// Three waypoints in an L toward the field's centre from `start`, 0.6 m legs.
+fn l_path(start: &Pose) -> Vec<(f64, f64)> {
+    let dx = if start.x_m < FIELD_M / 2.0 { 0.6 } else { -0.6 };
+    let dy = if start.y_m < FIELD_M / 2.0 { 0.6 } else { -0.6 };
+    let (x0, y0) = (inside(start.x_m), inside(start.y_m));
+    vec![(inside(x0 + dx), y0), (inside(x0 + dx), inside(y0 + dy)), (x0, inside(y0 + dy))]
+}
+
+fn waypoints(points: &[(f64, f64)]) -> Value {
+    Value::Array(points.iter().map(|(x, y)| json!({"x_m": x, "y_m": y})).collect())
+}
+
+async fn mission(fleet: &TestFleet, id: &str) -> anyhow::Result<MissionStatus> {
+    let reply = fleet.api.get(&format!("/api/robots/{id}/mission")).await?;
+    anyhow::ensure!(reply.status == 200, "mission of {id}: {} {}", reply.status, reply.body);
+    Ok(serde_json::from_value(reply.body)?)
+}
+
+async fn wait_mission(
+    fleet: &TestFleet,
+    id: &str,
+    timeout: Duration,
+    what: &str,
+    condition: impl Fn(&MissionStatus) -> bool,
+) -> anyhow::Result<MissionStatus> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let status = mission(fleet, id).await?;
+        if condition(&status) {
+            return Ok(status);
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "timed out waiting for {id}: {what}: {status:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(40)).await;
+    }
+}
+
+/// The states the WebSocket saw for `mission_id`, in order.
+fn mission_states(ws: &WsClient, mission_id: u64) -> Vec<MissionState> {
+    ws.events()
+        .into_iter()
+        .filter_map(|event| match event {
+            FleetEvent::Mission { mission } if mission.mission_id == mission_id => {
+                Some(mission.state)
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+fn assert_one_terminal(states: &[MissionState], last: MissionState) {
+    let terminal: Vec<&MissionState> = states.iter().filter(|s| s.is_terminal()).collect();
+    assert_eq!(terminal, vec![&last], "{states:?}");
+    assert_eq!(states.last(), Some(&last), "{states:?}");
+}
+
+/// Holds still: the truth moves less than 1 cm over `window` once the robot has braked.
+async fn holds_still(fleet: &TestFleet, id: &str, window: Duration) -> anyhow::Result<f64> {
+    // Braking from full speed takes ≈ 0.2 s (≈ 6 cm); the hold is measured after it.
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let before = fleet.truth(id).expect("truth");
+    tokio::time::sleep(window).await;
+    let after = fleet.truth(id).expect("truth");
+    Ok(moved_m(&before, &after))
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_mission_pauses_resumes_takes_an_append_and_ends_once() -> anyhow::Result<()> {
+    let fleet = TestFleet::start(1).await?;
+    let ws = WsClient::connect(fleet.http_addr, None).await?;
+    let start = fleet.truth("r0").expect("truth");
+    let path = l_path(&start);
+    let reply =
+        fleet.api.post("/api/robots/r0/mission", &json!({"waypoints": waypoints(&path)})).await?;
+    assert_eq!(reply.status, 202, "{}", reply.body);
+    let accepted: MissionStatus = serde_json::from_value(reply.body)?;
+    assert_eq!(accepted.waypoints.len(), 3);
+    fleet
+        .wait_truth("r0", Duration::from_secs(5), "moving", |truth| moved_m(truth, &start) > 0.2)
+        .await?;
+
+    let reply = fleet.api.post("/api/robots/r0/mission/pause", &json!({})).await?;
+    assert_eq!(reply.status, 200, "{}", reply.body);
+    let paused: MissionStatus = serde_json::from_value(reply.body)?;
+    assert_eq!(paused.state, MissionState::Paused);
+    assert_eq!(paused.reason.as_deref(), Some("requested"));
+    let drift_m = holds_still(&fleet, "r0", Duration::from_secs(1)).await?;
+    println!("paused: truth moved {:.4} m in 1 s", drift_m);
+    assert!(drift_m < 0.01, "moved {drift_m} m while paused");
+    assert_eq!(mission(&fleet, "r0").await?.state, MissionState::Paused);
+
+    let reply = fleet.api.post("/api/robots/r0/mission/resume", &json!({})).await?;
+    assert_eq!(reply.status, 200, "{}", reply.body);
+    assert_eq!(serde_json::from_value::<MissionStatus>(reply.body)?.state, MissionState::Active);
+
+    // Append a fourth waypoint (back to the start); a stale update id is refused.
+    let back = (inside(start.x_m), inside(start.y_m));
+    let append = json!({"mission_update_id": 1, "waypoints": waypoints(&[back])});
+    let reply = fleet.api.post("/api/robots/r0/mission/waypoints", &append).await?;
+    assert_eq!(reply.status, 200, "{}", reply.body);
+    let appended: MissionStatus = serde_json::from_value(reply.body)?;
+    assert_eq!((appended.waypoints.len(), appended.mission_update_id), (4, 1));
+    let reply = fleet.api.post("/api/robots/r0/mission/waypoints", &append).await?;
+    assert_eq!(reply.status, 409, "{}", reply.body);
+    assert_eq!(reply.body["error"], "stale_update");
+
+    let done =
+        wait_mission(&fleet, "r0", Duration::from_secs(20), "the end", |m| m.state.is_terminal())
+            .await?;
+    assert_eq!(done.state, MissionState::Succeeded, "{done:?}");
+    assert_eq!(done.reached, 4);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let truth = fleet.truth("r0").expect("truth");
+    let error_m = (truth.x_m - back.0).hypot(truth.y_m - back.1);
+    println!("mission end: truth {error_m:.4} m from the last waypoint");
+    assert!(error_m <= 0.05, "truth {error_m} m from the last waypoint");
+    ws.wait_for(Duration::from_secs(2), "the mission's end on the WebSocket", |event| {
+        matches!(event, FleetEvent::Mission { mission } if mission.state == MissionState::Succeeded)
+    })
+    .await?;
+    let states = mission_states(&ws, accepted.mission_id);
+    assert_one_terminal(&states, MissionState::Succeeded);
+    assert!(states.contains(&MissionState::Paused), "{states:?}");
+    // Appends and cancels on an ended mission change nothing.
+    let reply = fleet
+        .api
+        .post(
+            "/api/robots/r0/mission/waypoints",
+            &json!({"mission_update_id": 2, "waypoints": waypoints(&[back])}),
+        )
+        .await?;
+    assert_eq!(reply.status, 409, "{}", reply.body);
+    let reply = fleet.api.delete("/api/robots/r0/mission").await?;
+    assert_eq!(reply.body["state"], "succeeded");
+    drop(ws);
+    fleet.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn estop_and_going_offline_pause_a_patrol_until_asked() -> anyhow::Result<()> {
+    let mut fleet = TestFleet::start(1).await?;
+    let ws = WsClient::connect(fleet.http_addr, None).await?;
+    let start = fleet.truth("r0").expect("truth");
+    let body = json!({"waypoints": waypoints(&l_path(&start)), "repeat": "forever"});
+    let reply = fleet.api.post("/api/robots/r0/mission", &body).await?;
+    assert_eq!(reply.status, 202, "{}", reply.body);
+    let mission_id = reply.body["mission_id"].as_u64().expect("id");
+    fleet
+        .wait_truth("r0", Duration::from_secs(5), "moving", |truth| moved_m(truth, &start) > 0.2)
+        .await?;
+
+    assert_eq!(fleet.api.post("/api/estop", &json!({})).await?.status, 200);
+    let paused = mission(&fleet, "r0").await?;
+    assert_eq!((paused.state, paused.reason.as_deref()), (MissionState::Paused, Some("estop")));
+    assert_eq!(fleet.api.post("/api/robots/r0/mission/resume", &json!({})).await?.status, 409);
+    assert_eq!(fleet.api.delete("/api/estop").await?.status, 200);
+    let drift_m = holds_still(&fleet, "r0", Duration::from_secs(1)).await?;
+    assert!(drift_m < 0.01, "moved {drift_m} m after the release without a resume");
+    assert_eq!(mission(&fleet, "r0").await?.state, MissionState::Paused);
+    let reply = fleet.api.post("/api/robots/r0/mission/resume", &json!({})).await?;
+    assert_eq!(reply.status, 200, "{}", reply.body);
+    let moving_from = fleet.truth("r0").expect("truth");
+    fleet
+        .wait_truth("r0", Duration::from_secs(5), "moving again", |truth| {
+            moved_m(truth, &moving_from) > 0.1
+        })
+        .await?;
+
+    // The robot goes away: its mission pauses; back again, it resumes when asked.
+    let where_killed = fleet.truth("r0").expect("truth");
+    fleet.kill("r0").await?;
+    fleet.wait_state("r0", "offline", Duration::from_secs(3)).await?;
+    let paused = mission(&fleet, "r0").await?;
+    assert_eq!(
+        (paused.state, paused.reason.as_deref()),
+        (MissionState::Paused, Some("robot_offline"))
+    );
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    fleet
+        .spawn(
+            "r0",
+            drive::Pose2::new(where_killed.x_m, where_killed.y_m, where_killed.heading_rad),
+        )
+        .await?;
+    fleet.wait_state("r0", "online", Duration::from_secs(5)).await?;
+    assert_eq!(mission(&fleet, "r0").await?.state, MissionState::Paused);
+    let reply = fleet.api.post("/api/robots/r0/mission/resume", &json!({})).await?;
+    assert_eq!(reply.status, 200, "{}", reply.body);
+
+    let reply = fleet.api.delete("/api/robots/r0/mission").await?;
+    assert_eq!(reply.body["state"], "canceled", "{}", reply.body);
+    ws.wait_for(Duration::from_secs(2), "the cancel on the WebSocket", |event| {
+        matches!(event, FleetEvent::Mission { mission } if mission.state == MissionState::Canceled)
+    })
+    .await?;
+    let states = mission_states(&ws, mission_id);
+    assert_one_terminal(&states, MissionState::Canceled);
+    let pauses = states.iter().filter(|s| **s == MissionState::Paused).count();
+    assert_eq!(pauses, 2, "{states:?}");
+    drop(ws);
+    fleet.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn pose_reset_moves_the_odometry_and_not_the_truth() -> anyhow::Result<()> {
+    let fleet = TestFleet::start(1).await?;
+    let truth_before = fleet.truth("r0").expect("truth");
+    let (x_m, y_m) = (inside(truth_before.x_m + 0.3), inside(truth_before.y_m - 0.2));
+    let heading_rad = drive::wrap_angle_rad(truth_before.heading_rad + 0.5);
+    let reply = fleet
+        .api
+        .send(
+            reqwest::Method::PUT,
+            "/api/robots/r0/pose",
+            Some(serde_json::to_vec(&json!({"x_m": x_m, "y_m": y_m, "heading_rad": heading_rad}))?),
+        )
+        .await?;
+    assert_eq!(reply.status, 202, "{}", reply.body);
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let pose = loop {
+        let pose = fleet.api.robot("r0").await?.pose.expect("pose");
+        let jumped = (pose.x_m - x_m).hypot(pose.y_m - y_m) <= 0.001
+            && drive::wrap_angle_rad(pose.heading_rad - heading_rad).abs() <= 0.001;
+        if jumped {
+            break pose;
+        }
+        anyhow::ensure!(Instant::now() < deadline, "the pose never jumped: {pose:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    let truth_after = fleet.truth("r0").expect("truth");
+    println!(
+        "pose reset: odometry {:.4} m from the asked pose, truth moved {:.5} m",
+        (pose.x_m - x_m).hypot(pose.y_m - y_m),
+        moved_m(&truth_before, &truth_after)
+    );
+    assert!(moved_m(&truth_before, &truth_after) < 0.001, "the truth moved");
+
+    // Refused: off the field, non-finite, unknown robot, and while a mission runs.
+    for (body, status) in [
+        (json!({"x_m": -1.0, "y_m": 1.0, "heading_rad": 0.0}), 422),
+        (json!({"x_m": 1.0, "y_m": 1.0}), 422),
+    ] {
+        let reply = fleet
+            .api
+            .send(reqwest::Method::PUT, "/api/robots/r0/pose", Some(serde_json::to_vec(&body)?))
+            .await?;
+        assert_eq!(reply.status, status, "{body}: {}", reply.body);
+    }
+    let nan = br#"{"x_m": 1e400, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec();
+    let reply = fleet.api.send(reqwest::Method::PUT, "/api/robots/r0/pose", Some(nan)).await?;
+    assert!((400..500).contains(&reply.status), "{}", reply.body);
+    let ok = serde_json::to_vec(&json!({"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0}))?;
+    let reply =
+        fleet.api.send(reqwest::Method::PUT, "/api/robots/nobody/pose", Some(ok.clone())).await?;
+    assert_eq!(reply.status, 404);
+    let target = (inside(x_m + 0.5), y_m);
+    let reply = fleet
+        .api
+        .post("/api/robots/r0/mission", &json!({"waypoints": waypoints(&[target])}))
+        .await?;
+    assert_eq!(reply.status, 202, "{}", reply.body);
+    let reply = fleet.api.send(reqwest::Method::PUT, "/api/robots/r0/pose", Some(ok)).await?;
+    assert_eq!(reply.status, 409, "{}", reply.body);
+    assert_eq!(reply.body["error"], "robot_busy");
+    fleet.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn dispatch_picks_the_nearest_idle_robot_and_queues_the_rest() -> anyhow::Result<()> {
+    let fleet = TestFleet::start(2).await?;
+    let r1 = fleet.truth("r1").expect("truth");
+    // Near r1: r1 takes it.
+    let near_r1 = (inside(r1.x_m + 0.1), inside(r1.y_m + 0.1));
+    let first =
+        fleet.api.post("/api/missions", &json!({"waypoints": waypoints(&[near_r1])})).await?;
+    assert_eq!(first.status, 202, "{}", first.body);
+    assert_eq!(first.body["robot_id"], "r1", "{}", first.body);
+    // A long patrol for r0 (the only idle one), then one more: queued.
+    let r0 = fleet.truth("r0").expect("truth");
+    let patrol = json!({"waypoints": waypoints(&l_path(&r0)), "repeat": "forever"});
+    let second = fleet.api.post("/api/missions", &patrol).await?;
+    assert_eq!(second.body["robot_id"], "r0", "{}", second.body);
+    let third = fleet
+        .api
+        .post("/api/missions", &json!({"waypoints": waypoints(&[near_r1]), "priority": 1}))
+        .await?;
+    assert_eq!(third.status, 202, "{}", third.body);
+    assert_eq!(third.body["state"], "queued", "{}", third.body);
+    let listed: Vec<MissionStatus> =
+        serde_json::from_value(fleet.api.get("/api/missions").await?.body)?;
+    assert_eq!(listed.len(), 3);
+    // r1 finishes its short mission, becomes idle, and takes the queued one.
+    let third_id = third.body["mission_id"].as_u64().expect("id");
+    let deadline = Instant::now() + Duration::from_secs(15);
+    loop {
+        let listed: Vec<MissionStatus> =
+            serde_json::from_value(fleet.api.get("/api/missions").await?.body)?;
+        let third = listed.iter().find(|m| m.mission_id == third_id).expect("listed");
+        if third.robot_id.as_ref().is_some_and(|id| id.as_str() == "r1") {
+            break;
+        }
+        anyhow::ensure!(Instant::now() < deadline, "never dispatched: {third:?}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    // Cancel by mission id: the patrol ends canceled; a queued one can be canceled too.
+    let second_id = second.body["mission_id"].as_u64().expect("id");
+    let reply = fleet.api.delete(&format!("/api/missions/{second_id}")).await?;
+    assert_eq!(reply.body["state"], "canceled", "{}", reply.body);
+    assert_eq!(fleet.api.delete("/api/missions/999").await?.status, 404);
+    assert_eq!(fleet.api.delete("/api/missions/x").await?.status, 404);
+    fleet.stop().await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn bad_mission_input_is_refused_and_nothing_moves() -> anyhow::Result<()> {
+    let fleet = TestFleet::start(1).await?;
+    let before = fleet.truth("r0").expect("truth");
+    let many: Vec<(f64, f64)> = (0..101).map(|i| (1.0 + 0.01 * f64::from(i), 1.0)).collect();
+    let cases: Vec<(&str, Vec<u8>, u16)> = vec![
+        ("empty", br#"{"waypoints": []}"#.to_vec(), 422),
+        ("outside", br#"{"waypoints": [{"x_m": 5.0, "y_m": 1.0}]}"#.to_vec(), 422),
+        ("in the wall", br#"{"waypoints": [{"x_m": 0.1, "y_m": 1.0}]}"#.to_vec(), 422),
+        ("nan", br#"{"waypoints": [{"x_m": 1e400, "y_m": 1.0}]}"#.to_vec(), 422),
+        ("malformed", br#"{"waypoints": [{"x_m": 1.0,"#.to_vec(), 400),
+        ("repeat 0", br#"{"waypoints": [{"x_m": 1.0, "y_m": 1.0}], "repeat": 0}"#.to_vec(), 422),
+        (
+            "bad tolerance",
+            br#"{"waypoints": [{"x_m": 1.0, "y_m": 1.0, "tolerance_m": -1}]}"#.to_vec(),
+            422,
+        ),
+        ("huge list", serde_json::to_vec(&json!({"waypoints": waypoints(&many)}))?, 422),
+    ];
+    for (what, body, status) in &cases {
+        for path in ["/api/robots/r0/mission", "/api/missions"] {
+            let reply = fleet.api.send(reqwest::Method::POST, path, Some(body.clone())).await?;
+            assert_eq!(reply.status, *status, "{what} on {path}: {}", reply.body);
+            assert!(reply.body["error"].is_string(), "{what}: {}", reply.body);
+        }
+    }
+    let ok = json!({"waypoints": [{"x_m": 1.0, "y_m": 1.0}]});
+    assert_eq!(fleet.api.post("/api/robots/nobody/mission", &ok).await?.status, 404);
+    assert_eq!(fleet.api.get("/api/robots/r0/mission").await?.status, 404);
+    assert_eq!(fleet.api.post("/api/robots/r0/mission/pause", &json!({})).await?.status, 404);
+    let listed = fleet.api.get("/api/missions").await?;
+    assert_eq!(listed.body, json!([]));
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let after = fleet.truth("r0").expect("truth");
+    assert!(moved_m(&before, &after) < 0.001, "the robot moved");
+    assert!(fleet.api.metric("fleet_rejected_inputs_total").await? >= cases.len() as f64);
+    // The OpenAPI document lists every mission route.
+    let doc = fleet.api.get("/api/openapi.json").await?.body;
+    for path in [
+        "/api/robots/{id}/mission",
+        "/api/robots/{id}/mission/pause",
+        "/api/robots/{id}/mission/resume",
+        "/api/robots/{id}/mission/waypoints",
+        "/api/robots/{id}/pose",
+        "/api/missions",
+        "/api/missions/{mission_id}",
+    ] {
+        assert!(doc["paths"][path].is_object(), "{path} missing from OpenAPI");
+    }
+    fleet.stop().await
+}
