@@ -364,6 +364,12 @@ impl VirtualFleet {
                         robot.core.set_estop(EstopScope::Fleet, engaged);
                     }
                 }
+                Effect::SendSetPose(robot_id, command) => {
+                    if let Some(robot) = self.robots.iter_mut().find(|robot| robot.id == robot_id) {
+                        // A rejected reset is counted by the robot core, as on the wire.
+                        let _ = robot.core.set_pose(&command);
+                    }
+                }
                 Effect::Broadcast(FleetEvent::Goal { goal }) => self.goal_events.push(goal),
                 Effect::Broadcast(_) => {}
             }
