@@ -64,7 +64,10 @@ pub enum ApiRequest {
 }
 
 /// A job run on the fleet inside the loop (see [`ApiRequest::With`]).
-pub struct FleetJob(pub Box<dyn FnOnce(&mut Fleet, u64) -> Vec<Effect> + Send>);
+pub struct FleetJob(pub Box<JobFn>);
+
+/// What a [`FleetJob`] runs: the fleet and the wall clock in, the effects out.
+pub type JobFn = dyn FnOnce(&mut Fleet, u64) -> Vec<Effect> + Send;
 
 impl std::fmt::Debug for FleetJob {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
