@@ -293,6 +293,22 @@ impl VirtualFleet {
         Ok(reply)
     }
 
+    /// `POST /api/robots/{id}/mission`.
+    pub fn start_mission(
+        &mut self,
+        id: &RobotId,
+        request: proto::MissionRequest,
+    ) -> Result<proto::MissionStatus, coordinator::fleet::MissionError> {
+        let (status, effects) = self.fleet.start_mission(id, request, self.now_ms())?;
+        self.apply(effects);
+        Ok(status)
+    }
+
+    /// `GET /api/robots/{id}/mission`.
+    pub fn mission(&self, id: &RobotId) -> Option<proto::MissionStatus> {
+        self.fleet.robot_mission(id).ok()
+    }
+
     /// `POST`/`DELETE /api/estop`.
     pub fn set_estop(&mut self, engaged: bool) {
         let effects = self.fleet.set_estop(engaged, self.now_ms());
