@@ -131,6 +131,7 @@ pub struct VirtualFleet {
     command_delay_loops: usize,
     loops: u64,
     goal_events: Vec<GoalStatus>,
+    mission_events: Vec<proto::MissionStatus>,
     contacts: Vec<WorldContact>,
     min_gap_m: f64,
 }
@@ -174,6 +175,7 @@ impl VirtualFleet {
             command_delay_loops: config.command_delay_loops,
             loops: 0,
             goal_events: Vec::new(),
+            mission_events: Vec::new(),
             contacts: Vec::new(),
             min_gap_m: f64::INFINITY,
         };
@@ -304,6 +306,28 @@ impl VirtualFleet {
         Ok(status)
     }
 
+    /// Loops run so far.
+    pub fn loops(&self) -> u64 {
+        self.loops
+    }
+
+    /// Every mission event broadcast so far, oldest first.
+    pub fn mission_events(&self) -> &[proto::MissionStatus] {
+        &self.mission_events
+    }
+
+    /// Runs `call` on the coordinator's core (a mission route, with the virtual clock) and
+    /// carries out its effects.
+    pub fn with_fleet<T>(
+        &mut self,
+        call: impl FnOnce(&mut Fleet, u64) -> Result<(T, Vec<Effect>), coordinator::fleet::MissionError>,
+    ) -> Result<T, coordinator::fleet::MissionError> {
+        let now_ms = self.now_ms();
+        let (value, effects) = call(&mut self.fleet, now_ms)?;
+        self.apply(effects);
+        Ok(value)
+    }
+
     /// `GET /api/robots/{id}/mission`.
     pub fn mission(&self, id: &RobotId) -> Option<proto::MissionStatus> {
         self.fleet.robot_mission(id).ok()
@@ -387,6 +411,9 @@ impl VirtualFleet {
                     }
                 }
                 Effect::Broadcast(FleetEvent::Goal { goal }) => self.goal_events.push(goal),
+                Effect::Broadcast(FleetEvent::Mission { mission }) => {
+                    self.mission_events.push(mission);
+                }
                 Effect::Broadcast(_) => {}
             }
         }

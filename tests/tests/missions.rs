@@ -382,3 +382,148 @@ async fn bad_mission_input_is_refused_and_nothing_moves() -> anyhow::Result<()> 
     }
     fleet.stop().await
 }
+
+/// Many seeded rounds, network-free: four robots of a virtual fleet (the coordinator core,
+/// the robot loops, the shared world) on random 3–6-waypoint missions, with random pauses,
+/// resumes, appends, cancels and e-stops. Every mission ends in exactly one terminal state,
+/// the truth reaches each stop waypoint, paused robots hold still, nothing is stuck.
+#[test]
+fn random_missions_on_a_virtual_fleet_end_once() -> anyhow::Result<()> {
+    use std::collections::BTreeMap;
+
+    use proto::{MissionAppend, MissionRequest, Repeat, RobotId, Waypoint};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use tests::virtual_fleet::{VirtualFleet, VirtualFleetConfig};
+
+    let mut worst_stop_miss_m: f64 = 0.0;
+    let mut worst_pause_drift_m: f64 = 0.0;
+    let mut outcomes: BTreeMap<String, usize> = BTreeMap::new();
+    for seed in 0..8u64 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut fleet = VirtualFleet::new(VirtualFleetConfig::grid(4, seed)?)?;
+        let ids: Vec<RobotId> = fleet.robot_ids();
+        let random_waypoint = |rng: &mut ChaCha8Rng| Waypoint {
+            stop: Some(rng.random_bool(0.3)),
+            ..Waypoint::at(
+                rng.random_range(0.4..FIELD_M - 0.4),
+                rng.random_range(0.4..FIELD_M - 0.4),
+            )
+        };
+        for id in &ids {
+            let n = rng.random_range(3..=6);
+            let waypoints = (0..n).map(|_| random_waypoint(&mut rng)).collect();
+            let request = MissionRequest { waypoints, repeat: Repeat::Count(1), priority: 0 };
+            fleet.start_mission(id, request).map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        // Where each paused robot stood once it had braked, and since when it is paused.
+        let mut paused_at: BTreeMap<RobotId, (f64, Option<drive::Pose2>)> = BTreeMap::new();
+        let mut last_progress: BTreeMap<RobotId, (usize, u64)> = BTreeMap::new();
+        let mut estop_until: Option<f64> = None;
+        let started_s = fleet.now_s();
+        while fleet.now_s() - started_s < 180.0 {
+            fleet.step();
+            let now_s = fleet.now_s();
+            let acting = now_s - started_s < 60.0;
+            for id in &ids {
+                let Some(mission) = fleet.mission(id) else { continue };
+                let truth = fleet.truth(id);
+                // A stop waypoint reached: the truth is there.
+                let progress = (mission.current_waypoint, mission.reached);
+                if let Some((previous, reached)) = last_progress.insert(id.clone(), progress)
+                    && mission.reached > reached
+                {
+                    let waypoint = mission.waypoints[previous];
+                    let is_stop =
+                        waypoint.stop == Some(true) || previous + 1 == mission.waypoints.len();
+                    if is_stop {
+                        let miss = (truth.x_m - waypoint.x_m).hypot(truth.y_m - waypoint.y_m);
+                        worst_stop_miss_m = worst_stop_miss_m.max(miss);
+                        assert!(
+                            miss <= 0.05 + 0.01,
+                            "seed {seed} {id}: stop waypoint missed by {miss}"
+                        );
+                    }
+                }
+                if mission.state == MissionState::Paused {
+                    let entry = paused_at.entry(id.clone()).or_insert((now_s, None));
+                    if entry.1.is_none() && now_s - entry.0 >= 0.4 {
+                        entry.1 = Some(truth);
+                    }
+                    if let Some(held) = entry.1 {
+                        let drift = (truth.x_m - held.x_m).hypot(truth.y_m - held.y_m);
+                        worst_pause_drift_m = worst_pause_drift_m.max(drift);
+                        assert!(drift < 0.01, "seed {seed} {id}: moved {drift} m while paused");
+                    }
+                } else {
+                    paused_at.remove(id);
+                }
+            }
+            if let Some(until) = estop_until
+                && now_s >= until
+            {
+                fleet.set_estop(false);
+                estop_until = None;
+            }
+            if fleet.loops() % 20 != 0 {
+                continue;
+            }
+            let id = ids[rng.random_range(0..ids.len())].clone();
+            let Some(mission) = fleet.mission(&id) else { continue };
+            let roll: f64 = rng.random();
+            let result = if !acting || estop_until.is_some() {
+                // Resume whatever is paused so that everything can end.
+                if mission.state == MissionState::Paused {
+                    fleet.with_fleet(|f, now| f.resume_robot_mission(&id, now)).map(|_| ())
+                } else {
+                    Ok(())
+                }
+            } else if roll < 0.08 {
+                fleet.with_fleet(|f, now| f.pause_robot_mission(&id, now)).map(|_| ())
+            } else if roll < 0.3 && mission.state == MissionState::Paused {
+                fleet.with_fleet(|f, now| f.resume_robot_mission(&id, now)).map(|_| ())
+            } else if roll < 0.34 {
+                let append = MissionAppend {
+                    mission_update_id: mission.mission_update_id + 1,
+                    waypoints: vec![random_waypoint(&mut rng)],
+                };
+                fleet.with_fleet(|f, now| f.append_robot_mission(&id, append, now)).map(|_| ())
+            } else if roll < 0.36 {
+                fleet.with_fleet(|f, now| f.cancel_robot_mission(&id, now)).map(|_| ())
+            } else if roll < 0.37 {
+                fleet.set_estop(true);
+                estop_until = Some(now_s + 0.5);
+                Ok(())
+            } else {
+                Ok(())
+            };
+            // Refusals (pausing an ended mission, appending to one) are part of the game.
+            let _ = result;
+            let all_ended =
+                ids.iter().all(|id| fleet.mission(id).is_some_and(|m| m.state.is_terminal()));
+            if all_ended {
+                break;
+            }
+        }
+        let mut ends: BTreeMap<u64, Vec<MissionState>> = BTreeMap::new();
+        for event in fleet.mission_events() {
+            if event.state.is_terminal() {
+                ends.entry(event.mission_id).or_default().push(event.state);
+            }
+        }
+        for id in &ids {
+            let mission = fleet.mission(id).expect("mission");
+            assert!(mission.state.is_terminal(), "seed {seed} {id}: stuck {mission:?}");
+            let terminal = ends.get(&mission.mission_id).cloned().unwrap_or_default();
+            assert_eq!(terminal, vec![mission.state], "seed {seed} {id}");
+            let reason = mission.reason.clone().unwrap_or_default();
+            *outcomes.entry(format!("{:?} {reason}", mission.state)).or_default() += 1;
+        }
+        assert!(fleet.contacts().is_empty(), "seed {seed}: {:?}", fleet.contacts());
+    }
+    println!(
+        "virtual missions: outcomes {outcomes:?}, worst stop-waypoint miss {worst_stop_miss_m:.4} m, \
+         worst drift while paused {worst_pause_drift_m:.4} m"
+    );
+    Ok(())
+}
