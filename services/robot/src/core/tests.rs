@@ -186,3 +186,25 @@ fn sender_memory_is_bounded() {
     }
     assert_eq!(core.last_seq_by_sender.len(), MAX_TRACKED_SENDERS);
 }
+
+#[test]
+fn set_pose_jumps_the_odometry_and_refuses_stale_or_invalid_resets() {
+    let mut core = core();
+    let reset = |x_m: f64, seq: u64| proto::SetPose {
+        x_m,
+        y_m: 0.5,
+        heading_rad: 1.0,
+        seq,
+        sender: "coordinator-a".into(),
+    };
+    assert_eq!(core.set_pose(&reset(1.5, 2)), Ok(()));
+    assert_eq!(core.pose(), Pose2::new(1.5, 0.5, 1.0));
+    // The next tick of a robot at rest publishes that pose.
+    let out = core.tick([0; 4], 0.025, 0.025);
+    assert_eq!(out.odometry.pose, Pose2::new(1.5, 0.5, 1.0));
+    assert_eq!(core.set_pose(&reset(2.0, 2)).map_err(|r| r.kind()), Err("stale_seq"));
+    assert_eq!(core.set_pose(&reset(f64::NAN, 3)).map_err(|r| r.kind()), Err("non_finite"));
+    assert_eq!(core.pose(), Pose2::new(1.5, 0.5, 1.0));
+    assert_eq!(core.set_pose(&reset(2.0, 3)), Ok(()));
+    assert_eq!(core.pose().x_m, 2.0);
+}
