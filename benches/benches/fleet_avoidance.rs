@@ -42,6 +42,7 @@ fn pose(id: &RobotId, state: &[f64; 5]) -> Pose {
         vx_robot_m_per_s: state[2],
         vy_robot_m_per_s: state[3],
         slip_residual_m: 0.0,
+        incarnation: 0,
     }
 }
 

@@ -13,6 +13,7 @@
 //! | `DELETE /api/robots/{id}` | – | 204: an offline robot leaves the fleet view |
 //! | `POST /api/robots/{id}/velocity` | [`TeleopRequest`] | 202 [`TeleopReply`] |
 //! | `POST /api/estop`, `DELETE /api/estop` | optional [`EstopRequest`] | [`EstopView`] |
+//! | `POST /api/robots/{id}/estop`, `DELETE /api/robots/{id}/estop` | optional [`EstopRequest`] | [`EstopView`] of that robot |
 //! | `GET /api/fleet` | – | [`FleetSnapshot`] |
 //! | `POST`/`GET`/`DELETE /api/robots/{id}/mission` | [`MissionRequest`](crate::MissionRequest) | [`MissionStatus`] |
 //! | `POST /api/robots/{id}/mission/pause`, `…/resume` | – | [`MissionStatus`] |
@@ -22,8 +23,12 @@
 //!
 //! Errors are [`ApiErrorBody`] with a 4xx status. Write routes take `Authorization: Bearer
 //! TOKEN` when the coordinator has a token; the WebSocket takes `?token=TOKEN`.
+//!
+//! Request bodies and WebSocket client messages are commands: they must be JSON objects and
+//! refuse unknown fields, naming the field ([`ProtoError::UnknownField`]).
 
 use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
 
 use crate::contact::ContactEvent;
 use crate::decode::Validate;
@@ -76,6 +81,15 @@ pub struct RobotView {
     /// Contact events the robot reported since the coordinator started.
     #[serde(default)]
     pub contacts: u64,
+    /// The coordinator holds this robot's own e-stop engaged
+    /// (`POST /api/robots/{id}/estop`, until `DELETE`). What the robot reports is in
+    /// `status.estop`; goals are refused while either says engaged.
+    #[serde(default)]
+    pub estop_engaged: bool,
+    /// Two robot processes are publishing under this id (poses or statuses from two
+    /// incarnations interleave); goals are refused until only one is left.
+    #[serde(default)]
+    pub duplicate_id: bool,
 }
 
 /// The field robots drive on: x in `[0, width_m]`, y in `[0, height_m]`, floor frame.
@@ -88,20 +102,24 @@ pub struct FieldInfo {
     pub height_m: f64,
 }
 
-/// The fleet-wide e-stop state.
+/// An e-stop's state after a request: the fleet-wide one (`/api/estop`) or one robot's
+/// (`/api/robots/{id}/estop`).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EstopView {
-    /// True while the fleet-wide e-stop is latched.
+    /// True while the e-stop is latched.
     pub engaged: bool,
 }
 
-/// Optional body of `POST /api/estop` / `DELETE /api/estop`.
+/// Optional body of the e-stop routes (`/api/estop`, `/api/robots/{id}/estop`): an empty
+/// body or a JSON object.
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EstopRequest {
     /// Free text for the log, ≤ 256 chars.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(max_length = 256))]
     pub reason: Option<String>,
 }
 
@@ -200,9 +218,14 @@ pub enum FleetEvent {
 }
 
 /// A message from a WebSocket client to the coordinator, tagged by `type`.
+///
+/// A command: unknown fields are refused. It is decoded through a JSON object
+/// ([`ClientMessage::try_from`]) rather than by serde's derive, because serde's
+/// `deny_unknown_fields` neither sees through `#[serde(flatten)]` nor applies to the unit
+/// variants of an internally tagged enum (`{"type":"resync","x":1}` would pass).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "type", rename_all = "snake_case")]
+#[serde(tag = "type", rename_all = "snake_case", try_from = "Map<String, Value>")]
 pub enum ClientMessage {
     /// Teleop: a short-ttl velocity goal for one robot (as `POST .../velocity`).
     Velocity {
@@ -216,12 +239,48 @@ pub enum ClientMessage {
     Resync,
 }
 
+impl TryFrom<Map<String, Value>> for ClientMessage {
+    type Error = serde_json::Error;
+
+    fn try_from(mut object: Map<String, Value>) -> Result<Self, Self::Error> {
+        use serde::de::Error as _;
+        let kind = match object.remove("type") {
+            Some(Value::String(kind)) => kind,
+            Some(other) => {
+                return Err(serde_json::Error::custom(format!(
+                    "invalid type: `type` must be a string, got {other}"
+                )));
+            }
+            None => return Err(serde_json::Error::missing_field("type")),
+        };
+        match kind.as_str() {
+            "velocity" => {
+                let robot_id = object
+                    .remove("robot_id")
+                    .ok_or_else(|| serde_json::Error::missing_field("robot_id"))?;
+                Ok(ClientMessage::Velocity {
+                    robot_id: serde_json::from_value(robot_id)?,
+                    velocity: serde_json::from_value(Value::Object(object))?,
+                })
+            }
+            "resync" => match object.keys().next() {
+                None => Ok(ClientMessage::Resync),
+                Some(field) => Err(serde_json::Error::unknown_field(field, &["type"])),
+            },
+            other => Err(serde_json::Error::unknown_variant(other, &["velocity", "resync"])),
+        }
+    }
+}
+
 /// Body of `POST /api/robots/{id}/velocity` (and the WebSocket's `velocity` message): a
 /// teleop velocity. The coordinator keeps it in force for `ttl_ms`, sending it every loop
 /// through collision avoidance (like a goal's controller output); the robot's watchdog stops
 /// the robot 100 ms after the last one. A newer request replaces it; a goal preempts it.
+///
+/// A command: unknown fields are refused ([`ProtoError::UnknownField`]).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TeleopRequest {
     /// Frame of the velocity.
     pub frame: Frame,
@@ -232,6 +291,8 @@ pub struct TeleopRequest {
     /// Rotation rate, rad/s, counter-clockwise positive.
     pub omega_rad_per_s: f64,
     /// How long the coordinator keeps applying this velocity, ms (1 ..= 10000).
+    #[cfg_attr(feature = "openapi", schema(minimum = 1, maximum = 10000))]
+    #[serde(deserialize_with = "crate::decode::whole_u32")]
     pub ttl_ms: u32,
 }
 

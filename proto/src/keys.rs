@@ -52,6 +52,9 @@ pub enum RobotTopic {
     /// `…/contacts`: a new contact of the robot's footprint with another robot or the wall,
     /// [`crate::ContactEvent`] JSON, robot → fleet, when it happens.
     Contacts,
+    /// `…/ticks`: the loop's raw encoder deltas, [`crate::Ticks`] JSON, robot → fleet, every
+    /// loop, only when the robot runs with ticks publishing on (off by default).
+    Ticks,
     /// `…/set_pose`: reset the robot's odometry pose, [`crate::SetPose`] JSON, coordinator →
     /// robot. Applied between two loops; the simulator's ground truth does not move.
     SetPose,
@@ -59,7 +62,7 @@ pub enum RobotTopic {
 
 impl RobotTopic {
     /// Every topic, in declaration order.
-    pub const ALL: [RobotTopic; 9] = [
+    pub const ALL: [RobotTopic; 10] = [
         RobotTopic::Pose,
         RobotTopic::CmdVel,
         RobotTopic::Status,
@@ -68,11 +71,12 @@ impl RobotTopic {
         RobotTopic::Estop,
         RobotTopic::Config,
         RobotTopic::Contacts,
+        RobotTopic::Ticks,
         RobotTopic::SetPose,
     ];
 
     /// The key chunk of the topic: `pose`, `cmd_vel`, `status`, `truth`, `alive`, `estop`,
-    /// `config`, `contacts` or `set_pose`.
+    /// `config`, `contacts`, `ticks` or `set_pose`.
     pub fn suffix(self) -> &'static str {
         match self {
             RobotTopic::Pose => "pose",
@@ -83,7 +87,26 @@ impl RobotTopic {
             RobotTopic::Estop => "estop",
             RobotTopic::Config => "config",
             RobotTopic::Contacts => "contacts",
+            RobotTopic::Ticks => "ticks",
             RobotTopic::SetPose => "set_pose",
+        }
+    }
+
+    /// `true` for the topics the robot itself puts samples on (`pose`, `truth`, `status`,
+    /// `contacts`, `ticks`); `false` for commands to the robot (`cmd_vel`, `estop`,
+    /// `set_pose`), its liveliness token (`alive`) and its queryable (`config`).
+    pub fn published_by_robot(self) -> bool {
+        match self {
+            RobotTopic::Pose
+            | RobotTopic::Truth
+            | RobotTopic::Status
+            | RobotTopic::Contacts
+            | RobotTopic::Ticks => true,
+            RobotTopic::CmdVel
+            | RobotTopic::Estop
+            | RobotTopic::Alive
+            | RobotTopic::Config
+            | RobotTopic::SetPose => false,
         }
     }
 
@@ -164,6 +187,7 @@ mod tests {
             (RobotTopic::Estop, "fleet/v1/robots/r1/estop"),
             (RobotTopic::Config, "fleet/v1/robots/r1/config"),
             (RobotTopic::Contacts, "fleet/v1/robots/r1/contacts"),
+            (RobotTopic::Ticks, "fleet/v1/robots/r1/ticks"),
             (RobotTopic::SetPose, "fleet/v1/robots/r1/set_pose"),
         ];
         for (topic, key) in expected {
@@ -188,6 +212,16 @@ mod tests {
             assert_eq!(topic.to_string(), topic.suffix());
         }
         assert_eq!(RobotTopic::from_suffix("Pose"), None);
+    }
+
+    #[test]
+    fn robot_publications_are_not_commands() {
+        let published: Vec<&str> = RobotTopic::ALL
+            .into_iter()
+            .filter(|topic| topic.published_by_robot())
+            .map(RobotTopic::suffix)
+            .collect();
+        assert_eq!(published, ["pose", "status", "truth", "contacts", "ticks"]);
     }
 
     #[test]

@@ -6,8 +6,18 @@
 //! validates it) and encoded with [`encode`]. Units and frames are in the field names
 //! (`x_m`, `omega_rad_per_s`, `ttl_ms`) and follow KINEMATICS.md: floor frame F, robot
 //! frame R (+Y forward, +X right), heading = angle from F to R, counter-clockwise.
-//! JSON decoding ignores unknown fields (forward compatibility) but requires every
-//! required field.
+//! Every message is a JSON object (arrays and scalars are refused, so serde's positional form
+//! of a struct never decodes) and every required field must be there. Unknown fields:
+//! - **commands refuse them**, naming the field ([`ProtoError::UnknownField`]): a misspelt
+//!   `tolerance` for `tolerance_m` must not be dropped without a word. Commands are
+//!   [`VelocityGoal`] (`cmd_vel`), [`EstopCommand`] (`estop`), [`SetPose`] (`set_pose`), and
+//!   the coordinator's request bodies and WebSocket client messages ([`DriveGoal`],
+//!   [`TeleopRequest`], [`EstopRequest`], [`ClientMessage`], [`MissionRequest`],
+//!   [`MissionAppend`], [`PoseReset`]);
+//! - **reports and configurations ignore them**, for forward compatibility (an older fleet
+//!   reads a newer robot): [`Pose`], [`RobotStatus`], [`RobotConfig`] (as JSON; its TOML file
+//!   refuses unknown keys, see [`config`]), [`ContactEvent`], [`GoalStatus`],
+//!   [`MissionStatus`] and the coordinator's views and events.
 //!
 //! # Key space
 //!
@@ -24,16 +34,23 @@
 //! | `fleet/v1/robots/{id}/estop` | [`EstopCommand`] JSON | operator / coordinator → one robot |
 //! | `fleet/v1/robots/{id}/config` | queryable, replies [`RobotConfig`] JSON | fleet asks (`get`), robot answers |
 //! | `fleet/v1/robots/{id}/contacts` | [`ContactEvent`] JSON | robot → fleet, at each new contact |
+//! | `fleet/v1/robots/{id}/ticks` | [`Ticks`] JSON (raw encoder deltas) | robot → fleet, every loop, only with `--publish-ticks` |
 //! | `fleet/v1/robots/{id}/set_pose` | [`SetPose`] JSON | coordinator → robot (odometry pose reset) |
 //! | [`FLEET_ESTOP_KEY`] `fleet/v1/estop` | [`EstopCommand`] JSON | operator / coordinator → every robot |
 //!
 //! [`DriveGoal`] and [`GoalStatus`] are the coordinator's goal API types; they are not
-//! published on a zenoh key of their own.
+//! published on a zenoh key of their own. [`ApiExchange`] (a write request to the
+//! coordinator's API and its response) is not on zenoh either: the coordinator hands it to an
+//! in-process observer, the recorder of `fleet coordinator --record`.
+//!
+//! A status with [`RobotStatus::replay`] set comes from `fleet play` republishing a
+//! recording, not from a robot: the coordinator refuses goals and teleop to that id.
 //!
 //! # Layout
 //!
 //! - [`keys`]: the key space. [`robot_id`]: [`RobotId`] and the name rules.
-//! - [`pose`], [`velocity`], [`estop`], [`status`], [`config`], [`goal`], [`contact`]: one wire type each
+//! - [`pose`], [`velocity`], [`estop`], [`status`], [`config`], [`goal`], [`contact`],
+//!   [`ticks`], [`api_exchange`]: one wire type each
 //!   (with its enums). Each type has an `EXAMPLE_JSON` constant, shown in its docs and
 //!   checked by its tests (the files in `proto/wire_examples/`).
 //! - [`mission`]: missions (waypoints, updates, progress) and the pose reset.
@@ -47,6 +64,7 @@ macro_rules! wire_example {
     };
 }
 
+pub mod api_exchange;
 pub mod config;
 pub mod contact;
 pub mod decode;
@@ -59,8 +77,10 @@ pub mod mission;
 pub mod pose;
 pub mod robot_id;
 pub mod status;
+pub mod ticks;
 pub mod velocity;
 
+pub use api_exchange::ApiExchange;
 pub use config::{MAX_FOOTPRINT_RADIUS_M, RobotConfig};
 pub use contact::{ContactEvent, ContactWith};
 pub use decode::{MAX_REASON_CHARS, Validate, decode, encode};
@@ -81,6 +101,7 @@ pub use mission::{
     Repeat, SetPose, Waypoint,
 };
 pub use pose::Pose;
-pub use robot_id::{DEFAULT_SENDER, MAX_NAME_CHARS, RobotId, validate_sender};
+pub use robot_id::{DEFAULT_SENDER, MAX_NAME_CHARS, NAME_PATTERN, RobotId, validate_sender};
 pub use status::{EstopState, RobotStatus, WatchdogState};
+pub use ticks::Ticks;
 pub use velocity::{Frame, MAX_TTL_MS, MIN_TTL_MS, VelocityGoal};

@@ -32,8 +32,10 @@ pub const DEFAULT_WAYPOINT_TOLERANCE_M: f64 = 0.05;
 ///
 /// Valid when every number is finite, `0 < tolerance_m <= 1`, `0 < tolerance_rad <= π`
 /// and `0 <= dwell_s <= 600`. Whether it lies on the field is checked by the coordinator.
+/// Part of a command: unknown fields are refused ([`ProtoError::UnknownField`]).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Waypoint {
     /// Position along F's X axis, m.
     pub x_m: f64,
@@ -108,7 +110,7 @@ pub enum Forever {
 #[serde(untagged)]
 pub enum Repeat {
     /// This many rounds, 1..=10000.
-    Count(u32),
+    Count(#[serde(deserialize_with = "crate::decode::whole_number")] u32),
     /// A patrol: rounds until canceled.
     Forever(Forever),
 }
@@ -144,9 +146,11 @@ fn check_waypoints(waypoints: &[Waypoint], min: usize) -> Result<(), ProtoError>
 /// Body of `POST /api/robots/{id}/mission` and `POST /api/missions`.
 ///
 /// Valid when it has 1..=[`MAX_MISSION_WAYPOINTS`] valid waypoints and `repeat` is
-/// `"forever"` or 1..=[`MAX_MISSION_ROUNDS`].
+/// `"forever"` or 1..=[`MAX_MISSION_ROUNDS`]. A command: unknown fields are refused
+/// ([`ProtoError::UnknownField`]).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct MissionRequest {
     /// The waypoints, in order.
     pub waypoints: Vec<Waypoint>,
@@ -155,7 +159,7 @@ pub struct MissionRequest {
     pub repeat: Repeat,
     /// Queue priority for `POST /api/missions` (higher first, FIFO among equals; default 0).
     /// Ignored when the mission names its robot.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "crate::decode::whole_number")]
     pub priority: i32,
 }
 
@@ -174,11 +178,14 @@ impl Validate for MissionRequest {
 ///
 /// `mission_update_id` must be greater than the mission's current one (else 409); waypoints
 /// already reached are never changed. Valid with 1..=[`MAX_MISSION_WAYPOINTS`] valid
-/// waypoints (and the total stays within the cap).
+/// waypoints (and the total stays within the cap). A command: unknown fields are refused
+/// ([`ProtoError::UnknownField`]).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct MissionAppend {
     /// The update's id; each accepted update raises the mission's.
+    #[serde(deserialize_with = "crate::decode::whole_number")]
     pub mission_update_id: u64,
     /// Waypoints to append.
     pub waypoints: Vec<Waypoint>,
@@ -272,8 +279,10 @@ impl Validate for MissionStatus {
 }
 
 /// Body of `PUT /api/robots/{id}/pose`: the robot's new odometry pose (re-localization).
+/// A command: unknown fields are refused ([`ProtoError::UnknownField`]).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PoseReset {
     /// X in F, m (on the field).
     pub x_m: f64,
@@ -296,9 +305,11 @@ impl Validate for PoseReset {
 /// the simulator's ground truth does not move. Like a [`crate::VelocityGoal`], `seq` rises
 /// per `sender` and a stale or repeated one is dropped.
 ///
-/// Valid when every number is finite and `sender` follows the robot-id rules.
+/// Valid when every number is finite and `sender` follows the robot-id rules. A command:
+/// unknown fields are refused ([`ProtoError::UnknownField`]).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SetPose {
     /// X in F, m.
     pub x_m: f64,
@@ -365,6 +376,22 @@ mod tests {
             assert_eq!(result.as_ref().map_err(ProtoError::kind).err(), Some(kind), "{json}");
         }
         assert!(decode::<MissionAppend>(br#"{"mission_update_id":1,"waypoints":[]}"#).is_err());
+        // Commands refuse unknown fields, the waypoints' too.
+        for (json, field) in [
+            (r#"{"waypoints":[{"x_m":1,"y_m":1}],"repeats":2}"#, "repeats"),
+            (r#"{"waypoints":[{"x_m":1,"y_m":1,"tolerance":0.1}]}"#, "tolerance"),
+        ] {
+            let error = decode::<MissionRequest>(json.as_bytes()).err();
+            assert_eq!(error.as_ref().and_then(ProtoError::field), Some(field), "{json}");
+        }
+        let append = br#"{"mission_update_id":1,"waypoints":[{"x_m":1,"y_m":1}],"x":1}"#;
+        assert_eq!(decode::<MissionAppend>(append).map_err(|e| e.kind()), Err("unknown_field"));
+        let reset = br#"{"x_m":1,"y_m":1,"heading_rad":0,"frame":"floor"}"#;
+        assert_eq!(decode::<PoseReset>(reset).map_err(|e| e.kind()), Err("unknown_field"));
+        // Whole numbers may be written as floats (JSON Schema's integers).
+        let counted: Result<MissionRequest, ProtoError> =
+            decode(br#"{"waypoints":[{"x_m":1,"y_m":1}],"repeat":3.0,"priority":-1e0}"#);
+        assert_eq!(counted.map(|r| (r.repeat, r.priority)), Ok((Repeat::Count(3), -1)));
         assert!(decode::<SetPose>(br#"{"x_m":1,"y_m":1,"heading_rad":0,"seq":1}"#).is_ok());
         assert!(
             decode::<SetPose>(br#"{"x_m":1,"y_m":1,"heading_rad":0,"seq":1,"sender":"a b"}"#)

@@ -6,6 +6,9 @@
 //! session per robot is available for realism, and saturates a 2-core machine near 1,000
 //! robots.
 
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
 use drive::Pose2;
 use proto::{RobotConfig, RobotId};
 use robot::{RobotServiceConfig, RunReport};
@@ -39,6 +42,9 @@ pub struct SimFleetConfig {
     /// Express publishing of poses and truths (see `robot::RobotServiceConfig::express`).
     /// Off by default here: hundreds of robots on one session are cheaper batched.
     pub express: bool,
+    /// Every robot publishes its raw encoder deltas on `…/ticks`
+    /// (see `robot::RobotServiceConfig::publish_ticks`). Off by default.
+    pub publish_ticks: bool,
 }
 
 impl SimFleetConfig {
@@ -51,6 +57,7 @@ impl SimFleetConfig {
             field_width_m: VEX_FIELD_M,
             field_height_m: VEX_FIELD_M,
             express: false,
+            publish_ticks: false,
         }
     }
 
@@ -83,6 +90,9 @@ pub enum Sessions {
     Shared(Session),
     /// Each robot opens its own session with these options (closed when it stops).
     PerRobot(SessionOptions),
+    /// Each robot opens its own session with its own options, e.g. its own certificate and
+    /// credentials (closed when it stops).
+    Individual(Arc<BTreeMap<RobotId, SessionOptions>>),
 }
 
 /// Why the fleet stopped with an error.
@@ -105,6 +115,9 @@ pub enum SimFleetError {
     /// A per-robot session did not open.
     #[error(transparent)]
     Transport(#[from] transport::TransportError),
+    /// [`Sessions::Individual`] has no session options for this robot.
+    #[error("no zenoh session options for robot {0}")]
+    NoSession(RobotId),
     /// A robot task panicked.
     #[error("robot task failed: {0}")]
     Join(String),
@@ -114,14 +127,30 @@ pub enum SimFleetError {
     /// A robot could not be put into the world (a duplicate id, an overlap).
     #[error(transparent)]
     World(#[from] WorldError),
+    /// Two robots of the fleet were given the same id.
+    #[error("robot id `{0}` is given twice; every simulated robot needs its own id")]
+    DuplicateId(RobotId),
+}
+
+/// The first id that appears twice in `ids`, if any.
+pub fn first_duplicate(ids: &[RobotId]) -> Option<&RobotId> {
+    let mut seen = std::collections::HashSet::with_capacity(ids.len());
+    ids.iter().find(|id| !seen.insert(*id))
 }
 
 /// Runs every robot until `shutdown`; returns their reports in id order.
+///
+/// Refuses a fleet that gives one id to two robots ([`SimFleetError::DuplicateId`]); each
+/// robot also refuses to start when its id is already live on the network (see
+/// `robot::run`).
 pub async fn run(
     config: SimFleetConfig,
     sessions: Sessions,
     shutdown: CancellationToken,
 ) -> Result<Vec<(RobotId, RunReport)>, SimFleetError> {
+    if let Some(id) = first_duplicate(&config.robot_ids) {
+        return Err(SimFleetError::DuplicateId(id.clone()));
+    }
     let drive = robot::drive_config(&config.robot)?;
     config.sim.validate()?;
     let world = SharedWorld::new(config.world())?;
@@ -136,6 +165,7 @@ pub async fn run(
             robot: config.robot.clone(),
             start_pose: start,
             express: config.express,
+            publish_ticks: config.publish_ticks,
             ..RobotServiceConfig::new(robot_id.clone())
         };
         let sessions = sessions.clone();
@@ -144,6 +174,10 @@ pub async fn run(
             let (session, owned) = match sessions {
                 Sessions::Shared(session) => (session, false),
                 Sessions::PerRobot(options) => (options.open().await?, true),
+                Sessions::Individual(options) => match options.get(&robot_id) {
+                    Some(options) => (options.open().await?, true),
+                    None => return Err(SimFleetError::NoSession(robot_id)),
+                },
             };
             let result = robot::run(service, session.clone(), hardware, shutdown).await;
             if owned && let Err(error) = session.close().await {
@@ -182,4 +216,30 @@ pub async fn run(
     }
     reports.sort_by(|a, b| a.0.cmp(&b.0));
     Ok(reports)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ids(names: &[&str]) -> Vec<RobotId> {
+        names.iter().map(|name| RobotId::new(*name).expect("id")).collect()
+    }
+
+    #[test]
+    fn duplicate_ids_are_found() {
+        assert_eq!(first_duplicate(&ids(&["r0", "r1", "r2"])), None);
+        assert_eq!(first_duplicate(&ids(&["r0", "r1", "r0"])).map(RobotId::as_str), Some("r0"));
+        assert_eq!(first_duplicate(&default_robot_ids(500)), None);
+    }
+
+    /// The fleet refuses before it opens or declares anything: a session-per-robot fleet
+    /// whose endpoint does not exist still fails on the ids, at once.
+    #[tokio::test]
+    async fn a_fleet_with_a_duplicate_id_does_not_start() {
+        let config = SimFleetConfig { robot_ids: ids(&["r0", "r0"]), ..SimFleetConfig::new(0) };
+        let sessions = Sessions::PerRobot(SessionOptions::client("tcp/127.0.0.1:1"));
+        let result = run(config, sessions, CancellationToken::new()).await;
+        assert!(matches!(result, Err(SimFleetError::DuplicateId(ref id)) if id.as_str() == "r0"));
+    }
 }

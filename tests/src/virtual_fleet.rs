@@ -197,12 +197,11 @@ impl VirtualFleet {
     pub fn step(&mut self) {
         let dt_s = self.loop_period_s;
         let received_s = self.now_s();
-        let wall_ms = self.now_ms();
         self.in_flight.push_back(std::mem::take(&mut self.outgoing));
         while self.in_flight.len() > self.command_delay_loops {
             for (idx, goal) in self.in_flight.pop_front().unwrap_or_default() {
                 // A rejected goal is counted by the robot itself, as on the real one.
-                let _ = self.robots[idx].core.offer_goal(&goal, received_s, wall_ms);
+                let _ = self.robots[idx].core.offer_goal(&goal, received_s);
             }
         }
         self.world.step(dt_s);
@@ -402,6 +401,11 @@ impl VirtualFleet {
                 Effect::SendEstop(engaged) => {
                     for robot in &mut self.robots {
                         robot.core.set_estop(EstopScope::Fleet, engaged);
+                    }
+                }
+                Effect::SendRobotEstop(robot_id, engaged) => {
+                    if let Some(robot) = self.robots.iter_mut().find(|robot| robot.id == robot_id) {
+                        robot.core.set_estop(EstopScope::Robot, engaged);
                     }
                 }
                 Effect::SendSetPose(robot_id, command) => {

@@ -297,7 +297,7 @@ async fn bad_input_over_http_and_websocket_moves_nothing_and_crashes_nothing() -
         ("missing field", "/api/robots/r0/goal", br#"{"x_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 422),
         ("outside the field", "/api/robots/r0/goal", br#"{"x_m": 9.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 422),
         ("unknown robot", "/api/robots/ghost/goal", br#"{"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 404),
-        ("invalid robot id", "/api/robots/r%20zero/goal", br#"{"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 404),
+        ("invalid robot id", "/api/robots/r%20zero/goal", br#"{"x_m": 1.0, "y_m": 1.0, "heading_rad": 0.0}"#.to_vec(), 400),
         ("oversized body", "/api/robots/r0/goal", oversized.into_bytes(), 413),
         ("broken JSON", "/api/robots/r0/goal", br#"{"x_m": 1.0,"#.to_vec(), 400),
         ("teleop NaN", "/api/robots/r0/velocity", br#"{"frame":"robot","vx_m_per_s":NaN,"vy_m_per_s":0,"omega_rad_per_s":0,"ttl_ms":100}"#.to_vec(), 400),
@@ -425,5 +425,29 @@ async fn openapi_covers_every_route_and_the_token_guards_writes() -> anyhow::Res
     ws.wait_for(Duration::from_secs(3), "a snapshot", |e| matches!(e, FleetEvent::Snapshot { .. }))
         .await?;
     drop(ws);
+    fleet.stop().await
+}
+
+/// Robots whose wall clocks are 2 s behind and 2 s ahead of the coordinator's (robots on
+/// other machines) follow its goals: nothing compares two hosts' clocks.
+#[tokio::test(flavor = "multi_thread")]
+async fn robots_with_clocks_two_seconds_off_either_way_follow_goals() -> anyhow::Result<()> {
+    let options = FleetOptions {
+        clock_offsets_ms: [("r0".to_owned(), -2_000), ("r1".to_owned(), 2_000)].into(),
+        ..FleetOptions::default()
+    };
+    let fleet = TestFleet::start_with(2, options).await?;
+    for id in ["r0", "r1"] {
+        let start = fleet.truth(id).expect("truth");
+        // Both the same way, so their targets stay as far apart as their starts.
+        let y_m = start.y_m + 0.5;
+        fleet.api.post_goal(id, json!({"x_m": start.x_m, "y_m": y_m, "heading_rad": 0.3})).await?;
+    }
+    for id in ["r0", "r1"] {
+        let goal = fleet.wait_goal_terminal(id, Duration::from_secs(10)).await?;
+        assert_eq!(goal.state, GoalState::Succeeded, "{id}: {goal:?}");
+        let status = fleet.status(id).expect("status");
+        assert_eq!(status.rejected_goals, 0, "{id}: {status:?}");
+    }
     fleet.stop().await
 }

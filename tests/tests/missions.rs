@@ -339,7 +339,9 @@ async fn bad_mission_input_is_refused_and_nothing_moves() -> anyhow::Result<()> 
     let cases: Vec<(&str, Vec<u8>, u16)> = vec![
         ("empty", br#"{"waypoints": []}"#.to_vec(), 422),
         ("outside", br#"{"waypoints": [{"x_m": 5.0, "y_m": 1.0}]}"#.to_vec(), 422),
-        ("in the wall", br#"{"waypoints": [{"x_m": 0.1, "y_m": 1.0}]}"#.to_vec(), 422),
+        // On the field, but the robot's footprint would cross the wall: a conflict with the
+        // robot (its published footprint), as for goals.
+        ("in the wall", br#"{"waypoints": [{"x_m": 0.1, "y_m": 1.0}]}"#.to_vec(), 409),
         ("nan", br#"{"waypoints": [{"x_m": 1e400, "y_m": 1.0}]}"#.to_vec(), 422),
         ("malformed", br#"{"waypoints": [{"x_m": 1.0,"#.to_vec(), 400),
         ("repeat 0", br#"{"waypoints": [{"x_m": 1.0, "y_m": 1.0}], "repeat": 0}"#.to_vec(), 422),

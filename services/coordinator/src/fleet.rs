@@ -20,6 +20,7 @@
 
 use std::collections::BTreeMap;
 
+use crate::incarnation::Incarnations;
 use drive::{ControllerConfig, GoalPose, GoalTracker};
 use proto::{
     ContactEvent, ContactWith, DriveGoal, FieldInfo, FleetEvent, FleetSnapshot, Frame, GoalState,
@@ -87,6 +88,8 @@ pub enum Effect {
     SendVelocity(RobotId, VelocityGoal),
     /// Publish the fleet-wide e-stop state.
     SendEstop(bool),
+    /// Publish one robot's e-stop state on its `…/estop` key.
+    SendRobotEstop(RobotId, bool),
     /// Broadcast to WebSocket clients.
     Broadcast(FleetEvent),
     /// Publish an odometry pose reset on the robot's `set_pose`.
@@ -131,12 +134,32 @@ pub enum FleetError {
         /// Distance their footprints (with the avoidance margin) need, m.
         needed_m: f64,
     },
+    /// A target on the field where this robot's footprint would cross the wall (it depends
+    /// on the robot's published footprint, so it is a conflict with the robot, not a bad body).
+    #[error("this robot's footprint does not fit there: {0}")]
+    TargetInWall(proto::ProtoError),
     /// A teleop velocity beyond the robot's own published limits.
     #[error(transparent)]
     BeyondLimits(proto::ProtoError),
     /// Only an offline robot can be removed from the field.
     #[error("robot `{0}` is not offline; only offline robots can be removed")]
     NotOffline(RobotId),
+    /// The robot's latest status says it is played back from a recording (`fleet play`).
+    #[error("robot `{0}` is a recording played back, not a robot; it takes no commands")]
+    Replay(RobotId),
+    /// The robot's own e-stop is engaged, or the robot reports a latched e-stop.
+    #[error("robot `{robot_id}` is e-stopped ({by}); release it first")]
+    RobotEstopped {
+        /// The robot.
+        robot_id: RobotId,
+        /// Who holds it: the coordinator, or the robot's report of its fleet or robot latch.
+        by: &'static str,
+    },
+    /// Two robot processes publish under this id.
+    #[error(
+        "two robot processes are publishing as `{0}`; goals are refused until only one is left"
+    )]
+    DuplicateId(RobotId),
 }
 
 #[derive(Debug, Clone)]
@@ -170,6 +193,10 @@ struct RobotEntry {
     held_back: bool,
     /// Contact events received from the robot.
     contacts: u64,
+    /// The robot-service runs heard under this id (duplicate detection).
+    incarnations: Incarnations,
+    /// The coordinator holds this robot's own e-stop engaged.
+    estop_engaged: bool,
     /// The robot's current or last mission.
     mission: Option<u64>,
 }
@@ -189,6 +216,8 @@ impl RobotEntry {
             commanded_m_per_s: None,
             held_back: false,
             contacts: 0,
+            incarnations: Incarnations::default(),
+            estop_engaged: false,
             mission: None,
         }
     }
@@ -253,6 +282,9 @@ pub struct FleetCounters {
     pub contacts_robot: u64,
     /// Contact events robots reported with the wall.
     pub contacts_wall: u64,
+    /// Robots flagged now as published by two processes (a gauge, filled by
+    /// [`Fleet::counters`]).
+    pub duplicate_id_robots: u64,
     /// Missions given to a robot.
     pub missions_accepted: u64,
     /// Missions succeeded.
@@ -308,7 +340,7 @@ impl Fleet {
     }
     /// Counters for metrics.
     pub fn counters(&self) -> FleetCounters {
-        self.counters
+        FleetCounters { duplicate_id_robots: self.duplicate_id_count(), ..self.counters }
     }
     /// Whether the fleet e-stop is engaged.
     pub fn estop_engaged(&self) -> bool {
@@ -335,6 +367,7 @@ impl Fleet {
         let entry = self.robots.entry(pose.robot_id.clone()).or_insert_with(RobotEntry::new);
         entry.last_pose_ms = Some(now_ms);
         entry.last_seen_ms = Some(now_ms);
+        entry.incarnations.observe(pose.incarnation, now_ms);
         entry.pose = Some(pose.clone());
         self.pending_poses.insert(pose.robot_id.clone(), pose.clone());
         let mut effects = Vec::new();
@@ -353,6 +386,7 @@ impl Fleet {
     pub fn on_status(&mut self, status: RobotStatus, now_ms: u64) -> Vec<Effect> {
         let entry = self.robots.entry(status.robot_id.clone()).or_insert_with(RobotEntry::new);
         entry.last_seen_ms = Some(now_ms);
+        entry.incarnations.observe(status.incarnation, now_ms);
         entry.status = Some(status.clone());
         vec![Effect::Broadcast(FleetEvent::Status { status })]
     }
@@ -401,9 +435,9 @@ impl Fleet {
     /// Accepts a goal for `robot_id`, preempting any active goal or teleop, and runs the first
     /// control step at once (no waiting for the next tick).
     ///
-    /// Refused: an invalid goal, or one whose target footprint would cross the field's wall
-    /// (422); an unknown robot (404); an offline robot, one without a pose, the fleet e-stop,
-    /// or a target whose footprint overlaps another active goal's target (409). A target
+    /// Refused: an invalid goal (422); an unknown robot (404); a robot that may not take
+    /// commands now ([`Fleet::commandable`]), a target whose footprint would cross the
+    /// field's wall or overlaps another active goal's target (409). A target
     /// where an idle robot stands is accepted: it may be about to leave (as in a swap); if it
     /// stays, the goal ends `blocked`.
     pub fn set_goal(
@@ -413,23 +447,7 @@ impl Fleet {
         now_ms: u64,
     ) -> Result<(GoalStatus, Vec<Effect>), FleetError> {
         goal.validate_in_field(self.config.field.width_m, self.config.field.height_m)?;
-        if self.estop_engaged {
-            return Err(FleetError::Estopped);
-        }
-        let entry =
-            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
-        if entry.state == RobotState::Offline {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "it is offline",
-            });
-        }
-        if entry.pose.is_none() {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "no pose yet",
-            });
-        }
+        let entry = self.commandable(robot_id)?;
         let limits = entry.limits(&self.config.controller);
         self.check_target(robot_id, &goal, limits.footprint_radius_m)?;
         let controller = ControllerConfig {
@@ -496,7 +514,7 @@ impl Fleet {
             [("x_m", goal.x_m, field.width_m), ("y_m", goal.y_m, field.height_m)]
         {
             if value < radius_m || value > extent - radius_m {
-                return Err(FleetError::InvalidGoal(proto::ProtoError::OutOfRange {
+                return Err(FleetError::TargetInWall(proto::ProtoError::OutOfRange {
                     field: field_name,
                     value,
                     min: radius_m,
@@ -561,7 +579,7 @@ impl Fleet {
     /// operator cannot drive the robot into another one; the outcome says whether this first
     /// command was limited.
     ///
-    /// Refused: a velocity beyond the robot's own published limits (422), an unknown robot
+    /// Refused: a velocity beyond the robot's own published limits (409), an unknown robot
     /// (404), an offline robot, one without a pose, or the fleet e-stop (409).
     pub fn teleop(
         &mut self,
@@ -592,21 +610,7 @@ impl Fleet {
                 max: accepted_omega,
             }));
         }
-        if self.estop_engaged {
-            return Err(FleetError::Estopped);
-        }
-        if entry.state == RobotState::Offline {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "it is offline",
-            });
-        }
-        if entry.pose.is_none() {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "no pose yet",
-            });
-        }
+        self.commandable(robot_id)?;
         let mut effects = Vec::new();
         self.end_goal(robot_id, GoalState::Preempted, Some("teleop".into()), now_ms, &mut effects);
         self.end_robot_mission(robot_id, MissionState::Preempted, "teleop", now_ms, &mut effects);
@@ -808,6 +812,39 @@ impl Fleet {
     }
 }
 
+impl Fleet {
+    /// The entry of `robot_id` if it may take a goal or a velocity now: known, no fleet
+    /// e-stop, not a recording played back, online or stale with a pose, and nothing
+    /// [`Fleet::robot_refusal`] refuses. The one check goals and teleop make.
+    fn commandable(&self, robot_id: &RobotId) -> Result<&RobotEntry, FleetError> {
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        if self.estop_engaged {
+            return Err(FleetError::Estopped);
+        }
+        refuse_replay(robot_id, entry)?;
+        let unavailable = |reason| FleetError::Unavailable { robot_id: robot_id.clone(), reason };
+        if entry.state == RobotState::Offline {
+            return Err(unavailable("it is offline"));
+        }
+        if entry.pose.is_none() {
+            return Err(unavailable("no pose yet"));
+        }
+        match self.robot_refusal(robot_id) {
+            Some(refusal) => Err(refusal),
+            None => Ok(entry),
+        }
+    }
+}
+
+/// Commands never go to a robot whose latest status says it is a recording played back.
+fn refuse_replay(robot_id: &RobotId, entry: &RobotEntry) -> Result<(), FleetError> {
+    match &entry.status {
+        Some(status) if status.replay => Err(FleetError::Replay(robot_id.clone())),
+        _ => Ok(()),
+    }
+}
+
 fn view(robot_id: &RobotId, entry: &RobotEntry, controller: &ControllerConfig) -> RobotView {
     RobotView {
         robot_id: robot_id.clone(),
@@ -820,8 +857,12 @@ fn view(robot_id: &RobotId, entry: &RobotEntry, controller: &ControllerConfig) -
         footprint_radius_m: entry.limits(controller).footprint_radius_m,
         held_back: entry.held_back,
         contacts: entry.contacts,
+        estop_engaged: entry.estop_engaged,
+        duplicate_id: entry.incarnations.duplicate(),
     }
 }
+
+mod safety;
 
 #[cfg(test)]
 mod tests;

@@ -5,11 +5,12 @@
 //!
 //! # Layout
 //! - [`fleet`]: the pure core ([`fleet::Fleet`]): presence, goal lifecycles, the P-controller
-//!   per robot. No I/O, no clock.
+//!   per robot, per-robot e-stops. No I/O, no clock. [`incarnation`]: duplicate robot ids.
 //! - [`mission`]: the pure mission core (waypoints, pass-through speed, rounds) that
 //!   [`fleet`] drives robots with; [`fleet`] owns the missions' life cycles and dispatch.
 //! - [`event_loop`]: the one task that owns the `Fleet`; zenoh in, effects out.
-//! - [`api`]: REST routes, auth, OpenAPI. [`ws`]: the WebSocket. [`error`]: `ApiError`.
+//! - [`api`]: REST routes, auth, body limits, OpenAPI. [`rate_limit`]: the per-client limit
+//!   of write routes. [`ws`]: the WebSocket. [`error`]: `ApiError`.
 //! - [`metrics`]: Prometheus text. [`assets`]: the embedded dashboard.
 //!
 //! [`start`] binds and spawns everything and returns the bound address; [`run`] waits too.
@@ -28,13 +29,15 @@ pub mod avoidance;
 pub mod error;
 pub mod event_loop;
 pub mod fleet;
+pub mod incarnation;
 pub mod metrics;
 pub mod mission;
 pub mod mission_api;
+pub mod rate_limit;
 pub mod ws;
 
-/// What the coordinator needs.
-#[derive(Debug, Clone)]
+/// What the coordinator needs. Its `Debug` never shows the API token.
+#[derive(Clone)]
 pub struct CoordinatorConfig {
     /// HTTP listen address (port 0 picks a free one).
     pub http_addr: SocketAddr,
@@ -42,18 +45,74 @@ pub struct CoordinatorConfig {
     pub field: FieldInfo,
     /// Bearer token for write routes and the WebSocket; `None` leaves the API open.
     pub api_token: Option<String>,
+    /// Origins besides the coordinator's own whose browser pages may write and open the
+    /// WebSocket, e.g. `https://ops.example:8443` (see [`api::normalize_origin`]).
+    pub allowed_origins: Vec<String>,
     /// The robots' loop period, s.
     pub loop_period_s: f64,
+    /// Where each write request to the API and its response go, if anywhere (the recorder of
+    /// `fleet coordinator --record`).
+    pub api_observer: Option<ApiObserver>,
+    /// Per-client limit of write requests (429 past it); `None` turns it off.
+    pub write_rate_limit: Option<rate_limit::WriteRateLimit>,
+}
+
+/// The API's hook for observers: every write request and its response, as
+/// [`proto::ApiExchange`]s, into a bounded channel. Offered with `try_send`: a full channel
+/// drops the exchange and counts it ([`ApiObserver::dropped`]); the API never waits.
+#[derive(Debug, Clone)]
+pub struct ApiObserver {
+    sender: tokio::sync::mpsc::Sender<proto::ApiExchange>,
+    dropped: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl ApiObserver {
+    /// An observer and the receiving end of its channel of `capacity` exchanges.
+    pub fn channel(
+        capacity: usize,
+    ) -> (ApiObserver, tokio::sync::mpsc::Receiver<proto::ApiExchange>) {
+        let (sender, receiver) = tokio::sync::mpsc::channel(capacity.max(1));
+        (ApiObserver { sender, dropped: Arc::default() }, receiver)
+    }
+
+    /// Offers one exchange without waiting; counts it as dropped when the channel is full or
+    /// its receiver is gone.
+    pub fn offer(&self, exchange: proto::ApiExchange) {
+        if self.sender.try_send(exchange).is_err() {
+            self.dropped.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+
+    /// Exchanges dropped so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+impl std::fmt::Debug for CoordinatorConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CoordinatorConfig")
+            .field("http_addr", &self.http_addr)
+            .field("field", &self.field)
+            .field("api_token", &self.api_token.as_ref().map(|_| "<redacted>"))
+            .field("loop_period_s", &self.loop_period_s)
+            .field("write_rate_limit", &self.write_rate_limit)
+            .finish_non_exhaustive()
+    }
 }
 
 impl CoordinatorConfig {
-    /// Defaults: the VEX field, 25 ms loops, no token.
+    /// Defaults: the VEX field, 25 ms loops, no token, no other origins, the default write
+    /// rate limit, no API observer.
     pub fn new(http_addr: SocketAddr) -> Self {
         Self {
             http_addr,
             field: FieldInfo { width_m: 3.66, height_m: 3.66 },
             api_token: None,
+            allowed_origins: Vec::new(),
             loop_period_s: 0.025,
+            api_observer: None,
+            write_rate_limit: Some(rate_limit::WriteRateLimit::default()),
         }
     }
 }
@@ -108,7 +167,17 @@ pub async fn start(
     let state = api::AppState {
         fleet: handle.clone(),
         api_token: config.api_token.map(Arc::from),
+        allowed_origins: config
+            .allowed_origins
+            .iter()
+            .map(|origin| api::normalize_origin(origin).unwrap_or_else(|_| origin.clone()))
+            .collect(),
         shutdown: shutdown.clone(),
+        api_observer: config.api_observer,
+        field: config.field,
+        limiter: config
+            .write_rate_limit
+            .map(|limit| Arc::new(rate_limit::ClientLimiter::new(limit))),
     };
     let app = api::router(state);
     let tasks = TaskTracker::new();
@@ -119,6 +188,8 @@ pub async fn start(
     });
     let serve_shutdown = shutdown.clone();
     tasks.spawn(async move {
+        // The client's address keys the write rate limit.
+        let app = app.into_make_service_with_connect_info::<SocketAddr>();
         let served = axum::serve(listener, app)
             .with_graceful_shutdown(serve_shutdown.cancelled_owned())
             .await;

@@ -50,9 +50,9 @@ impl From<MissionError> for ApiError {
             MissionError::StaleUpdate { .. } => (StatusCode::CONFLICT, "stale_update"),
             MissionError::WrongState { .. } => (StatusCode::CONFLICT, "mission_state"),
             MissionError::QueueFull => (StatusCode::CONFLICT, "queue_full"),
-            MissionError::TooManyWaypoints(_) => {
-                (StatusCode::UNPROCESSABLE_ENTITY, "too_many_waypoints")
-            }
+            // An append is judged against the waypoints the mission already has: a conflict
+            // with the mission, which the schema cannot state.
+            MissionError::TooManyWaypoints(_) => (StatusCode::CONFLICT, "too_many_waypoints"),
             MissionError::Moving { .. } => (StatusCode::CONFLICT, "robot_moving"),
             MissionError::Busy(_) => (StatusCode::CONFLICT, "robot_busy"),
         };
@@ -84,12 +84,27 @@ async fn on_fleet<T: Send + 'static>(
 }
 
 /// Give the robot a mission: waypoints (pass-through unless `stop`; the last always stops)
-/// and `repeat` (a count or `"forever"`). Preempts its goal, teleop or mission. Waypoints
-/// must keep the robot's footprint inside the walls (422); at most 100 waypoints.
-#[utoipa::path(post, path = "/api/robots/{id}/mission", params(("id" = String, Path)), request_body = MissionRequest,
-    responses((status = 202, body = MissionStatus), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
-        (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 413, body = ApiErrorBody),
-        (status = 422, body = ApiErrorBody)),
+/// and `repeat` (a count or `"forever"`). Preempts its goal, teleop or mission.
+///
+/// Waypoints must lie on the field (see the schema's bounds; at most 100) with the robot's
+/// footprint clear of the walls (409 `target_in_wall`); refused with 409 while the robot may
+/// not take commands (as for goals: an e-stop, offline, no pose yet, two processes under its
+/// id, a recording played back).
+#[utoipa::path(post, path = "/api/robots/{id}/mission", tag = "missions",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    request_body = MissionRequest,
+    responses(
+        (status = 202, body = MissionStatus, links(
+            ("GetMission" = (operation_id = "get_mission", parameters(("id" = "$response.body#/robot_id")))),
+            ("PauseMission" = (operation_id = "pause_mission", parameters(("id" = "$response.body#/robot_id")))),
+            ("ResumeMission" = (operation_id = "resume_mission", parameters(("id" = "$response.body#/robot_id")))),
+            ("AppendWaypoints" = (operation_id = "append_waypoints", parameters(("id" = "$response.body#/robot_id")))),
+            ("DeleteMission" = (operation_id = "delete_mission", parameters(("id" = "$response.body#/robot_id")))),
+        )),
+        (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
+        (status = 409, description = "The robot cannot take a mission now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `target_in_wall` (the robot's footprint would cross the wall at a waypoint).", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not a valid mission (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a waypoint off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn post_mission(
     State(state): State<AppState>,
@@ -104,9 +119,12 @@ pub(crate) async fn post_mission(
     Ok((StatusCode::ACCEPTED, Json(status)))
 }
 
-/// The robot's current or last mission.
-#[utoipa::path(get, path = "/api/robots/{id}/mission", params(("id" = String, Path)),
-    responses((status = 200, body = MissionStatus), (status = 404, body = ApiErrorBody)))]
+/// The robot's current or last mission (an ended mission stays readable).
+#[utoipa::path(get, path = "/api/robots/{id}/mission", tag = "missions",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    responses((status = 200, body = MissionStatus),
+        (status = 400, description = "Not a valid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`), or it never had a mission (`no_mission`).", body = ApiErrorBody)))]
 pub(crate) async fn get_mission(
     State(state): State<AppState>,
     Path(id): Path<String>,
@@ -118,8 +136,11 @@ pub(crate) async fn get_mission(
 }
 
 /// Cancel the robot's mission (it gets one zero velocity). An ended one is returned as is.
-#[utoipa::path(delete, path = "/api/robots/{id}/mission", params(("id" = String, Path)),
-    responses((status = 200, body = MissionStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody)),
+#[utoipa::path(delete, path = "/api/robots/{id}/mission", tag = "missions",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    responses((status = 200, body = MissionStatus),
+        (status = 400, description = "Not a valid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`), or it never had a mission (`no_mission`).", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn delete_mission(
     State(state): State<AppState>,
@@ -131,11 +152,14 @@ pub(crate) async fn delete_mission(
         .map(Json)
 }
 
-/// Pause the robot's mission (reason `requested`): it stops and holds still. 409 for an
-/// ended mission.
-#[utoipa::path(post, path = "/api/robots/{id}/mission/pause", params(("id" = String, Path)),
-    responses((status = 200, body = MissionStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody),
-        (status = 409, body = ApiErrorBody)),
+/// Pause the robot's mission (reason `requested`): it stops and holds still. Pausing a
+/// paused mission changes nothing; 409 for an ended mission.
+#[utoipa::path(post, path = "/api/robots/{id}/mission/pause", tag = "missions",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    responses((status = 200, body = MissionStatus),
+        (status = 400, description = "Not a valid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`), or it never had a mission (`no_mission`).", body = ApiErrorBody),
+        (status = 409, description = "The mission has ended (`mission_state`).", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn pause_mission(
     State(state): State<AppState>,
@@ -148,10 +172,13 @@ pub(crate) async fn pause_mission(
 }
 
 /// Resume a paused mission from where the robot is, toward its current waypoint. 409 when
-/// it is not paused, under the fleet e-stop, or while the robot is offline.
-#[utoipa::path(post, path = "/api/robots/{id}/mission/resume", params(("id" = String, Path)),
-    responses((status = 200, body = MissionStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody),
-        (status = 409, body = ApiErrorBody)),
+/// it is not paused, or while the robot may not take commands (an e-stop, offline, …).
+#[utoipa::path(post, path = "/api/robots/{id}/mission/resume", tag = "missions",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    responses((status = 200, body = MissionStatus),
+        (status = 400, description = "Not a valid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`), or it never had a mission (`no_mission`).", body = ApiErrorBody),
+        (status = 409, description = "The mission is not paused (`mission_state`), or the robot cannot take commands now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn resume_mission(
     State(state): State<AppState>,
@@ -164,11 +191,16 @@ pub(crate) async fn resume_mission(
 }
 
 /// Append waypoints to the robot's mission (an order update): `mission_update_id` must be
-/// above the mission's (409 when stale); reached waypoints never change; the total stays
-/// within 100 (422).
-#[utoipa::path(post, path = "/api/robots/{id}/mission/waypoints", params(("id" = String, Path)), request_body = MissionAppend,
-    responses((status = 200, body = MissionStatus), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
-        (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
+/// above the mission's (409 when stale); reached waypoints never change; the mission's total
+/// stays within 100 (409, as it depends on the mission).
+#[utoipa::path(post, path = "/api/robots/{id}/mission/waypoints", tag = "missions",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    request_body = MissionAppend,
+    responses((status = 200, body = MissionStatus),
+        (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`), or it never had a mission (`no_mission`).", body = ApiErrorBody),
+        (status = 409, description = "The mission has ended (`mission_state`), the update id is not above the mission's (`stale_update`), the mission would hold over 100 waypoints (`too_many_waypoints`), or the robot's footprint would cross the wall at a waypoint (`target_in_wall`).", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not a valid append (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a waypoint off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn append_waypoints(
     State(state): State<AppState>,
@@ -185,10 +217,15 @@ pub(crate) async fn append_waypoints(
 /// Set the robot's odometry pose (re-localization; a simulator's truth does not move). It
 /// goes to the robot on `fleet/v1/robots/{id}/set_pose` and is applied between two loops.
 /// 409 while the robot moves (over 0.02 m/s or 0.05 rad/s), drives a goal, teleop or a
-/// running mission; 422 off the field.
-#[utoipa::path(put, path = "/api/robots/{id}/pose", params(("id" = String, Path)), request_body = PoseReset,
-    responses((status = 202, body = SetPose), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
-        (status = 404, body = ApiErrorBody), (status = 409, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
+/// running mission, or may not take commands (as for goals); 422 off the field.
+#[utoipa::path(put, path = "/api/robots/{id}/pose", tag = "robots",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    request_body = PoseReset,
+    responses((status = 202, body = SetPose),
+        (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
+        (status = 409, description = "The robot's pose cannot be reset now: it moves (`robot_moving`), drives a goal, teleop or a running mission (`robot_busy`), or cannot take commands: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`.", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not a valid pose (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a position off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn put_pose(
     State(state): State<AppState>,
@@ -204,9 +241,15 @@ pub(crate) async fn put_pose(
 /// A mission for the fleet to place: the idle robot with the shortest estimated time to the
 /// first waypoint takes it now, or it waits `queued` (highest `priority` first, FIFO among
 /// equals; at most 64 queued, 409 beyond).
-#[utoipa::path(post, path = "/api/missions", request_body = MissionRequest,
-    responses((status = 202, body = MissionStatus), (status = 400, body = ApiErrorBody), (status = 401, body = ApiErrorBody),
-        (status = 409, body = ApiErrorBody), (status = 413, body = ApiErrorBody), (status = 422, body = ApiErrorBody)),
+#[utoipa::path(post, path = "/api/missions", tag = "missions",
+    request_body = MissionRequest,
+    responses(
+        (status = 202, body = MissionStatus, links(
+            ("DeleteFleetMission" = (operation_id = "delete_fleet_mission", parameters(("mission_id" = "$response.body#/mission_id")))),
+        )),
+        (status = 400, description = "Malformed JSON (`malformed_json`) or an unreadable body (`unreadable_body`).", body = ApiErrorBody),
+        (status = 409, description = "The queue holds 64 missions (`queue_full`), or the default footprint would cross the wall at a waypoint (`target_in_wall`).", body = ApiErrorBody),
+        (status = 422, description = "Well-formed JSON that is not a valid mission (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a waypoint off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn post_fleet_mission(
     State(state): State<AppState>,
@@ -219,7 +262,8 @@ pub(crate) async fn post_fleet_mission(
 }
 
 /// Every mission kept: queued, running and the last 256 ended, by id.
-#[utoipa::path(get, path = "/api/missions", responses((status = 200, body = [MissionStatus])))]
+#[utoipa::path(get, path = "/api/missions", tag = "missions",
+    responses((status = 200, body = [MissionStatus])))]
 pub(crate) async fn get_missions(
     State(state): State<AppState>,
 ) -> Result<Json<Vec<MissionStatus>>, ApiError> {
@@ -227,8 +271,10 @@ pub(crate) async fn get_missions(
 }
 
 /// Cancel a queued or running mission. An ended one is returned as is.
-#[utoipa::path(delete, path = "/api/missions/{mission_id}", params(("mission_id" = u64, Path)),
-    responses((status = 200, body = MissionStatus), (status = 401, body = ApiErrorBody), (status = 404, body = ApiErrorBody)),
+#[utoipa::path(delete, path = "/api/missions/{mission_id}", tag = "missions",
+    params(("mission_id" = u64, Path, description = "A mission's id, as the coordinator gave it.", minimum = 0, example = 1)),
+    responses((status = 200, body = MissionStatus),
+        (status = 404, description = "No mission with this id is kept (`unknown_mission`).", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn delete_fleet_mission(
     State(state): State<AppState>,

@@ -2,30 +2,71 @@
 //! embedded default: coordinator + simulated fleet in one process, nothing to install).
 
 use std::net::SocketAddr;
+use std::path::PathBuf;
 
 use anyhow::Context;
 use coordinator::CoordinatorConfig;
+use coordinator::rate_limit::{DEFAULT_WRITE_BURST, DEFAULT_WRITES_PER_S, WriteRateLimit};
 use proto::FieldInfo;
 use sim_agent::fleet::{Sessions, SimFleetConfig};
-use transport::SessionOptions;
+use tokio_util::sync::CancellationToken;
+use transport::{Mode, Overrides, SessionOptions, ZenohConfigFile};
 
-use crate::net::{DEFAULT_ROUTER_ENDPOINT, SessionArgs, shutdown_on_signal};
+use crate::net::{
+    CloseFirst, DEFAULT_ROUTER_ENDPOINT, SessionArgs, close_sessions, load_zenoh_config,
+    parse_http_addr, shutdown_on_signal, shutdown_on_signal_after, unless_shut_down, wind_down,
+};
+use crate::sim_cmd::parse_robot_count;
+
+/// `--allow-origin`: an origin, checked and normalized.
+fn origin_arg(origin: &str) -> Result<String, String> {
+    coordinator::api::normalize_origin(origin)
+}
+
+/// `--rate-limit-per-s`, `--rate-burst`: the per-client limit of write requests.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct RateLimitArgs {
+    /// Write requests (goals, velocities, e-stops) each client address may send per second,
+    /// sustained; more get 429 with Retry-After. 0 turns the limit off.
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITES_PER_S)]
+    rate_limit_per_s: u32,
+    /// Write requests each client may send at once after a pause.
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITE_BURST)]
+    rate_burst: u32,
+}
+
+impl RateLimitArgs {
+    fn limit(self) -> Option<WriteRateLimit> {
+        WriteRateLimit::new(self.rate_limit_per_s, self.rate_burst)
+    }
+}
 
 /// `fleet coordinator`.
 #[derive(Debug, clap::Args)]
 pub struct CoordinatorArgs {
-    /// HTTP listen address for the API, WebSocket and dashboard.
-    #[arg(long, default_value = "127.0.0.1:8080")]
+    /// HTTP listen address for the API, WebSocket and dashboard: `IP:PORT` or `HOST:PORT`
+    /// (a name is resolved at start-up, to an IPv4 address when it has one).
+    #[arg(long, default_value = "127.0.0.1:8080", value_parser = parse_http_addr)]
     http: SocketAddr,
     /// Bearer token required on write routes and the WebSocket.
     #[arg(long, env = "FLEET_API_TOKEN", hide_env_values = true)]
     api_token: Option<String>,
+    /// Another origin whose pages may write and open the WebSocket, e.g.
+    /// `https://ops.example:8443` (repeatable); the coordinator's own origin always may.
+    #[arg(long = "allow-origin", value_name = "ORIGIN", value_parser = origin_arg)]
+    allowed_origins: Vec<String>,
+    #[command(flatten)]
+    rate: RateLimitArgs,
     /// Field width (floor X), m.
     #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
     field_width_m: f64,
     /// Field height (floor Y), m.
     #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
     field_height_m: f64,
+    /// Record the fleet, the API's write requests and responses, and the goal events into
+    /// this MCAP file (finished at Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
     #[command(flatten)]
     session: SessionArgs,
 }
@@ -33,15 +74,21 @@ pub struct CoordinatorArgs {
 /// `fleet demo`.
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {
-    /// Number of simulated robots.
-    #[arg(long, default_value_t = 4)]
+    /// Number of simulated robots, 1 to 10 000.
+    #[arg(long, default_value = "4", value_parser = parse_robot_count, allow_negative_numbers = true)]
     robots: usize,
-    /// HTTP listen address of the dashboard and API.
-    #[arg(long, default_value = "127.0.0.1:8080")]
+    /// HTTP listen address of the dashboard and API: `IP:PORT` or `HOST:PORT` (a name is
+    /// resolved at start-up, to an IPv4 address when it has one).
+    #[arg(long, default_value = "127.0.0.1:8080", value_parser = parse_http_addr)]
     http: SocketAddr,
     /// Bearer token required on write routes and the WebSocket.
     #[arg(long, env = "FLEET_API_TOKEN", hide_env_values = true)]
     api_token: Option<String>,
+    /// Another origin whose pages may write and open the WebSocket (repeatable).
+    #[arg(long = "allow-origin", value_name = "ORIGIN", value_parser = origin_arg)]
+    allowed_origins: Vec<String>,
+    #[command(flatten)]
+    rate: RateLimitArgs,
     /// Encoder noise of the simulated robots, ticks.
     #[arg(long, default_value_t = 0.0)]
     encoder_noise_ticks: f64,
@@ -49,6 +96,19 @@ pub struct DemoArgs {
     /// zenohd); by default a loopback port the OS picks.
     #[arg(long, value_name = "ENDPOINT")]
     zenoh_listen: Option<String>,
+    /// A standard zenoh JSON5 configuration for the demo's zenoh session (the embedded
+    /// router, which the simulated robots then share); `--zenoh-listen` overrides its
+    /// listen endpoints.
+    #[arg(long, value_name = "FILE", conflicts_with = "secure")]
+    zenoh_config: Option<PathBuf>,
+    /// Run the secure profile (`fleet secure init`, written to a temporary directory): a TLS
+    /// router with client certificates, passwords and access control, the coordinator and
+    /// each robot on its own credentials.
+    #[arg(long, conflicts_with = "zenoh_listen")]
+    secure: bool,
+    /// The simulated robots publish their raw encoder deltas on `…/ticks` (for `fleet record`).
+    #[arg(long)]
+    publish_ticks: bool,
 }
 
 fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
@@ -59,71 +119,266 @@ fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
 }
 
 pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
-    let options = args.session.options(SessionOptions::router(DEFAULT_ROUTER_ENDPOINT));
-    let session = options.open().await?;
-    let shutdown = shutdown_on_signal();
     let config = CoordinatorConfig {
         field: field(args.field_width_m, args.field_height_m)?,
         api_token: args.api_token,
+        allowed_origins: args.allowed_origins,
+        write_rate_limit: args.rate.limit(),
         ..CoordinatorConfig::new(args.http)
     };
-    let result = coordinator::run(config, session.clone(), shutdown).await;
-    session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
-    Ok(result?)
+    let options = args.session.options(SessionOptions::router(DEFAULT_ROUTER_ENDPOINT))?;
+    // Signals are honoured from here on, while the session opens too.
+    let shutdown = shutdown_on_signal();
+    let Some(session) = unless_shut_down(&shutdown, options.open()).await else { return Ok(()) };
+    let session = session?;
+    let result = match args.record {
+        Some(out) => {
+            crate::record_cmd::run_recorded_coordinator(config, out, session.clone(), shutdown)
+                .await
+        }
+        None => {
+            let started = unless_shut_down(
+                &shutdown,
+                coordinator::start(config, session.clone(), shutdown.clone()),
+            )
+            .await;
+            match started {
+                Some(Ok(running)) => {
+                    wind_down(&shutdown, running.wait()).await;
+                    Ok(())
+                }
+                Some(Err(error)) => Err(error.into()),
+                None => Ok(()),
+            }
+        }
+    };
+    close_sessions([session]).await;
+    result
 }
 
-pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
-    // The coordinator's session is the router, on a loopback port the OS picks; the robots
-    // are its clients. Nothing else to install or start.
-    let endpoint = match args.zenoh_listen {
-        Some(endpoint) => endpoint,
-        None => transport::free_loopback_endpoint()?,
-    };
-    let router = SessionOptions::router(endpoint.clone())
-        .open()
-        .await
-        .context("starting the embedded router")?;
-    let robots = SessionOptions::client(endpoint.clone())
-        .open()
-        .await
-        .context("connecting the simulated robots")?;
-    let shutdown = shutdown_on_signal();
-    // The VEX field, or a larger square one when the robots would not fit on it with clearance
-    // between their footprints.
+/// The demo's square field: the VEX field, or a larger one when the robots would not fit on
+/// it with clearance between their footprints.
+fn demo_field_m(args: &DemoArgs) -> f64 {
     let footprint_radius_m = proto::RobotConfig::default().footprint_radius_m;
-    let side_m = sim_agent::fleet::VEX_FIELD_M
-        .max(sim_agent::fitting_field_m(args.robots, footprint_radius_m));
-    let config = CoordinatorConfig {
-        api_token: args.api_token,
-        field: FieldInfo { width_m: side_m, height_m: side_m },
-        ..CoordinatorConfig::new(args.http)
-    };
-    let running = coordinator::start(config, router.clone(), shutdown.clone())
-        .await
-        .with_context(|| format!("starting the coordinator on {}", args.http))?;
-    let fleet = SimFleetConfig {
+    sim_agent::fleet::VEX_FIELD_M.max(sim_agent::fitting_field_m(args.robots, footprint_radius_m))
+}
+
+fn demo_fleet(args: &DemoArgs) -> SimFleetConfig {
+    let side_m = demo_field_m(args);
+    SimFleetConfig {
         sim: sim_agent::SimConfig {
             encoder_noise_ticks: args.encoder_noise_ticks,
             ..Default::default()
         },
         field_width_m: side_m,
         field_height_m: side_m,
+        publish_ticks: args.publish_ticks,
         ..SimFleetConfig::new(args.robots)
+    }
+}
+
+fn demo_coordinator(args: &DemoArgs) -> CoordinatorConfig {
+    let side_m = demo_field_m(args);
+    CoordinatorConfig {
+        api_token: args.api_token.clone(),
+        allowed_origins: args.allowed_origins.clone(),
+        write_rate_limit: args.rate.limit(),
+        field: FieldInfo { width_m: side_m, height_m: side_m },
+        ..CoordinatorConfig::new(args.http)
+    }
+}
+
+pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
+    // Everything the arguments decide is checked before anything starts or is printed.
+    let fleet = demo_fleet(&args);
+    fleet.sim.validate().context("--encoder-noise-ticks")?;
+    if args.secure {
+        return run_secure_demo(args, fleet).await;
+    }
+    if let Some(file) = load_zenoh_config(args.zenoh_config.as_deref())? {
+        return run_demo_with_file(args, fleet, file).await;
+    }
+    // The coordinator's session is the router, on a loopback port the OS picks; the robots
+    // are its clients. Nothing else to install or start.
+    let endpoint = match &args.zenoh_listen {
+        Some(endpoint) => endpoint.clone(),
+        None => transport::free_loopback_endpoint()?,
     };
-    println!("fleet demo: {} simulated robots, zenoh router on {endpoint}", args.robots);
-    if side_m > sim_agent::fleet::VEX_FIELD_M {
-        println!("field:     {side_m:.2} m square, to fit {} robots with clearance", args.robots);
+    // Signals are honoured from here on: while the sessions open, and while thousands of
+    // robots declare themselves. A robot failing stops the fleet through `shutdown`, a
+    // child token: `close_first` alone says whether a signal came.
+    // The robots' session is closed at a signal before the robots hear of it.
+    let close_first = CloseFirst::default();
+    let signal = shutdown_on_signal_after(close_first.clone());
+    let shutdown = signal.child_token();
+    let opened = unless_shut_down(&shutdown, async {
+        let router = SessionOptions::router(endpoint.clone())
+            .open()
+            .await
+            .context("starting the embedded router")?;
+        let robots = SessionOptions::client(endpoint.clone())
+            .open()
+            .await
+            .context("connecting the simulated robots")?;
+        anyhow::Ok((router, robots))
+    });
+    let Some(sessions) = opened.await else { return Ok(()) };
+    let (router, robots) = sessions?;
+    close_first.add(robots.clone());
+    let banner =
+        format!("fleet demo: {} simulated robots, zenoh router on {endpoint}", args.robots);
+    let demo = Demo { args: &args, shutdown: &shutdown, close_first: &close_first };
+    let served = demo.serve(&router, fleet, Sessions::Shared(robots.clone()), &banner).await;
+    close_sessions([robots, router]).await;
+    served
+}
+
+/// One run of the demo: its arguments and how it stops.
+struct Demo<'a> {
+    args: &'a DemoArgs,
+    shutdown: &'a CancellationToken,
+    close_first: &'a CloseFirst,
+}
+
+impl Demo<'_> {
+    /// The coordinator on `coordinator` and the simulated `fleet` on `robots`, until a signal.
+    async fn serve(
+        &self,
+        coordinator: &zenoh::Session,
+        fleet: SimFleetConfig,
+        robots: Sessions,
+        banner: &str,
+    ) -> anyhow::Result<()> {
+        let (args, shutdown) = (self.args, self.shutdown);
+        let config = demo_coordinator(args);
+        let started = unless_shut_down(
+            shutdown,
+            coordinator::start(config, coordinator.clone(), shutdown.clone()),
+        )
+        .await;
+        let running = match started {
+            Some(Ok(running)) => running,
+            Some(Err(error)) => {
+                return Err(error)
+                    .with_context(|| format!("starting the coordinator on {}", args.http));
+            }
+            None => return Ok(()),
+        };
+        say!("{banner}");
+        let side_m = demo_field_m(args);
+        if side_m > sim_agent::fleet::VEX_FIELD_M {
+            say!("field:     {side_m:.2} m square, to fit {} robots with clearance", args.robots);
+        }
+        say!("dashboard: http://{}/", running.http_addr);
+        say!("API:       http://{}/api/robots   (OpenAPI: /api/openapi.json)", running.http_addr);
+        say!("Ctrl-C to stop.");
+        // Robots still running or starting at a signal get the grace, then are dropped (which
+        // stops their motors).
+        let sim = wind_down(shutdown, sim_agent::fleet::run(fleet, robots, shutdown.clone())).await;
+        let signalled = self.close_first.signalled();
+        shutdown.cancel();
+        wind_down(shutdown, running.wait()).await;
+        ended_by_itself(sim, signalled)
     }
-    println!("dashboard: http://{}/", running.http_addr);
-    println!("API:       http://{}/api/robots   (OpenAPI: /api/openapi.json)", running.http_addr);
-    println!("Ctrl-C to stop.");
-    let sim =
-        sim_agent::fleet::run(fleet, Sessions::Shared(robots.clone()), shutdown.clone()).await;
-    shutdown.cancel();
-    running.wait().await;
-    for session in [robots, router] {
-        session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
+}
+
+/// `fleet demo --zenoh-config FILE`: the file configures the demo's one session, a router
+/// (the mode is forced), listening where `--zenoh-listen`, else the file, else a free
+/// loopback port says; the coordinator and the simulated robots share it.
+async fn run_demo_with_file(
+    args: DemoArgs,
+    fleet: SimFleetConfig,
+    file: ZenohConfigFile,
+) -> anyhow::Result<()> {
+    let path = file.path().display().to_string();
+    let options = SessionOptions {
+        overrides: Overrides {
+            mode: Some(Mode::Router),
+            listen: args.zenoh_listen.clone().map(|endpoint| vec![endpoint]),
+            ..Overrides::default()
+        },
+        ..SessionOptions::router(transport::free_loopback_endpoint()?).with_zenoh_config(Some(file))
+    };
+    let listen = options.to_config()?.get_json("listen/endpoints").unwrap_or_default();
+    let close_first = CloseFirst::default();
+    let shutdown = shutdown_on_signal_after(close_first.clone()).child_token();
+    let Some(router) = unless_shut_down(&shutdown, options.open()).await else { return Ok(()) };
+    let router = router.with_context(|| format!("starting the embedded router from {path}"))?;
+    let banner =
+        format!("fleet demo: {} simulated robots, zenoh router on {listen} ({path})", args.robots);
+    let demo = Demo { args: &args, shutdown: &shutdown, close_first: &close_first };
+    let served = demo.serve(&router, fleet, Sessions::Shared(router.clone()), &banner).await;
+    close_sessions([router]).await;
+    served
+}
+
+/// `fleet demo --secure`: `fleet secure init` into a temporary directory, then the router,
+/// the coordinator and every robot each on its own session with its own files, as separate
+/// machines would run them (their bodies still share one simulated world).
+async fn run_secure_demo(args: DemoArgs, fleet: SimFleetConfig) -> anyhow::Result<()> {
+    let dir = tempfile::Builder::new().prefix("fleet-demo-secure-").tempdir()?;
+    let port = transport::free_loopback_endpoint()?
+        .rsplit(':')
+        .next()
+        .and_then(|port| port.parse::<u16>().ok())
+        .context("a free loopback port")?;
+    let spec = secure::ProfileSpec {
+        router_hosts: vec!["127.0.0.1".to_owned()],
+        port,
+        listen: Some(secure::tls_endpoint("127.0.0.1", port)),
+        ..secure::ProfileSpec::new(dir.path(), fleet.robot_ids.clone())
+    };
+    let profile = secure::init(&spec, secure::OffsetDateTime::now_utc())
+        .context("writing the secure profile")?;
+    let load = |path: &PathBuf, what: &str| {
+        ZenohConfigFile::load(path)
+            .map(|file| SessionOptions::default().with_zenoh_config(Some(file)))
+            .with_context(|| format!("{what}'s config {}", path.display()))
+    };
+    let mut robot_sessions = std::collections::BTreeMap::new();
+    for (robot_id, path) in &profile.robots {
+        robot_sessions.insert(robot_id.clone(), load(path, &format!("robot {robot_id}"))?);
     }
-    sim?;
-    Ok(())
+    let router_options = load(&profile.router, "the router")?;
+    let coordinator_options = load(&profile.coordinator, "the coordinator")?;
+    let close_first = CloseFirst::default();
+    let shutdown = shutdown_on_signal_after(close_first.clone()).child_token();
+    let opened = unless_shut_down(&shutdown, async {
+        let router = router_options.open().await.context("opening the router's session")?;
+        let coordinator =
+            coordinator_options.open().await.context("opening the coordinator's session")?;
+        anyhow::Ok((router, coordinator))
+    });
+    let Some(sessions) = opened.await else { return Ok(()) };
+    let (router, coordinator) = sessions?;
+    let banner = format!(
+        "fleet demo --secure: {} simulated robots, TLS router on {} (profile in {})\n\
+         observer (read-only) config: {} (deleted on exit)",
+        args.robots,
+        profile.listen_endpoint,
+        profile.dir.display(),
+        profile.observer.display()
+    );
+    let demo = Demo { args: &args, shutdown: &shutdown, close_first: &close_first };
+    let robots = Sessions::Individual(std::sync::Arc::new(robot_sessions));
+    let served = demo.serve(&coordinator, fleet, robots, &banner).await;
+    close_sessions([coordinator, router]).await;
+    drop(dir);
+    served
+}
+
+/// The result of a simulated fleet's run: an error counts only when no signal came first
+/// (robots cut off by the shutdown report closed sessions, which is not a failure).
+pub fn ended_by_itself<T>(
+    run: Option<Result<T, sim_agent::fleet::SimFleetError>>,
+    signalled: bool,
+) -> anyhow::Result<()> {
+    match run {
+        Some(Err(error)) if signalled => {
+            tracing::debug!(%error, "a robot stopped by the shutdown");
+            Ok(())
+        }
+        Some(result) => result.map(drop).map_err(Into::into),
+        None => Ok(()),
+    }
 }

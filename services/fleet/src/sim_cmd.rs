@@ -6,7 +6,26 @@ use sim_agent::fleet::{Sessions, SimFleetConfig};
 use transport::SessionOptions;
 
 use crate::DriveArgs;
-use crate::net::{DEFAULT_ROUTER_ENDPOINT, SessionArgs, shutdown_on_signal};
+use crate::coordinator_cmd::ended_by_itself;
+use crate::net::{
+    CloseFirst, DEFAULT_ROUTER_ENDPOINT, SessionArgs, close_sessions, shutdown_on_signal,
+    shutdown_on_signal_after, unless_shut_down, wind_down,
+};
+
+/// Most simulated robots one process runs (`--robots` of `fleet sim` and `fleet demo`).
+pub const MAX_ROBOTS: usize = 10_000;
+
+/// `--robots`: a count in `1..=MAX_ROBOTS`, with a clear error otherwise.
+pub fn parse_robot_count(text: &str) -> Result<usize, String> {
+    let count: u64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{text}` is not a whole number of robots (1 to {MAX_ROBOTS})"))?;
+    match usize::try_from(count) {
+        Ok(count) if (1..=MAX_ROBOTS).contains(&count) => Ok(count),
+        _ => Err(format!("{count} robots: one process runs 1 to {MAX_ROBOTS}")),
+    }
+}
 
 /// `fleet robot`: one robot service.
 #[derive(Debug, clap::Args)]
@@ -30,6 +49,10 @@ pub struct RobotArgs {
     /// Simulator seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Publish each loop's raw encoder deltas on `…/ticks` (for `fleet record` and
+    /// `fleet replay --mcap`).
+    #[arg(long)]
+    publish_ticks: bool,
     #[command(flatten)]
     drive: DriveArgs,
     #[command(flatten)]
@@ -45,8 +68,8 @@ enum HardwareArg {
 /// `fleet sim`: N simulated robots in one process.
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
-    /// Number of robots (ids r0, r1, …) unless `--ids` is given.
-    #[arg(long, default_value_t = 4)]
+    /// Number of robots (ids r0, r1, …), 1 to 10 000, unless `--ids` is given.
+    #[arg(long, default_value = "4", value_parser = parse_robot_count, allow_negative_numbers = true)]
     robots: usize,
     /// Comma-separated robot ids (overrides `--robots`).
     #[arg(long, value_delimiter = ',')]
@@ -70,6 +93,9 @@ pub struct SimArgs {
     /// message); by default the fleet's samples are batched.
     #[arg(long)]
     express: bool,
+    /// Every robot publishes its raw encoder deltas on `…/ticks` (for `fleet record`).
+    #[arg(long)]
+    publish_ticks: bool,
     #[command(flatten)]
     drive: DriveArgs,
     #[command(flatten)]
@@ -80,28 +106,46 @@ fn default_client() -> SessionOptions {
     SessionOptions::client(DEFAULT_ROUTER_ENDPOINT)
 }
 
+/// A simulated robot's hardware: `robot` (validated) over `sim`, starting at `start`.
+fn sim_hardware(
+    robot: &proto::RobotConfig,
+    sim: sim_agent::SimConfig,
+    start: drive::Pose2,
+) -> anyhow::Result<sim_agent::SimHardware> {
+    let drive = robot::drive_config(robot).context("invalid robot configuration")?;
+    Ok(sim_agent::SimHardware::new(drive, sim, start)?)
+}
+
 pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
     let HardwareArg::Sim = args.hardware;
     let robot_id = RobotId::new(args.id.clone()).context("--id")?;
     let robot_config = args.drive.robot_config()?;
-    let drive = robot::drive_config(&robot_config).context("invalid robot configuration")?;
     let start = drive::Pose2::new(args.x_m, args.y_m, args.heading_rad);
     let sim = sim_agent::SimConfig { seed: args.seed, ..Default::default() };
-    let hardware = sim_agent::SimHardware::new(drive, sim, start)?;
-    let options = args.session.options(default_client());
-    let session = options.open().await?;
+    let hardware = sim_hardware(&robot_config, sim, start)?;
+    let options = args.session.options(default_client())?;
+    // Signals are honoured from here on, while the session opens too.
     let shutdown = shutdown_on_signal();
+    let Some(session) = unless_shut_down(&shutdown, options.open()).await else { return Ok(()) };
+    let session = session?;
     // One robot per process: a kernel timer of its own wakes the loop exactly once a tick.
     let service = robot::RobotServiceConfig {
         robot: robot_config,
         start_pose: start,
         pacing: robot::Pacing::KernelTimer,
+        publish_ticks: args.publish_ticks,
         ..robot::RobotServiceConfig::new(robot_id)
     };
-    let result = robot::run(service, session.clone(), hardware, shutdown).await;
-    session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
-    let report = result?;
-    tracing::info!(?report, "robot stopped");
+    // `robot::run` stops at the shutdown token; dropped after the grace (still starting up),
+    // its guard stops the motors all the same.
+    let result =
+        wind_down(&shutdown, robot::run(service, session.clone(), hardware, shutdown.clone()))
+            .await;
+    close_sessions([session]).await;
+    if let Some(result) = result {
+        let report = result?;
+        tracing::info!(?report, "robot stopped");
+    }
     Ok(())
 }
 
@@ -126,22 +170,42 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         field_width_m: args.field_width_m,
         field_height_m: args.field_height_m,
         express: args.express,
+        publish_ticks: args.publish_ticks,
     };
-    let options = args.session.options(default_client());
-    let shutdown = shutdown_on_signal();
+    anyhow::ensure!(
+        config.robot_ids.len() <= MAX_ROBOTS,
+        "{} robots: one process runs 1 to {MAX_ROBOTS}",
+        config.robot_ids.len()
+    );
+    if let Some(id) = sim_agent::fleet::first_duplicate(&config.robot_ids) {
+        anyhow::bail!("--ids: robot id `{id}` is given twice; every robot needs its own id");
+    }
+    let options = args.session.options(default_client())?;
+    // Signals are honoured from here on: while the session opens, and while thousands of
+    // robots declare themselves (those still starting are dropped, which stops their
+    // motors). A robot failing stops the fleet through `shutdown`, a child token:
+    // `close_first` alone says whether a signal came.
+    // A shared session is closed at a signal before the robots hear of it.
+    let close_first = CloseFirst::default();
+    let signal = shutdown_on_signal_after(close_first.clone());
+    let shutdown = signal.child_token();
     tracing::info!(
         robots = config.robot_ids.len(),
         per_robot = args.session_per_robot,
         "simulated fleet starting"
     );
     if args.session_per_robot {
-        sim_agent::fleet::run(config, Sessions::PerRobot(options), shutdown).await?;
-    } else {
-        let session = options.open().await?;
-        let result =
-            sim_agent::fleet::run(config, Sessions::Shared(session.clone()), shutdown).await;
-        session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
-        result?;
+        let run = sim_agent::fleet::run(config, Sessions::PerRobot(options), shutdown.clone());
+        let result = wind_down(&shutdown, run).await;
+        return ended_by_itself(result, close_first.signalled());
     }
-    Ok(())
+    let Some(session) = unless_shut_down(&shutdown, options.open()).await else {
+        return Ok(());
+    };
+    let session = session?;
+    close_first.add(session.clone());
+    let run = sim_agent::fleet::run(config, Sessions::Shared(session.clone()), shutdown.clone());
+    let result = wind_down(&shutdown, run).await;
+    close_sessions([session]).await;
+    ended_by_itself(result, close_first.signalled())
 }

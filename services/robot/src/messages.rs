@@ -3,7 +3,7 @@
 //! the same thing.
 
 use drive::{OdometryStep, Pose2, Twist};
-use proto::{ContactEvent, ContactWith, Pose, RobotConfig, RobotId, RobotStatus};
+use proto::{ContactEvent, ContactWith, Pose, RobotConfig, RobotId, RobotStatus, Ticks};
 
 use crate::core::{CoreConfig, RobotCore};
 use crate::hardware::{Contact, GroundTruth};
@@ -48,7 +48,15 @@ fn pose_message(
         vx_robot_m_per_s: velocity_robot.vx_m_per_s,
         vy_robot_m_per_s: velocity_robot.vy_m_per_s,
         slip_residual_m,
+        incarnation: 0,
     }
+}
+
+/// One loop's encoder deltas as a `Ticks` message: `seq` is the loop number (the same as
+/// the loop's pose), `dt_s` the loop time the odometry used.
+pub fn ticks_message(id: &RobotId, seq: u64, stamp_ms: u64, ticks: [i32; 4], dt_s: f64) -> Ticks {
+    let [d0, d1, d2, d3] = ticks;
+    Ticks { robot_id: id.clone(), seq, stamp_ms, dt_s, d0, d1, d2, d3 }
 }
 
 /// The robot's status after its last tick. `contacts` is the count of contacts taken from
@@ -79,6 +87,8 @@ pub fn status_message(
         contacts,
         last_reject_reason: core.last_reject_reason().map(str::to_owned),
         config: config.clone(),
+        replay: false,
+        incarnation: 0,
     }
 }
 

@@ -4,11 +4,15 @@
 //! (they never block zenoh's RX thread); the loop drains the inbox at each tick. Each tick:
 //! advance the hardware (simulated physics), read the encoder deltas, [`RobotCore::tick`],
 //! write the motor powers, then publish: the ground truth (where the hardware knows it) and the
-//! status (at `status_period_s`, or at once when it changed) are queued first, and the pose
-//! last, whose express flush usually sends all three in one batch.
+//! status (at `status_period_s`, or at once when it changed) are queued first, then the raw
+//! encoder deltas when ticks publishing is on, and the pose last, whose express flush usually
+//! sends them all in one batch.
 //!
 //! Presence is the liveliness token `…/alive`; the configuration answers queries on
-//! `…/config`.
+//! `…/config`. A robot refuses to start when its id's token already exists (another process
+//! runs under that id: [`ServiceError::DuplicateId`]). Every pose and status carries the
+//! run's random `incarnation`, so the coordinator can tell two processes under one id apart
+//! without comparing clocks.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
@@ -16,7 +20,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use drive::{Integrator, Pose2};
 use proto::{
-    EstopCommand, FLEET_ESTOP_KEY, RobotConfig, RobotId, RobotTopic, VelocityGoal, robot_key,
+    EstopCommand, FLEET_ESTOP_KEY, Pose, RobotConfig, RobotId, RobotStatus, RobotTopic,
+    VelocityGoal, robot_key,
 };
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
@@ -26,11 +31,20 @@ use zenoh::qos::{CongestionControl, Priority};
 
 use crate::core::{CoreConfig, EstopScope, RobotCore};
 use crate::hardware::{Contact, Hardware, MotorsOffOnDrop, tick_with};
-use crate::messages::{contact_event, odometry_pose, published_config, status_message, truth_pose};
+use crate::messages::{
+    contact_event, odometry_pose, published_config, status_message, ticks_message, truth_pose,
+};
 use crate::pacer::{Pacer, Pacing};
 
 /// Messages kept between ticks; beyond it the oldest are dropped (and counted as rejected).
 pub const INBOX_CAPACITY: usize = 64;
+
+/// How long the start-up check waits for the network to list its id's liveliness tokens.
+pub const ID_CHECK_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// Pause before the start-up check asks again: a process under the same id that has just
+/// stopped may still be withdrawing its token. Only a token seen both times refuses the start.
+pub const ID_CHECK_RETRY: Duration = Duration::from_millis(300);
 
 /// What a robot service needs to run.
 #[derive(Debug, Clone)]
@@ -52,6 +66,13 @@ pub struct RobotServiceConfig {
     /// What wakes the loop: the runtime's timer wheel (default, for many robots per
     /// process) or a kernel timer of its own (one robot per process).
     pub pacing: Pacing,
+    /// Publish each loop's raw encoder deltas on `…/ticks` (for recording and offline
+    /// odometry); off by default. When off, the loop does not even build the message.
+    pub publish_ticks: bool,
+    /// How far this robot's wall clock is from the host's, ms: the `stamp_ms` of what it
+    /// publishes is shifted by it. 0 for a real robot; a simulated one sets it to stand for a
+    /// robot on another machine whose clock is off (nothing compares the two clocks).
+    pub wall_clock_offset_ms: i64,
 }
 
 impl RobotServiceConfig {
@@ -65,6 +86,8 @@ impl RobotServiceConfig {
             status_period_s: 0.5,
             express: true,
             pacing: Pacing::Runtime,
+            publish_ticks: false,
+            wall_clock_offset_ms: 0,
         }
     }
 }
@@ -84,6 +107,11 @@ pub enum ServiceError {
     /// The loop's clock could not be started or read.
     #[error("loop clock: {0}")]
     Clock(#[source] std::io::Error),
+    /// Another robot process already runs under this id (its liveliness token exists).
+    #[error(
+        "robot id `{0}` is already in use: its liveliness token exists on the network; stop the other process or pick another --id"
+    )]
+    DuplicateId(RobotId),
 }
 
 fn zenoh_error(error: impl std::fmt::Display) -> ServiceError {
@@ -147,6 +175,15 @@ pub async fn run<H: Hardware>(
     };
     let mut core = RobotCore::new(core_config, config.start_pose);
     let id = &config.robot_id;
+    // Start-up honours the shutdown too: a robot asked to stop before it has declared
+    // anything (thousands of robots starting in one process) stops at once.
+    tokio::select! {
+        biased;
+        _ = shutdown.cancelled() => return Ok(RunReport { counters: core.counters() }),
+        checked = refuse_duplicate_id(&session, id) => checked?,
+    }
+    // This run, on every pose and status: lets the fleet spot a second process under `id`.
+    let incarnation = rand::random::<u64>() | 1;
     let inbox: SharedInbox = Arc::default();
 
     let publisher = |topic: RobotTopic, priority: Priority, express: bool| {
@@ -170,6 +207,12 @@ pub async fn run<H: Hardware>(
         publisher(RobotTopic::Status, Priority::DataHigh, false).await.map_err(zenoh_error)?;
     let contacts_pub =
         publisher(RobotTopic::Contacts, Priority::DataHigh, false).await.map_err(zenoh_error)?;
+    // Declared only when asked for: with it off, nothing in the loop changes.
+    let ticks_pub = if config.publish_ticks {
+        Some(publisher(RobotTopic::Ticks, Priority::DataHigh, false).await.map_err(zenoh_error)?)
+    } else {
+        None
+    };
     // What the robot publishes as its configuration: the file's, with the limits in force.
     let robot_config = published_config(&config.robot, &core_config);
 
@@ -262,7 +305,7 @@ pub async fn run<H: Hardware>(
         hardware.take_contacts(&mut contacts);
 
         let seq = core.counters().loops;
-        let stamp_ms = wall_clock_ms();
+        let stamp_ms = wall_clock_ms().saturating_add_signed(config.wall_clock_offset_ms);
         // Contacts are rare: each goes out at once, as its own event.
         for contact in contacts.drain(..) {
             contacts_total += 1;
@@ -275,9 +318,17 @@ pub async fn run<H: Hardware>(
         // Everything is encoded before the first put, then the observers' samples (truth,
         // status) are queued first and the express pose last: the pose's flush carries them
         // in the same batch, usually one write per tick.
-        let pose = proto::encode(&odometry_pose(id, seq, stamp_ms, &out.odometry))?;
+        let pose = proto::encode(&Pose {
+            incarnation,
+            ..odometry_pose(id, seq, stamp_ms, &out.odometry)
+        })?;
         let truth = match hardware.ground_truth() {
             Some(truth) => Some(proto::encode(&truth_pose(id, seq, stamp_ms, &truth))?),
+            None => None,
+        };
+        // The deltas and the loop time exactly as the odometry used them.
+        let ticks = match ticks_pub {
+            Some(_) => Some(proto::encode(&ticks_message(id, seq, stamp_ms, out.ticks, dt_s))?),
             None => None,
         };
         let status_due = last_status.is_none_or(|at| now.duration_since(at) >= status_period);
@@ -285,17 +336,18 @@ pub async fn run<H: Hardware>(
             last_status = Some(now);
             last_status_contacts = contacts_total;
             let status = status_message(id, seq, stamp_ms, &core, &robot_config, contacts_total);
-            Some(proto::encode(&status)?)
+            Some(proto::encode(&RobotStatus { incarnation, ..status })?)
         } else {
             None
         };
         // Congestion control is Drop: a failed put is a dropped sample, not an error to stop for.
         for (publisher, payload, what) in [
-            (&truth_pub, truth, "truth"),
-            (&status_pub, status, "status"),
-            (&pose_pub, Some(pose), "pose"),
+            (Some(&truth_pub), truth, "truth"),
+            (Some(&status_pub), status, "status"),
+            (ticks_pub.as_ref(), ticks, "ticks"),
+            (Some(&pose_pub), Some(pose), "pose"),
         ] {
-            let Some(payload) = payload else { continue };
+            let (Some(publisher), Some(payload)) = (publisher, payload) else { continue };
             if let Err(error) = publisher.put(payload).await {
                 tracing::debug!(%error, "{what} publish failed");
             }
@@ -309,6 +361,27 @@ pub async fn run<H: Hardware>(
     }
     tracing::info!(robot = %id, "robot service stopped");
     Ok(RunReport { counters: core.counters() })
+}
+
+/// Errors with [`ServiceError::DuplicateId`] when `id`'s liveliness token is on the network
+/// now and still there [`ID_CHECK_RETRY`] later.
+async fn refuse_duplicate_id(session: &Session, id: &RobotId) -> Result<(), ServiceError> {
+    let key = robot_key(id, RobotTopic::Alive);
+    for attempt in 0..2 {
+        if attempt > 0 {
+            tokio::time::sleep(ID_CHECK_RETRY).await;
+        }
+        let replies =
+            session.liveliness().get(&key).timeout(ID_CHECK_TIMEOUT).await.map_err(zenoh_error)?;
+        let mut live = false;
+        while let Ok(reply) = replies.recv_async().await {
+            live |= reply.result().is_ok();
+        }
+        if !live {
+            return Ok(());
+        }
+    }
+    Err(ServiceError::DuplicateId(id.clone()))
 }
 
 /// Ticks that a loop iteration `dt_s` after the previous one stands for beyond itself:
@@ -338,12 +411,11 @@ fn drain_inbox(
         });
         reject_log.warn(id, &rejection);
     }
-    let now_wall_ms = wall_clock_ms();
     for message in messages {
         match message {
             Inbound::Goal { payload: Ok(goal), received } => {
                 let received_s = received.saturating_duration_since(epoch).as_secs_f64();
-                if let Err(rejection) = core.offer_goal(&goal, received_s, now_wall_ms) {
+                if let Err(rejection) = core.offer_goal(&goal, received_s) {
                     reject_log.warn(id, &rejection);
                 }
             }

@@ -101,17 +101,29 @@ pub(super) struct MissionRecord {
 }
 
 impl Fleet {
-    /// Validates a mission's waypoints against the field: every one keeps a footprint of
-    /// `radius_m` inside the walls.
-    fn check_waypoints(&self, waypoints: &[Waypoint], radius_m: f64) -> Result<(), FleetError> {
+    /// Validates a mission's waypoints and checks that each lies on the field (`x_m` in
+    /// `[0, width]`, `y_m` in `[0, height]`, the bounds the OpenAPI document states): a bad
+    /// body, 422, whatever the robot.
+    fn check_on_field(&self, waypoints: &[Waypoint]) -> Result<(), FleetError> {
         let field = self.config.field;
         for waypoint in waypoints {
             proto::Validate::validate(waypoint)?;
+            check_point_on_field(waypoint.x_m, waypoint.y_m, field)?;
+        }
+        Ok(())
+    }
+
+    /// Every waypoint keeps a footprint of `radius_m` inside the walls. It depends on the
+    /// robot's published footprint, so a refusal is a conflict with the robot (409
+    /// `target_in_wall`, as for goals), not a bad body.
+    fn check_clear_of_wall(&self, waypoints: &[Waypoint], radius_m: f64) -> Result<(), FleetError> {
+        let field = self.config.field;
+        for waypoint in waypoints {
             for (name, value, extent) in
                 [("x_m", waypoint.x_m, field.width_m), ("y_m", waypoint.y_m, field.height_m)]
             {
                 if value < radius_m || value > extent - radius_m {
-                    return Err(FleetError::InvalidGoal(ProtoError::OutOfRange {
+                    return Err(FleetError::TargetInWall(ProtoError::OutOfRange {
                         field: name,
                         value,
                         min: radius_m,
@@ -160,33 +172,13 @@ impl Fleet {
         }
     }
 
-    /// Refuses a robot that cannot take a mission now.
-    fn check_available(&self, robot_id: &RobotId) -> Result<&RobotEntry, FleetError> {
-        if self.estop_engaged {
-            return Err(FleetError::Estopped);
-        }
-        let entry =
-            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
-        if entry.state == RobotState::Offline {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "it is offline",
-            });
-        }
-        if entry.pose.is_none() {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "no pose yet",
-            });
-        }
-        Ok(entry)
-    }
-
     /// Gives `robot_id` a mission, preempting its goal, teleop or mission, and runs the first
     /// control step at once.
     ///
-    /// Refused: invalid waypoints or ones whose footprint would cross the wall (422), an
-    /// unknown robot (404), an offline robot, one without a pose, or the fleet e-stop (409).
+    /// Refused: invalid waypoints or ones off the field (422); an unknown robot (404); a robot
+    /// that may not take commands now ([`Fleet::commandable`]: the fleet or its own e-stop,
+    /// offline, no pose, a recording played back, two processes under its id), or waypoints
+    /// where its footprint would cross the wall (409 `target_in_wall`).
     pub fn start_mission(
         &mut self,
         robot_id: &RobotId,
@@ -194,9 +186,10 @@ impl Fleet {
         now_ms: u64,
     ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
         proto::Validate::validate(&request).map_err(FleetError::InvalidGoal)?;
-        let entry = self.check_available(robot_id)?;
+        self.check_on_field(&request.waypoints)?;
+        let entry = self.commandable(robot_id)?;
         let radius_m = entry.limits(&self.config.controller).footprint_radius_m;
-        self.check_waypoints(&request.waypoints, radius_m)?;
+        self.check_clear_of_wall(&request.waypoints, radius_m)?;
         let mut effects = Vec::new();
         self.preempt_for(robot_id, "a new mission arrived", now_ms, &mut effects);
         let mission_id = self.new_mission(request, now_ms);
@@ -420,8 +413,8 @@ impl Fleet {
     }
 
     /// Resumes a paused mission from where the robot is, toward its current waypoint.
-    /// Refused (409) under the fleet e-stop, for an offline robot, or for a mission that is
-    /// not paused.
+    /// Refused (409) for a mission that is not paused, or a robot that may not take commands
+    /// now ([`Fleet::commandable`]: an e-stop, offline, …).
     pub fn resume_robot_mission(
         &mut self,
         robot_id: &RobotId,
@@ -436,7 +429,7 @@ impl Fleet {
                 action: "resume",
             });
         }
-        self.check_available(robot_id)?;
+        self.commandable(robot_id)?;
         let mut effects = Vec::new();
         self.end_goal(
             robot_id,
@@ -460,7 +453,9 @@ impl Fleet {
 
     /// Appends waypoints to the robot's open mission (a VDA 5050 order update): the update id
     /// must be above the mission's (else 409), the waypoints valid and on the field (422),
-    /// the total within [`MAX_MISSION_WAYPOINTS`] (422). Reached waypoints never change.
+    /// clear of the wall for the robot's footprint (409 `target_in_wall`), the total within
+    /// [`MAX_MISSION_WAYPOINTS`] (409: it depends on the mission, not on the body alone).
+    /// Reached waypoints never change.
     pub fn append_robot_mission(
         &mut self,
         robot_id: &RobotId,
@@ -468,6 +463,7 @@ impl Fleet {
         now_ms: u64,
     ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
         proto::Validate::validate(&append).map_err(FleetError::InvalidGoal)?;
+        self.check_on_field(&append.waypoints)?;
         let mission_id = self.robot_mission_id(robot_id)?;
         let status = self.mission_status(mission_id)?;
         if status.state.is_terminal() {
@@ -491,7 +487,7 @@ impl Fleet {
             self.robots.get(robot_id).map_or(super::DEFAULT_FOOTPRINT_RADIUS_M, |entry| {
                 entry.limits(&self.config.controller).footprint_radius_m
             });
-        self.check_waypoints(&append.waypoints, radius_m)?;
+        self.check_clear_of_wall(&append.waypoints, radius_m)?;
         let mut effects = Vec::new();
         if let Some(record) = self.missions.get_mut(&mission_id) {
             if let Some(core) = record.core.as_mut() {
@@ -508,15 +504,17 @@ impl Fleet {
     }
 
     /// `POST /api/missions`: a mission for whichever robot is idle and closest in time to
-    /// its first waypoint, now or when one is. Refused: invalid or off-field waypoints (422,
-    /// checked with the default footprint), a full queue (409).
+    /// its first waypoint, now or when one is. Refused: invalid or off-field waypoints (422),
+    /// waypoints where the default footprint would cross the wall (409 `target_in_wall`), a
+    /// full queue (409).
     pub fn submit_mission(
         &mut self,
         request: MissionRequest,
         now_ms: u64,
     ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
         proto::Validate::validate(&request).map_err(FleetError::InvalidGoal)?;
-        self.check_waypoints(&request.waypoints, super::DEFAULT_FOOTPRINT_RADIUS_M)?;
+        self.check_on_field(&request.waypoints)?;
+        self.check_clear_of_wall(&request.waypoints, super::DEFAULT_FOOTPRINT_RADIUS_M)?;
         if self.queue.len() >= MAX_QUEUED_MISSIONS {
             return Err(MissionError::QueueFull);
         }
@@ -535,15 +533,14 @@ impl Fleet {
         self.missions.values().map(|record| record.status.clone()).collect()
     }
 
-    /// Whether the robot can be given a queued mission.
-    fn is_idle(&self, entry: &RobotEntry) -> bool {
-        !self.estop_engaged
+    /// Whether the robot can be given a queued mission: it may take commands
+    /// ([`Fleet::commandable`]), is online (not stale) and drives nothing.
+    fn is_idle(&self, robot_id: &RobotId, entry: &RobotEntry) -> bool {
+        self.commandable(robot_id).is_ok()
             && entry.state == RobotState::Online
-            && entry.pose.is_some()
             && entry.active_goal().is_none()
             && entry.teleop.is_none()
             && !self.has_open_mission(entry)
-            && !entry.status.as_ref().is_some_and(|status| status.estop.engaged())
     }
 
     /// Assigns queued missions to idle robots: the best queued mission first, each to the
@@ -570,7 +567,7 @@ impl Fleet {
             let best = self
                 .robots
                 .iter()
-                .filter(|(_, entry)| self.is_idle(entry))
+                .filter(|(id, entry)| self.is_idle(id, entry))
                 .filter_map(|(id, entry)| {
                     let pose = entry.pose.as_ref()?;
                     let limits = entry.limits(&self.config.controller);
@@ -586,39 +583,20 @@ impl Fleet {
 
     /// Resets the robot's odometry pose (re-localization): a [`SetPose`] goes to the robot,
     /// which applies it between two loops. Refused: off-field or non-finite (422), unknown
-    /// robot (404), offline or without a pose, moving faster than
-    /// [`POSE_RESET_MAX_SPEED_M_PER_S`] / [`POSE_RESET_MAX_OMEGA_RAD_PER_S`], or with an
-    /// active goal, teleop or running mission (409).
+    /// robot (404); a robot that may not take commands now ([`Fleet::commandable`]: an
+    /// e-stop, offline, no pose, …), one moving faster than [`POSE_RESET_MAX_SPEED_M_PER_S`]
+    /// / [`POSE_RESET_MAX_OMEGA_RAD_PER_S`], or with an active goal, teleop or running
+    /// mission (409).
     pub fn reset_pose(
         &mut self,
         robot_id: &RobotId,
         pose: PoseReset,
     ) -> Result<(SetPose, Vec<Effect>), MissionError> {
         proto::Validate::validate(&pose).map_err(FleetError::InvalidGoal)?;
-        let field = self.config.field;
-        for (name, value, extent) in
-            [("x_m", pose.x_m, field.width_m), ("y_m", pose.y_m, field.height_m)]
-        {
-            if !(0.0..=extent).contains(&value) {
-                return Err(FleetError::InvalidGoal(ProtoError::OutOfRange {
-                    field: name,
-                    value,
-                    min: 0.0,
-                    max: extent,
-                })
-                .into());
-            }
-        }
-        let entry =
-            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
-        if entry.state == RobotState::Offline {
-            return Err(FleetError::Unavailable {
-                robot_id: robot_id.clone(),
-                reason: "it is offline",
-            }
-            .into());
-        }
+        check_point_on_field(pose.x_m, pose.y_m, self.config.field)?;
+        let entry = self.commandable(robot_id)?;
         let Some(current) = entry.pose.as_ref() else {
+            // `commandable` refuses a robot without a pose.
             return Err(FleetError::Unavailable {
                 robot_id: robot_id.clone(),
                 reason: "no pose yet",
@@ -688,4 +666,19 @@ impl Fleet {
         }
         Some((step.command_floor, step.distance_m, step.finished))
     }
+}
+
+/// `x_m` in `[0, width]` and `y_m` in `[0, height]` (422 `invalid_goal` otherwise).
+fn check_point_on_field(x_m: f64, y_m: f64, field: proto::FieldInfo) -> Result<(), FleetError> {
+    for (name, value, extent) in [("x_m", x_m, field.width_m), ("y_m", y_m, field.height_m)] {
+        if !(0.0..=extent).contains(&value) {
+            return Err(FleetError::InvalidGoal(ProtoError::OutOfRange {
+                field: name,
+                value,
+                min: 0.0,
+                max: extent,
+            }));
+        }
+    }
+    Ok(())
 }
