@@ -85,6 +85,47 @@ pub(crate) fn whole_u32<'de, D: serde::Deserializer<'de>>(
     deserializer.deserialize_any(Whole)
 }
 
+/// Deserializes a whole number of type `T` (`u64`, `i32`, …) from any JSON number with no
+/// fractional part, as [`whole_u32`] does: `3`, `3.0` and `3e0` are all the integer 3 to JSON
+/// Schema. Fractions and values outside `T` are refused.
+pub(crate) fn whole_number<'de, D, T>(deserializer: D) -> Result<T, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: TryFrom<i128>,
+{
+    struct Whole<T>(std::marker::PhantomData<T>);
+
+    impl<T: TryFrom<i128>> serde::de::Visitor<'_> for Whole<T> {
+        type Value = T;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "a whole number within {}", std::any::type_name::<T>())
+        }
+
+        fn visit_u64<E: serde::de::Error>(self, value: u64) -> Result<T, E> {
+            T::try_from(i128::from(value))
+                .map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(value), &self))
+        }
+
+        fn visit_i64<E: serde::de::Error>(self, value: i64) -> Result<T, E> {
+            T::try_from(i128::from(value))
+                .map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(value), &self))
+        }
+
+        fn visit_f64<E: serde::de::Error>(self, value: f64) -> Result<T, E> {
+            // 2^64 bounds every T used here; a whole f64 below it converts exactly.
+            let limit = 18_446_744_073_709_551_616.0;
+            let invalid = || E::invalid_value(serde::de::Unexpected::Float(value), &self);
+            if value.fract() != 0.0 || !(-limit..limit).contains(&value) {
+                return Err(invalid());
+            }
+            T::try_from(value as i128).map_err(|_| invalid())
+        }
+    }
+
+    deserializer.deserialize_any(Whole(std::marker::PhantomData))
+}
+
 /// The kind of a well-formed JSON document that is not an object, from its first byte.
 fn json_kind(first: Option<u8>) -> &'static str {
     match first {
@@ -245,6 +286,46 @@ mod tests {
         ] {
             assert_eq!(
                 decode::<Ttl>(json.as_bytes()).map_err(|error| error.kind()),
+                Err("json"),
+                "{json}"
+            );
+        }
+    }
+
+    #[derive(Debug, PartialEq, serde::Deserialize)]
+    struct Counts {
+        #[serde(deserialize_with = "whole_number")]
+        id: u64,
+        #[serde(deserialize_with = "whole_number")]
+        priority: i32,
+    }
+
+    impl Validate for Counts {
+        fn validate(&self) -> Result<(), ProtoError> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn whole_numbers_of_other_types_may_be_written_as_floats() {
+        for (json, id, priority) in [
+            (r#"{"id":3,"priority":-2}"#, 3, -2),
+            (r#"{"id":3.0,"priority":-2.0}"#, 3, -2),
+            (r#"{"id":18446744073709551615,"priority":2147483647}"#, u64::MAX, i32::MAX),
+            (r#"{"id":4e3,"priority":-2147483648}"#, 4000, i32::MIN),
+        ] {
+            assert_eq!(decode::<Counts>(json.as_bytes()), Ok(Counts { id, priority }), "{json}");
+        }
+        for json in [
+            r#"{"id":1.5,"priority":0}"#,
+            r#"{"id":-1,"priority":0}"#,
+            r#"{"id":18446744073709551616,"priority":0}"#,
+            r#"{"id":1e30,"priority":0}"#,
+            r#"{"id":1,"priority":2147483648}"#,
+            r#"{"id":1,"priority":"1"}"#,
+        ] {
+            assert_eq!(
+                decode::<Counts>(json.as_bytes()).map_err(|error| error.kind()),
                 Err("json"),
                 "{json}"
             );

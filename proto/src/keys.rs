@@ -55,11 +55,14 @@ pub enum RobotTopic {
     /// `…/ticks`: the loop's raw encoder deltas, [`crate::Ticks`] JSON, robot → fleet, every
     /// loop, only when the robot runs with ticks publishing on (off by default).
     Ticks,
+    /// `…/set_pose`: reset the robot's odometry pose, [`crate::SetPose`] JSON, coordinator →
+    /// robot. Applied between two loops; the simulator's ground truth does not move.
+    SetPose,
 }
 
 impl RobotTopic {
     /// Every topic, in declaration order.
-    pub const ALL: [RobotTopic; 9] = [
+    pub const ALL: [RobotTopic; 10] = [
         RobotTopic::Pose,
         RobotTopic::CmdVel,
         RobotTopic::Status,
@@ -69,10 +72,11 @@ impl RobotTopic {
         RobotTopic::Config,
         RobotTopic::Contacts,
         RobotTopic::Ticks,
+        RobotTopic::SetPose,
     ];
 
     /// The key chunk of the topic: `pose`, `cmd_vel`, `status`, `truth`, `alive`, `estop`,
-    /// `config`, `contacts` or `ticks`.
+    /// `config`, `contacts`, `ticks` or `set_pose`.
     pub fn suffix(self) -> &'static str {
         match self {
             RobotTopic::Pose => "pose",
@@ -84,12 +88,13 @@ impl RobotTopic {
             RobotTopic::Config => "config",
             RobotTopic::Contacts => "contacts",
             RobotTopic::Ticks => "ticks",
+            RobotTopic::SetPose => "set_pose",
         }
     }
 
     /// `true` for the topics the robot itself puts samples on (`pose`, `truth`, `status`,
-    /// `contacts`, `ticks`); `false` for commands to the robot (`cmd_vel`, `estop`), its
-    /// liveliness token (`alive`) and its queryable (`config`).
+    /// `contacts`, `ticks`); `false` for commands to the robot (`cmd_vel`, `estop`,
+    /// `set_pose`), its liveliness token (`alive`) and its queryable (`config`).
     pub fn published_by_robot(self) -> bool {
         match self {
             RobotTopic::Pose
@@ -97,9 +102,11 @@ impl RobotTopic {
             | RobotTopic::Status
             | RobotTopic::Contacts
             | RobotTopic::Ticks => true,
-            RobotTopic::CmdVel | RobotTopic::Estop | RobotTopic::Alive | RobotTopic::Config => {
-                false
-            }
+            RobotTopic::CmdVel
+            | RobotTopic::Estop
+            | RobotTopic::Alive
+            | RobotTopic::Config
+            | RobotTopic::SetPose => false,
         }
     }
 
@@ -181,6 +188,7 @@ mod tests {
             (RobotTopic::Config, "fleet/v1/robots/r1/config"),
             (RobotTopic::Contacts, "fleet/v1/robots/r1/contacts"),
             (RobotTopic::Ticks, "fleet/v1/robots/r1/ticks"),
+            (RobotTopic::SetPose, "fleet/v1/robots/r1/set_pose"),
         ];
         for (topic, key) in expected {
             assert_eq!(robot_key(&r1, topic), key);

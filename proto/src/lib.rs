@@ -11,13 +11,14 @@
 //! of a struct never decodes) and every required field must be there. Unknown fields:
 //! - **commands refuse them**, naming the field ([`ProtoError::UnknownField`]): a misspelt
 //!   `tolerance` for `tolerance_m` must not be dropped without a word. Commands are
-//!   [`VelocityGoal`] (`cmd_vel`), [`EstopCommand`] (`estop`), and the coordinator's request
-//!   bodies and WebSocket client messages ([`DriveGoal`], [`TeleopRequest`], [`EstopRequest`],
-//!   [`ClientMessage`]);
+//!   [`VelocityGoal`] (`cmd_vel`), [`EstopCommand`] (`estop`), [`SetPose`] (`set_pose`), and
+//!   the coordinator's request bodies and WebSocket client messages ([`DriveGoal`],
+//!   [`TeleopRequest`], [`EstopRequest`], [`ClientMessage`], [`MissionRequest`],
+//!   [`MissionAppend`], [`PoseReset`]);
 //! - **reports and configurations ignore them**, for forward compatibility (an older fleet
 //!   reads a newer robot): [`Pose`], [`RobotStatus`], [`RobotConfig`] (as JSON; its TOML file
-//!   refuses unknown keys, see [`config`]), [`ContactEvent`], [`GoalStatus`] and the
-//!   coordinator's views and events.
+//!   refuses unknown keys, see [`config`]), [`ContactEvent`], [`GoalStatus`],
+//!   [`MissionStatus`] and the coordinator's views and events.
 //!
 //! # Key space
 //!
@@ -35,6 +36,7 @@
 //! | `fleet/v1/robots/{id}/config` | queryable, replies [`RobotConfig`] JSON | fleet asks (`get`), robot answers |
 //! | `fleet/v1/robots/{id}/contacts` | [`ContactEvent`] JSON | robot → fleet, at each new contact |
 //! | `fleet/v1/robots/{id}/ticks` | [`Ticks`] JSON (raw encoder deltas) | robot → fleet, every loop, only with `--publish-ticks` |
+//! | `fleet/v1/robots/{id}/set_pose` | [`SetPose`] JSON | coordinator → robot (odometry pose reset) |
 //! | [`FLEET_ESTOP_KEY`] `fleet/v1/estop` | [`EstopCommand`] JSON | operator / coordinator → every robot |
 //!
 //! [`DriveGoal`] and [`GoalStatus`] are the coordinator's goal API types; they are not
@@ -52,6 +54,7 @@
 //!   [`ticks`], [`api_exchange`]: one wire type each
 //!   (with its enums). Each type has an `EXAMPLE_JSON` constant, shown in its docs and
 //!   checked by its tests (the files in `proto/wire_examples/`).
+//! - [`mission`]: missions (waypoints, updates, progress) and the pose reset.
 //! - [`fleet`]: the coordinator's fleet view, WebSocket events and REST bodies.
 //! - [`decode`](mod@decode): [`Validate`], [`decode()`], [`encode`]. [`error`]: [`ProtoError`].
 
@@ -71,6 +74,7 @@ pub mod estop;
 pub mod fleet;
 pub mod goal;
 pub mod keys;
+pub mod mission;
 pub mod pose;
 pub mod robot_id;
 pub mod status;
@@ -91,6 +95,11 @@ pub use goal::{DriveGoal, GoalState, GoalStatus};
 pub use keys::{
     ALL_ROBOT_TOPICS_WILDCARD, FLEET_ESTOP_KEY, KEY_PREFIX, RobotTopic, parse_robot_key, robot_key,
     robot_wildcard,
+};
+pub use mission::{
+    DEFAULT_WAYPOINT_TOLERANCE_M, Forever, MAX_DWELL_S, MAX_MISSION_ROUNDS, MAX_MISSION_WAYPOINTS,
+    MAX_QUEUED_MISSIONS, MissionAppend, MissionRequest, MissionState, MissionStatus, PoseReset,
+    Repeat, SetPose, Waypoint,
 };
 pub use pose::Pose;
 pub use robot_id::{DEFAULT_SENDER, MAX_NAME_CHARS, NAME_PATTERN, RobotId, validate_sender};

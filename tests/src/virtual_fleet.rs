@@ -131,6 +131,7 @@ pub struct VirtualFleet {
     command_delay_loops: usize,
     loops: u64,
     goal_events: Vec<GoalStatus>,
+    mission_events: Vec<proto::MissionStatus>,
     contacts: Vec<WorldContact>,
     min_gap_m: f64,
 }
@@ -174,6 +175,7 @@ impl VirtualFleet {
             command_delay_loops: config.command_delay_loops,
             loops: 0,
             goal_events: Vec::new(),
+            mission_events: Vec::new(),
             contacts: Vec::new(),
             min_gap_m: f64::INFINITY,
         };
@@ -292,6 +294,44 @@ impl VirtualFleet {
         Ok(reply)
     }
 
+    /// `POST /api/robots/{id}/mission`.
+    pub fn start_mission(
+        &mut self,
+        id: &RobotId,
+        request: proto::MissionRequest,
+    ) -> Result<proto::MissionStatus, coordinator::fleet::MissionError> {
+        let (status, effects) = self.fleet.start_mission(id, request, self.now_ms())?;
+        self.apply(effects);
+        Ok(status)
+    }
+
+    /// Loops run so far.
+    pub fn loops(&self) -> u64 {
+        self.loops
+    }
+
+    /// Every mission event broadcast so far, oldest first.
+    pub fn mission_events(&self) -> &[proto::MissionStatus] {
+        &self.mission_events
+    }
+
+    /// Runs `call` on the coordinator's core (a mission route, with the virtual clock) and
+    /// carries out its effects.
+    pub fn with_fleet<T>(
+        &mut self,
+        call: impl FnOnce(&mut Fleet, u64) -> Result<(T, Vec<Effect>), coordinator::fleet::MissionError>,
+    ) -> Result<T, coordinator::fleet::MissionError> {
+        let now_ms = self.now_ms();
+        let (value, effects) = call(&mut self.fleet, now_ms)?;
+        self.apply(effects);
+        Ok(value)
+    }
+
+    /// `GET /api/robots/{id}/mission`.
+    pub fn mission(&self, id: &RobotId) -> Option<proto::MissionStatus> {
+        self.fleet.robot_mission(id).ok()
+    }
+
     /// `POST`/`DELETE /api/estop`.
     pub fn set_estop(&mut self, engaged: bool) {
         let effects = self.fleet.set_estop(engaged, self.now_ms());
@@ -368,7 +408,16 @@ impl VirtualFleet {
                         robot.core.set_estop(EstopScope::Robot, engaged);
                     }
                 }
+                Effect::SendSetPose(robot_id, command) => {
+                    if let Some(robot) = self.robots.iter_mut().find(|robot| robot.id == robot_id) {
+                        // A rejected reset is counted by the robot core, as on the wire.
+                        let _ = robot.core.set_pose(&command);
+                    }
+                }
                 Effect::Broadcast(FleetEvent::Goal { goal }) => self.goal_events.push(goal),
+                Effect::Broadcast(FleetEvent::Mission { mission }) => {
+                    self.mission_events.push(mission);
+                }
                 Effect::Broadcast(_) => {}
             }
         }

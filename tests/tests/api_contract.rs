@@ -127,6 +127,9 @@ async fn ids_tokens_and_reject_labels_are_consistent() -> anyhow::Result<()> {
         (reqwest::Method::DELETE, "/api/robots/r%2F1/goal"),
         (reqwest::Method::POST, "/api/robots/%C3%A9/velocity"),
         (reqwest::Method::POST, "/api/robots/a%20b/estop"),
+        (reqwest::Method::GET, "/api/robots/a%20b/mission"),
+        (reqwest::Method::POST, "/api/robots/a%20b/mission/pause"),
+        (reqwest::Method::PUT, "/api/robots/a%20b/pose"),
     ] {
         let body =
             (method == reqwest::Method::POST).then(|| serde_json::to_vec(&goal)).transpose()?;
@@ -534,6 +537,34 @@ async fn the_openapi_document_states_the_bounds_and_statuses() -> anyhow::Result
     );
     assert_eq!(schemas["EstopRequest"]["properties"]["reason"]["maxLength"].as_u64(), Some(256));
     assert_eq!(schemas["RobotId"]["pattern"].as_str(), Some(proto::NAME_PATTERN));
+    // Missions and pose resets: the same kind of bounds, the field included.
+    let waypoint = &schemas["Waypoint"]["properties"];
+    assert_eq!(waypoint["x_m"]["maximum"].as_f64(), Some(3.66));
+    assert_eq!(waypoint["y_m"]["minimum"].as_f64(), Some(0.0));
+    assert_eq!(waypoint["tolerance_m"]["exclusiveMinimum"].as_f64(), Some(0.0));
+    assert_eq!(waypoint["tolerance_rad"]["maximum"].as_f64(), Some(std::f64::consts::PI));
+    assert_eq!(waypoint["dwell_s"]["maximum"].as_f64(), Some(proto::MAX_DWELL_S));
+    for body in ["MissionRequest", "MissionAppend"] {
+        let waypoints = &schemas[body]["properties"]["waypoints"];
+        assert_eq!(
+            (waypoints["minItems"].as_u64(), waypoints["maxItems"].as_u64()),
+            (Some(1), Some(proto::MAX_MISSION_WAYPOINTS as u64)),
+            "{body}"
+        );
+    }
+    let count = schemas["Repeat"]["oneOf"]
+        .as_array()
+        .and_then(|variants| variants.iter().find(|variant| variant["type"] == "integer"))
+        .cloned()
+        .unwrap_or_default();
+    assert_eq!(
+        (count["minimum"].as_u64(), count["maximum"].as_u64()),
+        (Some(1), Some(u64::from(proto::MAX_MISSION_ROUNDS)))
+    );
+    assert_eq!(schemas["PoseReset"]["properties"]["x_m"]["maximum"].as_f64(), Some(3.66));
+    for body in ["Waypoint", "MissionRequest", "MissionAppend", "PoseReset"] {
+        assert_eq!(schemas[body]["additionalProperties"], false, "{body} refuses unknown fields");
+    }
     let routes = [
         ("get", "/api/robots/{id}", &["200", "400", "404", "413", "503"][..]),
         (
@@ -559,6 +590,28 @@ async fn the_openapi_document_states_the_bounds_and_statuses() -> anyhow::Result
         ("post", "/api/estop", &["200", "400", "401", "413", "422", "429", "503"]),
         ("delete", "/api/estop", &["200", "400", "401", "413", "422", "429", "503"]),
         ("get", "/api/ws", &["101", "400", "401", "403", "413", "426"]),
+        (
+            "post",
+            "/api/robots/{id}/mission",
+            &["202", "400", "401", "403", "404", "409", "413", "415", "422", "429", "503"],
+        ),
+        ("get", "/api/robots/{id}/mission", &["200", "400", "404", "413", "503"]),
+        ("delete", "/api/robots/{id}/mission", &["200", "400", "401", "404", "429", "503"]),
+        ("post", "/api/robots/{id}/mission/pause", &["200", "400", "401", "404", "409", "429"]),
+        ("post", "/api/robots/{id}/mission/resume", &["200", "400", "401", "404", "409", "429"]),
+        (
+            "post",
+            "/api/robots/{id}/mission/waypoints",
+            &["200", "400", "401", "404", "409", "413", "422", "429", "503"],
+        ),
+        (
+            "put",
+            "/api/robots/{id}/pose",
+            &["202", "400", "401", "403", "404", "409", "413", "415", "422", "429", "503"],
+        ),
+        ("post", "/api/missions", &["202", "400", "401", "409", "413", "422", "429", "503"]),
+        ("get", "/api/missions", &["200", "413", "503"]),
+        ("delete", "/api/missions/{mission_id}", &["200", "401", "404", "429", "503"]),
     ];
     for (method, path, statuses) in routes {
         let operation = &doc["paths"][path][method];
@@ -570,8 +623,10 @@ async fn the_openapi_document_states_the_bounds_and_statuses() -> anyhow::Result
             tags.iter().all(|tag| tag.as_str().is_some_and(|t| !t.contains("::"))),
             "{method} {path}: {tags:?}"
         );
-        if let Some(parameter) =
-            operation["parameters"].as_array().and_then(|p| p.first()).filter(|p| p["in"] == "path")
+        if let Some(parameter) = operation["parameters"]
+            .as_array()
+            .and_then(|p| p.first())
+            .filter(|p| p["in"] == "path" && p["name"] == "id")
         {
             assert_eq!(
                 parameter["schema"]["pattern"].as_str(),

@@ -9,7 +9,7 @@
 //! - **Body size:** at most [`MAX_BODY_BYTES`] on every route: a larger `Content-Length` is
 //!   refused with 413 before any handler runs, and the routes that read a body stop reading
 //!   at the limit whatever the framing (chunked bodies too).
-//! - **Rate:** write routes (goals, velocities, e-stops) allow each client address a burst
+//! - **Rate:** write routes (goals, velocities, e-stops, missions, pose resets) allow each client address a burst
 //!   and a sustained rate ([`crate::rate_limit`]); past it they answer 429 with
 //!   `Retry-After` (seconds). Reads are not limited.
 //! - **CORS:** off. No `Access-Control-Allow-*` header is ever sent, so a browser page from
@@ -87,7 +87,10 @@ impl std::fmt::Debug for AppState {
 
 /// The whole HTTP surface: API, WebSocket, metrics, health, dashboard.
 pub fn router(state: AppState) -> Router {
+    // Missions, dispatch and the pose reset (crate::mission_api).
+    let (mission_read, mission_write) = crate::mission_api::routes();
     let write = Router::new()
+        .merge(mission_write)
         .route("/api/robots/{id}/goal", post(post_goal).delete(delete_goal))
         .route("/api/robots/{id}/velocity", post(post_velocity))
         .route("/api/robots/{id}", axum::routing::delete(delete_robot))
@@ -99,6 +102,7 @@ pub fn router(state: AppState) -> Router {
         // Outermost: the recorder sees refused requests too.
         .route_layer(middleware::from_fn_with_state(state.clone(), observe_writes));
     let read = Router::new()
+        .merge(mission_read)
         .route("/api/robots", get(get_robots))
         .route("/api/robots/{id}", get(get_robot))
         .route("/api/robots/{id}/goal", get(get_goal))
@@ -120,12 +124,17 @@ pub fn router(state: AppState) -> Router {
 #[derive(OpenApi)]
 #[openapi(
     info(title = "xdrive fleet coordinator", description = "REST and WebSocket API of the X-drive fleet. Units are in field names (x_m, ttl_ms); the floor frame F is fixed to the field, the robot frame R has +Y to the front and +X to the right, headings are counter-clockwise from F to R. Request bodies are JSON objects and refuse unknown fields. Write routes are rate-limited per client (429 with Retry-After); every route refuses bodies over 16 KiB (413)."),
-    paths(get_robots, get_robot, delete_robot, post_goal, get_goal, delete_goal, post_velocity, post_robot_estop, delete_robot_estop, post_estop, delete_estop, get_fleet, crate::ws::ws_doc, openapi_json, healthz, metrics),
+    paths(get_robots, get_robot, delete_robot, post_goal, get_goal, delete_goal, post_velocity, post_robot_estop, delete_robot_estop, post_estop, delete_estop, get_fleet, crate::ws::ws_doc, openapi_json, healthz, metrics,
+        crate::mission_api::post_mission, crate::mission_api::get_mission, crate::mission_api::delete_mission,
+        crate::mission_api::pause_mission, crate::mission_api::resume_mission, crate::mission_api::append_waypoints,
+        crate::mission_api::put_pose, crate::mission_api::post_fleet_mission, crate::mission_api::get_missions,
+        crate::mission_api::delete_fleet_mission),
     components(schemas(proto::FleetEvent, proto::ClientMessage)),
     tags(
         (name = "robots", description = "The fleet view: every robot ever seen."),
         (name = "goals", description = "Point-to-point goals and teleop velocities."),
         (name = "estop", description = "Emergency stops: the whole fleet, or one robot."),
+        (name = "missions", description = "Waypoint missions of one robot, and missions the fleet places."),
         (name = "live", description = "The WebSocket: a snapshot, then events."),
         (name = "service", description = "Health, metrics and this document."),
     ),
@@ -165,8 +174,8 @@ impl utoipa::Modify for SharedResponses {
         };
         for (path, item) in &mut openapi.paths.paths {
             let asks_the_loop = !matches!(path.as_str(), "/api/openapi.json" | "/api/ws");
-            for operation in [&mut item.get, &mut item.post, &mut item.delete].into_iter().flatten()
-            {
+            let operations = [&mut item.get, &mut item.post, &mut item.put, &mut item.delete];
+            for operation in operations.into_iter().flatten() {
                 let responses = &mut operation.responses.responses;
                 let mut add = |status: &str, response: ResponseBuilder| {
                     responses.entry(status.to_owned()).or_insert_with(|| response.build().into());
@@ -219,6 +228,7 @@ pub fn openapi_document(field: FieldInfo) -> Result<Value, serde_json::Error> {
         goal[axis]["maximum"] = Value::from(extent);
     }
     goal["tolerance_rad"]["maximum"] = Value::from(std::f64::consts::PI);
+    mission_bounds(&mut doc["components"]["schemas"], field);
     for path in ["/api/estop", "/api/robots/{id}/estop"] {
         for method in ["post", "delete"] {
             if let Some(body) = doc["paths"][path][method].get_mut("requestBody") {
@@ -228,6 +238,45 @@ pub fn openapi_document(field: FieldInfo) -> Result<Value, serde_json::Error> {
     }
     camel_case_links(&mut doc);
     Ok(doc)
+}
+
+/// The bounds the mission bodies are checked against (`proto::mission`), stated on their
+/// schemas as for [`DriveGoal`]: utoipa takes literals only, and none on an untagged enum's
+/// variants.
+fn mission_bounds(schemas: &mut Value, field: FieldInfo) {
+    let waypoint = &mut schemas["Waypoint"]["properties"];
+    for name in ["tolerance_m", "tolerance_rad"] {
+        waypoint[name]["exclusiveMinimum"] = Value::from(0.0);
+    }
+    waypoint["tolerance_m"]["maximum"] = Value::from(proto::goal::MAX_TOLERANCE_M);
+    waypoint["tolerance_rad"]["maximum"] = Value::from(proto::goal::MAX_TOLERANCE_RAD);
+    waypoint["dwell_s"]["minimum"] = Value::from(0.0);
+    waypoint["dwell_s"]["maximum"] = Value::from(proto::MAX_DWELL_S);
+    // Waypoints and pose resets lie on the field (the robot's footprint clear of the wall is
+    // a 409: it depends on the robot).
+    for schema in ["Waypoint", "PoseReset"] {
+        let point = &mut schemas[schema]["properties"];
+        for (axis, extent) in [("x_m", field.width_m), ("y_m", field.height_m)] {
+            point[axis]["minimum"] = Value::from(0.0);
+            point[axis]["maximum"] = Value::from(extent);
+        }
+    }
+    for body in ["MissionRequest", "MissionAppend"] {
+        let waypoints = &mut schemas[body]["properties"]["waypoints"];
+        waypoints["minItems"] = Value::from(1);
+        waypoints["maxItems"] = Value::from(proto::MAX_MISSION_WAYPOINTS);
+    }
+    // Whole numbers of their Rust types (a `format` alone does not bound them).
+    let priority = &mut schemas["MissionRequest"]["properties"]["priority"];
+    priority["minimum"] = Value::from(i32::MIN);
+    priority["maximum"] = Value::from(i32::MAX);
+    schemas["MissionAppend"]["properties"]["mission_update_id"]["maximum"] = Value::from(u64::MAX);
+    if let Some(variants) = schemas["Repeat"]["oneOf"].as_array_mut() {
+        for count in variants.iter_mut().filter(|variant| variant["type"] == "integer") {
+            count["minimum"] = Value::from(1);
+            count["maximum"] = Value::from(proto::MAX_MISSION_ROUNDS);
+        }
+    }
 }
 
 /// utoipa 5.5 serializes a Link Object's fields in snake case (`operation_id`); OpenAPI
@@ -259,7 +308,7 @@ fn camel_case_links(doc: &mut Value) {
 }
 
 /// Parses a robot id from the path: a malformed one is a 400, not an unknown robot.
-fn robot_id(raw: &str, state: &AppState) -> Result<RobotId, ApiError> {
+pub(crate) fn robot_id(raw: &str, state: &AppState) -> Result<RobotId, ApiError> {
     RobotId::new(raw).map_err(|error| {
         state.fleet.metrics.reject("http", "invalid_robot_id");
         ApiError::new(StatusCode::BAD_REQUEST, "invalid_robot_id", error.to_string())
@@ -268,7 +317,7 @@ fn robot_id(raw: &str, state: &AppState) -> Result<RobotId, ApiError> {
 
 /// Decodes a body, turning every failure into a counted 4xx (the metric's `kind` is the
 /// reply's `error`, as on the WebSocket).
-fn decode_body<T: DeserializeOwned + proto::Validate>(
+pub(crate) fn decode_body<T: DeserializeOwned + proto::Validate>(
     state: &AppState,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<T, ApiError> {
@@ -553,6 +602,9 @@ async fn get_robots(State(state): State<AppState>) -> Result<Json<Vec<RobotView>
             ("PostVelocity" = (operation_id = "post_velocity", parameters(("id" = "$response.body#/robot_id")))),
             ("PostRobotEstop" = (operation_id = "post_robot_estop", parameters(("id" = "$response.body#/robot_id")))),
             ("DeleteRobotEstop" = (operation_id = "delete_robot_estop", parameters(("id" = "$response.body#/robot_id")))),
+            ("PostMission" = (operation_id = "post_mission", parameters(("id" = "$response.body#/robot_id")))),
+            ("GetMission" = (operation_id = "get_mission", parameters(("id" = "$response.body#/robot_id")))),
+            ("PutPose" = (operation_id = "put_pose", parameters(("id" = "$response.body#/robot_id")))),
         )),
         (status = 400, description = "Not a valid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "No robot with this id was ever seen (`unknown_robot`).", body = ApiErrorBody)))]

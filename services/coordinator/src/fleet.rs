@@ -24,14 +24,20 @@ use crate::incarnation::Incarnations;
 use drive::{ControllerConfig, GoalPose, GoalTracker};
 use proto::{
     ContactEvent, ContactWith, DriveGoal, FieldInfo, FleetEvent, FleetSnapshot, Frame, GoalState,
-    GoalStatus, Pose, RobotId, RobotState, RobotStatus, RobotView, TeleopReply, TeleopRequest,
-    VelocityGoal,
+    GoalStatus, MissionState, Pose, RobotId, RobotState, RobotStatus, RobotView, SetPose,
+    TeleopReply, TeleopRequest, VelocityGoal,
 };
 
 use crate::avoidance::{Avoidance, AvoidanceConfig};
 use crate::route::{Router, Standing};
 
+mod missions;
 mod motion;
+
+pub use missions::{
+    MAX_KEPT_ENDED_MISSIONS, MissionError, PAUSE_ESTOP, PAUSE_OFFLINE, PAUSE_REQUESTED,
+    POSE_RESET_MAX_OMEGA_RAD_PER_S, POSE_RESET_MAX_SPEED_M_PER_S,
+};
 
 /// Footprint radius assumed for a robot whose status has not arrived yet, m (the default
 /// robot's).
@@ -87,6 +93,8 @@ pub enum Effect {
     SendRobotEstop(RobotId, bool),
     /// Broadcast to WebSocket clients.
     Broadcast(FleetEvent),
+    /// Publish an odometry pose reset on the robot's `set_pose`.
+    SendSetPose(RobotId, SetPose),
 }
 
 /// A request the core refuses.
@@ -196,6 +204,8 @@ struct RobotEntry {
     /// Whether avoidance saw goal-driven traffic moving close by in the last plan (a robot
     /// held back then waits; it is not blocked).
     in_moving_traffic: bool,
+    /// The robot's current or last mission.
+    mission: Option<u64>,
 }
 
 /// Whether a robot is parked where its last goal left it (and so makes way for others).
@@ -229,6 +239,7 @@ impl RobotEntry {
             estop_engaged: false,
             parked: Parked::No,
             in_moving_traffic: false,
+            mission: None,
         }
     }
 
@@ -295,6 +306,16 @@ pub struct FleetCounters {
     /// Robots flagged now as published by two processes (a gauge, filled by
     /// [`Fleet::counters`]).
     pub duplicate_id_robots: u64,
+    /// Missions given to a robot.
+    pub missions_accepted: u64,
+    /// Missions succeeded.
+    pub missions_succeeded: u64,
+    /// Missions aborted.
+    pub missions_aborted: u64,
+    /// Missions canceled.
+    pub missions_canceled: u64,
+    /// Missions preempted.
+    pub missions_preempted: u64,
 }
 
 /// The fleet's state.
@@ -313,6 +334,14 @@ pub struct Fleet {
     router: Router,
     /// Standing robots as the router sees them (a buffer reused every tick).
     standing: Vec<Standing>,
+    /// The point each routed robot heads for, from its last route search.
+    routes: BTreeMap<RobotId, [f64; 2]>,
+    /// Where the route searches of the next tick start (they take turns).
+    route_turn: usize,
+    missions: BTreeMap<u64, missions::MissionRecord>,
+    /// Queued missions' ids (fleet dispatch), in arrival order.
+    queue: Vec<u64>,
+    next_mission_id: u64,
 }
 
 impl Fleet {
@@ -329,6 +358,11 @@ impl Fleet {
             avoidance: Avoidance::new(config.avoidance),
             router: Router::default(),
             standing: Vec::new(),
+            routes: BTreeMap::new(),
+            route_turn: 0,
+            missions: BTreeMap::new(),
+            queue: Vec::new(),
+            next_mission_id: 1,
             config,
         }
     }
@@ -409,10 +443,14 @@ impl Fleet {
         if entry.state != RobotState::Offline {
             return Err(FleetError::NotOffline(robot_id.clone()));
         }
+        let mut effects = Vec::new();
+        self.end_robot_mission(robot_id, MissionState::Aborted, "robot removed", 0, &mut effects);
         self.robots.remove(robot_id);
         self.pending_poses.remove(robot_id);
         self.pending_truths.remove(robot_id);
-        Ok(vec![Effect::Broadcast(FleetEvent::RobotRemoved { robot_id: robot_id.clone() })])
+        effects.retain(|effect| matches!(effect, Effect::Broadcast(_)));
+        effects.push(Effect::Broadcast(FleetEvent::RobotRemoved { robot_id: robot_id.clone() }));
+        Ok(effects)
     }
 
     /// A liveliness token appeared (`alive`) or disappeared.
@@ -462,6 +500,13 @@ impl Fleet {
             robot_id,
             GoalState::Preempted,
             Some("a new goal arrived".into()),
+            now_ms,
+            &mut effects,
+        );
+        self.end_robot_mission(
+            robot_id,
+            MissionState::Preempted,
+            "a new goal arrived",
             now_ms,
             &mut effects,
         );
@@ -601,6 +646,7 @@ impl Fleet {
         self.commandable(robot_id)?;
         let mut effects = Vec::new();
         self.end_goal(robot_id, GoalState::Preempted, Some("teleop".into()), now_ms, &mut effects);
+        self.end_robot_mission(robot_id, MissionState::Preempted, "teleop", now_ms, &mut effects);
         let until_ms = now_ms.saturating_add(u64::from(request.ttl_ms));
         if let Some(entry) = self.robots.get_mut(robot_id) {
             entry.teleop = Some(TeleopCommand { request, until_ms });
@@ -614,7 +660,8 @@ impl Fleet {
         Ok((reply, effects))
     }
 
-    /// Engages or releases the fleet e-stop. Engaging aborts every active goal.
+    /// Engages or releases the fleet e-stop. Engaging aborts every active goal and pauses
+    /// every running mission (reason `estop`; releasing does not resume them).
     pub fn set_estop(&mut self, engaged: bool, now_ms: u64) -> Vec<Effect> {
         let mut effects = vec![Effect::SendEstop(engaged)];
         if engaged != self.estop_engaged {
@@ -633,6 +680,7 @@ impl Fleet {
                     &mut effects,
                 );
             }
+            self.pause_missions(None, PAUSE_ESTOP, now_ms, &mut effects);
         }
         effects
     }
@@ -645,6 +693,7 @@ impl Fleet {
         for robot_id in &ids {
             self.update_presence(robot_id, now_ms, &mut effects);
         }
+        self.dispatch(now_ms, &mut effects);
         self.drive(now_ms, dt_s, None, &mut effects);
         if !self.pending_poses.is_empty() || !self.pending_truths.is_empty() {
             let poses = std::mem::take(&mut self.pending_poses).into_values().collect();
@@ -728,6 +777,7 @@ impl Fleet {
                 now_ms,
                 effects,
             );
+            self.pause_missions(Some(robot_id), PAUSE_OFFLINE, now_ms, effects);
         }
     }
 

@@ -6,6 +6,8 @@
 //! # Layout
 //! - [`fleet`]: the pure core ([`fleet::Fleet`]): presence, goal lifecycles, the P-controller
 //!   per robot, per-robot e-stops. No I/O, no clock. [`incarnation`]: duplicate robot ids.
+//! - [`mission`]: the pure mission core (waypoints, pass-through speed, rounds) that
+//!   [`fleet`] drives robots with; [`fleet`] owns the missions' life cycles and dispatch.
 //! - [`event_loop`]: the one task that owns the `Fleet`; zenoh in, effects out.
 //! - [`api`]: REST routes, auth, body limits, OpenAPI. [`rate_limit`]: the per-client limit
 //!   of write routes. [`ws`]: the WebSocket. [`error`]: `ApiError`.
@@ -29,6 +31,8 @@ pub mod event_loop;
 pub mod fleet;
 pub mod incarnation;
 pub mod metrics;
+pub mod mission;
+pub mod mission_api;
 pub mod rate_limit;
 pub mod route;
 pub mod ws;

@@ -87,6 +87,15 @@ impl Metrics {
             "Robot ids published by two robot processes now (goals to them are refused).",
             &[(String::new(), fleet.duplicate_id_robots)],
         );
+        let missions = [
+            ("accepted", fleet.missions_accepted),
+            ("succeeded", fleet.missions_succeeded),
+            ("aborted", fleet.missions_aborted),
+            ("canceled", fleet.missions_canceled),
+            ("preempted", fleet.missions_preempted),
+        ]
+        .map(|(outcome, n)| (format!("{{outcome=\"{outcome}\"}}"), n));
+        metric("fleet_missions_total", "counter", "Missions by outcome.", &missions);
         let rejected: Vec<(String, u64)> = self
             .rejected
             .lock()

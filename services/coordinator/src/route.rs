@@ -128,10 +128,26 @@ impl Router {
         self.blocked.clear();
         self.blocked.extend((0..cells).map(|index| {
             let [x, y] = grid.center_m(index);
-            let off_wall = x.min(y).min(field.width_m - x).min(field.height_m - y) >= radius_m;
-            !off_wall
-                || standing.iter().any(|disc| distance_m([x, y], disc.center_m) < disc.reach_m)
+            x.min(y).min(field.width_m - x).min(field.height_m - y) < radius_m
         }));
+        // Each disc marks the cells of its bounding box it covers: O(its area), not O(grid).
+        for disc in standing {
+            let span = |center: f64, n: usize| {
+                let low = ((center - disc.reach_m) / grid.cell_m).floor().max(0.0) as usize;
+                let high = ((center + disc.reach_m) / grid.cell_m).ceil().max(0.0) as usize;
+                (low.min(n), high.min(n))
+            };
+            let (x0, x1) = span(disc.center_m[0], grid.nx);
+            let (y0, y1) = span(disc.center_m[1], grid.ny);
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    let index = y * grid.nx + x;
+                    if distance_m(grid.center_m(index), disc.center_m) < disc.reach_m {
+                        self.blocked[index] = true;
+                    }
+                }
+            }
+        }
         let (start, goal) = (grid.index_of(from_m), grid.index_of(to_m));
         self.blocked[start] = false;
         self.blocked[goal] = false;

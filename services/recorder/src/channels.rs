@@ -96,7 +96,8 @@ pub fn fleet_schema(key: &str) -> Option<SchemaId> {
         RobotTopic::Contacts => Some(SchemaId::ContactEvent),
         RobotTopic::Ticks => Some(SchemaId::Ticks),
         RobotTopic::Alive => Some(SchemaId::Presence),
-        RobotTopic::Config => None,
+        // Pose resets are recorded as schemaless JSON (no JSON Schema for them yet).
+        RobotTopic::Config | RobotTopic::SetPose => None,
     }
 }
 
@@ -125,6 +126,7 @@ mod tests {
             ("fleet/v1/robots/r0/contacts", Some(SchemaId::ContactEvent)),
             ("fleet/v1/estop", Some(SchemaId::EstopCommand)),
             ("fleet/v1/robots/r0/config", None),
+            ("fleet/v1/robots/r0/set_pose", None),
             ("fleet/v1/missions/m1", None),
         ];
         for (key, schema) in cases {

@@ -7,11 +7,15 @@ use drive::envelope::{max_speed_along, omega_headroom_rad_per_s};
 use drive::{GoalPhase, Observation, Pose2};
 use std::collections::BTreeSet;
 
-use proto::{FleetEvent, Frame, GoalState, Pose, RobotId, RobotState, TeleopRequest, VelocityGoal};
+use proto::{
+    FleetEvent, Frame, GoalState, MissionState, Pose, RobotId, RobotState, TeleopRequest,
+    VelocityGoal,
+};
 
 use super::{Effect, Fleet, Parked, RobotLimits};
 use crate::avoidance::{PlanAgent, Role};
-use crate::route::Standing;
+use crate::mission::Finish;
+use crate::route::{self, Standing};
 
 /// What [`Fleet::drive`] sent to the one robot it was asked about.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +64,7 @@ impl Fleet {
         let mut agents = Vec::with_capacity(self.robots.len());
         let mut wanted = Vec::with_capacity(self.robots.len());
         let mut ended = Vec::new();
+        let mut ended_missions = Vec::new();
         // Where each planned goal-driven robot is headed, for the router.
         let mut targets: Vec<Option<[f64; 2]>> = Vec::with_capacity(self.robots.len());
         let controller = self.config.controller;
@@ -80,6 +85,12 @@ impl Fleet {
                     && matches!(entry.parked, Parked::At(_))
                     && entry.teleop.is_none()
                     && entry.goal.as_ref().is_none_or(|record| record.tracker.is_none())
+                    && entry.mission.and_then(|id| self.missions.get(&id)).is_none_or(|record| {
+                        !matches!(
+                            record.status.state,
+                            MissionState::Accepted | MissionState::Active | MissionState::Paused
+                        )
+                    })
                     && entry.state == RobotState::Online
                     && self.commandable(id).is_ok()
             })
@@ -92,78 +103,111 @@ impl Fleet {
             let held_back = entry.held_back;
             let mut horizon_s = self.config.avoidance.time_horizon_s;
             let mut target = None;
-            let (role, preferred, direct, omega) = if let Some(record) = entry.goal.as_mut()
-                && let Some(tracker) = record.tracker.as_mut()
-            {
-                if here {
-                    let observation = Observation {
-                        pose: Pose2::new(pose.x_m, pose.y_m, pose.heading_rad),
-                        speed_m_per_s: Some(pose.vx_m_per_s.hypot(pose.vy_m_per_s)),
-                        held_back,
-                        in_moving_traffic: entry.in_moving_traffic,
-                    };
-                    let output = tracker.observe(&observation, dt_s);
-                    record.status.distance_m = Some(output.distance_m);
-                    record.status.heading_error_rad = Some(output.heading_error_rad);
-                    match output.phase {
-                        GoalPhase::Active => {
-                            if record.status.state != GoalState::Active {
-                                record.status.state = GoalState::Active;
-                                record.status.updated_ms = now_ms;
-                                effects.push(Effect::Broadcast(FleetEvent::Goal {
-                                    goal: record.status.clone(),
-                                }));
-                            }
+            let observation = Observation {
+                pose: Pose2::new(pose.x_m, pose.y_m, pose.heading_rad),
+                speed_m_per_s: Some(pose.vx_m_per_s.hypot(pose.vy_m_per_s)),
+                held_back,
+                in_moving_traffic: entry.in_moving_traffic,
+            };
+            let mission = if here {
+                Fleet::step_mission(
+                    &mut self.missions,
+                    entry.mission,
+                    &observation,
+                    dt_s,
+                    now_ms,
+                    effects,
+                )
+            } else {
+                None
+            };
+            let mission_running =
+                entry.mission.and_then(|id| self.missions.get(&id)).is_some_and(|record| {
+                    matches!(record.status.state, MissionState::Accepted | MissionState::Active)
+                });
+            let (role, preferred, direct, omega) =
+                if let Some((command, distance_m, finish)) = mission {
+                    if let Some(finish) = finish {
+                        if let Some(mission_id) = entry.mission {
+                            ended_missions.push((mission_id, finish));
                         }
-                        GoalPhase::Succeeded => {
-                            ended.push(Ended {
-                                robot_id: robot_id.clone(),
-                                state: GoalState::Succeeded,
-                                reason: None,
-                            });
-                            continue;
-                        }
-                        GoalPhase::Aborted(reason) => {
-                            ended.push(Ended {
-                                robot_id: robot_id.clone(),
-                                state: GoalState::Aborted,
-                                reason: Some(reason.to_string()),
-                            });
-                            continue;
-                        }
+                        continue;
                     }
-                    let direct = output.command_floor;
-                    let command = direct;
                     let speed = command.vx_m_per_s.hypot(command.vy_m_per_s);
-                    // It will be at its target in about `distance / speed` (plus braking).
                     if speed > 0.0 {
-                        horizon_s =
-                            horizon_s.min(MIN_GOAL_HORIZON_S.max(output.distance_m / speed));
+                        horizon_s = horizon_s.min(MIN_GOAL_HORIZON_S.max(distance_m / speed));
                     }
                     let preferred = [command.vx_m_per_s, command.vy_m_per_s];
-                    target = Some([record.status.goal.x_m, record.status.goal.y_m]);
-                    (
-                        Role::Goal,
-                        preferred,
-                        [direct.vx_m_per_s, direct.vy_m_per_s],
-                        command.omega_rad_per_s,
-                    )
-                } else {
+                    (Role::Goal, preferred, preferred, command.omega_rad_per_s)
+                } else if mission_running {
+                    // Another robot's step (`only`): it keeps its last command in the plan.
                     (Role::Goal, [0.0, 0.0], [0.0, 0.0], 0.0)
-                }
-            } else if let Some(teleop) = entry.teleop {
-                let request = teleop.request;
-                let asked = floor_velocity(&request, pose);
-                (Role::Teleop, asked, asked, request.omega_rad_per_s)
-            } else if here
-                && make_way.contains(robot_id)
-                && let Parked::At(spot_m) = entry.parked
-            {
-                let back = return_velocity(spot_m, pose);
-                (Role::Parked, back, back, 0.0)
-            } else {
-                (Role::Obstacle, [0.0, 0.0], [0.0, 0.0], 0.0)
-            };
+                } else if let Some(record) = entry.goal.as_mut()
+                    && let Some(tracker) = record.tracker.as_mut()
+                {
+                    if here {
+                        let output = tracker.observe(&observation, dt_s);
+                        record.status.distance_m = Some(output.distance_m);
+                        record.status.heading_error_rad = Some(output.heading_error_rad);
+                        match output.phase {
+                            GoalPhase::Active => {
+                                if record.status.state != GoalState::Active {
+                                    record.status.state = GoalState::Active;
+                                    record.status.updated_ms = now_ms;
+                                    effects.push(Effect::Broadcast(FleetEvent::Goal {
+                                        goal: record.status.clone(),
+                                    }));
+                                }
+                            }
+                            GoalPhase::Succeeded => {
+                                ended.push(Ended {
+                                    robot_id: robot_id.clone(),
+                                    state: GoalState::Succeeded,
+                                    reason: None,
+                                });
+                                continue;
+                            }
+                            GoalPhase::Aborted(reason) => {
+                                ended.push(Ended {
+                                    robot_id: robot_id.clone(),
+                                    state: GoalState::Aborted,
+                                    reason: Some(reason.to_string()),
+                                });
+                                continue;
+                            }
+                        }
+                        let direct = output.command_floor;
+                        let command = direct;
+                        let speed = command.vx_m_per_s.hypot(command.vy_m_per_s);
+                        // It will be at its target in about `distance / speed` (plus braking).
+                        if speed > 0.0 {
+                            horizon_s =
+                                horizon_s.min(MIN_GOAL_HORIZON_S.max(output.distance_m / speed));
+                        }
+                        let preferred = [command.vx_m_per_s, command.vy_m_per_s];
+                        target = Some([record.status.goal.x_m, record.status.goal.y_m]);
+                        (
+                            Role::Goal,
+                            preferred,
+                            [direct.vx_m_per_s, direct.vy_m_per_s],
+                            command.omega_rad_per_s,
+                        )
+                    } else {
+                        (Role::Goal, [0.0, 0.0], [0.0, 0.0], 0.0)
+                    }
+                } else if let Some(teleop) = entry.teleop {
+                    let request = teleop.request;
+                    let asked = floor_velocity(&request, pose);
+                    (Role::Teleop, asked, asked, request.omega_rad_per_s)
+                } else if here
+                    && make_way.contains(robot_id)
+                    && let Parked::At(spot_m) = entry.parked
+                {
+                    let back = return_velocity(spot_m, pose);
+                    (Role::Parked, back, back, 0.0)
+                } else {
+                    (Role::Obstacle, [0.0, 0.0], [0.0, 0.0], 0.0)
+                };
             let velocity_m_per_s = match (role, entry.commanded_m_per_s) {
                 (Role::Obstacle, _) | (_, None) => [pose.vx_m_per_s, pose.vy_m_per_s],
                 (_, Some(commanded)) => commanded,
@@ -175,8 +219,11 @@ impl Fleet {
                 max_speed_m_per_s: speed_cap(&limits, preferred, pose.heading_rad),
                 preferred_m_per_s: preferred,
                 role,
-                priority: match (role, entry.goal.as_ref()) {
-                    (Role::Goal, Some(record)) => record.status.goal_id,
+                priority: match (role, entry.mission.filter(|_| mission_running)) {
+                    (Role::Goal, Some(mission_id)) => mission_id,
+                    (Role::Goal, None) => {
+                        entry.goal.as_ref().map_or(u64::MAX, |record| record.status.goal_id)
+                    }
                     _ => u64::MAX,
                 },
                 horizon_s,
@@ -188,9 +235,16 @@ impl Fleet {
         for Ended { robot_id, state, reason } in ended {
             self.end_goal(&robot_id, state, reason, now_ms, effects);
         }
+        for (mission_id, finish) in ended_missions {
+            let (state, reason) = match finish {
+                Finish::Succeeded => (MissionState::Succeeded, None),
+                Finish::Aborted(reason) => (MissionState::Aborted, Some(reason)),
+            };
+            self.end_mission(mission_id, state, reason, now_ms, effects);
+        }
 
         if self.config.avoidance.enabled {
-            self.route_round_standing(&mut agents, &targets);
+            self.route_round_standing(&ids, &mut agents, &targets);
         }
 
         let only_idx = match only {
@@ -265,16 +319,28 @@ impl Fleet {
 
     /// Turns the preferred velocity of every goal-driven robot whose straight line to its
     /// `targets` entry runs into a standing robot toward the next point of a route round
-    /// them (see [`crate::route`]), keeping its speed.
-    fn route_round_standing(&mut self, agents: &mut [PlanAgent], targets: &[Option<[f64; 2]>]) {
+    /// them (see [`crate::route`]), keeping its speed. At most [`ROUTES_PER_TICK`] routes are
+    /// searched per tick (in turn); a robot keeps heading for its last route's point while
+    /// that is in plain sight.
+    fn route_round_standing(
+        &mut self,
+        ids: &[RobotId],
+        agents: &mut [PlanAgent],
+        targets: &[Option<[f64; 2]>],
+    ) {
         let margin_m = self.config.avoidance.safety_margin_m;
         let field = self.config.field;
         let standing: Vec<usize> =
             (0..agents.len()).filter(|idx| agents[*idx].role == Role::Obstacle).collect();
         if standing.is_empty() {
+            self.routes.clear();
             return;
         }
-        for idx in 0..agents.len() {
+        let mut budget = ROUTES_PER_TICK;
+        let count = agents.len();
+        self.route_turn = (self.route_turn + 1) % count.max(1);
+        for turn in 0..count {
+            let idx = (self.route_turn + turn) % count;
             let Some(target_m) = targets[idx] else { continue };
             let me = agents[idx];
             let speed = me.preferred_m_per_s[0].hypot(me.preferred_m_per_s[1]);
@@ -286,12 +352,36 @@ impl Fleet {
                 center_m: agents[*other].position_m,
                 reach_m: me.radius_m + agents[*other].radius_m + 2.0 * margin_m + ROUTE_ALLOWANCE_M,
             }));
-            let clearance_m = me.radius_m + 0.5 * margin_m;
-            let Some(waypoint) =
-                self.router.waypoint(me.position_m, target_m, clearance_m, &self.standing, field)
-            else {
+            if route::line_is_clear(me.position_m, target_m, &self.standing) {
+                self.routes.remove(&ids[idx]);
                 continue;
+            }
+            let cached = self.routes.get(&ids[idx]).copied().filter(|point| {
+                let left_m = (point[0] - me.position_m[0]).hypot(point[1] - me.position_m[1]);
+                left_m > ROUTE_POINT_REACHED_M
+                    && route::line_is_clear(me.position_m, *point, &self.standing)
+            });
+            let waypoint = match cached {
+                Some(point) => Some(point),
+                None if budget > 0 => {
+                    budget -= 1;
+                    let clearance_m = me.radius_m + 0.5 * margin_m;
+                    let found = self.router.waypoint(
+                        me.position_m,
+                        target_m,
+                        clearance_m,
+                        &self.standing,
+                        field,
+                    );
+                    match found {
+                        Some(point) => self.routes.insert(ids[idx].clone(), point),
+                        None => self.routes.remove(&ids[idx]),
+                    };
+                    found
+                }
+                None => None,
             };
+            let Some(waypoint) = waypoint else { continue };
             let toward = [waypoint[0] - me.position_m[0], waypoint[1] - me.position_m[1]];
             let length = toward[0].hypot(toward[1]);
             if length > 0.0 {
@@ -319,6 +409,11 @@ fn return_velocity(spot_m: [f64; 2], pose: &Pose) -> [f64; 2] {
     let speed = (RETURN_GAIN_PER_S * distance_m).min(RETURN_MAX_M_PER_S);
     [back[0] * speed / distance_m, back[1] * speed / distance_m]
 }
+
+/// The most routes searched per tick (the rest keep their last route's point, or wait).
+const ROUTES_PER_TICK: usize = 4;
+/// A route's point this close is reached (the next search finds the next one), m.
+const ROUTE_POINT_REACHED_M: f64 = 0.05;
 
 /// How much wider than ORCA's spacing (both footprints and both margins) a route passes a
 /// standing robot, m: a route ORCA can follow without being pushed off it.

@@ -10,7 +10,8 @@ use super::{Effect, Fleet, FleetError};
 
 impl Fleet {
     /// Engages or releases robot `robot_id`'s own e-stop (its `…/estop` key). Engaging aborts
-    /// its active goal; the coordinator then holds the stop (re-announced by the event loop,
+    /// its active goal and pauses its running mission (reason `estop`, resumed only when
+    /// asked); the coordinator then holds the stop (re-announced by the event loop,
     /// see [`Fleet::robot_estops`]) until it is released here. Releasing also clears a stop
     /// engaged by someone else over zenoh. Replies with the new state.
     ///
@@ -36,6 +37,7 @@ impl Fleet {
                 now_ms,
                 &mut effects,
             );
+            self.pause_missions(Some(robot_id), super::PAUSE_ESTOP, now_ms, &mut effects);
         }
         Ok((engaged, effects))
     }
@@ -196,6 +198,41 @@ mod tests {
             fleet.set_robot_estop(&id("ghost"), true, 60),
             Err(FleetError::UnknownRobot(_))
         ));
+    }
+
+    #[test]
+    fn a_robot_estop_pauses_the_mission_and_refuses_missions_and_pose_resets() {
+        use proto::{MissionRequest, MissionState, PoseReset, Repeat, Waypoint};
+
+        use crate::fleet::{MissionError, PAUSE_ESTOP};
+
+        let mut fleet = fleet_with_r0();
+        let request = MissionRequest {
+            waypoints: vec![Waypoint::at(2.0, 1.0), Waypoint::at(2.0, 2.0)],
+            repeat: Repeat::Count(1),
+            priority: 0,
+        };
+        let (started, _) = fleet.start_mission(&id("r0"), request.clone(), 10).expect("started");
+        let (_, effects) = fleet.set_robot_estop(&id("r0"), true, 20).expect("known");
+        let paused = fleet.robot_mission(&id("r0")).expect("kept");
+        assert_eq!(
+            (paused.mission_id, paused.state, paused.reason.as_deref()),
+            (started.mission_id, MissionState::Paused, Some(PAUSE_ESTOP))
+        );
+        assert!(
+            effects.iter().any(|e| matches!(e, Effect::SendVelocity(_, v) if v.vx_m_per_s == 0.0)),
+            "the paused mission sends one stop"
+        );
+        let refused = |result: Result<_, MissionError>| {
+            matches!(result, Err(MissionError::Fleet(FleetError::RobotEstopped { .. })))
+        };
+        assert!(refused(fleet.resume_robot_mission(&id("r0"), 30).map(|_| ())));
+        assert!(refused(fleet.start_mission(&id("r0"), request, 30).map(|_| ())));
+        let reset = PoseReset { x_m: 1.0, y_m: 1.0, heading_rad: 0.0 };
+        assert!(refused(fleet.reset_pose(&id("r0"), reset).map(|_| ())));
+        fleet.set_robot_estop(&id("r0"), false, 40).expect("known");
+        let (resumed, _) = fleet.resume_robot_mission(&id("r0"), 50).expect("resumed");
+        assert_eq!(resumed.state, MissionState::Active);
     }
 
     #[test]
