@@ -420,6 +420,27 @@ async fn oversized_websocket_messages_get_an_error_frame_and_the_socket_stays_op
     fleet.stop().await
 }
 
+/// The largest mission the schema allows (100 waypoints, every field, long numbers) fits
+/// under the body limit: it is judged by its content, never refused as too large.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_largest_valid_mission_fits_the_body_limit() -> anyhow::Result<()> {
+    let fleet = TestFleet::start(1).await?;
+    let base = format!("http://{}", fleet.http_addr);
+    let client = reqwest::Client::new();
+    let waypoint = serde_json::json!({
+        "x_m": 1.2345678901234567, "y_m": 1.2345678901234567,
+        "heading_rad": -1.2345678901234567e-300, "tolerance_m": 0.012345678901234567,
+        "tolerance_rad": 0.012345678901234567, "stop": false, "dwell_s": 123.45678901234567,
+    });
+    let largest = serde_json::json!({ "waypoints": vec![waypoint; 100], "repeat": 10000 });
+    let reply = client.post(format!("{base}/api/missions")).json(&largest).send().await?;
+    assert_eq!(reply.status(), 202, "{}", reply.text().await?);
+    let reply = client.delete(format!("{base}/api/robots/r0/mission")).send().await?;
+    assert_eq!(reply.status(), 200, "{}", reply.text().await?);
+
+    fleet.stop().await
+}
+
 /// Write routes are rate-limited per client (429 + Retry-After), reads are not; every route
 /// refuses an oversized body; no CORS header is ever sent.
 #[tokio::test(flavor = "multi_thread")]
@@ -471,8 +492,8 @@ async fn writes_are_rate_limited_bodies_are_bounded_and_cors_is_off() -> anyhow:
             >= 1.0
     );
 
-    // Every route refuses a body over 16 KiB, reads included.
-    let big = vec![b' '; 20 * 1024];
+    // Every route refuses a body over the limit, reads included.
+    let big = vec![b' '; coordinator::api::MAX_BODY_BYTES + 4 * 1024];
     for (method, path) in [
         ("GET", "/api/robots"),
         ("GET", "/healthz"),

@@ -52,7 +52,7 @@ use crate::event_loop::{ApiRequest, FleetHandle};
 use crate::rate_limit::ClientLimiter;
 
 /// Largest accepted request body, bytes.
-pub const MAX_BODY_BYTES: usize = 16 * 1024;
+pub const MAX_BODY_BYTES: usize = 64 * 1024;
 
 /// Shared state of the HTTP handlers. Its `Debug` never shows the token.
 #[derive(Clone)]
@@ -123,7 +123,7 @@ pub fn router(state: AppState) -> Router {
 /// [`openapi_document`]).
 #[derive(OpenApi)]
 #[openapi(
-    info(title = "xdrive fleet coordinator", description = "REST and WebSocket API of the X-drive fleet. Units are in field names (x_m, ttl_ms); the floor frame F is fixed to the field, the robot frame R has +Y to the front and +X to the right, headings are counter-clockwise from F to R. Request bodies are JSON objects and refuse unknown fields. Write routes are rate-limited per client (429 with Retry-After); every route refuses bodies over 16 KiB (413)."),
+    info(title = "xdrive fleet coordinator", description = "REST and WebSocket API of the X-drive fleet. Units are in field names (x_m, ttl_ms); the floor frame F is fixed to the field, the robot frame R has +Y to the front and +X to the right, headings are counter-clockwise from F to R. Request bodies are JSON objects and refuse unknown fields. Write routes are rate-limited per client (429 with Retry-After); every route refuses bodies over 64 KiB (413)."),
     paths(get_robots, get_robot, delete_robot, post_goal, get_goal, delete_goal, post_velocity, post_robot_estop, delete_robot_estop, post_estop, delete_estop, get_fleet, crate::ws::ws_doc, openapi_json, healthz, metrics,
         crate::mission_api::post_mission, crate::mission_api::get_mission, crate::mission_api::delete_mission,
         crate::mission_api::pause_mission, crate::mission_api::resume_mission, crate::mission_api::append_waypoints,
@@ -180,7 +180,7 @@ impl utoipa::Modify for SharedResponses {
                 let mut add = |status: &str, response: ResponseBuilder| {
                     responses.entry(status.to_owned()).or_insert_with(|| response.build().into());
                 };
-                add("413", error("Request body over 16 KiB (`body_too_large`)."));
+                add("413", error("Request body over 64 KiB (`body_too_large`)."));
                 if asks_the_loop {
                     add("503", error("The coordinator is shutting down (`shutting_down`)."));
                 }
