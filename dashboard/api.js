@@ -105,10 +105,9 @@ async function send(method, path, body) {
   const token = getToken();
   if (token) headers.Authorization = `Bearer ${token}`;
   const init = { method, headers, cache: 'no-store' };
-  if (body !== undefined) {
-    headers['Content-Type'] = 'application/json';
-    init.body = JSON.stringify(body);
-  }
+  // Every write says JSON, with a body or without (the coordinator checks it).
+  if (method !== 'GET') headers['Content-Type'] = 'application/json';
+  if (body !== undefined) init.body = JSON.stringify(body);
   return fetch(path, init);
 }
 
@@ -163,6 +162,16 @@ export const Api = {
   sendGoal: (id, goal) => api('POST', `${robotPath(id)}/goal`, goal, `Goal for ${id}`),
   cancelGoal: (id) => api('DELETE', `${robotPath(id)}/goal`, undefined, `Cancel goal of ${id}`),
   velocity: (id, teleop) => api('POST', `${robotPath(id)}/velocity`, teleop, `Velocity for ${id}`),
+  missions: () => api('GET', '/api/missions', undefined, 'Loading the missions'),
+  startMission: (id, waypoints) =>
+    api('POST', `${robotPath(id)}/mission`, { waypoints }, `Mission for ${id}`),
+  appendWaypoints: (id, missionUpdateId, waypoints) =>
+    api('POST', `${robotPath(id)}/mission/waypoints`, { mission_update_id: missionUpdateId, waypoints },
+      `Waypoint for ${id}`),
+  pauseMission: (id) => api('POST', `${robotPath(id)}/mission/pause`, undefined, `Pause mission of ${id}`),
+  resumeMission: (id) => api('POST', `${robotPath(id)}/mission/resume`, undefined, `Resume mission of ${id}`),
+  cancelMission: (id) => api('DELETE', `${robotPath(id)}/mission`, undefined, `Cancel mission of ${id}`),
+  setPose: (id, pose) => api('PUT', `${robotPath(id)}/pose`, pose, `Set pose of ${id}`),
   engageEstop: () => api('POST', '/api/estop', { reason: 'dashboard E-STOP button' }, 'E-stop'),
   releaseEstop: () => api('DELETE', '/api/estop', { reason: 'dashboard release button' }, 'E-stop release'),
 };

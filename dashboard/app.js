@@ -5,7 +5,8 @@
 // ~20 Hz and the table/side panel at ~10 Hz. Messages never touch the DOM directly.
 
 import { Api, ApiError, FleetSocket, adoptTokenFromUrl, formatDetail, formatError, getToken, promptForToken } from './api.js';
-import { Store, goalIsActive } from './store.js';
+import { Store, goalIsActive, missionIsRunning } from './store.js';
+import { MissionsPanel, missionProgress, missionStateText } from './missions.js';
 import { MapView } from './map.js';
 import { RobotTable, estopText, fmtAge, fmtDeg, fmtNum, goalText, stateText } from './table.js';
 import { LivePlot } from './plot.js';
@@ -127,6 +128,98 @@ async function setEstop(engage) {
   }
 }
 
+// ---- missions and the pose reset -------------------------------------------------------
+
+/** Shift-clicks are sent one after the other: each append needs the update id the
+ * previous reply raised, and a second click must not start a second mission. */
+let waypointChain = Promise.resolve();
+function addWaypoint(id, x, y) {
+  waypointChain = waypointChain.then(() => addWaypointNow(id, x, y));
+}
+
+async function addWaypointNow(id, x, y) {
+  const waypoint = { x_m: round(x, 4), y_m: round(y, 4) };
+  const current = store.missionOf(id);
+  const where = `(${waypoint.x_m.toFixed(2)}, ${waypoint.y_m.toFixed(2)}) m`;
+  try {
+    let status;
+    if (missionIsRunning(current)) {
+      status = await Api.appendWaypoints(id, current.mission_update_id + 1, [waypoint]);
+      notify(`Waypoint ${status.waypoints.length} added to ${id}'s mission: ${where}`, 'ok');
+    } else {
+      status = await Api.startMission(id, [waypoint]);
+      notify(`Mission #${status.mission_id} started for ${id}: waypoint 1 at ${where}`, 'ok');
+    }
+    markReachable();
+    store.applyMission(status);
+  } catch (e) {
+    if (e instanceof ApiError && e.status) markReachable();
+    reportError(e, `Waypoint for ${id}`);
+  }
+}
+
+async function missionAction(action) {
+  const id = store.selectedId;
+  if (id === null) {
+    notify('Select a robot first.', 'info');
+    return;
+  }
+  const call = { pause: Api.pauseMission, resume: Api.resumeMission, cancel: Api.cancelMission }[action];
+  const done = { pause: 'paused', resume: 'resumed', cancel: 'canceled' }[action];
+  try {
+    const status = await call(id);
+    markReachable();
+    store.applyMission(status);
+    notify(`Mission #${status.mission_id} of ${id} ${done}.`, 'ok');
+  } catch (e) {
+    if (e instanceof ApiError && e.status) markReachable();
+    reportError(e, `${action[0].toUpperCase()}${action.slice(1)} mission of ${id}`);
+  }
+}
+
+let missionsLoading = false;
+async function loadMissions() {
+  if (missionsLoading) return;
+  missionsLoading = true;
+  try {
+    store.applyMissions(await Api.missions());
+    markReachable();
+  } catch (e) {
+    if (e instanceof ApiError && e.status) {
+      markReachable();
+      reportError(e, 'Loading the missions');
+    }
+    // Network errors: the connection indicator already says "disconnected".
+  } finally {
+    missionsLoading = false;
+  }
+}
+
+async function setPose(ev) {
+  ev.preventDefault();
+  const id = store.selectedId;
+  if (id === null) {
+    notify('Select a robot first, then set its pose.', 'info');
+    return;
+  }
+  const x = Number($('pose-x').value);
+  const y = Number($('pose-y').value);
+  const deg = Number($('pose-heading').value);
+  if (![x, y, deg].every(Number.isFinite) || $('pose-x').value === '' || $('pose-y').value === '') {
+    notify('Set pose: x, y (m) and heading (°) must be numbers.', 'error');
+    return;
+  }
+  const body = { x_m: round(x, 4), y_m: round(y, 4), heading_rad: round((deg * Math.PI) / 180, 5) };
+  try {
+    await Api.setPose(id, body);
+    markReachable();
+    notify(`Pose of ${id} set to (${body.x_m.toFixed(2)}, ${body.y_m.toFixed(2)}) m, ${deg}°`, 'ok');
+  } catch (e) {
+    if (e instanceof ApiError && e.status) markReachable();
+    reportError(e, `Set pose of ${id}`);
+  }
+}
+
 function round(v, digits) {
   const k = 10 ** digits;
   return Math.round(v * k) / k;
@@ -171,6 +264,9 @@ function handleMessage(msg) {
     case 'goal':
       store.applyGoal(msg.goal);
       break;
+    case 'mission':
+      store.applyMission(msg.mission);
+      break;
     case 'estop':
       store.setEstop(!!msg.engaged);
       break;
@@ -212,11 +308,13 @@ window.addEventListener('fleet-token', () => socket.reconnectNow());
 
 const map = new MapView($('map'), store, {
   onGoal: (id, x, y, heading) => sendGoal(id, x, y, heading),
+  onWaypoint: (id, x, y) => addWaypoint(id, x, y),
   onInfo: (text) => notify(text, 'info'),
   readout: $('cursor-readout'),
 });
 const table = new RobotTable($('robot-table'), store);
 const plot = new LivePlot($('plot'), store);
+const missions = new MissionsPanel($('mission-table'), $('missions-empty'), $('mission-counts'), store);
 const teleop = new Teleop(store, socket, {
   onInfo: (text) => notify(text, 'info'),
   onChange: (actions) => renderTeleop(actions),
@@ -233,6 +331,8 @@ store.on('connection', (state) => {
   document.body.classList.toggle('ws-down', state !== 'connected');
 });
 store.on('snapshot', () => document.body.classList.add('has-data'));
+// Every (re)connect: the missions may have changed while the socket was down.
+store.on('snapshot', () => loadMissions());
 
 const estopStateEl = $('estop-state');
 function renderEstop(engaged) {
@@ -248,6 +348,10 @@ renderEstop(store.estopEngaged);
 $('estop').addEventListener('click', () => setEstop(true));
 $('estop-release').addEventListener('click', () => setEstop(false));
 $('cancel-goal').addEventListener('click', cancelGoal);
+$('mission-pause').addEventListener('click', () => missionAction('pause'));
+$('mission-resume').addEventListener('click', () => missionAction('resume'));
+$('mission-cancel').addEventListener('click', () => missionAction('cancel'));
+$('pose-form').addEventListener('submit', setPose);
 $('fit-view').addEventListener('click', () => map.fit());
 
 // Selection.
@@ -260,10 +364,22 @@ function renderSelection(id) {
   document.body.classList.toggle('has-selection', id !== null);
   hintEl.textContent = id === null
     ? 'Click a robot to select it · wheel to zoom · right-drag or shift-drag to pan'
-    : `Click the field to send ${id} a goal (drag to set its heading) · WASD/arrows drive, Q/E turn · Esc deselects`;
+    : `Click the field to send ${id} a goal (drag to set its heading) · shift-click adds a mission waypoint · WASD/arrows drive, Q/E turn · Esc deselects`;
+  $('pose-submit').disabled = id === null;
+  fillPoseForm();
   renderSelected();
 }
 store.on('select', renderSelection);
+
+/** Prefills the pose form with the selected robot's pose (unless the user is typing in it). */
+function fillPoseForm() {
+  const form = $('pose-form');
+  if (form.contains(document.activeElement)) return;
+  const p = store.selected()?.pose;
+  $('pose-x').value = p ? p.x_m.toFixed(3) : '';
+  $('pose-y').value = p ? p.y_m.toFixed(3) : '';
+  $('pose-heading').value = p ? ((p.heading_rad * 180) / Math.PI).toFixed(1) : '0';
+}
 
 function renderTeleop(actions) {
   for (const el of document.querySelectorAll('#teleop-keys [data-key]')) {
@@ -299,7 +415,9 @@ const detail = {
   counters: $('sel-counters'),
   reject: $('sel-reject'),
   odom: $('sel-odom'),
+  mission: $('sel-mission'),
 };
+const missionButtons = { pause: $('mission-pause'), resume: $('mission-resume'), cancel: $('mission-cancel') };
 const motorBars = [...document.querySelectorAll('#sel-motors .bar > i')];
 const motorVals = [...document.querySelectorAll('#sel-motors .val')];
 const lastText = new Map();
@@ -336,6 +454,14 @@ function renderSelected() {
   setText(detail.reject, st && st.last_reject_reason ? st.last_reject_reason : '—');
   const err = r ? r.odomError() : NaN;
   setText(detail.odom, Number.isFinite(err) ? `${(err * 100).toFixed(1)} cm` : r && !r.truth ? 'no ground truth' : '—');
+  const m = r ? store.missionOf(r.id) : null;
+  setText(detail.mission, m ? `#${m.mission_id} ${missionStateText(m)} · ${missionProgress(m)}` : '—');
+  const running = missionIsRunning(m);
+  const canPause = running && m.state !== 'paused';
+  if (missionButtons.pause.disabled !== !canPause) missionButtons.pause.disabled = !canPause;
+  const canResume = !!m && m.state === 'paused';
+  if (missionButtons.resume.disabled !== !canResume) missionButtons.resume.disabled = !canResume;
+  if (missionButtons.cancel.disabled !== !running) missionButtons.cancel.disabled = !running;
   const maxP = st?.config?.max_power || 127;
   for (let i = 0; i < 4; i++) {
     const v = st && Array.isArray(st.motor_powers) ? st.motor_powers[i] : NaN;
@@ -406,6 +532,7 @@ function loop(now) {
   if (now - lastPanel >= 100) {
     lastPanel = now;
     guard('the table', () => table.update());
+    guard('the missions panel', () => missions.update());
     guard('the side panel', () => {
       renderSelected();
       renderCounts();
@@ -440,4 +567,4 @@ Api.fleet()
   });
 
 // Handy for debugging from the console; not used by the page itself.
-window.fleetDashboard = { store, map, table, plot, socket, teleop, getToken };
+window.fleetDashboard = { store, map, table, plot, missions, socket, teleop, getToken };

@@ -15,7 +15,7 @@
 // matters on software-rendered canvases). The rings (held back, target footprints) are
 // one path and one stroke per kind, whatever the number of robots.
 
-import { FLASH_CAP, FLASH_MS, goalIsActive, TRAIL_CAP, wrapAngle } from './store.js';
+import { FLASH_CAP, FLASH_MS, goalIsActive, missionIsRunning, TRAIL_CAP, wrapAngle } from './store.js';
 import { packTrails, STATE_COLORS, strokeTrails } from './trails.js';
 
 const SELECT_COLOR = '#58a6ff';
@@ -27,6 +27,9 @@ export const HELD_COLOR = '#fb923c';
 export const FLASH_COLOR = '#ff3d7f';
 /** A target footprint that would cross the wall (the coordinator refuses it). */
 const BAD_TARGET_COLOR = '#f87171';
+/** The selected robot's mission: its path and numbered waypoints. */
+export const MISSION_COLOR = '#34d399';
+export const MISSION_CURRENT_COLOR = '#fde047';
 const BG = '#0b0f14';
 const FIELD_FILL = '#111821';
 const FIELD_EDGE = '#3b4a5c';
@@ -94,6 +97,7 @@ export class MapView {
    * @param {HTMLCanvasElement} canvas
    * @param {import('./store.js').Store} store
    * @param {{onGoal: (id: string, x: number, y: number, heading: number) => void,
+   *          onWaypoint?: (id: string, x: number, y: number) => void,
    *          onInfo: (text: string) => void, readout?: HTMLElement}} hooks
    */
   constructor(canvas, store, hooks) {
@@ -129,7 +133,8 @@ export class MapView {
     this.lastVersion = -1;
     this.lastDrawAt = -Infinity;
     this.flashDrawn = false; // the last frame drew a flash (so one more clears it)
-    this.gesture = null; // {mode: 'pan'|'goal'|'maybe-pan', ...}
+    this.gesture = null; // {mode: 'pan'|'goal'|'maybe-pan'|'maybe-waypoint', ...}
+    this.missionAttrsKey = null; // what the canvas's data-mission-* attributes say
     this.hoverId = null;
     this.cursor = '';
     this.sprites = new Map(); // robot/ghost bitmaps for the current zoom
@@ -274,6 +279,12 @@ export class MapView {
       const modifier = ev.shiftKey || ev.altKey || ev.ctrlKey || ev.metaKey;
       if (ev.button !== 0 && !panButton) return;
       c.setPointerCapture(ev.pointerId);
+      const onlyShift = ev.shiftKey && !ev.altKey && !ev.ctrlKey && !ev.metaKey;
+      if (!panButton && onlyShift && this.store.selectedId !== null) {
+        // Shift-click: a waypoint for the selected robot's mission; shift-drag still pans.
+        this.gesture = { mode: 'maybe-waypoint', sx, sy, wx, wy, ox: this.ox, oy: this.oy, moved: false, id: ev.pointerId };
+        return;
+      }
       if (panButton || modifier) {
         ev.preventDefault();
         this.gesture = { mode: 'pan', sx, sy, ox: this.ox, oy: this.oy, id: ev.pointerId };
@@ -303,8 +314,8 @@ export class MapView {
       }
       const g = this.gesture;
       if (g && g.id === ev.pointerId) {
-        if (g.mode === 'pan' || g.mode === 'maybe-pan') {
-          if (g.mode === 'maybe-pan' && !g.moved && Math.hypot(sx - g.sx, sy - g.sy) < DRAG_THRESHOLD_PX) return;
+        if (g.mode === 'pan' || g.mode === 'maybe-pan' || g.mode === 'maybe-waypoint') {
+          if (g.mode !== 'pan' && !g.moved && Math.hypot(sx - g.sx, sy - g.sy) < DRAG_THRESHOLD_PX) return;
           g.moved = true;
           this.ox = g.ox + (sx - g.sx);
           this.oy = g.oy + (sy - g.sy);
@@ -337,6 +348,14 @@ export class MapView {
       if (cancelled) return;
       if (g.mode === 'maybe-pan' && !g.moved) {
         this.hooks.onInfo('Select a robot first (click it on the map or in the table), then click the field to send it a goal.');
+      } else if (g.mode === 'maybe-waypoint' && !g.moved) {
+        const robot = this.store.selected();
+        if (!robot) return;
+        if (!this.inField(g.wx, g.wy)) {
+          this.hooks.onInfo(`(${g.wx.toFixed(2)}, ${g.wy.toFixed(2)}) m is outside the field; waypoints must lie inside it.`);
+          return;
+        }
+        this.hooks.onWaypoint?.(robot.id, g.wx, g.wy);
       } else if (g.mode === 'goal') {
         const robot = this.store.selected();
         if (!robot) return;
@@ -597,6 +616,7 @@ export class MapView {
       }
       if (selected && goalIsActive(selected.goal)) this.drawGoal(ctx, selected, true);
     }
+    this.drawMission(ctx, selected);
     if (this.layers.ghosts) this.drawGhosts(ctx, robots);
     if (this.layers.robots) {
       this.drawRobots(ctx, robots, selected);
@@ -637,6 +657,83 @@ export class MapView {
         ctx.fillStyle = '#ffffff';
         ctx.fillText(`heading ${deg.toFixed(0)}°`, sx + 10, sy - 6);
       }
+    }
+  }
+
+  /**
+   * The selected robot's mission: a path from the robot through its waypoints, each a
+   * numbered disc (reached ones dimmed, the current one highlighted). What is drawn is
+   * mirrored in the canvas's `data-mission-*` attributes, for the browser test.
+   */
+  drawMission(ctx, selected) {
+    const m = selected ? this.store.missionOf(selected.id) : null;
+    const wps = m && Array.isArray(m.waypoints) ? m.waypoints : [];
+    const running = missionIsRunning(m);
+    const done = m && m.state === 'succeeded';
+    this.setMissionAttrs(m && wps.length ? {
+      mission: String(m.mission_id),
+      missionState: m.state,
+      missionPoints: String(wps.length),
+      missionCurrent: running ? String(m.current_waypoint + 1) : '',
+    } : null);
+    if (!m || !wps.length) return;
+    // An ended mission's path is shown faint, without a current waypoint.
+    const k = running ? m.current_waypoint : done ? wps.length : 0;
+    ctx.save();
+    ctx.globalAlpha = running ? 1 : 0.4;
+    ctx.lineWidth = 1.5;
+    ctx.strokeStyle = MISSION_COLOR;
+    // Reached stretch dimmed, the rest solid; from the robot to the current waypoint dashed.
+    ctx.beginPath();
+    for (let i = 0; i < wps.length; i++) {
+      const [x, y] = this.toScreen(wps[i].x_m, wps[i].y_m);
+      if (i === 0) ctx.moveTo(x, y);
+      else ctx.lineTo(x, y);
+    }
+    ctx.stroke();
+    if (running && selected.pose && k < wps.length) {
+      const [ax, ay] = this.toScreen(selected.pose.x_m, selected.pose.y_m);
+      const [bx, by] = this.toScreen(wps[k].x_m, wps[k].y_m);
+      ctx.setLineDash([4, 4]);
+      ctx.strokeStyle = MISSION_CURRENT_COLOR;
+      ctx.beginPath();
+      ctx.moveTo(ax, ay);
+      ctx.lineTo(bx, by);
+      ctx.stroke();
+      ctx.setLineDash([]);
+    }
+    ctx.font = `bold 11px ${FONT}`;
+    ctx.textAlign = 'center';
+    ctx.textBaseline = 'middle';
+    for (let i = 0; i < wps.length; i++) {
+      const [x, y] = this.toScreen(wps[i].x_m, wps[i].y_m);
+      const reached = i < k;
+      const current = running && i === k;
+      const base = running ? 1 : 0.4;
+      ctx.globalAlpha = reached ? 0.35 * base : base;
+      ctx.beginPath();
+      ctx.arc(x, y, current ? 10 : 8, 0, Math.PI * 2);
+      ctx.fillStyle = current ? MISSION_CURRENT_COLOR : MISSION_COLOR;
+      ctx.fill();
+      if (current) {
+        ctx.lineWidth = 2;
+        ctx.strokeStyle = '#ffffff';
+        ctx.stroke();
+      }
+      ctx.fillStyle = '#0b0f14';
+      ctx.fillText(String(i + 1), x, y + 0.5);
+    }
+    ctx.restore();
+  }
+
+  setMissionAttrs(attrs) {
+    const key = attrs ? `${attrs.mission}|${attrs.missionState}|${attrs.missionPoints}|${attrs.missionCurrent}` : '';
+    if (key === this.missionAttrsKey) return;
+    this.missionAttrsKey = key;
+    const d = this.canvas.dataset;
+    for (const name of ['mission', 'missionState', 'missionPoints', 'missionCurrent']) {
+      if (attrs) d[name] = attrs[name];
+      else delete d[name];
     }
   }
 

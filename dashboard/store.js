@@ -33,6 +33,20 @@ function goalStage(state) {
   return state === 'accepted' ? 0 : state === 'active' ? 1 : 2;
 }
 
+/** Mission states that still drive (or may resume driving) their robot. */
+const RUNNING_MISSION_STATES = new Set(['accepted', 'active', 'paused']);
+const TERMINAL_MISSION_STATES = new Set(['succeeded', 'aborted', 'canceled', 'preempted']);
+/** Missions kept: the coordinator lists the last 256 ended ones plus the open ones. */
+export const MISSION_CAP = 400;
+
+export function missionIsRunning(m) {
+  return !!m && RUNNING_MISSION_STATES.has(m.state);
+}
+
+export function missionIsTerminal(m) {
+  return !!m && TERMINAL_MISSION_STATES.has(m.state);
+}
+
 export function goalIsActive(goal) {
   return !!goal && !TERMINAL_GOAL_STATES.has(goal.state);
 }
@@ -225,6 +239,10 @@ export class Store extends Emitter {
     this.heldBack = new Set();
     /** Recent contacts, for the map's flashes. */
     this.flashes = new ContactFlashes();
+    /** Missions by id (`MissionStatus` from `GET /api/missions` and `mission` events). */
+    this.missions = new Map();
+    /** Bumped when a mission changes (the missions panel re-renders). */
+    this.missionsVersion = 0;
     /** Bumped on every data change (the map redraws when it moves). */
     this.version = 0;
     /** Bumped when robots are added or removed (the table re-orders rows). */
@@ -433,5 +451,59 @@ export class Store extends Emitter {
 
   selected() {
     return this.selectedId === null ? null : this.robots.get(this.selectedId) ?? null;
+  }
+
+  /** One mission's status (a `mission` event or a REST reply). An older copy (by
+   * `updated_ms`, then `mission_update_id`) than the one kept is ignored. */
+  applyMission(m) {
+    if (!m || typeof m.mission_id !== 'number') return;
+    const old = this.missions.get(m.mission_id);
+    if (old && (old.updated_ms > m.updated_ms
+        || (old.updated_ms === m.updated_ms && old.mission_update_id > m.mission_update_id)
+        || (missionIsTerminal(old) && !missionIsTerminal(m)))) return;
+    this.missions.set(m.mission_id, m);
+    this.trimMissions();
+    this.missionsVersion++;
+    this.version++;
+    this.emit('mission', m);
+  }
+
+  /** The whole list (`GET /api/missions`): replaces what is kept, but keeps a newer copy
+   * that an event brought while the request was in flight. */
+  applyMissions(list) {
+    if (!Array.isArray(list)) return;
+    const next = new Map();
+    for (const m of list) {
+      if (!m || typeof m.mission_id !== 'number') continue;
+      const old = this.missions.get(m.mission_id);
+      next.set(m.mission_id, old && old.updated_ms > m.updated_ms ? old : m);
+    }
+    this.missions = next;
+    this.trimMissions();
+    this.missionsVersion++;
+    this.version++;
+    this.emit('mission', null);
+  }
+
+  trimMissions() {
+    if (this.missions.size <= MISSION_CAP) return;
+    const ended = [...this.missions.values()].filter(missionIsTerminal)
+      .sort((a, b) => a.updated_ms - b.updated_ms);
+    for (const m of ended) {
+      if (this.missions.size <= MISSION_CAP) break;
+      this.missions.delete(m.mission_id);
+    }
+  }
+
+  /** The robot's current mission, else its last one (the highest id), or null. */
+  missionOf(robotId) {
+    let running = null;
+    let last = null;
+    for (const m of this.missions.values()) {
+      if (m.robot_id !== robotId) continue;
+      if (missionIsRunning(m) && (!running || m.mission_id > running.mission_id)) running = m;
+      if (!last || m.mission_id > last.mission_id) last = m;
+    }
+    return running ?? last;
   }
 }

@@ -26,6 +26,16 @@
 //!   coordinator refuses (the footprint across the wall: 409 `target_in_wall`; a target on another goal's
 //!   target: 409) show its message in a toast; a crashed robot removed with
 //!   `DELETE /api/robots/{id}` leaves the store, the table and the map.
+//! - [`dashboard_runs_missions_and_sets_poses`] (issue 14): two shift-clicks on the field
+//!   start a mission for the selected robot and append a waypoint (the coordinator's mission
+//!   has both, update id 1, and no goal came from them); the map draws the numbered path
+//!   (the canvas's `data-mission-*` and the waypoint discs' pixels); *Pause* pauses it and
+//!   the robot's ground truth holds still (< 1 cm over 1 s), *Resume* resumes it, the
+//!   missions panel lists it with its robot, state and `waypoint k of 2 · round 1`; the
+//!   set-pose form is refused while the mission drives (the 409's message in a toast);
+//!   *Cancel mission* cancels it (`canceled` in the fleet, the panel and the map); then the
+//!   form sets the pose: `GET /api/robots/r0` reports it within 1 mm while the ground truth
+//!   stays.
 //!
 //! Without Chromium the tests print one `SKIPPED` line and pass, except when `CI` is set
 //! (see [`tests::browser::browser_available`]).
@@ -95,6 +105,17 @@ async fn dashboard_shows_footprints_contacts_and_avoidance() -> anyhow::Result<(
         return Ok(());
     };
     let outcome = coordination(&mut dashboard).await;
+    dashboard.finish(outcome).await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn dashboard_runs_missions_and_sets_poses() -> anyhow::Result<()> {
+    let Some(mut dashboard) =
+        Dashboard::open("dashboard_runs_missions_and_sets_poses", FleetOptions::default()).await?
+    else {
+        return Ok(());
+    };
+    let outcome = missions(&mut dashboard).await;
     dashboard.finish(outcome).await
 }
 
@@ -357,7 +378,8 @@ const MAP_PROBE: &str = r"
         const hex = (c) => [1, 3, 5].map((i) => parseInt(c.slice(i, i + 2), 16));
         const dash = window.fleetDashboard;
         const map = dash.map;
-        const colors = { flash: hex(mapModule.FLASH_COLOR), held: hex(mapModule.HELD_COLOR) };
+        const colors = { flash: hex(mapModule.FLASH_COLOR), held: hex(mapModule.HELD_COLOR),
+                         mission: hex(mapModule.MISSION_COLOR), current: hex(mapModule.MISSION_CURRENT_COLOR) };
         const device = (x, y) => [Math.round((map.ox + x * map.scale) * map.dpr),
                                   Math.round((map.oy - y * map.scale) * map.dpr)];
         const square = (x, y, halfM) => {
@@ -860,6 +882,323 @@ async fn coordination(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     if let Some(first) = expected.first() {
         println!("  {} expected entries for the refused goals, e.g. {first}", expected.len());
     }
+    Ok(())
+}
+
+/// The waypoints r0's mission gets by shift-clicks: far from where it starts (1.58, 1.58) m,
+/// so that it is still on its way to the first when the test pauses it, and clear of the
+/// other robots and (with its 0.23 m footprint) of the wall.
+const MISSION_WAYPOINTS_M: [(f64, f64); 2] = [(0.4, 0.4), (0.4, 3.2)];
+/// The WebDriver key code of Shift.
+const SHIFT: char = '\u{E008}';
+
+/// The canvas's record of the mission it drew (`data-mission-*` on `#map`).
+async fn drawn_mission(browser: &Browser) -> anyhow::Result<Value> {
+    let script = "return window.__mapProbe.afterFrame(() => {
+        const d = document.getElementById('map').dataset;
+        return { id: d.mission ?? null, state: d.missionState ?? null,
+                 points: d.missionPoints ?? null, current: d.missionCurrent ?? null };
+    });";
+    browser.script(script, Vec::new()).await
+}
+
+/// Polls `GET /api/robots/{id}/mission` until `condition` holds for its body.
+async fn wait_mission(
+    fleet: &TestFleet,
+    id: &str,
+    timeout: Duration,
+    what: &str,
+    condition: impl Fn(&Value) -> bool,
+) -> anyhow::Result<Value> {
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        let reply = fleet.api.get(&format!("/api/robots/{id}/mission")).await?;
+        if reply.status == 200 && condition(&reply.body) {
+            return Ok(reply.body);
+        }
+        if tokio::time::Instant::now() >= deadline {
+            anyhow::bail!(
+                "timed out after {:.2} s waiting for {id}'s mission: {what}; last {} {}",
+                timeout.as_secs_f64(),
+                reply.status,
+                reply.body
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// The missions panel's row of mission `mission_id`, or `None`.
+async fn mission_row(browser: &Browser, mission_id: u64) -> anyhow::Result<Value> {
+    browser
+        .script(
+            "const tr = document.querySelector(`#mission-table tr[data-mission-id=\"${arguments[0]}\"]`);
+             return tr ? { robot: tr.querySelector('.m-robot').textContent,
+                           state: tr.querySelector('.m-state').textContent,
+                           progress: tr.querySelector('.m-progress').textContent } : null;",
+            vec![json!(mission_id)],
+        )
+        .await
+}
+
+async fn wait_mission_row(
+    browser: &Browser,
+    mission_id: u64,
+    what: &str,
+    condition: impl Fn(&Value) -> bool,
+) -> anyhow::Result<Value> {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
+    loop {
+        let row = mission_row(browser, mission_id).await?;
+        if condition(&row) {
+            return Ok(row);
+        }
+        if tokio::time::Instant::now() >= deadline {
+            anyhow::bail!("the missions panel never showed mission {mission_id} {what}: {row}");
+        }
+        tokio::time::sleep(PAGE_POLL).await;
+    }
+}
+
+async fn missions(dashboard: &mut Dashboard) -> anyhow::Result<()> {
+    dashboard.load().await?;
+    let Dashboard { fleet, browser, started } = dashboard;
+    check_eq("the probe", browser.script(MAP_PROBE, Vec::new()).await?, json!(true))?;
+    browser.click(&row("r0")).await?;
+    browser.wait_text("#selected-robot", "r0", Duration::from_secs(2)).await?;
+    check_eq(
+        "the drawn mission before any",
+        drawn_mission(browser).await?["id"].clone(),
+        Value::Null,
+    )?;
+    for button in ["#mission-pause", "#mission-resume", "#mission-cancel"] {
+        let disabled = browser
+            .script("return document.querySelector(arguments[0]).disabled;", vec![json!(button)])
+            .await?;
+        check_eq(&format!("{button} without a mission"), disabled, json!(true))?;
+    }
+
+    // Two shift-clicks: the first starts a mission, the second appends to it.
+    let mut aims = Vec::new();
+    for (x_m, y_m) in MISSION_WAYPOINTS_M {
+        let aim = aim_at(browser, x_m, y_m).await?;
+        browser.key_down(SHIFT).await?;
+        browser.click_at("#map", aim.dx_px, aim.dy_px).await?;
+        browser.release_keys().await?;
+        aims.push(aim);
+        let n = aims.len();
+        wait_mission(fleet, "r0", Duration::from_secs(3), &format!("{n} waypoints"), |m| {
+            m["waypoints"].as_array().is_some_and(|w| w.len() == n)
+        })
+        .await?;
+    }
+    let mission =
+        wait_mission(fleet, "r0", Duration::from_secs(2), "active", |m| m["state"] == "active")
+            .await?;
+    let mission_id = mission["mission_id"].as_u64().context("no mission_id")?;
+    let pixel_m = 1.0 / aims[0].px_per_m;
+    for (i, aim) in aims.iter().enumerate() {
+        let wp = &mission["waypoints"][i];
+        let (x, y) =
+            (wp["x_m"].as_f64().unwrap_or(f64::NAN), wp["y_m"].as_f64().unwrap_or(f64::NAN));
+        anyhow::ensure!(
+            (x - aim.x_m).abs() <= 2.0 * pixel_m && (y - aim.y_m).abs() <= 2.0 * pixel_m,
+            "waypoint {} at ({x}, {y}) m, shift-clicked at ({:.3}, {:.3}) m",
+            i + 1,
+            aim.x_m,
+            aim.y_m
+        );
+    }
+    check_eq(
+        "r0's mission after the second shift-click (update id)",
+        mission["mission_update_id"].clone(),
+        json!(1),
+    )?;
+    // No goal came from the shift-clicks.
+    anyhow::ensure!(fleet.api.goal("r0").await.is_err(), "a shift-click sent r0 a goal");
+    step(started, &format!("mission #{mission_id} by two shift-clicks, active"));
+
+    // The numbered path on the map: the canvas says what it drew, and its pixels agree
+    // (the current waypoint highlighted, the next one in the path's colour).
+    let expected =
+        json!({"id": mission_id.to_string(), "state": "active", "points": "2", "current": "1"});
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
+    loop {
+        let drawn = drawn_mission(browser).await?;
+        if drawn == expected {
+            break;
+        }
+        anyhow::ensure!(
+            tokio::time::Instant::now() < deadline,
+            "the map drew {drawn}, expected {expected}"
+        );
+        tokio::time::sleep(PAGE_POLL).await;
+    }
+    let [(x1, y1), (x2, y2)] = [(aims[0].x_m, aims[0].y_m), (aims[1].x_m, aims[1].y_m)];
+    let current = colour_pixels(browser, "current", (x1, y1), 0.06).await?;
+    let next = colour_pixels(browser, "mission", (x2, y2), 0.06).await?;
+    anyhow::ensure!(
+        current >= 50 && next >= 50,
+        "waypoint discs on the map: {current} px of the current colour at 1, {next} px of the \
+         path colour at 2"
+    );
+    step(
+        started,
+        &format!("map: path of 2 numbered waypoints, current 1 ({current} px, {next} px)"),
+    );
+
+    // Pause: the mission pauses and the robot holds still.
+    browser
+        .wait_script(
+            Duration::from_secs(2),
+            "Pause enabled",
+            "return !document.getElementById('mission-pause').disabled;",
+        )
+        .await?;
+    browser.click("#mission-pause").await?;
+    wait_mission(fleet, "r0", Duration::from_secs(2), "paused", |m| m["state"] == "paused").await?;
+    fleet
+        .wait_truth("r0", Duration::from_secs(3), "r0 stopped", |pose| speed_m_per_s(pose) < 0.01)
+        .await?;
+    let held = fleet.truth("r0").context("r0 has no truth")?;
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    let later = fleet.truth("r0").context("r0 has no truth")?;
+    let drift_m = distance_m(&later, held.x_m, held.y_m);
+    anyhow::ensure!(drift_m < 0.01, "r0 moves while its mission is paused: {drift_m:.4} m in 1 s");
+    wait_mission_row(browser, mission_id, "paused", |row| {
+        row["state"].as_str().is_some_and(|state| state.starts_with("paused"))
+    })
+    .await?;
+    browser
+        .wait_script(
+            Duration::from_secs(2),
+            "Resume enabled, Pause disabled",
+            "return !document.getElementById('mission-resume').disabled
+             && document.getElementById('mission-pause').disabled;",
+        )
+        .await?;
+    step(started, &format!("pause: r0 holds still ({:.1} mm in 1 s)", drift_m * 1000.0));
+
+    // Resume: active again, and r0 drives on.
+    browser.click("#mission-resume").await?;
+    wait_mission(fleet, "r0", Duration::from_secs(2), "active again", |m| m["state"] == "active")
+        .await?;
+    fleet
+        .wait_truth("r0", Duration::from_secs(3), "r0 drives on", |pose| {
+            distance_m(pose, held.x_m, held.y_m) >= 0.05
+        })
+        .await?;
+    let row =
+        wait_mission_row(browser, mission_id, "active", |row| row["state"] == "active").await?;
+    check_eq("the mission row's robot", row["robot"].clone(), json!("r0"))?;
+    let progress = row["progress"].as_str().unwrap_or_default();
+    anyhow::ensure!(
+        progress.starts_with("waypoint ") && progress.contains(" of 2 · round 1"),
+        "the mission row's progress: {progress:?}"
+    );
+    step(started, &format!("resume: active again, panel says {progress:?}"));
+
+    // The pose form is refused while the mission drives r0, with the API's message.
+    browser.click("#pose-submit").await?;
+    let toast =
+        wait_toast(browser, &["Set pose of r0 failed (409"], Duration::from_secs(3)).await?;
+    step(started, &format!("set pose while driving: {toast:?}"));
+
+    // Cancel: canceled in the fleet, in the panel, on the map.
+    browser.click("#mission-cancel").await?;
+    wait_mission(fleet, "r0", Duration::from_secs(2), "canceled", |m| m["state"] == "canceled")
+        .await?;
+    wait_mission_row(browser, mission_id, "canceled", |row| {
+        row["state"].as_str().is_some_and(|state| state.starts_with("canceled"))
+    })
+    .await?;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
+    while drawn_mission(browser).await?["state"] != "canceled" {
+        anyhow::ensure!(
+            tokio::time::Instant::now() < deadline,
+            "the map never drew the mission canceled"
+        );
+        tokio::time::sleep(PAGE_POLL).await;
+    }
+    browser
+        .wait_script(
+            Duration::from_secs(2),
+            "the mission buttons disabled",
+            "return ['mission-pause', 'mission-resume', 'mission-cancel']
+             .every((id) => document.getElementById(id).disabled);",
+        )
+        .await?;
+    step(started, "cancel: canceled in the fleet, the panel and the map");
+
+    // Set pose from the form: the odometry pose jumps there, the ground truth stays.
+    let still = fleet
+        .wait_truth("r0", Duration::from_secs(3), "r0 stopped", |pose| speed_m_per_s(pose) < 0.005)
+        .await?;
+    wait_until(Duration::from_secs(3), "r0's odometry says it stands still", || {
+        fleet.status("r0").is_some_and(|status| motors_off(&status))
+    })
+    .await?;
+    let (target_x, target_y, target_deg) = (still.x_m + 0.3, still.y_m + 0.2, 30.0_f64);
+    browser
+        .script(
+            "const [x, y, h] = arguments;
+             document.getElementById('pose-x').value = String(x);
+             document.getElementById('pose-y').value = String(y);
+             document.getElementById('pose-heading').value = String(h);
+             return true;",
+            vec![
+                json!((target_x * 1000.0).round() / 1000.0),
+                json!((target_y * 1000.0).round() / 1000.0),
+                json!(target_deg),
+            ],
+        )
+        .await?;
+    let (target_x, target_y) =
+        ((target_x * 1000.0).round() / 1000.0, (target_y * 1000.0).round() / 1000.0);
+    browser.click("#pose-submit").await?;
+    wait_toast(browser, &["Pose of r0 set to"], Duration::from_secs(3)).await?;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
+    let view = loop {
+        let view = fleet.api.robot("r0").await?;
+        if let Some(pose) = &view.pose
+            && distance_m(pose, target_x, target_y) <= 0.001
+        {
+            break view;
+        }
+        anyhow::ensure!(
+            tokio::time::Instant::now() < deadline,
+            "GET /api/robots/r0 pose never reached ({target_x}, {target_y}) m: {:?}",
+            view.pose
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    let pose = view.pose.context("no pose")?;
+    let heading_err = (pose.heading_rad - target_deg.to_radians()).abs();
+    anyhow::ensure!(heading_err < 0.01, "pose heading {} rad, set {target_deg}°", pose.heading_rad);
+    let truth = fleet.truth("r0").context("r0 has no truth")?;
+    let truth_moved_m = distance_m(&truth, still.x_m, still.y_m);
+    anyhow::ensure!(
+        truth_moved_m < 0.005,
+        "the ground truth moved {truth_moved_m:.4} m with the pose reset"
+    );
+    step(
+        started,
+        &format!(
+            "set pose: r0's pose at ({:.3}, {:.3}) m, truth moved {:.1} mm",
+            pose.x_m,
+            pose.y_m,
+            truth_moved_m * 1000.0
+        ),
+    );
+
+    // The refused pose reset is a 409, which Chrome logs as a failed load (SEVERE): that
+    // one is expected; anything else fails.
+    let (expected, others): (Vec<LogEntry>, Vec<LogEntry>) =
+        browser.log().await?.into_iter().partition(|entry| {
+            entry.message.contains("/api/robots/r0/pose") && entry.message.contains("409")
+        });
+    assert_clean_log(others, "at the end")?;
+    check_eq("failed loads logged for the refused pose reset", expected.len(), 1)?;
     Ok(())
 }
 
