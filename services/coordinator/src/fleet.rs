@@ -841,6 +841,7 @@ impl Fleet {
     fn send_stop(&mut self, robot_id: &RobotId, now_ms: u64, effects: &mut Vec<Effect>) {
         if let Some(entry) = self.robots.get_mut(robot_id) {
             entry.commanded_m_per_s = None;
+            entry.in_moving_traffic = false;
             if entry.held_back {
                 entry.held_back = false;
                 effects.push(Effect::Broadcast(FleetEvent::HeldBack {

@@ -5,8 +5,6 @@
 
 use drive::envelope::{max_speed_along, omega_headroom_rad_per_s};
 use drive::{GoalPhase, Observation, Pose2};
-use std::collections::BTreeSet;
-
 use proto::{
     FleetEvent, Frame, GoalState, MissionState, Pose, RobotId, RobotState, TeleopRequest,
     VelocityGoal,
@@ -76,27 +74,25 @@ impl Fleet {
                 entry.parked = Parked::At([pose.x_m, pose.y_m]);
             }
         }
-        // Robots parked by their last goal that may make way: online, commandable, idle.
-        let make_way: BTreeSet<RobotId> = self
+        // Robots parked by their last goal that may make way (online, commandable, idle), in
+        // the order of `self.robots`.
+        let may_make_way: Vec<bool> = self
             .robots
             .iter()
-            .filter(|(id, entry)| {
+            .map(|(id, entry)| {
                 self.config.avoidance.make_way
                     && matches!(entry.parked, Parked::At(_))
                     && entry.teleop.is_none()
                     && entry.goal.as_ref().is_none_or(|record| record.tracker.is_none())
-                    && entry.mission.and_then(|id| self.missions.get(&id)).is_none_or(|record| {
-                        !matches!(
-                            record.status.state,
-                            MissionState::Accepted | MissionState::Active | MissionState::Paused
-                        )
-                    })
+                    && entry
+                        .mission
+                        .and_then(|id| self.missions.get(&id))
+                        .is_none_or(|record| record.status.state.is_terminal())
                     && entry.state == RobotState::Online
                     && self.commandable(id).is_ok()
             })
-            .map(|(id, _)| id.clone())
             .collect();
-        for (robot_id, entry) in &mut self.robots {
+        for ((robot_id, entry), may_make_way) in self.robots.iter_mut().zip(may_make_way) {
             let Some(pose) = entry.pose.as_ref() else { continue };
             let limits = entry.limits(&controller);
             let here = only.is_none_or(|only| only == robot_id);
@@ -200,7 +196,7 @@ impl Fleet {
                     let asked = floor_velocity(&request, pose);
                     (Role::Teleop, asked, asked, request.omega_rad_per_s)
                 } else if here
-                    && make_way.contains(robot_id)
+                    && may_make_way
                     && let Parked::At(spot_m) = entry.parked
                 {
                     let back = return_velocity(spot_m, pose);
