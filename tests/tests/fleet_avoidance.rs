@@ -6,9 +6,8 @@
 //! a robot, a fleet with a slower and a larger robot works, and with avoidance turned off
 //! the same swaps collide, counted, which shows that the contact detector sees them.
 //!
-//! The success share asserted for the 100 rounds of random goals is what the fleet reaches
-//! today (printed by the test, 97.6 % for this seed), not the 99 % it should: see README, "Collisions
-//! and collision avoidance".
+//! Parked robots make way for goal-driven ones, and move their spots off new targets; over
+//! 100 rounds of random goals at least 99 % succeed (printed by the test).
 
 use std::f64::consts::PI;
 
@@ -185,7 +184,7 @@ fn sixteen_robots_through_a_hundred_rounds_of_random_goals_never_touch() -> anyh
         100.0 * share,
         fleet.min_gap_m()
     );
-    assert!(share >= 0.97, "only {:.1} % succeeded", 100.0 * share);
+    assert!(share >= 0.99, "only {:.1} % succeeded", 100.0 * share);
     assert!(timed_out * 100 <= total, "{timed_out} of {total} goals timed out");
     Ok(())
 }
@@ -331,4 +330,46 @@ fn a_row_of_robots_never_driven_is_gone_round_and_none_of_them_moves() -> anyhow
     }
     assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
     Ok(())
+}
+
+/// Drives `r1` to `spot` (it parks there), then gives `r0` the target `target`, whose
+/// footprint overlaps `r1`'s spot: `r1` moves its spot off the target, and `r0` gets there.
+fn parked_robot_clears_a_target(spot: (f64, f64), target: (f64, f64)) -> anyhow::Result<()> {
+    let robots = vec![
+        VirtualRobotSpec::new(0, Pose2::new(0.8, CENTER_M, 0.0), 3)?,
+        VirtualRobotSpec::new(1, Pose2::new(2.0, 1.0, 0.0), 3)?,
+    ];
+    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
+    let (r0, r1) = (RobotId::new("r0")?, RobotId::new("r1")?);
+    fleet.set_goal(&r1, goal(spot.0, spot.1, 0.0))?;
+    fleet.run_until(20.0, |fleet| fleet.goal(&r1).is_some_and(|g| g.state.is_terminal()));
+    assert_eq!(fleet.goal(&r1).map(|g| g.state), Some(GoalState::Succeeded));
+    fleet.set_goal(&r0, goal(target.0, target.1, 0.0))?;
+    let ended =
+        fleet.run_until(30.0, |fleet| fleet.goal(&r0).is_some_and(|g| g.state.is_terminal()));
+    assert!(ended);
+    let status = fleet.goal(&r0).expect("goal");
+    fleet.run_until(SETTLE_S, |_| false);
+    let parked = fleet.truth(&r1);
+    let apart_m = (parked.x_m - target.0).hypot(parked.y_m - target.1);
+    let moved_m = (parked.x_m - spot.0).hypot(parked.y_m - spot.1);
+    println!(
+        "target {target:?} next to a parked robot at {spot:?}: {:?}; the parked robot moved \
+         {moved_m:.3} m, to {apart_m:.3} m from the target",
+        status.state
+    );
+    assert_eq!(status.state, GoalState::Succeeded, "{:?}", status.reason);
+    // Clear of the target (two footprints and both margins), and not sent far.
+    assert!(apart_m >= 0.51, "the parked robot stays {apart_m:.3} m from the target");
+    assert!(moved_m < 0.6, "the parked robot was sent {moved_m:.3} m away");
+    assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
+    Ok(())
+}
+
+#[test]
+fn a_parked_robot_on_a_new_target_moves_its_spot_off_it() -> anyhow::Result<()> {
+    // In the open: straight away from the target.
+    parked_robot_clears_a_target((2.0, CENTER_M), (1.7, CENTER_M))?;
+    // In a corner, where straight away is the wall: round the target instead.
+    parked_robot_clears_a_target((FIELD_M - 0.3, FIELD_M - 0.3), (FIELD_M - 0.3, FIELD_M - 0.6))
 }

@@ -625,7 +625,7 @@ fn random_missions_on_a_virtual_fleet_end_once() -> anyhow::Result<()> {
         total - canceled,
         100.0 * share
     );
-    assert!(share >= 0.4, "only {:.1} % of the missions not canceled succeeded", 100.0 * share);
+    assert!(share >= 0.8, "only {:.1} % of the missions not canceled succeeded", 100.0 * share);
     // Known: the avoidance lets two robots touch (≈ 0.1 m/s) in 2 of the 200 release rounds
     // (seeds 34, 153); more than 2 % of rounds is a regression.
     assert!(

@@ -320,6 +320,10 @@ impl Fleet {
             && state != MissionState::Preempted
             && let Some(robot_id) = robot_id
         {
+            // Like a goal's end: it parks where it comes to rest, and may then make way.
+            if let Some(entry) = self.robots.get_mut(&robot_id) {
+                entry.parked = super::Parked::WhenAtRest;
+            }
             self.send_stop(&robot_id, now_ms, effects);
         }
         self.prune_missions();
@@ -641,7 +645,7 @@ impl Fleet {
         dt_s: f64,
         now_ms: u64,
         effects: &mut Vec<Effect>,
-    ) -> Option<(drive::Twist, f64, Option<Finish>)> {
+    ) -> Option<MissionDrive> {
         let record = missions.get_mut(&mission_id?)?;
         if !matches!(record.status.state, MissionState::Accepted | MissionState::Active) {
             return None;
@@ -664,8 +668,27 @@ impl Fleet {
             record.status.updated_ms = now_ms;
             effects.push(Effect::Broadcast(FleetEvent::Mission { mission: record.status.clone() }));
         }
-        Some((step.command_floor, step.distance_m, step.finished))
+        let target_m =
+            core.waypoints().get(core.current()).map(|waypoint| [waypoint.x_m, waypoint.y_m]);
+        Some(MissionDrive {
+            command: step.command_floor,
+            distance_m: step.distance_m,
+            target_m,
+            finished: step.finished,
+        })
     }
+}
+
+/// What one step of a robot's running mission asks for.
+pub(super) struct MissionDrive {
+    /// Floor-frame velocity toward the current waypoint.
+    pub(super) command: drive::Twist,
+    /// Distance to the current waypoint, m.
+    pub(super) distance_m: f64,
+    /// The current waypoint's position (floor frame, m), where the robot is headed.
+    pub(super) target_m: Option<[f64; 2]>,
+    /// Set on the step where the mission's driving ended.
+    pub(super) finished: Option<Finish>,
 }
 
 /// `x_m` in `[0, width]` and `y_m` in `[0, height]` (422 `invalid_goal` otherwise).

@@ -10,6 +10,7 @@ use proto::{
     VelocityGoal,
 };
 
+use super::missions::MissionDrive;
 use super::{Effect, Fleet, Parked, RobotLimits};
 use crate::avoidance::{PlanAgent, Role};
 use crate::mission::Finish;
@@ -122,8 +123,8 @@ impl Fleet {
                     matches!(record.status.state, MissionState::Accepted | MissionState::Active)
                 });
             let (role, preferred, direct, omega) =
-                if let Some((command, distance_m, finish)) = mission {
-                    if let Some(finish) = finish {
+                if let Some(MissionDrive { command, distance_m, target_m, finished }) = mission {
+                    if let Some(finish) = finished {
                         if let Some(mission_id) = entry.mission {
                             ended_missions.push((mission_id, finish));
                         }
@@ -134,6 +135,7 @@ impl Fleet {
                         horizon_s = horizon_s.min(MIN_GOAL_HORIZON_S.max(distance_m / speed));
                     }
                     let preferred = [command.vx_m_per_s, command.vy_m_per_s];
+                    target = target_m;
                     (Role::Goal, preferred, preferred, command.omega_rad_per_s)
                 } else if mission_running {
                     // Another robot's step (`only`): it keeps its last command in the plan.
@@ -199,7 +201,7 @@ impl Fleet {
                     && may_make_way
                     && let Parked::At(spot_m) = entry.parked
                 {
-                    let back = return_velocity(spot_m, pose);
+                    let back = return_velocity(spot_m, [pose.x_m, pose.y_m]);
                     (Role::Parked, back, back, 0.0)
                 } else {
                     (Role::Obstacle, [0.0, 0.0], [0.0, 0.0], 0.0)
@@ -241,6 +243,7 @@ impl Fleet {
 
         if self.config.avoidance.enabled {
             self.route_round_standing(&ids, &mut agents, &targets);
+            self.make_room(&ids, &mut agents, &targets);
         }
 
         let only_idx = match only {
@@ -388,6 +391,170 @@ impl Fleet {
     }
 }
 
+impl Fleet {
+    /// Parked robots that are in a goal-driven robot's way step aside, through the same
+    /// avoidance step as every other move:
+    /// - a parked robot whose spot is on a goal-driven robot's target (its footprint and both
+    ///   margins) moves its spot to the nearest clear point round that target, within the
+    ///   field, and parks there;
+    /// - a parked robot that a goal-driven robot is held back against (rims within
+    ///   [`PRESSED_GAP_M`], heading into it) steps sideways off that robot's line, and comes
+    ///   back to its spot once it is free to.
+    ///
+    /// ORCA alone does not do the second: it reacts to velocities, and a robot held back
+    /// against a parked one has none.
+    fn make_room(
+        &mut self,
+        ids: &[RobotId],
+        agents: &mut [PlanAgent],
+        targets: &[Option<[f64; 2]>],
+    ) {
+        let margin_m = self.config.avoidance.safety_margin_m;
+        let field = self.config.field;
+        let driven: Vec<usize> = (0..agents.len())
+            .filter(|idx| {
+                let agent = &agents[*idx];
+                agent.role == Role::Goal
+                    && agent.preferred_m_per_s[0].hypot(agent.preferred_m_per_s[1]) > 0.0
+            })
+            .collect();
+        if driven.is_empty() {
+            return;
+        }
+        // Where the goal-driven robots are headed, with their footprints.
+        let aims: Vec<([f64; 2], f64, [f64; 2])> = driven
+            .iter()
+            .filter_map(|idx| {
+                targets[*idx].map(|target_m| {
+                    (target_m, agents[*idx].radius_m, agents[*idx].preferred_m_per_s)
+                })
+            })
+            .collect();
+        for idx in 0..agents.len() {
+            if agents[idx].role != Role::Parked {
+                continue;
+            }
+            let me = agents[idx];
+            let Some(entry) = self.robots.get_mut(&ids[idx]) else { continue };
+            let Parked::At(spot_m) = entry.parked else { continue };
+            let spot_m = clear_spot(spot_m, me.radius_m, margin_m, &aims, field);
+            entry.parked = Parked::At(spot_m);
+            let mut preferred = return_velocity(spot_m, me.position_m);
+            for &other in &driven {
+                let pusher = &agents[other];
+                let offset = [
+                    me.position_m[0] - pusher.position_m[0],
+                    me.position_m[1] - pusher.position_m[1],
+                ];
+                let gap_m = offset[0].hypot(offset[1]) - me.radius_m - pusher.radius_m;
+                let wanted = pusher.preferred_m_per_s;
+                let wanted_speed = wanted[0].hypot(wanted[1]);
+                let moving = pusher.velocity_m_per_s[0].hypot(pusher.velocity_m_per_s[1]);
+                let into = (offset[0] * wanted[0] + offset[1] * wanted[1])
+                    / (wanted_speed * offset[0].hypot(offset[1]).max(1e-9));
+                if gap_m > PRESSED_GAP_M || into < PRESSED_COS || moving > HELD_SHARE * wanted_speed
+                {
+                    continue;
+                }
+                let unit = [wanted[0] / wanted_speed, wanted[1] / wanted_speed];
+                let along = offset[0] * unit[0] + offset[1] * unit[1];
+                let lateral = [offset[0] - along * unit[0], offset[1] - along * unit[1]];
+                let lateral_m = lateral[0].hypot(lateral[1]);
+                let side = if lateral_m > 1e-3 {
+                    [lateral[0] / lateral_m, lateral[1] / lateral_m]
+                } else {
+                    left_of(wanted)
+                };
+                // The side with room to step to, within the field.
+                let inset_m = me.radius_m + margin_m;
+                let has_room = |side: [f64; 2]| {
+                    let to = [
+                        me.position_m[0] + side[0] * STEP_ASIDE_M,
+                        me.position_m[1] + side[1] * STEP_ASIDE_M,
+                    ];
+                    (inset_m..=field.width_m - inset_m).contains(&to[0])
+                        && (inset_m..=field.height_m - inset_m).contains(&to[1])
+                };
+                let Some(side) =
+                    [side, [-side[0], -side[1]]].into_iter().find(|side| has_room(*side))
+                else {
+                    continue;
+                };
+                preferred = [side[0] * RETURN_MAX_M_PER_S, side[1] * RETURN_MAX_M_PER_S];
+            }
+            agents[idx].preferred_m_per_s = preferred;
+        }
+    }
+}
+
+/// `spot_m` itself when a parked robot of `radius_m` there keeps clear (footprints and both
+/// margins) of every `aims` entry (target, its robot's radius, that robot's preferred
+/// velocity); else the nearest point round the first target it is on, tried in steps of 30°
+/// from straight away from it, that is within the field and clear of every target (or, if
+/// none is, the one straight away).
+fn clear_spot(
+    spot_m: [f64; 2],
+    radius_m: f64,
+    margin_m: f64,
+    aims: &[([f64; 2], f64, [f64; 2])],
+    field: proto::FieldInfo,
+) -> [f64; 2] {
+    let clear_of = |other_radius_m: f64| radius_m + other_radius_m + 2.0 * margin_m;
+    let is_clear = |point: [f64; 2]| {
+        aims.iter().all(|(target_m, other_radius_m, _)| {
+            (point[0] - target_m[0]).hypot(point[1] - target_m[1]) >= clear_of(*other_radius_m)
+        })
+    };
+    if is_clear(spot_m) {
+        return spot_m;
+    }
+    let Some((target_m, other_radius_m, wish)) =
+        aims.iter().copied().find(|(target_m, other_radius_m, _)| {
+            (spot_m[0] - target_m[0]).hypot(spot_m[1] - target_m[1]) < clear_of(*other_radius_m)
+        })
+    else {
+        return spot_m;
+    };
+    let away = [spot_m[0] - target_m[0], spot_m[1] - target_m[1]];
+    let away_m = away[0].hypot(away[1]);
+    let base = if away_m > 1e-6 { [away[0] / away_m, away[1] / away_m] } else { left_of(wish) };
+    let distance_m = clear_of(other_radius_m) + ROUTE_ALLOWANCE_M;
+    let inset_m = radius_m + margin_m;
+    let within = |value: f64, extent: f64| value.clamp(inset_m, (extent - inset_m).max(inset_m));
+    let candidate = |step: i32| {
+        let (sin, cos) = (f64::from(step) * SPOT_STEP_RAD).sin_cos();
+        let direction = [cos * base[0] - sin * base[1], sin * base[0] + cos * base[1]];
+        [
+            within(target_m[0] + direction[0] * distance_m, field.width_m),
+            within(target_m[1] + direction[1] * distance_m, field.height_m),
+        ]
+    };
+    [0, 1, -1, 2, -2, 3, -3, 4, -4, 5, -5, 6]
+        .into_iter()
+        .map(candidate)
+        .find(|point| is_clear(*point))
+        .unwrap_or_else(|| candidate(0))
+}
+
+/// The angle between the spots [`clear_spot`] tries, rad (30°).
+const SPOT_STEP_RAD: f64 = std::f64::consts::PI / 6.0;
+
+/// The unit vector a quarter turn left of `v` (zero for zero).
+fn left_of(v: [f64; 2]) -> [f64; 2] {
+    let norm = v[0].hypot(v[1]);
+    if norm > 0.0 { [-v[1] / norm, v[0] / norm] } else { [0.0, 0.0] }
+}
+
+/// A goal-driven robot this close to a parked one (rim to rim, m), heading into it
+/// (the cosine of the angle between its wish and the line to the parked robot is at least
+/// [`PRESSED_COS`]) and moving at most [`HELD_SHARE`] of what it wishes, is held back against
+/// it: the parked robot steps aside.
+const PRESSED_GAP_M: f64 = 0.12;
+const PRESSED_COS: f64 = 0.5;
+const HELD_SHARE: f64 = 0.5;
+/// How far a parked robot must be able to step aside within the field, m.
+const STEP_ASIDE_M: f64 = 0.15;
+
 /// Slower than this, a robot is at rest, m/s.
 const AT_REST_M_PER_S: f64 = 0.01;
 /// How fast a parked robot that made way comes back to its spot: proportional to the
@@ -395,9 +562,9 @@ const AT_REST_M_PER_S: f64 = 0.01;
 const RETURN_GAIN_PER_S: f64 = 2.0;
 const RETURN_MAX_M_PER_S: f64 = 0.3;
 
-/// The velocity that brings a parked robot at `pose` back to `spot_m`.
-fn return_velocity(spot_m: [f64; 2], pose: &Pose) -> [f64; 2] {
-    let back = [spot_m[0] - pose.x_m, spot_m[1] - pose.y_m];
+/// The velocity that brings a parked robot at `position_m` back to `spot_m`.
+fn return_velocity(spot_m: [f64; 2], position_m: [f64; 2]) -> [f64; 2] {
+    let back = [spot_m[0] - position_m[0], spot_m[1] - position_m[1]];
     let distance_m = back[0].hypot(back[1]);
     if distance_m <= AT_REST_M_PER_S / RETURN_GAIN_PER_S {
         return [0.0, 0.0];
@@ -467,6 +634,47 @@ fn floor_velocity(request: &TeleopRequest, pose: &Pose) -> [f64; 2] {
                 cos * request.vx_m_per_s - sin * request.vy_m_per_s,
                 sin * request.vx_m_per_s + cos * request.vy_m_per_s,
             ]
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FIELD: proto::FieldInfo = proto::FieldInfo { width_m: 3.66, height_m: 3.66 };
+
+    fn gap_m(a: [f64; 2], b: [f64; 2]) -> f64 {
+        (a[0] - b[0]).hypot(a[1] - b[1])
+    }
+
+    #[test]
+    fn a_spot_clear_of_every_target_stays() {
+        let aims = [([1.0, 1.0], 0.23, [0.3, 0.0])];
+        assert_eq!(clear_spot([2.0, 1.0], 0.23, 0.03, &aims, FIELD), [2.0, 1.0]);
+        assert_eq!(clear_spot([2.0, 1.0], 0.23, 0.03, &[], FIELD), [2.0, 1.0]);
+    }
+
+    #[test]
+    fn a_spot_on_a_target_moves_straight_away_just_clear_of_it() {
+        let aims = [([1.5, 1.5], 0.23, [0.3, 0.0])];
+        let moved = clear_spot([1.8, 1.5], 0.23, 0.03, &aims, FIELD);
+        assert!((gap_m(moved, [1.5, 1.5]) - (0.46 + 0.06 + ROUTE_ALLOWANCE_M)).abs() < 1e-9);
+        assert!((moved[1] - 1.5).abs() < 1e-9 && moved[0] > 1.8, "{moved:?}");
+        // Exactly on it: to the left of where that robot is headed.
+        let moved = clear_spot([1.5, 1.5], 0.23, 0.03, &aims, FIELD);
+        assert!(moved[1] > 1.9 && (moved[0] - 1.5).abs() < 1e-9, "{moved:?}");
+    }
+
+    #[test]
+    fn in_a_corner_the_spot_goes_round_the_target_and_stays_on_the_field() {
+        let target = [3.36, 3.06];
+        let aims = [([3.36, 3.06], 0.23, [0.0, 0.3]), ([2.5, 3.3], 0.23, [0.3, 0.0])];
+        let moved = clear_spot([3.36, 3.36], 0.23, 0.03, &aims, FIELD);
+        assert!(gap_m(moved, target) >= 0.52, "{moved:?}");
+        assert!(gap_m(moved, [2.5, 3.3]) >= 0.52, "{moved:?}");
+        for value in moved {
+            assert!((0.26..=3.40).contains(&value), "{moved:?} leaves the field");
         }
     }
 }
