@@ -9,8 +9,9 @@ use proto::{GoalState, RobotId};
 use super::{Effect, Fleet, FleetError};
 
 impl Fleet {
-    /// Engages or releases robot `robot_id`'s own e-stop (its `…/estop` key). Engaging aborts
-    /// its active goal and pauses its running mission (reason `estop`, resumed only when
+    /// Engages or releases robot `robot_id`'s own e-stop (its `…/estop` key). Engaging ends
+    /// its teleop command, aborts its active goal and pauses its running mission (reason
+    /// `estop`, resumed only when
     /// asked); the coordinator then holds the stop (re-announced by the event loop,
     /// see [`Fleet::robot_estops`]) until it is released here. Releasing also clears a stop
     /// engaged by someone else over zenoh. Replies with the new state.
@@ -30,6 +31,8 @@ impl Fleet {
         entry.estop_engaged = engaged;
         let mut effects = vec![Effect::SendRobotEstop(robot_id.clone(), engaged)];
         if engaged {
+            // As the fleet e-stop does: a teleop command must not resume on release.
+            self.stop_teleop(robot_id, now_ms, &mut effects);
             self.end_goal(
                 robot_id,
                 GoalState::Aborted,
@@ -198,6 +201,29 @@ mod tests {
             fleet.set_robot_estop(&id("ghost"), true, 60),
             Err(FleetError::UnknownRobot(_))
         ));
+    }
+
+    #[test]
+    fn a_robot_estop_ends_teleop_so_that_it_never_resumes_on_release() {
+        let mut fleet = fleet_with_r0();
+        let long = TeleopRequest { ttl_ms: 5_000, ..teleop() };
+        fleet.teleop(&id("r0"), long, 10).expect("teleop");
+        let (_, effects) = fleet.set_robot_estop(&id("r0"), true, 20).expect("known");
+        let stop = |effects: &[Effect]| {
+            effects.iter().any(|e| matches!(e, Effect::SendVelocity(_, v) if v.vx_m_per_s == 0.0))
+        };
+        assert!(stop(&effects), "the teleop gets one stop: {effects:?}");
+        let moving = |effects: &[Effect]| {
+            effects.iter().any(|e| {
+                matches!(e, Effect::SendVelocity(_, v)
+                    if v.vx_m_per_s != 0.0 || v.vy_m_per_s != 0.0 || v.omega_rad_per_s != 0.0)
+            })
+        };
+        let held = fleet.tick(45, 0.025);
+        assert!(!moving(&held), "nothing drives an e-stopped robot: {held:?}");
+        fleet.set_robot_estop(&id("r0"), false, 60).expect("known");
+        let released = fleet.tick(85, 0.025);
+        assert!(!moving(&released), "the teleop from before the e-stop resumed: {released:?}");
     }
 
     #[test]
