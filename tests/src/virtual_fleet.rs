@@ -113,6 +113,8 @@ struct VirtualRobot {
     contacts_total: u64,
     contacts: Vec<Contact>,
     last_status_loop: Option<u64>,
+    /// The last velocity goal the coordinator sent it, and the loop it was sent in.
+    last_sent: Option<(u64, VelocityGoal)>,
 }
 
 /// Loops between two periodic statuses (the robot service's 2 Hz).
@@ -163,6 +165,7 @@ impl VirtualFleet {
                 contacts_total: 0,
                 contacts: Vec::new(),
                 last_status_loop: None,
+                last_sent: None,
             });
         }
         let mut virtual_fleet = Self {
@@ -338,6 +341,25 @@ impl VirtualFleet {
         self.apply(effects);
     }
 
+    /// `POST`/`DELETE /api/robots/{id}/estop`; the new state.
+    pub fn set_robot_estop(&mut self, id: &RobotId, engaged: bool) -> Result<bool, FleetError> {
+        let (engaged, effects) = self.fleet.set_robot_estop(id, engaged, self.now_ms())?;
+        self.apply(effects);
+        Ok(engaged)
+    }
+
+    /// The last velocity goal the coordinator sent robot `id`, and the loop it was sent in
+    /// ([`VirtualFleet::loops`] at the time). Panics for an unknown id (a test bug).
+    pub fn last_sent(&self, id: &RobotId) -> Option<&(u64, VelocityGoal)> {
+        self.robots[self.index(id)].last_sent.as_ref()
+    }
+
+    /// The true speed of robot `id` over the floor, m/s. Panics for an unknown id.
+    pub fn truth_speed_m_per_s(&self, id: &RobotId) -> f64 {
+        let twist = self.world.robot(self.index(id)).truth_twist_floor();
+        twist.vx_m_per_s.hypot(twist.vy_m_per_s)
+    }
+
     /// The coordinator's fleet core.
     pub fn fleet(&self) -> &Fleet {
         &self.fleet
@@ -395,6 +417,7 @@ impl VirtualFleet {
             match effect {
                 Effect::SendVelocity(robot_id, goal) => {
                     if let Some(idx) = self.robots.iter().position(|robot| robot.id == robot_id) {
+                        self.robots[idx].last_sent = Some((self.loops, goal.clone()));
                         self.outgoing.push((idx, goal));
                     }
                 }
