@@ -74,3 +74,13 @@ pub fn speed_m_per_s(pose: &proto::Pose) -> f64 {
 pub fn motors_off(status: &proto::RobotStatus) -> bool {
     status.motor_powers.iter().all(|power| *power == 0.0)
 }
+
+/// This process's resident set size now (`VmRSS` of `/proc/self/status`), KiB.
+pub fn rss_kib() -> anyhow::Result<u64> {
+    let status = std::fs::read_to_string("/proc/self/status")?;
+    status
+        .lines()
+        .find_map(|line| line.strip_prefix("VmRSS:"))
+        .and_then(|rest| rest.trim().trim_end_matches("kB").trim().parse().ok())
+        .ok_or_else(|| anyhow::anyhow!("no VmRSS in /proc/self/status"))
+}
