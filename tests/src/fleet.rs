@@ -23,7 +23,7 @@ use serde_json::Value;
 use sim_agent::{SharedWorld, WorldConfig};
 use tokio_util::sync::CancellationToken;
 
-use crate::robots::{RobotHandle, SimRobotOptions, spawn_sim_robot_with};
+use crate::robots::{RobotHandle, RobotSession, SimRobotOptions, spawn_sim_robot_with};
 use crate::wait::{POLL_INTERVAL, wait_until, within};
 use crate::{TestNet, Watch};
 
@@ -51,6 +51,9 @@ pub struct TestFleet {
     world_stop: CancellationToken,
     world_task: Option<tokio::task::JoinHandle<()>>,
     clock_offsets_ms: BTreeMap<String, i64>,
+    /// The client session every robot shares, when [`FleetOptions::shared_robot_session`].
+    robot_session: Option<zenoh::Session>,
+    field_m: f64,
 }
 
 /// Options of a test fleet.
@@ -63,6 +66,11 @@ pub struct FleetOptions {
     /// How far particular robots' wall clocks are from the host's, ms (robots on machines
     /// whose clocks are off); the others' are right.
     pub clock_offsets_ms: BTreeMap<String, i64>,
+    /// Side of the square field, m; `None` is [`FIELD_M`].
+    pub field_m: Option<f64>,
+    /// Every robot on one client session (as `fleet sim` runs them) instead of one each:
+    /// many robots cost fewer sessions.
+    pub shared_robot_session: bool,
 }
 
 impl TestFleet {
@@ -75,14 +83,18 @@ impl TestFleet {
     pub async fn start_with(n: usize, options: FleetOptions) -> anyhow::Result<TestFleet> {
         let net = TestNet::start().await?;
         let shutdown = CancellationToken::new();
+        let field_m = options.field_m.unwrap_or(FIELD_M);
         let config = coordinator::CoordinatorConfig {
             api_token: options.api_token.clone(),
+            field: proto::FieldInfo { width_m: field_m, height_m: field_m },
             ..coordinator::CoordinatorConfig::new(SocketAddr::from(([127, 0, 0, 1], 0)))
         };
         let running = coordinator::start(config, net.router().clone(), shutdown.clone()).await?;
         let http_addr = running.http_addr;
         let observer = net.client().await?;
-        let world = SharedWorld::new(WorldConfig::new(FIELD_M, FIELD_M))?;
+        let world = SharedWorld::new(WorldConfig::new(field_m, field_m))?;
+        let robot_session =
+            if options.shared_robot_session { Some(net.client().await?) } else { None };
         let world_stop = CancellationToken::new();
         let world_task = tokio::spawn(
             world.clone().run(sim_agent::shared::DEFAULT_STEP_PERIOD, world_stop.clone()),
@@ -101,12 +113,14 @@ impl TestFleet {
             world_stop,
             world_task: Some(world_task),
             clock_offsets_ms: options.clock_offsets_ms,
+            robot_session,
+            field_m,
         };
         let configs: Vec<RobotConfig> = (0..n)
             .map(|idx| options.robots.get(&format!("r{idx}")).cloned().unwrap_or_default())
             .collect();
         let largest_m = configs.iter().map(|c| c.footprint_radius_m).fold(0.0, f64::max);
-        let starts = sim_agent::start_poses(n, FIELD_M, FIELD_M, largest_m)?;
+        let starts = sim_agent::start_poses(n, field_m, field_m, largest_m)?;
         for (robot_idx, (start, robot)) in starts.into_iter().zip(configs).enumerate() {
             fleet.spawn_with(&format!("r{robot_idx}"), start, robot).await?;
         }
@@ -134,6 +148,10 @@ impl TestFleet {
             robot,
             world: Some(self.world.clone()),
             wall_clock_offset_ms: self.clock_offsets_ms.get(id).copied().unwrap_or(0),
+            session: match &self.robot_session {
+                Some(session) => RobotSession::Shared(session.clone()),
+                None => RobotSession::Own,
+            },
             ..SimRobotOptions::new(id)?
         };
         let handle = spawn_sim_robot_with(&self.net, options).await?;
@@ -153,6 +171,11 @@ impl TestFleet {
     pub async fn kill(&mut self, id: &str) -> anyhow::Result<()> {
         let handle = self.robots.remove(id).with_context(|| format!("no robot {id}"))?;
         handle.kill().await
+    }
+
+    /// Side of the square field, m.
+    pub fn field_m(&self) -> f64 {
+        self.field_m
     }
 
     /// The world the fleet's robots share (contacts, overlaps).
@@ -242,6 +265,7 @@ impl TestFleet {
         self.shutdown = CancellationToken::new();
         let config = coordinator::CoordinatorConfig {
             api_token: self.api.token.clone(),
+            field: proto::FieldInfo { width_m: self.field_m, height_m: self.field_m },
             ..coordinator::CoordinatorConfig::new(self.http_addr)
         };
         let running = coordinator::start(config, self.net.router().clone(), self.shutdown.clone())
