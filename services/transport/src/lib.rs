@@ -15,12 +15,27 @@
 //! list (a client's `--connect` does not inherit a default listener). A list that a flag
 //! does not name keeps the file's value, or is empty when the flags name the other list and
 //! the file names neither.
+//!
+//! # Reconnection
+//! A session that loses its router (or a configured peer) keeps trying to connect again on
+//! zenoh's `connect/retry` schedule. zenoh's own (1 s, doubling up to 4 s) left a fleet
+//! offline for up to 4 s after its router came back; the process default here is
+//! [`CONNECT_RETRY_PERIOD_INIT_MS`] doubling up to [`CONNECT_RETRY_PERIOD_MAX_MS`], so a
+//! session is back within about 1 s of its router. A file that names any of the three
+//! settings keeps its value for that one.
 
 use zenoh::Session;
 
 mod file;
 
 pub use file::ZenohConfigFile;
+
+/// First wait before connecting again to a lost router or peer, ms (`connect/retry/period_init_ms`).
+pub const CONNECT_RETRY_PERIOD_INIT_MS: i64 = 250;
+/// Longest wait between two attempts to connect again, ms (`connect/retry/period_max_ms`).
+pub const CONNECT_RETRY_PERIOD_MAX_MS: i64 = 1000;
+/// Each wait is the last one times this, up to the longest (`connect/retry/period_increase_factor`).
+pub const CONNECT_RETRY_PERIOD_INCREASE_FACTOR: f64 = 2.0;
 
 /// The role a session plays in the Zenoh network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -162,6 +177,21 @@ impl SessionOptions {
         if !names("scouting/delay") {
             settings.push(("scouting/delay", 0.into()));
         }
+        let retry = [
+            ("connect/retry/period_init_ms", CONNECT_RETRY_PERIOD_INIT_MS.into()),
+            ("connect/retry/period_max_ms", CONNECT_RETRY_PERIOD_MAX_MS.into()),
+            ("connect/retry/period_increase_factor", CONNECT_RETRY_PERIOD_INCREASE_FACTOR.into()),
+        ];
+        if names("connect/retry") {
+            // The file's `connect/retry` is in place: fill in only what it leaves out.
+            settings.extend(retry.into_iter().filter(|(key, _)| !names(key)));
+        } else {
+            let object: serde_json::Map<String, serde_json::Value> = retry
+                .into_iter()
+                .map(|(key, value)| (key.rsplit('/').next().unwrap_or(key).to_owned(), value))
+                .collect();
+            settings.push(("connect/retry", object.into()));
+        }
         for (key, value) in settings {
             config
                 .insert_json5(key, &value.to_string())
@@ -208,6 +238,12 @@ mod tests {
         assert_eq!(get(&config, "connect/endpoints"), serde_json::json!([]));
         assert_eq!(get(&config, "scouting/multicast/enabled"), false);
         assert_eq!(get(&config, "scouting/delay"), 0);
+        assert_eq!(get(&config, "connect/retry/period_init_ms"), CONNECT_RETRY_PERIOD_INIT_MS);
+        assert_eq!(get(&config, "connect/retry/period_max_ms"), CONNECT_RETRY_PERIOD_MAX_MS);
+        assert_eq!(
+            get(&config, "connect/retry/period_increase_factor"),
+            CONNECT_RETRY_PERIOD_INCREASE_FACTOR
+        );
         // `--connect` alone replaces both default lists (no inherited listener).
         let flags = SessionOptions {
             overrides: Overrides {
@@ -271,6 +307,20 @@ mod tests {
         assert_eq!(get(&config, "scouting/multicast/enabled"), false, "off unless turned on");
         assert_eq!(get(&config, "scouting/delay"), 0);
         assert_eq!(get(&config, "transport/link/tx/lease"), 5000);
+        assert_eq!(get(&config, "connect/retry/period_max_ms"), CONNECT_RETRY_PERIOD_MAX_MS);
+    }
+
+    #[test]
+    fn a_file_naming_one_retry_setting_keeps_it_and_gets_the_others() {
+        let slow = file(r#"{ connect: { retry: { period_max_ms: 8000 } } }"#);
+        let options = SessionOptions::client("tcp/127.0.0.1:7447").with_zenoh_config(Some(slow));
+        let config = options.to_config().expect("config");
+        assert_eq!(get(&config, "connect/retry/period_max_ms"), 8000, "the file's");
+        assert_eq!(get(&config, "connect/retry/period_init_ms"), CONNECT_RETRY_PERIOD_INIT_MS);
+        assert_eq!(
+            get(&config, "connect/retry/period_increase_factor"),
+            CONNECT_RETRY_PERIOD_INCREASE_FACTOR
+        );
     }
 
     #[test]
