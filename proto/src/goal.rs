@@ -114,7 +114,8 @@ pub enum GoalState {
     Active,
     /// Reached within tolerance for the settle time.
     Succeeded,
-    /// Given up: timeout, stall, e-stop or robot lost (see `reason`).
+    /// Given up: timeout, stall, e-stop, robot lost or the coordinator shutting down (see
+    /// `reason`).
     Aborted,
     /// Canceled by a client.
     Canceled,
@@ -155,6 +156,9 @@ pub struct GoalStatus {
     /// Where the goal is in its life cycle.
     pub state: GoalState,
     /// Why the goal ended, for aborted/canceled/preempted goals; at most 256 characters.
+    /// A free text, not an enum; an aborted goal says `timeout`, `stalled`, `blocked`,
+    /// `fleet e-stop`, `robot e-stop`, `robot went offline`, or `shutdown` (the coordinator
+    /// stopped: SIGTERM or Ctrl-C).
     #[serde(default)]
     pub reason: Option<String>,
     /// Coordinator's wall clock at acceptance, in ms since the Unix epoch.

@@ -215,7 +215,7 @@ pub enum MissionState {
     Paused,
     /// Every round done.
     Succeeded,
-    /// Given up (see `reason`).
+    /// Given up (see `reason`; `shutdown` when the coordinator stopped).
     Aborted,
     /// Canceled by a client.
     Canceled,

@@ -267,7 +267,14 @@ impl EventLoop {
         loop {
             tokio::select! {
                 biased;
-                _ = shutdown.cancelled() => break,
+                _ = shutdown.cancelled() => {
+                    // Goals and missions end `aborted` (reason `shutdown`) and the robots
+                    // driven get their stop before the loop goes; the events are queued for
+                    // the WebSocket clients, which close only after the loop has ended.
+                    let effects = self.fleet.shutdown(now_ms());
+                    self.apply(effects).await;
+                    break;
+                }
                 Some(request) = requests.recv() => self.on_request(request).await,
                 _ = ticker.tick() => {
                     let now = Instant::now();

@@ -39,6 +39,10 @@ pub use missions::{
     POSE_RESET_MAX_OMEGA_RAD_PER_S, POSE_RESET_MAX_SPEED_M_PER_S,
 };
 
+/// Reason of every goal and mission ended because the coordinator shuts down
+/// ([`Fleet::shutdown`]).
+pub const SHUTDOWN_REASON: &str = "shutdown";
+
 /// Footprint radius assumed for a robot whose status has not arrived yet, m (the default
 /// robot's).
 pub const DEFAULT_FOOTPRINT_RADIUS_M: f64 = 0.23;
@@ -681,6 +685,48 @@ impl Fleet {
                 );
             }
             self.pause_missions(None, PAUSE_ESTOP, now_ms, &mut effects);
+        }
+        effects
+    }
+
+    /// The coordinator is shutting down: every active goal and every mission not over yet
+    /// ends `aborted` with reason [`SHUTDOWN_REASON`], teleop commands end, and every robot
+    /// the coordinator was driving (a goal, a mission, teleop, making way) gets one zero
+    /// velocity, so it stops now rather than at its watchdog.
+    pub fn shutdown(&mut self, now_ms: u64) -> Vec<Effect> {
+        let mut effects = Vec::new();
+        let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
+        for robot_id in &ids {
+            self.stop_teleop(robot_id, now_ms, &mut effects);
+            self.end_goal(
+                robot_id,
+                GoalState::Aborted,
+                Some(SHUTDOWN_REASON.into()),
+                now_ms,
+                &mut effects,
+            );
+        }
+        let open: Vec<u64> = self
+            .missions
+            .iter()
+            .filter(|(_, record)| !record.status.state.is_terminal())
+            .map(|(mission_id, _)| *mission_id)
+            .collect();
+        for mission_id in open {
+            self.end_mission(
+                mission_id,
+                MissionState::Aborted,
+                Some(SHUTDOWN_REASON.into()),
+                now_ms,
+                &mut effects,
+            );
+        }
+        for robot_id in &ids {
+            let driven =
+                self.robots.get(robot_id).is_some_and(|entry| entry.commanded_m_per_s.is_some());
+            if driven {
+                self.send_stop(robot_id, now_ms, &mut effects);
+            }
         }
         effects
     }

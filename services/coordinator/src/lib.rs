@@ -164,6 +164,10 @@ pub async fn start(
         event_loop::start(fleet::Fleet::new(fleet_config), session, metrics, shutdown.clone())
             .await?;
     let listener = tokio::net::TcpListener::bind(config.http_addr).await?;
+    // HTTP and the WebSockets stop only once the loop has ended, after a shutdown: the
+    // goals it ends at shutdown reach the WebSocket clients before they are closed.
+    let loop_done = CancellationToken::new();
+    let http_shutdown = CancellationToken::new();
     let http_addr = listener.local_addr()?;
     let state = api::AppState {
         fleet: handle.clone(),
@@ -173,7 +177,7 @@ pub async fn start(
             .iter()
             .map(|origin| api::normalize_origin(origin).unwrap_or_else(|_| origin.clone()))
             .collect(),
-        shutdown: shutdown.clone(),
+        shutdown: http_shutdown.clone(),
         api_observer: config.api_observer,
         field: config.field,
         limiter: config
@@ -182,12 +186,20 @@ pub async fn start(
     };
     let app = api::router(state);
     let tasks = TaskTracker::new();
+    let ended = loop_done.clone();
     tasks.spawn(async move {
         if let Err(error) = loop_task.await {
             tracing::error!(%error, "fleet loop task failed");
         }
+        ended.cancel();
     });
-    let serve_shutdown = shutdown.clone();
+    let stop_http = http_shutdown.clone();
+    tasks.spawn(async move {
+        shutdown.cancelled().await;
+        loop_done.cancelled().await;
+        stop_http.cancel();
+    });
+    let serve_shutdown = http_shutdown;
     tasks.spawn(async move {
         // The client's address keys the write rate limit.
         let app = app.into_make_service_with_connect_info::<SocketAddr>();

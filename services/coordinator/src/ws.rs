@@ -117,6 +117,12 @@ async fn client(mut socket: WebSocket, fleet: FleetHandle, shutdown: Cancellatio
     while open {
         tokio::select! {
             _ = shutdown.cancelled() => {
+                // What the loop said last (the goals it ended at shutdown) goes out first.
+                while let Ok(frame) = events.try_recv() {
+                    if socket.send(Message::Text(frame.as_ref().into())).await.is_err() {
+                        break;
+                    }
+                }
                 // 1001 "going away": the browser reconnects to the next coordinator.
                 let close = CloseFrame { code: close_code::AWAY, reason: "coordinator shutting down".into() };
                 let _ = socket.send(Message::Close(Some(close))).await;

@@ -219,6 +219,32 @@ fn preempt_cancel_offline_and_estop_each_end_a_goal_once() {
 }
 
 #[test]
+fn shutdown_aborts_every_goal_with_its_reason_and_stops_each_driven_robot_once() {
+    let mut fleet = fleet();
+    joined(&mut fleet, "r1");
+    fleet.on_alive(id("r2"), true, 0);
+    fleet.on_pose(pose("r2", 2.5, 2.5, 0.0), 0);
+    joined(&mut fleet, "r3");
+    fleet.set_goal(&id("r1"), goal(2.0, 1.0, 0.0), 0).expect("accepted");
+    fleet.set_goal(&id("r2"), goal(2.5, 1.0, 0.0), 0).expect("accepted");
+    let effects = fleet.shutdown(40);
+    assert_eq!(goal_states(&effects), vec![GoalState::Aborted, GoalState::Aborted]);
+    for robot in ["r1", "r2"] {
+        let ended = fleet.goal(&id(robot)).expect("goal");
+        assert_eq!(ended.reason.as_deref(), Some(SHUTDOWN_REASON), "{robot}");
+    }
+    let stops: Vec<&RobotId> = effects
+        .iter()
+        .filter_map(|effect| match effect {
+            Effect::SendVelocity(robot_id, goal) if goal.vx_m_per_s == 0.0 => Some(robot_id),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(stops, vec![&id("r1"), &id("r2")], "one stop each, none for idle r3");
+    assert!(fleet.shutdown(50).is_empty(), "nothing is left to end");
+}
+
+#[test]
 fn bad_goals_and_unknown_robots_are_refused() {
     let mut fleet = fleet();
     joined(&mut fleet, "r1");
