@@ -327,6 +327,17 @@ impl RobotCore {
         TickOutput { ticks, powers, odometry, watchdog, status_changed }
     }
 
+    /// Stops the motors at once, bypassing the slew limiter, and drops the goal, as the
+    /// watchdog does: the run is ending. Returns the powers to write (all zero).
+    pub fn stop(&mut self) -> WheelPowers {
+        self.goal = None;
+        self.lag.reset();
+        self.applied = self.slew.stop();
+        self.status_dirty |= self.watchdog != WatchdogState::Idle;
+        self.watchdog = WatchdogState::Idle;
+        self.applied
+    }
+
     /// Current pose estimate.
     pub fn pose(&self) -> Pose2 {
         self.odometry.pose()

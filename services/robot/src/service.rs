@@ -354,6 +354,18 @@ pub async fn run<H: Hardware>(
         }
     }
 
+    if stopped_by.is_none() {
+        // A graceful stop: the motors go to zero and one last status says so, before the
+        // liveliness token goes (the entities drop when this function returns).
+        hardware.write_motor_powers(core.stop());
+        let stamp_ms = wall_clock_ms().saturating_add_signed(config.wall_clock_offset_ms);
+        let seq = core.counters().loops;
+        let status = status_message(id, seq, stamp_ms, &core, &robot_config, contacts_total);
+        if let Err(error) = status_pub.put(proto::encode(&RobotStatus { incarnation, ..status })?).await
+        {
+            tracing::debug!(%error, "final status publish failed");
+        }
+    }
     drop(hardware);
     if let Some(error) = stopped_by {
         tracing::error!(robot = %id, %error, "robot service stopped, motors off");
