@@ -153,6 +153,15 @@ impl SharedWorld {
         state.world.index_of(id).map(|idx| state.world.contacts_total(idx))
     }
 
+    /// Robot `id`'s ground truth after the last step and the powers its loop wrote last
+    /// (`None` if no body has that id): what a test reads where the network cannot carry it.
+    pub fn body(&self, id: &RobotId) -> Option<(GroundTruth, WheelPowers)> {
+        let state = self.lock();
+        let idx = state.world.index_of(id)?;
+        let slot = lock(&state.slots[idx]);
+        Some((slot.truth, slot.powers))
+    }
+
     /// Number of robots in the world.
     pub fn len(&self) -> usize {
         self.lock().world.len()
