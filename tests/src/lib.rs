@@ -31,6 +31,8 @@
 //! - [`commands`]: [`send_goal`], [`send_estop`], [`send_raw`], [`GoalStream`].
 //! - [`fleet`]: [`TestFleet`](fleet::TestFleet), a coordinator and N agents, with HTTP
 //!   ([`Api`](fleet::Api)) and WebSocket ([`WsClient`](fleet::WsClient)) clients.
+//! - [`process`]: [`FleetProcess`](process::FleetProcess), the real `fleet` binary as a child
+//!   process (router, coordinator, robots), ended by SIGTERM or SIGKILL.
 //! - [`wait`]: [`wait_until`] and [`within`], polling and deadlines with clear errors.
 //! - [`virtual_fleet`]: [`VirtualFleet`](virtual_fleet::VirtualFleet), the coordinator's
 //!   fleet core, the robots' loops and the shared world stepped together in virtual time
@@ -48,6 +50,7 @@ pub mod browser;
 pub mod commands;
 pub mod fleet;
 pub mod net;
+pub mod process;
 pub mod robots;
 pub mod virtual_fleet;
 pub mod wait;

@@ -361,7 +361,8 @@ pub async fn run<H: Hardware>(
         let stamp_ms = wall_clock_ms().saturating_add_signed(config.wall_clock_offset_ms);
         let seq = core.counters().loops;
         let status = status_message(id, seq, stamp_ms, &core, &robot_config, contacts_total);
-        if let Err(error) = status_pub.put(proto::encode(&RobotStatus { incarnation, ..status })?).await
+        if let Err(error) =
+            status_pub.put(proto::encode(&RobotStatus { incarnation, ..status })?).await
         {
             tracing::debug!(%error, "final status publish failed");
         }
