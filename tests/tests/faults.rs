@@ -603,12 +603,19 @@ async fn agent_churn_leaves_an_exact_fleet_view() -> anyhow::Result<()> {
         restarts_exited += u32::from(!robot.is_running());
     }
     let settled = settled?;
+    anyhow::ensure!(restarts_exited == 0, "{restarts_exited} restarted robots exited");
+    // Still exactly right past the offline timeout (1 s) and the duplicate-id window (2 s):
+    // a view right only because the coordinator had not yet noticed a kill fails here.
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    if let Some(problem) = view_problem(&view(&layout.api).await.context("no view")?, &ids) {
+        anyhow::bail!("2.5 s after it was right, the view is wrong: {problem}");
+    }
     println!(
         "agent churn: {CYCLES} kill/restart cycles in {churn_s:.1} s, {goals_sent} goals taken; \
-         the view was exactly the {ROBOTS}, online, {:.2} s after the last restart",
+         the view was exactly the {ROBOTS}, online, {:.2} s after the last restart (and 2.5 s \
+         later)",
         settled.as_secs_f64()
     );
-    anyhow::ensure!(restarts_exited == 0, "{restarts_exited} restarted robots exited");
     // No goal stays open: every one ends (the taken ones are 0.1 m).
     let deadline = Instant::now() + Duration::from_secs(15);
     loop {
