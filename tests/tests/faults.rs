@@ -338,7 +338,21 @@ async fn a_killed_coordinator_leaves_the_robots_stopped_and_a_new_one_rebuilds_t
             still.is_none_or(|still| goal.at < still)
                 && (goal.value.vx_m_per_s != 0.0 || goal.value.vy_m_per_s != 0.0)
         });
+        // The speed when the stop arrived: a stop seen only once the robot had stopped (the
+        // cancel's own zero dropped on the way, congestion control `Drop`) measures nothing.
+        let speed_at_stop = watch
+            .truth
+            .history()
+            .iter()
+            .rev()
+            .find(|sample| sample.at <= stop_at)
+            .map_or(0.0, |sample| speed_m_per_s(&sample.value));
         match still {
+            _ if speed_at_stop < 0.3 => {
+                println!(
+                    "cancel: {id} at {speed_at_stop:.2} m/s when its stop arrived; not counted"
+                )
+            }
             Some(still) if !driven_again => {
                 cancel_stops.push(still - stop_at);
                 println!(

@@ -177,21 +177,22 @@ impl SessionOptions {
         if !names("scouting/delay") {
             settings.push(("scouting/delay", 0.into()));
         }
-        let retry = [
-            ("connect/retry/period_init_ms", CONNECT_RETRY_PERIOD_INIT_MS.into()),
-            ("connect/retry/period_max_ms", CONNECT_RETRY_PERIOD_MAX_MS.into()),
-            ("connect/retry/period_increase_factor", CONNECT_RETRY_PERIOD_INCREASE_FACTOR.into()),
-        ];
-        if names("connect/retry") {
-            // The file's `connect/retry` is in place: fill in only what it leaves out.
-            settings.extend(retry.into_iter().filter(|(key, _)| !names(key)));
-        } else {
-            let object: serde_json::Map<String, serde_json::Value> = retry
-                .into_iter()
-                .map(|(key, value)| (key.rsplit('/').next().unwrap_or(key).to_owned(), value))
-                .collect();
-            settings.push(("connect/retry", object.into()));
+        // zenoh takes `connect/retry` only whole: the file's settings (those it leaves out
+        // read back as null), the process defaults for the rest.
+        let mut retry: serde_json::Map<String, serde_json::Value> = names("connect/retry")
+            .then(|| config.get_json("connect/retry").ok())
+            .flatten()
+            .and_then(|json| serde_json::from_str(&json).ok())
+            .unwrap_or_default();
+        retry.retain(|_, value| !value.is_null());
+        for (key, value) in [
+            ("period_init_ms", CONNECT_RETRY_PERIOD_INIT_MS.into()),
+            ("period_max_ms", CONNECT_RETRY_PERIOD_MAX_MS.into()),
+            ("period_increase_factor", CONNECT_RETRY_PERIOD_INCREASE_FACTOR.into()),
+        ] {
+            retry.entry(key.to_owned()).or_insert(value);
         }
+        settings.push(("connect/retry", retry.into()));
         for (key, value) in settings {
             config
                 .insert_json5(key, &value.to_string())
@@ -219,8 +220,12 @@ pub fn free_loopback_endpoint() -> Result<String, TransportError> {
 mod tests {
     use super::*;
 
-    /// `key` of `config` as JSON.
+    /// `key` of `config` as JSON (`connect/retry/…` read from the whole `connect/retry`,
+    /// which is all zenoh gives).
     fn get(config: &zenoh::Config, key: &str) -> serde_json::Value {
+        if let Some(field) = key.strip_prefix("connect/retry/") {
+            return get(config, "connect/retry")[field].clone();
+        }
         let json = config.get_json(key).expect(key);
         serde_json::from_str(&json).expect("json")
     }

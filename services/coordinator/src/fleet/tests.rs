@@ -226,7 +226,7 @@ fn shutdown_aborts_every_goal_with_its_reason_and_stops_each_driven_robot_once()
     fleet.on_pose(pose("r2", 2.5, 2.5, 0.0), 0);
     joined(&mut fleet, "r3");
     fleet.set_goal(&id("r1"), goal(2.0, 1.0, 0.0), 0).expect("accepted");
-    fleet.set_goal(&id("r2"), goal(2.5, 1.0, 0.0), 0).expect("accepted");
+    fleet.set_goal(&id("r2"), goal(3.0, 2.5, 0.0), 0).expect("accepted");
     let effects = fleet.shutdown(40);
     assert_eq!(goal_states(&effects), vec![GoalState::Aborted, GoalState::Aborted]);
     for robot in ["r1", "r2"] {
