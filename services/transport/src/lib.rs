@@ -15,12 +15,27 @@
 //! list (a client's `--connect` does not inherit a default listener). A list that a flag
 //! does not name keeps the file's value, or is empty when the flags name the other list and
 //! the file names neither.
+//!
+//! # Reconnection
+//! A session that loses its router (or a configured peer) keeps trying to connect again on
+//! zenoh's `connect/retry` schedule. zenoh's own (1 s, doubling up to 4 s) left a fleet
+//! offline for up to 4 s after its router came back; the process default here is
+//! [`CONNECT_RETRY_PERIOD_INIT_MS`] doubling up to [`CONNECT_RETRY_PERIOD_MAX_MS`], so a
+//! session is back within about 1 s of its router. A file that names any of the three
+//! settings keeps its value for that one.
 
 use zenoh::Session;
 
 mod file;
 
 pub use file::ZenohConfigFile;
+
+/// First wait before connecting again to a lost router or peer, ms (`connect/retry/period_init_ms`).
+pub const CONNECT_RETRY_PERIOD_INIT_MS: i64 = 250;
+/// Longest wait between two attempts to connect again, ms (`connect/retry/period_max_ms`).
+pub const CONNECT_RETRY_PERIOD_MAX_MS: i64 = 1000;
+/// Each wait is the last one times this, up to the longest (`connect/retry/period_increase_factor`).
+pub const CONNECT_RETRY_PERIOD_INCREASE_FACTOR: f64 = 2.0;
 
 /// The role a session plays in the Zenoh network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -162,6 +177,22 @@ impl SessionOptions {
         if !names("scouting/delay") {
             settings.push(("scouting/delay", 0.into()));
         }
+        // zenoh takes `connect/retry` only whole: the file's settings (those it leaves out
+        // read back as null), the process defaults for the rest.
+        let mut retry: serde_json::Map<String, serde_json::Value> = names("connect/retry")
+            .then(|| config.get_json("connect/retry").ok())
+            .flatten()
+            .and_then(|json| serde_json::from_str(&json).ok())
+            .unwrap_or_default();
+        retry.retain(|_, value| !value.is_null());
+        for (key, value) in [
+            ("period_init_ms", CONNECT_RETRY_PERIOD_INIT_MS.into()),
+            ("period_max_ms", CONNECT_RETRY_PERIOD_MAX_MS.into()),
+            ("period_increase_factor", CONNECT_RETRY_PERIOD_INCREASE_FACTOR.into()),
+        ] {
+            retry.entry(key.to_owned()).or_insert(value);
+        }
+        settings.push(("connect/retry", retry.into()));
         for (key, value) in settings {
             config
                 .insert_json5(key, &value.to_string())
@@ -189,8 +220,12 @@ pub fn free_loopback_endpoint() -> Result<String, TransportError> {
 mod tests {
     use super::*;
 
-    /// `key` of `config` as JSON.
+    /// `key` of `config` as JSON (`connect/retry/…` read from the whole `connect/retry`,
+    /// which is all zenoh gives).
     fn get(config: &zenoh::Config, key: &str) -> serde_json::Value {
+        if let Some(field) = key.strip_prefix("connect/retry/") {
+            return get(config, "connect/retry")[field].clone();
+        }
         let json = config.get_json(key).expect(key);
         serde_json::from_str(&json).expect("json")
     }
@@ -208,6 +243,12 @@ mod tests {
         assert_eq!(get(&config, "connect/endpoints"), serde_json::json!([]));
         assert_eq!(get(&config, "scouting/multicast/enabled"), false);
         assert_eq!(get(&config, "scouting/delay"), 0);
+        assert_eq!(get(&config, "connect/retry/period_init_ms"), CONNECT_RETRY_PERIOD_INIT_MS);
+        assert_eq!(get(&config, "connect/retry/period_max_ms"), CONNECT_RETRY_PERIOD_MAX_MS);
+        assert_eq!(
+            get(&config, "connect/retry/period_increase_factor"),
+            CONNECT_RETRY_PERIOD_INCREASE_FACTOR
+        );
         // `--connect` alone replaces both default lists (no inherited listener).
         let flags = SessionOptions {
             overrides: Overrides {
@@ -271,6 +312,20 @@ mod tests {
         assert_eq!(get(&config, "scouting/multicast/enabled"), false, "off unless turned on");
         assert_eq!(get(&config, "scouting/delay"), 0);
         assert_eq!(get(&config, "transport/link/tx/lease"), 5000);
+        assert_eq!(get(&config, "connect/retry/period_max_ms"), CONNECT_RETRY_PERIOD_MAX_MS);
+    }
+
+    #[test]
+    fn a_file_naming_one_retry_setting_keeps_it_and_gets_the_others() {
+        let slow = file(r#"{ connect: { retry: { period_max_ms: 8000 } } }"#);
+        let options = SessionOptions::client("tcp/127.0.0.1:7447").with_zenoh_config(Some(slow));
+        let config = options.to_config().expect("config");
+        assert_eq!(get(&config, "connect/retry/period_max_ms"), 8000, "the file's");
+        assert_eq!(get(&config, "connect/retry/period_init_ms"), CONNECT_RETRY_PERIOD_INIT_MS);
+        assert_eq!(
+            get(&config, "connect/retry/period_increase_factor"),
+            CONNECT_RETRY_PERIOD_INCREASE_FACTOR
+        );
     }
 
     #[test]
