@@ -1,7 +1,9 @@
 //! Real `fleet` processes: [`FleetProcess`] spawns the built binary ([`fleet_binary`]) with
 //! its session flags, and ends it the ways a deployment sees: SIGTERM ([`FleetProcess::terminate`])
 //! or SIGKILL ([`FleetProcess::kill`]). A process still running when its handle is dropped is
-//! killed, so a failing test leaves nothing behind.
+//! killed, so a failing test leaves nothing behind. [`client_of`] opens the test's own
+//! session on such a router; [`wait_view`] waits until a coordinator's view is exactly the
+//! fleet, all online.
 //!
 //! ```text
 //! let router = FleetProcess::spawn("router", &["router", "--listen", &endpoint])?;
@@ -9,11 +11,20 @@
 //! coordinator.kill()?;
 //! ```
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use proto::{RobotState, RobotView};
+use transport::SessionOptions;
+use zenoh::Session;
+
+use crate::fleet::Api;
+
+/// Time a process gets to start and be seen.
+pub const START_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// Where the `fleet` binary is: `$FLEET_BIN`, or the `fleet` the same `cargo` build put next
 /// to this test binary (`<target>/<profile>/deps/faults-… → <target>/<profile>/fleet`; build it
@@ -120,4 +131,69 @@ impl Drop for FleetProcess {
 /// A loopback HTTP address with a port the OS just handed out (bound, then released).
 pub fn free_http_addr() -> anyhow::Result<std::net::SocketAddr> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?)
+}
+
+/// A client session of the router at `endpoint`, retried while the router starts (at most
+/// [`START_TIMEOUT`]).
+pub async fn client_of(endpoint: &str) -> anyhow::Result<Session> {
+    let deadline = Instant::now() + START_TIMEOUT;
+    loop {
+        match SessionOptions::client(endpoint).open().await {
+            Ok(session) => return Ok(session),
+            Err(error) if Instant::now() > deadline => {
+                return Err(error).with_context(|| format!("no router on {endpoint}"));
+            }
+            Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
+        }
+    }
+}
+
+/// `online`, `stale` or `offline`.
+pub fn state_name(state: RobotState) -> &'static str {
+    match state {
+        RobotState::Online => "online",
+        RobotState::Stale => "stale",
+        RobotState::Offline => "offline",
+    }
+}
+
+/// The robots of the view, by id, when the coordinator answers.
+pub async fn view(api: &Api) -> Option<BTreeMap<String, RobotView>> {
+    let robots = api.robots().await.ok()?;
+    Some(robots.into_iter().map(|robot| (robot.robot_id.as_str().to_owned(), robot)).collect())
+}
+
+/// Why the view is not exactly `ids`, every one online with a pose and no duplicate id:
+/// `None` when it is.
+pub fn view_problem(view: &BTreeMap<String, RobotView>, ids: &[String]) -> Option<String> {
+    let ghosts: Vec<&String> = view.keys().filter(|id| !ids.contains(id)).collect();
+    let missing: Vec<&String> = ids.iter().filter(|id| !view.contains_key(*id)).collect();
+    if !ghosts.is_empty() || !missing.is_empty() {
+        return Some(format!("ghosts {ghosts:?}, missing {missing:?}"));
+    }
+    for (id, robot) in view {
+        if robot.state != RobotState::Online || robot.pose.is_none() {
+            return Some(format!("{id} is {}", state_name(robot.state)));
+        }
+        if robot.duplicate_id {
+            return Some(format!("{id} is flagged as a duplicate id"));
+        }
+    }
+    None
+}
+
+/// Waits until the view is exactly `ids`, all online ([`view_problem`]); how long it took.
+pub async fn wait_view(api: &Api, ids: &[String], timeout: Duration) -> anyhow::Result<Duration> {
+    let started = Instant::now();
+    let mut last = String::from("no answer");
+    while started.elapsed() < timeout {
+        if let Some(view) = view(api).await {
+            match view_problem(&view, ids) {
+                None => return Ok(started.elapsed()),
+                Some(problem) => last = problem,
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    anyhow::bail!("the fleet view was not right within {:.1} s: {last}", timeout.as_secs_f64())
 }

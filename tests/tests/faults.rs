@@ -14,20 +14,21 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use drive::Pose2;
 use proto::{
-    GoalState, Pose, RobotId, RobotState, RobotStatus, RobotTopic, RobotView, VelocityGoal,
-    robot_key,
+    GoalState, Pose, RobotId, RobotState, RobotStatus, RobotTopic, VelocityGoal, robot_key,
 };
 use rand::{Rng, SeedableRng};
 use serde_json::json;
 use sim_agent::{SharedWorld, WorldConfig};
 use tests::fleet::{Api, WsClient};
-use tests::process::{FleetProcess, free_http_addr};
+use tests::process::{
+    FleetProcess, START_TIMEOUT, client_of, free_http_addr, state_name, view, view_problem,
+    wait_view,
+};
 use tests::robots::RobotSession;
 use tests::{
     GOAL_PERIOD, GoalStream, SimRobotOptions, TestNet, Watch, floor_goal, live_tokens, motors_off,
     spawn_sim_robot_with, speed_m_per_s, wait_until,
 };
-use transport::SessionOptions;
 use zenoh::Session;
 use zenoh::sample::SampleKind;
 
@@ -42,8 +43,6 @@ const WATCHDOG_AND_LOOP: Duration = Duration::from_millis(125);
 /// What the arrival times of two samples on loopback may add to a figure measured between
 /// them (zenoh's delivery to the robot and, back, of its status to the test).
 const LOOPBACK_SLACK: Duration = Duration::from_millis(15);
-/// Time a process gets to start and be seen.
-const START_TIMEOUT: Duration = Duration::from_secs(30);
 
 fn ms(duration: Duration) -> f64 {
     duration.as_secs_f64() * 1e3
@@ -52,20 +51,6 @@ fn ms(duration: Duration) -> f64 {
 /// Milliseconds from `from` to `to` (negative when `to` came first).
 fn ms_between(from: Instant, to: Instant) -> f64 {
     if to >= from { ms(to - from) } else { -ms(from - to) }
-}
-
-/// A client session of the router at `endpoint`, retried while the router starts.
-async fn client_of(endpoint: &str) -> anyhow::Result<Session> {
-    let deadline = Instant::now() + START_TIMEOUT;
-    loop {
-        match SessionOptions::client(endpoint).open().await {
-            Ok(session) => return Ok(session),
-            Err(error) if Instant::now() > deadline => {
-                return Err(error).with_context(|| format!("no router on {endpoint}"));
-            }
-            Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
-        }
-    }
 }
 
 fn router(endpoint: &str) -> anyhow::Result<FleetProcess> {
@@ -120,55 +105,6 @@ fn robot_process(endpoint: &str, id: &str, start: Pose2) -> anyhow::Result<Fleet
         format!("fleet robot {id}"),
         &["robot", "--id", id, "--connect", endpoint, "--x-m", &x, "--y-m", &y],
     )
-}
-
-fn state_name(state: RobotState) -> &'static str {
-    match state {
-        RobotState::Online => "online",
-        RobotState::Stale => "stale",
-        RobotState::Offline => "offline",
-    }
-}
-
-/// The robots of the view, by id, when the coordinator answers.
-async fn view(api: &Api) -> Option<BTreeMap<String, RobotView>> {
-    let robots = api.robots().await.ok()?;
-    Some(robots.into_iter().map(|robot| (robot.robot_id.as_str().to_owned(), robot)).collect())
-}
-
-/// Why the view is not exactly `ids`, every one online with a pose and no duplicate id:
-/// `None` when it is.
-fn view_problem(view: &BTreeMap<String, RobotView>, ids: &[String]) -> Option<String> {
-    let ghosts: Vec<&String> = view.keys().filter(|id| !ids.contains(id)).collect();
-    let missing: Vec<&String> = ids.iter().filter(|id| !view.contains_key(*id)).collect();
-    if !ghosts.is_empty() || !missing.is_empty() {
-        return Some(format!("ghosts {ghosts:?}, missing {missing:?}"));
-    }
-    for (id, robot) in view {
-        if robot.state != RobotState::Online || robot.pose.is_none() {
-            return Some(format!("{id} is {}", state_name(robot.state)));
-        }
-        if robot.duplicate_id {
-            return Some(format!("{id} is flagged as a duplicate id"));
-        }
-    }
-    None
-}
-
-/// Waits until the view is exactly `ids`, all online ([`view_problem`]); how long it took.
-async fn wait_view(api: &Api, ids: &[String], timeout: Duration) -> anyhow::Result<Duration> {
-    let started = Instant::now();
-    let mut last = String::from("no answer");
-    while started.elapsed() < timeout {
-        if let Some(view) = view(api).await {
-            match view_problem(&view, ids) {
-                None => return Ok(started.elapsed()),
-                Some(problem) => last = problem,
-            }
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    anyhow::bail!("the fleet view was not right within {:.1} s: {last}", timeout.as_secs_f64())
 }
 
 /// The first arrival `t ≥ from` after which the truth stays below [`STILL_M_PER_S`] for a
