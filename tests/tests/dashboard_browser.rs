@@ -1156,7 +1156,7 @@ async fn missions(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     let (target_x, target_y) =
         ((target_x * 1000.0).round() / 1000.0, (target_y * 1000.0).round() / 1000.0);
     browser.click("#pose-submit").await?;
-    wait_toast(browser, &["Pose of r0 set to"], Duration::from_secs(3)).await?;
+    let set_toast = wait_toast(browser, &["Pose of r0 set to"], Duration::from_secs(3)).await?;
     let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
     let view = loop {
         let view = fleet.api.robot("r0").await?;
@@ -1167,8 +1167,10 @@ async fn missions(dashboard: &mut Dashboard) -> anyhow::Result<()> {
         }
         anyhow::ensure!(
             tokio::time::Instant::now() < deadline,
-            "GET /api/robots/r0 pose never reached ({target_x}, {target_y}) m: {:?}",
-            view.pose
+            "GET /api/robots/r0 pose never reached ({target_x}, {target_y}) m (the page said \
+             {set_toast:?}): {:?}; r0's status {:?}",
+            view.pose,
+            fleet.status("r0")
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     };

@@ -303,6 +303,82 @@ fn a_parked_robot_makes_way_and_comes_back_to_its_spot() -> anyhow::Result<()> {
 }
 
 #[test]
+fn a_pose_reset_moves_a_parked_robots_spot_with_it() -> anyhow::Result<()> {
+    // The dashboard's "set pose" on a robot parked by its last goal: the reset shifts and
+    // turns its odometry frame, and the robot must stay where it stands (its spot moves with
+    // the frame), not drive back to where the old estimate put the spot.
+    pose_reset_while_parked("goal succeeded", |fleet, r0| {
+        fleet.set_goal(r0, goal(1.4, 1.2, 0.3))?;
+        let ended =
+            fleet.run_until(20.0, |fleet| fleet.goal(r0).is_some_and(|g| g.state.is_terminal()));
+        anyhow::ensure!(ended && fleet.goal(r0).map(|g| g.state) == Some(GoalState::Succeeded));
+        Ok(())
+    })?;
+    // As the dashboard's test does it: a mission canceled on the way, the robot at rest
+    // where it braked, then a reset to an absolute heading.
+    pose_reset_while_parked("mission canceled", |fleet, r0| {
+        let waypoint = |x_m, y_m| proto::Waypoint {
+            x_m,
+            y_m,
+            heading_rad: None,
+            tolerance_m: None,
+            tolerance_rad: None,
+            stop: None,
+            dwell_s: None,
+        };
+        let request = proto::MissionRequest {
+            waypoints: vec![waypoint(2.0, 1.0), waypoint(2.0, 2.5)],
+            repeat: proto::Repeat::Count(1),
+            priority: 0,
+        };
+        let mission = fleet.start_mission(r0, request).map_err(|e| anyhow::anyhow!("{e}"))?;
+        fleet.run_until(2.5, |_| false);
+        fleet
+            .with_fleet(|fleet, now_ms| fleet.cancel_mission(mission.mission_id, now_ms))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(())
+    })
+}
+
+/// Parks `r0` with `park`, lets it come to rest, resets its pose 0.3 m and 0.2 m off its
+/// estimate at a heading of 30°, and checks that it stays where it stands.
+fn pose_reset_while_parked(
+    case: &str,
+    park: impl FnOnce(&mut VirtualFleet, &RobotId) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    let robots = vec![VirtualRobotSpec::new(0, Pose2::new(1.0, 1.0, 0.0), 11)?];
+    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
+    let r0 = RobotId::new("r0")?;
+    park(&mut fleet, &r0)?;
+    fleet.run_until(2.0, |_| false);
+    let before = fleet.truth(&r0);
+    let odometry = fleet.core(&r0).pose();
+    let reset = proto::PoseReset {
+        x_m: odometry.x_m + 0.3,
+        y_m: odometry.y_m + 0.2,
+        heading_rad: 30f64.to_radians(),
+    };
+    fleet
+        .with_fleet(|fleet, _| fleet.reset_pose(&r0, reset))
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut farthest_m: f64 = 0.0;
+    fleet.run_until(SETTLE_S, |fleet| {
+        let now = fleet.truth(&r0);
+        farthest_m = farthest_m.max((now.x_m - before.x_m).hypot(now.y_m - before.y_m));
+        false
+    });
+    let odometry = fleet.core(&r0).pose();
+    let off_m = (odometry.x_m - reset.x_m).hypot(odometry.y_m - reset.y_m);
+    println!(
+        "pose reset while parked ({case}): moved {farthest_m:.4} m; odometry {off_m:.4} m off \
+         the reset"
+    );
+    anyhow::ensure!(farthest_m < 0.001, "{case}: r0 drove {farthest_m:.4} m after its reset");
+    anyhow::ensure!(off_m < 0.001, "{case}: r0's odometry is {off_m:.4} m off the reset pose");
+    Ok(())
+}
+
+#[test]
 fn a_row_of_robots_never_driven_is_gone_round_and_none_of_them_moves() -> anyhow::Result<()> {
     // Five robots the coordinator never drove stand across most of the field, open at the top.
     let mut robots: Vec<_> = (0..5)

@@ -20,7 +20,8 @@
 use drive::ControllerConfig;
 use proto::{
     FleetEvent, MAX_MISSION_WAYPOINTS, MAX_QUEUED_MISSIONS, MissionAppend, MissionRequest,
-    MissionState, MissionStatus, PoseReset, ProtoError, RobotId, RobotState, SetPose, Waypoint,
+    MissionState, MissionStatus, Pose, PoseReset, ProtoError, RobotId, RobotState, SetPose,
+    Waypoint,
 };
 
 use super::{Effect, Fleet, FleetError, GoalState, RobotEntry};
@@ -624,6 +625,18 @@ impl Fleet {
                 omega_rad_per_s,
             });
         }
+        // The reset moves the odometry frame under a robot at rest: a parked robot's spot
+        // is in that frame, so it moves with it (else the robot would drive back to where
+        // its old estimate put the spot).
+        let moved_spot = match entry.parked {
+            super::Parked::At(spot_m) => Some(rigid_move(current, &pose, spot_m)),
+            _ => None,
+        };
+        if let Some(spot_m) = moved_spot
+            && let Some(entry) = self.robots.get_mut(robot_id)
+        {
+            entry.parked = super::Parked::At(spot_m);
+        }
         let seq = self.next_seq;
         self.next_seq += 1;
         let command = SetPose {
@@ -704,4 +717,12 @@ fn check_point_on_field(x_m: f64, y_m: f64, field: proto::FieldInfo) -> Result<(
         }
     }
     Ok(())
+}
+
+/// Where the rigid motion of the floor frame that takes the pose `from` onto `to` puts the
+/// point `point_m` (m).
+fn rigid_move(from: &Pose, to: &PoseReset, point_m: [f64; 2]) -> [f64; 2] {
+    let (sin, cos) = (to.heading_rad - from.heading_rad).sin_cos();
+    let (dx, dy) = (point_m[0] - from.x_m, point_m[1] - from.y_m);
+    [to.x_m + cos * dx - sin * dy, to.y_m + sin * dx + cos * dy]
 }
