@@ -304,6 +304,37 @@ function markReachable() {
 // A new token: reconnect so that the socket carries it too (a fresh snapshot follows).
 window.addEventListener('fleet-token', () => socket.reconnectNow());
 
+// ---- stream subscription ----------------------------------------------------------------
+// The page asks for what it draws: up to FULL_RATE_FLEET robots, every pose; beyond, each
+// robot at a rate that keeps its motion smooth on the map, and the selected robot (its
+// trail, its plots) at full rate. Sent when it changes; the coordinator answers a
+// `subscribe` with a fresh snapshot of what it now streams.
+const FULL_RATE_FLEET = 50;
+const LARGE_FLEET = 500;
+let subscribed = '{}';
+
+function wantedSubscription() {
+  const n = store.robots.size;
+  if (n <= FULL_RATE_FLEET) return {};
+  return {
+    rate_hz: n > LARGE_FLEET ? 10 : 20,
+    full_rate_robots: store.selectedId === null ? [] : [store.selectedId],
+  };
+}
+
+function updateSubscription() {
+  const wanted = JSON.stringify(wantedSubscription());
+  if (wanted === subscribed) return;
+  if (socket.send({ type: 'subscribe', ...JSON.parse(wanted) })) subscribed = wanted;
+}
+
+store.on('connection', (state) => {
+  // A new socket starts with the default subscription.
+  if (state !== 'connected') subscribed = '{}';
+});
+store.on('snapshot', updateSubscription);
+store.on('select', updateSubscription);
+
 // ---- views ------------------------------------------------------------------------------
 
 const map = new MapView($('map'), store, {

@@ -5,7 +5,12 @@
 //! - `kinematics_accuracy`: the accuracy course (ARCHITECTURE.md, "Conventions" → "The
 //!   accuracy course"), `seed` against `exact`.
 //!
-//! The library part holds what the benches share: [`CountingAllocator`] and [`percentile`].
+//! The library part holds what the benches share: [`CountingAllocator`], [`percentile`],
+//! [`procfs`] (CPU time and memory of a child process) and [`prometheus`] (the coordinator's
+//! `/metrics`, histograms included).
+
+pub mod procfs;
+pub mod prometheus;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};

@@ -237,6 +237,13 @@ pub enum ClientMessage {
     },
     /// Ask for a fresh snapshot.
     Resync,
+    /// Replace the stream subscription (what the query string set); a fresh snapshot of the
+    /// subscribed robots follows.
+    Subscribe {
+        /// The new subscription: absent fields take their defaults.
+        #[serde(flatten)]
+        subscription: StreamSubscription,
+    },
 }
 
 impl TryFrom<Map<String, Value>> for ClientMessage {
@@ -267,9 +274,132 @@ impl TryFrom<Map<String, Value>> for ClientMessage {
                 None => Ok(ClientMessage::Resync),
                 Some(field) => Err(serde_json::Error::unknown_field(field, &["type"])),
             },
-            other => Err(serde_json::Error::unknown_variant(other, &["velocity", "resync"])),
+            "subscribe" => Ok(ClientMessage::Subscribe {
+                subscription: serde_json::from_value(Value::Object(object))?,
+            }),
+            other => {
+                Err(serde_json::Error::unknown_variant(other, &["velocity", "resync", "subscribe"]))
+            }
         }
     }
+}
+
+/// Most robot patterns in a [`StreamSubscription`] list.
+pub const MAX_ROBOT_PATTERNS: usize = 256;
+/// Highest per-robot rate a [`StreamSubscription`] may ask for, Hz (above every loop rate).
+pub const MAX_STREAM_RATE_HZ: f64 = 1000.0;
+
+/// What part of the live stream a WebSocket client wants: set in `/api/ws`'s query string
+/// (`?robots=r1,r2&rate_hz=10&full_rate_robots=r2&truths=false&statuses=false`) and changed
+/// live with the `subscribe` message. The default is everything, at every pose.
+///
+/// Robot patterns are robot ids where `*` stands for any run of characters and `?` for one
+/// (`r1*` is r1, r10, r11, …). With `rate_hz`, each robot's poses and truths come at most that
+/// often, and the latest wins: the ones in between are conflated, not queued. Robots in
+/// `full_rate_robots` keep every pose (the dashboard's selected robot). Snapshots and the
+/// events about one robot (state, goal, mission, contact, hold-back, removal) follow
+/// `robots`; fleet-wide events always come.
+///
+/// A command: unknown fields are refused.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StreamSubscription {
+    /// Robots to stream, as patterns; absent means every robot.
+    #[serde(default)]
+    pub robots: Option<Vec<String>>,
+    /// Most poses (and truths) per robot per second, Hz in (0, 1000]; absent means every pose.
+    #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0.0, maximum = 1000.0))]
+    pub rate_hz: Option<f64>,
+    /// Robots (patterns) whose every pose is sent whatever `rate_hz`.
+    #[serde(default)]
+    pub full_rate_robots: Vec<String>,
+    /// Whether ground truths are sent (default true).
+    #[serde(default = "yes")]
+    pub truths: bool,
+    /// Whether robot statuses are sent (default true).
+    #[serde(default = "yes")]
+    pub statuses: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for StreamSubscription {
+    fn default() -> Self {
+        Self {
+            robots: None,
+            rate_hz: None,
+            full_rate_robots: Vec::new(),
+            truths: true,
+            statuses: true,
+        }
+    }
+}
+
+/// Whether `pattern` is a valid robot pattern: 1–64 of robot-id characters, `*` and `?`.
+pub fn valid_robot_pattern(pattern: &str) -> bool {
+    (1..=crate::MAX_NAME_CHARS).contains(&pattern.chars().count())
+        && pattern.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '*' | '?'))
+}
+
+impl Validate for StreamSubscription {
+    fn validate(&self) -> Result<(), ProtoError> {
+        let robots = self.robots.as_deref().unwrap_or(&[]);
+        for (field, patterns) in [("robots", robots), ("full_rate_robots", &self.full_rate_robots)]
+        {
+            if patterns.len() > MAX_ROBOT_PATTERNS {
+                return Err(ProtoError::OutOfRange {
+                    field,
+                    value: patterns.len() as f64,
+                    min: 0.0,
+                    max: MAX_ROBOT_PATTERNS as f64,
+                });
+            }
+            if let Some(bad) = patterns.iter().find(|p| !valid_robot_pattern(p)) {
+                return Err(ProtoError::InvalidName {
+                    field,
+                    value: bad.chars().take(80).collect(),
+                    reason: "a robot pattern is 1–64 of A–Z a–z 0–9 _ - * ?",
+                });
+            }
+        }
+        if let Some(rate_hz) = self.rate_hz {
+            if !rate_hz.is_finite() {
+                return Err(ProtoError::NonFinite { field: "rate_hz" });
+            }
+            if rate_hz <= 0.0 {
+                return Err(ProtoError::NotPositive { field: "rate_hz", value: rate_hz });
+            }
+            if rate_hz > MAX_STREAM_RATE_HZ {
+                return Err(ProtoError::OutOfRange {
+                    field: "rate_hz",
+                    value: rate_hz,
+                    min: 0.0,
+                    max: MAX_STREAM_RATE_HZ,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How `/api/ws` encodes what it sends (`?encoding=`): JSON text frames (the default), or the
+/// same structure as CBOR (RFC 8949) or MessagePack in binary frames, which are smaller and
+/// cheaper to produce. Client messages are JSON whatever the encoding.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StreamEncoding {
+    /// JSON text frames.
+    #[default]
+    Json,
+    /// CBOR binary frames.
+    Cbor,
+    /// MessagePack binary frames (maps with field names).
+    Msgpack,
 }
 
 /// Body of `POST /api/robots/{id}/velocity` (and the WebSocket's `velocity` message): a
@@ -337,6 +467,7 @@ impl Validate for ClientMessage {
         match self {
             ClientMessage::Velocity { velocity, .. } => velocity.validate(),
             ClientMessage::Resync => Ok(()),
+            ClientMessage::Subscribe { subscription } => subscription.validate(),
         }
     }
 }

@@ -89,7 +89,8 @@ pub use error::ProtoError;
 pub use estop::EstopCommand;
 pub use fleet::{
     ApiErrorBody, ClientMessage, EstopRequest, EstopView, FieldInfo, FleetEvent, FleetSnapshot,
-    RobotState, RobotView, TeleopReply, TeleopRequest,
+    MAX_ROBOT_PATTERNS, MAX_STREAM_RATE_HZ, RobotState, RobotView, StreamEncoding,
+    StreamSubscription, TeleopReply, TeleopRequest, valid_robot_pattern,
 };
 pub use goal::{DriveGoal, GoalState, GoalStatus};
 pub use keys::{

@@ -263,9 +263,24 @@ fn commands_refuse_unknown_fields() {
         json_case("WebSocket type not a string", decode_as::<ClientMessage>, br#"{"type":1}"#.to_vec(), "must be a string"),
         json_case("WebSocket velocity without robot", decode_as::<ClientMessage>, without(ws_velocity, "robot_id"), "missing field `robot_id`"),
         json_case("WebSocket velocity bad robot", decode_as::<ClientMessage>, with_raw(ws_velocity, "robot_id", "\"a b\""), "invalid robot id"),
+        unknown("WebSocket subscribe", decode_as::<ClientMessage>, br#"{"type":"subscribe","rate_hz":5,"future":1}"#.to_vec()),
+        case("WebSocket subscribe zero rate", decode_as::<ClientMessage>, br#"{"type":"subscribe","rate_hz":0}"#.to_vec(), "not_positive", Some("rate_hz")),
+        case("WebSocket subscribe rate too high", decode_as::<ClientMessage>, br#"{"type":"subscribe","rate_hz":1e6}"#.to_vec(), "out_of_range", Some("rate_hz")),
+        case("WebSocket subscribe bad pattern", decode_as::<ClientMessage>, br#"{"type":"subscribe","robots":["r 1"]}"#.to_vec(), "invalid_name", Some("robots")),
+        case("WebSocket subscribe empty pattern", decode_as::<ClientMessage>, br#"{"type":"subscribe","full_rate_robots":[""]}"#.to_vec(), "invalid_name", Some("full_rate_robots")),
     ];
     check(&cases);
     let ok: Result<ClientMessage, _> = decode(ws_velocity.as_bytes());
     assert!(matches!(ok, Ok(ClientMessage::Velocity { .. })), "{ok:?}");
     assert_eq!(decode::<ClientMessage>(br#"{"type":"resync"}"#), Ok(ClientMessage::Resync));
+    let subscribe = decode::<ClientMessage>(
+        br#"{"type":"subscribe","robots":["r1*","r2"],"rate_hz":10,"truths":false}"#,
+    );
+    let expected = proto::StreamSubscription {
+        robots: Some(vec!["r1*".into(), "r2".into()]),
+        rate_hz: Some(10.0),
+        truths: false,
+        ..Default::default()
+    };
+    assert_eq!(subscribe, Ok(ClientMessage::Subscribe { subscription: expected }));
 }

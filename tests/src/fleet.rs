@@ -410,12 +410,18 @@ impl Api {
         Ok(serde_json::from_value(reply.body)?)
     }
 
+    /// `GET /metrics`: the Prometheus text exposition.
+    pub async fn metrics_text(&self) -> anyhow::Result<String> {
+        let response = self.client.get(format!("{}/metrics", self.base)).send().await?;
+        anyhow::ensure!(response.status().is_success(), "/metrics: {}", response.status());
+        Ok(response.text().await?)
+    }
+
     /// The value of a Prometheus sample line starting with `series` (e.g.
     /// `fleet_goals_total{outcome="succeeded"}`), summed over label sets when `series` is a
     /// bare name.
     pub async fn metric(&self, series: &str) -> anyhow::Result<f64> {
-        let response = self.client.get(format!("{}/metrics", self.base)).send().await?;
-        let text = response.text().await?;
+        let text = self.metrics_text().await?;
         Ok(text
             .lines()
             .filter(|line| !line.starts_with('#'))
@@ -434,17 +440,52 @@ pub type GoalHistory = BTreeMap<RobotId, Vec<(u64, GoalState)>>;
 /// A WebSocket client of `/api/ws` that records every event.
 pub struct WsClient {
     events: Arc<Mutex<Vec<FleetEvent>>>,
+    undecodable: Arc<std::sync::atomic::AtomicU64>,
     outgoing: tokio::sync::mpsc::UnboundedSender<String>,
     task: tokio::task::JoinHandle<()>,
+}
+
+/// Decodes one frame of the stream: text frames are JSON, binary ones CBOR or MessagePack
+/// (as `?encoding=` asked).
+fn decode_frame(
+    message: &tokio_tungstenite::tungstenite::Message,
+    binary_is_cbor: bool,
+) -> Option<Result<FleetEvent, String>> {
+    use tokio_tungstenite::tungstenite::Message;
+    match message {
+        Message::Text(text) => Some(serde_json::from_str(text).map_err(|e| e.to_string())),
+        Message::Binary(bytes) if binary_is_cbor => {
+            Some(ciborium::from_reader(bytes.as_ref()).map_err(|e| e.to_string()))
+        }
+        Message::Binary(bytes) => Some(rmp_serde::from_slice(bytes).map_err(|e| e.to_string())),
+        _ => None,
+    }
 }
 
 impl WsClient {
     /// Connects (with `?token=` when given) and starts recording.
     pub async fn connect(addr: SocketAddr, token: Option<&str>) -> anyhow::Result<WsClient> {
-        let url = match token {
-            Some(token) => format!("ws://{addr}/api/ws?token={token}"),
-            None => format!("ws://{addr}/api/ws"),
+        Self::connect_with(addr, token, "").await
+    }
+
+    /// As [`WsClient::connect`] with more of the query string (`robots=r1&rate_hz=5`,
+    /// `encoding=cbor`; the binary encodings are decoded too).
+    pub async fn connect_with(
+        addr: SocketAddr,
+        token: Option<&str>,
+        query: &str,
+    ) -> anyhow::Result<WsClient> {
+        let mut parameters: Vec<String> =
+            token.map(|token| format!("token={token}")).into_iter().collect();
+        if !query.is_empty() {
+            parameters.push(query.to_owned());
+        }
+        let url = if parameters.is_empty() {
+            format!("ws://{addr}/api/ws")
+        } else {
+            format!("ws://{addr}/api/ws?{}", parameters.join("&"))
         };
+        let binary_is_cbor = !query.contains("encoding=msgpack");
         let (stream, _) = within(
             Duration::from_secs(5),
             "connecting the WebSocket",
@@ -454,18 +495,23 @@ impl WsClient {
         .context("WebSocket handshake")?;
         let (mut sink, mut source) = stream.split();
         let events = Arc::new(Mutex::new(Vec::new()));
+        let undecodable = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let recorded = events.clone();
+        let failed = undecodable.clone();
         let (outgoing, mut outgoing_rx) = tokio::sync::mpsc::unbounded_channel::<String>();
         let task = tokio::spawn(async move {
             loop {
                 tokio::select! {
                     message = source.next() => match message {
-                        Some(Ok(tokio_tungstenite::tungstenite::Message::Text(text))) => {
-                            if let Ok(event) = serde_json::from_str::<FleetEvent>(&text) {
+                        Some(Ok(message)) => match decode_frame(&message, binary_is_cbor) {
+                            Some(Ok(event)) => {
                                 recorded.lock().unwrap_or_else(|p| p.into_inner()).push(event);
                             }
-                        }
-                        Some(Ok(_)) => {}
+                            Some(Err(_)) => {
+                                failed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            }
+                            None => {}
+                        },
                         _ => break,
                     },
                     Some(text) = outgoing_rx.recv() => {
@@ -476,7 +522,12 @@ impl WsClient {
                 }
             }
         });
-        Ok(WsClient { events, outgoing, task })
+        Ok(WsClient { events, undecodable, outgoing, task })
+    }
+
+    /// Frames that did not decode as a [`FleetEvent`].
+    pub fn undecodable(&self) -> u64 {
+        self.undecodable.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Sends a text frame.

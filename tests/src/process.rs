@@ -28,7 +28,7 @@ pub const START_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// Where the `fleet` binary is: `$FLEET_BIN`, or the `fleet` the same `cargo` build put next
 /// to this test binary (`<target>/<profile>/deps/faults-… → <target>/<profile>/fleet`; build it
-/// with `cargo build --workspace --bins`).
+/// with `cargo build --workspace --bins`, and with `--release` for the benches).
 pub fn fleet_binary() -> anyhow::Result<PathBuf> {
     let mut candidates = Vec::new();
     if let Some(path) = std::env::var_os("FLEET_BIN") {
@@ -39,10 +39,18 @@ pub fn fleet_binary() -> anyhow::Result<PathBuf> {
     {
         candidates.push(profile_dir.join("fleet"));
     }
+    // Benches run from `<target>/release`: they need the release build.
+    let release = std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent()?.parent()?.file_name().map(|name| name == "release"))
+        .unwrap_or(false);
+    let build = if release {
+        "cargo build --release --workspace --bins"
+    } else {
+        "cargo build --workspace --bins"
+    };
     candidates.iter().find(|path| path.is_file()).cloned().with_context(|| {
-        format!(
-            "no `fleet` binary (build it first: `cargo build --workspace --bins`); looked at {candidates:?}"
-        )
+        format!("no `fleet` binary (build it first: `{build}`); looked at {candidates:?}")
     })
 }
 

@@ -1,6 +1,7 @@
 //! Child processes for the bench: [`ChildGuard`] (killed on drop, even on panic) and the
 //! `/proc` readings ([`cpu_time_ns`], [`cpu_ticks`], [`context_switches`], [`memory_kib`]) that
-//! measure them.
+//! measure them (the `stat` and `status` readers are `benches::procfs`'s, shared with
+//! `fleet_scale`).
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -8,6 +9,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+pub use benches::procfs::{clock_ticks_per_s, cpu_ticks, memory_kib};
 
 /// A spawned child process, stderr logged to a file (removed after a clean stop). Dropping
 /// the guard kills the child (SIGKILL) and reaps it, so a failing or panicking bench leaves
@@ -88,46 +90,6 @@ impl Drop for ChildGuard {
             let _ = child.wait();
         }
     }
-}
-
-/// Clock ticks per second of `/proc/<pid>/stat` times (`getconf CLK_TCK`, else 100).
-pub fn clock_ticks_per_s() -> f64 {
-    Command::new("getconf")
-        .arg("CLK_TCK")
-        .output()
-        .ok()
-        .and_then(|output| String::from_utf8(output.stdout).ok())
-        .and_then(|text| text.trim().parse::<f64>().ok())
-        .filter(|ticks| *ticks > 0.0)
-        .unwrap_or(100.0)
-}
-
-/// User + system CPU time of process `pid` (all its threads), in clock ticks.
-pub fn cpu_ticks(pid: u32) -> anyhow::Result<u64> {
-    let path = format!("/proc/{pid}/stat");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
-    // Fields after the parenthesised command name (which may hold spaces): state is the
-    // first (field 3 of proc(5)), utime field 14, stime field 15.
-    let after_name = text.rsplit_once(')').map(|(_, rest)| rest).context("no ')' in stat")?;
-    let fields: Vec<&str> = after_name.split_whitespace().collect();
-    let field = |index: usize| -> anyhow::Result<u64> {
-        fields.get(index).context("short stat line")?.parse().context("stat field")
-    };
-    Ok(field(11)? + field(12)?)
-}
-
-/// Resident set size now and its peak (`VmRSS`, `VmHWM` of `/proc/<pid>/status`), KiB.
-pub fn memory_kib(pid: u32) -> anyhow::Result<(u64, u64)> {
-    let path = format!("/proc/{pid}/status");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
-    let value = |name: &str| -> anyhow::Result<u64> {
-        let line = text
-            .lines()
-            .find(|line| line.starts_with(name))
-            .with_context(|| format!("no {name}"))?;
-        line.split_whitespace().nth(1).context("no value")?.parse().context("number")
-    };
-    Ok((value("VmRSS:")?, value("VmHWM:")?))
 }
 
 /// Sums `read(text)` over the file `name` of every live thread of `pid`

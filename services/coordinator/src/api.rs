@@ -32,16 +32,17 @@ use std::sync::Arc;
 use axum::Json;
 use axum::Router;
 use axum::body::Bytes;
-use axum::extract::rejection::BytesRejection;
-use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, Request, State};
+use axum::extract::rejection::{BytesRejection, QueryRejection};
+use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, Query, Request, State};
 use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, Uri, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use proto::{
     ApiErrorBody, DriveGoal, EstopRequest, EstopView, FieldInfo, FleetSnapshot, GoalStatus,
-    RobotId, RobotView, TeleopReply, TeleopRequest,
+    RobotId, RobotState, RobotView, TeleopReply, TeleopRequest,
 };
+use serde::Deserialize;
 use serde::de::DeserializeOwned;
 use serde_json::Value;
 use subtle::ConstantTimeEq;
@@ -582,13 +583,44 @@ pub fn check_token(
     }
 }
 
-/// Every robot ever seen, in natural id order (r0, r1, r2, …, r10).
+/// Filters of `GET /api/robots`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotsQuery {
+    /// Only robots in this state.
+    state: Option<RobotState>,
+    /// Only these robots: comma-separated ids or patterns.
+    robots: Option<String>,
+}
+
+/// Every robot ever seen, in natural id order (r0, r1, r2, …, r10); `?state=` and
+/// `?robots=` narrow the list.
 #[utoipa::path(get, path = "/api/robots", tag = "robots",
+    params(("state" = Option<RobotState>, Query, description = "Only robots in this state"),
+        ("robots" = Option<String>, Query, description = "Only these robots: comma-separated ids or patterns (`*` any run, `?` one character)", example = "r1,r2*")),
     responses((status = 200, body = [RobotView],
-        links(("GetRobot" = (operation_id = "get_robot", parameters(("id" = "$response.body#/0/robot_id"))))))))]
-async fn get_robots(State(state): State<AppState>) -> Result<Json<Vec<RobotView>>, ApiError> {
+        links(("GetRobot" = (operation_id = "get_robot", parameters(("id" = "$response.body#/0/robot_id")))))),
+        (status = 400, description = "Unreadable query string or robot pattern (`invalid_query`).", body = proto::ApiErrorBody)))]
+async fn get_robots(
+    State(state): State<AppState>,
+    query: Result<Query<RobotsQuery>, QueryRejection>,
+) -> Result<Json<Vec<RobotView>>, ApiError> {
+    let invalid = |detail: String| {
+        state.fleet.metrics.reject("http", "invalid_query");
+        ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", detail)
+    };
+    let Query(query) = query.map_err(|rejection| invalid(rejection.body_text()))?;
+    let subscription = proto::StreamSubscription {
+        robots: query.robots.as_deref().map(crate::stream::pattern_list),
+        ..Default::default()
+    };
+    let filter = crate::stream::StreamFilter::from_subscription(&subscription).map_err(invalid)?;
     let snapshot = state.fleet.ask(ApiRequest::Snapshot).await?;
-    Ok(Json(snapshot.robots))
+    let mut robots = filter.snapshot(&snapshot).map_or(snapshot.robots, |thinner| thinner.robots);
+    if let Some(wanted) = query.state {
+        robots.retain(|view| view.state == wanted);
+    }
+    Ok(Json(robots))
 }
 
 /// One robot: pose, velocity, state, last seen, status, goal (and truth when simulated).

@@ -4,8 +4,13 @@
 //! thread; a full inbox drops and counts). API handlers send [`ApiRequest`]s with a oneshot
 //! for the reply. The loop, biased toward API requests and its own tick: handles the request
 //! or event, runs [`Fleet::tick`] each loop period, and carries out the [`Effect`]s: velocity
-//! goals and e-stop commands to zenoh, [`FleetEvent`]s serialized once into a broadcast
-//! channel that every WebSocket client reads at its own pace.
+//! goals and e-stop commands to zenoh, [`FleetEvent`]s as [`Frame`]s into a broadcast
+//! channel that every WebSocket client reads at its own pace (each frame is encoded once per
+//! encoding, by the first client that needs it).
+//!
+//! Poses and truths are batched, but not by the tick: a batch goes out
+//! [`POSE_FLUSH_DEADLINE`] after its first pose, or at once when a robot's next pose arrives
+//! before it did, so no pose waits a loop period and none is lost.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -26,7 +31,8 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
 use crate::fleet::{Effect, Fleet, FleetCounters, FleetError};
-use crate::metrics::Metrics;
+use crate::metrics::{Metrics, Stage};
+use crate::stream::Frame;
 
 /// Capacity of the zenoh inbox, samples.
 pub const INGRESS_CAPACITY: usize = 16_384;
@@ -34,6 +40,13 @@ pub const INGRESS_CAPACITY: usize = 16_384;
 pub const BROADCAST_CAPACITY: usize = 256;
 /// How often a latched fleet e-stop is re-announced, for robots that (re)start.
 pub const ESTOP_REANNOUNCE: Duration = Duration::from_millis(500);
+/// How long a pose waits for its batch at most: the batch goes out this long after its
+/// first pose. Short against the 25 ms loop; long enough that a fleet's poses make a few
+/// frames per loop, not one per pose (2 ms cost 16 % more coordinator CPU at 100 robots
+/// for no lower p99: `fleet_scale`).
+pub const POSE_FLUSH_DEADLINE: Duration = Duration::from_millis(5);
+/// Most inbox samples handled in one go before the loop looks at its timers again.
+const INGRESS_BURST: usize = 64;
 
 type Reply<T> = oneshot::Sender<T>;
 
@@ -114,7 +127,8 @@ pub struct FleetMetrics {
 /// Something zenoh delivered.
 #[derive(Debug)]
 enum Ingress {
-    Pose(Pose),
+    /// A pose, and when zenoh's callback handed it over.
+    Pose(Pose, Instant),
     Truth(Pose),
     Status(Box<RobotStatus>),
     Contact(Box<ContactEvent>),
@@ -130,7 +144,7 @@ pub struct LoopGone;
 #[derive(Debug, Clone)]
 pub struct FleetHandle {
     requests: mpsc::Sender<ApiRequest>,
-    events: broadcast::Sender<Arc<str>>,
+    events: broadcast::Sender<Arc<Frame>>,
     /// Shared counters.
     pub metrics: Arc<Metrics>,
 }
@@ -143,8 +157,8 @@ impl FleetHandle {
         answer.await.map_err(|_| LoopGone)
     }
 
-    /// A receiver of every event from now on (serialized JSON frames).
-    pub fn subscribe(&self) -> broadcast::Receiver<Arc<str>> {
+    /// A receiver of every event from now on.
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<Frame>> {
         self.events.subscribe()
     }
 }
@@ -177,7 +191,9 @@ pub async fn start(
         session.declare_subscriber(robot_wildcard(topic)).callback(move |sample| {
             let bytes = sample.payload().to_bytes();
             let ingress = match topic {
-                RobotTopic::Pose => proto::decode::<Pose>(&bytes).map(Ingress::Pose),
+                RobotTopic::Pose => {
+                    proto::decode::<Pose>(&bytes).map(|pose| Ingress::Pose(pose, Instant::now()))
+                }
                 RobotTopic::Truth => proto::decode::<Pose>(&bytes).map(Ingress::Truth),
                 RobotTopic::Contacts => {
                     proto::decode::<ContactEvent>(&bytes).map(|c| Ingress::Contact(Box::new(c)))
@@ -233,6 +249,8 @@ pub async fn start(
         cmd_publishers: HashMap::new(),
         last_estop_announce: None,
         last_tick_s: 0.0,
+        batch_opened: None,
+        metrics,
     };
     let task = tokio::spawn(async move {
         // The subscribers live as long as the loop.
@@ -245,11 +263,14 @@ pub async fn start(
 struct EventLoop {
     fleet: Fleet,
     session: Session,
-    events: broadcast::Sender<Arc<str>>,
+    events: broadcast::Sender<Arc<Frame>>,
     estop_publisher: Publisher<'static>,
     cmd_publishers: HashMap<RobotId, Publisher<'static>>,
     last_estop_announce: Option<Instant>,
     last_tick_s: f64,
+    /// When the pending pose batch got its first pose.
+    batch_opened: Option<Instant>,
+    metrics: Arc<Metrics>,
 }
 
 impl EventLoop {
@@ -265,6 +286,7 @@ impl EventLoop {
         ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut last_tick = Instant::now();
         loop {
+            let flush_at = self.batch_opened.map(|opened| opened + POSE_FLUSH_DEADLINE);
             tokio::select! {
                 biased;
                 _ = shutdown.cancelled() => {
@@ -285,8 +307,23 @@ impl EventLoop {
                     self.apply(effects).await;
                     self.reannounce_estop().await;
                 }
+                () = sleep_until(flush_at), if flush_at.is_some() => {
+                    if let Some(batch) = self.fleet.take_pose_batch() {
+                        self.broadcast(batch);
+                    }
+                }
                 Some(event) = presence.recv() => self.on_ingress(event).await,
-                Some(event) = ingress.recv() => self.on_ingress(event).await,
+                Some(event) = ingress.recv() => {
+                    self.on_ingress(event).await;
+                    // A burst (zenoh delivers batches) is handled without a trip round the
+                    // timers per sample; the flush deadline is checked after it.
+                    for _ in 1..INGRESS_BURST {
+                        match ingress.try_recv() {
+                            Ok(event) => self.on_ingress(event).await,
+                            Err(_) => break,
+                        }
+                    }
+                }
             }
         }
     }
@@ -294,16 +331,19 @@ impl EventLoop {
     async fn on_ingress(&mut self, event: Ingress) {
         let now_ms = now_ms();
         let effects = match event {
-            Ingress::Pose(pose) => self.fleet.on_pose(pose, now_ms),
-            Ingress::Truth(truth) => {
-                self.fleet.on_truth(truth);
-                Vec::new()
+            Ingress::Pose(pose, received) => {
+                self.metrics.observe(Stage::Queue, received.elapsed());
+                self.fleet.on_pose(pose, now_ms)
             }
+            Ingress::Truth(truth) => self.fleet.on_truth(truth),
             Ingress::Status(status) => self.fleet.on_status(*status, now_ms),
             Ingress::Contact(contact) => self.fleet.on_contact(*contact),
             Ingress::Alive(robot_id, alive) => self.fleet.on_alive(robot_id, alive, now_ms),
         };
         self.apply(effects).await;
+        if self.batch_opened.is_none() && self.fleet.has_pending_poses() {
+            self.batch_opened = Some(Instant::now());
+        }
     }
 
     async fn on_request(&mut self, request: ApiRequest) {
@@ -381,7 +421,7 @@ impl EventLoop {
                 Effect::SendRobotEstop(robot_id, engaged) => {
                     self.send_robot_estop(&robot_id, engaged).await;
                 }
-                Effect::Broadcast(event) => self.broadcast(&event),
+                Effect::Broadcast(event) => self.broadcast(event),
                 Effect::SendSetPose(robot_id, command) => {
                     self.send_set_pose(robot_id, &command).await
                 }
@@ -476,14 +516,23 @@ impl EventLoop {
         }
     }
 
-    fn broadcast(&self, event: &FleetEvent) {
-        match serde_json::to_string(event) {
-            // No receivers is fine: nobody is watching.
-            Ok(frame) => {
-                let _ = self.events.send(Arc::from(frame));
-            }
-            Err(error) => tracing::error!(%error, "serializing a fleet event"),
+    fn broadcast(&mut self, event: FleetEvent) {
+        let now = Instant::now();
+        if matches!(event, FleetEvent::Poses { .. })
+            && let Some(opened) = self.batch_opened.take()
+        {
+            self.metrics.observe(Stage::Batch, now.duration_since(opened));
         }
+        // No receivers is fine: nobody is watching.
+        let _ = self.events.send(Arc::new(Frame::new(event, now)));
+    }
+}
+
+/// Sleeps until `at`; never wakes when there is no `at`.
+async fn sleep_until(at: Option<Instant>) {
+    match at {
+        Some(at) => tokio::time::sleep_until(at.into()).await,
+        None => std::future::pending().await,
     }
 }
 

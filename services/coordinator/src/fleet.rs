@@ -406,17 +406,44 @@ impl Fleet {
         entry.last_seen_ms = Some(now_ms);
         entry.incarnations.observe(pose.incarnation, now_ms);
         entry.pose = Some(pose.clone());
-        self.pending_poses.insert(pose.robot_id.clone(), pose.clone());
         let mut effects = Vec::new();
+        // A batch holds one pose per robot: a second one sends the batch first, so a client
+        // that keeps up sees every pose.
+        if self.pending_poses.contains_key(&pose.robot_id) {
+            effects.extend(self.take_pose_batch().map(Effect::Broadcast));
+        }
+        self.pending_poses.insert(pose.robot_id.clone(), pose.clone());
         self.update_presence(&pose.robot_id, now_ms, &mut effects);
         effects
     }
 
-    /// A ground-truth pose arrived (simulated robots).
-    pub fn on_truth(&mut self, truth: Pose) {
+    /// A ground-truth pose arrived (simulated robots); batched like poses.
+    pub fn on_truth(&mut self, truth: Pose) -> Vec<Effect> {
         let entry = self.robots.entry(truth.robot_id.clone()).or_insert_with(RobotEntry::new);
         entry.truth = Some(truth.clone());
+        let mut effects = Vec::new();
+        if self.pending_truths.contains_key(&truth.robot_id) {
+            effects.extend(self.take_pose_batch().map(Effect::Broadcast));
+        }
         self.pending_truths.insert(truth.robot_id.clone(), truth);
+        effects
+    }
+
+    /// Whether poses or truths wait for their batch.
+    pub fn has_pending_poses(&self) -> bool {
+        !self.pending_poses.is_empty() || !self.pending_truths.is_empty()
+    }
+
+    /// The poses and truths that arrived since the last batch, as one `poses` event (none
+    /// when nothing arrived). The event loop calls it a short deadline after the batch's
+    /// first pose ([`crate::event_loop::POSE_FLUSH_DEADLINE`]).
+    pub fn take_pose_batch(&mut self) -> Option<FleetEvent> {
+        if !self.has_pending_poses() {
+            return None;
+        }
+        let poses = std::mem::take(&mut self.pending_poses).into_values().collect();
+        let truths = std::mem::take(&mut self.pending_truths).into_values().collect();
+        Some(FleetEvent::Poses { poses, truths })
     }
 
     /// A status arrived.
@@ -731,8 +758,8 @@ impl Fleet {
         effects
     }
 
-    /// One loop period: presence, the motion path (controller, teleop, avoidance, commands),
-    /// the batched poses.
+    /// One loop period: presence, the motion path (controller, teleop, avoidance, commands).
+    /// Pose batches are not tied to it ([`Fleet::take_pose_batch`]).
     pub fn tick(&mut self, now_ms: u64, dt_s: f64) -> Vec<Effect> {
         let mut effects = Vec::new();
         let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
@@ -741,11 +768,6 @@ impl Fleet {
         }
         self.dispatch(now_ms, &mut effects);
         self.drive(now_ms, dt_s, None, &mut effects);
-        if !self.pending_poses.is_empty() || !self.pending_truths.is_empty() {
-            let poses = std::mem::take(&mut self.pending_poses).into_values().collect();
-            let truths = std::mem::take(&mut self.pending_truths).into_values().collect();
-            effects.push(Effect::Broadcast(FleetEvent::Poses { poses, truths }));
-        }
         effects
     }
 

@@ -35,6 +35,7 @@ pub mod mission;
 pub mod mission_api;
 pub mod rate_limit;
 pub mod route;
+pub mod stream;
 pub mod ws;
 
 /// What the coordinator needs. Its `Debug` never shows the API token.

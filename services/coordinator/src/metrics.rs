@@ -17,6 +17,91 @@ pub struct Metrics {
     pub ws_lagged_frames: AtomicU64,
     /// Zenoh samples dropped because the event loop's inbox was full.
     pub ingress_dropped: AtomicU64,
+    /// Where a pose's time goes between zenoh and the WebSocket.
+    pub stream_stages: [Histogram; Stage::ALL.len()],
+    /// Bytes sent to WebSocket clients, by encoding (json, cbor, msgpack).
+    pub ws_bytes: [AtomicU64; 3],
+}
+
+/// A stage of the live stream, from zenoh's callback to the WebSocket write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// Zenoh's callback → the event loop handles the pose (the inbox wait).
+    Queue,
+    /// The batch's first pose → the batch goes out (the flush deadline, at most).
+    Batch,
+    /// Encoding one frame (once per encoding, however many clients).
+    Encode,
+    /// The batch went out → a client's socket took the frame (per client).
+    Send,
+}
+
+impl Stage {
+    /// Every stage, in stream order.
+    pub const ALL: [Stage; 4] = [Stage::Queue, Stage::Batch, Stage::Encode, Stage::Send];
+
+    fn label(self) -> &'static str {
+        match self {
+            Stage::Queue => "queue",
+            Stage::Batch => "batch",
+            Stage::Encode => "encode",
+            Stage::Send => "send",
+        }
+    }
+}
+
+/// Upper bounds of the stage histograms' buckets, s.
+const BUCKETS_S: [f64; 16] = [
+    0.000_05, 0.000_1, 0.000_25, 0.000_5, 0.001, 0.002, 0.003, 0.005, 0.007_5, 0.01, 0.015, 0.025,
+    0.05, 0.1, 0.25, 1.0,
+];
+
+/// A Prometheus histogram of durations with fixed buckets ([`BUCKETS_S`]), lock-free.
+#[derive(Debug, Default)]
+pub struct Histogram {
+    /// Observations per bucket (not cumulative; the last one is +Inf).
+    buckets: [AtomicU64; BUCKETS_S.len() + 1],
+    sum_ns: AtomicU64,
+}
+
+impl Histogram {
+    /// Counts one duration.
+    pub fn observe(&self, duration: std::time::Duration) {
+        let seconds = duration.as_secs_f64();
+        let index = BUCKETS_S.iter().position(|&le| seconds <= le).unwrap_or(BUCKETS_S.len());
+        self.buckets[index].fetch_add(1, Ordering::Relaxed);
+        let nanos = u64::try_from(duration.as_nanos()).unwrap_or(u64::MAX);
+        self.sum_ns.fetch_add(nanos, Ordering::Relaxed);
+    }
+}
+
+impl Metrics {
+    /// Counts one duration of `stage`.
+    pub fn observe(&self, stage: Stage, duration: std::time::Duration) {
+        self.stream_stages[stage as usize].observe(duration);
+    }
+
+    fn render_stages(&self, out: &mut String) {
+        let name = "fleet_stream_stage_seconds";
+        let _ = writeln!(
+            out,
+            "# HELP {name} Where a pose's time goes between zenoh and the WebSocket, by stage.\n# TYPE {name} histogram"
+        );
+        for stage in Stage::ALL {
+            let histogram = &self.stream_stages[stage as usize];
+            let label = stage.label();
+            let mut cumulative = 0;
+            for (index, bucket) in histogram.buckets.iter().enumerate() {
+                cumulative += bucket.load(Ordering::Relaxed);
+                let le = BUCKETS_S.get(index).map_or_else(|| "+Inf".to_owned(), f64::to_string);
+                let _ =
+                    writeln!(out, "{name}_bucket{{stage=\"{label}\",le=\"{le}\"}} {cumulative}");
+            }
+            let sum_s = histogram.sum_ns.load(Ordering::Relaxed) as f64 * 1e-9;
+            let _ = writeln!(out, "{name}_sum{{stage=\"{label}\"}} {sum_s}");
+            let _ = writeln!(out, "{name}_count{{stage=\"{label}\"}} {cumulative}");
+        }
+    }
 }
 
 impl Metrics {
@@ -133,6 +218,20 @@ impl Metrics {
             "Zenoh samples dropped at a full inbox.",
             &[(String::new(), self.ingress_dropped.load(Ordering::Relaxed))],
         );
+        let bytes: Vec<(String, u64)> = ["json", "cbor", "msgpack"]
+            .iter()
+            .zip(&self.ws_bytes)
+            .map(|(encoding, n)| {
+                (format!("{{encoding=\"{encoding}\"}}"), n.load(Ordering::Relaxed))
+            })
+            .collect();
+        metric(
+            "fleet_ws_sent_bytes_total",
+            "counter",
+            "Bytes of frames sent to WebSocket clients, by encoding.",
+            &bytes,
+        );
+        self.render_stages(&mut out);
         out
     }
 }

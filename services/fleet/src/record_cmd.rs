@@ -3,13 +3,15 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
 use coordinator::{ApiObserver, CoordinatorConfig};
-use proto::{FieldInfo, RobotId};
+use proto::{FieldInfo, FleetEvent, RobotId};
 use recorder::play::PlayConfig;
 use recorder::record::{DEFAULT_KEYS, RecordConfig, RecordReport};
+use tokio::sync::broadcast;
 use tokio_util::sync::CancellationToken;
 use transport::SessionOptions;
 use zenoh::Session;
@@ -165,7 +167,7 @@ pub async fn run_recorded_coordinator(
     let record = RecordConfig {
         field,
         api: Some(api),
-        events: Some(running.fleet.subscribe()),
+        events: Some(recorded_events(&running.fleet)),
         ..RecordConfig::new(&out)
     };
     let recording = tokio::spawn(recorder::record::run(record, session, shutdown));
@@ -178,6 +180,42 @@ pub async fn run_recorded_coordinator(
         Err(error) => tracing::error!(%error, "the coordinator's recorder task failed"),
     }
     Ok(())
+}
+
+/// The coordinator's events the recorder keeps, as JSON: not the copies of zenoh samples
+/// (poses, statuses, presence) nor snapshots. A task forwards them while both ends live.
+fn recorded_events(fleet: &coordinator::event_loop::FleetHandle) -> broadcast::Receiver<Arc<str>> {
+    let (sender, receiver) = broadcast::channel(coordinator::event_loop::BROADCAST_CAPACITY);
+    let mut frames = fleet.subscribe();
+    let metrics = fleet.metrics.clone();
+    tokio::spawn(async move {
+        loop {
+            let frame = match frames.recv().await {
+                Ok(frame) => frame,
+                Err(broadcast::error::RecvError::Lagged(missed)) => {
+                    tracing::warn!(missed, "the recorder's event forwarder fell behind");
+                    continue;
+                }
+                Err(broadcast::error::RecvError::Closed) => return,
+            };
+            let copy = matches!(
+                frame.event(),
+                FleetEvent::Poses { .. }
+                    | FleetEvent::Status { .. }
+                    | FleetEvent::Snapshot { .. }
+                    | FleetEvent::RobotState { .. }
+            );
+            if copy {
+                continue;
+            }
+            if let Some(json) = frame.json(&metrics)
+                && sender.send(json).is_err()
+            {
+                return; // the recorder is gone
+            }
+        }
+    });
+    receiver
 }
 
 /// `fleet replay --mcap FILE --robot ID`: re-runs the robot's odometry from its recorded ticks

@@ -304,12 +304,26 @@ fn status_and_truth_are_kept_for_the_view() {
     fleet.on_status(status, 5);
     let view = fleet.robot(&id("r1")).expect("listed");
     assert!(view.truth.is_some() && view.status.is_some());
-    let effects = fleet.tick(25, 0.025);
-    let batched = effects.iter().any(|e| matches!(e, Effect::Broadcast(FleetEvent::Poses { poses, truths }) if poses.len() == 1 && truths.len() == 1));
-    assert!(batched, "poses and truths of the loop go out in one batch");
-    let again = fleet.tick(50, 0.025);
+    assert!(fleet.has_pending_poses());
+    let batch = fleet.take_pose_batch();
     assert!(
-        !again.iter().any(|e| matches!(e, Effect::Broadcast(FleetEvent::Poses { .. }))),
-        "nothing new, nothing sent"
+        matches!(&batch, Some(FleetEvent::Poses { poses, truths }) if poses.len() == 1 && truths.len() == 1),
+        "poses and truths go out in one batch: {batch:?}"
     );
+    assert!(fleet.take_pose_batch().is_none(), "nothing new, nothing sent");
+    // A robot's second pose before the batch went out sends the batch first: none is lost.
+    assert!(fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 30).is_empty());
+    let effects = fleet.on_pose(pose("r1", 1.1, 1.0, 0.0), 55);
+    let flushed: Vec<f64> = effects
+        .iter()
+        .filter_map(|effect| match effect {
+            Effect::Broadcast(FleetEvent::Poses { poses, .. }) => Some(poses[0].x_m),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(flushed, vec![1.0], "the first pose went out before the second was batched");
+    assert!(
+        matches!(fleet.take_pose_batch(), Some(FleetEvent::Poses { poses, .. }) if poses[0].x_m == 1.1)
+    );
+    assert!(!fleet.has_pending_poses());
 }

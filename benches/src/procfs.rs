@@ -1,0 +1,62 @@
+//! `/proc` readings of another process, shared by the benches that spawn the real `fleet`
+//! binary: CPU time from `/proc/<pid>/stat` and memory from `/proc/<pid>/status`.
+
+use std::process::Command;
+
+use anyhow::Context;
+
+/// Clock ticks per second of `/proc/<pid>/stat` times (`getconf CLK_TCK`, else 100).
+pub fn clock_ticks_per_s() -> f64 {
+    Command::new("getconf")
+        .arg("CLK_TCK")
+        .output()
+        .ok()
+        .and_then(|output| String::from_utf8(output.stdout).ok())
+        .and_then(|text| text.trim().parse::<f64>().ok())
+        .filter(|ticks| *ticks > 0.0)
+        .unwrap_or(100.0)
+}
+
+/// User + system CPU time of process `pid` (all its threads), in clock ticks.
+pub fn cpu_ticks(pid: u32) -> anyhow::Result<u64> {
+    let path = format!("/proc/{pid}/stat");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
+    // Fields after the parenthesised command name (which may hold spaces): state is the
+    // first (field 3 of proc(5)), utime field 14, stime field 15.
+    let after_name = text.rsplit_once(')').map(|(_, rest)| rest).context("no ')' in stat")?;
+    let fields: Vec<&str> = after_name.split_whitespace().collect();
+    let field = |index: usize| -> anyhow::Result<u64> {
+        fields.get(index).context("short stat line")?.parse().context("stat field")
+    };
+    Ok(field(11)? + field(12)?)
+}
+
+/// Resident set size now and its peak (`VmRSS`, `VmHWM` of `/proc/<pid>/status`), KiB.
+pub fn memory_kib(pid: u32) -> anyhow::Result<(u64, u64)> {
+    let path = format!("/proc/{pid}/status");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
+    let value = |name: &str| -> anyhow::Result<u64> {
+        let line = text
+            .lines()
+            .find(|line| line.starts_with(name))
+            .with_context(|| format!("no {name}"))?;
+        line.split_whitespace().nth(1).context("no value")?.parse().context("number")
+    };
+    Ok((value("VmRSS:")?, value("VmHWM:")?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_this_process() -> anyhow::Result<()> {
+        let pid = std::process::id();
+        let (rss, peak) = memory_kib(pid)?;
+        assert!(rss > 0 && peak >= rss);
+        // Burn a little CPU so that at least the read itself works; the value may be 0.
+        let _ = cpu_ticks(pid)?;
+        assert!(clock_ticks_per_s() > 0.0);
+        Ok(())
+    }
+}
