@@ -193,6 +193,16 @@ pub struct MissionAppend {
 
 impl Validate for MissionAppend {
     fn validate(&self) -> Result<(), ProtoError> {
+        // The OpenAPI document gives it as an int64: above that, clients that read it as
+        // one (and JSON tools) would not agree on the value.
+        if self.mission_update_id > i64::MAX as u64 {
+            return Err(ProtoError::OutOfRange {
+                field: "mission_update_id",
+                value: self.mission_update_id as f64,
+                min: 0.0,
+                max: i64::MAX as f64,
+            });
+        }
         check_waypoints(&self.waypoints, 1)
     }
 }
@@ -384,6 +394,9 @@ mod tests {
             let error = decode::<MissionRequest>(json.as_bytes()).err();
             assert_eq!(error.as_ref().and_then(ProtoError::field), Some(field), "{json}");
         }
+        let too_big =
+            br#"{"mission_update_id":9223372036854775808,"waypoints":[{"x_m":1,"y_m":1}]}"#;
+        assert_eq!(decode::<MissionAppend>(too_big).map_err(|e| e.kind()), Err("out_of_range"));
         let append = br#"{"mission_update_id":1,"waypoints":[{"x_m":1,"y_m":1}],"x":1}"#;
         assert_eq!(decode::<MissionAppend>(append).map_err(|e| e.kind()), Err("unknown_field"));
         let reset = br#"{"x_m":1,"y_m":1,"heading_rad":0,"frame":"floor"}"#;

@@ -597,7 +597,8 @@ pub struct RobotsQuery {
 /// `?robots=` narrow the list.
 #[utoipa::path(get, path = "/api/robots", tag = "robots",
     params(("state" = Option<RobotState>, Query, description = "Only robots in this state"),
-        ("robots" = Option<String>, Query, description = "Only these robots: comma-separated ids or patterns (`*` any run, `?` one character)", example = "r1,r2*")),
+        ("robots" = Option<String>, Query, description = "Only these robots: comma-separated ids or patterns (`*` any run, `?` one character)", example = "r1,r2*",
+            pattern = "^[A-Za-z0-9_*?-]{1,64}(,[A-Za-z0-9_*?-]{1,64})*$")),
     responses((status = 200, body = [RobotView],
         links(("GetRobot" = (operation_id = "get_robot", parameters(("id" = "$response.body#/0/robot_id")))))),
         (status = 400, description = "Unreadable query string or robot pattern (`invalid_query`).", body = proto::ApiErrorBody)))]

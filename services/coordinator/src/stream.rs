@@ -124,8 +124,10 @@ impl Patterns {
 }
 
 /// A comma-separated list of robot patterns (`r1,r2*`), as the query strings take them.
+/// Taken as written: an empty item or a space makes an invalid pattern, refused by
+/// validation, as the OpenAPI document's pattern for the parameter says.
 pub fn pattern_list(text: &str) -> Vec<String> {
-    text.split(',').map(str::trim).filter(|p| !p.is_empty()).map(String::from).collect()
+    text.split(',').map(String::from).collect()
 }
 
 /// One client's subscription, applied to the frames it reads.
