@@ -501,12 +501,19 @@ async fn writes_are_rate_limited_bodies_are_bounded_and_cors_is_off() -> anyhow:
         ("DELETE", "/api/robots/r0/goal"),
     ] {
         let method = reqwest::Method::from_bytes(method.as_bytes())?;
-        let reply = client
-            .request(method.clone(), format!("{base}{path}"))
-            .body(big.clone())
-            .send()
-            .await?;
-        assert_eq!(reply.status(), 413, "{method} {path}");
+        let sent =
+            client.request(method.clone(), format!("{base}{path}")).body(big.clone()).send().await;
+        match sent {
+            Ok(reply) => assert_eq!(reply.status(), 413, "{method} {path}"),
+            // The server answers 413 from the Content-Length and closes without reading the
+            // body; a client still writing it may see the reset before the reply. The body
+            // was refused all the same; the server must still serve the next request.
+            Err(error) => {
+                println!("{method} {path}: the body was cut off ({error}); checking the server");
+                let health = reqwest::Client::new().get(format!("{base}/healthz")).send().await?;
+                assert_eq!(health.status(), 200, "the server after {method} {path}");
+            }
+        }
     }
 
     // CORS is off: a cross-origin page gets no Access-Control-Allow-* header, preflight or not.
