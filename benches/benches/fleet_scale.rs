@@ -526,20 +526,8 @@ async fn run() -> anyhow::Result<bool> {
 }
 
 fn print_preamble(fleet: &std::path::Path, settings: &Settings) {
-    let age = std::fs::metadata(fleet)
-        .and_then(|meta| meta.modified())
-        .ok()
-        .and_then(|modified| modified.elapsed().ok())
-        .map_or_else(|| "?".to_owned(), |age| format!("{:.0} min", age.as_secs_f64() / 60.0));
-    let cpus = std::thread::available_parallelism().map_or(0, usize::from);
-    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    let load: Vec<&str> = load.split_whitespace().take(3).collect();
     println!("fleet scale benchmark");
-    println!("  fleet binary: {} (built {age} ago)", fleet.display());
-    println!(
-        "  machine: {cpus} CPUs; load average {} at start (everything on the machine shares them)",
-        load.join(" ")
-    );
+    benches::print_binary_and_machine(fleet);
     println!(
         "  window {:.0} s after {:.0} s warm-up per run; robots stand still (no goals), poses at \
          {LOOP_HZ:.0} Hz; baseline subscriber {}",

@@ -51,3 +51,21 @@ pub fn percentile(sorted: &[f64], p: f64) -> f64 {
     let idx = ((sorted.len() as f64 - 1.0) * p).round() as usize;
     sorted[idx.min(sorted.len() - 1)]
 }
+
+/// Prints which `fleet` binary a bench runs (and how old it is) and the machine it runs on:
+/// CPUs and the load average at start, since everything on the machine shares them.
+pub fn print_binary_and_machine(fleet: &std::path::Path) {
+    let age = std::fs::metadata(fleet)
+        .and_then(|meta| meta.modified())
+        .ok()
+        .and_then(|modified| modified.elapsed().ok())
+        .map_or_else(|| "?".to_owned(), |age| format!("{:.0} min", age.as_secs_f64() / 60.0));
+    let cpus = std::thread::available_parallelism().map_or(0, usize::from);
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let load: Vec<&str> = load.split_whitespace().take(3).collect();
+    println!("  fleet binary: {} (built {age} ago)", fleet.display());
+    println!(
+        "  machine: {cpus} CPUs; load average {} at start (everything on the machine shares them)",
+        load.join(" ")
+    );
+}

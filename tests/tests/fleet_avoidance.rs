@@ -317,17 +317,8 @@ fn a_pose_reset_moves_a_parked_robots_spot_with_it() -> anyhow::Result<()> {
     // As the dashboard's test does it: a mission canceled on the way, the robot at rest
     // where it braked, then a reset to an absolute heading.
     pose_reset_while_parked("mission canceled", |fleet, r0| {
-        let waypoint = |x_m, y_m| proto::Waypoint {
-            x_m,
-            y_m,
-            heading_rad: None,
-            tolerance_m: None,
-            tolerance_rad: None,
-            stop: None,
-            dwell_s: None,
-        };
         let request = proto::MissionRequest {
-            waypoints: vec![waypoint(2.0, 1.0), waypoint(2.0, 2.5)],
+            waypoints: vec![proto::Waypoint::at(2.0, 1.0), proto::Waypoint::at(2.0, 2.5)],
             repeat: proto::Repeat::Count(1),
             priority: 0,
         };

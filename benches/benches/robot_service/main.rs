@@ -128,20 +128,8 @@ async fn run() -> anyhow::Result<()> {
 }
 
 fn print_preamble(fleet: &Path) {
-    let age = std::fs::metadata(fleet)
-        .and_then(|meta| meta.modified())
-        .ok()
-        .and_then(|modified| modified.elapsed().ok())
-        .map_or_else(|| "?".to_owned(), |age| format!("{:.0} min", age.as_secs_f64() / 60.0));
-    let cpus = std::thread::available_parallelism().map_or(0, usize::from);
-    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    let load: Vec<&str> = load.split_whitespace().take(3).collect();
     println!("robot service benchmarks");
-    println!("  fleet binary: {} (built {age} ago)", fleet.display());
-    println!(
-        "  machine: {cpus} CPUs; load average {} at start (other work on the machine counts too)",
-        load.join(" ")
-    );
+    benches::print_binary_and_machine(fleet);
 }
 
 /// `fleet <subcommand…> --mode client --connect <endpoint>`, logging warnings only.
