@@ -4,12 +4,17 @@
 //! Random goals go out all along (`POST …/goal`, one every `SOAK_GOAL_PERIOD_MS`, default
 //! 100 ms, to a robot whose last goal ended), two WebSocket clients read every frame.
 //!
-//! Every `SOAK_REPORT_S` (default 10 s) it prints this process's RSS, the tokio runtime's
+//! Every `SOAK_REPORT_S` (default 10 s) it prints this process's RSS (split into anonymous
+//! pages, where a leak would show, and file-backed ones, the binary's code), the tokio runtime's
 //! alive tasks (`RuntimeMetrics::num_alive_tasks`; zenoh's own runtimes are not in it), the
 //! coordinator's WebSocket clients, and the goals by state. At the end: RSS growth after the
 //! warm-up (the first 30 s or a third of the run, whichever is longer; target ≤ 5 %), and
 //! whether any goal is stuck (still open 10 s past its timeout, by this process's monotonic
-//! clock). Exits non-zero when either target is missed.
+//! clock), and the aborted goals by reason. Exits non-zero when either target is missed.
+//!
+//! The harness keeps only [`SOAK_HISTORY_PER_ROBOT`] truths and statuses per robot: with its
+//! default history (800 each) the statuses alone grew this process by about 28 MiB over the
+//! first five minutes, which the soak once reported as the fleet's growth.
 //!
 //! `SOAK_MINUTES=10 SOAK_ROBOTS=100 cargo bench --workspace --bench soak`
 
@@ -32,6 +37,8 @@ const GOAL_TIMEOUT_S: f64 = 20.0;
 const STUCK_AFTER: Duration = Duration::from_secs(10);
 /// Target: RSS growth after the warm-up, %.
 const RSS_GROWTH_TARGET_PCT: f64 = 5.0;
+/// Truths and statuses the harness keeps per robot (the soak reads only the latest).
+const SOAK_HISTORY_PER_ROBOT: usize = 4;
 /// WebSocket clients that read every frame.
 const WS_READERS: usize = 2;
 
@@ -40,6 +47,10 @@ fn env_f64(name: &str, default: f64) -> anyhow::Result<f64> {
         Ok(text) => text.parse().with_context(|| format!("{name}={text}")),
         Err(_) => Ok(default),
     }
+}
+
+fn mib(kib: u64) -> f64 {
+    kib as f64 / 1024.0
 }
 
 /// A WebSocket client that reads and counts every frame, nothing kept.
@@ -101,6 +112,8 @@ fn main() -> anyhow::Result<()> {
         let options = FleetOptions {
             field_m: Some(field_m),
             shared_robot_session: true,
+            // The harness's own per-robot history would fill for minutes and show as growth.
+            history_per_robot: Some(SOAK_HISTORY_PER_ROBOT),
             ..FleetOptions::default()
         };
         let fleet = TestFleet::start_with(robots, options).await?;
@@ -167,10 +180,10 @@ fn main() -> anyhow::Result<()> {
             open.retain(|goal_id, _| {
                 current.get(goal_id).is_some_and(|state| !state.is_terminal())
             });
-            let rss_kib = tests::rss_kib()?;
+            let memory = tests::memory_kib()?;
             let elapsed = soak_started.elapsed();
             if elapsed >= warmup && warm_rss_kib.is_none() {
-                warm_rss_kib = Some(rss_kib);
+                warm_rss_kib = Some(memory);
             }
             let tasks = tokio::runtime::Handle::current().metrics().num_alive_tasks();
             let ws_clients = fleet.api.metric("fleet_ws_clients").await?;
@@ -179,12 +192,27 @@ fn main() -> anyhow::Result<()> {
                 let series = format!("fleet_goals_total{{outcome=\"{outcome}\"}}");
                 totals.push(format!("{outcome} {}", fleet.api.metric(&series).await?));
             }
+            let (mut late_ticks, mut applied, mut rejected, mut reject_reason) = (0, 0, 0, None);
+            for id in &ids {
+                let Some(status) = fleet.status(id) else { continue };
+                late_ticks += status.late_ticks;
+                applied += status.applied_goals;
+                rejected += status.rejected_goals;
+                reject_reason = status.last_reject_reason.or(reject_reason);
+            }
             println!(
-                "soak t={:5.0} s: RSS {:7.1} MiB, tokio tasks {tasks}, ws clients {ws_clients}, \
+                "soak t={:5.0} s: robots' late loops {late_ticks}, velocity goals applied \
+                 {applied}, rejected {rejected} (last: {reject_reason:?})",
+                soak_started.elapsed().as_secs_f64()
+            );
+            println!(
+                "soak t={:5.0} s: RSS {:7.1} MiB (anon {:.1}, file {:.1}), tokio tasks {tasks}, ws clients {ws_clients}, \
                  ws frames read {}, goals now {states:?}, ended totals [{}], sent {} refused \
                  {:?}, open {}, stuck {}",
                 elapsed.as_secs_f64(),
-                rss_kib as f64 / 1024.0,
+                mib(memory.rss_kib),
+                mib(memory.anon_kib),
+                mib(memory.file_kib),
                 frames.load(Ordering::Relaxed),
                 totals.join(", "),
                 tally.sent,
@@ -200,20 +228,34 @@ fn main() -> anyhow::Result<()> {
         if stuck.len() > worst_stuck.len() {
             worst_stuck = stuck;
         }
-        let end_rss_kib = tests::rss_kib()?;
-        let warm_rss_kib = warm_rss_kib.unwrap_or(end_rss_kib);
-        let growth_pct = 100.0 * (end_rss_kib as f64 / warm_rss_kib as f64 - 1.0);
+        let end = tests::memory_kib()?;
+        let warm = warm_rss_kib.unwrap_or(end);
+        let growth_pct = |warm_kib: u64, end_kib: u64| {
+            100.0 * (end_kib as f64 / warm_kib.max(1) as f64 - 1.0)
+        };
+        let rss_growth_pct = growth_pct(warm.rss_kib, end.rss_kib);
         println!(
-            "soak result: RSS {:.1} MiB after warm-up, {:.1} MiB at the end: {growth_pct:+.2} % \
-             (target <= {RSS_GROWTH_TARGET_PCT} %); stuck goals: {} (open > timeout + {} s); \
+            "soak result: RSS {:.1} MiB after warm-up, {:.1} MiB at the end: {rss_growth_pct:+.2} % \
+             (target <= {RSS_GROWTH_TARGET_PCT} %); anonymous {:.1} -> {:.1} MiB ({:+.2} %), \
+             file-backed {:.1} -> {:.1} MiB ({:+.2} %); stuck goals: {} (open > timeout + {} s); \
              goals sent {}, refused {:?}",
-            warm_rss_kib as f64 / 1024.0,
-            end_rss_kib as f64 / 1024.0,
+            mib(warm.rss_kib),
+            mib(end.rss_kib),
+            mib(warm.anon_kib),
+            mib(end.anon_kib),
+            growth_pct(warm.anon_kib, end.anon_kib),
+            mib(warm.file_kib),
+            mib(end.file_kib),
+            growth_pct(warm.file_kib, end.file_kib),
             worst_stuck.len(),
             STUCK_AFTER.as_secs(),
             tally.sent,
             tally.refused
         );
+        let aborts = fleet.api.metric_series("fleet_goal_aborts_total").await?;
+        let aborts: Vec<String> =
+            aborts.iter().map(|(labels, n)| format!("{labels} {n}")).collect();
+        println!("soak aborted goals by reason: {}", aborts.join(", "));
         for goal in &worst_stuck {
             println!("  stuck: {goal:?}");
         }
@@ -221,7 +263,7 @@ fn main() -> anyhow::Result<()> {
             reader.abort();
         }
         fleet.stop().await?;
-        anyhow::Ok(growth_pct > RSS_GROWTH_TARGET_PCT || !worst_stuck.is_empty())
+        anyhow::Ok(rss_growth_pct > RSS_GROWTH_TARGET_PCT || !worst_stuck.is_empty())
     })?;
     if failed {
         anyhow::bail!("soak targets missed");

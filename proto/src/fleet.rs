@@ -47,9 +47,10 @@ use crate::velocity::{Frame, MAX_TTL_MS, MIN_TTL_MS, VelocityGoal};
 pub enum RobotState {
     /// Poses arrive on time.
     Online,
-    /// No pose for 3 loop periods, liveliness token still present.
+    /// No pose for 3 loop periods, or the liveliness token went less than 250 ms ago (a link
+    /// through a router may be flapping: the goal is kept).
     Stale,
-    /// Liveliness token gone, or no pose for 1 s. Still listed.
+    /// Liveliness token gone for 250 ms, or no pose for 1 s. Still listed.
     Offline,
 }
 

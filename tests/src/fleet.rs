@@ -54,6 +54,7 @@ pub struct TestFleet {
     /// The client session every robot shares, when [`FleetOptions::shared_robot_session`].
     robot_session: Option<zenoh::Session>,
     field_m: f64,
+    history_per_robot: usize,
 }
 
 /// Options of a test fleet.
@@ -71,6 +72,10 @@ pub struct FleetOptions {
     /// Every robot on one client session (as `fleet sim` runs them) instead of one each:
     /// many robots cost fewer sessions.
     pub shared_robot_session: bool,
+    /// How many truths and statuses the harness keeps per robot; `None` is
+    /// [`crate::watch::DEFAULT_HISTORY`]. A memory measurement keeps few: at 100 robots the
+    /// default statuses alone take about 28 MiB, filled over some 5 minutes (2–3 a second).
+    pub history_per_robot: Option<usize>,
 }
 
 impl TestFleet {
@@ -115,6 +120,7 @@ impl TestFleet {
             clock_offsets_ms: options.clock_offsets_ms,
             robot_session,
             field_m,
+            history_per_robot: options.history_per_robot.unwrap_or(crate::watch::DEFAULT_HISTORY),
         };
         let configs: Vec<RobotConfig> = (0..n)
             .map(|idx| options.robots.get(&format!("r{idx}")).cloned().unwrap_or_default())
@@ -155,8 +161,11 @@ impl TestFleet {
             ..SimRobotOptions::new(id)?
         };
         let handle = spawn_sim_robot_with(&self.net, options).await?;
-        let truth = Watch::subscribe(&self.observer, handle.key(RobotTopic::Truth)).await?;
-        let status = Watch::subscribe(&self.observer, handle.key(RobotTopic::Status)).await?;
+        let history = self.history_per_robot;
+        let truth =
+            Watch::with_history(&self.observer, handle.key(RobotTopic::Truth), history).await?;
+        let status =
+            Watch::with_history(&self.observer, handle.key(RobotTopic::Status), history).await?;
         wait_until(Duration::from_secs(5), format!("{id}'s first truth and status"), || {
             truth.latest().is_some() && status.latest().is_some()
         })
@@ -421,6 +430,12 @@ impl Api {
     /// `fleet_goals_total{outcome="succeeded"}`), summed over label sets when `series` is a
     /// bare name.
     pub async fn metric(&self, series: &str) -> anyhow::Result<f64> {
+        Ok(self.metric_series(series).await?.iter().map(|(_, value)| value).sum())
+    }
+
+    /// Every sample line starting with `series` (as [`Api::metric`] matches them): its
+    /// labels as written (`{reason="blocked"}`, or empty) and its value.
+    pub async fn metric_series(&self, series: &str) -> anyhow::Result<Vec<(String, f64)>> {
         let text = self.metrics_text().await?;
         Ok(text
             .lines()
@@ -429,8 +444,12 @@ impl Api {
                 line.starts_with(series)
                     && (series.contains('{') || line[series.len()..].starts_with(['{', ' ']))
             })
-            .filter_map(|line| line.rsplit(' ').next()?.parse::<f64>().ok())
-            .sum())
+            .filter_map(|line| {
+                let (name_and_labels, value) = line.rsplit_once(' ')?;
+                let labels = name_and_labels[series.len()..].to_owned();
+                Some((labels, value.parse::<f64>().ok()?))
+            })
+            .collect())
     }
 }
 

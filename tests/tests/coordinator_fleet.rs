@@ -194,6 +194,11 @@ async fn a_killed_agent_goes_offline_aborts_its_goal_and_comes_back() -> anyhow:
     let goal = view.goal.expect("goal kept");
     assert_eq!(goal.state, GoalState::Aborted);
     assert!(goal.reason.as_deref().is_some_and(|r| r.contains("offline")), "{goal:?}");
+    assert_eq!(
+        fleet.api.metric_series("fleet_goal_aborts_total").await?,
+        vec![("{reason=\"robot went offline\"}".to_owned(), 1.0)],
+        "aborts are counted by reason"
+    );
     let robots = fleet.api.robots().await?;
     assert_eq!(robots.len(), 2, "an offline robot is still listed");
     assert!(robots.iter().any(|r| r.robot_id.as_str() == "r1"

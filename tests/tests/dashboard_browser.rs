@@ -110,8 +110,15 @@ async fn dashboard_shows_footprints_contacts_and_avoidance() -> anyhow::Result<(
 
 #[tokio::test(flavor = "multi_thread")]
 async fn dashboard_runs_missions_and_sets_poses() -> anyhow::Result<()> {
+    // r0 drives its mission slowly, so that it is still running when the test (slowed by a
+    // loaded machine) pauses, resumes and cancels it.
+    let slow = RobotConfig { max_speed_m_per_s: Some(0.25), ..RobotConfig::default() };
+    let options = FleetOptions {
+        robots: BTreeMap::from([("r0".to_owned(), slow)]),
+        ..FleetOptions::default()
+    };
     let Some(mut dashboard) =
-        Dashboard::open("dashboard_runs_missions_and_sets_poses", FleetOptions::default()).await?
+        Dashboard::open("dashboard_runs_missions_and_sets_poses", options).await?
     else {
         return Ok(());
     };

@@ -370,8 +370,8 @@ struct LocalRobots {
 
 /// Router SIGKILL while robots drive: each robot's motors are 0 within its watchdog time of
 /// the router's death (read from the simulator: no goal can arrive after it); the coordinator
-/// shows them offline and ends their goals with a reason; a new router on the same port
-/// gets every session back by itself, the fleet online within 2 s of its start.
+/// shows them stale, then offline, and ends their goals with a reason; a new router on the
+/// same port gets every session back by itself, the fleet online within 2 s of its start.
 #[tokio::test(flavor = "multi_thread")]
 async fn robots_stop_when_the_router_dies_and_the_fleet_comes_back_with_it() -> anyhow::Result<()> {
     let sim_ids = ["r0", "r1"];
@@ -467,6 +467,10 @@ async fn robots_stop_when_the_router_dies_and_the_fleet_comes_back_with_it() -> 
         anyhow::ensure!(
             states.last().is_some_and(|(state, _)| *state == RobotState::Offline),
             "{id} is not offline with the router gone: {path:?}"
+        );
+        anyhow::ensure!(
+            states.iter().rev().nth(1).is_some_and(|(state, _)| *state == RobotState::Stale),
+            "{id} went offline without being stale first: {path:?}"
         );
         let goal = ended[id].goal.as_ref().context("no goal")?;
         println!(

@@ -120,6 +120,8 @@ pub struct FleetMetrics {
     pub held_back: usize,
     /// Contact events per robot.
     pub contacts_by_robot: Vec<(RobotId, u64)>,
+    /// Aborted goals by reason.
+    pub aborts_by_reason: Vec<(String, u64)>,
     /// How long the last tick took (presence, controllers, avoidance, commands), s.
     pub last_tick_s: f64,
 }
@@ -398,6 +400,7 @@ impl EventLoop {
                     robots: self.fleet.robot_count(),
                     held_back: self.fleet.held_back_count(),
                     contacts_by_robot: self.fleet.contacts_by_robot(),
+                    aborts_by_reason: self.fleet.aborts_by_reason(),
                     last_tick_s: self.last_tick_s,
                 });
             }

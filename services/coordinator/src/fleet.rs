@@ -5,8 +5,10 @@
 //! [`Fleet::tick`] once per loop period. It answers with [`Effect`]s: velocity goals and
 //! e-stop commands to publish, and [`FleetEvent`]s for WebSocket clients.
 //!
-//! Presence: `online` while poses arrive; `stale` after 3 loop periods without one; `offline`
-//! when the liveliness token is gone or after 1 s without a pose. A robot is never removed.
+//! Presence: `online` while poses arrive; `stale` after 3 loop periods without one, or at once
+//! when its liveliness token goes; `offline` 250 ms after the token went (unless it came back:
+//! a link that flaps through a router keeps its goals) or after 1 s without a pose. A robot is
+//! never removed.
 //!
 //! Goals: `accepted → active → succeeded | aborted(reason) | canceled | preempted`; every goal
 //! reaches exactly one terminal state.
@@ -58,6 +60,9 @@ pub struct FleetConfig {
     pub stale_after_loops: f64,
     /// Time without a pose before a robot is `offline`, ms. Default 1000.
     pub offline_after_ms: u64,
+    /// Time a robot whose liveliness token went stays `stale` before it is `offline` (its
+    /// goal aborted, its mission paused), unless the token comes back, ms. Default 250.
+    pub token_grace_ms: u64,
     /// ttl of the velocity goals the controller sends, ms. Default 150.
     pub command_ttl_ms: u32,
     /// Sender name on velocity goals; unique per coordinator incarnation so that a restarted
@@ -78,6 +83,7 @@ impl FleetConfig {
             loop_period_s: 0.025,
             stale_after_loops: 3.0,
             offline_after_ms: 1_000,
+            token_grace_ms: 250,
             command_ttl_ms: 150,
             sender,
             controller: ControllerConfig { timeout_s: 30.0, ..ControllerConfig::default() },
@@ -189,6 +195,11 @@ struct RobotEntry {
     last_pose_ms: Option<u64>,
     last_seen_ms: Option<u64>,
     alive: bool,
+    /// When the liveliness token went (cleared when it comes back).
+    token_lost_ms: Option<u64>,
+    /// A pose reset sent to the robot and not yet seen in its poses: until then a pose may
+    /// still be in the old odometry frame, so the robot is not parked or moved by its poses.
+    reset_pending: Option<PendingReset>,
     state: RobotState,
     goal: Option<GoalRecord>,
     teleop: Option<TeleopCommand>,
@@ -212,6 +223,37 @@ struct RobotEntry {
     mission: Option<u64>,
 }
 
+/// A pose reset on its way to the robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PendingReset {
+    /// The pose it sets: x, y (m), heading (rad).
+    pose: [f64; 3],
+    /// Poses still accepted as in flight before the reset counts as lost (or overtaken).
+    poses_left: u32,
+}
+
+/// Poses (at 40 Hz, 1 s) after which a pose reset not seen in a robot's poses is given up on.
+const RESET_PENDING_POSES: u32 = 40;
+/// A pose this close to a reset's pose shows the reset applied, m and rad.
+const RESET_SEEN_M: f64 = 0.002;
+const RESET_SEEN_RAD: f64 = 0.005;
+
+impl PendingReset {
+    /// Whether `pose` shows the reset applied; counts down the poses that do not.
+    fn seen_in(&mut self, pose: &Pose) -> bool {
+        let [x_m, y_m, heading_rad] = self.pose;
+        let turned = (pose.heading_rad - heading_rad + std::f64::consts::PI)
+            .rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        if (pose.x_m - x_m).hypot(pose.y_m - y_m) <= RESET_SEEN_M && turned.abs() <= RESET_SEEN_RAD
+        {
+            return true;
+        }
+        self.poses_left = self.poses_left.saturating_sub(1);
+        self.poses_left == 0
+    }
+}
+
 /// Whether a robot is parked where its last goal left it (and so makes way for others).
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Parked {
@@ -233,6 +275,8 @@ impl RobotEntry {
             last_pose_ms: None,
             last_seen_ms: None,
             alive: false,
+            token_lost_ms: None,
+            reset_pending: None,
             state: RobotState::Offline,
             goal: None,
             teleop: None,
@@ -333,6 +377,8 @@ pub struct Fleet {
     pending_poses: BTreeMap<RobotId, Pose>,
     pending_truths: BTreeMap<RobotId, Pose>,
     counters: FleetCounters,
+    /// Aborted goals by reason (the reasons are the coordinator's own, a handful).
+    aborts_by_reason: BTreeMap<String, u64>,
     avoidance: Avoidance,
     /// Routes round standing robots (the global half of avoidance).
     router: Router,
@@ -359,6 +405,7 @@ impl Fleet {
             pending_poses: BTreeMap::new(),
             pending_truths: BTreeMap::new(),
             counters: FleetCounters::default(),
+            aborts_by_reason: BTreeMap::new(),
             avoidance: Avoidance::new(config.avoidance),
             router: Router::default(),
             standing: Vec::new(),
@@ -393,6 +440,11 @@ impl Fleet {
         self.robots.values().filter(|entry| entry.held_back).count()
     }
 
+    /// Aborted goals by reason, in reason order.
+    pub fn aborts_by_reason(&self) -> Vec<(String, u64)> {
+        self.aborts_by_reason.iter().map(|(reason, n)| (reason.clone(), *n)).collect()
+    }
+
     /// Contact events per robot, in id order.
     pub fn contacts_by_robot(&self) -> Vec<(RobotId, u64)> {
         self.robots.iter().map(|(id, entry)| (id.clone(), entry.contacts)).collect()
@@ -405,6 +457,9 @@ impl Fleet {
         entry.last_pose_ms = Some(now_ms);
         entry.last_seen_ms = Some(now_ms);
         entry.incarnations.observe(pose.incarnation, now_ms);
+        if entry.reset_pending.as_mut().is_some_and(|pending| pending.seen_in(&pose)) {
+            entry.reset_pending = None;
+        }
         entry.pose = Some(pose.clone());
         let mut effects = Vec::new();
         // A batch holds one pose per robot: a second one sends the batch first, so a client
@@ -487,6 +542,11 @@ impl Fleet {
     /// A liveliness token appeared (`alive`) or disappeared.
     pub fn on_alive(&mut self, robot_id: RobotId, alive: bool, now_ms: u64) -> Vec<Effect> {
         let entry = self.robots.entry(robot_id.clone()).or_insert_with(RobotEntry::new);
+        entry.token_lost_ms = match (entry.alive, alive) {
+            (true, false) => Some(now_ms),
+            (_, true) => None,
+            (false, false) => entry.token_lost_ms,
+        };
         entry.alive = alive;
         if alive {
             entry.last_seen_ms.get_or_insert(now_ms);
@@ -818,12 +878,19 @@ impl Fleet {
     fn update_presence(&mut self, robot_id: &RobotId, now_ms: u64, effects: &mut Vec<Effect>) {
         let stale_ms = (self.config.stale_after_loops * self.config.loop_period_s * 1000.0) as u64;
         let offline_after_ms = self.config.offline_after_ms;
+        let token_grace_ms = self.config.token_grace_ms;
         let Some(entry) = self.robots.get_mut(robot_id) else { return };
         let since_pose_ms = entry.last_pose_ms.map(|at| now_ms.saturating_sub(at));
+        let token_gone_ms = entry.token_lost_ms.map(|at| now_ms.saturating_sub(at));
         let state = match since_pose_ms {
-            _ if !entry.alive => RobotState::Offline,
-            None => RobotState::Stale,
             Some(ms) if ms > offline_after_ms => RobotState::Offline,
+            _ if !entry.alive => match token_gone_ms {
+                Some(ms) if ms <= token_grace_ms && entry.state != RobotState::Offline => {
+                    RobotState::Stale
+                }
+                _ => RobotState::Offline,
+            },
+            None => RobotState::Stale,
             Some(ms) if ms > stale_ms => RobotState::Stale,
             Some(_) => RobotState::Online,
         };
@@ -884,7 +951,16 @@ impl Fleet {
         }
         match state {
             GoalState::Succeeded => self.counters.goals_succeeded += 1,
-            GoalState::Aborted => self.counters.goals_aborted += 1,
+            GoalState::Aborted => {
+                self.counters.goals_aborted += 1;
+                let reason = status.reason.as_deref().unwrap_or("unknown");
+                match self.aborts_by_reason.get_mut(reason) {
+                    Some(n) => *n += 1,
+                    None => {
+                        self.aborts_by_reason.insert(reason.to_owned(), 1);
+                    }
+                }
+            }
             GoalState::Canceled => self.counters.goals_canceled += 1,
             GoalState::Preempted => self.counters.goals_preempted += 1,
             GoalState::Accepted | GoalState::Active => {}

@@ -50,6 +50,20 @@ impl Stage {
     }
 }
 
+/// `text` as a Prometheus label value: backslash, double quote and line feed escaped.
+fn label_value(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for ch in text.chars() {
+        match ch {
+            '\\' => out.push_str("\\\\"),
+            '"' => out.push_str("\\\""),
+            '\n' => out.push_str("\\n"),
+            other => out.push(other),
+        }
+    }
+    out
+}
+
 /// Upper bounds of the stage histograms' buckets, s.
 const BUCKETS_S: [f64; 16] = [
     0.000_05, 0.000_1, 0.000_25, 0.000_5, 0.001, 0.002, 0.003, 0.005, 0.007_5, 0.01, 0.015, 0.025,
@@ -166,6 +180,12 @@ impl Metrics {
         ]
         .map(|(outcome, n)| (format!("{{outcome=\"{outcome}\"}}"), n));
         metric("fleet_goals_total", "counter", "Goals by outcome.", &goals);
+        let aborts: Vec<(String, u64)> = metrics
+            .aborts_by_reason
+            .iter()
+            .map(|(reason, n)| (format!("{{reason=\"{}\"}}", label_value(reason)), *n))
+            .collect();
+        metric("fleet_goal_aborts_total", "counter", "Aborted goals by reason.", &aborts);
         metric(
             "fleet_duplicate_robot_ids",
             "gauge",
@@ -233,5 +253,16 @@ impl Metrics {
         );
         self.render_stages(&mut out);
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::label_value;
+
+    #[test]
+    fn label_values_escape_what_the_text_format_reserves() {
+        assert_eq!(label_value("blocked"), "blocked");
+        assert_eq!(label_value("a \"b\"\\c\nd"), "a \\\"b\\\"\\\\c\\nd");
     }
 }

@@ -632,10 +632,14 @@ impl Fleet {
             super::Parked::At(spot_m) => Some(rigid_move(current, &pose, spot_m)),
             _ => None,
         };
-        if let Some(spot_m) = moved_spot
-            && let Some(entry) = self.robots.get_mut(robot_id)
-        {
-            entry.parked = super::Parked::At(spot_m);
+        if let Some(entry) = self.robots.get_mut(robot_id) {
+            if let Some(spot_m) = moved_spot {
+                entry.parked = super::Parked::At(spot_m);
+            }
+            entry.reset_pending = Some(super::PendingReset {
+                pose: [pose.x_m, pose.y_m, pose.heading_rad],
+                poses_left: super::RESET_PENDING_POSES,
+            });
         }
         let seq = self.next_seq;
         self.next_seq += 1;

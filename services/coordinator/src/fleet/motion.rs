@@ -69,6 +69,7 @@ impl Fleet {
         let controller = self.config.controller;
         for entry in self.robots.values_mut() {
             if entry.parked == Parked::WhenAtRest
+                && entry.reset_pending.is_none()
                 && let Some(pose) = entry.pose.as_ref()
                 && pose.vx_m_per_s.hypot(pose.vy_m_per_s) < AT_REST_M_PER_S
             {
@@ -83,6 +84,8 @@ impl Fleet {
             .map(|(id, entry)| {
                 self.config.avoidance.make_way
                     && matches!(entry.parked, Parked::At(_))
+                    // A pose may still be in the frame from before a reset.
+                    && entry.reset_pending.is_none()
                     && entry.teleop.is_none()
                     && entry.goal.as_ref().is_none_or(|record| record.tracker.is_none())
                     && entry

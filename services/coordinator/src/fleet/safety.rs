@@ -183,6 +183,7 @@ mod tests {
             "the aborted goal sends one stop"
         );
         assert_eq!(fleet.robot_estops(), vec![id("r0")]);
+        assert_eq!(fleet.aborts_by_reason(), vec![("robot e-stop".to_owned(), 1)]);
         assert!(fleet.robot(&id("r0")).expect("view").estop_engaged);
         assert!(matches!(
             fleet.set_goal(&id("r0"), goal(), 30),

@@ -88,11 +88,37 @@ fn presence_goes_online_stale_offline_and_back_and_never_vanishes() {
         states(&fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 1_100)),
         vec![(id("r1"), RobotState::Online)]
     );
-    // Its token goes: offline at once.
+    // Its token goes: stale at once, offline after the grace.
     assert_eq!(
         states(&fleet.on_alive(id("r1"), false, 1_110)),
-        vec![(id("r1"), RobotState::Offline)]
+        vec![(id("r1"), RobotState::Stale)]
     );
+    assert!(states(&fleet.tick(1_360, 0.025)).is_empty(), "stale through the grace");
+    assert_eq!(states(&fleet.tick(1_361, 0.025)), vec![(id("r1"), RobotState::Offline)]);
+    // A pose that was still on its way does not bring it back; its token does.
+    assert!(states(&fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 1_370)).is_empty());
+    assert_eq!(
+        states(&fleet.on_alive(id("r1"), true, 1_380)),
+        vec![(id("r1"), RobotState::Online)]
+    );
+}
+
+#[test]
+fn a_token_that_comes_back_within_the_grace_keeps_the_goal() {
+    let mut fleet = fleet();
+    joined(&mut fleet, "r1");
+    let (accepted, _) = fleet.set_goal(&id("r1"), goal(2.0, 2.0, 0.0), 0).expect("accepted");
+    // The link flaps (a router restarting, a meshed router taking over).
+    assert_eq!(states(&fleet.on_alive(id("r1"), false, 10)), vec![(id("r1"), RobotState::Stale)]);
+    assert!(goal_states(&fleet.tick(100, 0.025)).is_empty(), "the goal waits out the grace");
+    fleet.on_alive(id("r1"), true, 200);
+    assert_eq!(
+        states(&fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 210)),
+        vec![(id("r1"), RobotState::Online)]
+    );
+    assert!(goal_states(&fleet.tick(600, 0.025)).is_empty());
+    let status = fleet.goal(&id("r1")).expect("goal");
+    assert_eq!((status.goal_id, status.state.is_terminal()), (accepted.goal_id, false));
 }
 
 #[test]
@@ -191,26 +217,27 @@ fn preempt_cancel_offline_and_estop_each_end_a_goal_once() {
 
     fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 60);
     fleet.set_goal(&id("r1"), goal(2.0, 2.0, 0.0), 60).expect("accepted");
-    let effects = fleet.on_alive(id("r1"), false, 70);
+    assert!(goal_states(&fleet.on_alive(id("r1"), false, 70)).is_empty(), "stale first");
+    let effects = fleet.tick(70 + 251, 0.025);
     assert_eq!(goal_states(&effects), vec![GoalState::Aborted]);
     assert_eq!(fleet.goal(&id("r1")).expect("goal").reason.as_deref(), Some("robot went offline"));
     assert!(matches!(
-        fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 80),
+        fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 330),
         Err(FleetError::Unavailable { .. })
     ));
 
-    fleet.on_alive(id("r1"), true, 90);
-    fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 90);
-    fleet.set_goal(&id("r1"), goal(2.0, 2.0, 0.0), 90).expect("accepted");
-    let effects = fleet.set_estop(true, 100);
+    fleet.on_alive(id("r1"), true, 340);
+    fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 340);
+    fleet.set_goal(&id("r1"), goal(2.0, 2.0, 0.0), 340).expect("accepted");
+    let effects = fleet.set_estop(true, 400);
     assert!(effects.contains(&Effect::SendEstop(true)));
     assert_eq!(goal_states(&effects), vec![GoalState::Aborted]);
     assert_eq!(
-        fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 110).map(|_| ()),
+        fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 410).map(|_| ()),
         Err(FleetError::Estopped)
     );
-    fleet.set_estop(false, 120);
-    fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 130).expect("goals work after release");
+    fleet.set_estop(false, 420);
+    fleet.set_goal(&id("r1"), goal(1.0, 1.0, 0.0), 430).expect("goals work after release");
     let c = fleet.counters();
     assert_eq!(
         (c.goals_accepted, c.goals_preempted, c.goals_canceled, c.goals_aborted),
@@ -326,4 +353,28 @@ fn status_and_truth_are_kept_for_the_view() {
         matches!(fleet.take_pose_batch(), Some(FleetEvent::Poses { poses, .. }) if poses[0].x_m == 1.1)
     );
     assert!(!fleet.has_pending_poses());
+}
+
+#[test]
+fn poses_from_before_a_pose_reset_do_not_drive_a_parked_robot() {
+    let mut fleet = fleet();
+    joined(&mut fleet, "r1");
+    fleet.set_goal(&id("r1"), goal(2.0, 2.0, 0.0), 0).expect("accepted");
+    fleet.cancel_goal(&id("r1"), 10).expect("canceled");
+    fleet.tick(25, 0.025); // at rest: parked at (1, 1)
+    let reset = proto::PoseReset { x_m: 1.5, y_m: 1.0, heading_rad: 0.0 };
+    fleet.reset_pose(&id("r1"), reset).expect("reset sent");
+    // A pose published before the robot applied the reset, still in the old frame: the
+    // spot (moved to 1.5, 1) looks 0.5 m away, yet the robot is not driven toward it.
+    fleet.on_pose(pose("r1", 1.0, 1.0, 0.0), 30);
+    let moving = |effects: &[Effect]| {
+        velocities(effects).iter().any(|v| v.vx_m_per_s != 0.0 || v.vy_m_per_s != 0.0)
+    };
+    assert!(!moving(&fleet.tick(50, 0.025)), "driven by a pose from the old frame");
+    // The reset shows in its poses: it is at its spot, and stays.
+    fleet.on_pose(pose("r1", 1.5, 1.0, 0.0), 60);
+    assert!(!moving(&fleet.tick(75, 0.025)));
+    // Later it is pushed off its spot: it comes back, as a parked robot does.
+    fleet.on_pose(pose("r1", 1.6, 1.0, 0.0), 90);
+    assert!(moving(&fleet.tick(100, 0.025)), "back to its spot");
 }
