@@ -180,7 +180,7 @@ fn main() -> anyhow::Result<()> {
             open.retain(|goal_id, _| {
                 current.get(goal_id).is_some_and(|state| !state.is_terminal())
             });
-            let memory = tests::memory_kib()?;
+            let memory = benches::procfs::resident_kib(std::process::id())?;
             let elapsed = soak_started.elapsed();
             if elapsed >= warmup && warm_rss_kib.is_none() {
                 warm_rss_kib = Some(memory);
@@ -228,7 +228,7 @@ fn main() -> anyhow::Result<()> {
         if stuck.len() > worst_stuck.len() {
             worst_stuck = stuck;
         }
-        let end = tests::memory_kib()?;
+        let end = benches::procfs::resident_kib(std::process::id())?;
         let warm = warm_rss_kib.unwrap_or(end);
         let growth_pct = |warm_kib: u64, end_kib: u64| {
             100.0 * (end_kib as f64 / warm_kib.max(1) as f64 - 1.0)

@@ -1,5 +1,6 @@
-//! `/proc` readings of another process, shared by the benches that spawn the real `fleet`
-//! binary: CPU time from `/proc/<pid>/stat` and memory from `/proc/<pid>/status`.
+//! `/proc` readings of a process, shared by the benches (of the real `fleet` binary they
+//! spawn, or their own): CPU time from `/proc/<pid>/stat` and memory from
+//! `/proc/<pid>/status`.
 
 use std::process::Command;
 
@@ -33,16 +34,40 @@ pub fn cpu_ticks(pid: u32) -> anyhow::Result<u64> {
 
 /// Resident set size now and its peak (`VmRSS`, `VmHWM` of `/proc/<pid>/status`), KiB.
 pub fn memory_kib(pid: u32) -> anyhow::Result<(u64, u64)> {
+    let [rss_kib, peak_kib] = status_kib(pid, ["VmRSS:", "VmHWM:"])?;
+    Ok((rss_kib, peak_kib))
+}
+
+/// Resident memory of process `pid`, split into anonymous and file-backed pages, KiB.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ResidentKib {
+    /// All resident pages (`VmRSS`).
+    pub rss_kib: u64,
+    /// Anonymous pages (`RssAnon`): heap, stacks, the allocator's arenas; where a leak shows.
+    pub anon_kib: u64,
+    /// File-backed pages (`RssFile`): the binary's code and data as its paths first run.
+    pub file_kib: u64,
+}
+
+/// [`ResidentKib`] of process `pid` now.
+pub fn resident_kib(pid: u32) -> anyhow::Result<ResidentKib> {
+    let [rss_kib, anon_kib, file_kib] = status_kib(pid, ["VmRSS:", "RssAnon:", "RssFile:"])?;
+    Ok(ResidentKib { rss_kib, anon_kib, file_kib })
+}
+
+/// The kB fields `names` of `/proc/<pid>/status`, in that order.
+fn status_kib<const N: usize>(pid: u32, names: [&str; N]) -> anyhow::Result<[u64; N]> {
     let path = format!("/proc/{pid}/status");
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
-    let value = |name: &str| -> anyhow::Result<u64> {
+    let mut values = [0; N];
+    for (value, name) in values.iter_mut().zip(names) {
         let line = text
             .lines()
             .find(|line| line.starts_with(name))
             .with_context(|| format!("no {name}"))?;
-        line.split_whitespace().nth(1).context("no value")?.parse().context("number")
-    };
-    Ok((value("VmRSS:")?, value("VmHWM:")?))
+        *value = line.split_whitespace().nth(1).context("no value")?.parse().context("number")?;
+    }
+    Ok(values)
 }
 
 #[cfg(test)]
@@ -54,6 +79,8 @@ mod tests {
         let pid = std::process::id();
         let (rss, peak) = memory_kib(pid)?;
         assert!(rss > 0 && peak >= rss);
+        let split = resident_kib(pid)?;
+        assert!(split.anon_kib > 0 && split.anon_kib + split.file_kib <= split.rss_kib);
         // Burn a little CPU so that at least the read itself works; the value may be 0.
         let _ = cpu_ticks(pid)?;
         assert!(clock_ticks_per_s() > 0.0);

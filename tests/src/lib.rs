@@ -80,33 +80,10 @@ pub fn motors_off(status: &proto::RobotStatus) -> bool {
 
 /// This process's resident set size now (`VmRSS` of `/proc/self/status`), KiB.
 pub fn rss_kib() -> anyhow::Result<u64> {
-    Ok(memory_kib()?.rss_kib)
-}
-
-/// This process's resident memory now, from `/proc/self/status`, KiB.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct ResidentKib {
-    /// All resident pages (`VmRSS`).
-    pub rss_kib: u64,
-    /// Anonymous pages (`RssAnon`): heap, stacks, the allocator's arenas; where a leak shows.
-    pub anon_kib: u64,
-    /// File-backed pages (`RssFile`): the binary's code and data as its paths first run.
-    pub file_kib: u64,
-}
-
-/// This process's resident memory now, split into anonymous and file-backed pages.
-pub fn memory_kib() -> anyhow::Result<ResidentKib> {
     let status = std::fs::read_to_string("/proc/self/status")?;
-    let field = |name: &str| -> anyhow::Result<u64> {
-        status
-            .lines()
-            .find_map(|line| line.strip_prefix(name)?.strip_prefix(':'))
-            .and_then(|rest| rest.trim().trim_end_matches("kB").trim().parse().ok())
-            .ok_or_else(|| anyhow::anyhow!("no {name} in /proc/self/status"))
-    };
-    Ok(ResidentKib {
-        rss_kib: field("VmRSS")?,
-        anon_kib: field("RssAnon")?,
-        file_kib: field("RssFile")?,
-    })
+    status
+        .lines()
+        .find_map(|line| line.strip_prefix("VmRSS:"))
+        .and_then(|rest| rest.trim().trim_end_matches("kB").trim().parse().ok())
+        .ok_or_else(|| anyhow::anyhow!("no VmRSS in /proc/self/status"))
 }

@@ -242,9 +242,7 @@ impl PendingReset {
     /// Whether `pose` shows the reset applied; counts down the poses that do not.
     fn seen_in(&mut self, pose: &Pose) -> bool {
         let [x_m, y_m, heading_rad] = self.pose;
-        let turned = (pose.heading_rad - heading_rad + std::f64::consts::PI)
-            .rem_euclid(std::f64::consts::TAU)
-            - std::f64::consts::PI;
+        let turned = drive::wrap_angle_rad(pose.heading_rad - heading_rad);
         if (pose.x_m - x_m).hypot(pose.y_m - y_m) <= RESET_SEEN_M && turned.abs() <= RESET_SEEN_RAD
         {
             return true;
@@ -953,13 +951,8 @@ impl Fleet {
             GoalState::Succeeded => self.counters.goals_succeeded += 1,
             GoalState::Aborted => {
                 self.counters.goals_aborted += 1;
-                let reason = status.reason.as_deref().unwrap_or("unknown");
-                match self.aborts_by_reason.get_mut(reason) {
-                    Some(n) => *n += 1,
-                    None => {
-                        self.aborts_by_reason.insert(reason.to_owned(), 1);
-                    }
-                }
+                let reason = status.reason.clone().unwrap_or_else(|| "unknown".to_owned());
+                *self.aborts_by_reason.entry(reason).or_default() += 1;
             }
             GoalState::Canceled => self.counters.goals_canceled += 1,
             GoalState::Preempted => self.counters.goals_preempted += 1,
