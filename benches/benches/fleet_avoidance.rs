@@ -90,6 +90,7 @@ fn step_cost(n: usize, seed: u64) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
                 role: Role::Goal,
                 priority: 0,
                 horizon_s: 1.5,
+                giving_way: false,
             })
             .collect();
         let started = Instant::now();

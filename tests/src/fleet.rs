@@ -575,6 +575,32 @@ impl WsClient {
         history
     }
 
+    /// Waits until poses of every robot in `robots` have arrived, in any batches: a batch holds
+    /// the poses that reached the coordinator within a few ms of each other, so two robots whose
+    /// loops run out of phase never share one.
+    pub async fn wait_for_poses_of(
+        &self,
+        timeout: Duration,
+        robots: &[&str],
+    ) -> anyhow::Result<()> {
+        let what = format!("poses of {robots:?} on the WebSocket");
+        wait_until(timeout, &what, || {
+            let events = self.events.lock().unwrap_or_else(|p| p.into_inner());
+            let seen: std::collections::HashSet<&str> = events
+                .iter()
+                .filter_map(|event| match event {
+                    FleetEvent::Poses { poses, .. } => {
+                        Some(poses.iter().map(|p| p.robot_id.as_str()))
+                    }
+                    _ => None,
+                })
+                .flatten()
+                .collect();
+            robots.iter().all(|robot| seen.contains(robot))
+        })
+        .await
+    }
+
     /// Waits until some recorded event satisfies `condition`.
     pub async fn wait_for(
         &self,

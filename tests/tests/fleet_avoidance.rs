@@ -7,7 +7,8 @@
 //! the same swaps collide, counted, which shows that the contact detector sees them.
 //!
 //! Parked robots make way for goal-driven ones, and move their spots off new targets; over
-//! 100 rounds of random goals at least 99 % succeed (printed by the test).
+//! 100 rounds of random goals at least 99 % succeed, for each of three seeds (printed by the
+//! test).
 
 use std::f64::consts::PI;
 
@@ -146,9 +147,26 @@ fn random_target(rng: &mut ChaCha8Rng, taken: &[(f64, f64)]) -> (f64, f64) {
     }
 }
 
+/// Seeds of the random-goal rounds; `FLEET_AVOIDANCE_SEEDS=1,2,3` runs others.
+const RANDOM_GOAL_SEEDS: [u64; 3] = [1611, 3, 42];
+
 #[test]
 fn sixteen_robots_through_a_hundred_rounds_of_random_goals_never_touch() -> anyhow::Result<()> {
-    let seed = 1611;
+    let seeds: Vec<u64> = match std::env::var("FLEET_AVOIDANCE_SEEDS") {
+        Ok(list) => list.split(',').map(|seed| seed.trim().parse()).collect::<Result<_, _>>()?,
+        Err(_) => RANDOM_GOAL_SEEDS.to_vec(),
+    };
+    // One thread per seed: each run is independent and deterministic.
+    std::thread::scope(|scope| {
+        let runs: Vec<_> =
+            seeds.iter().map(|seed| scope.spawn(move || random_goal_rounds(*seed))).collect();
+        runs.into_iter().try_for_each(|run| run.join().expect("a seed's run panicked"))
+    })
+}
+
+/// 100 rounds of random goals for 16 robots: 0 contacts, no goal stuck, at least 99 %
+/// succeed, the rest end `blocked` (or, at most 1 %, `timeout`).
+fn random_goal_rounds(seed: u64) -> anyhow::Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut fleet = VirtualFleet::new(VirtualFleetConfig::grid(16, seed)?)?;
     let ids = fleet.robot_ids();
@@ -179,13 +197,13 @@ fn sixteen_robots_through_a_hundred_rounds_of_random_goals_never_touch() -> anyh
     }
     let share = f64::from(succeeded) / f64::from(total);
     println!(
-        "16 robots, 100 rounds: {succeeded}/{total} succeeded ({:.1} %), {blocked} blocked, \
-         {timed_out} timed out, closest rims {:.3} m",
+        "seed {seed}: 16 robots, 100 rounds: {succeeded}/{total} succeeded ({:.1} %), \
+         {blocked} blocked, {timed_out} timed out, closest rims {:.3} m",
         100.0 * share,
         fleet.min_gap_m()
     );
-    assert!(share >= 0.99, "only {:.1} % succeeded", 100.0 * share);
-    assert!(timed_out * 100 <= total, "{timed_out} of {total} goals timed out");
+    assert!(share >= 0.99, "seed {seed}: only {:.1} % succeeded", 100.0 * share);
+    assert!(timed_out * 100 <= total, "seed {seed}: {timed_out} of {total} goals timed out");
     Ok(())
 }
 
@@ -284,10 +302,11 @@ fn a_parked_robot_makes_way_and_comes_back_to_its_spot() -> anyhow::Result<()> {
     let spot = fleet.truth(&r0);
     // r1 crosses the field straight through r0's spot.
     fleet.set_goal(&r1, goal(FIELD_M - 0.5, CENTER_M, 0.0))?;
-    let mut farthest_m: f64 = 0.0;
+    let (mut farthest_m, mut pushed_along_m): (f64, f64) = (0.0, 0.0);
     let ended = fleet.run_until(30.0, |fleet| {
         let now = fleet.truth(&r0);
         farthest_m = farthest_m.max((now.x_m - spot.x_m).hypot(now.y_m - spot.y_m));
+        pushed_along_m = pushed_along_m.max((now.x_m - spot.x_m).abs());
         fleet.goal(&r1).is_some_and(|g| g.state.is_terminal())
     });
     assert!(ended);
@@ -295,9 +314,65 @@ fn a_parked_robot_makes_way_and_comes_back_to_its_spot() -> anyhow::Result<()> {
     fleet.run_until(SETTLE_S, |_| false);
     let back = fleet.truth(&r0);
     let off_m = (back.x_m - spot.x_m).hypot(back.y_m - spot.y_m);
-    println!("make way: r0 moved up to {farthest_m:.3} m aside and came back to {off_m:.3} m");
+    println!(
+        "make way: r0 moved up to {farthest_m:.3} m aside ({pushed_along_m:.3} m along r1's \
+         line) and came back to {off_m:.3} m"
+    );
     assert!(farthest_m > 0.05, "r0 did not make way ({farthest_m:.3} m)");
+    // It steps out of r1's lane; it is not pushed along ahead of r1.
+    assert!(pushed_along_m < 0.5 * farthest_m, "r0 was pushed {pushed_along_m:.3} m along");
     assert!(off_m < 0.02, "r0 did not come back to its spot: {off_m:.3} m off");
+    assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
+    Ok(())
+}
+
+#[test]
+fn a_robot_that_made_way_parks_beside_its_spot_when_another_robot_stopped_on_it()
+-> anyhow::Result<()> {
+    let robots = vec![
+        VirtualRobotSpec::new(0, Pose2::new(0.5, CENTER_M, 0.0), 9)?,
+        VirtualRobotSpec::new(1, Pose2::new(1.5, 1.2, 0.0), 9)?,
+    ];
+    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
+    let (r0, r1) = (RobotId::new("r0")?, RobotId::new("r1")?);
+    // r1 parks at the centre; r0 is sent across the field through that spot.
+    fleet.set_goal(&r1, goal(CENTER_M, CENTER_M, 0.0))?;
+    let ended =
+        fleet.run_until(20.0, |fleet| fleet.goal(&r1).is_some_and(|g| g.state.is_terminal()));
+    assert!(ended && fleet.goal(&r1).is_some_and(|g| g.state == GoalState::Succeeded));
+    let spot = fleet.truth(&r1);
+    fleet.set_goal(&r0, goal(FIELD_M - 0.5, CENTER_M, 0.0))?;
+    // r1 makes way; r0's goal is canceled as r0 crosses the spot (within 0.1 m), so r0 stops
+    // on it.
+    let mut closest_m = f64::INFINITY;
+    let over = fleet.run_until(20.0, |fleet| {
+        let now = fleet.truth(&r0);
+        closest_m = closest_m.min((now.x_m - spot.x_m).hypot(now.y_m - spot.y_m));
+        closest_m < 0.1
+    });
+    assert!(
+        over,
+        "r0 never crossed r1's spot: {closest_m:.3} m at the closest, {:?}",
+        fleet.goal(&r0)
+    );
+    fleet.cancel_goal(&r0)?;
+    fleet.run_until(10.0, |_| false);
+    // Both come to rest apart: r1 parks beside its old spot rather than pushing r0 off it
+    // for ever.
+    let (a, b) = (fleet.truth(&r0), fleet.truth(&r1));
+    let gap_m = (a.x_m - b.x_m).hypot(a.y_m - b.y_m) - 2.0 * 0.23;
+    let speeds = (fleet.truth_speed_m_per_s(&r0), fleet.truth_speed_m_per_s(&r1));
+    let last_sent = fleet.last_sent(&r1).map_or(0, |(loop_index, _)| *loop_index);
+    println!(
+        "spot taken: r0 rests {:.3} m from r1's old spot, r1 {:.3} m from it, rims {gap_m:.3} m \
+         apart; speeds {speeds:?}; r1 last commanded {} loops ago",
+        (a.x_m - spot.x_m).hypot(a.y_m - spot.y_m),
+        (b.x_m - spot.x_m).hypot(b.y_m - spot.y_m),
+        fleet.loops() - last_sent
+    );
+    assert!(speeds.0 < 0.01 && speeds.1 < 0.01, "still moving: {speeds:?}");
+    assert!(fleet.loops() - last_sent > 80, "r1 is still being commanded");
+    assert!(gap_m > 0.0, "rims {gap_m:.3} m apart");
     assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
     Ok(())
 }

@@ -309,12 +309,7 @@ async fn the_coordinator_drives_robots_through_the_secure_router() -> anyhow::Re
     let r0 = spawn_secure_robot(&net, "r0", Pose2::new(1.0, 1.0, 0.0)).await?;
     let r1 = spawn_secure_robot(&net, "r1", Pose2::new(2.5, 2.5, 0.0)).await?;
     let ws = WsClient::connect(running.http_addr, None).await?;
-    ws.wait_for(
-        Duration::from_secs(5),
-        "poses of both robots on the WebSocket",
-        |event| matches!(event, FleetEvent::Poses { poses, .. } if poses.len() == 2),
-    )
-    .await?;
+    ws.wait_for_poses_of(Duration::from_secs(5), &["r0", "r1"]).await?;
     for (robot, x_m, y_m) in [("r0", 1.6, 1.4), ("r1", 2.0, 2.9)] {
         let goal = json!({"x_m": x_m, "y_m": y_m, "heading_rad": 0.5});
         api.post_goal(robot, goal).await?;

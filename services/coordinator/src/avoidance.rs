@@ -149,6 +149,10 @@ pub struct PlanAgent {
     /// [`AvoidanceConfig::time_horizon_s`]; less for a robot that will have stopped sooner
     /// (it is close to its target), since a collision after that is none.
     pub horizon_s: f64,
+    /// A parked robot stepping out of a goal-driven robot's way: goal-driven robots then take
+    /// all of the pair's avoidance (they slow or swerve), so that it is not pushed along
+    /// ahead of them instead.
+    pub giving_way: bool,
 }
 
 /// The planner's answer for one driven robot.
@@ -256,7 +260,13 @@ impl Avoidance {
                     }
                     (Role::Goal, Role::Goal) => 1.0,
                     // A parked robot makes way: it yields to a goal-driven one as to a robot
-                    // with the right of way.
+                    // with the right of way, unless the wall behind it leaves it no room to
+                    // (then it is an obstacle to the goal-driven robot).
+                    (Role::Goal, Role::Parked)
+                        if other.giving_way || pinned(agent, other, margin_m, field) =>
+                    {
+                        0.0
+                    }
                     (Role::Goal, Role::Parked) => (yielding / (1.0 - yielding)) as f32,
                     (Role::Parked, Role::Goal) => ((1.0 - yielding) / yielding) as f32,
                     (Role::Parked, Role::Parked) => 1.0,
@@ -462,6 +472,20 @@ fn wall_gaps(position_m: [f64; 2], radius_m: f64, field: FieldInfo) -> [(f64, [f
     ]
 }
 
+/// Whether `other` is against the wall on the far side from `agent` (within
+/// [`PINNED_GAP_M`] of it, footprint and margin): pushed by `agent`, it could not give way.
+fn pinned(agent: &PlanAgent, other: &PlanAgent, margin_m: f64, field: FieldInfo) -> bool {
+    let away =
+        [other.position_m[0] - agent.position_m[0], other.position_m[1] - agent.position_m[1]];
+    wall_gaps(other.position_m, other.radius_m + margin_m, field).iter().any(|(gap_m, normal)| {
+        *gap_m < PINNED_GAP_M && away[0] * normal[0] + away[1] * normal[1] > 0.0
+    })
+}
+
+/// A robot this close to the wall (rim and margin to wall, m) has no room to give way
+/// toward it.
+const PINNED_GAP_M: f64 = 0.05;
+
 fn orca_agent(agent: &PlanAgent, margin_m: f64, responsibility: f32) -> Agent {
     Agent {
         position: vec2(agent.position_m),
@@ -503,6 +527,7 @@ mod tests {
             role,
             priority: 0,
             horizon_s: 1.5,
+            giving_way: false,
         }
     }
 
@@ -537,6 +562,37 @@ mod tests {
         assert!(avoided.held_back, "{avoided:?}");
         // Closing at 0.7 m/s with 0.04 m of clearance beyond the margins is not allowed.
         assert!(avoided.velocity_m_per_s[0] < 0.2, "{avoided:?}");
+    }
+
+    /// The speed at which a goal-driven robot at (1.0, y) wanting +x at 0.7 m/s is planned
+    /// to close on a parked robot 0.6 m ahead of it.
+    fn closing_on_parked(y_m: f64, giving_way: bool) -> f64 {
+        let mut parked = agent(1.6, y_m, [0.0, 0.0], Role::Parked);
+        parked.giving_way = giving_way;
+        let out =
+            plan(&[agent(1.0, y_m, [0.7, 0.0], Role::Goal), parked], AvoidanceConfig::default());
+        out[0].expect("planned").velocity_m_per_s[0]
+    }
+
+    #[test]
+    fn a_parked_robot_that_cannot_give_way_gets_all_of_the_avoidance() {
+        // In the open, the parked robot takes 70 % of the pair's avoidance.
+        let open = closing_on_parked(1.83, false);
+        // Stepping aside, or against the wall beyond it (x = 3.66), it takes none: the
+        // goal-driven robot slows more.
+        let giving_way = closing_on_parked(1.83, true);
+        let mut pinned_parked = agent(3.66 - 0.23 - 0.03 - 0.01, 1.83, [0.0, 0.0], Role::Parked);
+        pinned_parked.velocity_m_per_s = [0.0, 0.0];
+        let out = plan(
+            &[agent(3.66 - 0.26 - 0.6, 1.83, [0.7, 0.0], Role::Goal), pinned_parked],
+            AvoidanceConfig::default(),
+        );
+        let pinned = out[0].expect("planned").velocity_m_per_s[0];
+        println!(
+            "closing at {open:.3} m/s in the open, {giving_way:.3} giving way, {pinned:.3} pinned"
+        );
+        assert!(giving_way < open - 0.05, "{giving_way} vs {open}");
+        assert!(pinned < open - 0.05, "{pinned} vs {open}");
     }
 
     #[test]

@@ -228,6 +228,7 @@ impl Fleet {
                     _ => u64::MAX,
                 },
                 horizon_s,
+                giving_way: false,
             });
             ids.push(robot_id.clone());
             targets.push(target);
@@ -332,8 +333,21 @@ impl Fleet {
     ) {
         let margin_m = self.config.avoidance.safety_margin_m;
         let field = self.config.field;
-        let standing: Vec<usize> =
-            (0..agents.len()).filter(|idx| agents[*idx].role == Role::Obstacle).collect();
+        // Obstacles, and goal-driven robots that have all but arrived: those stay where they
+        // are, so a robot whose line runs through one goes round it rather than waiting
+        // for it to leave (it will not).
+        let settled = |idx: usize| {
+            let agent = &agents[idx];
+            agent.role == Role::Goal
+                && agent.velocity_m_per_s[0].hypot(agent.velocity_m_per_s[1]) < MOVING_M_PER_S
+                && targets[idx].is_some_and(|target_m| {
+                    (target_m[0] - agent.position_m[0]).hypot(target_m[1] - agent.position_m[1])
+                        < SETTLED_M
+                })
+        };
+        let standing: Vec<usize> = (0..agents.len())
+            .filter(|idx| agents[*idx].role == Role::Obstacle || settled(*idx))
+            .collect();
         if standing.is_empty() {
             self.routes.clear();
             return;
@@ -350,9 +364,14 @@ impl Fleet {
                 continue;
             }
             self.standing.clear();
-            self.standing.extend(standing.iter().map(|other| Standing {
-                center_m: agents[*other].position_m,
-                reach_m: me.radius_m + agents[*other].radius_m + 2.0 * margin_m + ROUTE_ALLOWANCE_M,
+            self.standing.extend(standing.iter().filter(|other| **other != idx).map(|other| {
+                Standing {
+                    center_m: agents[*other].position_m,
+                    reach_m: me.radius_m
+                        + agents[*other].radius_m
+                        + 2.0 * margin_m
+                        + ROUTE_ALLOWANCE_M,
+                }
             }));
             if route::line_is_clear(me.position_m, target_m, &self.standing) {
                 self.routes.remove(&ids[idx]);
@@ -400,12 +419,21 @@ impl Fleet {
     /// - a parked robot whose spot is on a goal-driven robot's target (its footprint and both
     ///   margins) moves its spot to the nearest clear point round that target, within the
     ///   field, and parks there;
-    /// - a parked robot that a goal-driven robot is held back against (rims within
-    ///   [`PRESSED_GAP_M`], heading into it) steps sideways off that robot's line, and comes
-    ///   back to its spot once it is free to.
+    /// - a parked robot that made way does not come back onto a spot another parked robot
+    ///   has come to rest on meanwhile: its spot moves clear of that one the same way;
+    /// - a parked robot pushed (while making way) onto a target that its robot is still
+    ///   coming to first leaves for the nearest clear point round that target;
+    /// - a parked robot in the lane a goal-driven robot sweeps to where it stops (both
+    ///   footprints and margins wide, within [`LANE_AHEAD_M`] ahead of it), or one that a
+    ///   goal-driven robot is held back against (rims within [`PRESSED_GAP_M`], heading into
+    ///   it), steps sideways out of that lane, and comes back to its spot once it is free to.
     ///
-    /// ORCA alone does not do the second: it reacts to velocities, and a robot held back
-    /// against a parked one has none.
+    /// While a parked robot steps aside or leaves a target, goal-driven robots take all of
+    /// their avoidance of it ([`PlanAgent::giving_way`]). ORCA alone does none of this: it
+    /// reacts to velocities, and a robot held back against a parked one has none; and a
+    /// parked robot that a goal-driven one comes at flees down its lane (the smallest change
+    /// of velocity), pushed along ahead of it, often into a corner, where it then blocks
+    /// another target with no room to leave.
     fn make_room(
         &mut self,
         ids: &[RobotId],
@@ -421,7 +449,19 @@ impl Fleet {
                     && agent.preferred_m_per_s[0].hypot(agent.preferred_m_per_s[1]) > 0.0
             })
             .collect();
-        if driven.is_empty() {
+        // Parked robots, with their spots, and whether they are at rest on them.
+        let parked: Vec<(usize, [f64; 2], bool)> = (0..agents.len())
+            .filter(|idx| agents[*idx].role == Role::Parked)
+            .filter_map(|idx| {
+                let Parked::At(spot_m) = self.robots.get(&ids[idx])?.parked else { return None };
+                let agent = &agents[idx];
+                let off_m =
+                    (spot_m[0] - agent.position_m[0]).hypot(spot_m[1] - agent.position_m[1]);
+                let speed = agent.velocity_m_per_s[0].hypot(agent.velocity_m_per_s[1]);
+                Some((idx, spot_m, off_m < ON_SPOT_M && speed < AT_REST_M_PER_S))
+            })
+            .collect();
+        if driven.is_empty() && parked.iter().all(|(_, _, resting)| *resting) {
             return;
         }
         // Where the goal-driven robots are headed, with their footprints.
@@ -433,16 +473,36 @@ impl Fleet {
                 })
             })
             .collect();
-        for idx in 0..agents.len() {
-            if agents[idx].role != Role::Parked {
-                continue;
-            }
+        // A robot that made way does not come back onto a spot another parked robot rests on
+        // (it parked there meanwhile): those count as targets too.
+        let mut taken = aims.clone();
+        taken.extend(
+            parked
+                .iter()
+                .filter(|(_, _, resting)| *resting)
+                .map(|(idx, spot_m, _)| (*spot_m, agents[*idx].radius_m, [0.0, 0.0])),
+        );
+        for &(idx, spot_m, resting) in &parked {
             let me = agents[idx];
             let Some(entry) = self.robots.get_mut(&ids[idx]) else { continue };
-            let Parked::At(spot_m) = entry.parked else { continue };
-            let spot_m = clear_spot(spot_m, me.radius_m, margin_m, &aims, field);
+            let avoid = if resting { &aims } else { &taken };
+            let spot_m = clear_spot(spot_m, me.radius_m, margin_m, avoid, field);
             entry.parked = Parked::At(spot_m);
-            let mut preferred = return_velocity(spot_m, me.position_m);
+            // Pushed (while making way) onto a target that its robot is still coming to, it
+            // first leaves for the nearest clear point round that target.
+            let clear_m = clear_spot(me.position_m, me.radius_m, margin_m, &aims, field);
+            let mut preferred = if clear_m == me.position_m {
+                return_velocity(spot_m, me.position_m)
+            } else {
+                agents[idx].giving_way = true;
+                let away = return_velocity(clear_m, me.position_m);
+                let speed = away[0].hypot(away[1]);
+                if speed > 0.0 {
+                    [away[0] * RETURN_MAX_M_PER_S / speed, away[1] * RETURN_MAX_M_PER_S / speed]
+                } else {
+                    away
+                }
+            };
             for &other in &driven {
                 let pusher = &agents[other];
                 let offset = [
@@ -455,14 +515,28 @@ impl Fleet {
                 let moving = pusher.velocity_m_per_s[0].hypot(pusher.velocity_m_per_s[1]);
                 let into = (offset[0] * wanted[0] + offset[1] * wanted[1])
                     / (wanted_speed * offset[0].hypot(offset[1]).max(1e-9));
-                if gap_m > PRESSED_GAP_M || into < PRESSED_COS || moving > HELD_SHARE * wanted_speed
-                {
-                    continue;
-                }
+                let pressed = gap_m <= PRESSED_GAP_M
+                    && into >= PRESSED_COS
+                    && moving <= HELD_SHARE * wanted_speed;
                 let unit = [wanted[0] / wanted_speed, wanted[1] / wanted_speed];
                 let along = offset[0] * unit[0] + offset[1] * unit[1];
                 let lateral = [offset[0] - along * unit[0], offset[1] - along * unit[1]];
                 let lateral_m = lateral[0].hypot(lateral[1]);
+                // In the lane the pusher sweeps on its way to where it stops (its footprint,
+                // mine and both margins wide, round at the end), close ahead of it: pushed
+                // ahead, ORCA would have me flee along the lane; I step out of it instead.
+                let lane_m = me.radius_m + pusher.radius_m + 2.0 * margin_m;
+                let stops_m = targets[other].map_or(f64::INFINITY, |target_m| {
+                    let to =
+                        [target_m[0] - pusher.position_m[0], target_m[1] - pusher.position_m[1]];
+                    to[0] * unit[0] + to[1] * unit[1]
+                });
+                let beyond_m = (along - stops_m).max(0.0);
+                let in_lane =
+                    along > 0.0 && gap_m <= LANE_AHEAD_M && lateral_m.hypot(beyond_m) < lane_m;
+                if !pressed && !in_lane {
+                    continue;
+                }
                 let side = if lateral_m > 1e-3 {
                     [lateral[0] / lateral_m, lateral[1] / lateral_m]
                 } else {
@@ -484,6 +558,7 @@ impl Fleet {
                     continue;
                 };
                 preferred = [side[0] * RETURN_MAX_M_PER_S, side[1] * RETURN_MAX_M_PER_S];
+                agents[idx].giving_way = true;
             }
             agents[idx].preferred_m_per_s = preferred;
         }
@@ -555,8 +630,20 @@ fn left_of(v: [f64; 2]) -> [f64; 2] {
 const PRESSED_GAP_M: f64 = 0.12;
 const PRESSED_COS: f64 = 0.5;
 const HELD_SHARE: f64 = 0.5;
+/// A parked robot in a goal-driven robot's lane (see [`Fleet::make_room`]) within this gap
+/// (rim to rim, m) ahead of it steps out of the lane.
+const LANE_AHEAD_M: f64 = 0.5;
 /// How far a parked robot must be able to step aside within the field, m.
 const STEP_ASIDE_M: f64 = 0.15;
+
+/// A goal-driven robot this close to its target (m), slower than [`MOVING_M_PER_S`], has
+/// all but arrived: others route round it as round a standing robot.
+const SETTLED_M: f64 = 0.15;
+/// Faster than this, a robot is on the move, m/s.
+const MOVING_M_PER_S: f64 = 0.05;
+
+/// A parked robot this close to its spot (m), and at rest, rests on it.
+const ON_SPOT_M: f64 = 0.05;
 
 /// Slower than this, a robot is at rest, m/s.
 const AT_REST_M_PER_S: f64 = 0.01;
