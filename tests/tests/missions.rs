@@ -397,13 +397,13 @@ async fn bad_mission_input_is_refused_and_nothing_moves() -> anyhow::Result<()> 
 /// 0.6 m from other robots' stop waypoints where they can; a stop that would not fit is made
 /// pass-through, an append that would not fit is not sent. Missions that end `aborted`
 /// (`blocked`, `timeout`) are counted and printed. What is reached (release, 200 rounds):
-/// 47.6 % of the missions not canceled succeed, 44.4 % end `blocked`, 7.9 % `timeout` (robots
-/// on a mission never make way, so crossing traffic of 16 of them jams); asserted: ≥ 40 %.
-/// Robot-robot contacts (≈ 0.1 m/s, by the top-right start poses): 2 rounds of 200 (seeds 34
-/// and 153); asserted: at most 2 % of rounds. Wall contacts: none, asserted.
+/// 87.6 % of the missions not canceled succeed, 7.5 % end `blocked`, 4.8 % `timeout` (robots
+/// on a mission never make way, so crossing traffic of 16 of them jams); asserted: ≥ 80 %.
+/// Contacts, robot-robot and wall: none, asserted (before the avoidance's last guard, robots
+/// squeezed together against the wall touched at ≈ 0.1 m/s in 1–2 rounds of 200).
 ///
-/// Rounds: 200 in release (≈ 55 s), 100 in debug (`cargo test` in CI, ≈ 40 s), one fresh
-/// fleet per seed.
+/// Rounds: 200 in release (≈ 65 s), 100 in debug (`cargo test` in CI, ≈ 50 s), one fresh
+/// fleet per seed; `MISSIONS_SEED=N` runs seed N alone.
 #[test]
 fn random_missions_on_a_virtual_fleet_end_once() -> anyhow::Result<()> {
     use std::collections::BTreeMap;
@@ -423,7 +423,8 @@ fn random_missions_on_a_virtual_fleet_end_once() -> anyhow::Result<()> {
     let mut worst_pause_drift_m: f64 = 0.0;
     let mut outcomes: BTreeMap<String, usize> = BTreeMap::new();
     let mut contact_rounds = 0;
-    for seed in 0..rounds {
+    let only: Option<u64> = std::env::var("MISSIONS_SEED").ok().and_then(|s| s.parse().ok());
+    for seed in (0..rounds).filter(|s| only.is_none_or(|o| o == *s)) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut fleet = VirtualFleet::new(VirtualFleetConfig::grid(ROBOTS, seed)?)?;
         let ids: Vec<RobotId> = fleet.robot_ids();
@@ -626,11 +627,6 @@ fn random_missions_on_a_virtual_fleet_end_once() -> anyhow::Result<()> {
         100.0 * share
     );
     assert!(share >= 0.8, "only {:.1} % of the missions not canceled succeeded", 100.0 * share);
-    // Known: the avoidance lets two robots touch (≈ 0.1 m/s) in 2 of the 200 release rounds
-    // (seeds 34, 153); more than 2 % of rounds is a regression.
-    assert!(
-        contact_rounds * 50 <= rounds,
-        "robot-robot contacts in {contact_rounds} of {rounds} rounds"
-    );
+    assert_eq!(contact_rounds, 0, "robot-robot contacts in {contact_rounds} of {rounds} rounds");
     Ok(())
 }

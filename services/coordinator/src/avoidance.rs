@@ -278,7 +278,8 @@ impl Avoidance {
                 if agent.role == Role::Goal
                     && other.role == Role::Goal
                     && offset.length() <= traffic_reach_m(agent, other)
-                    && other.velocity_m_per_s[0].hypot(other.velocity_m_per_s[1]) > MOVING_M_PER_S
+                    && vec2(other.velocity_m_per_s).length_squared()
+                        > (MOVING_M_PER_S * MOVING_M_PER_S) as f32
                 {
                     in_moving_traffic = true;
                 }
@@ -320,6 +321,7 @@ impl Avoidance {
             } else {
                 [0.0, 0.0]
             };
+            let velocity = self.never_closer(agents, idx, velocity);
             let wanted = clamp_speed(agent.preferred_m_per_s, agent.max_speed_m_per_s);
             let difference = (velocity[0] - wanted[0]).hypot(velocity[1] - wanted[1]);
             out[idx] = Some(Avoided {
@@ -328,6 +330,39 @@ impl Avoidance {
                 in_moving_traffic,
             });
         }
+    }
+
+    /// The last guard, after ORCA: inside the safety margin of another robot, `velocity`
+    /// closes on it at most at [`CLOSING_SHARE_PER_S`] of the gap left (rim to rim, less
+    /// [`GUARD_GAP_M`] for odometry error) per second, so that two robots doing the same
+    /// never touch. ORCA keeps the margin whenever its constraints can all be met; when
+    /// they cannot (robots squeezed together against the wall), it gives the answer that
+    /// breaks them least, which can still close on a robot until they touch.
+    fn never_closer(&self, agents: &[PlanAgent], idx: usize, velocity: [f64; 2]) -> [f64; 2] {
+        let agent = &agents[idx];
+        let mut velocity = velocity;
+        for &(_, other_idx) in &self.candidates {
+            let other = &agents[other_idx];
+            let offset = [
+                other.position_m[0] - agent.position_m[0],
+                other.position_m[1] - agent.position_m[1],
+            ];
+            let distance_sq = offset[0] * offset[0] + offset[1] * offset[1];
+            let reach_m = agent.radius_m + other.radius_m + self.config.safety_margin_m;
+            if distance_sq >= reach_m * reach_m || distance_sq <= 1e-18 {
+                continue;
+            }
+            let distance_m = distance_sq.sqrt();
+            let gap_m = distance_m - agent.radius_m - other.radius_m;
+            let toward = [offset[0] / distance_m, offset[1] / distance_m];
+            let closing = velocity[0] * toward[0] + velocity[1] * toward[1];
+            let allowed = (gap_m - GUARD_GAP_M).max(0.0) * CLOSING_SHARE_PER_S;
+            if closing > allowed {
+                let cut = closing - allowed;
+                velocity = [velocity[0] - cut * toward[0], velocity[1] - cut * toward[1]];
+            }
+        }
+        velocity
     }
 
     /// The teleop guard: `agents[idx]`'s preferred velocity scaled down to the largest share
@@ -482,6 +517,13 @@ fn pinned(agent: &PlanAgent, other: &PlanAgent, margin_m: f64, field: FieldInfo)
     })
 }
 
+/// Inside the margin, a robot closes on another at most at this share of the gap per
+/// second (1/s): two robots doing so close the gap by half of it in about 0.35 s, never to 0.
+const CLOSING_SHARE_PER_S: f64 = 2.0;
+/// The part of a gap the last guard does not let a robot close, m: what odometry may be off
+/// between two robots.
+const GUARD_GAP_M: f64 = 0.005;
+
 /// A robot this close to the wall (rim and margin to wall, m) has no room to give way
 /// toward it.
 const PINNED_GAP_M: f64 = 0.05;
@@ -593,6 +635,24 @@ mod tests {
         );
         assert!(giving_way < open - 0.05, "{giving_way} vs {open}");
         assert!(pinned < open - 0.05, "{pinned} vs {open}");
+    }
+
+    #[test]
+    fn a_robot_squeezed_between_two_never_closes_on_either_faster_than_the_guard_allows() {
+        // r0 against the right wall, 1 cm (rim to rim) from r1 above and r2 below; r2 pushes
+        // up at 0.3 m/s and r1 stands: no velocity keeps clear of both, so ORCA breaks a
+        // constraint; the guard still keeps r0 from closing on either.
+        let x = 3.66 - 0.26;
+        let spacing = 0.46 + 0.01;
+        let squeezed = agent(x, 1.8, [0.0, 0.3], Role::Goal);
+        let standing = agent(x, 1.8 + spacing, [0.0, 0.0], Role::Obstacle);
+        let mut pushing = agent(x, 1.8 - spacing, [0.0, 0.3], Role::Obstacle);
+        pushing.velocity_m_per_s = [0.0, 0.3];
+        let out = plan(&[squeezed, standing, pushing], AvoidanceConfig::default());
+        let velocity = out[0].expect("planned").velocity_m_per_s;
+        let allowed = (0.01 - GUARD_GAP_M) * CLOSING_SHARE_PER_S;
+        assert!(velocity[1] <= allowed + 1e-9, "closes on r1 at {velocity:?}");
+        assert!(-velocity[1] <= allowed + 1e-9, "closes on r2 at {velocity:?}");
     }
 
     #[test]
