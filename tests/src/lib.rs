@@ -65,6 +65,15 @@ pub use robots::{
     RobotHandle, RobotSession, SimRobotOptions, spawn_sim_robot, spawn_sim_robot_with,
 };
 pub use wait::{POLL_INTERVAL, wait_until, within};
+
+/// The integer in environment variable `name`, if it is set (a test's seed or count); an
+/// error names the variable when it is not an integer.
+pub fn env_u64(name: &str) -> anyhow::Result<Option<u64>> {
+    match std::env::var(name) {
+        Ok(text) => Ok(Some(text.parse().map_err(|e| anyhow::anyhow!("{name}={text}: {e}"))?)),
+        Err(_) => Ok(None),
+    }
+}
 pub use watch::{Received, Watch, live_tokens};
 
 /// Floor-frame speed `hypot(vx, vy)` of a pose message, m/s.

@@ -26,6 +26,7 @@ use coordinator::fleet::FleetError;
 use proto::{DriveGoal, Frame, GoalState, RobotId, TeleopRequest};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use tests::env_u64;
 use tests::fleet::FIELD_M;
 use tests::virtual_fleet::{VirtualFleet, VirtualFleetConfig};
 
@@ -448,13 +449,6 @@ fn run_sequence(seed: u64, trace: bool) -> anyhow::Result<Figures> {
         *figures.ends.entry(format!("{:?} {reason}", end.state)).or_default() += 1;
     }
     Ok(figures)
-}
-
-fn env_u64(name: &str) -> anyhow::Result<Option<u64>> {
-    match std::env::var(name) {
-        Ok(text) => Ok(Some(text.parse().map_err(|e| anyhow::anyhow!("{name}={text}: {e}"))?)),
-        Err(_) => Ok(None),
-    }
 }
 
 #[test]

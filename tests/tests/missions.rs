@@ -423,8 +423,11 @@ fn random_missions_on_a_virtual_fleet_end_once() -> anyhow::Result<()> {
     let mut worst_pause_drift_m: f64 = 0.0;
     let mut outcomes: BTreeMap<String, usize> = BTreeMap::new();
     let mut contact_rounds = 0;
-    let only: Option<u64> = std::env::var("MISSIONS_SEED").ok().and_then(|s| s.parse().ok());
-    for seed in (0..rounds).filter(|s| only.is_none_or(|o| o == *s)) {
+    let seeds: Vec<u64> = match tests::env_u64("MISSIONS_SEED")? {
+        Some(seed) => vec![seed],
+        None => (0..rounds).collect(),
+    };
+    for &seed in &seeds {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut fleet = VirtualFleet::new(VirtualFleetConfig::grid(ROBOTS, seed)?)?;
         let ids: Vec<RobotId> = fleet.robot_ids();
@@ -617,16 +620,25 @@ fn random_missions_on_a_virtual_fleet_end_once() -> anyhow::Result<()> {
     let blocked = count("Aborted blocked");
     let share = succeeded as f64 / (total - canceled).max(1) as f64;
     println!(
-        "virtual missions: {ROBOTS} robots x {rounds} rounds in {:.1} s: {succeeded}/{} not \
+        "virtual missions: {ROBOTS} robots x {} rounds in {:.1} s: {succeeded}/{} not \
          canceled succeeded ({:.1} %), {blocked} blocked, outcomes {outcomes:?}, worst \
          stop-waypoint miss {worst_stop_miss_m:.4} m, worst drift while paused \
          {worst_pause_drift_m:.4} m, {contact_rounds} round(s) with a robot-robot contact, 0 \
          wall contacts",
+        seeds.len(),
         started.elapsed().as_secs_f64(),
         total - canceled,
         100.0 * share
     );
-    assert!(share >= 0.8, "only {:.1} % of the missions not canceled succeeded", 100.0 * share);
-    assert_eq!(contact_rounds, 0, "robot-robot contacts in {contact_rounds} of {rounds} rounds");
+    // The success share is a figure of the whole run; one seed alone (a rerun) may be lower.
+    if seeds.len() > 1 {
+        assert!(share >= 0.8, "only {:.1} % of the missions not canceled succeeded", 100.0 * share);
+    }
+    assert_eq!(
+        contact_rounds,
+        0,
+        "robot-robot contacts in {contact_rounds} of {} rounds",
+        seeds.len()
+    );
     Ok(())
 }

@@ -46,7 +46,7 @@ use dodgy_2d::{Agent, AvoidanceOptions, Obstacle, Vec2};
 use proto::FieldInfo;
 
 /// A robot commanded faster than this is on the move, m/s.
-const MOVING_M_PER_S: f64 = 0.05;
+pub(crate) const MOVING_M_PER_S: f64 = 0.05;
 
 /// Below this share of its preferred speed, a robot counts as stuck (and keeps right).
 const STUCK_SHARE: f32 = 0.3;

@@ -12,7 +12,7 @@ use proto::{
 
 use super::missions::MissionDrive;
 use super::{Effect, Fleet, Parked, RobotLimits};
-use crate::avoidance::{PlanAgent, Role};
+use crate::avoidance::{MOVING_M_PER_S, PlanAgent, Role};
 use crate::mission::Finish;
 use crate::route::{self, Standing};
 
@@ -474,14 +474,17 @@ impl Fleet {
             })
             .collect();
         // A robot that made way does not come back onto a spot another parked robot rests on
-        // (it parked there meanwhile): those count as targets too.
-        let mut taken = aims.clone();
-        taken.extend(
-            parked
-                .iter()
-                .filter(|(_, _, resting)| *resting)
-                .map(|(idx, spot_m, _)| (*spot_m, agents[*idx].radius_m, [0.0, 0.0])),
-        );
+        // (it parked there meanwhile): those count as targets too. Only robots off their
+        // spots look at these.
+        let taken: Vec<([f64; 2], f64, [f64; 2])> = if parked.iter().all(|p| p.2) {
+            Vec::new()
+        } else {
+            let resting = parked.iter().filter(|(_, _, resting)| *resting);
+            aims.iter()
+                .copied()
+                .chain(resting.map(|(idx, spot_m, _)| (*spot_m, agents[*idx].radius_m, [0.0, 0.0])))
+                .collect()
+        };
         for &(idx, spot_m, resting) in &parked {
             let me = agents[idx];
             let Some(entry) = self.robots.get_mut(&ids[idx]) else { continue };
@@ -639,8 +642,6 @@ const STEP_ASIDE_M: f64 = 0.15;
 /// A goal-driven robot this close to its target (m), slower than [`MOVING_M_PER_S`], has
 /// all but arrived: others route round it as round a standing robot.
 const SETTLED_M: f64 = 0.15;
-/// Faster than this, a robot is on the move, m/s.
-const MOVING_M_PER_S: f64 = 0.05;
 
 /// A parked robot this close to its spot (m), and at rest, rests on it.
 const ON_SPOT_M: f64 = 0.05;
