@@ -501,20 +501,21 @@ async fn writes_are_rate_limited_bodies_are_bounded_and_cors_is_off() -> anyhow:
         ("DELETE", "/api/robots/r0/goal"),
     ] {
         let method = reqwest::Method::from_bytes(method.as_bytes())?;
-        let sent =
-            client.request(method.clone(), format!("{base}{path}")).body(big.clone()).send().await;
-        match sent {
-            Ok(reply) => assert_eq!(reply.status(), 413, "{method} {path}"),
-            // The server answers 413 from the Content-Length and closes without reading the
-            // body; a client still writing it may see the reset before the reply. The body
-            // was refused all the same; the server must still serve the next request.
-            Err(error) => {
-                println!("{method} {path}: the body was cut off ({error}); checking the server");
-                let health = reqwest::Client::new().get(format!("{base}/healthz")).send().await?;
-                assert_eq!(health.status(), 200, "the server after {method} {path}");
-            }
-        }
+        let reply = client
+            .request(method.clone(), format!("{base}{path}"))
+            .body(big.clone())
+            .send()
+            .await?;
+        assert_eq!(reply.status(), 413, "{method} {path}");
+        assert_eq!(reply.json::<Value>().await?["error"], "body_too_large", "{method} {path}");
     }
+    // Past the drained size the body is cut off, and the server goes on serving.
+    let huge = vec![b' '; coordinator::api::DRAINED_BODY_BYTES as usize * 4];
+    let cut = client.post(format!("{base}/api/estop")).body(huge).send().await;
+    if let Ok(reply) = cut {
+        assert_eq!(reply.status(), 413, "a huge body");
+    }
+    assert_eq!(reqwest::Client::new().get(format!("{base}/healthz")).send().await?.status(), 200);
 
     // CORS is off: a cross-origin page gets no Access-Control-Allow-* header, preflight or not.
     let preflight = client

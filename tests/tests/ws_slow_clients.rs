@@ -4,8 +4,10 @@
 //!
 //! Latency is measured on one host, in one process: a zenoh observer stamps each pose
 //! (`robot_id`, `seq`) with its arrival `Instant`, and each reader takes the `Instant` it
-//! decodes a `poses` frame carrying that pose. It includes the coordinator's batching (one
-//! frame per 25 ms loop), so a p99 just above 25 ms is the floor.
+//! decodes a `poses` frame carrying that pose. It includes the coordinator's batching (a
+//! batch goes out 5 ms after its first pose). The readers' p99 is compared as the median of
+//! per-second p99s, baseline against stall, so that load from other processes on a shared
+//! machine during a second or two does not decide the comparison.
 //!
 //! `WS_STALL_S` sets how long the stalled client does not read (default 20 s; the issue asks
 //! for 30 s).
@@ -31,6 +33,27 @@ fn percentile(sample: &[f64], p: f64) -> f64 {
     sorted[idx.min(sorted.len() - 1)]
 }
 
+/// The median over `window`-long slices of `sample` (decode instant, latency) of each
+/// slice's p99. A burst of load from another process on this shared machine lifts the p99 of
+/// the slices it falls in, not their median; a client that slowed the others would lift all.
+fn median_window_p99(sample: &[(Instant, f64)], window: Duration) -> f64 {
+    let Some(start) = sample.iter().map(|(at, _)| *at).min() else { return f64::NAN };
+    let mut slices: HashMap<u64, Vec<f64>> = HashMap::new();
+    for (at, latency_ms) in sample {
+        let slice = (at.duration_since(start).as_secs_f64() / window.as_secs_f64()) as u64;
+        slices.entry(slice).or_default().push(*latency_ms);
+    }
+    let p99s: Vec<f64> = slices
+        .values()
+        .filter(|slice| slice.len() >= 100)
+        .map(|slice| percentile(slice, 0.99))
+        .collect();
+    percentile(&p99s, 0.5)
+}
+
+/// Slices of the windowed p99 comparison.
+const P99_WINDOW: Duration = Duration::from_secs(1);
+
 /// Robots: enough frames (≈ 250 KiB/s) to fill the kernel's send buffer of the stalled
 /// connection (it grows to `tcp_wmem` max, 4 MiB here) within the default stall.
 const ROBOTS: usize = 12;
@@ -52,8 +75,8 @@ type Arrivals = Arc<Mutex<HashMap<(String, u64), Instant>>>;
 #[derive(Default)]
 struct Shared {
     phase: AtomicUsize,
-    /// Latencies per phase, ms.
-    latencies_ms: Mutex<[Vec<f64>; 4]>,
+    /// Latencies per phase: when the frame was decoded, and the latency, ms.
+    latencies_ms: Mutex<[Vec<(Instant, f64)>; 4]>,
     /// Bytes of frames one reader received in the second half of the stall.
     late_stall_bytes: AtomicU64,
     /// `lagged` frames the readers got.
@@ -96,8 +119,10 @@ async fn reader(
                 let mut measured = Vec::with_capacity(poses.len());
                 for pose in &poses {
                     match seen.get(&(pose.robot_id.to_string(), pose.seq)) {
-                        Some(at) => measured
-                            .push(received.saturating_duration_since(*at).as_secs_f64() * 1e3),
+                        Some(at) => measured.push((
+                            received,
+                            received.saturating_duration_since(*at).as_secs_f64() * 1e3,
+                        )),
                         None => {
                             shared.unmatched.fetch_add(1, Ordering::Relaxed);
                         }
@@ -235,8 +260,13 @@ async fn a_stalled_websocket_client_slows_no_reader_and_is_skipped_ahead() -> an
 
     let latencies = lock(&shared.latencies_ms).clone();
     let (base, during) = (&latencies[PHASE_BASELINE], &latencies[PHASE_STALLED]);
-    let (base_p50, base_p99) = (percentile(base, 0.5), percentile(base, 0.99));
-    let (stall_p50, stall_p99) = (percentile(during, 0.5), percentile(during, 0.99));
+    let pooled = |sample: &[(Instant, f64)], p| {
+        percentile(&sample.iter().map(|(_, latency_ms)| *latency_ms).collect::<Vec<_>>(), p)
+    };
+    let (base_p50, base_p99) = (pooled(base, 0.5), pooled(base, 0.99));
+    let (stall_p50, stall_p99) = (pooled(during, 0.5), pooled(during, 0.99));
+    let base_window_p99 = median_window_p99(base, P99_WINDOW);
+    let stall_window_p99 = median_window_p99(during, P99_WINDOW);
     let peak_rss_kib = rss_kib.iter().copied().max().unwrap_or_default();
     let growth_kib = stalled_end_rss_kib.saturating_sub(baseline_end_rss_kib);
     let broadcast_kib = shared.stalled_phase_bytes.load(Ordering::Relaxed) / 1024;
@@ -247,12 +277,15 @@ async fn a_stalled_websocket_client_slows_no_reader_and_is_skipped_ahead() -> an
     println!(
         "ws: {ROBOTS} robots, {READERS} readers; baseline {:.0} s: {} samples p50 {base_p50:.2} \
          ms p99 {base_p99:.2} ms; one client stalled {:.0} s: {} samples p50 {stall_p50:.2} ms \
-         p99 {stall_p99:.2} ms ({:+.1} % p99); readers lagged {} times, {} poses unmatched",
+         p99 {stall_p99:.2} ms ({:+.1} % p99); median of {} s p99s {base_window_p99:.2} → \
+         {stall_window_p99:.2} ms ({:+.1} %); readers lagged {} times, {} poses unmatched",
         BASELINE.as_secs_f64(),
         base.len(),
         stall.as_secs_f64(),
         during.len(),
         100.0 * (stall_p99 / base_p99 - 1.0),
+        P99_WINDOW.as_secs_f64(),
+        100.0 * (stall_window_p99 / base_window_p99 - 1.0),
         shared.reader_lags.load(Ordering::Relaxed),
         shared.unmatched.load(Ordering::Relaxed),
     );
@@ -276,8 +309,10 @@ async fn a_stalled_websocket_client_slows_no_reader_and_is_skipped_ahead() -> an
     assert!(base.len() > 1000 && during.len() > 1000, "too few samples");
     assert_eq!(clients_during, clients_before + 1.0, "the stalled client is connected");
     assert!(
-        stall_p99 <= 1.10 * base_p99,
-        "readers' p99 rose from {base_p99:.2} ms to {stall_p99:.2} ms with a stalled client"
+        stall_window_p99 <= 1.10 * base_window_p99,
+        "readers' p99 (median over {} s slices) rose from {base_window_p99:.2} ms to \
+         {stall_window_p99:.2} ms with a stalled client",
+        P99_WINDOW.as_secs_f64()
     );
     assert_eq!(shared.reader_lags.load(Ordering::Relaxed), 0, "a reading client lagged");
     assert!(missed.is_some_and(|n| n > 0), "the stalled client was never told it lagged");

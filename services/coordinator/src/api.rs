@@ -8,7 +8,11 @@
 //! Limits:
 //! - **Body size:** at most [`MAX_BODY_BYTES`] on every route: a larger `Content-Length` is
 //!   refused with 413 before any handler runs, and the routes that read a body stop reading
-//!   at the limit whatever the framing (chunked bodies too).
+//!   at the limit whatever the framing (chunked bodies too). A refused body of up to
+//!   [`DRAINED_BODY_BYTES`] is read and discarded before the 413 goes out (unless the client
+//!   asked `Expect: 100-continue` and so has not sent it), so a client that writes its whole
+//!   body before it reads the answer gets the 413 rather than a connection reset; a larger
+//!   one is cut off.
 //! - **Rate:** write routes (goals, velocities, e-stops, missions, pose resets) allow each client address a burst
 //!   and a sustained rate ([`crate::rate_limit`]); past it they answer 429 with
 //!   `Retry-After` (seconds). Reads are not limited.
@@ -54,6 +58,14 @@ use crate::rate_limit::ClientLimiter;
 
 /// Largest accepted request body, bytes.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
+
+/// Largest refused body that is still read (and thrown away) before its 413 is sent, bytes.
+/// Closing a connection with unread bytes resets it, and a client still writing then sees
+/// the reset instead of the answer.
+pub const DRAINED_BODY_BYTES: u64 = 1024 * 1024;
+
+/// Longest the server spends reading a refused body before it answers anyway.
+const DRAIN_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// Shared state of the HTTP handlers. Its `Debug` never shows the token.
 #[derive(Clone)]
@@ -538,8 +550,15 @@ async fn limit_body(State(state): State<AppState>, request: Request, next: Next)
         .get(header::CONTENT_LENGTH)
         .and_then(|value| value.to_str().ok())
         .and_then(|value| value.trim().parse::<u64>().ok());
-    if declared.is_some_and(|len| len > MAX_BODY_BYTES as u64) {
+    if let Some(len) = declared.filter(|len| *len > MAX_BODY_BYTES as u64) {
         state.fleet.metrics.reject("http", "body_too_large");
+        let waits_for_continue = request
+            .headers()
+            .get(header::EXPECT)
+            .is_some_and(|value| value.as_bytes().eq_ignore_ascii_case(b"100-continue"));
+        if len <= DRAINED_BODY_BYTES && !waits_for_continue {
+            discard_body(request.into_body(), DRAINED_BODY_BYTES).await;
+        }
         return ApiError::new(
             StatusCode::PAYLOAD_TOO_LARGE,
             "body_too_large",
@@ -548,6 +567,23 @@ async fn limit_body(State(state): State<AppState>, request: Request, next: Next)
         .into_response();
     }
     next.run(request).await
+}
+
+/// Reads and drops `body` until its end, `max_bytes`, an error or [`DRAIN_TIMEOUT`].
+async fn discard_body(body: axum::body::Body, max_bytes: u64) {
+    use futures::StreamExt as _;
+    let mut chunks = body.into_data_stream();
+    let mut read_bytes = 0_u64;
+    let read = async {
+        while let Some(Ok(chunk)) = chunks.next().await {
+            read_bytes += chunk.len() as u64;
+            if read_bytes > max_bytes {
+                break;
+            }
+        }
+    };
+    // Timing out only means the 413 goes out with the body unread.
+    let _ = tokio::time::timeout(DRAIN_TIMEOUT, read).await;
 }
 
 /// The token of an `Authorization` header value `Bearer TOKEN`; the scheme is

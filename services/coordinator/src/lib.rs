@@ -204,6 +204,13 @@ pub async fn start(
     tasks.spawn(async move {
         // The client's address keys the write rate limit.
         let app = app.into_make_service_with_connect_info::<SocketAddr>();
+        // No Nagle delay: a WebSocket frame written right after an unacknowledged one would
+        // otherwise wait up to the peer's delayed ACK (40 ms on Linux).
+        let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+            if let Err(error) = tcp.set_nodelay(true) {
+                tracing::debug!(%error, "TCP_NODELAY on an accepted connection");
+            }
+        });
         let served = axum::serve(listener, app)
             .with_graceful_shutdown(serve_shutdown.cancelled_owned())
             .await;
