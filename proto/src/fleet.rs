@@ -150,11 +150,13 @@ pub enum FleetEvent {
         /// The fleet.
         fleet: FleetSnapshot,
     },
-    /// Poses (and truths) that arrived during one loop period, batched.
+    /// Poses (and truths) that arrived within a few ms, batched: a batch goes out 5 ms after
+    /// its first sample, and a robot's second pose goes into the next batch, so a client that
+    /// keeps up gets every pose (a subscription's `rate_hz` thins them).
     Poses {
-        /// Odometry poses, at most one per robot (the latest).
+        /// Odometry poses, at most one per robot, in arrival order.
         poses: Vec<Pose>,
-        /// Ground truths, at most one per robot.
+        /// Ground truths, at most one per robot, in arrival order.
         truths: Vec<Pose>,
     },
     /// A robot's status changed (or its periodic status arrived).

@@ -107,8 +107,26 @@ impl PartialOrd for RobotId {
 /// Hand-written rather than taken from a crate: the common natural-sort crates treat `r01`
 /// and `r1` as equal, which an `Ord` consistent with `Eq` must not (a `BTreeMap` would merge
 /// two robots); the caller breaks those ties by the text.
+///
+/// The text up to the first byte where the two differ is the same in both, so it compares
+/// equal; the order is decided there. When neither side has a digit at that byte, the bytes
+/// (or the shorter text) decide, as they would in the full walk; otherwise the walk starts at
+/// the digit run the difference falls in. This keeps a `BTreeMap` lookup at 1,000 robots
+/// near a plain string compare (it is the coordinator's lookup for every sample).
 fn natural_cmp(a: &str, b: &str) -> Ordering {
-    let (mut a, mut b) = (a.as_bytes(), b.as_bytes());
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    let common = a.iter().zip(b).take_while(|(x, y)| x == y).count();
+    let (next_a, next_b) = (a.get(common), b.get(common));
+    if !next_a.is_some_and(u8::is_ascii_digit) && !next_b.is_some_and(u8::is_ascii_digit) {
+        // `None` (the end) sorts first, as in the walk.
+        return next_a.cmp(&next_b);
+    }
+    let run_start = common - a[..common].iter().rev().take_while(|c| c.is_ascii_digit()).count();
+    natural_walk(&a[run_start..], &b[run_start..])
+}
+
+/// [`natural_cmp`] byte by byte from the start of both texts.
+fn natural_walk(mut a: &[u8], mut b: &[u8]) -> Ordering {
     loop {
         match (a.first(), b.first()) {
             (None, None) => return Ordering::Equal,
@@ -255,6 +273,22 @@ mod tests {
         // A digit run sorts where a digit would in ASCII: after '-', before 'A', '_', 'a'.
         assert_eq!(sorted(&["r_", "ra", "r5", "r-", "rA"]), ["r-", "r5", "rA", "r_", "ra"]);
         assert_eq!(sorted(&["r", "r0"]), ["r", "r0"]);
+    }
+
+    proptest::proptest! {
+        /// The shortcut from the first difference orders like the walk from the start, for
+        /// ids made of digits and a few other characters (so that digit runs meet).
+        #[test]
+        fn the_shortcut_orders_like_the_full_walk(
+            a in "[0-9a_-]{0,12}", b in "[0-9a_-]{0,12}", prefix in "[0-9r]{0,6}"
+        ) {
+            let (a, b) = (format!("{prefix}{a}"), format!("{prefix}{b}"));
+            proptest::prop_assert_eq!(
+                natural_cmp(&a, &b),
+                natural_walk(a.as_bytes(), b.as_bytes()),
+                "{} vs {}", a, b
+            );
+        }
     }
 
     #[test]

@@ -227,6 +227,23 @@ impl TestFleet {
         .await
     }
 
+    /// Waits until the coordinator's view of `id` meets `condition` (what the coordinator
+    /// acts on, which lags what this harness sees on zenoh by up to a pose batch).
+    pub async fn wait_view(
+        &self,
+        id: &str,
+        what: &str,
+        timeout: Duration,
+        condition: impl Fn(&RobotView) -> bool,
+    ) -> anyhow::Result<RobotView> {
+        let condition = &condition;
+        poll_api(timeout, format!("{id}: {what}"), || async move {
+            let Ok(view) = self.api.robot(id).await else { return Ok(None) };
+            Ok(condition(&view).then_some(view))
+        })
+        .await
+    }
+
     /// Waits until `id`'s current goal is terminal and returns it.
     pub async fn wait_goal_terminal(
         &self,

@@ -254,10 +254,12 @@ async fn estop_zeroes_every_robot_within_150_ms_and_release_restores_goals() -> 
     assert_eq!(refused.status, 409, "{}", refused.body);
     let reply = fleet.api.delete("/api/estop").await?;
     assert_eq!(reply.body["engaged"].as_bool(), Some(false));
-    tests::wait_until(Duration::from_secs(2), "e-stop released on r0", || {
-        fleet.status("r0").is_some_and(|s| !s.estop.fleet)
-    })
-    .await?;
+    // The coordinator refuses goals until it has seen the robot release it.
+    fleet
+        .wait_view("r0", "the e-stop released", Duration::from_secs(2), |view| {
+            view.status.as_ref().is_some_and(|s| !s.estop.fleet)
+        })
+        .await?;
     // The other robots stay parked where the e-stop left them: send r0 0.4 m along the axis
     // direction with the most room around it.
     let now = fleet.truth("r0").expect("truth");

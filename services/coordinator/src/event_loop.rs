@@ -1,16 +1,18 @@
 //! The task that owns the fleet state: a closed event loop around [`Fleet`].
 //!
-//! Zenoh callbacks decode and `try_send` into a bounded inbox (never blocking zenoh's RX
-//! thread; a full inbox drops and counts). API handlers send [`ApiRequest`]s with a oneshot
+//! Zenoh callbacks decode and push into a bounded [`Inbox`] (never blocking zenoh's RX
+//! thread; a full inbox drops and counts), which wakes the loop once per batch, not per
+//! sample. API handlers send [`ApiRequest`]s with a oneshot
 //! for the reply. The loop, biased toward API requests and its own tick: handles the request
 //! or event, runs [`Fleet::tick`] each loop period, and carries out the [`Effect`]s: velocity
 //! goals and e-stop commands to zenoh, [`FleetEvent`]s as [`Frame`]s into a broadcast
 //! channel that every WebSocket client reads at its own pace (each frame is encoded once per
 //! encoding, by the first client that needs it).
 //!
-//! Poses and truths are batched, but not by the tick: a batch goes out
-//! [`POSE_FLUSH_DEADLINE`] after its first pose, or at once when a robot's next pose arrives
-//! before it did, so no pose waits a loop period and none is lost.
+//! Poses and truths are batched, but not by the tick: the loop handles the inbox
+//! [`POSE_FLUSH_DEADLINE`] after the first sample came in, all of it in arrival order, and
+//! sends the batch; a robot's second pose in one batch sends the batch so far first. So no
+//! pose waits a loop period and none is lost.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -31,6 +33,7 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
 use crate::fleet::{Effect, Fleet, FleetCounters, FleetError};
+use crate::inbox::Inbox;
 use crate::metrics::{Metrics, Stage};
 use crate::stream::Frame;
 
@@ -45,8 +48,6 @@ pub const ESTOP_REANNOUNCE: Duration = Duration::from_millis(500);
 /// frames per loop, not one per pose (2 ms cost 16 % more coordinator CPU at 100 robots
 /// for no lower p99: `fleet_scale`).
 pub const POSE_FLUSH_DEADLINE: Duration = Duration::from_millis(5);
-/// Most inbox samples handled in one go before the loop looks at its timers again.
-const INGRESS_BURST: usize = 64;
 
 type Reply<T> = oneshot::Sender<T>;
 
@@ -181,14 +182,14 @@ pub async fn start(
     metrics: Arc<Metrics>,
     shutdown: CancellationToken,
 ) -> Result<(FleetHandle, tokio::task::JoinHandle<()>), LoopError> {
-    let (ingress_tx, ingress_rx) = mpsc::channel(INGRESS_CAPACITY);
+    let inbox = Arc::new(Inbox::new(INGRESS_CAPACITY));
     let (request_tx, request_rx) = mpsc::channel(256);
     let (events, _) = broadcast::channel(BROADCAST_CAPACITY);
     let handle =
         FleetHandle { requests: request_tx, events: events.clone(), metrics: metrics.clone() };
 
     let subscribe = |topic: RobotTopic| {
-        let tx = ingress_tx.clone();
+        let tx = inbox.clone();
         let metrics = metrics.clone();
         session.declare_subscriber(robot_wildcard(topic)).callback(move |sample| {
             let bytes = sample.payload().to_bytes();
@@ -204,7 +205,7 @@ pub async fn start(
             };
             match ingress {
                 Ok(ingress) => {
-                    if tx.try_send(ingress).is_err() {
+                    if tx.push(ingress).is_err() {
                         metrics.ingress_dropped.fetch_add(1, Ordering::Relaxed);
                     }
                 }
@@ -252,12 +253,13 @@ pub async fn start(
         last_estop_announce: None,
         last_tick_s: 0.0,
         batch_opened: None,
+        inbox_opened: None,
         metrics,
     };
     let task = tokio::spawn(async move {
         // The subscribers live as long as the loop.
         let _subscribers = (pose_sub, truth_sub, status_sub, contacts_sub, alive_sub);
-        event_loop.run(ingress_rx, presence_rx, request_rx, shutdown).await;
+        event_loop.run(&inbox, presence_rx, request_rx, shutdown).await;
     });
     Ok((handle, task))
 }
@@ -270,15 +272,17 @@ struct EventLoop {
     cmd_publishers: HashMap<RobotId, Publisher<'static>>,
     last_estop_announce: Option<Instant>,
     last_tick_s: f64,
-    /// When the pending pose batch got its first pose.
+    /// When the loop handled the pending pose batch's first pose.
     batch_opened: Option<Instant>,
+    /// When the loop saw the inbox fill (the flush deadline runs from here).
+    inbox_opened: Option<Instant>,
     metrics: Arc<Metrics>,
 }
 
 impl EventLoop {
     async fn run(
         mut self,
-        mut ingress: mpsc::Receiver<Ingress>,
+        inbox: &Inbox<Ingress>,
         mut presence: mpsc::UnboundedReceiver<Ingress>,
         mut requests: mpsc::Receiver<ApiRequest>,
         shutdown: CancellationToken,
@@ -287,8 +291,9 @@ impl EventLoop {
         let mut ticker = tokio::time::interval(period);
         ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let mut last_tick = Instant::now();
+        let mut arrived = Vec::new();
         loop {
-            let flush_at = self.batch_opened.map(|opened| opened + POSE_FLUSH_DEADLINE);
+            let flush_at = self.inbox_opened.map(|opened| opened + POSE_FLUSH_DEADLINE);
             tokio::select! {
                 biased;
                 _ = shutdown.cancelled() => {
@@ -310,20 +315,19 @@ impl EventLoop {
                     self.reannounce_estop().await;
                 }
                 () = sleep_until(flush_at), if flush_at.is_some() => {
+                    self.inbox_opened = None;
+                    inbox.drain(&mut arrived);
+                    for event in arrived.drain(..) {
+                        self.on_ingress(event).await;
+                    }
                     if let Some(batch) = self.fleet.take_pose_batch() {
                         self.broadcast(batch);
                     }
                 }
                 Some(event) = presence.recv() => self.on_ingress(event).await,
-                Some(event) = ingress.recv() => {
-                    self.on_ingress(event).await;
-                    // A burst (zenoh delivers batches) is handled without a trip round the
-                    // timers per sample; the flush deadline is checked after it.
-                    for _ in 1..INGRESS_BURST {
-                        match ingress.try_recv() {
-                            Ok(event) => self.on_ingress(event).await,
-                            Err(_) => break,
-                        }
+                () = inbox.filled(), if flush_at.is_none() => {
+                    if !inbox.is_empty() {
+                        self.inbox_opened = Some(Instant::now());
                     }
                 }
             }

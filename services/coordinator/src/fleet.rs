@@ -191,6 +191,10 @@ struct TeleopCommand {
 struct RobotEntry {
     pose: Option<Pose>,
     truth: Option<Pose>,
+    /// The pose batch ([`Fleet::batch`]) that holds this robot's pose, and the one that holds
+    /// its truth: a second one in the same batch sends the batch first.
+    pose_batch: Option<u64>,
+    truth_batch: Option<u64>,
     status: Option<RobotStatus>,
     last_pose_ms: Option<u64>,
     last_seen_ms: Option<u64>,
@@ -269,6 +273,8 @@ impl RobotEntry {
         Self {
             pose: None,
             truth: None,
+            pose_batch: None,
+            truth_batch: None,
             status: None,
             last_pose_ms: None,
             last_seen_ms: None,
@@ -372,8 +378,11 @@ pub struct Fleet {
     estop_engaged: bool,
     next_goal_id: u64,
     next_seq: u64,
-    pending_poses: BTreeMap<RobotId, Pose>,
-    pending_truths: BTreeMap<RobotId, Pose>,
+    /// Poses and truths of the pending batch, in arrival order, at most one per robot each.
+    pending_poses: Vec<Pose>,
+    pending_truths: Vec<Pose>,
+    /// Number of the pending batch.
+    batch: u64,
     counters: FleetCounters,
     /// Aborted goals by reason (the reasons are the coordinator's own, a handful).
     aborts_by_reason: BTreeMap<String, u64>,
@@ -400,8 +409,9 @@ impl Fleet {
             estop_engaged: false,
             next_goal_id: 1,
             next_seq: 1,
-            pending_poses: BTreeMap::new(),
-            pending_truths: BTreeMap::new(),
+            pending_poses: Vec::new(),
+            pending_truths: Vec::new(),
+            batch: 0,
             counters: FleetCounters::default(),
             aborts_by_reason: BTreeMap::new(),
             avoidance: Avoidance::new(config.avoidance),
@@ -450,8 +460,17 @@ impl Fleet {
 
     /// An odometry pose arrived.
     pub fn on_pose(&mut self, pose: Pose, now_ms: u64) -> Vec<Effect> {
+        // One lookup per sample, and the id cloned only for a new robot: this runs 40 times
+        // a second per robot.
+        let Some(entry) = self.robots.get_mut(&pose.robot_id) else {
+            self.robots.insert(pose.robot_id.clone(), RobotEntry::new());
+            return self.on_pose(pose, now_ms);
+        };
         self.counters.poses += 1;
-        let entry = self.robots.entry(pose.robot_id.clone()).or_insert_with(RobotEntry::new);
+        // A batch holds one pose per robot: a second one sends the batch first, so a client
+        // that keeps up sees every pose.
+        let second_in_batch = entry.pose_batch == Some(self.batch);
+        entry.pose_batch = Some(self.batch);
         entry.last_pose_ms = Some(now_ms);
         entry.last_seen_ms = Some(now_ms);
         entry.incarnations.observe(pose.incarnation, now_ms);
@@ -460,25 +479,36 @@ impl Fleet {
         }
         entry.pose = Some(pose.clone());
         let mut effects = Vec::new();
-        // A batch holds one pose per robot: a second one sends the batch first, so a client
-        // that keeps up sees every pose.
-        if self.pending_poses.contains_key(&pose.robot_id) {
+        if second_in_batch {
             effects.extend(self.take_pose_batch().map(Effect::Broadcast));
+            let batch = self.batch;
+            if let Some(entry) = self.robots.get_mut(&pose.robot_id) {
+                entry.pose_batch = Some(batch);
+            }
         }
-        self.pending_poses.insert(pose.robot_id.clone(), pose.clone());
         self.update_presence(&pose.robot_id, now_ms, &mut effects);
+        self.pending_poses.push(pose);
         effects
     }
 
     /// A ground-truth pose arrived (simulated robots); batched like poses.
     pub fn on_truth(&mut self, truth: Pose) -> Vec<Effect> {
-        let entry = self.robots.entry(truth.robot_id.clone()).or_insert_with(RobotEntry::new);
+        let Some(entry) = self.robots.get_mut(&truth.robot_id) else {
+            self.robots.insert(truth.robot_id.clone(), RobotEntry::new());
+            return self.on_truth(truth);
+        };
+        let second_in_batch = entry.truth_batch == Some(self.batch);
+        entry.truth_batch = Some(self.batch);
         entry.truth = Some(truth.clone());
         let mut effects = Vec::new();
-        if self.pending_truths.contains_key(&truth.robot_id) {
+        if second_in_batch {
             effects.extend(self.take_pose_batch().map(Effect::Broadcast));
+            let batch = self.batch;
+            if let Some(entry) = self.robots.get_mut(&truth.robot_id) {
+                entry.truth_batch = Some(batch);
+            }
         }
-        self.pending_truths.insert(truth.robot_id.clone(), truth);
+        self.pending_truths.push(truth);
         effects
     }
 
@@ -494,8 +524,9 @@ impl Fleet {
         if !self.has_pending_poses() {
             return None;
         }
-        let poses = std::mem::take(&mut self.pending_poses).into_values().collect();
-        let truths = std::mem::take(&mut self.pending_truths).into_values().collect();
+        self.batch += 1;
+        let poses = std::mem::take(&mut self.pending_poses);
+        let truths = std::mem::take(&mut self.pending_truths);
         Some(FleetEvent::Poses { poses, truths })
     }
 
@@ -530,8 +561,8 @@ impl Fleet {
         let mut effects = Vec::new();
         self.end_robot_mission(robot_id, MissionState::Aborted, "robot removed", 0, &mut effects);
         self.robots.remove(robot_id);
-        self.pending_poses.remove(robot_id);
-        self.pending_truths.remove(robot_id);
+        self.pending_poses.retain(|pose| pose.robot_id != *robot_id);
+        self.pending_truths.retain(|truth| truth.robot_id != *robot_id);
         effects.retain(|effect| matches!(effect, Effect::Broadcast(_)));
         effects.push(Effect::Broadcast(FleetEvent::RobotRemoved { robot_id: robot_id.clone() }));
         Ok(effects)

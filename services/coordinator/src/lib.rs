@@ -29,6 +29,7 @@ pub mod avoidance;
 pub mod error;
 pub mod event_loop;
 pub mod fleet;
+pub mod inbox;
 pub mod incarnation;
 pub mod metrics;
 pub mod mission;

@@ -26,9 +26,10 @@ pub struct Metrics {
 /// A stage of the live stream, from zenoh's callback to the WebSocket write.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
-    /// Zenoh's callback → the event loop handles the pose (the inbox wait).
+    /// Zenoh's callback → the event loop handles the pose: the inbox wait, which is the flush
+    /// deadline at most when the loop keeps up.
     Queue,
-    /// The batch's first pose → the batch goes out (the flush deadline, at most).
+    /// The loop handles the batch's first pose → the batch goes out (handling the rest).
     Batch,
     /// Encoding one frame (once per encoding, however many clients).
     Encode,

@@ -29,7 +29,8 @@ use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use proto::{ClientMessage, FleetEvent, StreamEncoding, StreamSubscription};
 use serde::Deserialize;
-use tokio::sync::broadcast::error::RecvError;
+use tokio::sync::broadcast;
+use tokio::sync::broadcast::error::{RecvError, TryRecvError};
 use tokio::time::{Interval, MissedTickBehavior};
 use tokio_util::sync::CancellationToken;
 
@@ -44,6 +45,10 @@ pub const MAX_CLIENT_MESSAGE_BYTES: usize = 4 * 1024;
 
 /// Largest message the socket reads at all, bytes: beyond it the socket closes with 1009.
 pub const MAX_WIRE_MESSAGE_BYTES: usize = 64 * 1024;
+
+/// Most queued frames written to a client's socket in one go: a pose batch and the statuses
+/// that came with it cost one write (one syscall, one wake-up of the client), not one each.
+const COALESCED_FRAMES: usize = 64;
 
 /// Query parameters of the WebSocket.
 #[derive(Debug, Deserialize)]
@@ -199,7 +204,7 @@ impl Client {
                 _ = shutdown.cancelled() => {
                     // What the loop said last (the goals it ended at shutdown) goes out first.
                     while let Ok(frame) = events.try_recv() {
-                        if !self.send_frame(&mut socket, &frame).await {
+                        if !self.send_frame(&mut socket, &frame, true).await {
                             break;
                         }
                     }
@@ -209,12 +214,8 @@ impl Client {
                     open = false;
                 }
                 received = events.recv() => match received {
-                    Ok(frame) => open = self.send_frame(&mut socket, &frame).await,
-                    Err(RecvError::Lagged(missed)) => {
-                        fleet.metrics.ws_lagged_frames.fetch_add(missed, Ordering::Relaxed);
-                        open = self.send_event(&mut socket, &FleetEvent::Lagged { missed }).await
-                            && self.send_snapshot(&mut socket).await;
-                    }
+                    Ok(frame) => open = self.send_queued(&mut socket, &mut events, frame).await,
+                    Err(RecvError::Lagged(missed)) => open = self.on_lagged(&mut socket, missed).await,
                     Err(RecvError::Closed) => open = false,
                 },
                 () = next_tick(&mut timer) => {
@@ -237,14 +238,19 @@ impl Client {
         fleet.metrics.ws_clients.fetch_sub(1, Ordering::Relaxed);
     }
 
-    /// Sends `message`, counting its bytes; false once the socket is gone.
-    async fn send(&self, socket: &mut WebSocket, message: Message) -> bool {
+    /// Writes `message` to the socket's buffer, and with `flush` out to the client, counting
+    /// its bytes; false once the socket is gone.
+    async fn write(&self, socket: &mut WebSocket, message: Message, flush: bool) -> bool {
         let bytes = match &message {
             Message::Text(text) => text.len(),
             Message::Binary(bytes) => bytes.len(),
             _ => 0,
         };
-        let sent = socket.send(message).await.is_ok();
+        let sent = if flush {
+            socket.send(message).await.is_ok()
+        } else {
+            futures::SinkExt::feed(socket, message).await.is_ok()
+        };
         if sent {
             self.fleet.metrics.ws_bytes[encoding_index(self.encoding)]
                 .fetch_add(bytes as u64, Ordering::Relaxed);
@@ -254,27 +260,74 @@ impl Client {
 
     /// Sends an event of this client's own (encoded for it).
     async fn send_event(&self, socket: &mut WebSocket, event: &FleetEvent) -> bool {
+        self.write_event(socket, event, true).await
+    }
+
+    async fn write_event(&self, socket: &mut WebSocket, event: &FleetEvent, flush: bool) -> bool {
         match encode(event, self.encoding) {
-            Some(message) => self.send(socket, message).await,
+            Some(message) => self.write(socket, message, flush).await,
             None => true,
         }
     }
 
-    /// Sends what the subscription passes of a broadcast frame: the shared encoding when it
-    /// passes whole.
-    async fn send_frame(&mut self, socket: &mut WebSocket, frame: &Frame) -> bool {
-        let sent = match self.filter.pass(frame.event()) {
+    /// Writes what the subscription passes of a broadcast frame (the shared encoding when it
+    /// passes whole), and with `flush` sends it out.
+    async fn send_frame(&mut self, socket: &mut WebSocket, frame: &Frame, flush: bool) -> bool {
+        match self.filter.pass(frame.event()) {
             Pass::Whole => match frame.message(self.encoding, &self.fleet.metrics) {
-                Some(message) => self.send(socket, message).await,
+                Some(message) => self.write(socket, message, flush).await,
                 None => true,
             },
-            Pass::Part(event) => self.send_event(socket, &event).await,
-            Pass::Nothing => return true,
-        };
-        if matches!(frame.event(), FleetEvent::Poses { .. }) {
-            self.fleet.metrics.observe(Stage::Send, frame.broadcast_at.elapsed());
+            Pass::Part(event) => self.write_event(socket, &event, flush).await,
+            Pass::Nothing => true,
         }
-        sent
+    }
+
+    /// Sends `first` and the frames queued behind it (up to [`COALESCED_FRAMES`]) in one
+    /// write; then tells the client if it lagged meanwhile.
+    async fn send_queued(
+        &mut self,
+        socket: &mut WebSocket,
+        events: &mut broadcast::Receiver<std::sync::Arc<Frame>>,
+        first: std::sync::Arc<Frame>,
+    ) -> bool {
+        let mut next = Some(first);
+        let mut written = 0;
+        let mut pose_batches = Vec::new();
+        let mut lagged = None;
+        while let Some(frame) = next.take() {
+            if !self.send_frame(socket, &frame, false).await {
+                return false;
+            }
+            if matches!(frame.event(), FleetEvent::Poses { .. }) {
+                pose_batches.push(frame.broadcast_at);
+            }
+            written += 1;
+            if written < COALESCED_FRAMES {
+                match events.try_recv() {
+                    Ok(frame) => next = Some(frame),
+                    Err(TryRecvError::Lagged(missed)) => lagged = Some(missed),
+                    Err(TryRecvError::Empty | TryRecvError::Closed) => {}
+                }
+            }
+        }
+        if futures::SinkExt::flush(socket).await.is_err() {
+            return false;
+        }
+        for broadcast_at in pose_batches {
+            self.fleet.metrics.observe(Stage::Send, broadcast_at.elapsed());
+        }
+        match lagged {
+            Some(missed) => self.on_lagged(socket, missed).await,
+            None => true,
+        }
+    }
+
+    /// The client missed `missed` frames: it is told so, and gets a fresh snapshot.
+    async fn on_lagged(&self, socket: &mut WebSocket, missed: u64) -> bool {
+        self.fleet.metrics.ws_lagged_frames.fetch_add(missed, Ordering::Relaxed);
+        self.send_event(socket, &FleetEvent::Lagged { missed }).await
+            && self.send_snapshot(socket).await
     }
 
     async fn send_snapshot(&self, socket: &mut WebSocket) -> bool {

@@ -353,6 +353,20 @@ fn status_and_truth_are_kept_for_the_view() {
         matches!(fleet.take_pose_batch(), Some(FleetEvent::Poses { poses, .. }) if poses[0].x_m == 1.1)
     );
     assert!(!fleet.has_pending_poses());
+    // After a batch went out, each robot starts afresh; another robot's pose stays batched.
+    assert!(fleet.on_pose(pose("r2", 2.0, 1.0, 0.0), 60).is_empty());
+    assert!(fleet.on_pose(pose("r1", 1.2, 1.0, 0.0), 80).is_empty());
+    let effects = fleet.on_pose(pose("r1", 1.3, 1.0, 0.0), 105);
+    let flushed: Vec<Vec<f64>> = effects
+        .iter()
+        .filter_map(|effect| match effect {
+            Effect::Broadcast(FleetEvent::Poses { poses, .. }) => {
+                Some(poses.iter().map(|pose| pose.x_m).collect())
+            }
+            _ => None,
+        })
+        .collect();
+    assert_eq!(flushed, vec![vec![2.0, 1.2]], "both robots' poses, in arrival order");
 }
 
 #[test]
