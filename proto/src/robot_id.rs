@@ -111,8 +111,8 @@ impl PartialOrd for RobotId {
 /// The text up to the first byte where the two differ is the same in both, so it compares
 /// equal; the order is decided there. When neither side has a digit at that byte, the bytes
 /// (or the shorter text) decide, as they would in the full walk; otherwise the walk starts at
-/// the digit run the difference falls in. This keeps a `BTreeMap` lookup at 1,000 robots
-/// near a plain string compare (it is the coordinator's lookup for every sample).
+/// the digit run the difference falls in, skipping the common prefix (ids like `r17` and
+/// `r42` always take that walk, over their digits only).
 fn natural_cmp(a: &str, b: &str) -> Ordering {
     let (a, b) = (a.as_bytes(), b.as_bytes());
     let common = a.iter().zip(b).take_while(|(x, y)| x == y).count();
