@@ -5,6 +5,7 @@
 
 use std::time::{Duration, Instant};
 
+use anyhow::Context;
 use futures::{SinkExt, StreamExt};
 use proto::{FleetEvent, Pose, RobotId, RobotTopic, robot_key};
 use serde_json::{Value, json};
@@ -508,6 +509,29 @@ async fn writes_are_rate_limited_bodies_are_bounded_and_cors_is_off() -> anyhow:
             .await?;
         assert_eq!(reply.status(), 413, "{method} {path}");
         assert_eq!(reply.json::<Value>().await?["error"], "body_too_large", "{method} {path}");
+    }
+    // A client that writes a whole refused body before it reads gets the 413: the server reads
+    // the body first. The client here pauses half-way, long enough for a server that answered
+    // at once and closed with the body unread to have reset the connection under it.
+    {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let body_bytes = 512 * 1024;
+        let mut tcp = tokio::net::TcpStream::connect(fleet.http_addr).await?;
+        let head = format!(
+            "POST /api/robots/r0/goal HTTP/1.1\r\nHost: {}\r\nContent-Type: application/json\r\n\
+             Content-Length: {body_bytes}\r\nConnection: close\r\n\r\n",
+            fleet.http_addr
+        );
+        tcp.write_all(head.as_bytes()).await?;
+        let half = vec![b' '; body_bytes / 2];
+        tcp.write_all(&half).await.context("writing the first half of the body")?;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        tcp.write_all(&half).await.context("writing the second half of the body")?;
+        let mut answer = Vec::new();
+        tcp.read_to_end(&mut answer).await.context("reading the answer")?;
+        let answer = String::from_utf8_lossy(&answer);
+        assert!(answer.starts_with("HTTP/1.1 413"), "{answer}");
+        assert!(answer.contains("body_too_large"), "{answer}");
     }
     // Past the drained size the body is cut off, and the server goes on serving.
     let huge = vec![b' '; coordinator::api::DRAINED_BODY_BYTES as usize * 4];

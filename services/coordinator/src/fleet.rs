@@ -370,6 +370,15 @@ pub struct FleetCounters {
     pub missions_preempted: u64,
 }
 
+/// Marks a robot's sample as joining the pending batch `batch`, whose number `mark` keeps.
+/// True when the robot already has a sample of that kind in it: the caller then sends the
+/// batch first (which numbers the next one `batch + 1`), so the sample goes into that one.
+fn join_batch(mark: &mut Option<u64>, batch: u64) -> bool {
+    let second = *mark == Some(batch);
+    *mark = Some(batch + u64::from(second));
+    second
+}
+
 /// The fleet's state.
 #[derive(Debug, Clone)]
 pub struct Fleet {
@@ -469,8 +478,7 @@ impl Fleet {
         self.counters.poses += 1;
         // A batch holds one pose per robot: a second one sends the batch first, so a client
         // that keeps up sees every pose.
-        let second_in_batch = entry.pose_batch == Some(self.batch);
-        entry.pose_batch = Some(self.batch);
+        let second_in_batch = join_batch(&mut entry.pose_batch, self.batch);
         entry.last_pose_ms = Some(now_ms);
         entry.last_seen_ms = Some(now_ms);
         entry.incarnations.observe(pose.incarnation, now_ms);
@@ -481,10 +489,6 @@ impl Fleet {
         let mut effects = Vec::new();
         if second_in_batch {
             effects.extend(self.take_pose_batch().map(Effect::Broadcast));
-            let batch = self.batch;
-            if let Some(entry) = self.robots.get_mut(&pose.robot_id) {
-                entry.pose_batch = Some(batch);
-            }
         }
         self.update_presence(&pose.robot_id, now_ms, &mut effects);
         self.pending_poses.push(pose);
@@ -497,16 +501,11 @@ impl Fleet {
             self.robots.insert(truth.robot_id.clone(), RobotEntry::new());
             return self.on_truth(truth);
         };
-        let second_in_batch = entry.truth_batch == Some(self.batch);
-        entry.truth_batch = Some(self.batch);
+        let second_in_batch = join_batch(&mut entry.truth_batch, self.batch);
         entry.truth = Some(truth.clone());
         let mut effects = Vec::new();
         if second_in_batch {
             effects.extend(self.take_pose_batch().map(Effect::Broadcast));
-            let batch = self.batch;
-            if let Some(entry) = self.robots.get_mut(&truth.robot_id) {
-                entry.truth_batch = Some(batch);
-            }
         }
         self.pending_truths.push(truth);
         effects
