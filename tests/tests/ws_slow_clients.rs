@@ -205,7 +205,13 @@ async fn a_stalled_websocket_client_slows_no_reader_and_is_skipped_ahead() -> an
 
     shared.phase.store(PHASE_BASELINE, Ordering::Relaxed);
     let baseline_rss_kib = tests::rss_kib()?;
-    tokio::time::sleep(BASELINE).await;
+    // The baseline samples RSS and the kernel's queues as the stall does (every 0.5 s, on this
+    // runtime's threads), so that the two phases differ only in the stalled client.
+    let baseline_started = Instant::now();
+    while baseline_started.elapsed() < BASELINE {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let _ = (tests::rss_kib()?, tcp_queues(fleet.http_addr.port(), 0));
+    }
     let baseline_end_rss_kib = tests::rss_kib()?;
 
     // The stalled client: a tiny receive buffer, the handshake, then no reads at all.
