@@ -5,22 +5,27 @@
 //! simulator processes (`SCALE_PROCS`, default 1 and 4; the robots `r0…r{N-1}` split evenly
 //! with `--ids`), the bench starts `fleet coordinator` as the zenoh router (router mode,
 //! listening on a free loopback port) and the `fleet sim` processes as its clients, waits until
-//! every robot streams, warms up (`SCALE_WARMUP_S`, default 3 s) and measures one window
-//! (`SCALE_SECONDS`, default 10 s):
+//! every robot streams (a fleet that does not come up within 30 s + 30 ms per robot is
+//! measured as far as it came, and says so), warms up (`SCALE_WARMUP_S`, default 3 s) and
+//! measures two windows (`SCALE_SECONDS` each, default 10 s). In the first, the WebSocket
+//! client is the only subscriber: the targets are read off it. In the second, a raw zenoh
+//! subscriber runs beside it, and both streams are measured over the same seconds:
 //!
 //! - **ingest:** poses per second the coordinator took in (`fleet_poses_ingested_total`,
 //!   delta over the window; 40 Hz × N expected);
 //! - **the WebSocket:** one client on `/api/ws` records, per pose of every `poses` batch, the
 //!   latency `receive wall time − stamp_ms` (same host, so the clocks agree; `stamp_ms` is
 //!   whole ms, truncated, so every latency reads 0..1 ms high, 0.5 ms on average), and seq
-//!   gaps per robot (loss = missing seqs / expected seqs). A batch keeps one pose per robot,
-//!   so two poses of a robot inside one coordinator loop count as one missing;
-//! - **the baseline:** a raw zenoh subscriber (a client of the same router) on
-//!   `fleet/v1/robots/*/pose` measuring the same latency and loss, and the ratio of the
-//!   WebSocket's figures to it (`SCALE_BASELINE=off` leaves it out: the coordinator routes
-//!   every pose to it too, which its CPU figure then includes);
+//!   gaps per robot (loss = missing seqs / expected seqs);
+//! - **the baseline** (second window): a raw zenoh subscriber, a client of the coordinator's
+//!   router, on `fleet/v1/robots/*/pose`, measuring the same latency and loss, and the ratio
+//!   of the WebSocket's figures to it in that window (`SCALE_BASELINE=off` leaves the window
+//!   out). It runs in a window of its own because on two cores its own process and the
+//!   routing of every pose to it load the machine the first window measures;
 //! - **the coordinator process:** CPU as a fraction of one core (`utime + stime` of
-//!   `/proc/PID/stat` over the window), RSS (`VmRSS`), WebSocket bytes per second;
+//!   `/proc/PID/stat` over the window), split by thread name (zenoh's `rx`, `tx`, `net`,
+//!   `acc` and `app` threads against the tokio workers that run the event loop and the
+//!   WebSocket tasks), RSS (`VmRSS`), WebSocket bytes per second;
 //! - **the latency breakdown**, when the coordinator exports the histogram
 //!   `fleet_stream_stage_seconds{stage="queue"|"batch"|"encode"|"send"}`: p50, p99 and mean
 //!   per stage over the window, and the zenoh transport's share as the WebSocket's p50 minus
@@ -29,10 +34,14 @@
 //! Then one run per WebSocket encoding (`SCALE_ENCODINGS`, default json, cbor, msgpack, at
 //! `SCALE_ENCODING_ROBOTS`, default 1000 robots, one sim process): `?encoding=cbor|msgpack`
 //! asks for binary frames. A coordinator that does not know the parameter sends JSON text
-//! frames anyway, and the bench says "not supported".
+//! frames anyway, and the bench says "not supported". And one run per size of `SCALE_MESH`
+//! (default 100, 1000; `off` for none) over a router mesh: the sims are clients of one
+//! `fleet router`, the coordinator a client of a second one connected to the first, and the
+//! bench prints the latency the extra hop adds against the direct run of the same size.
 //!
-//! At the end: the largest N whose WebSocket p99 is ≤ 25 ms, and whether 1,000 robots keep
-//! the coordinator ≤ 0.35 core and ≤ 64 MB RSS.
+//! At the end: the p99 targets (≤ 10 ms at 100 robots, ≤ 15 ms at 1,000), the largest N
+//! whose WebSocket p99 is ≤ 25 ms, and whether 1,000 robots keep the coordinator ≤ 0.35 core
+//! and ≤ 64 MB RSS.
 //!
 //! Build the binary first: `cargo build --release --workspace --bins` (found next to this
 //! bench in the target directory, or at `$FLEET_BIN`). Then
@@ -64,8 +73,12 @@ const LOOP_HZ: f64 = 40.0;
 const DEFAULT_ROBOTS: [usize; 3] = [100, 1000, 2000];
 /// Simulator process counts tried by default.
 const DEFAULT_PROCS: [usize; 2] = [1, 4];
-/// Target: publish → WebSocket p99, ms.
+/// Fleet sizes also run over a router mesh by default.
+const DEFAULT_MESH: [usize; 2] = [100, 1000];
+/// Reported: the largest N whose publish → WebSocket p99 is within this, ms.
 const LATENCY_TARGET_MS: f64 = 25.0;
+/// Targets: publish → WebSocket p99 at a fleet size, (robots, ms).
+const P99_TARGETS_MS: [(usize, f64); 2] = [(100, 10.0), (1000, 15.0)];
 /// The fleet size of the CPU and memory targets.
 const TARGET_ROBOTS: usize = 1000;
 /// Target: coordinator CPU at [`TARGET_ROBOTS`], fraction of one core.
@@ -75,6 +88,8 @@ const RSS_TARGET_MB: f64 = 64.0;
 /// The coordinator's latency breakdown histogram and its stages, in stream order.
 const STAGE_METRIC: &str = "fleet_stream_stage_seconds";
 const STAGES: [&str; 4] = ["queue", "batch", "encode", "send"];
+/// How long the baseline subscriber runs before its window, once it sees every robot.
+const BASELINE_SETTLE: Duration = Duration::from_secs(1);
 
 fn main() -> ExitCode {
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
@@ -152,6 +167,8 @@ struct Settings {
     encodings: Vec<Encoding>,
     encoding_robots: usize,
     baseline: bool,
+    /// Fleet sizes also run over a router mesh (one sim process).
+    mesh: Vec<usize>,
 }
 
 fn env_list<T>(
@@ -192,10 +209,18 @@ impl Settings {
             &[Encoding::Json, Encoding::Cbor, Encoding::Msgpack],
             Encoding::parse,
         )?;
-        let baseline = !matches!(
-            std::env::var("SCALE_BASELINE").as_deref().map(str::trim),
-            Ok("0" | "off" | "false" | "no")
-        );
+        let off = |name: &str| {
+            matches!(
+                std::env::var(name).as_deref().map(str::trim),
+                Ok("0" | "off" | "false" | "no")
+            )
+        };
+        let baseline = !off("SCALE_BASELINE");
+        let mesh = if off("SCALE_MESH") {
+            Vec::new()
+        } else {
+            env_list("SCALE_MESH", &DEFAULT_MESH, count)?
+        };
         Ok(Settings {
             robots,
             procs,
@@ -204,6 +229,7 @@ impl Settings {
             encodings,
             encoding_robots: env_f64("SCALE_ENCODING_ROBOTS", TARGET_ROBOTS as f64)? as usize,
             baseline,
+            mesh,
         })
     }
 
@@ -213,19 +239,28 @@ impl Settings {
         let mut runs = Vec::new();
         for &robots in &self.robots {
             for &procs in &self.procs {
-                runs.push(RunSpec { robots, procs: procs.min(robots), encoding: Encoding::Json });
+                let procs = procs.min(robots);
+                runs.push(RunSpec { robots, procs, encoding: Encoding::Json, mesh: false });
             }
         }
         let others: Vec<Encoding> =
             self.encodings.iter().copied().filter(|e| *e != Encoding::Json).collect();
         if !others.is_empty() {
-            let json = RunSpec { robots: self.encoding_robots, procs: 1, encoding: Encoding::Json };
+            let json = RunSpec::direct(self.encoding_robots, Encoding::Json);
             if !runs.contains(&json) {
                 runs.push(json);
             }
             for encoding in others {
                 runs.push(RunSpec { encoding, ..json });
             }
+        }
+        // Each mesh run beside the direct run it is compared with.
+        for &robots in &self.mesh {
+            let direct = RunSpec::direct(robots, Encoding::Json);
+            if !runs.contains(&direct) {
+                runs.push(direct);
+            }
+            runs.push(RunSpec { mesh: true, ..direct });
         }
         runs.dedup();
         runs
@@ -237,12 +272,32 @@ struct RunSpec {
     robots: usize,
     procs: usize,
     encoding: Encoding,
+    /// The sims are clients of router A, the coordinator of router B, B connected to A;
+    /// otherwise the coordinator is the sims' router.
+    mesh: bool,
+}
+
+impl RunSpec {
+    /// One sim process, the coordinator as the router.
+    fn direct(robots: usize, encoding: Encoding) -> RunSpec {
+        RunSpec { robots, procs: 1, encoding, mesh: false }
+    }
 }
 
 impl std::fmt::Display for RunSpec {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let plural = if self.procs == 1 { "" } else { "es" };
-        write!(f, "N={}, {} sim process{plural}, {}", self.robots, self.procs, self.encoding.name())
+        write!(
+            f,
+            "N={}, {} sim process{plural}, {}",
+            self.robots,
+            self.procs,
+            self.encoding.name()
+        )?;
+        if self.mesh {
+            write!(f, ", over a router mesh (sims → router A → router B → coordinator)")?;
+        }
+        Ok(())
     }
 }
 
@@ -453,26 +508,42 @@ fn label_values_in_order(samples: &[Sample]) -> Vec<String> {
     prometheus::label_values(samples, &format!("{STAGE_METRIC}_bucket"), "stage")
 }
 
-/// Everything one run measured.
-struct RunFigures {
-    spec: RunSpec,
-    startup_s: f64,
+/// One measured window of a run.
+struct Phase {
     seconds: f64,
     ingested_per_s: Option<f64>,
     ingress_dropped: Option<f64>,
     coordinator_lagged_frames: Option<f64>,
     ws: StreamFigures,
+    /// The raw zenoh subscriber's figures, in the window it ran in.
+    baseline: Option<StreamFigures>,
+    coordinator_core: f64,
+    /// The coordinator's CPU by thread name, cores, largest first.
+    coordinator_threads: Vec<(String, f64)>,
+    sims_core: f64,
+    /// The mesh's two `fleet router`s (0 without a mesh).
+    routers_core: f64,
+    bench_core: f64,
+    stages: Option<Vec<Stage>>,
+}
+
+/// Everything one run measured.
+struct RunFigures {
+    spec: RunSpec,
+    startup_s: f64,
+    /// Robots seen on the WebSocket before the window (N unless the fleet never fully came).
+    streaming: usize,
+    /// The fleet alone: the WebSocket client and nothing else subscribed. The targets'
+    /// figures.
+    alone: Phase,
+    /// Then, with the raw zenoh subscriber beside the WebSocket (the ratio's window).
+    beside_baseline: Option<Phase>,
     /// The first data frame was binary.
     ws_binary: Option<bool>,
     ws_structure: Vec<(String, Result<(), String>)>,
     ws_first_error: Option<String>,
-    baseline: Option<StreamFigures>,
-    coordinator_core: f64,
     rss_kib: u64,
     peak_kib: u64,
-    sims_core: f64,
-    bench_core: f64,
-    stages: Option<Vec<Stage>>,
 }
 
 impl RunFigures {
@@ -491,6 +562,12 @@ impl RunFigures {
 
     fn encoding_supported(&self) -> bool {
         self.ws_binary == Some(self.spec.encoding != Encoding::Json)
+    }
+
+    /// The WebSocket's and the baseline's latency in the same window, when measured.
+    fn against_baseline(&self) -> Option<(Latency, Latency)> {
+        let phase = self.beside_baseline.as_ref()?;
+        Some((phase.ws.latency?, phase.baseline?.latency?))
     }
 }
 
@@ -577,11 +654,9 @@ async fn wait_for<T>(
 }
 
 fn ensure_running(processes: &mut [FleetProcess]) -> anyhow::Result<()> {
-    for (index, process) in processes.iter_mut().enumerate() {
+    for process in processes.iter_mut() {
         if let Some(status) = process.try_wait()? {
-            let name =
-                if index == 0 { "the coordinator".to_owned() } else { format!("sim {index}") };
-            anyhow::bail!("{name} exited early with {status} (its stderr is above)");
+            anyhow::bail!("{} exited early with {status} (its stderr is above)", process.name());
         }
     }
     Ok(())
@@ -653,68 +728,160 @@ async fn scrape(api: &Api) -> anyhow::Result<Vec<Sample>> {
     Ok(prometheus::parse(&api.metrics_text().await?))
 }
 
+/// The processes a window's CPU figures are read of.
+struct Pids {
+    coordinator: u32,
+    sims: Vec<u32>,
+    routers: Vec<u32>,
+}
+
+/// CPU ticks of everything a window reports, at one instant.
+struct CpuReading {
+    coordinator: u64,
+    threads: Vec<(String, u64)>,
+    sims: u64,
+    routers: u64,
+    bench: u64,
+}
+
+impl Pids {
+    fn read(&self) -> anyhow::Result<CpuReading> {
+        Ok(CpuReading {
+            coordinator: procfs::cpu_ticks(self.coordinator)?,
+            threads: procfs::thread_cpu_ticks(self.coordinator)?,
+            sims: cpu_ticks(&self.sims)?,
+            routers: cpu_ticks(&self.routers)?,
+            bench: procfs::cpu_ticks(std::process::id())?,
+        })
+    }
+}
+
+/// Measures one window of `window`: the WebSocket, the baseline when given, the CPU of
+/// every process and the coordinator's counters and stage histogram.
+async fn measure(
+    api: &Api,
+    pids: &Pids,
+    ws: &Shared,
+    baseline: Option<&Shared>,
+    window: Duration,
+) -> anyhow::Result<Phase> {
+    let before = scrape(api).await?;
+    let cpu_before = pids.read()?;
+    start_window(ws);
+    if let Some(baseline) = baseline {
+        start_window(baseline);
+    }
+    let window_started = Instant::now();
+    tokio::time::sleep(window).await;
+    let ws_window = end_window(ws);
+    let baseline_window = baseline.map(end_window);
+    let cpu_after = pids.read()?;
+    let seconds = window_started.elapsed().as_secs_f64();
+    let after = scrape(api).await?;
+
+    let ticks_per_s = procfs::clock_ticks_per_s();
+    let core =
+        |before: u64, after: u64| after.saturating_sub(before) as f64 / ticks_per_s / seconds;
+    let delta = |name: &str| {
+        Some(prometheus::value(&after, name, &[])? - prometheus::value(&before, name, &[])?)
+    };
+    let mut coordinator_threads: Vec<(String, f64)> = cpu_after
+        .threads
+        .iter()
+        .map(|(name, after)| {
+            let before = cpu_before.threads.iter().find(|(known, _)| known == name);
+            (name.clone(), core(before.map_or(0, |(_, ticks)| *ticks), *after))
+        })
+        .collect();
+    coordinator_threads.sort_by(|a, b| b.1.total_cmp(&a.1));
+    Ok(Phase {
+        seconds,
+        ingested_per_s: delta("fleet_poses_ingested_total").map(|n| n / seconds),
+        ingress_dropped: delta("fleet_ingress_dropped_total"),
+        coordinator_lagged_frames: delta("fleet_ws_lagged_frames_total"),
+        ws: StreamFigures::from_window(ws_window, seconds),
+        baseline: baseline_window.map(|window| StreamFigures::from_window(window, seconds)),
+        coordinator_core: core(cpu_before.coordinator, cpu_after.coordinator),
+        coordinator_threads,
+        sims_core: core(cpu_before.sims, cpu_after.sims),
+        routers_core: core(cpu_before.routers, cpu_after.routers),
+        bench_core: core(cpu_before.bench, cpu_after.bench),
+        stages: stage_breakdown(&before, &after),
+    })
+}
+
+/// A raw zenoh subscriber on every robot's pose key, a client of `endpoint`, recording into
+/// `recorder` as the WebSocket reader does.
+async fn baseline_subscriber(
+    endpoint: &str,
+    recorder: &Shared,
+) -> anyhow::Result<(zenoh::Session, zenoh::pubsub::Subscriber<()>)> {
+    let session = SessionOptions::client(endpoint.to_owned())
+        .open()
+        .await
+        .context("opening the baseline's zenoh session")?;
+    let sink = recorder.clone();
+    let subscriber = session
+        .declare_subscriber(proto::robot_wildcard(proto::RobotTopic::Pose))
+        .callback(move |sample| {
+            let received_ms = wall_ms();
+            let bytes = sample.payload().to_bytes();
+            let mut recorder = lock(&sink);
+            if recorder.measuring {
+                recorder.window.frames += 1;
+                recorder.window.bytes += bytes.len() as u64;
+            }
+            match serde_json::from_slice::<PoseStamp>(&bytes) {
+                Ok(pose) => recorder.pose(&pose.robot_id, pose.seq, pose.stamp_ms, received_ms),
+                Err(error) => recorder.error(format!("pose: {error}")),
+            }
+        })
+        .await
+        .map_err(|error| anyhow::anyhow!("declaring the baseline subscriber: {error}"))?;
+    Ok((session, subscriber))
+}
+
 async fn run_one(spec: RunSpec, settings: &Settings) -> anyhow::Result<RunFigures> {
     let started = Instant::now();
     let http = free_http_addr()?;
-    let endpoint = transport::free_loopback_endpoint()?;
+    // Where the sims connect, and where the coordinator and the baseline are: the same
+    // router unless over a mesh.
+    let robots_endpoint = transport::free_loopback_endpoint()?;
     let footprint_m = proto::RobotConfig::default().footprint_radius_m;
     // The start grid's field, rounded up to the mm (at least the VEX field); every sim
     // process gets the same field, each its own world.
     let field_m = (sim_agent::start::fitting_field_m(spec.robots, footprint_m) * 1e3).ceil() / 1e3;
     let field = format!("{}", field_m.max(sim_agent::fleet::VEX_FIELD_M));
     let http_arg = http.to_string();
-    let coordinator = FleetProcess::spawn(
-        "coordinator",
-        &[
-            "coordinator",
-            "--http",
-            &http_arg,
-            "--mode",
-            "router",
-            "--listen",
-            &endpoint,
-            "--field-width-m",
-            &field,
-            "--field-height-m",
-            &field,
-        ],
-    )?;
+    let mut processes = Vec::new();
+    let coordinator_endpoint = if spec.mesh {
+        let endpoint_b = transport::free_loopback_endpoint()?;
+        processes.push(FleetProcess::spawn("router A", &["router", "--listen", &robots_endpoint])?);
+        processes.push(FleetProcess::spawn(
+            "router B",
+            &["router", "--listen", &endpoint_b, "--connect", &robots_endpoint],
+        )?);
+        endpoint_b
+    } else {
+        robots_endpoint.clone()
+    };
+    let coordinator_zenoh: [&str; 4] = if spec.mesh {
+        ["--mode", "client", "--connect", &coordinator_endpoint]
+    } else {
+        ["--mode", "router", "--listen", &coordinator_endpoint]
+    };
+    let mut coordinator_args = vec!["coordinator", "--http", &http_arg];
+    coordinator_args.extend(coordinator_zenoh);
+    coordinator_args.extend(["--field-width-m", &field, "--field-height-m", &field]);
+    let coordinator = FleetProcess::spawn("coordinator", &coordinator_args)?;
+    let routers: Vec<u32> = processes.iter().map(FleetProcess::pid).collect();
     let coordinator_pid = coordinator.pid();
-    let mut processes = vec![coordinator];
+    processes.push(coordinator);
     let api = Api::new(http, None);
     wait_for("the coordinator's HTTP API", Duration::from_secs(20), &mut processes, async || {
         api.metrics_text().await.ok()
     })
     .await?;
-
-    let baseline = Shared::default();
-    let baseline_session = if settings.baseline {
-        let session = SessionOptions::client(endpoint.clone())
-            .open()
-            .await
-            .context("opening the baseline's zenoh session")?;
-        let sink = baseline.clone();
-        let subscriber = session
-            .declare_subscriber(proto::robot_wildcard(proto::RobotTopic::Pose))
-            .callback(move |sample| {
-                let received_ms = wall_ms();
-                let bytes = sample.payload().to_bytes();
-                let mut recorder = lock(&sink);
-                if recorder.measuring {
-                    recorder.window.frames += 1;
-                    recorder.window.bytes += bytes.len() as u64;
-                }
-                match serde_json::from_slice::<PoseStamp>(&bytes) {
-                    Ok(pose) => recorder.pose(&pose.robot_id, pose.seq, pose.stamp_ms, received_ms),
-                    Err(error) => recorder.error(format!("pose: {error}")),
-                }
-            })
-            .await
-            .map_err(|error| anyhow::anyhow!("declaring the baseline subscriber: {error}"))?;
-        Some((session, subscriber))
-    } else {
-        None
-    };
 
     let ws = Shared::default();
     let url = format!("ws://{http}/api/ws{}", spec.encoding.query());
@@ -728,10 +895,11 @@ async fn run_one(spec: RunSpec, settings: &Settings) -> anyhow::Result<RunFigure
     }
     let _ws_task = AbortOnDrop(ws_task);
 
+    let mut sims = Vec::new();
     for (first, ids) in id_chunks(spec.robots, spec.procs) {
         let ids = ids.join(",");
         let seed = first.to_string();
-        let name = format!("sim {}", processes.len());
+        let name = format!("sim {}", sims.len() + 1);
         let sim = FleetProcess::spawn(
             name,
             &[
@@ -747,95 +915,94 @@ async fn run_one(spec: RunSpec, settings: &Settings) -> anyhow::Result<RunFigure
                 "--mode",
                 "client",
                 "--connect",
-                &endpoint,
+                &robots_endpoint,
             ],
         )?;
+        sims.push(sim.pid());
         processes.push(sim);
     }
-    let sim_pids: Vec<u32> = processes[1..].iter().map(FleetProcess::pid).collect();
+    let pids = Pids { coordinator: coordinator_pid, sims, routers };
 
+    // Every robot on the WebSocket; a fleet too large for this machine to bring up in time
+    // is measured as far as it came, and says so.
     let ready_timeout = Duration::from_secs(30) + Duration::from_millis(30) * spec.robots as u32;
-    let what = format!("poses of all {} robots on the WebSocket and the baseline", spec.robots);
-    wait_for(&what, ready_timeout, &mut processes, async || {
-        let ws_seen = lock(&ws).last_seq.len();
-        let baseline_seen =
-            if settings.baseline { lock(&baseline).last_seq.len() } else { spec.robots };
-        (ws_seen >= spec.robots && baseline_seen >= spec.robots).then_some(())
+    let what = format!("poses of all {} robots on the WebSocket", spec.robots);
+    let everyone = wait_for(&what, ready_timeout, &mut processes, async || {
+        (lock(&ws).last_seq.len() >= spec.robots).then_some(())
     })
-    .await
-    .with_context(|| {
-        let ws = lock(&ws);
-        format!(
-            "the WebSocket saw {} robots ({}), the baseline {}",
-            ws.last_seq.len(),
-            ws.closed.as_deref().unwrap_or("open"),
-            lock(&baseline).last_seq.len()
-        )
-    })?;
+    .await;
+    let streaming = lock(&ws).last_seq.len();
+    if let Err(error) = everyone {
+        ensure_running(&mut processes)?;
+        let closed = lock(&ws).closed.clone();
+        anyhow::ensure!(
+            streaming > 0 && closed.is_none(),
+            "{error:#}; the WebSocket saw {streaming} robots ({})",
+            closed.as_deref().unwrap_or("open")
+        );
+        println!(
+            "\n{spec}: only {streaming} of {} robots streaming after {:.0} s; measuring those",
+            spec.robots,
+            ready_timeout.as_secs_f64()
+        );
+    }
     let startup_s = started.elapsed().as_secs_f64();
     tokio::time::sleep(settings.warmup).await;
     ensure_running(&mut processes)?;
 
-    // The window.
-    let before = scrape(&api).await?;
-    let bench_pid = std::process::id();
-    let cpu_before =
-        (procfs::cpu_ticks(coordinator_pid)?, cpu_ticks(&sim_pids)?, procfs::cpu_ticks(bench_pid)?);
-    start_window(&ws);
-    start_window(&baseline);
-    let window_started = Instant::now();
-    tokio::time::sleep(settings.window).await;
-    let ws_window = end_window(&ws);
-    let baseline_window = end_window(&baseline);
-    let cpu_after =
-        (procfs::cpu_ticks(coordinator_pid)?, cpu_ticks(&sim_pids)?, procfs::cpu_ticks(bench_pid)?);
-    let seconds = window_started.elapsed().as_secs_f64();
-    let after = scrape(&api).await?;
+    let alone = measure(&api, &pids, &ws, None, settings.window).await?;
     let (rss_kib, peak_kib) = procfs::memory_kib(coordinator_pid)?;
     ensure_running(&mut processes)?;
 
-    let ticks_per_s = procfs::clock_ticks_per_s();
-    let core =
-        |before: u64, after: u64| after.saturating_sub(before) as f64 / ticks_per_s / seconds;
-    let delta = |name: &str| {
-        Some(prometheus::value(&after, name, &[])? - prometheus::value(&before, name, &[])?)
-    };
+    // The baseline's window: a raw zenoh subscriber joins the coordinator's router, and
+    // both streams are measured over the same seconds (JSON runs only: the other
+    // encodings' runs compare bytes and CPU).
+    let mut beside_baseline = None;
+    if settings.baseline && spec.encoding == Encoding::Json {
+        let baseline = Shared::default();
+        let (session, subscriber) = baseline_subscriber(&coordinator_endpoint, &baseline).await?;
+        let what = format!("the baseline to see the {streaming} robots streaming");
+        let seen = wait_for(&what, Duration::from_secs(30), &mut processes, async || {
+            (lock(&baseline).last_seq.len() >= streaming).then_some(())
+        })
+        .await;
+        let phase = match seen {
+            Ok(()) => {
+                tokio::time::sleep(BASELINE_SETTLE).await;
+                Some(measure(&api, &pids, &ws, Some(&baseline), settings.window).await?)
+            }
+            Err(error) => {
+                println!("\n{spec}: no baseline window: {error:#}");
+                None
+            }
+        };
+        drop(subscriber);
+        let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
+        ensure_running(&mut processes)?;
+        beside_baseline = phase;
+    }
+
     let (ws_binary, ws_structure, ws_first_error) = {
         let ws = lock(&ws);
         (ws.binary_frames, ws.structure.clone(), ws.first_error.clone())
     };
-    let figures = RunFigures {
+    // Sims first (the coordinator would see them go offline otherwise, no matter: all are
+    // killed), then the coordinator, then the routers.
+    while let Some(process) = processes.pop() {
+        process.kill()?;
+    }
+    Ok(RunFigures {
         spec,
         startup_s,
-        seconds,
-        ingested_per_s: delta("fleet_poses_ingested_total").map(|n| n / seconds),
-        ingress_dropped: delta("fleet_ingress_dropped_total"),
-        coordinator_lagged_frames: delta("fleet_ws_lagged_frames_total"),
-        ws: StreamFigures::from_window(ws_window, seconds),
+        streaming,
+        alone,
+        beside_baseline,
         ws_binary,
         ws_structure,
         ws_first_error,
-        baseline: settings.baseline.then(|| StreamFigures::from_window(baseline_window, seconds)),
-        coordinator_core: core(cpu_before.0, cpu_after.0),
         rss_kib,
         peak_kib,
-        sims_core: core(cpu_before.1, cpu_after.1),
-        bench_core: core(cpu_before.2, cpu_after.2),
-        stages: stage_breakdown(&before, &after),
-    };
-    // Sims first (the coordinator would see them go offline otherwise, no matter: all are
-    // killed), then the coordinator; the baseline session closes before its router goes.
-    while processes.len() > 1 {
-        if let Some(sim) = processes.pop() {
-            sim.kill()?;
-        }
-    }
-    if let Some((session, subscriber)) = baseline_session {
-        drop(subscriber);
-        let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
-    }
-    drop(processes);
-    Ok(figures)
+    })
 }
 
 fn ms(value: Option<f64>) -> String {
@@ -874,30 +1041,28 @@ fn stream_line(figures: &StreamFigures) -> String {
     line
 }
 
+fn count(value: Option<f64>) -> String {
+    value.map_or_else(|| "?".to_owned(), |v| format!("{v:.0}"))
+}
+
 fn print_run(run: &RunFigures) {
     let spec = run.spec;
-    let expected = LOOP_HZ * spec.robots as f64;
+    let expected = LOOP_HZ * run.streaming as f64;
+    let phase = &run.alone;
     println!(
-        "\n{spec}: all robots streaming {:.1} s after start; window {:.1} s",
-        run.startup_s, run.seconds
+        "\n{spec}: {} robots streaming {:.1} s after start; window {:.1} s, the WebSocket client alone",
+        run.streaming, run.startup_s, phase.seconds
     );
     println!(
         "  poses ingested   {} /s (fleet_poses_ingested_total; {LOOP_HZ:.0} Hz × {} = {expected:.0} /s \
          published); inbox drops {}",
-        run.ingested_per_s.map_or_else(|| "?".to_owned(), |v| format!("{v:.0}")),
-        spec.robots,
-        run.ingress_dropped.map_or_else(|| "?".to_owned(), |v| format!("{v:.0}"))
+        count(phase.ingested_per_s),
+        run.streaming,
+        count(phase.ingress_dropped)
     );
-    println!("  WebSocket        {}: {}", run.encoding_seen(), stream_line(&run.ws));
-    println!("    publish→WS     {}", latency_line(run.ws.latency));
-    if run.ws.lagged_events > 0 || run.coordinator_lagged_frames.is_some_and(|n| n > 0.0) {
-        println!(
-            "    lagged         {} lagged events ({} frames skipped) seen; the coordinator counted {} skipped frames",
-            run.ws.lagged_events,
-            run.ws.lagged_missed,
-            run.coordinator_lagged_frames.unwrap_or(0.0)
-        );
-    }
+    println!("  WebSocket        {}: {}", run.encoding_seen(), stream_line(&phase.ws));
+    println!("    publish→WS     {}", latency_line(phase.ws.latency));
+    print_lagged(phase);
     for (kind, check) in &run.ws_structure {
         if let Err(error) = check {
             println!("    first `{kind}` frame is not a proto::FleetEvent: {error}");
@@ -906,70 +1071,107 @@ fn print_run(run: &RunFigures) {
     if let Some(error) = &run.ws_first_error {
         println!("    first undecodable frame: {error}");
     }
-    match &run.baseline {
-        Some(baseline) => {
-            println!("  baseline (zenoh) {}", stream_line(baseline));
-            println!("    publish→sub    {}", latency_line(baseline.latency));
-            if let (Some(ws), Some(base)) = (run.ws.latency, baseline.latency) {
+    println!(
+        "  coordinator      CPU {:.3} core (utime+stime over the window), RSS {:.1} MiB (peak {:.1} MiB)",
+        phase.coordinator_core,
+        run.rss_kib as f64 / 1024.0,
+        run.peak_kib as f64 / 1024.0
+    );
+    let threads: Vec<String> = phase
+        .coordinator_threads
+        .iter()
+        .filter(|(_, core)| *core >= 0.005)
+        .map(|(name, core)| format!("{name} {core:.3}"))
+        .collect();
+    println!(
+        "    by thread      {} (cores; zenoh's threads: rx, tx, net, acc, app)",
+        threads.join(", ")
+    );
+    let routers = if spec.mesh {
+        format!(", the two routers {:.3} core", phase.routers_core)
+    } else {
+        String::new()
+    };
+    println!(
+        "  beside it        sims {:.3} core{routers}, this bench's WS client {:.3} core",
+        phase.sims_core, phase.bench_core
+    );
+    println!(
+        "  WS bytes         {:.0} kB/s ({}), {:.1} frames/s, {:.1} kB per frame",
+        phase.ws.bytes_per_s / 1e3,
+        spec.encoding.name(),
+        phase.ws.frames_per_s,
+        if phase.ws.frames_per_s > 0.0 {
+            phase.ws.bytes_per_s / phase.ws.frames_per_s / 1e3
+        } else {
+            0.0
+        }
+    );
+    print_breakdown(phase);
+    match &run.beside_baseline {
+        Some(beside) => {
+            println!(
+                "  then {:.1} s with a raw zenoh subscriber on the coordinator's router beside the \
+                 WebSocket (the coordinator also routes every pose to it: CPU {:.3} core)",
+                beside.seconds, beside.coordinator_core
+            );
+            println!("    WebSocket      {}", stream_line(&beside.ws));
+            println!("      publish→WS   {}", latency_line(beside.ws.latency));
+            print_lagged(beside);
+            if let Some(baseline) = &beside.baseline {
+                println!("    baseline       {}", stream_line(baseline));
+                println!("      publish→sub  {}", latency_line(baseline.latency));
+            }
+            if let Some((ws, base)) = run.against_baseline() {
                 println!(
-                    "    WS / baseline  p50 {}, p99 {}, max {}",
+                    "    WS / baseline  p50 {}, p99 {}, max {} (same window)",
                     ratio(ws.p50, base.p50),
                     ratio(ws.p99, base.p99),
                     ratio(ws.max, base.max)
                 );
             }
         }
-        None => println!("  baseline (zenoh) off"),
+        None => println!("  baseline (zenoh) not run"),
     }
-    println!(
-        "  coordinator      CPU {:.3} core (utime+stime over the window), RSS {:.1} MiB (peak {:.1} MiB)",
-        run.coordinator_core,
-        run.rss_kib as f64 / 1024.0,
-        run.peak_kib as f64 / 1024.0
-    );
-    println!(
-        "  beside it        sims {:.3} core, this bench (WS client + baseline) {:.3} core",
-        run.sims_core, run.bench_core
-    );
-    println!(
-        "  WS bytes         {:.0} kB/s ({}), {:.1} frames/s, {:.1} kB per frame",
-        run.ws.bytes_per_s / 1e3,
-        spec.encoding.name(),
-        run.ws.frames_per_s,
-        if run.ws.frames_per_s > 0.0 {
-            run.ws.bytes_per_s / run.ws.frames_per_s / 1e3
-        } else {
-            0.0
-        }
-    );
-    match &run.stages {
-        None => println!("  breakdown        no breakdown (no {STAGE_METRIC} on /metrics)"),
-        Some(stages) => {
-            println!(
-                "  breakdown        {STAGE_METRIC}, over the window (ms; from histogram buckets):"
-            );
-            let mut sum_p50 = 0.0;
-            for stage in stages {
-                println!(
-                    "    {:<8} p50 {:>7} p99 {:>7} mean {:>7}  ({:.0} observations)",
-                    stage.name,
-                    ms(stage.p50),
-                    ms(stage.p99),
-                    ms(stage.mean),
-                    stage.count
-                );
-                sum_p50 += stage.p50.unwrap_or(0.0);
-            }
-            if let Some(ws) = run.ws.latency {
-                println!(
-                    "    zenoh transport ≈ {:.2} ms (WS p50 {:.2} − stage p50s {:.2}; approximate: \
-                     medians do not add, and stamp_ms reads +0..1 ms high)",
-                    ws.p50 - sum_p50,
-                    ws.p50,
-                    sum_p50
-                );
-            }
-        }
+}
+
+fn print_lagged(phase: &Phase) {
+    if phase.ws.lagged_events > 0 || phase.coordinator_lagged_frames.is_some_and(|n| n > 0.0) {
+        println!(
+            "    lagged         {} lagged events ({} frames skipped) seen; the coordinator counted {} skipped frames",
+            phase.ws.lagged_events,
+            phase.ws.lagged_missed,
+            phase.coordinator_lagged_frames.unwrap_or(0.0)
+        );
+    }
+}
+
+fn print_breakdown(phase: &Phase) {
+    let Some(stages) = &phase.stages else {
+        println!("  breakdown        no breakdown (no {STAGE_METRIC} on /metrics)");
+        return;
+    };
+    println!("  breakdown        {STAGE_METRIC}, over the window (ms; from histogram buckets):");
+    let mut sum_p50 = 0.0;
+    for stage in stages {
+        println!(
+            "    {:<8} p50 {:>7} p99 {:>7} mean {:>7}  ({:.0} observations)",
+            stage.name,
+            ms(stage.p50),
+            ms(stage.p99),
+            ms(stage.mean),
+            stage.count
+        );
+        sum_p50 += stage.p50.unwrap_or(0.0);
+    }
+    if let Some(ws) = phase.ws.latency {
+        println!(
+            "    zenoh transport ≈ {:.2} ms (WS p50 {:.2} − stage p50s {:.2}; approximate: \
+             medians do not add, and stamp_ms reads +0..1 ms high)",
+            ws.p50 - sum_p50,
+            ws.p50,
+            sum_p50
+        );
     }
 }
 
@@ -981,12 +1183,16 @@ fn print_summary(results: &[RunFigures], settings: &Settings) {
     if results.is_empty() {
         return;
     }
-    println!("\nsummary (latency publish→WebSocket, ms; CPU in cores; RSS MiB)");
     println!(
-        "  {:>6} {:>5} {:<8} {:>10} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>6} {:>6} {:>8}",
+        "\nsummary (the WebSocket client alone: latency publish→WebSocket, ms; CPU in cores; RSS \
+         MiB; base = the raw zenoh subscriber and the WebSocket in the baseline's window)"
+    );
+    println!(
+        "  {:>6} {:>5} {:<12} {:>7} {:>10} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>6} {:>6} {:>8}",
         "robots",
         "procs",
         "encoding",
+        "seen",
         "ingest/s",
         "loss %",
         "p50",
@@ -1000,46 +1206,65 @@ fn print_summary(results: &[RunFigures], settings: &Settings) {
         "WS kB/s"
     );
     for run in results {
-        let l = run.ws.latency;
-        let base = run.baseline.and_then(|b| b.latency);
+        let phase = &run.alone;
+        let l = phase.ws.latency;
+        let against = run.against_baseline();
+        let base = against.map(|(_, base)| base);
+        let kind = if run.spec.mesh {
+            format!("{} mesh", run.spec.encoding.name())
+        } else {
+            run.spec.encoding.name().to_owned()
+        };
         println!(
-            "  {:>6} {:>5} {:<8} {:>10} {:>7.3} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>6.3} {:>6.1} {:>8.0}",
+            "  {:>6} {:>5} {:<12} {:>7} {:>10} {:>7.3} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>6.3} {:>6.1} {:>8.0}",
             run.spec.robots,
             run.spec.procs,
-            run.spec.encoding.name(),
-            run.ingested_per_s.map_or_else(|| "?".to_owned(), |v| format!("{v:.0}")),
-            100.0 * run.ws.loss,
+            kind,
+            run.streaming,
+            count(phase.ingested_per_s),
+            100.0 * phase.ws.loss,
             ms(l.map(|l| l.p50)),
             ms(l.map(|l| l.p99)),
             ms(l.map(|l| l.max)),
             ms(base.map(|b| b.p50)),
             ms(base.map(|b| b.p99)),
-            match (l, base) {
-                (Some(l), Some(b)) => ratio(l.p99, b.p99),
-                _ => "–".to_owned(),
-            },
-            run.coordinator_core,
+            against.map_or_else(|| "–".to_owned(), |(ws, base)| ratio(ws.p99, base.p99)),
+            phase.coordinator_core,
             run.rss_kib as f64 / 1024.0,
-            run.ws.bytes_per_s / 1e3
+            phase.ws.bytes_per_s / 1e3
         );
     }
 
-    println!("\ntargets");
-    let mut procs: Vec<usize> = results.iter().map(|r| r.spec.procs).collect();
+    let direct_json: Vec<&RunFigures> =
+        results.iter().filter(|r| r.spec.encoding == Encoding::Json && !r.spec.mesh).collect();
+    println!("\ntargets (the WebSocket client alone)");
+    for (robots, target_ms) in P99_TARGETS_MS {
+        let runs: Vec<&&RunFigures> =
+            direct_json.iter().filter(|r| r.spec.robots == robots).collect();
+        if runs.is_empty() {
+            println!("  p99 ≤ {target_ms} ms at {robots} robots: not run (add it to SCALE_ROBOTS)");
+        }
+        for run in runs {
+            let p99 = run.alone.ws.latency.map(|l| l.p99);
+            println!(
+                "  p99 ≤ {target_ms} ms at {robots} robots, {} sim process(es): {} ms, {}",
+                run.spec.procs,
+                ms(p99),
+                verdict(p99.is_some_and(|p99| p99 <= target_ms) && run.streaming == robots)
+            );
+        }
+    }
+    let mut procs: Vec<usize> = direct_json.iter().map(|r| r.spec.procs).collect();
     procs.sort_unstable();
     procs.dedup();
     for procs in procs {
-        let json: Vec<&RunFigures> = results
-            .iter()
-            .filter(|r| r.spec.procs == procs && r.spec.encoding == Encoding::Json)
-            .collect();
-        if json.is_empty() {
-            continue;
-        }
+        let json: Vec<&&RunFigures> =
+            direct_json.iter().filter(|r| r.spec.procs == procs).collect();
         let tried: Vec<String> = json.iter().map(|r| r.spec.robots.to_string()).collect();
         let largest = json
             .iter()
-            .filter(|r| r.ws.latency.is_some_and(|l| l.p99 <= LATENCY_TARGET_MS))
+            .filter(|r| r.streaming == r.spec.robots)
+            .filter(|r| r.alone.ws.latency.is_some_and(|l| l.p99 <= LATENCY_TARGET_MS))
             .map(|r| r.spec.robots)
             .max();
         let plural = if procs == 1 { "" } else { "es" };
@@ -1049,10 +1274,8 @@ fn print_summary(results: &[RunFigures], settings: &Settings) {
             tried.join(", ")
         );
     }
-    let at_target: Vec<&RunFigures> = results
-        .iter()
-        .filter(|r| r.spec.robots == TARGET_ROBOTS && r.spec.encoding == Encoding::Json)
-        .collect();
+    let at_target: Vec<&&RunFigures> =
+        direct_json.iter().filter(|r| r.spec.robots == TARGET_ROBOTS).collect();
     if at_target.is_empty() {
         println!("  {TARGET_ROBOTS} robots: not run (add it to SCALE_ROBOTS)");
     }
@@ -1062,32 +1285,58 @@ fn print_summary(results: &[RunFigures], settings: &Settings) {
             "  {TARGET_ROBOTS} robots, {} sim process(es): coordinator CPU {:.3} core (≤ {CPU_TARGET_CORE}: {}), \
              RSS {rss_mb:.1} MiB (≤ {RSS_TARGET_MB} MB: {})",
             run.spec.procs,
-            run.coordinator_core,
-            verdict(run.coordinator_core <= CPU_TARGET_CORE),
+            run.alone.coordinator_core,
+            verdict(run.alone.coordinator_core <= CPU_TARGET_CORE),
             verdict(rss_mb <= RSS_TARGET_MB)
         );
     }
-    if settings.baseline {
+
+    let meshes: Vec<&RunFigures> = results.iter().filter(|r| r.spec.mesh).collect();
+    if !meshes.is_empty() {
         println!(
-            "  (the coordinator's CPU includes routing every pose to the baseline subscriber; \
-             SCALE_BASELINE=off leaves it out)"
+            "\nthe extra hop (sims → router A → router B → coordinator, against the coordinator as the sims' router)"
+        );
+    }
+    for mesh in meshes {
+        let direct = results.iter().find(|r| r.spec == RunSpec { mesh: false, ..mesh.spec });
+        let (Some(direct), Some(hop), Some(base)) =
+            (direct, mesh.alone.ws.latency, direct.and_then(|d| d.alone.ws.latency))
+        else {
+            println!("  N={}: no direct run or no latency to compare", mesh.spec.robots);
+            continue;
+        };
+        println!(
+            "  N={}: WS p50 {:.2} → {:.2} ms ({:+.2}), p99 {:.2} → {:.2} ms ({:+.2}); coordinator \
+             {:.3} → {:.3} core, routers {:.3} core",
+            mesh.spec.robots,
+            base.p50,
+            hop.p50,
+            hop.p50 - base.p50,
+            base.p99,
+            hop.p99,
+            hop.p99 - base.p99,
+            direct.alone.coordinator_core,
+            mesh.alone.coordinator_core,
+            mesh.alone.routers_core
         );
     }
 
     let encodings: Vec<&RunFigures> = results
         .iter()
-        .filter(|r| r.spec.robots == settings.encoding_robots && r.spec.procs == 1)
+        .filter(|r| r.spec.robots == settings.encoding_robots && r.spec.procs == 1 && !r.spec.mesh)
         .filter(|r| settings.encodings.contains(&r.spec.encoding))
         .collect();
     if encodings.iter().any(|r| r.spec.encoding != Encoding::Json) {
         println!("\nencodings at N={}, one sim process", settings.encoding_robots);
-        let json_bytes =
-            encodings.iter().find(|r| r.spec.encoding == Encoding::Json).map(|r| r.ws.bytes_per_s);
+        let json_bytes = encodings
+            .iter()
+            .find(|r| r.spec.encoding == Encoding::Json)
+            .map(|r| r.alone.ws.bytes_per_s);
         for run in encodings {
-            let l = run.ws.latency;
+            let l = run.alone.ws.latency;
             let size = match json_bytes {
                 Some(json) if json > 0.0 && run.encoding_supported() => {
-                    format!(", {:.2} of JSON's bytes", run.ws.bytes_per_s / json)
+                    format!(", {:.2} of JSON's bytes", run.alone.ws.bytes_per_s / json)
                 }
                 _ => String::new(),
             };
@@ -1095,8 +1344,8 @@ fn print_summary(results: &[RunFigures], settings: &Settings) {
                 "  {:<8} {}: {:.0} kB/s{size}, coordinator CPU {:.3} core, WS p50 {} p99 {} ms",
                 run.spec.encoding.name(),
                 run.encoding_seen(),
-                run.ws.bytes_per_s / 1e3,
-                run.coordinator_core,
+                run.alone.ws.bytes_per_s / 1e3,
+                run.alone.coordinator_core,
                 ms(l.map(|l| l.p50)),
                 ms(l.map(|l| l.p99)),
             );

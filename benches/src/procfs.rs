@@ -22,6 +22,11 @@ pub fn clock_ticks_per_s() -> f64 {
 pub fn cpu_ticks(pid: u32) -> anyhow::Result<u64> {
     let path = format!("/proc/{pid}/stat");
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading {path}"))?;
+    stat_ticks(&text)
+}
+
+/// utime + stime of a `stat` line (of a process or of one of its threads).
+fn stat_ticks(text: &str) -> anyhow::Result<u64> {
     // Fields after the parenthesised command name (which may hold spaces): state is the
     // first (field 3 of proc(5)), utime field 14, stime field 15.
     let after_name = text.rsplit_once(')').map(|(_, rest)| rest).context("no ')' in stat")?;
@@ -30,6 +35,33 @@ pub fn cpu_ticks(pid: u32) -> anyhow::Result<u64> {
         fields.get(index).context("short stat line")?.parse().context("stat field")
     };
     Ok(field(11)? + field(12)?)
+}
+
+/// User + system CPU time of each thread of process `pid`, in clock ticks, summed by thread
+/// name with trailing digits and separators dropped (`rx-0` and `rx-1` count as `rx`), largest
+/// first. Threads that ended meanwhile are not in it, so compare two readings per name.
+pub fn thread_cpu_ticks(pid: u32) -> anyhow::Result<Vec<(String, u64)>> {
+    let dir = format!("/proc/{pid}/task");
+    let mut by_name: Vec<(String, u64)> = Vec::new();
+    for entry in std::fs::read_dir(&dir).with_context(|| format!("reading {dir}"))? {
+        let path = entry?.path();
+        // A thread may end between the listing and the reads: skip it.
+        let (Ok(comm), Ok(stat)) = (
+            std::fs::read_to_string(path.join("comm")),
+            std::fs::read_to_string(path.join("stat")),
+        ) else {
+            continue;
+        };
+        let name =
+            comm.trim().trim_end_matches(|c: char| c.is_ascii_digit() || c == '-' || c == '_');
+        let ticks = stat_ticks(&stat)?;
+        match by_name.iter_mut().find(|(known, _)| known == name) {
+            Some((_, total)) => *total += ticks,
+            None => by_name.push((name.to_owned(), ticks)),
+        }
+    }
+    by_name.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+    Ok(by_name)
 }
 
 /// Resident set size now and its peak (`VmRSS`, `VmHWM` of `/proc/<pid>/status`), KiB.
@@ -83,6 +115,8 @@ mod tests {
         assert!(split.anon_kib > 0 && split.anon_kib + split.file_kib <= split.rss_kib);
         // Burn a little CPU so that at least the read itself works; the value may be 0.
         let _ = cpu_ticks(pid)?;
+        let threads = thread_cpu_ticks(pid)?;
+        assert!(!threads.is_empty(), "this process has a thread");
         assert!(clock_ticks_per_s() > 0.0);
         Ok(())
     }

@@ -134,6 +134,13 @@ pub fn robot_wildcard(topic: RobotTopic) -> String {
     format!("{ROBOTS_PREFIX}*/{}", topic.suffix())
 }
 
+/// The topic of a per-robot key (`pose` of `fleet/v1/robots/r1/pose`), without checking the
+/// rest of the key: a cheap dispatch for a subscriber on [`ALL_ROBOT_TOPICS_WILDCARD`], whose keys
+/// zenoh has already matched. `None` for an unknown topic.
+pub fn robot_key_topic(key: &str) -> Option<RobotTopic> {
+    key.rsplit_once('/').and_then(|(_, suffix)| RobotTopic::from_suffix(suffix))
+}
+
 /// Splits a concrete per-robot key (as built by [`robot_key`]) into robot id and topic.
 ///
 /// Errors with [`ProtoError::InvalidKey`] for a key outside `fleet/v1/robots/`, a key with
@@ -203,6 +210,16 @@ mod tests {
         assert_eq!(FLEET_ESTOP_KEY, format!("{KEY_PREFIX}/estop"));
         assert_eq!(ROBOTS_PREFIX, format!("{KEY_PREFIX}/robots/"));
         assert_eq!(ALL_ROBOT_TOPICS_WILDCARD, format!("{KEY_PREFIX}/robots/*/*"));
+    }
+
+    #[test]
+    fn the_topic_of_a_key_is_its_last_chunk() {
+        let id = RobotId::new("r7").expect("valid id");
+        for topic in RobotTopic::ALL {
+            assert_eq!(robot_key_topic(&robot_key(&id, topic)), Some(topic));
+        }
+        assert_eq!(robot_key_topic("fleet/v1/robots/r7/nope"), None);
+        assert_eq!(robot_key_topic("pose"), None);
     }
 
     #[test]

@@ -95,7 +95,7 @@ pub use fleet::{
 pub use goal::{DriveGoal, GoalState, GoalStatus};
 pub use keys::{
     ALL_ROBOT_TOPICS_WILDCARD, FLEET_ESTOP_KEY, KEY_PREFIX, RobotTopic, parse_robot_key, robot_key,
-    robot_wildcard,
+    robot_key_topic, robot_wildcard,
 };
 pub use mission::{
     DEFAULT_WAYPOINT_TOLERANCE_M, Forever, MAX_DWELL_S, MAX_MISSION_ROUNDS, MAX_MISSION_WAYPOINTS,

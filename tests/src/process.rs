@@ -79,6 +79,11 @@ impl FleetProcess {
         Ok(FleetProcess { name, child, started: Instant::now() })
     }
 
+    /// The name it was spawned with.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
     /// Its process id.
     pub fn pid(&self) -> u32 {
         self.child.id()

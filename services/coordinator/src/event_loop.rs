@@ -20,9 +20,9 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use proto::{
-    ContactEvent, DriveGoal, EstopCommand, FLEET_ESTOP_KEY, FleetEvent, FleetSnapshot, GoalStatus,
-    Pose, RobotId, RobotStatus, RobotTopic, RobotView, SetPose, TeleopReply, TeleopRequest,
-    VelocityGoal, robot_key, robot_wildcard,
+    ALL_ROBOT_TOPICS_WILDCARD, ContactEvent, DriveGoal, EstopCommand, FLEET_ESTOP_KEY, FleetEvent,
+    FleetSnapshot, GoalStatus, Pose, RobotId, RobotStatus, RobotTopic, RobotView, SetPose,
+    TeleopReply, TeleopRequest, VelocityGoal, robot_key, robot_wildcard,
 };
 use tokio::sync::{broadcast, mpsc, oneshot};
 use tokio_util::sync::CancellationToken;
@@ -188,35 +188,46 @@ pub async fn start(
     let handle =
         FleetHandle { requests: request_tx, events: events.clone(), metrics: metrics.clone() };
 
-    let subscribe = |topic: RobotTopic| {
-        let tx = inbox.clone();
-        let metrics = metrics.clone();
-        session.declare_subscriber(robot_wildcard(topic)).callback(move |sample| {
+    // One subscriber for the robots' data: a zenoh session matches every sample's key
+    // against each of its subscribers, so one on `fleet/v1/robots/*/*` costs a quarter of
+    // four (one per topic). Topics the loop does not take (the coordinator's own `cmd_vel`,
+    // `estop` and `set_pose`, ticks) are dropped on their key, unread.
+    let data_metrics = metrics.clone();
+    let data_inbox = inbox.clone();
+    let data_sub = session
+        .declare_subscriber(ALL_ROBOT_TOPICS_WILDCARD)
+        .callback(move |sample| {
+            let topic = match proto::robot_key_topic(sample.key_expr().as_str()) {
+                Some(
+                    topic @ (RobotTopic::Pose
+                    | RobotTopic::Truth
+                    | RobotTopic::Status
+                    | RobotTopic::Contacts),
+                ) => topic,
+                _ => return,
+            };
             let bytes = sample.payload().to_bytes();
-            let ingress = match topic {
+            let decoded = match topic {
                 RobotTopic::Pose => {
                     proto::decode::<Pose>(&bytes).map(|pose| Ingress::Pose(pose, Instant::now()))
                 }
                 RobotTopic::Truth => proto::decode::<Pose>(&bytes).map(Ingress::Truth),
-                RobotTopic::Contacts => {
-                    proto::decode::<ContactEvent>(&bytes).map(|c| Ingress::Contact(Box::new(c)))
+                RobotTopic::Status => {
+                    proto::decode::<RobotStatus>(&bytes).map(|s| Ingress::Status(Box::new(s)))
                 }
-                _ => proto::decode::<RobotStatus>(&bytes).map(|s| Ingress::Status(Box::new(s))),
+                _ => proto::decode::<ContactEvent>(&bytes).map(|c| Ingress::Contact(Box::new(c))),
             };
-            match ingress {
+            match decoded {
                 Ok(ingress) => {
-                    if tx.push(ingress).is_err() {
-                        metrics.ingress_dropped.fetch_add(1, Ordering::Relaxed);
+                    if data_inbox.push(ingress).is_err() {
+                        data_metrics.ingress_dropped.fetch_add(1, Ordering::Relaxed);
                     }
                 }
-                Err(error) => metrics.reject("zenoh", error.kind()),
+                Err(error) => data_metrics.reject("zenoh", error.kind()),
             }
         })
-    };
-    let pose_sub = subscribe(RobotTopic::Pose).await.map_err(zenoh_error)?;
-    let truth_sub = subscribe(RobotTopic::Truth).await.map_err(zenoh_error)?;
-    let status_sub = subscribe(RobotTopic::Status).await.map_err(zenoh_error)?;
-    let contacts_sub = subscribe(RobotTopic::Contacts).await.map_err(zenoh_error)?;
+        .await
+        .map_err(zenoh_error)?;
     // Presence changes are rare and must never be lost: an unbounded channel of their own.
     let (presence_tx, presence_rx) = mpsc::unbounded_channel();
     let alive_metrics = metrics.clone();
@@ -258,7 +269,7 @@ pub async fn start(
     };
     let task = tokio::spawn(async move {
         // The subscribers live as long as the loop.
-        let _subscribers = (pose_sub, truth_sub, status_sub, contacts_sub, alive_sub);
+        let _subscribers = (data_sub, alive_sub);
         event_loop.run(&inbox, presence_rx, request_rx, shutdown).await;
     });
     Ok((handle, task))

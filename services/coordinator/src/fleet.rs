@@ -35,6 +35,9 @@ use crate::route::{Router, Standing};
 
 mod missions;
 mod motion;
+mod robot_map;
+
+use robot_map::RobotMap;
 
 pub use missions::{
     MAX_KEPT_ENDED_MISSIONS, MissionError, PAUSE_ESTOP, PAUSE_OFFLINE, PAUSE_REQUESTED,
@@ -383,7 +386,7 @@ fn join_batch(mark: &mut Option<u64>, batch: u64) -> bool {
 #[derive(Debug, Clone)]
 pub struct Fleet {
     config: FleetConfig,
-    robots: BTreeMap<RobotId, RobotEntry>,
+    robots: RobotMap<RobotEntry>,
     estop_engaged: bool,
     next_goal_id: u64,
     next_seq: u64,
@@ -414,7 +417,7 @@ impl Fleet {
     /// An empty fleet.
     pub fn new(config: FleetConfig) -> Self {
         Self {
-            robots: BTreeMap::new(),
+            robots: RobotMap::default(),
             estop_engaged: false,
             next_goal_id: 1,
             next_seq: 1,
@@ -472,7 +475,7 @@ impl Fleet {
         // One lookup per sample, and the id cloned only for a new robot: this runs 40 times
         // a second per robot.
         let Some(entry) = self.robots.get_mut(&pose.robot_id) else {
-            self.robots.insert(pose.robot_id.clone(), RobotEntry::new());
+            self.robots.get_or_insert_with(&pose.robot_id, RobotEntry::new);
             return self.on_pose(pose, now_ms);
         };
         self.counters.poses += 1;
@@ -498,7 +501,7 @@ impl Fleet {
     /// A ground-truth pose arrived (simulated robots); batched like poses.
     pub fn on_truth(&mut self, truth: Pose) -> Vec<Effect> {
         let Some(entry) = self.robots.get_mut(&truth.robot_id) else {
-            self.robots.insert(truth.robot_id.clone(), RobotEntry::new());
+            self.robots.get_or_insert_with(&truth.robot_id, RobotEntry::new);
             return self.on_truth(truth);
         };
         let second_in_batch = join_batch(&mut entry.truth_batch, self.batch);
@@ -531,7 +534,7 @@ impl Fleet {
 
     /// A status arrived.
     pub fn on_status(&mut self, status: RobotStatus, now_ms: u64) -> Vec<Effect> {
-        let entry = self.robots.entry(status.robot_id.clone()).or_insert_with(RobotEntry::new);
+        let entry = self.robots.get_or_insert_with(&status.robot_id, RobotEntry::new);
         entry.last_seen_ms = Some(now_ms);
         entry.incarnations.observe(status.incarnation, now_ms);
         entry.status = Some(status.clone());
@@ -540,7 +543,7 @@ impl Fleet {
 
     /// A contact event arrived: counted for the robot and broadcast.
     pub fn on_contact(&mut self, contact: ContactEvent) -> Vec<Effect> {
-        let entry = self.robots.entry(contact.robot_id.clone()).or_insert_with(RobotEntry::new);
+        let entry = self.robots.get_or_insert_with(&contact.robot_id, RobotEntry::new);
         entry.contacts += 1;
         match contact.with {
             ContactWith::Robot => self.counters.contacts_robot += 1,
@@ -569,7 +572,7 @@ impl Fleet {
 
     /// A liveliness token appeared (`alive`) or disappeared.
     pub fn on_alive(&mut self, robot_id: RobotId, alive: bool, now_ms: u64) -> Vec<Effect> {
-        let entry = self.robots.entry(robot_id.clone()).or_insert_with(RobotEntry::new);
+        let entry = self.robots.get_or_insert_with(&robot_id, RobotEntry::new);
         entry.token_lost_ms = match (entry.alive, alive) {
             (true, false) => Some(now_ms),
             (_, true) => None,
@@ -850,8 +853,15 @@ impl Fleet {
     /// Pose batches are not tied to it ([`Fleet::take_pose_batch`]).
     pub fn tick(&mut self, now_ms: u64, dt_s: f64) -> Vec<Effect> {
         let mut effects = Vec::new();
-        let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
-        for robot_id in &ids {
+        // Only the robots whose state changes are named (and their ids cloned): the walk
+        // runs 40 times a second over the whole fleet.
+        let changed: Vec<RobotId> = self
+            .robots
+            .iter()
+            .filter(|(_, entry)| presence(&self.config, entry, now_ms) != entry.state)
+            .map(|(robot_id, _)| robot_id.clone())
+            .collect();
+        for robot_id in &changed {
             self.update_presence(robot_id, now_ms, &mut effects);
         }
         self.dispatch(now_ms, &mut effects);
@@ -904,24 +914,8 @@ impl Fleet {
     }
 
     fn update_presence(&mut self, robot_id: &RobotId, now_ms: u64, effects: &mut Vec<Effect>) {
-        let stale_ms = (self.config.stale_after_loops * self.config.loop_period_s * 1000.0) as u64;
-        let offline_after_ms = self.config.offline_after_ms;
-        let token_grace_ms = self.config.token_grace_ms;
         let Some(entry) = self.robots.get_mut(robot_id) else { return };
-        let since_pose_ms = entry.last_pose_ms.map(|at| now_ms.saturating_sub(at));
-        let token_gone_ms = entry.token_lost_ms.map(|at| now_ms.saturating_sub(at));
-        let state = match since_pose_ms {
-            Some(ms) if ms > offline_after_ms => RobotState::Offline,
-            _ if !entry.alive => match token_gone_ms {
-                Some(ms) if ms <= token_grace_ms && entry.state != RobotState::Offline => {
-                    RobotState::Stale
-                }
-                _ => RobotState::Offline,
-            },
-            None => RobotState::Stale,
-            Some(ms) if ms > stale_ms => RobotState::Stale,
-            Some(_) => RobotState::Online,
-        };
+        let state = presence(&self.config, entry, now_ms);
         if state == entry.state {
             return;
         }
@@ -1070,6 +1064,25 @@ fn view(robot_id: &RobotId, entry: &RobotEntry, controller: &ControllerConfig) -
         contacts: entry.contacts,
         estop_engaged: entry.estop_engaged,
         duplicate_id: entry.incarnations.duplicate(),
+    }
+}
+
+/// The presence state `entry`'s pose times and liveliness token give at `now_ms`.
+fn presence(config: &FleetConfig, entry: &RobotEntry, now_ms: u64) -> RobotState {
+    let stale_ms = (config.stale_after_loops * config.loop_period_s * 1000.0) as u64;
+    let since_pose_ms = entry.last_pose_ms.map(|at| now_ms.saturating_sub(at));
+    let token_gone_ms = entry.token_lost_ms.map(|at| now_ms.saturating_sub(at));
+    match since_pose_ms {
+        Some(ms) if ms > config.offline_after_ms => RobotState::Offline,
+        _ if !entry.alive => match token_gone_ms {
+            Some(ms) if ms <= config.token_grace_ms && entry.state != RobotState::Offline => {
+                RobotState::Stale
+            }
+            _ => RobotState::Offline,
+        },
+        None => RobotState::Stale,
+        Some(ms) if ms > stale_ms => RobotState::Stale,
+        Some(_) => RobotState::Online,
     }
 }
 
