@@ -474,10 +474,7 @@ impl Fleet {
     pub fn on_pose(&mut self, pose: Pose, now_ms: u64) -> Vec<Effect> {
         // One lookup per sample, and the id cloned only for a new robot: this runs 40 times
         // a second per robot.
-        let Some(entry) = self.robots.get_mut(&pose.robot_id) else {
-            self.robots.get_or_insert_with(&pose.robot_id, RobotEntry::new);
-            return self.on_pose(pose, now_ms);
-        };
+        let entry = self.robots.get_or_insert_with(&pose.robot_id, RobotEntry::new);
         self.counters.poses += 1;
         // A batch holds one pose per robot: a second one sends the batch first, so a client
         // that keeps up sees every pose.
@@ -500,10 +497,7 @@ impl Fleet {
 
     /// A ground-truth pose arrived (simulated robots); batched like poses.
     pub fn on_truth(&mut self, truth: Pose) -> Vec<Effect> {
-        let Some(entry) = self.robots.get_mut(&truth.robot_id) else {
-            self.robots.get_or_insert_with(&truth.robot_id, RobotEntry::new);
-            return self.on_truth(truth);
-        };
+        let entry = self.robots.get_or_insert_with(&truth.robot_id, RobotEntry::new);
         let second_in_batch = join_batch(&mut entry.truth_batch, self.batch);
         entry.truth = Some(truth.clone());
         let mut effects = Vec::new();

@@ -101,7 +101,7 @@ mod tests {
     fn walks_in_natural_order_whatever_the_insertion_order() {
         let mut map = RobotMap::default();
         for (n, name) in ["r10", "r2", "b1", "r1", "r02", "r100"].into_iter().enumerate() {
-            *map.get_or_insert_with(&id(name), || n) += 0;
+            map.get_or_insert_with(&id(name), || n);
         }
         let order: Vec<&str> = map.keys().map(RobotId::as_str).collect();
         assert_eq!(order, ["b1", "r1", "r02", "r2", "r10", "r100"]);
