@@ -91,6 +91,25 @@ pub struct RobotView {
     /// incarnations interleave); goals are refused until only one is left.
     #[serde(default)]
     pub duplicate_id: bool,
+    /// The spot the coordinator keeps this idle robot on, when it does: the robot makes way
+    /// for others and comes back there, driven by the coordinator on its own
+    /// (`DELETE /api/robots/{id}/parking` stops that). Absent for a robot that is driving a
+    /// goal, teleop or mission, or that stays where it is.
+    #[serde(default)]
+    pub parked: Option<ParkedView>,
+}
+
+/// An idle robot's parking spot ([`RobotView::parked`]).
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ParkedView {
+    /// The spot along floor X, m.
+    pub x_m: f64,
+    /// The spot along floor Y, m.
+    pub y_m: f64,
+    /// True while the coordinator drives the robot on its own: making way, making room, or
+    /// coming back to the spot.
+    pub moving: bool,
 }
 
 /// The field robots drive on: x in `[0, width_m]`, y in `[0, height_m]`, floor frame.

@@ -16,18 +16,53 @@ use crate::decode::{
 use crate::error::ProtoError;
 use crate::robot_id::RobotId;
 
-/// Largest position tolerance of a [`DriveGoal`], in m.
+/// Largest position tolerance of a [`DriveGoal`] (and a waypoint), in m.
 pub const MAX_TOLERANCE_M: f64 = 1.0;
-/// Largest heading tolerance of a [`DriveGoal`], in rad.
+/// Smallest position tolerance of a [`DriveGoal`] (and a waypoint), in m: finer than what a
+/// robot's odometry and motors settle to within a goal's stall window, a goal would end
+/// `stalled` instead of `succeeded` (one encoder tick of the default robot is 0.5 mm, and the
+/// P-controller's speed at 5 mm is 3 cm/s).
+pub const MIN_TOLERANCE_M: f64 = 0.005;
+/// Largest heading tolerance of a [`DriveGoal`] (and a waypoint), in rad.
 pub const MAX_TOLERANCE_RAD: f64 = PI;
+/// Smallest heading tolerance of a [`DriveGoal`] (and a waypoint), in rad (0.29°), for the
+/// same reason as [`MIN_TOLERANCE_M`].
+pub const MIN_TOLERANCE_RAD: f64 = 0.005;
+/// Largest magnitude of a heading the API takes (goals, waypoints, pose resets), in rad
+/// (about 1,600 turns). Headings count whole turns, and beyond this an `f64` heading loses
+/// the precision a loop's turn of a milliradian needs long before it stops being finite:
+/// `1e300` would never change again.
+pub const MAX_HEADING_RAD: f64 = 10_000.0;
 /// Largest timeout of a [`DriveGoal`], in s (one hour).
 pub const MAX_GOAL_TIMEOUT_S: f64 = 3600.0;
+
+/// `|heading_rad| <= MAX_HEADING_RAD`, finite.
+pub(crate) fn check_heading(field: &'static str, heading_rad: f64) -> Result<(), ProtoError> {
+    check_range(field, heading_rad, -MAX_HEADING_RAD, MAX_HEADING_RAD)
+}
+
+/// Optional tolerances within `[MIN, MAX]` (a zero or negative one is `not_positive`).
+pub(crate) fn check_tolerances(
+    tolerance_m: Option<f64>,
+    tolerance_rad: Option<f64>,
+) -> Result<(), ProtoError> {
+    for (field, value, min, max) in [
+        ("tolerance_m", tolerance_m, MIN_TOLERANCE_M, MAX_TOLERANCE_M),
+        ("tolerance_rad", tolerance_rad, MIN_TOLERANCE_RAD, MAX_TOLERANCE_RAD),
+    ] {
+        if let Some(value) = value {
+            check_positive_at_most(field, value, max)?;
+            check_range(field, value, min, max)?;
+        }
+    }
+    Ok(())
+}
 
 /// Drive to the pose `(x_m, y_m, heading_rad)` of the floor frame F.
 ///
 /// `None` tolerances and timeout mean "the service's default". Valid (see [`Validate`])
-/// when every number is finite, `0 < tolerance_m <= 1`, `0 < tolerance_rad <= π` and
-/// `0 < timeout_s <= 3600`. Whether the target lies on the field is checked separately by
+/// when every number is finite, `|heading_rad| <= 10 000`, `0.005 <= tolerance_m <= 1`,
+/// `0.005 <= tolerance_rad <= π` and `0 < timeout_s <= 3600`. Whether the target lies on the field is checked separately by
 /// [`DriveGoal::validate_in_field`], because only the service knows the field size (the
 /// coordinator's OpenAPI document states its field as the bounds of `x_m` and `y_m`).
 /// A command: unknown fields are refused ([`ProtoError::UnknownField`]).
@@ -42,17 +77,15 @@ pub struct DriveGoal {
     pub x_m: f64,
     /// Target position along F's Y axis, in m.
     pub y_m: f64,
-    /// Target heading (angle from F to R, counter-clockwise), in rad; any finite value,
-    /// the controller wraps the error into (−π, π].
+    /// Target heading (angle from F to R, counter-clockwise), in rad; `|heading_rad| <=
+    /// 10 000` ([`MAX_HEADING_RAD`]), the controller wraps the error into (−π, π].
+    // The coordinator's OpenAPI document states these bounds from the constants here.
     pub heading_rad: f64,
-    /// Success when the position error is at most this, in m (0 < t <= 1).
+    /// Success when the position error is at most this, in m (0.005 <= t <= 1).
     #[serde(default)]
-    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0.0, maximum = 1.0))]
     pub tolerance_m: Option<f64>,
-    /// Success when the wrapped heading error is at most this, in rad (0 < t <= π).
-    // The coordinator's OpenAPI document adds `maximum: π` (utoipa takes literals only).
+    /// Success when the wrapped heading error is at most this, in rad (0.005 <= t <= π).
     #[serde(default)]
-    #[cfg_attr(feature = "openapi", schema(exclusive_minimum = 0.0))]
     pub tolerance_rad: Option<f64>,
     /// Abort when not succeeded this long after acceptance, in s (0 < t <= 3600).
     #[serde(default)]
@@ -86,13 +119,8 @@ impl Validate for DriveGoal {
     fn validate(&self) -> Result<(), ProtoError> {
         check_finite("x_m", self.x_m)?;
         check_finite("y_m", self.y_m)?;
-        check_finite("heading_rad", self.heading_rad)?;
-        if let Some(tolerance_m) = self.tolerance_m {
-            check_positive_at_most("tolerance_m", tolerance_m, MAX_TOLERANCE_M)?;
-        }
-        if let Some(tolerance_rad) = self.tolerance_rad {
-            check_positive_at_most("tolerance_rad", tolerance_rad, MAX_TOLERANCE_RAD)?;
-        }
+        check_heading("heading_rad", self.heading_rad)?;
+        check_tolerances(self.tolerance_m, self.tolerance_rad)?;
         if let Some(timeout_s) = self.timeout_s {
             check_positive_at_most("timeout_s", timeout_s, MAX_GOAL_TIMEOUT_S)?;
         }

@@ -89,7 +89,7 @@ pub use error::ProtoError;
 pub use estop::EstopCommand;
 pub use fleet::{
     ApiErrorBody, ClientMessage, EstopRequest, EstopView, FieldInfo, FleetEvent, FleetSnapshot,
-    MAX_ROBOT_PATTERNS, MAX_STREAM_RATE_HZ, RobotState, RobotView, StreamEncoding,
+    MAX_ROBOT_PATTERNS, MAX_STREAM_RATE_HZ, ParkedView, RobotState, RobotView, StreamEncoding,
     StreamSubscription, TeleopReply, TeleopRequest, valid_robot_pattern,
 };
 pub use goal::{DriveGoal, GoalState, GoalStatus};
@@ -102,7 +102,7 @@ pub use mission::{
     MAX_QUEUED_MISSIONS, MissionAppend, MissionRequest, MissionState, MissionStatus, PoseReset,
     Repeat, SetPose, Waypoint,
 };
-pub use pose::Pose;
+pub use pose::{MAX_INCARNATION, Pose, new_incarnation};
 pub use robot_id::{DEFAULT_SENDER, MAX_NAME_CHARS, NAME_PATTERN, RobotId, validate_sender};
 pub use status::{EstopState, RobotStatus, WatchdogState};
 pub use ticks::Ticks;

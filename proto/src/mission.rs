@@ -11,9 +11,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::decode::{Validate, check_finite, check_positive_at_most, check_range};
+use crate::decode::{Validate, check_finite, check_range};
 use crate::error::ProtoError;
-use crate::goal::{MAX_TOLERANCE_M, MAX_TOLERANCE_RAD};
+use crate::goal::{check_heading, check_tolerances};
 use crate::robot_id::{RobotId, default_sender, validate_sender};
 
 /// Most waypoints one mission holds, appends included.
@@ -30,8 +30,8 @@ pub const DEFAULT_WAYPOINT_TOLERANCE_M: f64 = 0.05;
 
 /// One waypoint of a mission, in the floor frame F.
 ///
-/// Valid when every number is finite, `0 < tolerance_m <= 1`, `0 < tolerance_rad <= π`
-/// and `0 <= dwell_s <= 600`. Whether it lies on the field is checked by the coordinator.
+/// Valid when every number is finite, `|heading_rad| <= 10 000`, `0.005 <= tolerance_m <= 1`,
+/// `0.005 <= tolerance_rad <= π` and `0 <= dwell_s <= 600`. Whether it lies on the field is checked by the coordinator.
 /// Part of a command: unknown fields are refused ([`ProtoError::UnknownField`]).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -80,14 +80,9 @@ impl Validate for Waypoint {
         check_finite("x_m", self.x_m)?;
         check_finite("y_m", self.y_m)?;
         if let Some(heading_rad) = self.heading_rad {
-            check_finite("heading_rad", heading_rad)?;
+            check_heading("heading_rad", heading_rad)?;
         }
-        if let Some(tolerance_m) = self.tolerance_m {
-            check_positive_at_most("tolerance_m", tolerance_m, MAX_TOLERANCE_M)?;
-        }
-        if let Some(tolerance_rad) = self.tolerance_rad {
-            check_positive_at_most("tolerance_rad", tolerance_rad, MAX_TOLERANCE_RAD)?;
-        }
+        check_tolerances(self.tolerance_m, self.tolerance_rad)?;
         if let Some(dwell_s) = self.dwell_s {
             check_range("dwell_s", dwell_s, 0.0, MAX_DWELL_S)?;
         }
@@ -234,6 +229,20 @@ pub enum MissionState {
 }
 
 impl MissionState {
+    /// The state as the API spells it (`queued`, `aborted`, …).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MissionState::Queued => "queued",
+            MissionState::Accepted => "accepted",
+            MissionState::Active => "active",
+            MissionState::Paused => "paused",
+            MissionState::Succeeded => "succeeded",
+            MissionState::Aborted => "aborted",
+            MissionState::Canceled => "canceled",
+            MissionState::Preempted => "preempted",
+        }
+    }
+
     /// `true` for succeeded, aborted, canceled, preempted.
     pub fn is_terminal(self) -> bool {
         matches!(
@@ -298,7 +307,7 @@ pub struct PoseReset {
     pub x_m: f64,
     /// Y in F, m (on the field).
     pub y_m: f64,
-    /// Heading, rad (any finite value).
+    /// Heading, rad (`|heading_rad| <= 10 000`, [`crate::goal::MAX_HEADING_RAD`]).
     pub heading_rad: f64,
 }
 
@@ -306,7 +315,7 @@ impl Validate for PoseReset {
     fn validate(&self) -> Result<(), ProtoError> {
         check_finite("x_m", self.x_m)?;
         check_finite("y_m", self.y_m)?;
-        check_finite("heading_rad", self.heading_rad)
+        check_heading("heading_rad", self.heading_rad)
     }
 }
 
@@ -315,8 +324,10 @@ impl Validate for PoseReset {
 /// the simulator's ground truth does not move. Like a [`crate::VelocityGoal`], `seq` rises
 /// per `sender` and a stale or repeated one is dropped.
 ///
-/// Valid when every number is finite and `sender` follows the robot-id rules. A command:
-/// unknown fields are refused ([`ProtoError::UnknownField`]).
+/// Valid when every number is finite, `|heading_rad| <= 10 000`
+/// ([`crate::goal::MAX_HEADING_RAD`]) and `sender` follows the robot-id rules: a robot never
+/// takes a heading its odometry could not turn from. A command: unknown fields are refused
+/// ([`ProtoError::UnknownField`]).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -338,7 +349,7 @@ impl Validate for SetPose {
     fn validate(&self) -> Result<(), ProtoError> {
         check_finite("x_m", self.x_m)?;
         check_finite("y_m", self.y_m)?;
-        check_finite("heading_rad", self.heading_rad)?;
+        check_heading("heading_rad", self.heading_rad)?;
         validate_sender(&self.sender)
     }
 }
@@ -347,6 +358,15 @@ impl Validate for SetPose {
 mod tests {
     use super::*;
     use crate::{decode, encode};
+
+    #[test]
+    fn mission_states_are_spelled_as_serialized() -> Result<(), ProtoError> {
+        use MissionState::*;
+        for state in [Queued, Accepted, Active, Paused, Succeeded, Aborted, Canceled, Preempted] {
+            assert_eq!(encode(&state)?, format!("\"{}\"", state.as_str()).into_bytes());
+        }
+        Ok(())
+    }
 
     #[test]
     fn mission_requests_parse_with_defaults() -> Result<(), ProtoError> {

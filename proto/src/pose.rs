@@ -52,8 +52,20 @@ pub struct Pose {
     /// Random number the robot service draws when it starts, the same on every pose and
     /// status of that run; 0 when the sender does not set it. Two incarnations interleaving
     /// under one `robot_id` mean two processes use the id (the coordinator flags it).
+    /// Below 2^53 ([`MAX_INCARNATION`]), so that every JSON reader (JavaScript's numbers, an
+    /// `int64`) holds it exactly.
     #[serde(default)]
     pub incarnation: u64,
+}
+
+/// The largest `incarnation` ([`Pose::incarnation`]): 2^53 − 1, JavaScript's largest exact
+/// integer.
+pub const MAX_INCARNATION: u64 = (1 << 53) - 1;
+
+/// A run's incarnation from a random number: its low 53 bits, odd (so never 0, which means
+/// "not set").
+pub fn new_incarnation(random: u64) -> u64 {
+    (random & MAX_INCARNATION) | 1
 }
 
 impl Pose {
@@ -80,6 +92,17 @@ impl Validate for Pose {
 mod tests {
     use super::*;
     use crate::{decode, encode};
+
+    #[test]
+    fn incarnations_are_odd_and_exact_in_javascript() {
+        for random in [0, 1, u64::MAX, 12_445_982_395_482_936_255, 1 << 53, (1 << 53) - 2] {
+            let incarnation = new_incarnation(random);
+            assert!(incarnation <= MAX_INCARNATION, "{random} gave {incarnation}");
+            assert_eq!(incarnation % 2, 1, "{random} gave {incarnation}");
+            // As an f64 (JavaScript's number), it is the same integer.
+            assert_eq!(incarnation as f64 as u64, incarnation);
+        }
+    }
 
     #[test]
     fn example_parses_and_round_trips() -> Result<(), ProtoError> {

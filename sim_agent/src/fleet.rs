@@ -11,7 +11,7 @@ use std::sync::Arc;
 
 use drive::Pose2;
 use proto::{RobotConfig, RobotId};
-use robot::{RobotServiceConfig, RunReport};
+use robot::{IdCheck, RobotServiceConfig, RunReport};
 use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
 use transport::SessionOptions;
@@ -45,6 +45,19 @@ pub struct SimFleetConfig {
     /// Every robot publishes its raw encoder deltas on `…/ticks`
     /// (see `robot::RobotServiceConfig::publish_ticks`). Off by default.
     pub publish_ticks: bool,
+    /// Where the robots start.
+    pub placement: Placement,
+}
+
+/// Where a simulated fleet's robots start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Placement {
+    /// A centred grid, 0.6 m apart while they fit ([`crate::start_poses`]; `fleet sim`).
+    #[default]
+    Packed,
+    /// One robot in the middle of each cell of a grid over the whole field, so that every
+    /// robot has room round it ([`crate::spread_poses`]; `fleet demo`).
+    Spread,
 }
 
 impl SimFleetConfig {
@@ -58,13 +71,18 @@ impl SimFleetConfig {
             field_height_m: VEX_FIELD_M,
             express: false,
             publish_ticks: false,
+            placement: Placement::Packed,
         }
     }
 
     /// Each robot's start pose, footprints clear of each other and of the wall, or the
     /// error naming the field the fleet would need.
     pub fn start_poses(&self) -> Result<Vec<Pose2>, StartError> {
-        start_poses(
+        let place = match self.placement {
+            Placement::Packed => start_poses,
+            Placement::Spread => crate::start::spread_poses,
+        };
+        place(
             self.robot_ids.len(),
             self.field_width_m,
             self.field_height_m,
@@ -127,9 +145,25 @@ pub enum SimFleetError {
     /// A robot could not be put into the world (a duplicate id, an overlap).
     #[error(transparent)]
     World(#[from] WorldError),
+    /// The start-up check of the ids on the network failed.
+    #[error("checking the robot ids on the network: {0}")]
+    Check(#[source] robot::ServiceError),
+    /// Other processes run under these ids (their liveliness tokens exist): no robot of
+    /// the fleet was started.
+    #[error(
+        "robot ids already in use on the network: {}; no robot was started (stop the other \
+         processes or pick other ids)",
+        id_list(.0)
+    )]
+    IdsInUse(Vec<RobotId>),
     /// Two robots of the fleet were given the same id.
     #[error("robot id `{0}` is given twice; every simulated robot needs its own id")]
     DuplicateId(RobotId),
+}
+
+/// `r0, r1, r2`.
+fn id_list(ids: &[RobotId]) -> String {
+    ids.iter().map(RobotId::as_str).collect::<Vec<_>>().join(", ")
 }
 
 /// The first id that appears twice in `ids`, if any.
@@ -140,9 +174,11 @@ pub fn first_duplicate(ids: &[RobotId]) -> Option<&RobotId> {
 
 /// Runs every robot until `shutdown`; returns their reports in id order.
 ///
-/// Refuses a fleet that gives one id to two robots ([`SimFleetError::DuplicateId`]); each
-/// robot also refuses to start when its id is already live on the network (see
-/// `robot::run`).
+/// Refuses a fleet that gives one id to two robots ([`SimFleetError::DuplicateId`]). Before
+/// any robot declares anything, every id is checked on the network through the session its
+/// robot will use: when any is already live (another process runs under it), nothing is
+/// declared and the error names every such id ([`SimFleetError::IdsInUse`]), so a fleet that
+/// cannot start leaves no robots behind in anyone's view.
 pub async fn run(
     config: SimFleetConfig,
     sessions: Sessions,
@@ -153,10 +189,35 @@ pub async fn run(
     }
     let drive = robot::drive_config(&config.robot)?;
     config.sim.validate()?;
+    let starts = config.start_poses()?;
     let world = SharedWorld::new(config.world())?;
+    let Some(opened) = open_sessions(&config.robot_ids, &sessions, &shutdown).await? else {
+        return Ok(Vec::new());
+    };
+    let checked = tokio::select! {
+        biased;
+        _ = shutdown.cancelled() => None,
+        checked = robot::ids_in_use(&opened.sessions) => Some(checked),
+    };
+    let in_use = match checked {
+        None => {
+            opened.close().await;
+            return Ok(Vec::new());
+        }
+        Some(Err(source)) => {
+            opened.close().await;
+            return Err(SimFleetError::Check(source));
+        }
+        Some(Ok(in_use)) => in_use,
+    };
+    if !in_use.is_empty() {
+        opened.close().await;
+        return Err(SimFleetError::IdsInUse(in_use));
+    }
+    let owned = opened.owned;
     let mut tasks = JoinSet::new();
-    for (robot_idx, (robot_id, start)) in
-        config.robot_ids.iter().cloned().zip(config.start_poses()?).enumerate()
+    for (robot_idx, ((robot_id, session), start)) in
+        opened.sessions.into_iter().zip(starts).enumerate()
     {
         let sim = SimConfig { seed: config.sim.seed.wrapping_add(robot_idx as u64), ..config.sim };
         let body = SimRobot::new(drive, sim, start)?;
@@ -166,19 +227,11 @@ pub async fn run(
             start_pose: start,
             express: config.express,
             publish_ticks: config.publish_ticks,
+            id_check: IdCheck::Done,
             ..RobotServiceConfig::new(robot_id.clone())
         };
-        let sessions = sessions.clone();
         let shutdown = shutdown.clone();
         tasks.spawn(async move {
-            let (session, owned) = match sessions {
-                Sessions::Shared(session) => (session, false),
-                Sessions::PerRobot(options) => (options.open().await?, true),
-                Sessions::Individual(options) => match options.get(&robot_id) {
-                    Some(options) => (options.open().await?, true),
-                    None => return Err(SimFleetError::NoSession(robot_id)),
-                },
-            };
             let result = robot::run(service, session.clone(), hardware, shutdown).await;
             if owned && let Err(error) = session.close().await {
                 tracing::debug!(%error, "closing a robot's session");
@@ -216,6 +269,72 @@ pub async fn run(
     }
     reports.sort_by(|a, b| a.0.cmp(&b.0));
     Ok(reports)
+}
+
+/// Each robot's session, in the fleet's order.
+struct OpenedSessions {
+    sessions: Vec<(RobotId, Session)>,
+    /// The sessions are the robots' own (closed when they stop), not one shared session.
+    owned: bool,
+}
+
+impl OpenedSessions {
+    /// Closes the robots' own sessions (a shared one is the caller's).
+    async fn close(self) {
+        if !self.owned {
+            return;
+        }
+        for (_, session) in self.sessions {
+            if let Err(error) = session.close().await {
+                tracing::debug!(%error, "closing a robot's session");
+            }
+        }
+    }
+}
+
+/// Opens (or shares) every robot's session, concurrently; `None` when `shutdown` came first.
+async fn open_sessions(
+    ids: &[RobotId],
+    sessions: &Sessions,
+    shutdown: &CancellationToken,
+) -> Result<Option<OpenedSessions>, SimFleetError> {
+    let options: Vec<SessionOptions> = match sessions {
+        Sessions::Shared(shared) => {
+            let sessions = ids.iter().map(|robot_id| (robot_id.clone(), shared.clone())).collect();
+            return Ok(Some(OpenedSessions { sessions, owned: false }));
+        }
+        Sessions::PerRobot(options) => vec![options.clone(); ids.len()],
+        Sessions::Individual(options) => ids
+            .iter()
+            .map(|robot_id| {
+                options
+                    .get(robot_id)
+                    .cloned()
+                    .ok_or_else(|| SimFleetError::NoSession(robot_id.clone()))
+            })
+            .collect::<Result<_, _>>()?,
+    };
+    let opening = options.iter().map(SessionOptions::open);
+    let results = tokio::select! {
+        biased;
+        _ = shutdown.cancelled() => None,
+        results = futures::future::join_all(opening) => Some(results),
+    };
+    let mut opened = OpenedSessions { sessions: Vec::with_capacity(ids.len()), owned: true };
+    let mut first_error = None;
+    for (robot_id, result) in ids.iter().zip(results.into_iter().flatten()) {
+        match result {
+            Ok(session) => opened.sessions.push((robot_id.clone(), session)),
+            Err(error) => {
+                first_error.get_or_insert(error);
+            }
+        }
+    }
+    if first_error.is_some() || opened.sessions.len() < ids.len() {
+        opened.close().await;
+        return first_error.map_or(Ok(None), |error| Err(error.into()));
+    }
+    Ok(Some(opened))
 }
 
 #[cfg(test)]

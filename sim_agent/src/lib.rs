@@ -66,7 +66,7 @@ pub use offline::OfflineRobot;
 pub use physics::{SLIP_THRESHOLD_M_PER_S, SimRobot};
 pub use shared::{SharedWorld, WorldHardware};
 pub use start::{
-    MIN_START_CLEARANCE_M, START_SPACING_M, START_WALL_CLEARANCE_M, StartError, fitting_field_m,
-    start_poses,
+    MIN_START_CLEARANCE_M, SPREAD_CELL_M, START_SPACING_M, START_WALL_CLEARANCE_M, StartError,
+    fitting_field_m, spread_field_m, spread_poses, start_poses,
 };
 pub use world::{World, WorldConfig, WorldContact, WorldError};

@@ -8,8 +8,17 @@
 //! allows, down to footprints [`MIN_START_CLEARANCE_M`] apart. A fleet that does not fit even
 //! then is an error that names the field it would need ([`fitting_field_m`]).
 //! All headings are 0.
+//!
+//! [`spread_poses`] is the demo's layout instead: one robot in the middle of each cell of a
+//! grid laid over the whole field, cells at least [`SPREAD_CELL_M`] a side, so that every
+//! robot has room round it and robots can drive between any two ([`spread_field_m`] names
+//! the field that gives a fleet such cells).
 
 use drive::Pose2;
+
+/// Smallest cell of [`spread_poses`], metres: two default footprints (0.46 m each) with the
+/// avoidance margins pass between two robots in neighbouring cells with room to spare.
+pub const SPREAD_CELL_M: f64 = 1.2;
 
 /// Distance between neighbouring start positions while the fleet fits, metres.
 pub const START_SPACING_M: f64 = 0.6;
@@ -81,6 +90,55 @@ pub fn start_poses(
             )
         })
         .collect())
+}
+
+/// `n` start poses spread over the field: robot `i` in the middle of cell `i` (row by row from
+/// the lower left) of a grid of about square cells laid over the whole field, heading 0.
+/// An error names the square field that gives `n` robots cells of [`SPREAD_CELL_M`] when a
+/// cell would be too small for a footprint of `footprint_radius_m` with the minimum clearance.
+pub fn spread_poses(
+    n: usize,
+    field_width_m: f64,
+    field_height_m: f64,
+    footprint_radius_m: f64,
+) -> Result<Vec<Pose2>, StartError> {
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    let error = || StartError {
+        n,
+        footprint_radius_m,
+        width_m: field_width_m,
+        height_m: field_height_m,
+        needed_m: spread_field_m(n, footprint_radius_m),
+    };
+    if !(field_width_m > 0.0 && field_height_m > 0.0 && field_width_m.is_finite())
+        || !field_height_m.is_finite()
+    {
+        return Err(error());
+    }
+    let cols = ((n as f64 * field_width_m / field_height_m).sqrt().ceil() as usize).clamp(1, n);
+    let rows = n.div_ceil(cols);
+    let cell_width_m = field_width_m / cols as f64;
+    let cell_height_m = field_height_m / rows as f64;
+    if cell_width_m.min(cell_height_m) < 2.0 * (footprint_radius_m + MIN_START_CLEARANCE_M) {
+        return Err(error());
+    }
+    Ok((0..n)
+        .map(|robot_idx| {
+            let col = (robot_idx % cols) as f64;
+            let row = (robot_idx / cols) as f64;
+            Pose2::new((col + 0.5) * cell_width_m, (row + 0.5) * cell_height_m, 0.0)
+        })
+        .collect())
+}
+
+/// The side of the smallest square field on which [`spread_poses`] gives `n` robots of
+/// footprint radius `footprint_radius_m` cells of [`SPREAD_CELL_M`] (or more, for robots too
+/// large for it), m.
+pub fn spread_field_m(n: usize, footprint_radius_m: f64) -> f64 {
+    let cols = (n.max(1) as f64).sqrt().ceil();
+    cols * SPREAD_CELL_M.max(4.0 * footprint_radius_m)
 }
 
 /// The side of the smallest square field on which [`start_poses`] places `n` robots of
@@ -193,6 +251,28 @@ mod tests {
         assert!(start_poses(1, 0.3, 3.66, RADIUS_M).is_err(), "narrower than one footprint");
         assert!(start_poses(2, f64::NAN, 3.66, RADIUS_M).is_err());
         assert_eq!(start_poses(0, 3.66, 3.66, RADIUS_M), Ok(Vec::new()));
+    }
+
+    #[test]
+    fn spread_fleets_have_a_cell_each_on_the_field_they_name() {
+        for n in [1, 2, 3, 4, 5, 9, 10, 60, 100, 1000] {
+            let side_m = 3.66_f64.max(spread_field_m(n, RADIUS_M));
+            let poses = spread_poses(n, side_m, side_m, RADIUS_M).expect("fits");
+            assert_eq!(poses.len(), n);
+            assert_clear_of_the_wall(&poses, side_m, side_m);
+            if n > 1 {
+                let spacing = min_pairwise_distance_m(&poses);
+                assert!(spacing >= SPREAD_CELL_M - 1e-9, "n = {n}: {spacing}");
+            }
+        }
+        // Four robots on the VEX field: one in each quarter, the middle free.
+        let poses = spread_poses(4, 3.66, 3.66, RADIUS_M).expect("fits");
+        for pose in &poses {
+            assert!((pose.x_m - 1.83).abs() > 0.9 && (pose.y_m - 1.83).abs() > 0.9, "{pose:?}");
+        }
+        let error = spread_poses(60, 3.66, 3.66, RADIUS_M).expect_err("too small");
+        assert!((error.needed_m - 9.6).abs() < 1e-9, "{error}");
+        assert!(spread_poses(2, f64::NAN, 3.66, RADIUS_M).is_err());
     }
 
     #[test]

@@ -76,6 +76,8 @@ pub struct FleetOptions {
     /// [`crate::watch::DEFAULT_HISTORY`]. A memory measurement keeps few: at 100 robots the
     /// default statuses alone take about 28 MiB, filled over some 5 minutes (2–3 a second).
     pub history_per_robot: Option<usize>,
+    /// The coordinator's HTTP limits; `None` is the default.
+    pub http_limits: Option<coordinator::http::HttpLimits>,
 }
 
 impl TestFleet {
@@ -92,6 +94,7 @@ impl TestFleet {
         let config = coordinator::CoordinatorConfig {
             api_token: options.api_token.clone(),
             field: proto::FieldInfo { width_m: field_m, height_m: field_m },
+            http_limits: options.http_limits.unwrap_or_default(),
             ..coordinator::CoordinatorConfig::new(SocketAddr::from(([127, 0, 0, 1], 0)))
         };
         let running = coordinator::start(config, net.router().clone(), shutdown.clone()).await?;

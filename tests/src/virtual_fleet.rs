@@ -59,6 +59,8 @@ pub struct VirtualFleetConfig {
     pub command_delay_loops: usize,
     /// The coordinator's controller defaults.
     pub controller: drive::ControllerConfig,
+    /// Idle robots park and make way (the coordinator's default); off, they stay put.
+    pub park_idle_robots: bool,
 }
 
 impl VirtualFleetConfig {
@@ -75,6 +77,22 @@ impl VirtualFleetConfig {
         Ok(Self::with_robots(robots))
     }
 
+    /// `n` default robots spread over the square field `fleet demo` gives them (a cell of at
+    /// least `sim_agent::SPREAD_CELL_M` each, on the VEX field or larger), robot `i` seeded
+    /// `seed + i`.
+    pub fn spread(n: usize, seed: u64) -> anyhow::Result<Self> {
+        let robot = RobotConfig::default();
+        let side_m = 3.66_f64.max(sim_agent::spread_field_m(n, robot.footprint_radius_m));
+        let starts = sim_agent::spread_poses(n, side_m, side_m, robot.footprint_radius_m)?;
+        let robots = starts
+            .into_iter()
+            .enumerate()
+            .map(|(idx, start)| VirtualRobotSpec::new(idx, start, seed))
+            .collect::<anyhow::Result<_>>()?;
+        let field = FieldInfo { width_m: side_m, height_m: side_m };
+        Ok(Self { field, ..Self::with_robots(robots) })
+    }
+
     /// `robots` on the VEX field with the default settings.
     pub fn with_robots(robots: Vec<VirtualRobotSpec>) -> Self {
         Self {
@@ -88,6 +106,7 @@ impl VirtualFleetConfig {
                 String::new(),
             )
             .controller,
+            park_idle_robots: true,
         }
     }
 }
@@ -147,6 +166,7 @@ impl VirtualFleet {
             avoidance: config.avoidance,
             loop_period_s: config.loop_period_s,
             controller: config.controller,
+            park_idle_robots: config.park_idle_robots,
             ..FleetConfig::new(config.field, "coordinator-virtual".into())
         };
         let mut fleet = Fleet::new(fleet_config);

@@ -579,8 +579,9 @@ async fn the_openapi_document_states_the_bounds_and_statuses() -> anyhow::Result
     let goal = &schemas["DriveGoal"]["properties"];
     assert_eq!(goal["x_m"]["maximum"].as_f64(), Some(3.66));
     assert_eq!(goal["y_m"]["minimum"].as_f64(), Some(0.0));
-    assert_eq!(goal["tolerance_m"]["exclusiveMinimum"].as_f64(), Some(0.0));
+    assert_eq!(goal["tolerance_m"]["minimum"].as_f64(), Some(proto::goal::MIN_TOLERANCE_M));
     assert_eq!(goal["tolerance_m"]["maximum"].as_f64(), Some(1.0));
+    assert_eq!(goal["heading_rad"]["maximum"].as_f64(), Some(proto::goal::MAX_HEADING_RAD));
     assert_eq!(goal["timeout_s"]["maximum"].as_f64(), Some(3600.0));
     assert_eq!(schemas["DriveGoal"]["additionalProperties"], false, "unknown fields are refused");
     let teleop = &schemas["TeleopRequest"]["properties"];
@@ -594,7 +595,8 @@ async fn the_openapi_document_states_the_bounds_and_statuses() -> anyhow::Result
     let waypoint = &schemas["Waypoint"]["properties"];
     assert_eq!(waypoint["x_m"]["maximum"].as_f64(), Some(3.66));
     assert_eq!(waypoint["y_m"]["minimum"].as_f64(), Some(0.0));
-    assert_eq!(waypoint["tolerance_m"]["exclusiveMinimum"].as_f64(), Some(0.0));
+    assert_eq!(waypoint["tolerance_m"]["minimum"].as_f64(), Some(proto::goal::MIN_TOLERANCE_M));
+    assert_eq!(waypoint["heading_rad"]["minimum"].as_f64(), Some(-proto::goal::MAX_HEADING_RAD));
     assert_eq!(waypoint["tolerance_rad"]["maximum"].as_f64(), Some(std::f64::consts::PI));
     assert_eq!(waypoint["dwell_s"]["maximum"].as_f64(), Some(proto::MAX_DWELL_S));
     for body in ["MissionRequest", "MissionAppend"] {

@@ -208,12 +208,16 @@ fn random_goal_rounds(seed: u64) -> anyhow::Result<()> {
 }
 
 #[test]
-fn teleop_straight_at_a_parked_robot_stops_short_of_it() -> anyhow::Result<()> {
+fn teleop_straight_at_a_robot_that_stays_put_stops_short_of_it() -> anyhow::Result<()> {
     let robots = vec![
         VirtualRobotSpec::new(0, Pose2::new(1.0, CENTER_M, 0.0), 7)?,
         VirtualRobotSpec::new(1, Pose2::new(2.2, CENTER_M, 0.0), 7)?,
     ];
-    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
+    // r1 stays where it is (idle robots stay: it does not make way), so the teleoperated
+    // robot's guard alone keeps them apart.
+    let config =
+        VirtualFleetConfig { park_idle_robots: false, ..VirtualFleetConfig::with_robots(robots) };
+    let mut fleet = VirtualFleet::new(config)?;
     let driver = RobotId::new("r0")?;
     // An operator holding the stick: a request every 100 ms, each good for 300 ms, straight
     // at r1 (the robot's +X is the floor's +X at heading 0).
@@ -235,7 +239,7 @@ fn teleop_straight_at_a_parked_robot_stops_short_of_it() -> anyhow::Result<()> {
     assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
     assert!(gap_m > 0.0 && gap_m < 0.3, "it drove up to the other robot: gap {gap_m:.3} m");
     assert!(limited > 0, "the replies say the command was limited");
-    // The parked robot was never pushed.
+    // The robot standing there was never pushed.
     assert!((fleet.truth(&RobotId::new("r1")?).x_m - 2.2).abs() < 1e-6);
     Ok(())
 }
@@ -267,21 +271,40 @@ fn a_slower_and_a_larger_robot_swap_with_the_rest() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A goal onto an idle robot the coordinator never drove: the robot parks where it stands, so
+/// it makes room and the goal succeeds; with idle robots staying put, the goal is refused at
+/// once, naming the robot (it used to be accepted and end `blocked` after 8 s).
 #[test]
-fn a_target_held_by_a_parked_robot_is_accepted_then_ends_blocked() -> anyhow::Result<()> {
-    let robots = vec![
-        VirtualRobotSpec::new(0, Pose2::new(1.0, CENTER_M, 0.0), 3)?,
-        VirtualRobotSpec::new(1, Pose2::new(2.5, CENTER_M, 0.0), 3)?,
-    ];
-    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
-    let r0 = RobotId::new("r0")?;
-    fleet.set_goal(&r0, goal(2.5, CENTER_M, 0.0))?;
-    let ended =
-        fleet.run_until(30.0, |fleet| fleet.goal(&r0).is_some_and(|g| g.state.is_terminal()));
-    assert!(ended);
-    let status = fleet.goal(&r0).expect("goal");
-    assert_eq!((status.state, status.reason.as_deref()), (GoalState::Aborted, Some("blocked")));
-    assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
+fn a_target_on_an_idle_robot_is_cleared_or_else_refused_at_once() -> anyhow::Result<()> {
+    for park_idle_robots in [true, false] {
+        let robots = vec![
+            VirtualRobotSpec::new(0, Pose2::new(1.0, CENTER_M, 0.0), 3)?,
+            VirtualRobotSpec::new(1, Pose2::new(2.5, CENTER_M, 0.0), 3)?,
+        ];
+        let config =
+            VirtualFleetConfig { park_idle_robots, ..VirtualFleetConfig::with_robots(robots) };
+        let mut fleet = VirtualFleet::new(config)?;
+        let r0 = RobotId::new("r0")?;
+        match fleet.set_goal(&r0, goal(2.5, CENTER_M, 0.0)) {
+            Ok(_) => assert!(park_idle_robots, "accepted onto a robot that stays put"),
+            Err(coordinator::fleet::FleetError::TargetOccupied { other, .. }) => {
+                assert!(!park_idle_robots, "refused though r1 makes room");
+                assert_eq!(other.as_str(), "r1");
+                continue;
+            }
+            Err(error) => anyhow::bail!("{error}"),
+        }
+        let ended =
+            fleet.run_until(30.0, |fleet| fleet.goal(&r0).is_some_and(|g| g.state.is_terminal()));
+        assert!(ended);
+        let status = fleet.goal(&r0).expect("goal");
+        assert_eq!(status.state, GoalState::Succeeded, "{:?}", status.reason);
+        let r1 = fleet.truth(&RobotId::new("r1")?);
+        let apart_m = (r1.x_m - 2.5).hypot(r1.y_m - CENTER_M);
+        println!("a goal onto an idle robot: {:?}; it made room, {apart_m:.3} m off", status.state);
+        assert!(apart_m >= 0.51, "r1 stays {apart_m:.3} m from the target");
+        assert_eq!(fleet.contacts().len(), 0, "{:?}", fleet.contacts());
+    }
     Ok(())
 }
 
@@ -445,13 +468,17 @@ fn pose_reset_while_parked(
 }
 
 #[test]
-fn a_row_of_robots_never_driven_is_gone_round_and_none_of_them_moves() -> anyhow::Result<()> {
+fn with_idle_robots_staying_a_row_of_them_is_gone_round_and_none_of_them_moves()
+-> anyhow::Result<()> {
     // Five robots the coordinator never drove stand across most of the field, open at the top.
     let mut robots: Vec<_> = (0..5)
         .map(|k| VirtualRobotSpec::new(k, Pose2::new(CENTER_M, 0.35 + 0.55 * k as f64, 0.0), 9))
         .collect::<anyhow::Result<_>>()?;
     robots.push(VirtualRobotSpec::new(5, Pose2::new(0.6, 1.2, 0.0), 9)?);
-    let mut fleet = VirtualFleet::new(VirtualFleetConfig::with_robots(robots))?;
+    // With idle parking off (`--idle-robots-stay`): they are obstacles, never moved.
+    let config =
+        VirtualFleetConfig { park_idle_robots: false, ..VirtualFleetConfig::with_robots(robots) };
+    let mut fleet = VirtualFleet::new(config)?;
     let row: Vec<(RobotId, Pose2)> = (0..5)
         .map(|k| {
             let id = RobotId::new(format!("r{k}"))?;
@@ -514,4 +541,74 @@ fn a_parked_robot_on_a_new_target_moves_its_spot_off_it() -> anyhow::Result<()> 
     parked_robot_clears_a_target((2.0, CENTER_M), (1.7, CENTER_M))?;
     // In a corner, where straight away is the wall: round the target instead.
     parked_robot_clears_a_target((FIELD_M - 0.3, FIELD_M - 0.3), (FIELD_M - 0.3, FIELD_M - 0.6))
+}
+
+/// `fleet demo --robots 60`: the robots start spread out (a cell of at least 1.2 m each, a
+/// 9.6 m field) and idle robots make way, so random goals across the field mostly succeed.
+/// Before, the demo packed them 14 cm apart rim to rim on a 5 m field, robots never driven
+/// never moved, and of 20 random goals 14 were accepted and all 14 ended `blocked`.
+#[test]
+fn random_goals_on_the_sixty_robot_demo_field_mostly_succeed() -> anyhow::Result<()> {
+    let mut accepted_total = 0;
+    let mut succeeded_total = 0;
+    let mut asked_total = 0;
+    for seed in [7_u64, 60] {
+        let config = VirtualFleetConfig::spread(60, seed)?;
+        let side_m = config.field.width_m;
+        let mut fleet = VirtualFleet::new(config)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let ids = fleet.robot_ids();
+        let mut driven = Vec::new();
+        // 20 goals at once, to 20 different robots, anywhere on the field (clear of the wall).
+        while driven.len() < 20 {
+            let id = ids[rng.random_range(0..ids.len())].clone();
+            if driven.contains(&id) {
+                continue;
+            }
+            let inset_m = 0.26;
+            let target = goal(
+                rng.random_range(inset_m..side_m - inset_m),
+                rng.random_range(inset_m..side_m - inset_m),
+                rng.random_range(-PI..PI),
+            );
+            asked_total += 1;
+            match fleet.set_goal(&id, target) {
+                Ok(_) => driven.push(id),
+                // Two of the random targets overlap: another is drawn.
+                Err(coordinator::fleet::FleetError::TargetConflict { .. }) => {}
+                Err(error) => anyhow::bail!("{id}: {error}"),
+            }
+        }
+        let all_ended = fleet.run_until(60.0, |fleet| {
+            driven.iter().all(|id| fleet.goal(id).is_some_and(|goal| goal.state.is_terminal()))
+        });
+        anyhow::ensure!(all_ended, "seed {seed}: not every goal ended within 60 s");
+        let succeeded = driven
+            .iter()
+            .filter(|id| fleet.goal(id).is_some_and(|goal| goal.state == GoalState::Succeeded))
+            .count();
+        let failed: Vec<String> = driven
+            .iter()
+            .filter_map(|id| {
+                let goal = fleet.goal(id)?;
+                (goal.state != GoalState::Succeeded)
+                    .then(|| format!("{id}: {:?} {:?}", goal.state, goal.reason))
+            })
+            .collect();
+        println!(
+            "60-robot demo field ({side_m:.1} m), seed {seed}: {succeeded}/20 random goals \
+             succeeded in {:.1} s, closest rims {:.3} m; {failed:?}",
+            fleet.now_s(),
+            fleet.min_gap_m()
+        );
+        anyhow::ensure!(fleet.contacts().is_empty(), "seed {seed}: {:?}", fleet.contacts());
+        accepted_total += driven.len();
+        succeeded_total += succeeded;
+    }
+    println!("{succeeded_total}/{accepted_total} succeeded ({asked_total} asked)");
+    anyhow::ensure!(
+        succeeded_total * 10 >= accepted_total * 9,
+        "only {succeeded_total} of {accepted_total} random goals succeeded"
+    );
+    Ok(())
 }

@@ -141,7 +141,8 @@ pub fn router(state: AppState) -> Router {
         crate::mission_api::post_mission, crate::mission_api::get_mission, crate::mission_api::delete_mission,
         crate::mission_api::pause_mission, crate::mission_api::resume_mission, crate::mission_api::append_waypoints,
         crate::mission_api::put_pose, crate::mission_api::post_fleet_mission, crate::mission_api::get_missions,
-        crate::mission_api::delete_fleet_mission),
+        crate::mission_api::delete_fleet_mission, crate::mission_api::get_fleet_mission,
+        crate::mission_api::delete_parking),
     components(schemas(proto::FleetEvent, proto::ClientMessage)),
     tags(
         (name = "robots", description = "The fleet view: every robot ever seen."),
@@ -240,7 +241,7 @@ pub fn openapi_document(field: FieldInfo) -> Result<Value, serde_json::Error> {
         goal[axis]["minimum"] = Value::from(0.0);
         goal[axis]["maximum"] = Value::from(extent);
     }
-    goal["tolerance_rad"]["maximum"] = Value::from(std::f64::consts::PI);
+    heading_and_tolerance_bounds(goal);
     mission_bounds(&mut doc["components"]["schemas"], field);
     for path in ["/api/estop", "/api/robots/{id}/estop"] {
         for method in ["post", "delete"] {
@@ -258,11 +259,11 @@ pub fn openapi_document(field: FieldInfo) -> Result<Value, serde_json::Error> {
 /// variants.
 fn mission_bounds(schemas: &mut Value, field: FieldInfo) {
     let waypoint = &mut schemas["Waypoint"]["properties"];
-    for name in ["tolerance_m", "tolerance_rad"] {
-        waypoint[name]["exclusiveMinimum"] = Value::from(0.0);
-    }
-    waypoint["tolerance_m"]["maximum"] = Value::from(proto::goal::MAX_TOLERANCE_M);
-    waypoint["tolerance_rad"]["maximum"] = Value::from(proto::goal::MAX_TOLERANCE_RAD);
+    heading_and_tolerance_bounds(waypoint);
+    let reset_heading = &mut schemas["PoseReset"]["properties"]["heading_rad"];
+    reset_heading["minimum"] = Value::from(-proto::goal::MAX_HEADING_RAD);
+    reset_heading["maximum"] = Value::from(proto::goal::MAX_HEADING_RAD);
+    let waypoint = &mut schemas["Waypoint"]["properties"];
     waypoint["dwell_s"]["minimum"] = Value::from(0.0);
     waypoint["dwell_s"]["maximum"] = Value::from(proto::MAX_DWELL_S);
     // Waypoints and pose resets lie on the field (the robot's footprint clear of the wall is
@@ -289,6 +290,23 @@ fn mission_bounds(schemas: &mut Value, field: FieldInfo) {
             count["minimum"] = Value::from(1);
             count["maximum"] = Value::from(proto::MAX_MISSION_ROUNDS);
         }
+    }
+}
+
+/// The heading and tolerance bounds of a goal's or a waypoint's `properties`
+/// (`proto::goal`'s constants; utoipa takes literals only).
+fn heading_and_tolerance_bounds(properties: &mut Value) {
+    use proto::goal::{
+        MAX_HEADING_RAD, MAX_TOLERANCE_M, MAX_TOLERANCE_RAD, MIN_TOLERANCE_M, MIN_TOLERANCE_RAD,
+    };
+    properties["heading_rad"]["minimum"] = Value::from(-MAX_HEADING_RAD);
+    properties["heading_rad"]["maximum"] = Value::from(MAX_HEADING_RAD);
+    for (name, min, max) in [
+        ("tolerance_m", MIN_TOLERANCE_M, MAX_TOLERANCE_M),
+        ("tolerance_rad", MIN_TOLERANCE_RAD, MAX_TOLERANCE_RAD),
+    ] {
+        properties[name]["minimum"] = Value::from(min);
+        properties[name]["maximum"] = Value::from(max);
     }
 }
 
@@ -520,23 +538,35 @@ fn client_ip(request: &Request) -> IpAddr {
         .map_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED), |ConnectInfo(addr)| addr.ip())
 }
 
+/// Whole seconds to wait, at least 1 (`Retry-After`).
+fn retry_after_s(wait: std::time::Duration) -> u64 {
+    wait.as_secs_f64().ceil().max(1.0) as u64
+}
+
+/// The 429 `rate_limited` error of a write past `limiter`'s budget, `wait` before the next is
+/// allowed (the REST write routes and the WebSocket's `velocity` messages).
+pub(crate) fn rate_limited(limiter: &ClientLimiter, wait: std::time::Duration) -> ApiError {
+    let limit = limiter.limit();
+    ApiError::new(
+        StatusCode::TOO_MANY_REQUESTS,
+        "rate_limited",
+        format!(
+            "more than {} write requests per second (burst {}) from this client; retry in {} s",
+            limit.per_s,
+            limit.burst,
+            retry_after_s(wait)
+        ),
+    )
+}
+
 async fn limit_rate(State(state): State<AppState>, request: Request, next: Next) -> Response {
     let Some(limiter) = state.limiter.as_deref() else { return next.run(request).await };
     match limiter.check(client_ip(&request)) {
         Ok(()) => next.run(request).await,
         Err(wait) => {
             state.fleet.metrics.reject("http", "rate_limited");
-            let limit = limiter.limit();
-            let retry_after_s = wait.as_secs_f64().ceil().max(1.0) as u64;
-            let error = ApiError::new(
-                StatusCode::TOO_MANY_REQUESTS,
-                "rate_limited",
-                format!(
-                    "more than {} write requests per second (burst {}) from this client; retry in {retry_after_s} s",
-                    limit.per_s, limit.burst
-                ),
-            );
-            let mut response = error.into_response();
+            let retry_after_s = retry_after_s(wait);
+            let mut response = rate_limited(limiter, wait).into_response();
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(retry_after_s));
             response
         }
@@ -1013,9 +1043,15 @@ mod tests {
             (Some(0.0), Some(5.0))
         );
         assert_eq!(goal["y_m"]["maximum"].as_f64(), Some(2.5));
-        assert_eq!(goal["tolerance_m"]["exclusiveMinimum"].as_f64(), Some(0.0), "{goal}");
+        assert_eq!(goal["tolerance_m"]["minimum"].as_f64(), Some(0.005), "{goal}");
         assert_eq!(goal["tolerance_rad"]["maximum"].as_f64(), Some(std::f64::consts::PI));
-        assert_eq!(goal["tolerance_rad"]["exclusiveMinimum"].as_f64(), Some(0.0), "{goal}");
+        assert_eq!(goal["tolerance_rad"]["minimum"].as_f64(), Some(0.005), "{goal}");
+        assert_eq!(goal["heading_rad"]["maximum"].as_f64(), Some(10_000.0), "{goal}");
+        let schemas = &doc["components"]["schemas"];
+        for schema in ["Waypoint", "PoseReset"] {
+            let heading = &schemas[schema]["properties"]["heading_rad"];
+            assert_eq!(heading["minimum"].as_f64(), Some(-10_000.0), "{schema}: {heading}");
+        }
         for path in ["/api/estop", "/api/robots/{id}/estop"] {
             for method in ["post", "delete"] {
                 let operation = &doc["paths"][path][method];

@@ -60,6 +60,9 @@ impl From<FleetError> for ApiError {
             // request alone: a conflict with the robot's state, as the schema cannot say them.
             FleetError::BeyondLimits(_) => (StatusCode::CONFLICT, "beyond_robot_limits"),
             FleetError::TargetInWall(_) => (StatusCode::CONFLICT, "target_in_wall"),
+            FleetError::TargetOccupied { .. } => (StatusCode::CONFLICT, "target_occupied"),
+            FleetError::PoseOverlaps { .. } => (StatusCode::CONFLICT, "pose_overlaps_robot"),
+            FleetError::NotParked(_) => (StatusCode::NOT_FOUND, "not_parked"),
             FleetError::NotOffline(_) => (StatusCode::CONFLICT, "robot_not_offline"),
         };
         Self::new(status, kind, error.to_string())

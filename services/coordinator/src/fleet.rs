@@ -8,7 +8,10 @@
 //! Presence: `online` while poses arrive; `stale` after 3 loop periods without one, or at once
 //! when its liveliness token goes; `offline` 250 ms after the token went (unless it came back:
 //! a link that flaps through a router keeps its goals) or after 1 s without a pose. A robot is
-//! never removed.
+//! listed (in views, snapshots and events) from its first pose on: one that never came up is
+//! never listed. An offline robot leaves the view [`FleetConfig::offline_expiry_ms`] after it
+//! was last seen (unless a paused mission holds it), or at once on
+//! [`Fleet::remove_robot`]; until then it stays an obstacle.
 //!
 //! Goals: `accepted → active → succeeded | aborted(reason) | canceled | preempted`; every goal
 //! reaches exactly one terminal state.
@@ -35,6 +38,7 @@ use crate::route::{Router, Standing};
 
 mod missions;
 mod motion;
+mod parking;
 mod robot_map;
 
 use robot_map::RobotMap;
@@ -52,6 +56,12 @@ pub const SHUTDOWN_REASON: &str = "shutdown";
 /// robot's).
 pub const DEFAULT_FOOTPRINT_RADIUS_M: f64 = 0.23;
 
+/// Default of [`FleetConfig::offline_expiry_ms`]: a minute.
+pub const DEFAULT_OFFLINE_EXPIRY_MS: u64 = 60_000;
+
+/// Reason of a mission aborted because its robot left the fleet view.
+pub const ROBOT_REMOVED_REASON: &str = "robot removed";
+
 /// Settings of the fleet core.
 #[derive(Debug, Clone)]
 pub struct FleetConfig {
@@ -66,6 +76,10 @@ pub struct FleetConfig {
     /// Time a robot whose liveliness token went stays `stale` before it is `offline` (its
     /// goal aborted, its mission paused), unless the token comes back, ms. Default 250.
     pub token_grace_ms: u64,
+    /// Time after which an offline robot leaves the fleet view (and is no longer an
+    /// obstacle), counted from when it was last seen, ms; `None` keeps it until an operator
+    /// removes it. A robot whose paused mission holds it stays. Default 60 000.
+    pub offline_expiry_ms: Option<u64>,
     /// ttl of the velocity goals the controller sends, ms. Default 150.
     pub command_ttl_ms: u32,
     /// Sender name on velocity goals; unique per coordinator incarnation so that a restarted
@@ -76,6 +90,11 @@ pub struct FleetConfig {
     pub controller: ControllerConfig,
     /// The avoidance step between the P-controller and `cmd_vel`.
     pub avoidance: AvoidanceConfig,
+    /// Idle robots the coordinator never drove park where they stand once online and at
+    /// rest, and so make way for others like robots whose goal ended there (see
+    /// [`parking`]). Off: they stay where they are, obstacles that a goal or waypoint on them
+    /// is refused for. Default on.
+    pub park_idle_robots: bool,
 }
 
 impl FleetConfig {
@@ -87,10 +106,12 @@ impl FleetConfig {
             stale_after_loops: 3.0,
             offline_after_ms: 1_000,
             token_grace_ms: 250,
+            offline_expiry_ms: Some(DEFAULT_OFFLINE_EXPIRY_MS),
             command_ttl_ms: 150,
             sender,
             controller: ControllerConfig { timeout_s: 30.0, ..ControllerConfig::default() },
             avoidance: AvoidanceConfig::default(),
+            park_idle_robots: true,
         }
     }
 }
@@ -148,6 +169,37 @@ pub enum FleetError {
         /// Distance their footprints (with the avoidance margin) need, m.
         needed_m: f64,
     },
+    /// The target (or waypoint) reaches a robot that will not move out of the way.
+    #[error(
+        "the target is {distance_m:.3} m from robot `{other}`, which will not move out of the \
+         way ({reason}); their footprints need {needed_m:.3} m"
+    )]
+    TargetOccupied {
+        /// The robot standing there.
+        other: RobotId,
+        /// Why it will not move.
+        reason: &'static str,
+        /// Distance from the target to it, m.
+        distance_m: f64,
+        /// Distance their footprints (with both avoidance margins) need, m.
+        needed_m: f64,
+    },
+    /// A pose reset would put the robot's footprint onto another robot's.
+    #[error(
+        "the reset pose is {distance_m:.3} m from robot `{other}`; their footprints need \
+         {needed_m:.3} m"
+    )]
+    PoseOverlaps {
+        /// The robot there.
+        other: RobotId,
+        /// Distance from the reset pose to it, m.
+        distance_m: f64,
+        /// Distance their footprints (with both avoidance margins) need, m.
+        needed_m: f64,
+    },
+    /// The robot is not parked: the coordinator does not drive it on its own.
+    #[error("robot `{0}` is not parked; the coordinator does not move it on its own")]
+    NotParked(RobotId),
     /// A target on the field where this robot's footprint would cross the wall (it depends
     /// on the robot's published footprint, so it is a conflict with the robot, not a bad body).
     #[error("this robot's footprint does not fit there: {0}")]
@@ -262,9 +314,12 @@ impl PendingReset {
 /// Whether a robot is parked where its last goal left it (and so makes way for others).
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Parked {
-    /// Never driven to a goal by this coordinator, or teleoperated since: it stays an
-    /// obstacle and is never moved.
+    /// Never driven by this coordinator: it parks where it stands once idle, online and at
+    /// rest ([`FleetConfig::park_idle_robots`]), or else stays an obstacle, never moved.
     No,
+    /// Teleoperated, or released (`DELETE …/parking`), since its last goal: it stays where
+    /// it is, never moved on the coordinator's own initiative, until its next goal.
+    Held,
     /// Its goal ended on the way: it parks where it comes to rest.
     WhenAtRest,
     /// Parked on this spot, m (floor frame).
@@ -411,6 +466,8 @@ pub struct Fleet {
     /// Queued missions' ids (fleet dispatch), in arrival order.
     queue: Vec<u64>,
     next_mission_id: u64,
+    /// The second of the last offline-expiry check ([`Fleet::tick`]).
+    last_expiry_check_s: u64,
 }
 
 impl Fleet {
@@ -434,6 +491,7 @@ impl Fleet {
             missions: BTreeMap::new(),
             queue: Vec::new(),
             next_mission_id: 1,
+            last_expiry_check_s: 0,
             config,
         }
     }
@@ -452,7 +510,7 @@ impl Fleet {
     }
     /// Number of robots in the fleet view.
     pub fn robot_count(&self) -> usize {
-        self.robots.len()
+        self.robots.values().filter(|entry| entry.pose.is_some()).count()
     }
 
     /// Number of robots that avoidance held back in the last plan.
@@ -485,11 +543,16 @@ impl Fleet {
         if entry.reset_pending.as_mut().is_some_and(|pending| pending.seen_in(&pose)) {
             entry.reset_pending = None;
         }
-        entry.pose = Some(pose.clone());
+        // The first pose lists the robot: the status that came before it goes out now.
+        let first_status = match entry.pose.replace(pose.clone()) {
+            None => entry.status.clone(),
+            Some(_) => None,
+        };
         let mut effects = Vec::new();
         if second_in_batch {
             effects.extend(self.take_pose_batch().map(Effect::Broadcast));
         }
+        effects.extend(first_status.map(|status| Effect::Broadcast(FleetEvent::Status { status })));
         self.update_presence(&pose.robot_id, now_ms, &mut effects);
         self.pending_poses.push(pose);
         effects
@@ -532,6 +595,10 @@ impl Fleet {
         entry.last_seen_ms = Some(now_ms);
         entry.incarnations.observe(status.incarnation, now_ms);
         entry.status = Some(status.clone());
+        // A robot is listed from its first pose on (which sends this status then).
+        if entry.pose.is_none() {
+            return Vec::new();
+        }
         vec![Effect::Broadcast(FleetEvent::Status { status })]
     }
 
@@ -555,13 +622,52 @@ impl Fleet {
             return Err(FleetError::NotOffline(robot_id.clone()));
         }
         let mut effects = Vec::new();
-        self.end_robot_mission(robot_id, MissionState::Aborted, "robot removed", 0, &mut effects);
+        self.forget_robot(robot_id, 0, &mut effects);
+        Ok(effects)
+    }
+
+    /// Takes `robot_id` out of the fleet view: its mission ends (aborted,
+    /// [`ROBOT_REMOVED_REASON`]), its pending poses go, and clients hear `robot_removed`
+    /// (when it was listed). What it sends is dropped: the robot is gone.
+    fn forget_robot(&mut self, robot_id: &RobotId, now_ms: u64, effects: &mut Vec<Effect>) {
+        let listed = self.robots.get(robot_id).is_some_and(|entry| entry.pose.is_some());
+        let kept = effects.len();
+        self.end_robot_mission(
+            robot_id,
+            MissionState::Aborted,
+            ROBOT_REMOVED_REASON,
+            now_ms,
+            effects,
+        );
         self.robots.remove(robot_id);
         self.pending_poses.retain(|pose| pose.robot_id != *robot_id);
         self.pending_truths.retain(|truth| truth.robot_id != *robot_id);
-        effects.retain(|effect| matches!(effect, Effect::Broadcast(_)));
-        effects.push(Effect::Broadcast(FleetEvent::RobotRemoved { robot_id: robot_id.clone() }));
-        Ok(effects)
+        let mut idx = 0;
+        effects.retain(|effect| {
+            idx += 1;
+            idx <= kept || matches!(effect, Effect::Broadcast(_))
+        });
+        if listed {
+            effects
+                .push(Effect::Broadcast(FleetEvent::RobotRemoved { robot_id: robot_id.clone() }));
+        }
+    }
+
+    /// Offline robots whose time in the view is up ([`FleetConfig::offline_expiry_ms`]), in
+    /// id order; a robot whose paused mission holds it is kept.
+    fn expired_robots(&self, now_ms: u64) -> Vec<RobotId> {
+        let Some(expiry_ms) = self.config.offline_expiry_ms else { return Vec::new() };
+        self.robots
+            .iter()
+            .filter(|(_, entry)| {
+                entry.state == RobotState::Offline
+                    && !self.has_open_mission(entry)
+                    && entry
+                        .last_seen_ms
+                        .is_none_or(|seen_ms| now_ms.saturating_sub(seen_ms) >= expiry_ms)
+            })
+            .map(|(robot_id, _)| robot_id.clone())
+            .collect()
     }
 
     /// A liveliness token appeared (`alive`) or disappeared.
@@ -586,9 +692,9 @@ impl Fleet {
     ///
     /// Refused: an invalid goal (422); an unknown robot (404); a robot that may not take
     /// commands now ([`Fleet::commandable`]), a target whose footprint would cross the
-    /// field's wall or overlaps another active goal's target (409). A target
-    /// where an idle robot stands is accepted: it may be about to leave (as in a swap); if it
-    /// stays, the goal ends `blocked`.
+    /// field's wall, reaches a robot that will not move out of the way, or overlaps another
+    /// active goal's target (409). A target where a parked or driven robot stands is
+    /// accepted: a parked one makes room, a driven one may be about to leave (as in a swap).
     pub fn set_goal(
         &mut self,
         robot_id: &RobotId,
@@ -649,28 +755,23 @@ impl Fleet {
         Ok((status, effects))
     }
 
-    /// The target must keep the robot's footprint inside the walls and clear of every other
-    /// active goal's target footprint (with the avoidance margin, which is what the two
-    /// robots need to stand there at once).
+    /// The target must keep the robot's footprint inside the walls, clear of every robot that
+    /// will not move out of the way ([`Fleet::stays_put`]) and of every other active goal's
+    /// target footprint (with the avoidance margins, which is what the two robots need to
+    /// stand there at once).
     fn check_target(
         &self,
         robot_id: &RobotId,
         goal: &DriveGoal,
         radius_m: f64,
     ) -> Result<(), FleetError> {
-        let field = self.config.field;
-        for (field_name, value, extent) in
-            [("x_m", goal.x_m, field.width_m), ("y_m", goal.y_m, field.height_m)]
-        {
-            if value < radius_m || value > extent - radius_m {
-                return Err(FleetError::TargetInWall(proto::ProtoError::OutOfRange {
-                    field: field_name,
-                    value,
-                    min: radius_m,
-                    max: extent - radius_m,
-                }));
-            }
-        }
+        parking::check_footprint_in_field(goal.x_m, goal.y_m, radius_m, self.config.field)?;
+        self.check_clear_of_standing(
+            Some(robot_id),
+            [goal.x_m, goal.y_m],
+            radius_m,
+            parking::Against::StayingPut,
+        )?;
         let margin_m = self.config.avoidance.safety_margin_m;
         for (other_id, other) in &self.robots {
             if other_id == robot_id {
@@ -767,7 +868,7 @@ impl Fleet {
         if let Some(entry) = self.robots.get_mut(robot_id) {
             entry.teleop = Some(TeleopCommand { request, until_ms });
             // Where the operator leaves it is no spot the coordinator chose: it stays put.
-            entry.parked = Parked::No;
+            entry.parked = Parked::Held;
         }
         let planned = self.drive(now_ms, 0.0, Some(robot_id), &mut effects).ok_or_else(|| {
             FleetError::Unavailable { robot_id: robot_id.clone(), reason: "no pose yet" }
@@ -858,19 +959,34 @@ impl Fleet {
         for robot_id in &changed {
             self.update_presence(robot_id, now_ms, &mut effects);
         }
+        // Checked once a second: the walk over the whole fleet is not needed 40 times.
+        if now_ms / 1000 != self.last_expiry_check_s {
+            self.last_expiry_check_s = now_ms / 1000;
+            for robot_id in self.expired_robots(now_ms) {
+                tracing::info!(robot = %robot_id, "offline robot expired from the fleet view");
+                self.forget_robot(&robot_id, now_ms, &mut effects);
+            }
+        }
         self.dispatch(now_ms, &mut effects);
         self.drive(now_ms, dt_s, None, &mut effects);
         effects
     }
 
-    /// One robot's view.
+    /// One robot's view; `None` for a robot never seen or not listed yet (no pose).
     pub fn robot(&self, robot_id: &RobotId) -> Option<RobotView> {
-        self.robots.get(robot_id).map(|entry| view(robot_id, entry, &self.config.controller))
+        self.robots
+            .get(robot_id)
+            .filter(|entry| entry.pose.is_some())
+            .map(|entry| self.view(robot_id, entry))
     }
 
-    /// Every robot, sorted by id.
+    /// Every listed robot (one that has sent a pose), sorted by id.
     pub fn robots(&self) -> Vec<RobotView> {
-        self.robots.iter().map(|(id, entry)| view(id, entry, &self.config.controller)).collect()
+        self.robots
+            .iter()
+            .filter(|(_, entry)| entry.pose.is_some())
+            .map(|(id, entry)| self.view(id, entry))
+            .collect()
     }
 
     /// The whole fleet.
@@ -914,11 +1030,13 @@ impl Fleet {
             return;
         }
         entry.state = state;
-        effects.push(Effect::Broadcast(FleetEvent::RobotState {
-            robot_id: robot_id.clone(),
-            state,
-            last_seen_ms: entry.last_seen_ms,
-        }));
+        if entry.pose.is_some() {
+            effects.push(Effect::Broadcast(FleetEvent::RobotState {
+                robot_id: robot_id.clone(),
+                state,
+                last_seen_ms: entry.last_seen_ms,
+            }));
+        }
         if state == RobotState::Offline {
             self.stop_teleop(robot_id, now_ms, effects);
             self.end_goal(
@@ -1044,6 +1162,15 @@ fn refuse_replay(robot_id: &RobotId, entry: &RobotEntry) -> Result<(), FleetErro
     }
 }
 
+impl Fleet {
+    fn view(&self, robot_id: &RobotId, entry: &RobotEntry) -> RobotView {
+        RobotView {
+            parked: self.parked_view(entry),
+            ..view(robot_id, entry, &self.config.controller)
+        }
+    }
+}
+
 fn view(robot_id: &RobotId, entry: &RobotEntry, controller: &ControllerConfig) -> RobotView {
     RobotView {
         robot_id: robot_id.clone(),
@@ -1058,6 +1185,7 @@ fn view(robot_id: &RobotId, entry: &RobotEntry, controller: &ControllerConfig) -
         contacts: entry.contacts,
         estop_engaged: entry.estop_engaged,
         duplicate_id: entry.incarnations.duplicate(),
+        parked: None,
     }
 }
 

@@ -29,6 +29,7 @@ pub mod avoidance;
 pub mod error;
 pub mod event_loop;
 pub mod fleet;
+pub mod http;
 pub mod inbox;
 pub mod incarnation;
 pub mod metrics;
@@ -58,6 +59,13 @@ pub struct CoordinatorConfig {
     pub api_observer: Option<ApiObserver>,
     /// Per-client limit of write requests (429 past it); `None` turns it off.
     pub write_rate_limit: Option<rate_limit::WriteRateLimit>,
+    /// How long an offline robot stays in the fleet view after it was last seen, ms
+    /// ([`fleet::FleetConfig::offline_expiry_ms`]); `None` keeps it until it is removed.
+    pub offline_expiry_ms: Option<u64>,
+    /// Idle robots park where they stand and make way ([`fleet::FleetConfig::park_idle_robots`]).
+    pub park_idle_robots: bool,
+    /// HTTP connection limits ([`http::HttpLimits`]).
+    pub http_limits: http::HttpLimits,
 }
 
 /// The API's hook for observers: every write request and its response, as
@@ -116,6 +124,9 @@ impl CoordinatorConfig {
             loop_period_s: 0.025,
             api_observer: None,
             write_rate_limit: Some(rate_limit::WriteRateLimit::default()),
+            offline_expiry_ms: Some(fleet::DEFAULT_OFFLINE_EXPIRY_MS),
+            park_idle_robots: true,
+            http_limits: http::HttpLimits::default(),
         }
     }
 }
@@ -159,8 +170,12 @@ pub async fn start(
     shutdown: CancellationToken,
 ) -> Result<RunningCoordinator, CoordinatorError> {
     let sender = format!("coordinator-{}", session.zid());
-    let mut fleet_config = fleet::FleetConfig::new(config.field, sender);
-    fleet_config.loop_period_s = config.loop_period_s;
+    let fleet_config = fleet::FleetConfig {
+        loop_period_s: config.loop_period_s,
+        offline_expiry_ms: config.offline_expiry_ms,
+        park_idle_robots: config.park_idle_robots,
+        ..fleet::FleetConfig::new(config.field, sender)
+    };
     let metrics = Arc::new(metrics::Metrics::default());
     let (handle, loop_task) =
         event_loop::start(fleet::Fleet::new(fleet_config), session, metrics, shutdown.clone())
@@ -201,24 +216,9 @@ pub async fn start(
         loop_done.cancelled().await;
         stop_http.cancel();
     });
-    let serve_shutdown = http_shutdown;
-    tasks.spawn(async move {
-        // The client's address keys the write rate limit.
-        let app = app.into_make_service_with_connect_info::<SocketAddr>();
-        // No Nagle delay: a WebSocket frame written right after an unacknowledged one would
-        // otherwise wait up to the peer's delayed ACK (40 ms on Linux).
-        let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
-            if let Err(error) = tcp.set_nodelay(true) {
-                tracing::debug!(%error, "TCP_NODELAY on an accepted connection");
-            }
-        });
-        let served = axum::serve(listener, app)
-            .with_graceful_shutdown(serve_shutdown.cancelled_owned())
-            .await;
-        if let Err(error) = served {
-            tracing::error!(%error, "http server failed");
-        }
-    });
+    let metrics = handle.metrics.clone();
+    let limits = config.http_limits;
+    tasks.spawn(http::serve(listener, app, limits, metrics, http_shutdown));
     tracing::info!(%http_addr, "coordinator listening");
     Ok(RunningCoordinator { http_addr, fleet: handle, tasks })
 }

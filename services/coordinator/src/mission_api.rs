@@ -10,16 +10,21 @@
 //! | `PUT /api/robots/{id}/pose` | [`PoseReset`] | 202 [`SetPose`] (as sent to the robot) |
 //! | `POST /api/missions` | [`MissionRequest`] | 202 [`MissionStatus`] (queued or accepted) |
 //! | `GET /api/missions` | – | `[MissionStatus]` by id |
+//! | `GET /api/missions/{mission_id}` | – | that [`MissionStatus`] |
 //! | `DELETE /api/missions/{mission_id}` | – | the canceled [`MissionStatus`] |
+//! | `DELETE /api/robots/{id}/parking` | – | the [`RobotView`], held where it stands |
 
 use axum::Json;
 use axum::Router;
 use axum::body::Bytes;
-use axum::extract::rejection::BytesRejection;
-use axum::extract::{Path, State};
+use axum::extract::rejection::{BytesRejection, QueryRejection};
+use axum::extract::{Path, Query, State};
 use axum::http::StatusCode;
 use axum::routing::{get, post, put};
-use proto::{ApiErrorBody, MissionAppend, MissionRequest, MissionStatus, PoseReset, SetPose};
+use proto::{
+    ApiErrorBody, MissionAppend, MissionRequest, MissionStatus, PoseReset, RobotView, SetPose,
+};
+use serde::Deserialize;
 
 use crate::api::{AppState, decode_body, robot_id};
 use crate::error::ApiError;
@@ -34,10 +39,12 @@ pub fn routes() -> (Router<AppState>, Router<AppState>) {
         .route("/api/robots/{id}/mission/waypoints", post(append_waypoints))
         .route("/api/robots/{id}/pose", put(put_pose))
         .route("/api/missions", post(post_fleet_mission))
-        .route("/api/missions/{mission_id}", axum::routing::delete(delete_fleet_mission));
+        .route("/api/missions/{mission_id}", axum::routing::delete(delete_fleet_mission))
+        .route("/api/robots/{id}/parking", axum::routing::delete(delete_parking));
     let read = Router::new()
         .route("/api/robots/{id}/mission", get(get_mission))
-        .route("/api/missions", get(get_missions));
+        .route("/api/missions", get(get_missions))
+        .route("/api/missions/{mission_id}", get(get_fleet_mission));
     (read, write)
 }
 
@@ -261,13 +268,66 @@ pub(crate) async fn post_fleet_mission(
     Ok((StatusCode::ACCEPTED, Json(status)))
 }
 
+/// `GET /api/missions` takes no query parameters: an unknown one is a 400, as on
+/// `/api/robots`, rather than a filter silently ignored.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoQuery {}
+
 /// Every mission kept: queued, running and the last 256 ended, by id.
 #[utoipa::path(get, path = "/api/missions", tag = "missions",
-    responses((status = 200, body = [MissionStatus])))]
+    responses((status = 200, body = [MissionStatus]),
+        (status = 400, description = "A query parameter (this route takes none: `invalid_query`).", body = ApiErrorBody)))]
 pub(crate) async fn get_missions(
     State(state): State<AppState>,
+    query: Result<Query<NoQuery>, QueryRejection>,
 ) -> Result<Json<Vec<MissionStatus>>, ApiError> {
+    if let Err(rejection) = query {
+        state.fleet.metrics.reject("http", "invalid_query");
+        return Err(ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", rejection.body_text()));
+    }
     on_fleet(&state, |fleet, _| Ok((fleet.missions(), Vec::new()))).await.map(Json)
+}
+
+/// The mission's id from the path; an id that is not a number names no mission (404).
+fn mission_id(state: &AppState, raw: &str) -> Result<u64, ApiError> {
+    raw.parse::<u64>().map_err(|_| {
+        state.fleet.metrics.reject("http", "unknown_mission");
+        ApiError::new(StatusCode::NOT_FOUND, "unknown_mission", format!("no mission {raw:?}"))
+    })
+}
+
+/// One mission kept (queued, running or among the last 256 ended).
+#[utoipa::path(get, path = "/api/missions/{mission_id}", tag = "missions",
+    params(("mission_id" = u64, Path, description = "A mission's id, as the coordinator gave it.", minimum = 0, example = 1)),
+    responses((status = 200, body = MissionStatus),
+        (status = 404, description = "No mission with this id is kept (`unknown_mission`).", body = ApiErrorBody)))]
+pub(crate) async fn get_fleet_mission(
+    State(state): State<AppState>,
+    Path(mission_id): Path<String>,
+) -> Result<Json<MissionStatus>, ApiError> {
+    let mission_id = self::mission_id(&state, &mission_id)?;
+    on_fleet(&state, move |fleet, _| Ok((fleet.mission(mission_id)?, Vec::new()))).await.map(Json)
+}
+
+/// Stop what the coordinator drives an idle robot to on its own (making way for others,
+/// making room, coming back to its parking spot): it stops and is held where it stands,
+/// never moved on the coordinator's initiative, until its next goal or mission. The robot's
+/// view shows its spot (`parked`, with `moving`) while it is parked.
+#[utoipa::path(delete, path = "/api/robots/{id}/parking", tag = "robots",
+    params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
+    responses((status = 200, body = RobotView),
+        (status = 400, description = "Not a valid robot id (`invalid_robot_id`).", body = ApiErrorBody),
+        (status = 404, description = "Unknown robot (`unknown_robot`), or it is not parked (`not_parked`): the coordinator does not move it on its own.", body = ApiErrorBody)),
+    security((), ("bearer" = [])))]
+pub(crate) async fn delete_parking(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<RobotView>, ApiError> {
+    let robot_id = robot_id(&id, &state)?;
+    on_fleet(&state, move |fleet, now_ms| Ok(fleet.release_parking(&robot_id, now_ms)?))
+        .await
+        .map(Json)
 }
 
 /// Cancel a queued or running mission. An ended one is returned as is.
@@ -280,13 +340,6 @@ pub(crate) async fn delete_fleet_mission(
     State(state): State<AppState>,
     Path(mission_id): Path<String>,
 ) -> Result<Json<MissionStatus>, ApiError> {
-    let Ok(mission_id) = mission_id.parse::<u64>() else {
-        state.fleet.metrics.reject("http", "unknown_mission");
-        return Err(ApiError::new(
-            StatusCode::NOT_FOUND,
-            "unknown_mission",
-            format!("no mission {mission_id:?}"),
-        ));
-    };
+    let mission_id = self::mission_id(&state, &mission_id)?;
     on_fleet(&state, move |fleet, now_ms| fleet.cancel_mission(mission_id, now_ms)).await.map(Json)
 }

@@ -19,12 +19,15 @@
 //! token (so no other site's page can watch or drive the fleet); when a token is configured
 //! the socket also needs `?token=`.
 
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
+use axum::Extension;
 use axum::extract::rejection::QueryRejection;
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code};
-use axum::extract::{Query, State};
+use axum::extract::{ConnectInfo, Query, State};
 use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use proto::{ClientMessage, FleetEvent, StreamEncoding, StreamSubscription};
@@ -38,6 +41,7 @@ use crate::api::{AppState, check_origin, check_token};
 use crate::error::ApiError;
 use crate::event_loop::{ApiRequest, FleetHandle};
 use crate::metrics::Stage;
+use crate::rate_limit::ClientLimiter;
 use crate::stream::{Frame, Pass, StreamFilter, encode, encoding_index, pattern_list};
 
 /// Largest accepted client message, bytes; a longer one gets an `error` frame (413).
@@ -109,6 +113,7 @@ pub fn ws_doc() {}
 /// Upgrades to the fleet WebSocket after the token, origin and subscription checks.
 pub async fn ws_handler(
     State(state): State<AppState>,
+    connect_info: Option<Extension<ConnectInfo<SocketAddr>>>,
     query: Result<Query<WsQuery>, QueryRejection>,
     headers: HeaderMap,
     upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
@@ -146,7 +151,14 @@ pub async fn ws_handler(
             .into_response();
         }
     };
-    let client = Client { fleet: state.fleet.clone(), filter, encoding: query.encoding };
+    let client = Client {
+        fleet: state.fleet.clone(),
+        filter,
+        encoding: query.encoding,
+        limiter: state.limiter.clone(),
+        ip: connect_info
+            .map_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED), |Extension(ConnectInfo(addr))| addr.ip()),
+    };
     let shutdown = state.shutdown.clone();
     upgrade
         .max_message_size(MAX_WIRE_MESSAGE_BYTES)
@@ -184,11 +196,14 @@ async fn next_tick(timer: &mut Option<Interval>) {
     }
 }
 
-/// One connected client: its subscription and encoding.
+/// One connected client: its subscription and encoding, and the write rate limit its
+/// `velocity` messages count against (the same per-address budget as the REST write routes).
 struct Client {
     fleet: FleetHandle,
     filter: StreamFilter,
     encoding: StreamEncoding,
+    limiter: Option<Arc<ClientLimiter>>,
+    ip: IpAddr,
 }
 
 impl Client {
@@ -371,10 +386,19 @@ impl Client {
                 Err(error) => error,
             },
             Ok(ClientMessage::Velocity { robot_id, velocity }) => {
-                match fleet.ask(|reply| ApiRequest::Teleop(robot_id, velocity, reply)).await {
-                    Ok(Ok(_)) => return true,
-                    Ok(Err(error)) => ApiError::from(error),
-                    Err(gone) => ApiError::from(gone),
+                let limited = self.limiter.as_deref().and_then(|limiter| {
+                    limiter.check(self.ip).err().map(|wait| crate::api::rate_limited(limiter, wait))
+                });
+                match limited {
+                    Some(error) => error,
+                    None => {
+                        match fleet.ask(|reply| ApiRequest::Teleop(robot_id, velocity, reply)).await
+                        {
+                            Ok(Ok(_)) => return true,
+                            Ok(Err(error)) => ApiError::from(error),
+                            Err(gone) => ApiError::from(gone),
+                        }
+                    }
                 }
             }
             Err(error) => ApiError::from_decode(bytes, error),

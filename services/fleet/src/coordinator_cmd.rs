@@ -8,7 +8,7 @@ use anyhow::Context;
 use coordinator::CoordinatorConfig;
 use coordinator::rate_limit::{DEFAULT_WRITE_BURST, DEFAULT_WRITES_PER_S, WriteRateLimit};
 use proto::FieldInfo;
-use sim_agent::fleet::{Sessions, SimFleetConfig};
+use sim_agent::fleet::{Placement, Sessions, SimFleetConfig};
 use tokio_util::sync::CancellationToken;
 use transport::{Mode, Overrides, SessionOptions, ZenohConfigFile};
 
@@ -26,7 +26,8 @@ fn origin_arg(origin: &str) -> Result<String, String> {
 /// `--rate-limit-per-s`, `--rate-burst`: the per-client limit of write requests.
 #[derive(Debug, Clone, Copy, clap::Args)]
 pub struct RateLimitArgs {
-    /// Write requests (goals, velocities, e-stops) each client address may send per second,
+    /// Write requests (goals, velocities, e-stops, missions, pose resets, parking releases,
+    /// and WebSocket `velocity` messages) each client address may send per second,
     /// sustained; more get 429 with Retry-After. 0 turns the limit off.
     #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITES_PER_S)]
     rate_limit_per_s: u32,
@@ -38,6 +39,47 @@ pub struct RateLimitArgs {
 impl RateLimitArgs {
     fn limit(self) -> Option<WriteRateLimit> {
         WriteRateLimit::new(self.rate_limit_per_s, self.rate_burst)
+    }
+}
+
+/// What the coordinator does with idle and offline robots, and its HTTP limits
+/// (`fleet coordinator`, `fleet demo`).
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct FleetPolicyArgs {
+    /// Seconds an offline robot stays in the fleet view (an obstacle to the others) after it
+    /// was last seen; then it leaves the view, unless a paused mission holds it.
+    /// `DELETE /api/robots/{id}` removes one at once; 0 keeps offline robots until then.
+    #[arg(long, value_name = "S", default_value_t = 60)]
+    offline_expiry_s: u64,
+    /// Idle robots the coordinator never drove stay where they are: they never make way,
+    /// and a goal or waypoint on one is refused (409 `target_occupied`). By default they park
+    /// where they stand and make way like robots whose goal ended.
+    #[arg(long)]
+    idle_robots_stay: bool,
+    /// Seconds an HTTP client may take to send a request's headers before its connection is
+    /// closed.
+    #[arg(long, value_name = "S", default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=3600))]
+    header_read_timeout_s: u64,
+    /// Most HTTP connections (WebSockets included) open at once from one client address;
+    /// more are closed at once.
+    #[arg(long, value_name = "N", default_value_t = 256, value_parser = clap::value_parser!(u64).range(1..=65_536))]
+    max_connections_per_client: u64,
+}
+
+impl FleetPolicyArgs {
+    /// `config` with these settings.
+    fn apply(self, config: CoordinatorConfig) -> CoordinatorConfig {
+        CoordinatorConfig {
+            offline_expiry_ms: (self.offline_expiry_s > 0)
+                .then(|| self.offline_expiry_s.saturating_mul(1000)),
+            park_idle_robots: !self.idle_robots_stay,
+            http_limits: coordinator::http::HttpLimits {
+                header_read_timeout: std::time::Duration::from_secs(self.header_read_timeout_s),
+                max_connections_per_client: usize::try_from(self.max_connections_per_client)
+                    .unwrap_or(usize::MAX),
+            },
+            ..config
+        }
     }
 }
 
@@ -57,6 +99,8 @@ pub struct CoordinatorArgs {
     allowed_origins: Vec<String>,
     #[command(flatten)]
     rate: RateLimitArgs,
+    #[command(flatten)]
+    policy: FleetPolicyArgs,
     /// Field width (floor X), m.
     #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
     field_width_m: f64,
@@ -89,6 +133,8 @@ pub struct DemoArgs {
     allowed_origins: Vec<String>,
     #[command(flatten)]
     rate: RateLimitArgs,
+    #[command(flatten)]
+    policy: FleetPolicyArgs,
     /// Encoder noise of the simulated robots, ticks.
     #[arg(long, default_value_t = 0.0)]
     encoder_noise_ticks: f64,
@@ -119,13 +165,13 @@ fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
 }
 
 pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
-    let config = CoordinatorConfig {
+    let config = args.policy.apply(CoordinatorConfig {
         field: field(args.field_width_m, args.field_height_m)?,
         api_token: args.api_token,
         allowed_origins: args.allowed_origins,
         write_rate_limit: args.rate.limit(),
         ..CoordinatorConfig::new(args.http)
-    };
+    });
     let options = args.session.options(SessionOptions::router(DEFAULT_ROUTER_ENDPOINT))?;
     // Signals are honoured from here on, while the session opens too.
     let shutdown = shutdown_on_signal();
@@ -156,11 +202,12 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
     result
 }
 
-/// The demo's square field: the VEX field, or a larger one when the robots would not fit on
-/// it with clearance between their footprints.
+/// The demo's square field: the VEX field, or a larger one when the robots would not each
+/// have a cell of `sim_agent::SPREAD_CELL_M` on it (they start spread out, one in the middle of
+/// each cell, so that goals between them have room).
 fn demo_field_m(args: &DemoArgs) -> f64 {
     let footprint_radius_m = proto::RobotConfig::default().footprint_radius_m;
-    sim_agent::fleet::VEX_FIELD_M.max(sim_agent::fitting_field_m(args.robots, footprint_radius_m))
+    sim_agent::fleet::VEX_FIELD_M.max(sim_agent::spread_field_m(args.robots, footprint_radius_m))
 }
 
 fn demo_fleet(args: &DemoArgs) -> SimFleetConfig {
@@ -173,19 +220,20 @@ fn demo_fleet(args: &DemoArgs) -> SimFleetConfig {
         field_width_m: side_m,
         field_height_m: side_m,
         publish_ticks: args.publish_ticks,
+        placement: Placement::Spread,
         ..SimFleetConfig::new(args.robots)
     }
 }
 
 fn demo_coordinator(args: &DemoArgs) -> CoordinatorConfig {
     let side_m = demo_field_m(args);
-    CoordinatorConfig {
+    args.policy.apply(CoordinatorConfig {
         api_token: args.api_token.clone(),
         allowed_origins: args.allowed_origins.clone(),
         write_rate_limit: args.rate.limit(),
         field: FieldInfo { width_m: side_m, height_m: side_m },
         ..CoordinatorConfig::new(args.http)
-    }
+    })
 }
 
 pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {

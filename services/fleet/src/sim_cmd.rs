@@ -171,6 +171,7 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         field_height_m: args.field_height_m,
         express: args.express,
         publish_ticks: args.publish_ticks,
+        placement: sim_agent::fleet::Placement::Packed,
     };
     anyhow::ensure!(
         config.robot_ids.len() <= MAX_ROBOTS,

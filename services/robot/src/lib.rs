@@ -19,4 +19,6 @@ pub use config::{RobotConfigError, drive_config, drive_params, load_toml};
 pub use core::{CoreConfig, EstopScope, GoalRejection, RobotCore, TickOutput};
 pub use hardware::{Contact, GroundTruth, Hardware, tick_with};
 pub use pacer::Pacing;
-pub use service::{RobotServiceConfig, RunReport, ServiceError, run, wall_clock_ms};
+pub use service::{
+    IdCheck, RobotServiceConfig, RunReport, ServiceError, id_in_use, ids_in_use, run, wall_clock_ms,
+};

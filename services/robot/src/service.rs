@@ -73,6 +73,21 @@ pub struct RobotServiceConfig {
     /// publishes is shifted by it. 0 for a real robot; a simulated one sets it to stand for a
     /// robot on another machine whose clock is off (nothing compares the two clocks).
     pub wall_clock_offset_ms: i64,
+    /// Whether `run` checks that no other process runs under the id before it declares
+    /// anything ([`IdCheck::AtStart`], the default). A process hosting many robots checks
+    /// every id first ([`ids_in_use`]), so that none is declared when one is taken, and runs
+    /// them with [`IdCheck::Done`].
+    pub id_check: IdCheck,
+}
+
+/// Who checks that a robot's id is free on the network (see [`RobotServiceConfig::id_check`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum IdCheck {
+    /// `run` checks it before it declares anything.
+    #[default]
+    AtStart,
+    /// The caller checked it already ([`ids_in_use`]).
+    Done,
 }
 
 impl RobotServiceConfig {
@@ -88,6 +103,7 @@ impl RobotServiceConfig {
             pacing: Pacing::Runtime,
             publish_ticks: false,
             wall_clock_offset_ms: 0,
+            id_check: IdCheck::AtStart,
         }
     }
 }
@@ -177,13 +193,17 @@ pub async fn run<H: Hardware>(
     let id = &config.robot_id;
     // Start-up honours the shutdown too: a robot asked to stop before it has declared
     // anything (thousands of robots starting in one process) stops at once.
-    tokio::select! {
-        biased;
-        _ = shutdown.cancelled() => return Ok(RunReport { counters: core.counters() }),
-        checked = refuse_duplicate_id(&session, id) => checked?,
+    if config.id_check == IdCheck::AtStart {
+        tokio::select! {
+            biased;
+            _ = shutdown.cancelled() => return Ok(RunReport { counters: core.counters() }),
+            live = id_in_use(&session, id) => if live? {
+                return Err(ServiceError::DuplicateId(id.clone()));
+            },
+        }
     }
     // This run, on every pose and status: lets the fleet spot a second process under `id`.
-    let incarnation = rand::random::<u64>() | 1;
+    let incarnation = proto::new_incarnation(rand::random::<u64>());
     let inbox: SharedInbox = Arc::default();
 
     let publisher = |topic: RobotTopic, priority: Priority, express: bool| {
@@ -376,9 +396,9 @@ pub async fn run<H: Hardware>(
     Ok(RunReport { counters: core.counters() })
 }
 
-/// Errors with [`ServiceError::DuplicateId`] when `id`'s liveliness token is on the network
-/// now and still there [`ID_CHECK_RETRY`] later.
-async fn refuse_duplicate_id(session: &Session, id: &RobotId) -> Result<(), ServiceError> {
+/// Whether `id`'s liveliness token is on the network now and still there [`ID_CHECK_RETRY`]
+/// later (another robot process runs under it).
+pub async fn id_in_use(session: &Session, id: &RobotId) -> Result<bool, ServiceError> {
     let key = robot_key(id, RobotTopic::Alive);
     for attempt in 0..2 {
         if attempt > 0 {
@@ -391,10 +411,21 @@ async fn refuse_duplicate_id(session: &Session, id: &RobotId) -> Result<(), Serv
             live |= reply.result().is_ok();
         }
         if !live {
-            return Ok(());
+            return Ok(false);
         }
     }
-    Err(ServiceError::DuplicateId(id.clone()))
+    Ok(true)
+}
+
+/// The ids of `ids` that another process runs under ([`id_in_use`]), in the order given,
+/// each checked through its own session (`ids` pairs each id with the session it will run
+/// on); the checks run concurrently.
+pub async fn ids_in_use(ids: &[(RobotId, Session)]) -> Result<Vec<RobotId>, ServiceError> {
+    let checks = ids.iter().map(|(id, session)| async move {
+        id_in_use(session, id).await.map(|live| live.then(|| id.clone()))
+    });
+    let found = futures::future::try_join_all(checks).await?;
+    Ok(found.into_iter().flatten().collect())
 }
 
 /// Ticks that a loop iteration `dt_s` after the previous one stands for beyond itself:

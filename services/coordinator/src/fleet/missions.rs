@@ -24,6 +24,7 @@ use proto::{
     Waypoint,
 };
 
+use super::parking::{Against, check_footprint_in_field, spot_inside};
 use super::{Effect, Fleet, FleetError, GoalState, RobotEntry};
 use crate::mission::{Finish, MissionCore};
 
@@ -62,7 +63,7 @@ pub enum MissionError {
         current: u64,
     },
     /// The mission is not in a state that allows this.
-    #[error("mission {mission_id} is {state:?}; cannot {action}")]
+    #[error("mission {mission_id} is {}; cannot {action}", state.as_str())]
     WrongState {
         /// The mission.
         mission_id: u64,
@@ -114,24 +115,28 @@ impl Fleet {
         Ok(())
     }
 
-    /// Every waypoint keeps a footprint of `radius_m` inside the walls. It depends on the
-    /// robot's published footprint, so a refusal is a conflict with the robot (409
-    /// `target_in_wall`, as for goals), not a bad body.
-    fn check_clear_of_wall(&self, waypoints: &[Waypoint], radius_m: f64) -> Result<(), FleetError> {
-        let field = self.config.field;
+    /// Every waypoint keeps a footprint of `radius_m` inside the walls and clear of every
+    /// robot (but `robot_id`, the mission's own) that will not move out of the way. It
+    /// depends on the robot's published footprint and the fleet, so a refusal is a conflict
+    /// (409 `target_in_wall` or `target_occupied`, as for goals), not a bad body.
+    fn check_waypoints_clear(
+        &self,
+        robot_id: Option<&RobotId>,
+        waypoints: &[Waypoint],
+        radius_m: f64,
+    ) -> Result<(), FleetError> {
+        let against = match robot_id {
+            Some(_) => Against::StayingPut,
+            None => Against::StayingPutUndispatchable,
+        };
         for waypoint in waypoints {
-            for (name, value, extent) in
-                [("x_m", waypoint.x_m, field.width_m), ("y_m", waypoint.y_m, field.height_m)]
-            {
-                if value < radius_m || value > extent - radius_m {
-                    return Err(FleetError::TargetInWall(ProtoError::OutOfRange {
-                        field: name,
-                        value,
-                        min: radius_m,
-                        max: extent - radius_m,
-                    }));
-                }
-            }
+            check_footprint_in_field(waypoint.x_m, waypoint.y_m, radius_m, self.config.field)?;
+            self.check_clear_of_standing(
+                robot_id,
+                [waypoint.x_m, waypoint.y_m],
+                radius_m,
+                against,
+            )?;
         }
         Ok(())
     }
@@ -190,7 +195,7 @@ impl Fleet {
         self.check_on_field(&request.waypoints)?;
         let entry = self.commandable(robot_id)?;
         let radius_m = entry.limits(&self.config.controller).footprint_radius_m;
-        self.check_clear_of_wall(&request.waypoints, radius_m)?;
+        self.check_waypoints_clear(Some(robot_id), &request.waypoints, radius_m)?;
         let mut effects = Vec::new();
         self.preempt_for(robot_id, "a new mission arrived", now_ms, &mut effects);
         let mission_id = self.new_mission(request, now_ms);
@@ -241,6 +246,11 @@ impl Fleet {
         self.queue.retain(|id| *id != mission_id);
         self.counters.missions_accepted += 1;
         effects.push(Effect::Broadcast(FleetEvent::Mission { mission: record.status.clone() }));
+    }
+
+    /// One mission kept (queued, running, recent).
+    pub fn mission(&self, mission_id: u64) -> Result<MissionStatus, MissionError> {
+        self.mission_status(mission_id)
     }
 
     fn mission_status(&self, mission_id: u64) -> Result<MissionStatus, MissionError> {
@@ -492,7 +502,7 @@ impl Fleet {
             self.robots.get(robot_id).map_or(super::DEFAULT_FOOTPRINT_RADIUS_M, |entry| {
                 entry.limits(&self.config.controller).footprint_radius_m
             });
-        self.check_clear_of_wall(&append.waypoints, radius_m)?;
+        self.check_waypoints_clear(Some(robot_id), &append.waypoints, radius_m)?;
         let mut effects = Vec::new();
         if let Some(record) = self.missions.get_mut(&mission_id) {
             if let Some(core) = record.core.as_mut() {
@@ -519,7 +529,7 @@ impl Fleet {
     ) -> Result<(MissionStatus, Vec<Effect>), MissionError> {
         proto::Validate::validate(&request).map_err(FleetError::InvalidGoal)?;
         self.check_on_field(&request.waypoints)?;
-        self.check_clear_of_wall(&request.waypoints, super::DEFAULT_FOOTPRINT_RADIUS_M)?;
+        self.check_waypoints_clear(None, &request.waypoints, super::DEFAULT_FOOTPRINT_RADIUS_M)?;
         if self.queue.len() >= MAX_QUEUED_MISSIONS {
             return Err(MissionError::QueueFull);
         }
@@ -614,6 +624,7 @@ impl Fleet {
         if entry.active_goal().is_some() || entry.teleop.is_some() || running {
             return Err(MissionError::Busy(robot_id.clone()));
         }
+        let radius_m = entry.limits(&self.config.controller).footprint_radius_m;
         let speed_m_per_s = current.vx_m_per_s.hypot(current.vy_m_per_s);
         let omega_rad_per_s = current.omega_rad_per_s;
         if speed_m_per_s > POSE_RESET_MAX_SPEED_M_PER_S
@@ -629,9 +640,15 @@ impl Fleet {
         // is in that frame, so it moves with it (else the robot would drive back to where
         // its old estimate put the spot).
         let moved_spot = match entry.parked {
-            super::Parked::At(spot_m) => Some(rigid_move(current, &pose, spot_m)),
+            super::Parked::At(spot_m) => Some(spot_inside(
+                rigid_move(current, &pose, spot_m),
+                radius_m,
+                self.config.avoidance.safety_margin_m,
+                self.config.field,
+            )),
             _ => None,
         };
+        self.check_reset_clear(robot_id, [pose.x_m, pose.y_m], radius_m)?;
         if let Some(entry) = self.robots.get_mut(robot_id) {
             if let Some(spot_m) = moved_spot {
                 entry.parked = super::Parked::At(spot_m);

@@ -11,6 +11,7 @@ use proto::{
 };
 
 use super::missions::MissionDrive;
+use super::parking::AT_REST_M_PER_S;
 use super::{Effect, Fleet, Parked, RobotLimits};
 use crate::avoidance::{MOVING_M_PER_S, PlanAgent, Role};
 use crate::mission::Finish;
@@ -67,15 +68,7 @@ impl Fleet {
         // Where each planned goal-driven robot is headed, for the router.
         let mut targets: Vec<Option<[f64; 2]>> = Vec::with_capacity(self.robots.len());
         let controller = self.config.controller;
-        for entry in self.robots.values_mut() {
-            if entry.parked == Parked::WhenAtRest
-                && entry.reset_pending.is_none()
-                && let Some(pose) = entry.pose.as_ref()
-                && pose.vx_m_per_s.hypot(pose.vy_m_per_s) < AT_REST_M_PER_S
-            {
-                entry.parked = Parked::At([pose.x_m, pose.y_m]);
-            }
-        }
+        self.update_parking();
         // Robots parked by their last goal that may make way (online, commandable, idle), in
         // the order of `self.robots`.
         let may_make_way: Vec<bool> = self
@@ -646,8 +639,6 @@ const SETTLED_M: f64 = 0.15;
 /// A parked robot this close to its spot (m), and at rest, rests on it.
 const ON_SPOT_M: f64 = 0.05;
 
-/// Slower than this, a robot is at rest, m/s.
-const AT_REST_M_PER_S: f64 = 0.01;
 /// How fast a parked robot that made way comes back to its spot: proportional to the
 /// distance (1/s), at most [`RETURN_MAX_M_PER_S`].
 const RETURN_GAIN_PER_S: f64 = 2.0;
