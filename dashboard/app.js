@@ -342,6 +342,10 @@ const map = new MapView($('map'), store, {
   onWaypoint: (id, x, y) => addWaypoint(id, x, y),
   onInfo: (text) => notify(text, 'info'),
   readout: $('cursor-readout'),
+  scaleBar: $('map-scale'),
+  footer: document.querySelector('.map-footer'),
+  // Robot labels keep clear of these overlays.
+  keepClear: { legend: $('map-legend'), scale: $('map-scale') },
 });
 const table = new RobotTable($('robot-table'), store);
 const plot = new LivePlot($('plot'), store);

@@ -1,7 +1,7 @@
 // The field map in metres (floor frame F, +X right, +Y up), drawn from the store by the
 // animation loop on two stacked canvases:
-//   - background (`canvas.map-bg`): grid, field, axes, scale bar (cached offscreen, rebuilt
-//     when the view changes) and the fading trails, redrawn at most every TRAIL_REDRAW_MS,
+//   - background (`canvas.map-bg`): grid, field, axes (cached offscreen, rebuilt when the
+//     view changes) and the fading trails, redrawn at most every TRAIL_REDRAW_MS,
 //     by trails_worker.js where the browser can transfer a canvas (so the main thread only
 //     copies the trail ring buffers), else here;
 //   - foreground (`#map`, transparent, takes the input): goals and their target footprints,
@@ -14,6 +14,12 @@
 // 100 robots is ~200 plain image copies instead of ~1000 anti-aliased path fills (this
 // matters on software-rendered canvases). The rings (held back, target footprints) are
 // one path and one stroke per kind, whatever the number of robots.
+// The scale bar is an element (`#map-scale`, beside the legend in the map's bottom row),
+// sized here. Robot labels go through a collision pass each frame (drawLabels): a label is
+// drawn only where its box overlaps no label drawn before it, no other robot, neither the
+// legend nor the scale bar, and no tick label or origin mark of the axes; the selected
+// robot's (then the hovered one's) come first and look for a free spot nearby, so they are
+// always drawn. `labelLayout()` returns what the last frame drew, for the browser test.
 
 import { FLASH_CAP, FLASH_MS, goalIsActive, missionIsRunning, TRAIL_CAP, wrapAngle } from './store.js';
 import { packTrails, STATE_COLORS, strokeTrails } from './trails.js';
@@ -46,8 +52,21 @@ const HEADING_STEPS = 120;
 const SPRITE_BUDGET_BYTES = 48 * 1024 * 1024;
 /** New sprites made per frame at most (a zoom re-makes them all: spread the cost). */
 const NEW_SPRITES_PER_FRAME = 48;
+/** The scale bar's length is a round number of metres of at least this many px (so at
+ * most 2.5 times as many: the width of `.map-scale-slot` in style.css). */
+const SCALE_BAR_MIN_PX = 80;
+/** A label search for the selected or hovered robot moves the label by this step, px, up
+ * to LABEL_SEARCH_STEPS steps from its place. */
+const LABEL_SEARCH_STEP_PX = 6;
+const LABEL_SEARCH_STEPS = 16;
+/** Height of a label bitmap, CSS px. */
+const LABEL_H = 16;
 const FONT = '"Inter", "Segoe UI", system-ui, -apple-system, sans-serif';
 const MONO = '"JetBrains Mono", "SFMono-Regular", ui-monospace, Menlo, Consolas, monospace';
+/** Robot labels: an id, the selected robot's id, an odometry error. */
+const ID_FONT = `600 12px ${FONT}`;
+const SELECTED_ID_FONT = `700 12px ${FONT}`;
+const ERR_FONT = `11px ${MONO}`;
 
 const SQRT1_2 = Math.SQRT1_2;
 /** Wheel corners in units of R/√2, wheel order 0..3: front-right, front-left, back-left, back-right. */
@@ -81,6 +100,11 @@ function chassisPath(ctx, half) {
   ctx.closePath();
 }
 
+/** Whether the box (x, y, w, h) and the box `b` share some area (touching edges do not). */
+function overlaps(b, x, y, w, h) {
+  return x < b.x + b.w && b.x < x + w && y < b.y + b.h && b.y < y + h;
+}
+
 function niceStep(target) {
   const pow = 10 ** Math.floor(Math.log10(target));
   for (const m of [1, 2, 5, 10]) if (m * pow >= target) return m * pow;
@@ -98,7 +122,12 @@ export class MapView {
    * @param {import('./store.js').Store} store
    * @param {{onGoal: (id: string, x: number, y: number, heading: number) => void,
    *          onWaypoint?: (id: string, x: number, y: number) => void,
-   *          onInfo: (text: string) => void, readout?: HTMLElement}} hooks
+   *          onInfo: (text: string) => void, readout?: HTMLElement,
+   *          scaleBar?: HTMLElement, footer?: HTMLElement,
+   *          keepClear?: Record<string, HTMLElement>}} hooks
+   *   `scaleBar`: the scale bar element (a label and a bar, sized here); `footer`: the
+   *   overlay row at the bottom of the map (the fitted view keeps the field above it);
+   *   `keepClear`: overlays that robot labels must not cover, by name.
    */
   constructor(canvas, store, hooks) {
     this.canvas = canvas;
@@ -144,12 +173,42 @@ export class MapView {
     this.spriteScale = 0;
     this.spriteDpr = 0;
     this.labels = new Map(); // text bitmaps
+    // The label collision pass (drawLabels): the boxes drawn this frame (reused objects),
+    // and the boxes no label may cover, CSS px in the canvas: the overlays of
+    // hooks.keepClear (measured when they may have moved), and the tick labels and origin
+    // marks (with the static picture).
+    this.labelBoxes = [];
+    this.labelCount = 0;
+    this.overlayRects = [];
+    this.overlaysDirty = true;
+    this.axisRects = [];
+    this.labelFrames = 0;
+    this.scaleBarPx = -1;
+    this.scaleBarText = '';
     this.measureCtx = document.createElement('canvas').getContext('2d');
     /** Layers to draw (all on; handy for profiling from the console). */
     this.layers = { trails: true, goals: true, ghosts: true, robots: true, labels: true };
 
     this.resize();
     new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
+    const overlays = new ResizeObserver(() => {
+      this.overlaysDirty = true;
+      this.dirty = true;
+    });
+    for (const el of Object.values(hooks.keepClear ?? {})) overlays.observe(el);
+    if (hooks.footer) {
+      let footerH = hooks.footer.offsetHeight;
+      new ResizeObserver(() => {
+        this.overlaysDirty = true;
+        this.dirty = true;
+        // The fitted view keeps the field clear of the row (it wraps on a narrow map).
+        const h = hooks.footer.offsetHeight;
+        if (h !== footerH) {
+          footerH = h;
+          if (!this.userMoved) this.fit();
+        }
+      }).observe(hooks.footer);
+    }
     store.on('select', () => {
       this.bgDirty = true;
     });
@@ -192,15 +251,18 @@ export class MapView {
       this.oy = h / 2 + center[1] * this.scale;
     }
     this.staticDirty = true;
+    this.overlaysDirty = true;
   }
 
   fit() {
     const { width_m: fw, height_m: fh } = this.store.field;
-    // Room for the hint (top), tick labels, legend and scale bar (bottom, left).
+    // Room for the hint and the cursor readout (top), the tick labels (left, bottom) and
+    // under them the bottom row of the legend and the scale bar (10 px from the bottom).
     const left = 44;
     const right = 24;
     const top = 60;
-    const bottom = 60;
+    const footerH = this.hooks.footer ? this.hooks.footer.offsetHeight : 26;
+    const bottom = 32 + 10 + footerH;
     const aw = Math.max(1, this.w - left - right);
     const ah = Math.max(1, this.h - top - bottom);
     const s = Math.min(aw / fw, ah / fh);
@@ -420,6 +482,11 @@ export class MapView {
       this.bgAt = now;
       this.bgVersion = version;
     }
+    if (this.overlaysDirty) {
+      this.measureOverlays();
+      this.overlaysDirty = false;
+      this.dirty = true;
+    }
     const flashing = (now < this.store.flashes.activeUntil || this.flashDrawn)
       && now - this.lastDrawAt >= FLASH_FRAME_MS;
     if (!this.dirty && this.lastVersion === version && !flashing) return;
@@ -427,6 +494,40 @@ export class MapView {
     this.dirty = false;
     this.lastDrawAt = now;
     this.draw(now);
+  }
+
+  /** The boxes of the overlays robot labels keep clear of, CSS px in the canvas. */
+  measureOverlays() {
+    this.overlayRects.length = 0;
+    const keep = this.hooks.keepClear;
+    if (!keep) return;
+    const c = this.canvas.getBoundingClientRect();
+    for (const [what, el] of Object.entries(keep)) {
+      const r = el.getBoundingClientRect();
+      if (r.width <= 0 || r.height <= 0) continue;
+      // Whole pixels, outward.
+      const x = Math.floor(r.left - c.left);
+      const y = Math.floor(r.top - c.top);
+      this.overlayRects.push({ what, x, y, w: Math.ceil(r.right - c.left) - x, h: Math.ceil(r.bottom - c.top) - y });
+    }
+  }
+
+  /** The scale bar element: a round length of at least SCALE_BAR_MIN_PX, and its label. */
+  updateScaleBar() {
+    const el = this.hooks.scaleBar;
+    if (!el) return;
+    const len = niceStep(SCALE_BAR_MIN_PX / this.scale);
+    const px = Math.round(len * this.scale);
+    if (px !== this.scaleBarPx) {
+      this.scaleBarPx = px;
+      el.style.setProperty('--bar', `${px}px`);
+      el.dataset.metres = String(len);
+    }
+    const text = fmtMetres(len);
+    if (text !== this.scaleBarText) {
+      this.scaleBarText = text;
+      el.firstElementChild.textContent = text;
+    }
   }
 
   /** The worker that draws the background layer, or null where the browser has none. */
@@ -533,16 +634,30 @@ export class MapView {
     ctx.textAlign = 'center';
     ctx.textBaseline = 'top';
     const [, by] = this.toScreen(0, 0);
+    // Their boxes (on screen) are kept clear of robot labels, as are the origin marks.
+    const marks = [];
+    const mark = (what, x0, y0, x1, y1) => {
+      const x = Math.floor(x0);
+      const y = Math.floor(y0);
+      if (x1 > 0 && y1 > 0 && x0 < w && y0 < h) marks.push({ what, x, y, w: Math.ceil(x1) - x, h: Math.ceil(y1) - y });
+    };
     for (let x = 0; x <= f.width_m + 1e-9; x += labelStep) {
-      ctx.fillText(x.toFixed(labelStep < 1 ? 1 : 0), this.ox + x * scale, by + 6);
+      const text = x.toFixed(labelStep < 1 ? 1 : 0);
+      const tx = this.ox + x * scale;
+      ctx.fillText(text, tx, by + 6);
+      const half = ctx.measureText(text).width / 2 + 1;
+      mark(x === 0 ? 'origin-tick' : 'tick', tx - half, by + 5, tx + half, by + 19);
     }
     ctx.textAlign = 'right';
     ctx.textBaseline = 'middle';
     for (let y = labelStep; y <= f.height_m + 1e-9; y += labelStep) {
-      ctx.fillText(y.toFixed(labelStep < 1 ? 1 : 0), this.ox - 7, this.oy - y * scale);
+      const text = y.toFixed(labelStep < 1 ? 1 : 0);
+      const ty = this.oy - y * scale;
+      ctx.fillText(text, this.ox - 7, ty);
+      mark('tick', this.ox - 8 - ctx.measureText(text).width, ty - 7, this.ox - 6, ty + 7);
     }
 
-    // Floor-frame axes at the origin.
+    // Floor-frame axes at the origin; their boxes are kept clear of robot labels.
     const axisLen = Math.max(0.3, 40 / scale);
     this.drawArrow(ctx, 0, 0, axisLen, 0, '#f87171', 'X');
     this.drawArrow(ctx, 0, 0, 0, axisLen, '#4ade80', 'Y');
@@ -551,25 +666,17 @@ export class MapView {
     const [osx, osy] = this.toScreen(0, 0);
     ctx.arc(osx, osy, 2.5, 0, Math.PI * 2);
     ctx.fill();
+    // The arrows (2 px lines, heads 9 px long and ±3.5 px wide) and their labels (11 px,
+    // centred 12 px beyond the tips); the origin dot is in both.
+    const axisPx = axisLen * scale;
+    ctx.font = `600 11px ${FONT}`;
+    const xw = ctx.measureText('+X').width;
+    const yhalf = Math.max(5, ctx.measureText('+Y').width / 2 + 1);
+    mark('origin-x', osx - 4, osy - 7, osx + axisPx + 12 + xw / 2 + 1, osy + 7);
+    mark('origin-y', osx - yhalf, osy - axisPx - 12 - 7, osx + yhalf, osy + 4);
+    this.axisRects = marks;
 
-    // Scale bar, bottom left.
-    const len = niceStep(110 / scale);
-    const px = len * scale;
-    const sx = 16;
-    const sy = h - 18;
-    ctx.strokeStyle = 'rgba(220, 228, 238, 0.85)';
-    ctx.lineWidth = 2;
-    ctx.beginPath();
-    ctx.moveTo(sx, sy - 5);
-    ctx.lineTo(sx, sy);
-    ctx.lineTo(sx + px, sy);
-    ctx.lineTo(sx + px, sy - 5);
-    ctx.stroke();
-    ctx.fillStyle = 'rgba(220, 228, 238, 0.85)';
-    ctx.font = `11px ${MONO}`;
-    ctx.textAlign = 'center';
-    ctx.textBaseline = 'bottom';
-    ctx.fillText(fmtMetres(len), sx + px / 2, sy - 4);
+    this.updateScaleBar();
   }
 
   drawArrow(ctx, x0, y0, x1, y1, color, label) {
@@ -1087,7 +1194,7 @@ export class MapView {
     const m = this.measureCtx;
     m.font = font;
     const w = Math.ceil(m.measureText(text).width) + 4;
-    const h = 16;
+    const h = LABEL_H;
     const canvas = document.createElement('canvas');
     canvas.width = Math.ceil(w * dpr);
     canvas.height = Math.ceil(h * dpr);
@@ -1103,41 +1210,168 @@ export class MapView {
     return sp;
   }
 
-  /** Draws a cached label centred at x, ending at y (dir −1, above) or starting there (dir 1). */
-  drawLabel(ctx, sp, x, y, dir) {
-    const dpr = this.dpr;
-    const top = dir < 0 ? y * dpr - sp.h : y * dpr;
-    ctx.drawImage(sp.canvas, Math.round(x * dpr - sp.w / 2), Math.round(top));
-  }
-
+  /**
+   * The robots' labels, through a collision pass: the id above each robot (else below it)
+   * and the odometry error (Δ) below it (else above it), each drawn only where its box
+   * overlaps no box drawn before it, no overlay of hooks.keepClear (legend, scale bar), no
+   * tick label or origin mark of the axes and no other robot's body, and lies inside the
+   * canvas. The selected robot's labels come first, then the hovered robot's: each looks
+   * for the nearest free spot around its place, so they are drawn (unless the robot is
+   * buried under an overlay). Then, in display order, every other robot's id, then (small
+   * fleets zoomed in, see showErr) their Δ. Where the fleet is dense or zoomed out,
+   * labels thin out instead of piling up. Allocates nothing per robot.
+   */
   drawLabels(ctx, robots, selectedId) {
-    const scale = this.scale;
-    // Error labels for everyone while they fit; always for the selected/hovered robot.
-    const showErr = scale >= 55 && robots.size <= 24;
-    const hoverId = this.hoverId;
+    // Error labels for everyone while they fit (the collision pass drops those that do not
+    // have room); always for the selected and the hovered robot.
+    const showErr = this.scale >= 55 && robots.size <= 24;
+    const hoverId = this.hoverId !== selectedId ? this.hoverId : null;
+    this.labelCount = 0;
+    this.labelFrames++;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
-    const idFont = `600 12px ${FONT}`;
-    const selFont = `700 12px ${FONT}`;
-    const errFont = `11px ${MONO}`;
-    for (const r of robots.values()) {
-      const p = r.pose;
-      if (!p) continue;
-      const sx = this.ox + p.x_m * scale;
-      const sy = this.oy - p.y_m * scale;
-      if (sx < -50 || sy < -50 || sx > this.w + 50 || sy > this.h + 50) continue;
-      const off = r.footprint() * scale + 9;
-      const sel = r.id === selectedId;
-      const sp = sel
-        ? this.label(r.id, selFont, '#e6f0ff')
-        : this.label(r.id, idFont, r.state === 'offline' ? '#7d8895' : '#cdd6e0');
-      this.drawLabel(ctx, sp, sx, sy - off + 1, -1);
-      if (r.truth && (showErr || sel || r.id === hoverId)) {
-        const err = r.odomError();
-        if (Number.isFinite(err)) {
-          this.drawLabel(ctx, this.label(`Δ ${(err * 100).toFixed(1)} cm`, errFont, GHOST_COLOR), sx, sy + off - 1, 1);
-        }
+    for (const id of [selectedId, hoverId]) {
+      const r = id === null ? undefined : robots.get(id);
+      if (!r) continue;
+      this.placeLabel(ctx, r, 'id', true);
+      if (r.truth) this.placeLabel(ctx, r, 'err', true);
+    }
+    const order = this.store.order;
+    for (let pass = 0; pass < (showErr ? 2 : 1); pass++) {
+      const kind = pass === 0 ? 'id' : 'err';
+      for (let i = 0; i < order.length; i++) {
+        const id = order[i];
+        if (id === selectedId || id === hoverId) continue;
+        const r = robots.get(id);
+        if (r && (pass === 0 || r.truth)) this.placeLabel(ctx, r, kind, false);
       }
     }
+  }
+
+  /**
+   * Places and draws one label of robot `r`: its id (`kind` `id`) or its odometry error
+   * (`err`); `search`: look around its place for a free spot (the selected and the hovered
+   * robot). See drawLabels. Returns whether it drew.
+   */
+  placeLabel(ctx, r, kind, search) {
+    const p = r.pose;
+    if (!p) return false;
+    const sx = this.ox + p.x_m * this.scale;
+    const sy = this.oy - p.y_m * this.scale;
+    if (sx < -50 || sy < -50 || sx > this.w + 50 || sy > this.h + 50) return false;
+    let text;
+    let font;
+    let color;
+    if (kind === 'err') {
+      const err = r.odomError();
+      if (!Number.isFinite(err)) return false;
+      text = `Δ ${(err * 100).toFixed(1)} cm`;
+      font = ERR_FONT;
+      color = GHOST_COLOR;
+    } else {
+      text = r.id;
+      const sel = r.id === this.store.selectedId;
+      font = sel ? SELECTED_ID_FONT : ID_FONT;
+      color = sel ? '#e6f0ff' : r.state === 'offline' ? '#7d8895' : '#cdd6e0';
+    }
+    // The bitmap's size (see label()); the bitmap is made only once the label has a place.
+    const dpr = this.dpr;
+    const m = this.measureCtx;
+    m.font = font;
+    const w = Math.ceil((Math.ceil(m.measureText(text).width) + 4) * dpr) / dpr;
+    const h = Math.ceil(LABEL_H * dpr) / dpr;
+    // Its own side (the id above, the Δ below) and the other, clear of the selection halo
+    // (7 px outside the footprint); else, in a dense fleet, 7 px closer, against the
+    // footprint; else beyond the other side (a Δ over the id).
+    const f = r.footprint() * this.scale;
+    const above = sy - f - 8 - h;
+    const below = sy + f + 8;
+    const own = kind === 'id' ? above : below;
+    const other = kind === 'id' ? below : above;
+    const closer = kind === 'id' ? 7 : -7; // toward the robot from its own side
+    const beyond = kind === 'id' ? other + h + 1 : other - h - 1;
+    const left = sx - w / 2;
+    const steps = search ? LABEL_SEARCH_STEPS : 0;
+    // The places: its own side, tight against it, the other side, tight against it, beyond
+    // it (k = 0); then, when searching, the two sides moved by k steps up, right, left and
+    // down, nearest first.
+    for (let k = 0; k <= steps; k++) {
+      const d = k * LABEL_SEARCH_STEP_PX;
+      for (let c = 0; c < (k === 0 ? 5 : 8); c++) {
+        let x = left;
+        let y;
+        if (k === 0) {
+          y = c === 0 ? own : c === 1 ? own + closer : c === 2 ? other : c === 3 ? other - closer : beyond;
+        } else {
+          y = c % 2 === 0 ? own : other;
+          const dir = c >> 1; // 0 up, 1 right, 2 left, 3 down
+          if (dir === 0) y -= d;
+          else if (dir === 1) x += d;
+          else if (dir === 2) x -= d;
+          else y += d;
+        }
+        // Whole device pixels: the box is exactly where the bitmap lands.
+        const bx = Math.round(x * dpr) / dpr;
+        const by = Math.round(y * dpr) / dpr;
+        if (!this.labelFits(r, search, bx, by, w, h)) continue;
+        ctx.drawImage(this.label(text, font, color).canvas, Math.round(bx * dpr), Math.round(by * dpr));
+        this.recordLabel(r.id, kind, bx, by, w, h);
+        return true;
+      }
+    }
+    return false;
+  }
+
+  /** Whether a label box of robot `r` at (x, y), w × h CSS px, is free (see drawLabels);
+   * `search`: the label of the selected or hovered robot. */
+  labelFits(r, search, x, y, w, h) {
+    if (x < 0 || y < 0 || x + w > this.w || y + h > this.h) return false;
+    for (const b of this.overlayRects) if (overlaps(b, x, y, w, h)) return false;
+    for (const b of this.axisRects) if (overlaps(b, x, y, w, h)) return false;
+    const boxes = this.labelBoxes;
+    for (let i = 0; i < this.labelCount; i++) if (overlaps(boxes[i], x, y, w, h)) return false;
+    // Bodies (the square inside each footprint): a label keeps off the other robots, so
+    // that it cannot be taken for theirs; one moved by the search (the selected or hovered
+    // robot's, highlighted) keeps off its own robot instead.
+    const { ox, oy, scale } = this;
+    for (const o of this.store.robots.values()) {
+      if (!o.pose || (o === r) !== search) continue;
+      const half = o.footprint() * scale * SQRT1_2;
+      const cx = ox + o.pose.x_m * scale;
+      const cy = oy - o.pose.y_m * scale;
+      if (x < cx + half && cx - half < x + w && y < cy + half && cy - half < y + h) return false;
+    }
+    return true;
+  }
+
+  recordLabel(id, kind, x, y, w, h) {
+    let b = this.labelBoxes[this.labelCount];
+    if (!b) {
+      b = { id: '', kind: '', x: 0, y: 0, w: 0, h: 0 };
+      this.labelBoxes.push(b);
+    }
+    b.id = id;
+    b.kind = kind;
+    b.x = x;
+    b.y = y;
+    b.w = w;
+    b.h = h;
+    this.labelCount++;
+  }
+
+  /**
+   * What the last frame's labels look like, for the browser test: the label boxes drawn
+   * (`id`, `kind` `id` or `err`, `x`, `y`, `w`, `h`, CSS px in the canvas), the boxes they
+   * keep clear of (`keepClear`, by `what`: `legend` and `scale`, the overlays; `tick`,
+   * `origin-tick`, `origin-x`, `origin-y`, the axes' marks on screen), and `frame`, the
+   * number of label passes drawn so far.
+   */
+  labelLayout() {
+    const copy = (b) => ({ ...b });
+    return {
+      frame: this.labelFrames,
+      labels: this.labelBoxes.slice(0, this.labelCount).map(copy),
+      keepClear: [...this.overlayRects.map(copy), ...this.axisRects.map(copy)],
+    };
   }
 
   drawTarget(ctx, x, y, heading, color, strong) {

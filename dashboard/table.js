@@ -1,5 +1,8 @@
 // The robot table: one <tr data-robot-id> per robot, keyed by id, cells updated in place
 // (textContent only when it changed). Called at most ~10 Hz by the app loop.
+// Cells hold compact texts of bounded length, so that the fixed columns fit a laptop's
+// side panel (1400 px wide window) without clipping or scrolling; the long forms (goal
+// reasons, state with its age in words, which e-stops) are in the cells' tooltips.
 
 import { goalIsActive, wrapAngle } from './store.js';
 
@@ -28,6 +31,24 @@ export function fmtAge(ms) {
   return `${Math.floor(s / 86400)} d ago`;
 }
 
+/** Compact age for a table cell: `3s`, `12m`, `5h`, `2d`. */
+export function fmtAgeShort(ms) {
+  if (!Number.isFinite(ms)) return '';
+  const s = Math.max(0, ms / 1000);
+  if (s < 60) return `${Math.floor(s)}s`;
+  if (s < 3600) return `${Math.floor(s / 60)}m`;
+  if (s < 86400) return `${Math.floor(s / 3600)}h`;
+  return `${Math.floor(s / 86400)}d`;
+}
+
+/** The state cell: `online`, or `stale 3s` / `offline 12m` (since last seen). */
+export function stateShort(r, serverNow) {
+  if (r.state === 'online') return 'online';
+  const age = r.lastSeenMs === null ? NaN : serverNow - r.lastSeenMs;
+  const short = fmtAgeShort(age);
+  return short ? `${r.state} ${short}` : r.state;
+}
+
 export function stateText(r, serverNow) {
   if (r.state === 'online') return 'online';
   const age = r.lastSeenMs === null ? NaN : serverNow - r.lastSeenMs;
@@ -46,6 +67,19 @@ export function goalText(goal, withDistance = false) {
 /** The avoidance cell: `held back` while collision avoidance holds the robot back. */
 export function avoidText(r) {
   return r.heldBack ? 'held back' : 'clear';
+}
+
+/** The e-stop cell: `off`, `fleet`, `robot` or `both` (see estopText). */
+export function estopShort(status) {
+  const text = estopText(status);
+  return text === 'fleet+robot' ? 'both' : text;
+}
+
+/** The odometry error cell, cm: one decimal below 100 cm, whole centimetres above. */
+export function fmtOdomCm(errM) {
+  if (!Number.isFinite(errM)) return DASH;
+  const cm = errM * 100;
+  return cm < 99.95 ? cm.toFixed(1) : cm.toFixed(0);
 }
 
 export function estopText(status) {
@@ -94,7 +128,7 @@ export class RobotTable {
       tr.appendChild(td);
       cells[col] = td;
     }
-    const row = { tr, cells, values: {}, classes: {}, rowClass: '' };
+    const row = { tr, cells, values: {}, classes: {}, titles: {}, rowClass: '' };
     this.rows.set(id, row);
     return row;
   }
@@ -146,7 +180,7 @@ export class RobotTable {
     }
   }
 
-  set(row, col, text, cls) {
+  set(row, col, text, cls, title) {
     if (row.values[col] !== text) {
       row.values[col] = text;
       row.cells[col].textContent = text;
@@ -154,6 +188,10 @@ export class RobotTable {
     if (cls !== undefined && row.classes[col] !== cls) {
       row.classes[col] = cls;
       row.cells[col].className = `c-${col}${cls ? ` ${cls}` : ''}`;
+    }
+    if (title !== undefined && row.titles[col] !== title) {
+      row.titles[col] = title;
+      row.cells[col].title = title;
     }
   }
 
@@ -200,23 +238,21 @@ export class RobotTable {
       row.tr.classList.add(...rowClass.split(' '));
       row.rowClass = rowClass;
     }
-    this.set(row, 'id', id);
+    this.set(row, 'id', id, undefined, id);
     this.set(row, 'x', p ? fmtNum(p.x_m, 2) : DASH);
     this.set(row, 'y', p ? fmtNum(p.y_m, 2) : DASH);
     this.set(row, 'heading', p ? fmtDeg(p.heading_rad) : DASH);
     this.set(row, 'speed', fmtNum(r.speed(), 2));
-    this.set(row, 'state', stateText(r, serverNow), `pill s-${r.state}`);
+    this.set(row, 'state', stateShort(r, serverNow), `pill s-${r.state}`, stateText(r, serverNow));
     const goal = r.goal;
-    const gt = goalText(goal);
-    this.set(row, 'goal', gt, goal ? `g-${goal.state}` : '');
-    if (row.cells.goal.title !== gt) row.cells.goal.title = goal ? gt : '';
+    // The state only; with its reason in the tooltip.
+    this.set(row, 'goal', goal ? goal.state : DASH, goal ? `g-${goal.state}` : '', goal ? goalText(goal) : '');
     this.set(row, 'avoid', avoidText(r), r.heldBack ? 'held' : '');
     this.set(row, 'contacts', String(r.contacts), r.contacts > 0 ? 'hit' : '');
     this.set(row, 'slip', st ? (st.slip_detected ? 'slip' : 'ok') : DASH, st && st.slip_detected ? 'bad' : '');
     this.set(row, 'watchdog', st ? st.watchdog : DASH, st ? `wd-${st.watchdog}` : '');
     const es = estopText(st);
-    this.set(row, 'estop', es, es !== 'off' && es !== DASH ? 'bad' : '');
-    const err = r.odomError();
-    this.set(row, 'odom', Number.isFinite(err) ? (err * 100).toFixed(1) : DASH);
+    this.set(row, 'estop', estopShort(st), es !== 'off' && es !== DASH ? 'bad' : '', es === 'fleet+robot' ? 'fleet and robot e-stops latched' : '');
+    this.set(row, 'odom', fmtOdomCm(r.odomError()));
   }
 }

@@ -37,6 +37,18 @@
 //!   form sets the pose: `GET /api/robots/r0` reports it within 1 mm while the ground truth
 //!   stays.
 //!
+//! - [`dashboard_fits_a_laptop_screen_with_60_robots`]: 60 robots (on the smallest field
+//!   their start grid fits) in a 1400 × 900 window. The map's legend and scale bar do not
+//!   overlap (their elements' boxes), and the scale bar is to scale; the robot table fits
+//!   its panel with no sideways scroll and no header or cell clipped (`scrollWidth` against
+//!   `clientWidth`, with an offline robot and a canceled goal among the rows) and every
+//!   header has a tooltip. The robot labels the map drew (its `labelLayout()`: the boxes
+//!   of the label bitmaps, as drawn) never overlap one another, the legend (its element),
+//!   the scale bar or the axis origin marks, and the selected robot's always are drawn: at
+//!   the fitted view (every robot's id drawn), zoomed out until they cannot all fit (some
+//!   are left out), and with the selected robot's pose reset to near (0, 0), on the origin.
+//!   It saves screenshots to `tests/artifacts/dashboard-60-robots*.png`.
+//!
 //! Without Chromium the tests print one `SKIPPED` line and pass, except when `CI` is set
 //! (see [`tests::browser::browser_available`]).
 
@@ -126,9 +138,39 @@ async fn dashboard_runs_missions_and_sets_poses() -> anyhow::Result<()> {
     dashboard.finish(outcome).await
 }
 
+/// The window of the layout test: the 1400 × 900 laptop screen of the issue's screenshots.
+const LAPTOP: Viewport = Viewport { width_px: 1400, height_px: 900 };
+/// Robots of the layout test.
+const CROWD: usize = 60;
+
+#[tokio::test(flavor = "multi_thread")]
+async fn dashboard_fits_a_laptop_screen_with_60_robots() -> anyhow::Result<()> {
+    // The smallest field the start grid fits (4.86 m: 8 × 8 places 0.6 m apart), so that
+    // the robots stand as close as a fleet's start grid puts them; one client session for
+    // all of them, as `fleet sim` runs them.
+    let footprint_m = RobotConfig::default().footprint_radius_m;
+    let options = FleetOptions {
+        field_m: Some(sim_agent::start::fitting_field_m(CROWD, footprint_m)),
+        shared_robot_session: true,
+        ..FleetOptions::default()
+    };
+    let Some(mut dashboard) = Dashboard::open_with(
+        "dashboard_fits_a_laptop_screen_with_60_robots",
+        CROWD,
+        LAPTOP,
+        options,
+    )
+    .await?
+    else {
+        return Ok(());
+    };
+    let outcome = crowd(&mut dashboard).await;
+    dashboard.finish(outcome).await
+}
+
 async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     dashboard.load().await?;
-    let Dashboard { fleet, browser, started } = dashboard;
+    let Dashboard { fleet, browser, started, .. } = dashboard;
     check_eq("#estop-state", browser.text("#estop-state").await?, Some("released".into()))?;
     check_eq("#selected-robot", browser.text("#selected-robot").await?, Some("none".into()))?;
     assert_clean_log(browser.log().await?, "after the page loaded")?;
@@ -318,7 +360,7 @@ async fn controls(dashboard: &mut Dashboard) -> anyhow::Result<()> {
 
 async fn reconnects(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     dashboard.load().await?;
-    let Dashboard { fleet, browser, started } = dashboard;
+    let Dashboard { fleet, browser, started, .. } = dashboard;
     assert_clean_log(browser.log().await?, "after the page loaded")?;
     step(started, "page loaded: connected, 4 rows online, console clean");
 
@@ -345,7 +387,7 @@ async fn reconnects(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     let up_at = Instant::now();
     browser.wait_text("#connection", "connected", Duration::from_secs(10)).await?;
     let reconnect_s = up_at.elapsed().as_secs_f64();
-    wait_rows_online(browser).await?;
+    wait_rows_online(browser, N_ROBOTS).await?;
     // The page drives the new coordinator: an e-stop round trip from its buttons.
     browser.click("#estop").await?;
     wait_until_estop(fleet, true).await?;
@@ -638,7 +680,7 @@ const ESCAPE: char = '\u{E00C}';
 
 async fn coordination(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     dashboard.load().await?;
-    let Dashboard { fleet, browser, started } = dashboard;
+    let Dashboard { fleet, browser, started, .. } = dashboard;
     let browser: &Browser = browser;
     assert_clean_log(browser.log().await?, "after the page loaded")?;
     check_eq("the probe", browser.script(MAP_PROBE, Vec::new()).await?, json!(true))?;
@@ -969,7 +1011,7 @@ async fn wait_mission_row(
 
 async fn missions(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     dashboard.load().await?;
-    let Dashboard { fleet, browser, started } = dashboard;
+    let Dashboard { fleet, browser, started, .. } = dashboard;
     check_eq("the probe", browser.script(MAP_PROBE, Vec::new()).await?, json!(true))?;
     browser.click(&row("r0")).await?;
     browser.wait_text("#selected-robot", "r0", Duration::from_secs(2)).await?;
@@ -1211,6 +1253,387 @@ async fn missions(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The robot of the crowd whose labels the test follows at the fitted and the zoomed-out
+/// view: on the second row of the start grid, with neighbours on every side.
+const CROWD_SELECTED: &str = "r12";
+/// Where the layout test resets r0's pose: on the axis origin marks, by the legend.
+const NEAR_ORIGIN_M: (f64, f64) = (0.05, 0.05);
+/// Half the side of the square around the floor origin's pixel that no label may cover, px.
+const ORIGIN_CLEAR_PX: f64 = 8.0;
+
+async fn crowd(dashboard: &mut Dashboard) -> anyhow::Result<()> {
+    dashboard.load().await?;
+    let Dashboard { fleet, browser, started, .. } = dashboard;
+    let browser: &Browser = browser;
+    assert_clean_log(browser.log().await?, "after the page loaded")?;
+    let window =
+        browser.script("return [window.innerWidth, window.innerHeight];", Vec::new()).await?;
+    check_eq("the window's inner size", window, json!([LAPTOP.width_px, LAPTOP.height_px]))?;
+    let footer = check_footer(browser, "at the fitted view").await?;
+    step(started, &format!("map footer at the fitted view: {footer}"));
+
+    // ---- the robot table: no sideways scroll, no header or cell clipped ----------------
+    // Among the rows, the longest texts the fleet can give: an offline robot ("offline
+    // 3s") and a canceled goal.
+    let (offline, canceled) = ("r59", "r58");
+    fleet.kill(offline).await?;
+    let at = fleet.truth(canceled).context("r58 has no truth")?;
+    fleet
+        .api
+        .post_goal(canceled, json!({"x_m": at.x_m, "y_m": at.y_m - 0.05, "heading_rad": 0.0}))
+        .await?;
+    let reply = fleet.api.delete(&format!("/api/robots/{canceled}/goal")).await?;
+    check_eq(&format!("canceling {canceled}'s goal"), reply.status, 200)?;
+    browser
+        .wait_text_where(&cell(offline, "state"), Duration::from_secs(8), "says offline", |t| {
+            t.starts_with("offline ")
+        })
+        .await?;
+    browser
+        .wait_text_where(&cell(canceled, "goal"), Duration::from_secs(3), "says canceled", |t| {
+            t.starts_with("canceled")
+        })
+        .await?;
+    // Every row filled in (the rows out of view are refreshed in turn).
+    browser
+        .wait_script(
+            Duration::from_secs(5),
+            "every cell of the robot table filled in",
+            "return [...document.querySelectorAll('#robot-table tbody td')]
+                 .every((td) => td.textContent !== '');",
+        )
+        .await?;
+    let table = browser
+        .script(
+            "const table = document.getElementById('robot-table');
+             const wrap = table.parentElement;
+             const cells = [...table.querySelectorAll('th, td')];
+             const where = (c) => `${c.closest('tr').getAttribute('data-robot-id') ?? 'header'} ${c.className}`;
+             return {
+                 scroll_width: wrap.scrollWidth,
+                 client_width: wrap.clientWidth,
+                 table_width: table.getBoundingClientRect().width,
+                 cells: cells.length,
+                 clipped: cells.filter((c) => c.scrollWidth > c.clientWidth)
+                     .map((c) => `${where(c)} ${JSON.stringify(c.textContent)}: ${c.scrollWidth} > ${c.clientWidth} px`),
+                 untitled: [...table.tHead.rows[0].cells].filter((th) => !th.title).map((th) => th.textContent),
+             };",
+            Vec::new(),
+        )
+        .await?;
+    let number = |key: &str| table[key].as_f64().with_context(|| format!("{key}: {table}"));
+    let (scroll_width, client_width) = (number("scroll_width")?, number("client_width")?);
+    anyhow::ensure!(
+        scroll_width <= client_width,
+        "the robot table scrolls sideways at {}×{}: {scroll_width} px of content in a \
+         {client_width} px panel (table {} px)",
+        LAPTOP.width_px,
+        LAPTOP.height_px,
+        number("table_width")?
+    );
+    check_eq(
+        "header and body cells of the robot table",
+        number("cells")?,
+        13.0 * (CROWD + 1) as f64,
+    )?;
+    check_eq("clipped cells of the robot table", table["clipped"].clone(), json!([]))?;
+    check_eq("table headers without a tooltip", table["untitled"].clone(), json!([]))?;
+    step(
+        started,
+        &format!(
+            "robot table: {scroll_width} px in {client_width} px, none of {} cells clipped \
+             ({offline} offline, {canceled}'s goal canceled)",
+            number("cells")?
+        ),
+    );
+
+    // ---- robot labels at the fitted view: all drawn, none on another --------------------
+    click_row(browser, CROWD_SELECTED).await?;
+    browser.wait_text("#selected-robot", CROWD_SELECTED, Duration::from_secs(2)).await?;
+    let fitted = check_labels(browser, "at the fitted view", CROWD_SELECTED).await?;
+    check_eq("robots with an id label at the fitted view", fitted.ids, CROWD)?;
+    step(started, &format!("labels at the fitted view: {fitted}"));
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let shot = root.join("artifacts/dashboard-60-robots.png");
+    save_png(&browser.screenshot().await?, &[&shot])?;
+
+    // ---- zoomed out until the labels cannot all fit: thinned, never piled up ------------
+    let before = browser.script("return window.fleetDashboard.map.scale;", Vec::new()).await?;
+    let before = before.as_f64().context("no map scale")?;
+    let centre_m = fleet.field_m() / 2.0;
+    let aim = aim_at(browser, centre_m, centre_m).await?;
+    // exp(−1000 · 0.0015) ≈ 0.22: the robots' 0.6 m spacing shrinks below a label's width.
+    browser.wheel("#map", aim.dx_px, aim.dy_px, 1000).await?;
+    let script = format!("return window.fleetDashboard.map.scale <= 0.3 * {before};");
+    browser.wait_script(Duration::from_secs(3), "the map zoomed out", &script).await?;
+    let far = check_labels(browser, "zoomed out", CROWD_SELECTED).await?;
+    anyhow::ensure!(
+        far.ids < CROWD && far.ids > 0,
+        "zoomed out ({:.1} px/m, robots {:.0} px apart), {} of {CROWD} robots have an id label: \
+         expected the labels that do not fit left out, and some drawn",
+        far.px_per_m,
+        0.6 * far.px_per_m,
+        far.ids
+    );
+    let footer = check_footer(browser, "zoomed out").await?;
+    step(started, &format!("labels zoomed out: {far}; footer {footer}"));
+
+    // ---- a pose near (0, 0): its labels keep off the origin marks and the legend ---------
+    browser.click("#fit-view").await?;
+    let script = format!("return Math.abs(window.fleetDashboard.map.scale - {before}) < 1e-6;");
+    browser.wait_script(Duration::from_secs(3), "the fitted view back", &script).await?;
+    click_row(browser, "r0").await?;
+    browser.wait_text("#selected-robot", "r0", Duration::from_secs(2)).await?;
+    let (x_m, y_m) = NEAR_ORIGIN_M;
+    let body = serde_json::to_vec(&json!({"x_m": x_m, "y_m": y_m, "heading_rad": 0.0}))?;
+    let reply = fleet.api.send(reqwest::Method::PUT, "/api/robots/r0/pose", Some(body)).await?;
+    anyhow::ensure!(reply.status < 300, "PUT /api/robots/r0/pose: {} {}", reply.status, reply.body);
+    let script = format!(
+        "const p = window.fleetDashboard.store.robots.get('r0').pose;
+         return !!p && Math.hypot(p.x_m - {x_m}, p.y_m - {y_m}) < 0.005;"
+    );
+    browser.wait_script(Duration::from_secs(3), "the page has r0 near (0, 0)", &script).await?;
+    let origin = check_labels(browser, "with r0 near (0, 0)", "r0").await?;
+    step(started, &format!("labels with r0 at ({x_m}, {y_m}) m: {origin}"));
+    let shot_origin = root.join("artifacts/dashboard-60-robots-origin.png");
+    save_png(&browser.screenshot().await?, &[&shot_origin])?;
+    step(started, &format!("screenshots: {} and {}", shot.display(), shot_origin.display()));
+
+    assert_clean_log(browser.log().await?, "at the end")?;
+    Ok(())
+}
+
+/// Clicks robot `id`'s row of a long table: scrolled to the middle of the table's panel
+/// first (WebDriver would scroll it to the top, under the table's sticky header).
+async fn click_row(browser: &Browser, id: &str) -> anyhow::Result<()> {
+    browser
+        .script(
+            "document.querySelector(arguments[0]).scrollIntoView({ block: 'center' }); return true;",
+            vec![json!(row(id))],
+        )
+        .await?;
+    browser.click(&row(id)).await
+}
+
+/// A box in the map canvas's CSS pixels, with what it is.
+#[derive(Debug, Clone, PartialEq)]
+struct Bbox {
+    what: String,
+    x: f64,
+    y: f64,
+    w: f64,
+    h: f64,
+}
+
+impl Bbox {
+    fn from_json(value: &Value, what: String) -> anyhow::Result<Bbox> {
+        let number =
+            |key: &str| value[key].as_f64().with_context(|| format!("no {key} in the box {value}"));
+        Ok(Bbox { what, x: number("x")?, y: number("y")?, w: number("w")?, h: number("h")? })
+    }
+
+    /// Whether the two boxes share some area (touching edges do not).
+    fn overlaps(&self, other: &Bbox) -> bool {
+        self.x < other.x + other.w
+            && other.x < self.x + self.w
+            && self.y < other.y + other.h
+            && other.y < self.y + self.h
+    }
+
+    fn is_empty(&self) -> bool {
+        !(self.w > 0.0 && self.h > 0.0)
+    }
+}
+
+impl std::fmt::Display for Bbox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} [{:.1}, {:.1} {:.1}×{:.1}]", self.what, self.x, self.y, self.w, self.h)
+    }
+}
+
+/// The legend and the scale bar (their elements, in the map panel), after the next frame:
+/// both shown, inside the panel, not overlapping, and the bar to scale (the centres of
+/// its end ticks `data-metres` × the map's px/m apart). Returns a summary.
+async fn check_footer(browser: &Browser, when: &str) -> anyhow::Result<String> {
+    let seen = browser
+        .script(
+            "return new Promise((resolve) => requestAnimationFrame(() => requestAnimationFrame(() => {
+                 const panel = document.querySelector('.map-panel').getBoundingClientRect();
+                 const rel = (el) => { const r = el.getBoundingClientRect();
+                     return { x: r.left - panel.left, y: r.top - panel.top, w: r.width, h: r.height }; };
+                 const scale = document.getElementById('map-scale');
+                 resolve({ legend: rel(document.getElementById('map-legend')), scale: rel(scale),
+                           bar: scale.querySelector('.map-scale-bar').getBoundingClientRect().width,
+                           metres: Number(scale.dataset.metres), label: scale.textContent,
+                           px_per_m: window.fleetDashboard.map.scale,
+                           panel: { x: 0, y: 0, w: panel.width, h: panel.height } });
+             })));",
+            Vec::new(),
+        )
+        .await?;
+    let legend = Bbox::from_json(&seen["legend"], "legend".into())?;
+    let scale = Bbox::from_json(&seen["scale"], "scale bar".into())?;
+    let panel = Bbox::from_json(&seen["panel"], "map panel".into())?;
+    for part in [&legend, &scale] {
+        anyhow::ensure!(!part.is_empty(), "{when}: the {} is not shown: {part}", part.what);
+        anyhow::ensure!(
+            part.x >= panel.x
+                && part.y >= panel.y
+                && part.x + part.w <= panel.x + panel.w
+                && part.y + part.h <= panel.y + panel.h,
+            "{when}: the {} sticks out of the map panel: {part} in {panel}",
+            part.what
+        );
+    }
+    anyhow::ensure!(
+        !legend.overlaps(&scale),
+        "{when}: the legend {legend} covers the scale bar {scale}"
+    );
+    let number = |key: &str| seen[key].as_f64().with_context(|| format!("{key}: {seen}"));
+    let (bar_px, metres, px_per_m) = (number("bar")?, number("metres")?, number("px_per_m")?);
+    // The bar's two 2 px end ticks are its borders: their centres are 2 px less apart.
+    let drawn_px = bar_px - 2.0;
+    anyhow::ensure!(
+        (drawn_px - metres * px_per_m).abs() <= 1.0,
+        "{when}: the scale bar says {metres} m ({:?}) over {drawn_px} px; at {px_per_m:.2} px/m \
+         that is {:.1} px",
+        seen["label"],
+        metres * px_per_m
+    );
+    Ok(format!("{legend}, {scale} ({metres} m = {drawn_px} px)"))
+}
+
+/// What [`check_labels`] found.
+#[derive(Debug, Clone, Copy)]
+struct LabelCounts {
+    /// Robots with their id drawn.
+    ids: usize,
+    /// Robots with their odometry error (Δ) drawn.
+    errs: usize,
+    /// The map's zoom, px per m.
+    px_per_m: f64,
+}
+
+impl std::fmt::Display for LabelCounts {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} ids and {} Δ drawn at {:.1} px/m, none overlapping",
+            self.ids, self.errs, self.px_per_m
+        )
+    }
+}
+
+/// Reads the labels the map drew in its last frame (after the next two), and fails if any
+/// two overlap, if one covers the legend or the scale bar (their elements' boxes, read here),
+/// an axis origin mark (the map's boxes of the arrows and the origin's tick label) or the
+/// square of ±[`ORIGIN_CLEAR_PX`] around the floor origin's pixel, or sticks out of the
+/// canvas, or if robot `selected` has no id label or (it has a ground truth) no Δ label.
+async fn check_labels(
+    browser: &Browser,
+    when: &str,
+    selected: &str,
+) -> anyhow::Result<LabelCounts> {
+    let seen = browser
+        .script(
+            "return new Promise((resolve) => requestAnimationFrame(() => requestAnimationFrame(() => {
+                 const map = window.fleetDashboard.map;
+                 const c = map.canvas.getBoundingClientRect();
+                 const rel = (el) => { const r = el.getBoundingClientRect();
+                     return { x: r.left - c.left, y: r.top - c.top, w: r.width, h: r.height }; };
+                 const [ox, oy] = map.toScreen(0, 0);
+                 resolve({ ...map.labelLayout(), legend: rel(document.getElementById('map-legend')),
+                           scale: rel(document.getElementById('map-scale')), origin: [ox, oy],
+                           canvas: { x: 0, y: 0, w: c.width, h: c.height }, px_per_m: map.scale });
+             })));",
+            Vec::new(),
+        )
+        .await?;
+    let mut labels = Vec::new();
+    for label in seen["labels"].as_array().with_context(|| format!("no labels: {seen}"))? {
+        let what = format!(
+            "{} {}",
+            label["id"].as_str().unwrap_or("?"),
+            if label["kind"] == "err" { "Δ" } else { "id" }
+        );
+        labels.push(Bbox::from_json(label, what)?);
+    }
+    let mut clear = vec![
+        Bbox::from_json(&seen["legend"], "the legend".into())?,
+        Bbox::from_json(&seen["scale"], "the scale bar".into())?,
+    ];
+    let (ox, oy) = (
+        seen["origin"][0].as_f64().context("no origin")?,
+        seen["origin"][1].as_f64().context("no origin")?,
+    );
+    clear.push(Bbox {
+        what: "the floor origin".into(),
+        x: ox - ORIGIN_CLEAR_PX,
+        y: oy - ORIGIN_CLEAR_PX,
+        w: 2.0 * ORIGIN_CLEAR_PX,
+        h: 2.0 * ORIGIN_CLEAR_PX,
+    });
+    let mut origin_marks = 0;
+    for mark in seen["keepClear"].as_array().context("no keepClear")? {
+        let what = mark["what"].as_str().unwrap_or_default();
+        if what.starts_with("origin") {
+            origin_marks += 1;
+            clear.push(Bbox::from_json(mark, format!("the axis mark {what}"))?);
+        }
+    }
+    // The origin marks are on screen at every view the test takes (the field fits).
+    check_eq(&format!("{when}: origin marks the map keeps clear"), origin_marks, 3)?;
+    let canvas = Bbox::from_json(&seen["canvas"], "the canvas".into())?;
+
+    let mut faults = Vec::new();
+    for (i, a) in labels.iter().enumerate() {
+        for b in &labels[i + 1..] {
+            if a.overlaps(b) {
+                faults.push(format!("{a} overlaps {b}"));
+            }
+        }
+        for b in &clear {
+            if a.overlaps(b) {
+                faults.push(format!("{a} covers {b}"));
+            }
+        }
+        if a.x < 0.0 || a.y < 0.0 || a.x + a.w > canvas.w || a.y + a.h > canvas.h {
+            faults.push(format!("{a} sticks out of the canvas {canvas}"));
+        }
+    }
+    let shown = faults.len().min(12);
+    anyhow::ensure!(
+        faults.is_empty(),
+        "{when}: {} faults among {} labels, e.g.\n{}",
+        faults.len(),
+        labels.len(),
+        faults[..shown].join("\n")
+    );
+    let count = |kind: &str| labels.iter().filter(|l| l.what.ends_with(kind)).count();
+    let has = |what: String| labels.iter().any(|l| l.what == what);
+    anyhow::ensure!(
+        has(format!("{selected} id")),
+        "{when}: the selected robot {selected} has no id label"
+    );
+    let truth = browser
+        .script(
+            "return !!window.fleetDashboard.store.robots.get(arguments[0])?.truth;",
+            vec![json!(selected)],
+        )
+        .await?;
+    if truth == json!(true) {
+        anyhow::ensure!(
+            has(format!("{selected} Δ")),
+            "{when}: the selected robot {selected} has no Δ label"
+        );
+    }
+    Ok(LabelCounts {
+        ids: count(" id"),
+        errs: count(" Δ"),
+        px_per_m: seen["px_per_m"].as_f64().unwrap_or(f64::NAN),
+    })
+}
+
 /// The centre of the test field, m.
 const FIELD_CENTRE_M: f64 = tests::fleet::FIELD_M / 2.0;
 
@@ -1219,17 +1642,30 @@ struct Dashboard {
     fleet: TestFleet,
     browser: Browser,
     started: Instant,
+    /// Robots in the fleet, `r0 … r{n−1}`.
+    n_robots: usize,
 }
 
 impl Dashboard {
-    /// Starts the fleet and the browser; `None` when the browser is missing (skip).
+    /// Starts the fleet of [`N_ROBOTS`] and the browser at [`VIEWPORT`]; `None` when the
+    /// browser is missing (skip).
     async fn open(test_name: &str, options: FleetOptions) -> anyhow::Result<Option<Dashboard>> {
+        Self::open_with(test_name, N_ROBOTS, VIEWPORT, options).await
+    }
+
+    /// As [`Dashboard::open`] with `n_robots` robots and a window of `viewport`.
+    async fn open_with(
+        test_name: &str,
+        n_robots: usize,
+        viewport: Viewport,
+        options: FleetOptions,
+    ) -> anyhow::Result<Option<Dashboard>> {
         if !browser_available(test_name)? {
             return Ok(None);
         }
         let started = Instant::now();
-        let fleet = TestFleet::start_with(N_ROBOTS, options).await?;
-        let browser = match Browser::launch(VIEWPORT).await {
+        let fleet = TestFleet::start_with(n_robots, options).await?;
+        let browser = match Browser::launch(viewport).await {
             Ok(browser) => browser,
             Err(error) => {
                 return Err(match fleet.stop().await {
@@ -1240,8 +1676,8 @@ impl Dashboard {
                 });
             }
         };
-        step(&started, &format!("fleet of {N_ROBOTS} and Chromium started"));
-        Ok(Some(Dashboard { fleet, browser, started }))
+        step(&started, &format!("fleet of {n_robots} and Chromium started"));
+        Ok(Some(Dashboard { fleet, browser, started, n_robots }))
     }
 
     /// Opens the page and waits until it is connected and shows every robot online.
@@ -1249,7 +1685,7 @@ impl Dashboard {
         let url = format!("http://{}/", self.fleet.http_addr);
         self.browser.goto(&url).await?;
         self.browser.wait_text("#connection", "connected", Duration::from_secs(10)).await?;
-        wait_rows_online(&self.browser).await?;
+        wait_rows_online(&self.browser, self.n_robots).await?;
         let ids = self
             .browser
             .script(
@@ -1258,11 +1694,12 @@ impl Dashboard {
                 vec![json!(ROWS)],
             )
             .await?;
-        check_eq("the rows' robot ids", ids, json!(["r0", "r1", "r2", "r3"]))?;
+        let expected: Vec<String> = (0..self.n_robots).map(|idx| format!("r{idx}")).collect();
+        check_eq("the rows' robot ids", ids, json!(expected))?;
         check_eq(
             "elements with data-robot-id",
             self.browser.count("[data-robot-id]").await?,
-            N_ROBOTS,
+            self.n_robots,
         )?;
         Ok(())
     }
@@ -1351,13 +1788,13 @@ fn parse_readout(text: &str) -> anyhow::Result<(f64, f64)> {
     }
 }
 
-async fn wait_rows_online(browser: &Browser) -> anyhow::Result<()> {
+async fn wait_rows_online(browser: &Browser, n_robots: usize) -> anyhow::Result<()> {
     let script = format!(
         "const rows = document.querySelectorAll('{ROWS}');
-         return rows.length === {N_ROBOTS}
+         return rows.length === {n_robots}
              && [...rows].every((tr) => tr.querySelector('.c-state').textContent === 'online');"
     );
-    let what = format!("{N_ROBOTS} robot rows, all online");
+    let what = format!("{n_robots} robot rows, all online");
     browser.wait_script(Duration::from_secs(5), &what, &script).await.map(drop)
 }
 
