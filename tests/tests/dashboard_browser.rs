@@ -718,9 +718,12 @@ async fn coordination(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     browser.click("#fit-view").await?;
     step(started, &format!("footprints to scale: {}", report.join(", ")));
 
-    // ---- teleop straight at a parked robot: held back by avoidance --------------------------
-    // r0 and r2 start 0.68 m apart on the same x, r2 in front of r0 (+Y, heading 0).
+    // ---- teleop straight at a robot that stays put: held back by avoidance -----------------
+    // r0 and r2 start 0.68 m apart on the same x, r2 in front of r0 (+Y, heading 0). r2 is
+    // held where it stands (idle robots otherwise make way), so r0 drives up to it.
     let (driven, parked) = ("r0", "r2");
+    let released = fleet.api.delete(&format!("/api/robots/{parked}/parking")).await?;
+    check_eq("holding r2 where it stands", released.status, 200)?;
     let driven_at = page_pose(browser, driven).await?;
     check_eq(
         "the held-back ring before teleop",
@@ -1187,7 +1190,28 @@ async fn missions(dashboard: &mut Dashboard) -> anyhow::Result<()> {
         fleet.status("r0").is_some_and(|status| motors_off(&status))
     })
     .await?;
-    let (target_x, target_y, target_deg) = (still.x_m + 0.3, still.y_m + 0.2, 30.0_f64);
+    // A pose a little off, clear of every other robot (a reset onto one is refused) and of
+    // the wall.
+    let others: Vec<[f64; 2]> = fleet
+        .api
+        .robots()
+        .await?
+        .into_iter()
+        .filter(|view| view.robot_id.as_str() != "r0")
+        .filter_map(|view| view.pose.map(|pose| [pose.x_m, pose.y_m]))
+        .collect();
+    let field_m = fleet.field_m();
+    let (target_x, target_y) =
+        [(0.3, 0.2), (-0.3, 0.2), (0.3, -0.2), (-0.3, -0.2), (0.2, 0.3), (-0.2, -0.3)]
+            .into_iter()
+            .map(|(dx, dy)| (still.x_m + dx, still.y_m + dy))
+            .find(|&(x, y)| {
+                (0.3..field_m - 0.3).contains(&x)
+                    && (0.3..field_m - 0.3).contains(&y)
+                    && others.iter().all(|other| (other[0] - x).hypot(other[1] - y) >= 0.6)
+            })
+            .context("a pose near r0 clear of the others")?;
+    let target_deg = 30.0_f64;
     browser
         .script(
             "const [x, y, h] = arguments;
@@ -1256,8 +1280,9 @@ async fn missions(dashboard: &mut Dashboard) -> anyhow::Result<()> {
 /// The robot of the crowd whose labels the test follows at the fitted and the zoomed-out
 /// view: on the second row of the start grid, with neighbours on every side.
 const CROWD_SELECTED: &str = "r12";
-/// Where the layout test resets r0's pose: on the axis origin marks, by the legend.
-const NEAR_ORIGIN_M: (f64, f64) = (0.05, 0.05);
+/// Where the layout test resets r0's pose: as near the axis origin marks (and the legend) as a
+/// pose reset may put it, its footprint (0.23 m) just inside the walls.
+const NEAR_ORIGIN_M: (f64, f64) = (0.235, 0.235);
 /// Half the side of the square around the floor origin's pixel that no label may cover, px.
 const ORIGIN_CLEAR_PX: f64 = 8.0;
 
