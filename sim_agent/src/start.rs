@@ -46,6 +46,14 @@ pub struct StartError {
     pub needed_m: f64,
 }
 
+impl StartError {
+    /// `n` robots of `footprint_radius_m` on a `width_m` × `height_m` field, the field they
+    /// need still to be named.
+    fn of(n: usize, footprint_radius_m: f64, width_m: f64, height_m: f64) -> Self {
+        Self { n, footprint_radius_m, width_m, height_m, needed_m: f64::NAN }
+    }
+}
+
 /// `n` start poses on the field, row by row from the lower left, heading 0, for robots whose
 /// footprints have radius `footprint_radius_m`; see the module docs.
 pub fn start_poses(
@@ -62,11 +70,8 @@ pub fn start_poses(
     let usable_width_m = field_width_m - 2.0 * margin_m;
     let usable_height_m = field_height_m - 2.0 * margin_m;
     let error = || StartError {
-        n,
-        footprint_radius_m,
-        width_m: field_width_m,
-        height_m: field_height_m,
         needed_m: fitting_field_m(n, footprint_radius_m),
+        ..StartError::of(n, footprint_radius_m, field_width_m, field_height_m)
     };
     if !(usable_width_m.is_finite() && usable_height_m.is_finite())
         || usable_width_m < 0.0
@@ -106,11 +111,8 @@ pub fn spread_poses(
         return Ok(Vec::new());
     }
     let error = || StartError {
-        n,
-        footprint_radius_m,
-        width_m: field_width_m,
-        height_m: field_height_m,
         needed_m: spread_field_m(n, footprint_radius_m),
+        ..StartError::of(n, footprint_radius_m, field_width_m, field_height_m)
     };
     if !(field_width_m > 0.0 && field_height_m > 0.0 && field_width_m.is_finite())
         || !field_height_m.is_finite()

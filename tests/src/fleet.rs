@@ -324,7 +324,7 @@ impl TestFleet {
 }
 
 /// Polls the API through `probe` every 20 ms until it yields a value, for at most `timeout`.
-async fn poll_api<T, F, Fut>(timeout: Duration, what: String, mut probe: F) -> anyhow::Result<T>
+pub async fn poll_api<T, F, Fut>(timeout: Duration, what: String, mut probe: F) -> anyhow::Result<T>
 where
     F: FnMut() -> Fut,
     Fut: std::future::Future<Output = anyhow::Result<Option<T>>>,
@@ -399,6 +399,11 @@ impl Api {
     /// `POST path` with JSON.
     pub async fn post(&self, path: &str, body: &Value) -> anyhow::Result<Reply> {
         self.send(reqwest::Method::POST, path, Some(serde_json::to_vec(body)?)).await
+    }
+
+    /// `PUT path` with JSON.
+    pub async fn put(&self, path: &str, body: &Value) -> anyhow::Result<Reply> {
+        self.send(reqwest::Method::PUT, path, Some(serde_json::to_vec(body)?)).await
     }
 
     /// `DELETE path`.

@@ -19,28 +19,9 @@ use anyhow::Context;
 use futures::{SinkExt, StreamExt};
 use proto::GoalState;
 use serde_json::{Value, json};
-use tests::fleet::{Api, FleetOptions, TestFleet};
+use tests::fleet::{Api, FleetOptions, TestFleet, poll_api};
 use tests::process::{FleetProcess, fleet_binary, free_http_addr, wait_view};
 use tokio_tungstenite::tungstenite::Message;
-
-/// Polls `probe` every 50 ms until it gives a value or `timeout` passes.
-async fn wait_for<T>(
-    timeout: Duration,
-    what: &str,
-    mut probe: impl AsyncFnMut() -> anyhow::Result<Option<T>>,
-) -> anyhow::Result<T> {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if let Some(value) = probe().await? {
-            return Ok(value);
-        }
-        anyhow::ensure!(
-            Instant::now() < deadline,
-            "timed out after {timeout:?} waiting for {what}"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
 
 /// The robot ids the coordinator lists.
 async fn listed(api: &Api) -> anyhow::Result<Vec<String>> {
@@ -82,7 +63,7 @@ async fn a_sim_that_cannot_start_leaves_no_phantom_robots_and_the_fleet_still_dr
     }
     // The goal that the phantoms had blocked.
     api.post_goal("r1", json!({"x_m": 0.6, "y_m": 3.0, "heading_rad": 0.0})).await?;
-    let ended = wait_for(Duration::from_secs(30), "r1's goal to end", async || {
+    let ended = poll_api(Duration::from_secs(30), "r1's goal to end".into(), || async {
         let goal = api.goal("r1").await?;
         Ok(goal.state.is_terminal().then_some(goal))
     })
@@ -117,10 +98,7 @@ async fn a_pose_reset_onto_a_robot_or_the_wall_is_refused_and_nothing_moves() ->
         (json!({"x_m": 2.3, "y_m": 1.2, "heading_rad": 0.0}), "pose_overlaps_robot"),
         (json!({"x_m": 0.01, "y_m": 0.01, "heading_rad": 0.0}), "target_in_wall"),
     ] {
-        let reply = fleet
-            .api
-            .send(reqwest::Method::PUT, "/api/robots/r0/pose", Some(serde_json::to_vec(&body)?))
-            .await?;
+        let reply = fleet.api.put("/api/robots/r0/pose", &body).await?;
         anyhow::ensure!(
             reply.status == 409 && reply.body["error"] == expected,
             "{body}: {} {}",
@@ -141,10 +119,7 @@ async fn a_pose_reset_onto_a_robot_or_the_wall_is_refused_and_nothing_moves() ->
     }
     // A reset clear of both is taken.
     let clear = json!({"x_m": 1.0, "y_m": 2.5, "heading_rad": 0.0});
-    let reply = fleet
-        .api
-        .send(reqwest::Method::PUT, "/api/robots/r0/pose", Some(serde_json::to_vec(&clear)?))
-        .await?;
+    let reply = fleet.api.put("/api/robots/r0/pose", &clear).await?;
     anyhow::ensure!(reply.status == 202, "{} {}", reply.status, reply.body);
     fleet.stop().await
 }
@@ -152,7 +127,7 @@ async fn a_pose_reset_onto_a_robot_or_the_wall_is_refused_and_nothing_moves() ->
 #[tokio::test(flavor = "multi_thread")]
 async fn an_idle_robots_own_motions_show_in_its_view_and_stop_on_request() -> anyhow::Result<()> {
     let fleet = TestFleet::start(2).await?;
-    let parked = wait_for(Duration::from_secs(5), "r1 to be parked", async || {
+    let parked = poll_api(Duration::from_secs(5), "r1 to be parked".into(), || async {
         Ok(fleet.api.robot("r1").await?.parked)
     })
     .await?;
@@ -160,7 +135,7 @@ async fn an_idle_robots_own_motions_show_in_its_view_and_stop_on_request() -> an
     // A goal onto r1's spot: r1 makes room, and its view says the coordinator moves it.
     let r1 = fleet.truth("r1").context("r1's truth")?;
     fleet.api.post_goal("r0", json!({"x_m": r1.x_m, "y_m": r1.y_m, "heading_rad": 0.0})).await?;
-    wait_for(Duration::from_secs(5), "r1 to move on its own", async || {
+    poll_api(Duration::from_secs(5), "r1 to move on its own".into(), || async {
         let view = fleet.api.robot("r1").await?;
         Ok(view.parked.filter(|parked| parked.moving))
     })
@@ -206,10 +181,7 @@ async fn huge_headings_and_tolerances_finer_than_a_robot_settles_to_are_refused(
         anyhow::ensure!(reply.status == 422, "{path} {body}: {} {}", reply.status, reply.body);
     }
     let reset = json!({"x_m": 1.0, "y_m": 1.0, "heading_rad": 1e300});
-    let reply = fleet
-        .api
-        .send(reqwest::Method::PUT, "/api/robots/r0/pose", Some(serde_json::to_vec(&reset)?))
-        .await?;
+    let reply = fleet.api.put("/api/robots/r0/pose", &reset).await?;
     anyhow::ensure!(reply.status == 422, "{} {}", reply.status, reply.body);
     // The robot never moved, and the finest tolerances are reached.
     let goal =
@@ -275,7 +247,7 @@ async fn slow_headers_are_cut_off_and_a_client_holds_at_most_its_share_of_connec
     }
     drop(held);
     // Once they are gone the client is served again, and the refusal was counted.
-    let healthy = wait_for(Duration::from_secs(3), "a request to be served", async || {
+    let healthy = poll_api(Duration::from_secs(3), "a request to be served".into(), || async {
         Ok(fleet.api.get("/healthz").await.ok().filter(|reply| reply.status == 200))
     })
     .await?;

@@ -13,11 +13,11 @@
 
 use std::path::Path;
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Context;
 use proto::{GoalState, MissionState};
-use tests::fleet::Api;
+use tests::fleet::{Api, poll_api};
 use tests::process::{FleetProcess, free_http_addr, wait_view};
 
 /// Time between two of the tour's commands, as a reader running them by hand leaves.
@@ -139,25 +139,6 @@ fn curl_shim() -> anyhow::Result<Option<tempfile::TempDir>> {
     Ok(Some(dir))
 }
 
-/// Polls `done` every 50 ms until it gives a value or `timeout` passes.
-async fn wait_for<T>(
-    timeout: Duration,
-    what: &str,
-    mut done: impl AsyncFnMut() -> anyhow::Result<Option<T>>,
-) -> anyhow::Result<T> {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if let Some(value) = done().await? {
-            return Ok(value);
-        }
-        anyhow::ensure!(
-            Instant::now() < deadline,
-            "timed out after {timeout:?} waiting for {what}"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
 #[tokio::test(flavor = "multi_thread")]
 async fn the_readme_tour_works_as_written_on_a_fresh_demo() -> anyhow::Result<()> {
     let tour = section_commands(README, "A tour");
@@ -212,7 +193,7 @@ async fn the_readme_tour_works_as_written_on_a_fresh_demo() -> anyhow::Result<()
         .context("the tour's teleop command")?;
     let reply: serde_json::Value = serde_json::from_str(teleop.trim())?;
     anyhow::ensure!(reply["limited"] == false, "the teleop velocity was limited: {reply}");
-    let moved_m = wait_for(Duration::from_secs(3), "r1 to move", async || {
+    let moved_m = poll_api(Duration::from_secs(3), "r1 to move".into(), || async {
         let now = api.robot("r1").await?.pose.context("r1's pose")?;
         let moved_m = (now.x_m - start_r1.x_m).hypot(now.y_m - start_r1.y_m);
         Ok((moved_m >= 0.04).then_some(moved_m))
@@ -228,7 +209,7 @@ async fn the_readme_tour_works_as_written_on_a_fresh_demo() -> anyhow::Result<()
     api.delete("/api/robots/r0/mission").await?;
     let goal = serde_json::json!({"x_m": 2.0, "y_m": 1.5, "heading_rad": 1.57});
     api.post_goal("r0", goal).await?;
-    let ended = wait_for(Duration::from_secs(20), "r0's goal to end", async || {
+    let ended = poll_api(Duration::from_secs(20), "r0's goal to end".into(), || async {
         let goal = api.goal("r0").await?;
         Ok(goal.state.is_terminal().then_some(goal))
     })
@@ -239,7 +220,7 @@ async fn the_readme_tour_works_as_written_on_a_fresh_demo() -> anyhow::Result<()
         .find(|(command, _)| command.contains("\"waypoints\""))
         .context("the tour's mission command")?;
     run_command(mission_command, shim.path())?;
-    let round = wait_for(Duration::from_secs(30), "the patrol's second round", async || {
+    let round = poll_api(Duration::from_secs(30), "the patrol's second round".into(), || async {
         let mission: proto::MissionStatus =
             serde_json::from_value(api.get("/api/robots/r0/mission").await?.body)?;
         anyhow::ensure!(!mission.state.is_terminal(), "the patrol ended: {mission:?}");

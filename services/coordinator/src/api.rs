@@ -738,7 +738,8 @@ async fn delete_robot(
 ///
 /// `x_m` and `y_m` must lie on the field (see the schema's bounds) with the robot's footprint
 /// clear of the walls (409 `target_in_wall`), and the target must not overlap the target of
-/// another robot's active goal (409 `target_conflict`); refused with 409 while
+/// another robot's active goal (409 `target_conflict`) nor a robot that will not move out of
+/// the way (409 `target_occupied`: offline, e-stopped, paused, held); refused with 409 while
 /// the fleet e-stop or the robot's own e-stop is engaged (as the coordinator set it or as the
 /// robot reports it), while the robot is offline or has no pose yet, or while two robot
 /// processes publish under its id.
@@ -752,7 +753,7 @@ async fn delete_robot(
         )),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot cannot take goals now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `target_conflict`, `target_in_wall` (the robot's footprint would cross the wall), `robot_is_replay`.", body = ApiErrorBody),
+        (status = 409, description = "The robot cannot take goals now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `target_conflict`, `target_in_wall` (the robot's footprint would cross the wall), `target_occupied` (a robot that will not move out of the way stands there), `robot_is_replay`.", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid goal (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_goal(

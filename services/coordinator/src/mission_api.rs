@@ -110,7 +110,7 @@ async fn on_fleet<T: Send + 'static>(
         )),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot cannot take a mission now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `target_in_wall` (the robot's footprint would cross the wall at a waypoint).", body = ApiErrorBody),
+        (status = 409, description = "The robot cannot take a mission now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `target_in_wall` (the robot's footprint would cross the wall at a waypoint), `target_occupied` (a waypoint on a robot that will not move out of the way).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid mission (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a waypoint off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn post_mission(
@@ -206,7 +206,7 @@ pub(crate) async fn resume_mission(
     responses((status = 200, body = MissionStatus),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`), or it never had a mission (`no_mission`).", body = ApiErrorBody),
-        (status = 409, description = "The mission has ended (`mission_state`), the update id is not above the mission's (`stale_update`), the mission would hold over 100 waypoints (`too_many_waypoints`), or the robot's footprint would cross the wall at a waypoint (`target_in_wall`).", body = ApiErrorBody),
+        (status = 409, description = "The mission has ended (`mission_state`), the update id is not above the mission's (`stale_update`), the mission would hold over 100 waypoints (`too_many_waypoints`), the robot's footprint would cross the wall at a waypoint (`target_in_wall`), or a waypoint is on a robot that will not move out of the way (`target_occupied`).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid append (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a waypoint off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn append_waypoints(
@@ -224,14 +224,15 @@ pub(crate) async fn append_waypoints(
 /// Set the robot's odometry pose (re-localization; a simulator's truth does not move). It
 /// goes to the robot on `fleet/v1/robots/{id}/set_pose` and is applied between two loops.
 /// 409 while the robot moves (over 0.02 m/s or 0.05 rad/s), drives a goal, teleop or a
-/// running mission, or may not take commands (as for goals); 422 off the field.
+/// running mission, or may not take commands (as for goals), and for a pose whose footprint
+/// would cross the wall or reach another robot's (both margins); 422 off the field.
 #[utoipa::path(put, path = "/api/robots/{id}/pose", tag = "robots",
     params(("id" = String, Path, description = "Robot id: 1–64 of A–Z a–z 0–9 _ -", pattern = "^[A-Za-z0-9_-]{1,64}$", example = "r0")),
     request_body = PoseReset,
     responses((status = 202, body = SetPose),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot's pose cannot be reset now: it moves (`robot_moving`), drives a goal, teleop or a running mission (`robot_busy`), or cannot take commands: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`.", body = ApiErrorBody),
+        (status = 409, description = "The robot's pose cannot be reset now: it moves (`robot_moving`), drives a goal, teleop or a running mission (`robot_busy`), the pose would put its footprint across the wall (`target_in_wall`) or onto another robot's (`pose_overlaps_robot`), or it cannot take commands: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`.", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid pose (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a position off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn put_pose(
@@ -255,7 +256,7 @@ pub(crate) async fn put_pose(
             ("DeleteFleetMission" = (operation_id = "delete_fleet_mission", parameters(("mission_id" = "$response.body#/mission_id")))),
         )),
         (status = 400, description = "Malformed JSON (`malformed_json`) or an unreadable body (`unreadable_body`).", body = ApiErrorBody),
-        (status = 409, description = "The queue holds 64 missions (`queue_full`), or the default footprint would cross the wall at a waypoint (`target_in_wall`).", body = ApiErrorBody),
+        (status = 409, description = "The queue holds 64 missions (`queue_full`), the default footprint would cross the wall at a waypoint (`target_in_wall`), or a waypoint is on a robot that cannot take the mission and will not move (`target_occupied`).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid mission (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a waypoint off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn post_fleet_mission(
