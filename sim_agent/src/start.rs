@@ -114,9 +114,8 @@ pub fn spread_poses(
         needed_m: spread_field_m(n, footprint_radius_m),
         ..StartError::of(n, footprint_radius_m, field_width_m, field_height_m)
     };
-    if !(field_width_m > 0.0 && field_height_m > 0.0 && field_width_m.is_finite())
-        || !field_height_m.is_finite()
-    {
+    let positive = |extent_m: f64| extent_m > 0.0 && extent_m.is_finite();
+    if !(positive(field_width_m) && positive(field_height_m)) {
         return Err(error());
     }
     let cols = ((n as f64 * field_width_m / field_height_m).sqrt().ceil() as usize).clamp(1, n);
