@@ -127,10 +127,10 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         ..CoordinatorConfig::new(args.http)
     };
     let options = args.session.options(SessionOptions::router(DEFAULT_ROUTER_ENDPOINT))?;
-    // Signals are honoured from here on, while the session opens too.
+    // Signals are honoured from here on, while the session opens (or, as a client, waits for
+    // its router).
     let shutdown = shutdown_on_signal();
-    let Some(session) = unless_shut_down(&shutdown, options.open()).await else { return Ok(()) };
-    let session = session?;
+    let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     let result = match args.record {
         Some(out) => {
             crate::record_cmd::run_recorded_coordinator(config, out, session.clone(), shutdown)

@@ -123,12 +123,18 @@ pub fn print_line(text: &str) {
     let _ = writeln!(stdout, "{text}").and_then(|()| stdout.flush());
 }
 
-/// Installs the global subscriber: `RUST_LOG` (default `info`) through [`LossyStderr`],
-/// with colours only when stderr is a terminal.
+/// The log filter when `RUST_LOG` is not set: our `info`, zenoh's warnings, and none of
+/// the warnings zenoh's orchestrator logs for each failed connect (with its source paths):
+/// a client says in one line that it waits for its router, or why it could not open
+/// (`transport`'s `open_waiting`). `RUST_LOG=info` shows them all again.
+pub const DEFAULT_FILTER: &str = "info,zenoh=warn,zenoh::net::runtime::orchestrator=error";
+
+/// Installs the global subscriber: `RUST_LOG` (default [`DEFAULT_FILTER`]) through
+/// [`LossyStderr`], with colours only when stderr is a terminal.
 pub fn init() {
     use std::io::IsTerminal;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_FILTER));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_ansi(std::io::stderr().is_terminal())

@@ -31,6 +31,10 @@ pub struct SessionArgs {
     /// Turn multicast scouting on (off by default).
     #[arg(long)]
     pub multicast_scouting: bool,
+    /// Exit at once when no zenoh router answers, instead of waiting for it (a client
+    /// session waits by default, trying again every 0.25 to 1 s, until Ctrl-C or SIGTERM).
+    #[arg(long)]
+    pub no_wait_for_router: bool,
 }
 
 /// Zenoh mode on the command line.
@@ -60,6 +64,20 @@ impl SessionArgs {
             multicast_scouting: self.multicast_scouting.then_some(true),
         };
         Ok(SessionOptions { overrides, ..default.with_zenoh_config(file) })
+    }
+
+    /// Opens the session of `options`: a client waits for its router unless
+    /// `--no-wait-for-router` says otherwise. `None` when `shutdown` came first.
+    pub async fn open(
+        &self,
+        options: &SessionOptions,
+        shutdown: &CancellationToken,
+    ) -> Result<Option<Session>, transport::TransportError> {
+        if self.no_wait_for_router {
+            unless_shut_down(shutdown, options.open()).await.transpose()
+        } else {
+            options.open_waiting(shutdown).await
+        }
     }
 }
 

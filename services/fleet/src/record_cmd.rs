@@ -118,8 +118,12 @@ pub async fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         field: args.field.field(),
         ..RecordConfig::new(&args.out)
     };
-    let session = args.session.options(default_client())?.open().await?;
+    let options = args.session.options(default_client())?;
+    // A file that cannot be written is said now, not after waiting for the router.
+    std::fs::File::create(&args.out)
+        .with_context(|| format!("cannot record into {}", args.out.display()))?;
     let shutdown = shutdown_on_signal();
+    let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     let result = recorder::record::run(config, session.clone(), shutdown).await;
     close(session).await?;
     let report = result?;
@@ -133,8 +137,9 @@ pub async fn run_play(args: PlayArgs) -> anyhow::Result<()> {
         id_prefix: args.id_prefix,
         ..PlayConfig::new(&args.file)
     };
-    let session = args.session.options(default_client())?.open().await?;
+    let options = args.session.options(default_client())?;
     let shutdown = shutdown_on_signal();
+    let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     let result = recorder::play::run(config, session.clone(), shutdown).await;
     close(session).await?;
     let report = result?;

@@ -9,7 +9,7 @@ use crate::DriveArgs;
 use crate::coordinator_cmd::ended_by_itself;
 use crate::net::{
     CloseFirst, DEFAULT_ROUTER_ENDPOINT, SessionArgs, close_sessions, shutdown_on_signal,
-    shutdown_on_signal_after, unless_shut_down, wind_down,
+    shutdown_on_signal_after, wind_down,
 };
 
 /// Most simulated robots one process runs (`--robots` of `fleet sim` and `fleet demo`).
@@ -124,10 +124,9 @@ pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
     let sim = sim_agent::SimConfig { seed: args.seed, ..Default::default() };
     let hardware = sim_hardware(&robot_config, sim, start)?;
     let options = args.session.options(default_client())?;
-    // Signals are honoured from here on, while the session opens too.
+    // Signals are honoured from here on, while the session opens (or waits for its router).
     let shutdown = shutdown_on_signal();
-    let Some(session) = unless_shut_down(&shutdown, options.open()).await else { return Ok(()) };
-    let session = session?;
+    let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     // One robot per process: a kernel timer of its own wakes the loop exactly once a tick.
     let service = robot::RobotServiceConfig {
         robot: robot_config,
@@ -195,14 +194,14 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         "simulated fleet starting"
     );
     if args.session_per_robot {
+        // Every robot opens its own session, once: wait here until the router answers.
+        let Some(first) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
+        close_sessions([first]).await;
         let run = sim_agent::fleet::run(config, Sessions::PerRobot(options), shutdown.clone());
         let result = wind_down(&shutdown, run).await;
         return ended_by_itself(result, close_first.signalled());
     }
-    let Some(session) = unless_shut_down(&shutdown, options.open()).await else {
-        return Ok(());
-    };
-    let session = session?;
+    let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     close_first.add(session.clone());
     let run = sim_agent::fleet::run(config, Sessions::Shared(session.clone()), shutdown.clone());
     let result = wind_down(&shutdown, run).await;

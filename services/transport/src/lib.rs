@@ -23,12 +23,19 @@
 //! [`CONNECT_RETRY_PERIOD_INIT_MS`] doubling up to [`CONNECT_RETRY_PERIOD_MAX_MS`], so a
 //! session is back within about 1 s of its router. A file that names any of the three
 //! settings keeps its value for that one.
-
-use zenoh::Session;
+//!
+//! # Waiting for the router
+//! [`SessionOptions::open`] tries once; a client that reaches no router fails with
+//! [`TransportError::NoRouter`], one line without zenoh's source paths.
+//! [`SessionOptions::open_waiting`] waits for that router on the same schedule instead,
+//! logging once that it waits and once that it connected, until a shutdown token is
+//! cancelled; a router that refuses the session is an error at once (see `open.rs`).
 
 mod file;
+mod open;
 
 pub use file::ZenohConfigFile;
+pub use open::PROBE_TIMEOUT;
 
 /// First wait before connecting again to a lost router or peer, ms (`connect/retry/period_init_ms`).
 pub const CONNECT_RETRY_PERIOD_INIT_MS: i64 = 250;
@@ -104,9 +111,29 @@ pub enum TransportError {
         /// zenoh's message.
         message: String,
     },
-    /// The session did not open.
+    /// The session did not open (zenoh's message, without its source locations).
     #[error("opening zenoh session: {0}")]
     Open(String),
+    /// A client reached no router: nothing accepts connections at its endpoints.
+    #[error("no zenoh router answers at {}: {reason}", endpoints.join(", "))]
+    NoRouter {
+        /// The `connect` endpoints.
+        endpoints: Vec<String>,
+        /// Why, at the first endpoint (e.g. "Connection refused (os error 111)").
+        reason: String,
+    },
+    /// A client's router is there but refused the session: its TLS certificates, user and
+    /// password, or zenoh version do not match (zenoh's warnings, `RUST_LOG=zenoh=warn`,
+    /// say which).
+    #[error(
+        "the zenoh router at {} refused the session (TLS certificates, user and password, or \
+         zenoh version; RUST_LOG=zenoh=warn says which)",
+        endpoints.join(", ")
+    )]
+    Refused {
+        /// The `connect` endpoints.
+        endpoints: Vec<String>,
+    },
     /// No free loopback port.
     #[error("no free loopback port: {0}")]
     Port(#[from] std::io::Error),
@@ -199,12 +226,6 @@ impl SessionOptions {
                 .map_err(|error| TransportError::Config { key, message: error.to_string() })?;
         }
         Ok(config)
-    }
-
-    /// Opens the session.
-    pub async fn open(&self) -> Result<Session, TransportError> {
-        let config = self.to_config()?;
-        zenoh::open(config).await.map_err(|error| TransportError::Open(error.to_string()))
     }
 }
 
