@@ -138,6 +138,8 @@ pub async fn run_play(args: PlayArgs) -> anyhow::Result<()> {
         ..PlayConfig::new(&args.file)
     };
     let options = args.session.options(default_client())?;
+    // A file that is not a recording is said now, not after waiting for the router.
+    recorder::file::open_mcap(&args.file)?;
     let shutdown = shutdown_on_signal();
     let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     let result = recorder::play::run(config, session.clone(), shutdown).await;
@@ -236,8 +238,8 @@ pub fn run_mcap_replay(
     ticks_out: Option<&Path>,
 ) -> anyhow::Result<()> {
     let id = RobotId::new(robot).context("--robot")?;
-    let run = recorder::replay::load_run(path, &id)
-        .with_context(|| format!("reading {}", path.display()))?;
+    // Its errors name the file.
+    let run = recorder::replay::load_run(path, &id)?;
     let config = config(run.config.clone())?;
     let replay = recorder::replay::replay(&run, &config, integrator)
         .with_context(|| format!("replaying {id} from {}", path.display()))?;

@@ -216,3 +216,25 @@ fn replay_reads_spreadsheet_csv_and_prints_clean_numbers() {
     let stdout = String::from_utf8_lossy(&square.stdout);
     assert!(!stdout.contains("-0.000000"), "a signed zero in the output");
 }
+
+/// `fleet play` and `fleet replay --mcap` on a file that is not MCAP say so in one line and
+/// exit 1, before any session opens (`--no-wait-for-router` would otherwise fail on the
+/// missing router instead). Fails if either reads the file as a recording cut short (play
+/// exited 0 saying "Bad magic number"; replay asked about `--publish-ticks`).
+#[test]
+fn play_and_replay_refuse_a_file_that_is_not_mcap() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let passwd = dir.path().join("passwd");
+    std::fs::write(&passwd, "root:x:0:0:root:/root:/bin/bash\n").expect("write");
+    let path = passwd.to_string_lossy().into_owned();
+    let connect = ["--connect", "tcp/127.0.0.1:1", "--no-wait-for-router"];
+    for args in [
+        vec!["play", path.as_str()].into_iter().chain(connect).collect::<Vec<_>>(),
+        vec!["replay", "--mcap", path.as_str(), "--robot", "r0"],
+    ] {
+        let output = fleet().args(&args).env_remove("RUST_LOG").output().expect("runs");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{args:?}: {stderr}");
+        assert_eq!(stderr, format!("Error: {path} is not an MCAP file\n"), "{args:?}");
+    }
+}

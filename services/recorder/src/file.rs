@@ -46,6 +46,18 @@ pub enum FileError {
         /// Why.
         source: mcap::McapError,
     },
+    /// The file does not start with MCAP's magic bytes: it is something else entirely.
+    #[error("{} is not an MCAP file", path.display())]
+    NotMcap {
+        /// The file.
+        path: PathBuf,
+    },
+    /// The file is empty: a recorder killed before its first write leaves one.
+    #[error("{} is empty: not an MCAP file, or a recording killed before its first write", path.display())]
+    Empty {
+        /// The file.
+        path: PathBuf,
+    },
 }
 
 /// What a sink wrote, counted.
@@ -255,14 +267,34 @@ pub enum ReadEnd {
     Damaged(String),
 }
 
+/// Opens `path` for reading and checks that it is an MCAP file (its magic bytes; a file
+/// shorter than them is accepted when it holds their start, as a recording cut short). What
+/// `fleet play` and `fleet replay --mcap` check before anything else.
+pub fn open_mcap(path: &Path) -> Result<File, FileError> {
+    use std::io::{Read, Seek};
+    let open_error = |source| FileError::Open { path: path.into(), source };
+    let mut file = File::open(path).map_err(open_error)?;
+    let mut start = Vec::with_capacity(mcap::MAGIC.len());
+    (&mut file).take(mcap::MAGIC.len() as u64).read_to_end(&mut start).map_err(open_error)?;
+    if start.is_empty() {
+        return Err(FileError::Empty { path: path.into() });
+    }
+    if !mcap::MAGIC.starts_with(&start) {
+        return Err(FileError::NotMcap { path: path.into() });
+    }
+    file.rewind().map_err(open_error)?;
+    Ok(file)
+}
+
 /// Reads every message of `path` in file order and calls `on_message` with it; stops early
-/// when `on_message` returns `false`. A file that cannot be opened is an error; a file that is
-/// damaged or unfinished is read up to its last readable record.
+/// when `on_message` returns `false`. A file that cannot be opened, or is not MCAP
+/// ([`open_mcap`]), is an error; a file that is damaged or unfinished is read up to its last
+/// readable record.
 pub fn read_messages(
     path: &Path,
     mut on_message: impl FnMut(ReadMessage) -> bool,
 ) -> Result<ReadEnd, FileError> {
-    let file = File::open(path).map_err(|source| FileError::Open { path: path.into(), source })?;
+    let file = open_mcap(path)?;
     for message in mcap::io::MessageReader::new(BufReader::new(file)) {
         match message {
             Ok(message) => {
@@ -327,6 +359,27 @@ mod tests {
         assert_eq!((read[3].log_time_ns, read[3].publish_time_ns), (1_003, 903));
         assert_eq!(read[3].data, b"{\"seq\":3}");
         let _ = std::fs::remove_file(&path);
+    }
+
+    /// A file that is not MCAP is said to be so, by name, before anything is read; a file cut
+    /// short inside the magic bytes is a damaged recording. Fails if `/etc/passwd`-like text
+    /// reads as a recording cut short (what it did: "Bad magic number").
+    #[test]
+    fn a_file_that_is_not_mcap_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let text = dir.path().join("passwd");
+        std::fs::write(&text, "root:x:0:0:root:/root:/bin/bash\n").expect("write");
+        let empty = dir.path().join("empty.mcap");
+        std::fs::write(&empty, "").expect("write");
+        let cut = dir.path().join("cut.mcap");
+        std::fs::write(&cut, &mcap::MAGIC[..3]).expect("write");
+        let read = |path: &Path| read_messages(path, |_| true).map_err(|error| error.to_string());
+        assert_eq!(read(&text), Err(format!("{} is not an MCAP file", text.display())));
+        let said = read(&empty).expect_err("an empty file");
+        assert!(said.starts_with(&format!("{} is empty", empty.display())), "{said}");
+        assert!(matches!(read(&cut), Ok(ReadEnd::Damaged(_))), "{:?}", read(&cut));
+        let absent = dir.path().join("absent.mcap");
+        assert!(matches!(open_mcap(&absent), Err(FileError::Open { .. })));
     }
 
     #[test]

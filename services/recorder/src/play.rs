@@ -108,9 +108,8 @@ pub async fn run(
             PlayError::Config(format!("id prefix {prefix:?} does not make robot ids: {error}"))
         })?;
     }
-    // Fail on an unreadable file now, not in the thread.
-    std::fs::File::open(&config.file)
-        .map_err(|source| FileError::Open { path: config.file.clone(), source })?;
+    // Fail on an unreadable file, or one that is not MCAP, now, not in the thread.
+    crate::file::open_mcap(&config.file)?;
     let (stop, done_rx) = crate::spawn_worker("player", move |stop| {
         Player::new(&config, &session, stop).play(&config)
     })
