@@ -144,14 +144,22 @@ pub async fn run_play(args: PlayArgs) -> anyhow::Result<()> {
     let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     let result = recorder::play::run(config, session.clone(), shutdown).await;
     close(session).await?;
-    let report = result?;
+    let report = match result {
+        Err(recorder::play::PlayError::AllLive { ids }) => anyhow::bail!(
+            "every robot of {} is live on the network ({}): nothing to play; play them beside \
+             the live fleet under other ids with --id-prefix",
+            args.file.display(),
+            ids.iter().map(RobotId::as_str).collect::<Vec<_>>().join(", ")
+        ),
+        result => result?,
+    };
     if let Some(reason) = &report.damaged {
         tracing::warn!(%reason, "the recording is cut short; played up to its last complete chunk");
     }
     if !report.refused_live.is_empty() {
         anyhow::bail!(
-            "not played because live robots hold their ids: {:?} (use --id-prefix)",
-            report.refused_live.iter().map(RobotId::as_str).collect::<Vec<_>>()
+            "not played because live robots hold their ids: {} (use --id-prefix)",
+            report.refused_live.iter().map(RobotId::as_str).collect::<Vec<_>>().join(", ")
         );
     }
     Ok(())

@@ -12,11 +12,15 @@
 //!   and counted), so the fleet never sees a played-back robot before it is marked replay;
 //! - a liveliness token `fleet/v1/robots/{id}/alive` per played-back robot, from that first
 //!   status (and following the recorded presence), so the coordinator shows it online;
-//! - never under the id of a robot that is live: before a robot is played, its token is
-//!   looked up, and an id that is taken is refused (reported, its samples skipped). With
-//!   [`PlayConfig::id_prefix`] the recording plays under other ids (`replay_r0`), beside the
-//!   live fleet. While played, the token is held, so a robot starting with the same id finds
-//!   it taken.
+//! - never under the id of a robot that is live: before playback starts, the file is read
+//!   once for the robots it would play (those with a status) and the live tokens are looked
+//!   up; when every one of them is live, nothing can play and [`run`] fails at once
+//!   ([`PlayError::AllLive`], naming the ids) instead of pacing through the whole recording;
+//!   the others are refused from the start (reported, their samples skipped). An id that
+//!   becomes live later is refused at its robot's first status, when its token is looked up
+//!   again. With [`PlayConfig::id_prefix`] the recording plays under other ids (`replay_r0`),
+//!   beside the live fleet. While played, the token is held, so a robot starting with the
+//!   same id finds it taken.
 //!
 //! Samples go out at `speed` × the recorded pace (by `log_time`); a damaged or unfinished file
 //! (a killed recorder's) plays up to its last complete chunk.
@@ -72,6 +76,16 @@ pub enum PlayError {
     /// The playback thread could not start or died.
     #[error("playback thread: {0}")]
     Thread(String),
+    /// Every robot the recording would play is live on the network: nothing can play.
+    #[error(
+        "every robot of the recording is live on the network ({}): nothing to play under \
+         their ids",
+        ids.iter().map(RobotId::as_str).collect::<Vec<_>>().join(", ")
+    )]
+    AllLive {
+        /// The ids they would have been played as, in order.
+        ids: Vec<RobotId>,
+    },
 }
 
 /// What a playback did.
@@ -111,7 +125,9 @@ pub async fn run(
     // Fail on an unreadable file, or one that is not MCAP, now, not in the thread.
     crate::file::open_mcap(&config.file)?;
     let (stop, done_rx) = crate::spawn_worker("player", move |stop| {
-        Player::new(&config, &session, stop).play(&config)
+        let mut player = Player::new(&config, &session, stop);
+        player.refuse_live(&config)?;
+        player.play(&config)
     })
     .map_err(|error| PlayError::Thread(error.to_string()))?;
     // The thread sees shutdown through `stop`, between two samples.
@@ -158,6 +174,72 @@ impl<'a> Player<'a> {
         }
     }
 
+    /// The robot the recording's `recorded_id` is played as (an entry made on first use).
+    fn robot(&mut self, recorded_id: &RobotId) -> &mut PlayedRobot {
+        let prefix = self.prefix.as_deref().unwrap_or("");
+        self.robots.entry(recorded_id.clone()).or_insert_with(|| PlayedRobot {
+            id: RobotId::new(format!("{prefix}{recorded_id}")).ok(),
+            started: false,
+            refused: false,
+            token: None,
+        })
+    }
+
+    /// Before playing: refuses every robot of the recording (one with a status) whose id is
+    /// live now, and fails when that is all of them.
+    fn refuse_live(&mut self, config: &PlayConfig) -> Result<(), PlayError> {
+        let mut recorded = BTreeMap::new();
+        read_messages(&config.file, |message| {
+            if let Ok((id, RobotTopic::Status)) = parse_robot_key(&message.topic) {
+                recorded.insert(id, ());
+            }
+            !self.stop.load(Ordering::Acquire)
+        })?;
+        let played: Vec<(RobotId, RobotId)> = recorded
+            .into_keys()
+            .filter_map(|recorded_id| {
+                let id = self.robot(&recorded_id).id.clone()?;
+                Some((recorded_id, id))
+            })
+            .collect();
+        if played.is_empty() {
+            return Ok(());
+        }
+        let live = self.live_ids();
+        let taken: Vec<&(RobotId, RobotId)> =
+            played.iter().filter(|(_, id)| live.contains(id)).collect();
+        if taken.len() == played.len() {
+            return Err(PlayError::AllLive { ids: played.into_iter().map(|(_, id)| id).collect() });
+        }
+        for (recorded_id, id) in taken {
+            self.robot(recorded_id).refused = true;
+            tracing::warn!(
+                robot = %id,
+                "a live robot holds this id: not played (play under other ids with an id prefix)"
+            );
+            self.report.refused_live.push(id.clone());
+        }
+        Ok(())
+    }
+
+    /// The ids whose liveliness token is up now, by one query over every robot's.
+    fn live_ids(&self) -> std::collections::BTreeSet<RobotId> {
+        let mut live = std::collections::BTreeSet::new();
+        let all = proto::robot_wildcard(RobotTopic::Alive);
+        let Ok(replies) = self.session.liveliness().get(&all).timeout(LIVE_CHECK_TIMEOUT).wait()
+        else {
+            return live;
+        };
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result()
+                && let Ok((id, RobotTopic::Alive)) = parse_robot_key(sample.key_expr().as_str())
+            {
+                live.insert(id);
+            }
+        }
+        live
+    }
+
     fn play(mut self, config: &PlayConfig) -> Result<PlayReport, PlayError> {
         loop {
             let published_before = self.report.published;
@@ -193,20 +275,15 @@ impl<'a> Player<'a> {
         if robot_topic != RobotTopic::Alive && !robot_topic.published_by_robot() {
             return true;
         }
+        // A refused robot's samples are skipped without waiting for their time.
+        if self.robot(&recorded_id).refused {
+            return true;
+        }
         let target = pass_start + Duration::from_secs_f64(offset_s / self.speed);
         if !self.wait_until(target) {
             return false;
         }
-        let prefix = self.prefix.clone();
-        let robot = self.robots.entry(recorded_id.clone()).or_insert_with(|| PlayedRobot {
-            id: RobotId::new(format!("{}{recorded_id}", prefix.as_deref().unwrap_or(""))).ok(),
-            started: false,
-            refused: false,
-            token: None,
-        });
-        if robot.refused {
-            return true;
-        }
+        let robot = self.robot(&recorded_id);
         let Some(id) = robot.id.clone() else {
             robot.refused = true;
             tracing::warn!(robot = %recorded_id, "the id prefix makes this id too long; not played");
