@@ -12,13 +12,17 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::decode::{Validate, check_positive, check_positive_at_most};
+use crate::decode::{Validate, check_positive, check_positive_at_most, check_range};
 use crate::error::ProtoError;
 
 /// Drive configuration of one robot (wheel geometry, motor model, loop timing, limits).
 ///
-/// Valid (see [`Validate`]) when every number is finite and strictly positive; the error
-/// names the field.
+/// Valid (see [`Validate`]) when every number is finite and strictly positive, the loop
+/// period and the footprint are within their bounds, and every quantity the robot derives
+/// from two or more fields is finite and positive too (metres per tick, encoder ticks per
+/// loop, the heading gain, the fastest translation and rotation, the mixer's scales): a
+/// `wheel_diameter_m` of `1e308` over `ticks_per_rev = 1e-308` makes every pose NaN. The
+/// error names the field, or the derived quantity with its formula.
 ///
 /// Example ([`RobotConfig::EXAMPLE_JSON`]; absent fields take their defaults):
 #[doc = concat!("```json\n", wire_example!("robot_config.json"), "```")]
@@ -49,7 +53,7 @@ pub struct RobotConfig {
     pub wheel_free_speed_m_per_s: f64,
     /// Largest change of applied motor power, in power units per s. Default 800.
     pub slew_power_per_s: f64,
-    /// Control loop period, in s. Default 0.025.
+    /// Control loop period, in s (0.001 to 1). Default 0.025.
     pub loop_period_s: f64,
     /// Loaded wheel-speed time constant of the motors, in s, for the loop's lag
     /// feedforward (the powers lead the slew-limited ramp by `τ · rate`, so the wheels follow
@@ -75,7 +79,50 @@ pub struct RobotConfig {
 }
 
 /// Largest accepted [`RobotConfig::footprint_radius_m`], in m.
-pub const MAX_FOOTPRINT_RADIUS_M: f64 = 2.0;
+///
+/// The robots of this fleet are VEX-scale X-drives (0.23 m by default). A 1 m radius is a
+/// robot 2 m across, more than half the default 3.66 m field; a wider one leaves the
+/// coordinator almost no pose to plan on that field and the simulator no start grid, and is
+/// far likelier a misplaced decimal point (1.9 for 0.19) than a robot. (The field itself is
+/// the coordinator's and the simulator's setting, so the bound is not the field's size.)
+pub const MAX_FOOTPRINT_RADIUS_M: f64 = 1.0;
+
+/// Shortest accepted [`RobotConfig::loop_period_s`], in s: the simulator's physics sub-step.
+pub(crate) const MIN_LOOP_PERIOD_S: f64 = 0.001;
+
+/// Longest accepted [`RobotConfig::loop_period_s`], in s: the loop's period becomes a timer
+/// (a zero one panics, a huge one overflows), and a loop slower than this cannot keep the
+/// 100 ms watchdog.
+pub(crate) const MAX_LOOP_PERIOD_S: f64 = 1.0;
+
+/// Most encoder ticks one wheel may turn in one loop at free speed: a loop's tick deltas are
+/// `i32` on the wire ([`crate::Ticks`]).
+pub(crate) const MAX_TICKS_PER_LOOP: f64 = i32::MAX as f64;
+
+/// What the robot service computes from two or more fields of a [`RobotConfig`]
+/// ([`RobotConfig::derived`]); valid configurations have every one finite and positive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct DerivedQuantities {
+    /// Wheel distance per encoder tick, `π · wheel_diameter_m · wheel_scale / ticks_per_rev`,
+    /// in m (`drive::DriveConfig::wheel_m_per_tick`).
+    pub wheel_m_per_tick: f64,
+    /// Encoder ticks one wheel turns per loop at free speed,
+    /// `wheel_free_speed_m_per_s · loop_period_s / wheel_m_per_tick`.
+    pub ticks_per_loop_at_free_speed: f64,
+    /// The heading gain in use, rad per m ([`RobotConfig::effective_heading_gain_per_m`]).
+    pub heading_gain_per_m: f64,
+    /// Fastest translation the wheels allow, `√2 · wheel_free_speed_m_per_s`, in m/s (the
+    /// default `max_speed_m_per_s`).
+    pub max_translation_m_per_s: f64,
+    /// Fastest rotation the wheels allow, `wheel_free_speed_m_per_s / center_to_wheel_m`, in
+    /// rad/s (the default `max_omega_rad_per_s`).
+    pub max_rotation_rad_per_s: f64,
+    /// The mixer's power per m/s of wheel speed, `max_power / wheel_free_speed_m_per_s`.
+    pub power_per_m_per_s: f64,
+    /// Wheel speed per unit of power, `wheel_free_speed_m_per_s / max_power`, in m/s (the
+    /// mixer's inverse, the simulated motors).
+    pub m_per_s_per_power: f64,
+}
 
 impl RobotConfig {
     /// The documented JSON example, also checked by the unit tests.
@@ -131,6 +178,63 @@ impl RobotConfig {
     pub fn effective_heading_gain_per_m(&self) -> f64 {
         self.heading_gain_per_m.unwrap_or(1.0 / (4.0 * self.center_to_wheel_m))
     }
+
+    /// The quantities the robot derives from two or more fields (not validated: see
+    /// [`Validate`], which checks each of them).
+    pub(crate) fn derived(&self) -> DerivedQuantities {
+        let wheel_m_per_tick =
+            std::f64::consts::PI * self.wheel_diameter_m * self.wheel_scale / self.ticks_per_rev;
+        let free_speed = self.wheel_free_speed_m_per_s;
+        DerivedQuantities {
+            wheel_m_per_tick,
+            ticks_per_loop_at_free_speed: free_speed * self.loop_period_s / wheel_m_per_tick,
+            heading_gain_per_m: self.effective_heading_gain_per_m(),
+            max_translation_m_per_s: std::f64::consts::SQRT_2 * free_speed,
+            max_rotation_rad_per_s: free_speed / self.center_to_wheel_m,
+            power_per_m_per_s: self.max_power / free_speed,
+            m_per_s_per_power: free_speed / self.max_power,
+        }
+    }
+
+    /// Each derived quantity finite and positive, and the ticks of a loop within
+    /// [`MAX_TICKS_PER_LOOP`]; the error names the quantity with its formula.
+    fn validate_derived(&self) -> Result<(), ProtoError> {
+        let derived = self.derived();
+        let positive = [
+            (
+                "wheel_m_per_tick = π · wheel_diameter_m · wheel_scale / ticks_per_rev",
+                derived.wheel_m_per_tick,
+            ),
+            (
+                "encoder ticks per loop at free speed = wheel_free_speed_m_per_s · \
+                 loop_period_s / wheel_m_per_tick",
+                derived.ticks_per_loop_at_free_speed,
+            ),
+            (
+                "heading_gain_per_m (by default 1 / (4 · center_to_wheel_m))",
+                derived.heading_gain_per_m,
+            ),
+            (
+                "max translation speed = √2 · wheel_free_speed_m_per_s",
+                derived.max_translation_m_per_s,
+            ),
+            (
+                "max rotation speed = wheel_free_speed_m_per_s / center_to_wheel_m",
+                derived.max_rotation_rad_per_s,
+            ),
+            ("max_power / wheel_free_speed_m_per_s", derived.power_per_m_per_s),
+            ("wheel_free_speed_m_per_s / max_power", derived.m_per_s_per_power),
+        ];
+        for (quantity, value) in positive {
+            check_positive(quantity, value)?;
+        }
+        check_positive_at_most(
+            "encoder ticks per loop at free speed = wheel_free_speed_m_per_s · loop_period_s \
+             / wheel_m_per_tick",
+            derived.ticks_per_loop_at_free_speed,
+            MAX_TICKS_PER_LOOP,
+        )
+    }
 }
 
 impl Default for RobotConfig {
@@ -170,6 +274,7 @@ impl Validate for RobotConfig {
         check_positive("wheel_free_speed_m_per_s", self.wheel_free_speed_m_per_s)?;
         check_positive("slew_power_per_s", self.slew_power_per_s)?;
         check_positive("loop_period_s", self.loop_period_s)?;
+        check_range("loop_period_s", self.loop_period_s, MIN_LOOP_PERIOD_S, MAX_LOOP_PERIOD_S)?;
         if !(self.motor_time_constant_s.is_finite()
             && (0.0..=1.0).contains(&self.motor_time_constant_s))
         {
@@ -191,7 +296,8 @@ impl Validate for RobotConfig {
             "footprint_radius_m",
             self.footprint_radius_m,
             MAX_FOOTPRINT_RADIUS_M,
-        )
+        )?;
+        self.validate_derived()
     }
 }
 
@@ -301,7 +407,7 @@ mod tests {
             ("max_speed_m_per_s = 0", "not_positive", Some("max_speed_m_per_s")),
             ("max_omega_rad_per_s = -1", "not_positive", Some("max_omega_rad_per_s")),
             ("footprint_radius_m = 0", "not_positive", Some("footprint_radius_m")),
-            ("footprint_radius_m = 2.5", "out_of_range", Some("footprint_radius_m")),
+            ("footprint_radius_m = 1.9", "out_of_range", Some("footprint_radius_m")),
             ("wheel_diamter_m = 0.1", "unknown_config_key", Some("wheel_diamter_m")),
             ("[drive]\nwheel_diameter_m = 0.1", "unknown_config_key", Some("drive")),
             ("max_power = \"127\"", "toml", None),
@@ -320,6 +426,61 @@ mod tests {
                 Ok(config) => panic!("{text:?} was accepted as {config:?}"),
             }
         }
+    }
+
+    /// Every field valid alone, a derived quantity not finite, zero or out of bounds: refused,
+    /// naming the quantity. Fails if any of these configurations validates (the first one
+    /// made `fleet replay` print NaN rows and `fleet robot` run with no pose).
+    #[test]
+    fn configurations_whose_derived_quantities_are_not_finite_are_refused() {
+        #[rustfmt::skip]
+        let cases: &[(&str, &str, &str)] = &[
+            ("wheel_diameter_m = 1e308\nticks_per_rev = 1e-308", "non_finite", "wheel_m_per_tick ="),
+            ("wheel_diameter_m = 1e-300\nticks_per_rev = 1e300", "not_positive", "wheel_m_per_tick ="),
+            ("wheel_scale = 1e-322", "not_positive", "wheel_m_per_tick ="),
+            ("ticks_per_rev = 1e12", "out_of_range", "encoder ticks per loop at free speed"),
+            ("wheel_diameter_m = 1e300\nwheel_free_speed_m_per_s = 1e-300\nmax_power = 1e-300", "not_positive", "encoder ticks per loop"),
+            ("center_to_wheel_m = 1e-310", "non_finite", "heading_gain_per_m (by default"),
+            ("wheel_diameter_m = 1e300\nwheel_free_speed_m_per_s = 1.5e308", "non_finite", "max translation speed"),
+            ("wheel_diameter_m = 1e300\nwheel_free_speed_m_per_s = 1e300\ncenter_to_wheel_m = 1e-10\nheading_gain_per_m = 1.25", "non_finite", "max rotation speed"),
+            ("max_power = 1e300\nwheel_free_speed_m_per_s = 1e-10", "non_finite", "max_power / wheel_free_speed_m_per_s"),
+            ("wheel_diameter_m = 1e10\nwheel_free_speed_m_per_s = 1e10\nmax_power = 1e-300", "non_finite", "wheel_free_speed_m_per_s / max_power"),
+            ("loop_period_s = 1e308", "out_of_range", "loop_period_s"),
+            ("loop_period_s = 1e-9", "out_of_range", "loop_period_s"),
+            ("footprint_radius_m = 1.0000001", "out_of_range", "footprint_radius_m"),
+        ];
+        for (text, kind, quantity) in cases {
+            match RobotConfig::from_toml_str(text) {
+                Err(error) => {
+                    assert_eq!(error.kind(), *kind, "{text:?}: {error}");
+                    let field = error.field().unwrap_or_default();
+                    assert!(field.starts_with(quantity), "{text:?}: {error}");
+                    assert!(error.to_string().contains(quantity), "{text:?}: {error}");
+                }
+                Ok(config) => panic!("{text:?} was accepted: {:?}", config.derived()),
+            }
+        }
+    }
+
+    /// The bounds themselves are valid, and so are a real robot's derived quantities.
+    #[test]
+    fn the_bounds_and_a_real_robot_are_valid() -> Result<(), ProtoError> {
+        for text in [
+            "footprint_radius_m = 1.0",
+            "loop_period_s = 0.001",
+            "loop_period_s = 1.0",
+            "ticks_per_rev = 100000",
+            "wheel_diameter_m = 0.5\nwheel_free_speed_m_per_s = 5.0\ncenter_to_wheel_m = 0.6",
+        ] {
+            RobotConfig::from_toml_str(text).map_err(|error| ProtoError::Toml {
+                message: format!("{text:?} refused: {error}"),
+            })?;
+        }
+        let derived = RobotConfig::default().derived();
+        assert!((derived.wheel_m_per_tick - std::f64::consts::PI * 0.1016 / 627.2).abs() < 1e-15);
+        assert!((derived.ticks_per_loop_at_free_speed - 26.14).abs() < 0.01, "{derived:?}");
+        assert!((derived.max_rotation_rad_per_s - 2.66).abs() < 1e-9, "{derived:?}");
+        Ok(())
     }
 
     #[test]

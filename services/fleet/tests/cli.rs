@@ -238,3 +238,33 @@ fn play_and_replay_refuse_a_file_that_is_not_mcap() {
         assert_eq!(stderr, format!("Error: {path} is not an MCAP file\n"), "{args:?}");
     }
 }
+
+/// A configuration whose fields are each valid but whose metres per tick are not finite is
+/// refused at start-up by `replay` and `robot`, naming the derived quantity. Fails if replay
+/// prints NaN rows and exits 0, or the robot starts (what both did).
+#[test]
+fn a_configuration_with_a_non_finite_derived_quantity_is_refused_at_start_up() {
+    let overrides = ["--wheel-diameter-m", "1e308", "--ticks-per-rev", "1e-308"];
+    let connect = ["--connect", "tcp/127.0.0.1:1", "--no-wait-for-router"];
+    let square = example("square_drive.csv");
+    for args in [
+        ["replay", "--ticks", square.as_str()].iter().chain(&overrides).copied().collect(),
+        ["robot", "--id", "r0"]
+            .iter()
+            .chain(&overrides)
+            .chain(&connect)
+            .copied()
+            .collect::<Vec<_>>(),
+    ] {
+        let output = fleet().args(&args).env_remove("RUST_LOG").output().expect("runs");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(output.stdout.is_empty(), "{args:?} printed rows");
+        assert_eq!(
+            stderr.trim_end(),
+            "Error: invalid robot configuration: `wheel_m_per_tick = π · wheel_diameter_m · \
+             wheel_scale / ticks_per_rev` must be a finite number",
+            "{args:?}"
+        );
+    }
+}
