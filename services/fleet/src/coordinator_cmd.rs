@@ -127,6 +127,7 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         ..CoordinatorConfig::new(args.http)
     };
     let options = args.session.options(SessionOptions::router(DEFAULT_ROUTER_ENDPOINT))?;
+    args.session.check_credentials(&options, &[secure::Role::Coordinator])?;
     // Signals are honoured from here on, while the session opens (or, as a client, waits for
     // its router).
     let shutdown = shutdown_on_signal();

@@ -66,6 +66,31 @@ impl SessionArgs {
         Ok(SessionOptions { overrides, ..default.with_zenoh_config(file) })
     }
 
+    /// Refuses a `--zenoh-config` whose credentials (the secure profile's user name and
+    /// client certificate) are another fleet role's than `accepted` (the role this process
+    /// runs as first): the router's access control would deny it everything, silently.
+    pub fn check_credentials(
+        &self,
+        options: &SessionOptions,
+        accepted: &[secure::Role],
+    ) -> anyhow::Result<()> {
+        let Some(path) = &self.zenoh_config else { return Ok(()) };
+        let config = options.to_config()?;
+        let string = |key: &str| {
+            config
+                .get_json(key)
+                .ok()
+                .and_then(|json| serde_json::from_str::<Option<String>>(&json).ok())
+                .flatten()
+        };
+        let credentials = secure::Credentials {
+            user: string("transport/auth/usrpwd/user"),
+            certificate: string("transport/link/tls/connect_certificate").map(PathBuf::from),
+        };
+        secure::check_credentials(accepted, &credentials)
+            .with_context(|| format!("--zenoh-config {}", path.display()))
+    }
+
     /// Opens the session of `options`: a client waits for its router unless
     /// `--no-wait-for-router` says otherwise. `None` when `shutdown` came first.
     pub async fn open(

@@ -119,6 +119,9 @@ pub async fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         ..RecordConfig::new(&args.out)
     };
     let options = args.session.options(default_client())?;
+    // A recorder only reads: an observer's or the coordinator's credentials.
+    args.session
+        .check_credentials(&options, &[secure::Role::Observer, secure::Role::Coordinator])?;
     // A file that cannot be written is said now, not after waiting for the router.
     std::fs::File::create(&args.out)
         .with_context(|| format!("cannot record into {}", args.out.display()))?;

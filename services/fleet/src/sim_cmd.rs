@@ -124,6 +124,7 @@ pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
     let sim = sim_agent::SimConfig { seed: args.seed, ..Default::default() };
     let hardware = sim_hardware(&robot_config, sim, start)?;
     let options = args.session.options(default_client())?;
+    args.session.check_credentials(&options, &[secure::Role::Robot(robot_id.clone())])?;
     // Signals are honoured from here on, while the session opens (or waits for its router).
     let shutdown = shutdown_on_signal();
     let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
@@ -180,6 +181,9 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         anyhow::bail!("--ids: robot id `{id}` is given twice; every robot needs its own id");
     }
     let options = args.session.options(default_client())?;
+    for id in &config.robot_ids {
+        args.session.check_credentials(&options, &[secure::Role::Robot(id.clone())])?;
+    }
     // Signals are honoured from here on: while the session opens, and while thousands of
     // robots declare themselves (those still starting are dropped, which stops their
     // motors). A robot failing stops the fleet through `shutdown`, a child token:

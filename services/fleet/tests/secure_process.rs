@@ -104,3 +104,56 @@ async fn secure_init_router_and_robot_processes_work_together() -> anyhow::Resul
     assert!(terminate(&mut router)?.success(), "fleet router's exit status");
     Ok(())
 }
+
+/// `fleet robot --id r0` with robot r1's secure config refuses at start-up, in one line
+/// naming both, before any session opens (no router is up); with its own config it gets past
+/// the check (and fails only for want of a router). The coordinator and the recorder refuse a
+/// robot's config too. Fails if a process starts on another role's credentials (the robot
+/// said "running" while the router denied everything it published).
+#[test]
+fn a_process_refuses_another_roles_credentials_at_start_up() -> anyhow::Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let port = tests::net::free_loopback_port()?;
+    let spec = secure::ProfileSpec {
+        router_hosts: vec!["127.0.0.1".to_owned()],
+        port,
+        ..secure::ProfileSpec::new(
+            tmp.path().join("profile"),
+            vec![RobotId::new("r0")?, RobotId::new("r1")?],
+        )
+    };
+    let profile = secure::init(&spec, secure::OffsetDateTime::now_utc())?;
+    let r1 = profile.dir.join("robot-r1.json5").to_string_lossy().into_owned();
+    let out = tmp.path().join("out.mcap").to_string_lossy().into_owned();
+    let refused = |args: &[&str], expected: &str| -> anyhow::Result<()> {
+        let started = Instant::now();
+        let output =
+            fleet().args(args).args(["--zenoh-config", &r1]).env_remove("RUST_LOG").output()?;
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(started.elapsed() < Duration::from_secs(5), "{args:?} waited");
+        let error = format!(
+            "Error: --zenoh-config {r1}: its user name is `robot-r1`, not `{expected}`: the \
+             router's access control would deny everything this process publishes \
+             (`{expected}.json5` of the profile holds {expected}'s credentials)\n"
+        );
+        assert_eq!(stderr, error, "{args:?}");
+        Ok(())
+    };
+    refused(&["robot", "--id", "r0"], "robot-r0")?;
+    refused(&["sim", "--ids", "r1,r0"], "robot-r0")?;
+    refused(&["coordinator", "--http", "127.0.0.1:0"], "coordinator")?;
+    refused(&["record", "--out", &out], "observer")?;
+
+    let own = fleet()
+        .args(["robot", "--id", "r1", "--zenoh-config", &r1, "--no-wait-for-router"])
+        .env_remove("RUST_LOG")
+        .output()?;
+    let stderr = String::from_utf8_lossy(&own.stderr);
+    assert_eq!(own.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.starts_with(&format!("Error: no zenoh router answers at tls/127.0.0.1:{port}: ")),
+        "its own credentials pass the check: {stderr}"
+    );
+    Ok(())
+}

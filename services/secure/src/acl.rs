@@ -87,6 +87,16 @@ impl Role {
             Role::Robot(id) => format!("robot-{id}"),
         }
     }
+
+    /// The role named `name` ([`Role::name`]), or `None` for a name that is no fleet role
+    /// (`robot-` with an invalid id, another deployment's user).
+    pub fn from_name(name: &str) -> Option<Role> {
+        match name {
+            "coordinator" => Some(Role::Coordinator),
+            "observer" => Some(Role::Observer),
+            _ => name.strip_prefix("robot-").and_then(|id| RobotId::new(id).ok()).map(Role::Robot),
+        }
+    }
 }
 
 /// Which way a message crosses the router, seen from the session it comes from or goes to.

@@ -16,6 +16,10 @@
 //! *and* a user/password; the router's access control ([`acl`]) matches each session by its
 //! certificate's common name and its user name, which are both the role's name.
 //!
+//! [`check_credentials`] tells a process started with another role's configuration (a
+//! robot with another robot's file) before its session opens: the router would deny it
+//! everything without a word.
+//!
 //! The generation lives in its own crate, not in `transport`, so that the libraries every
 //! process links (robot, coordinator, simulator) do not carry the certificate generator.
 
@@ -34,8 +38,10 @@ use serde_json::{Value, json};
 use time::Duration;
 
 pub mod acl;
+pub mod credentials;
 
 pub use acl::Role;
+pub use credentials::{Credentials, CredentialsError, check_credentials};
 /// The certificates' clock type (`init` takes the current time from its caller).
 pub use time::OffsetDateTime;
 
