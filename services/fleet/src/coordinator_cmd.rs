@@ -148,7 +148,8 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
                     wind_down(&shutdown, running.wait()).await;
                     Ok(())
                 }
-                Some(Err(error)) => Err(error.into()),
+                Some(Err(error)) => Err(anyhow::Error::from(error))
+                    .with_context(|| format!("starting the coordinator on {}", args.http)),
                 None => Ok(()),
             }
         }

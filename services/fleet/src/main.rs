@@ -181,12 +181,33 @@ fn main() -> std::process::ExitCode {
         Err(error) => {
             // Through the log queue, whatever RUST_LOG says: returning the error from `main`
             // would have std write it to stderr directly, which blocks on a stalled pipe.
-            logging::print_error(&format!("Error: {error:#}"));
+            logging::print_error(&format!("Error: {}", said_once(&error)));
             std::process::ExitCode::FAILURE
         }
     };
     logging::flush(std::time::Duration::from_millis(500));
     code
+}
+
+/// `error` and its causes, `outer: inner: …` as anyhow's `{:#}` prints them, without a cause
+/// its outer error already said: many errors (zenoh's, other crates') put their source in
+/// their own message *and* return it as `source()`, and `{:#}` then says it twice
+/// ("Address already in use (os error 98): Address already in use (os error 98)").
+fn said_once(error: &anyhow::Error) -> String {
+    let mut out = String::new();
+    let mut outer: Option<String> = None;
+    for cause in error.chain() {
+        let text = cause.to_string();
+        let said = outer.as_deref().is_some_and(|outer| outer.contains(text.as_str()));
+        if !said && !text.is_empty() {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&text);
+        }
+        outer = Some(text);
+    }
+    out
 }
 
 fn run(command: Command) -> anyhow::Result<()> {
@@ -233,5 +254,32 @@ fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
             Ok(())
         }
         result => result.map(drop).with_context(|| format!("replaying {}", ticks.display())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An error that says its source and also returns it, as `coordinator`'s `http: {0}` and
+    /// many others do.
+    #[derive(Debug, thiserror::Error)]
+    #[error("http: {0}")]
+    struct SaysItsSource(#[from] std::io::Error);
+
+    #[test]
+    fn a_cause_is_said_once() {
+        let in_use = || std::io::Error::from(std::io::ErrorKind::AddrInUse);
+        let repeated = anyhow::Error::from(SaysItsSource(in_use()));
+        assert_eq!(format!("{repeated:#}"), "http: address in use: address in use", "the bug");
+        assert_eq!(said_once(&repeated), "http: address in use");
+        let context = repeated.context("starting the coordinator on 127.0.0.1:8080");
+        assert_eq!(
+            said_once(&context),
+            "starting the coordinator on 127.0.0.1:8080: http: address in use"
+        );
+        // A plain chain keeps every link.
+        let chain = anyhow::Error::from(in_use()).context("binding").context("starting");
+        assert_eq!(said_once(&chain), "starting: binding: address in use");
     }
 }

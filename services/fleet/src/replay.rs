@@ -26,9 +26,15 @@ pub enum ReplayError {
         /// What is wrong with it.
         reason: String,
     },
-    /// Reading or writing failed.
+    /// Reading or writing failed (said in the message, so not also the `source()`).
     #[error("i/o: {0}")]
-    Io(#[from] std::io::Error),
+    Io(std::io::Error),
+}
+
+impl From<std::io::Error> for ReplayError {
+    fn from(error: std::io::Error) -> Self {
+        ReplayError::Io(error)
+    }
 }
 
 /// Calls `on_row` with the tick deltas of every row of a `d0,d1,d2,d3` CSV (blank lines

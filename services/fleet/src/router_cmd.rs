@@ -2,8 +2,7 @@
 //! deployment needs nothing but this binary. It takes the same session flags as every other
 //! process, `--zenoh-config` included; `zenohd -c FILE` reads the same files.
 
-use anyhow::Context;
-use transport::SessionOptions;
+use transport::{SessionOptions, TransportError};
 
 use crate::net::{SessionArgs, shutdown_on_signal};
 
@@ -25,13 +24,20 @@ pub async fn run_router(args: RouterArgs) -> anyhow::Result<()> {
         anyhow::bail!("fleet router runs a zenoh router, but its configuration sets mode {mode}");
     }
     let listen = config.get_json("listen/endpoints").unwrap_or_default();
-    let session = zenoh::open(config)
-        .await
-        .map_err(|error| anyhow::anyhow!("{error}"))
-        .with_context(|| format!("starting the zenoh router on {listen}"))?;
+    // A list reads as `a, b`; zenoh's per-mode form stays as the file wrote it.
+    let listen =
+        serde_json::from_str::<Vec<String>>(&listen).map_or(listen, |list| list.join(", "));
+    let session = match options.open().await {
+        Ok(session) => session,
+        // zenoh's message, without its source paths, names the endpoint and the cause.
+        Err(TransportError::Open(message)) => {
+            anyhow::bail!("starting the zenoh router on {listen}: {message}")
+        }
+        Err(error) => return Err(error.into()),
+    };
     let shutdown = shutdown_on_signal();
-    println!("fleet router: zenoh router {} listening on {listen}", session.zid());
-    println!("Ctrl-C to stop.");
+    say!("fleet router: zenoh router {} listening on {listen}", session.zid());
+    say!("Ctrl-C to stop.");
     shutdown.cancelled().await;
     session.close().await.map_err(|error| anyhow::anyhow!("closing zenoh session: {error}"))?;
     Ok(())

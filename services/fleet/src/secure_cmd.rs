@@ -66,21 +66,21 @@ pub fn run(args: SecureArgs) -> anyhow::Result<()> {
     };
     let profile = secure::init(&spec, secure::OffsetDateTime::now_utc())
         .with_context(|| format!("writing the secure profile in {}", spec.dir.display()))?;
-    println!("secure profile written to {}", profile.dir.display());
-    println!("  router:      fleet router --zenoh-config {}", profile.router.display());
-    println!("               (or: zenohd -c {})", profile.router.display());
-    println!("               listens on {}", profile.listen_endpoint);
-    println!("  coordinator: fleet coordinator --zenoh-config {}", profile.coordinator.display());
+    say!("secure profile written to {}", profile.dir.display());
+    say!("  router:      fleet router --zenoh-config {}", profile.router.display());
+    say!("               (or: zenohd -c {})", profile.router.display());
+    say!("               listens on {}", profile.listen_endpoint);
+    say!("  coordinator: fleet coordinator --zenoh-config {}", profile.coordinator.display());
     for (id, path) in &profile.robots {
-        println!("  robot {id}: fleet robot --id {id} --zenoh-config {}", path.display());
+        say!("  robot {id}: fleet robot --id {id} --zenoh-config {}", path.display());
     }
-    println!("  observer:    {} (read-only)", profile.observer.display());
-    println!("clients connect to {}", profile.connect_endpoint);
-    println!(
+    say!("  observer:    {} (read-only)", profile.observer.display());
+    say!("clients connect to {}", profile.connect_endpoint);
+    say!(
         "Copy each role's files (its .json5, .pem, -key.pem, and ca.pem) to its machine at the same path."
     );
     if spec.existing_ca.is_none() {
-        println!("Keep ca-key.pem off the fleet: it is needed only to issue certificates.");
+        say!("Keep ca-key.pem off the fleet: it is needed only to issue certificates.");
     }
     Ok(())
 }

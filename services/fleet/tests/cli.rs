@@ -268,3 +268,50 @@ fn a_configuration_with_a_non_finite_derived_quantity_is_refused_at_start_up() {
         );
     }
 }
+
+/// Non-`INFO` stderr lines of `fleet args…` (default log filter) and its exit code.
+fn errors_of(args: &[&str]) -> (Option<i32>, Vec<String>) {
+    let output = fleet().args(args).env_remove("RUST_LOG").output().expect("runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let lines = stderr.lines().filter(|line| !line.contains(" INFO ")).map(str::to_owned);
+    (output.status.code(), lines.collect())
+}
+
+/// A taken HTTP port, a taken zenoh port and an unwritable recording each say their cause
+/// once, in one line. Fails if a cause is repeated ("Address already in use (os error 98):
+/// Address already in use (os error 98)", the record path's reason three times) or zenoh's
+/// source paths show.
+#[test]
+fn errors_say_their_cause_once() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let port = taken.local_addr().expect("addr").port();
+    let http = format!("127.0.0.1:{port}");
+    let zenoh = format!("tcp/127.0.0.1:{port}");
+    let dir = tempfile::tempdir().expect("tmp");
+    let missing = dir.path().join("missing").join("out.mcap").to_string_lossy().into_owned();
+    let cases = [
+        (
+            vec!["coordinator", "--http", &http, "--listen", "tcp/127.0.0.1:0"],
+            format!(
+                "Error: starting the coordinator on {http}: http: Address already in use (os error 98)"
+            ),
+        ),
+        (
+            vec!["router", "--listen", &zenoh],
+            format!(
+                "Error: starting the zenoh router on {zenoh}: Can not create a new TCP listener \
+                 bound to {zenoh}: [127.0.0.1:{port}: Address already in use (os error 98)]"
+            ),
+        ),
+        (
+            vec!["record", "--out", &missing, "--no-wait-for-router"],
+            format!("Error: cannot record into {missing}: No such file or directory (os error 2)"),
+        ),
+    ];
+    for (args, expected) in cases {
+        let (code, lines) = errors_of(&args);
+        assert_eq!(code, Some(1), "{args:?}: {lines:?}");
+        assert_eq!(lines, [expected], "{args:?}");
+    }
+    drop(taken);
+}

@@ -28,23 +28,26 @@ pub const PROFILE: &str = "";
 pub const CHUNK_SIZE_BYTES: u64 = 1024 * 1024;
 
 /// Why a file could not be opened or read.
+///
+/// Each message says its cause itself and returns none as `source()`: printed as a chain
+/// (anyhow's `{:#}`), a cause that is both said and returned is said twice.
 #[derive(Debug, thiserror::Error)]
 pub enum FileError {
     /// The file could not be created or opened.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Open {
         /// The file.
         path: PathBuf,
         /// Why.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The MCAP writer could not start.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Mcap {
         /// The file.
         path: PathBuf,
         /// Why.
-        source: mcap::McapError,
+        error: mcap::McapError,
     },
     /// The file does not start with MCAP's magic bytes: it is something else entirely.
     #[error("{} is not an MCAP file", path.display())]
@@ -89,7 +92,7 @@ impl McapSink {
     /// Creates (or truncates) `path` and writes the MCAP header.
     pub fn create(path: &Path) -> Result<McapSink, FileError> {
         let file =
-            File::create(path).map_err(|source| FileError::Open { path: path.into(), source })?;
+            File::create(path).map_err(|error| FileError::Open { path: path.into(), error })?;
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .profile(PROFILE)
@@ -100,7 +103,7 @@ impl McapSink {
             .compression_threads(0);
         let writer = options
             .create(BufWriter::new(file))
-            .map_err(|source| FileError::Mcap { path: path.into(), source })?;
+            .map_err(|error| FileError::Mcap { path: path.into(), error })?;
         Ok(McapSink {
             path: path.into(),
             writer,
@@ -272,7 +275,7 @@ pub enum ReadEnd {
 /// `fleet play` and `fleet replay --mcap` check before anything else.
 pub fn open_mcap(path: &Path) -> Result<File, FileError> {
     use std::io::{Read, Seek};
-    let open_error = |source| FileError::Open { path: path.into(), source };
+    let open_error = |error| FileError::Open { path: path.into(), error };
     let mut file = File::open(path).map_err(open_error)?;
     let mut start = Vec::with_capacity(mcap::MAGIC.len());
     (&mut file).take(mcap::MAGIC.len() as u64).read_to_end(&mut start).map_err(open_error)?;

@@ -75,18 +75,25 @@ impl RecordConfig {
     }
 }
 
-/// Why recording could not start.
+/// Why recording could not start. Each message says its cause, which is not also returned
+/// as `source()` (a chain would say it twice).
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// The output file could not be created.
     #[error("cannot record: {0}")]
-    File(#[from] FileError),
+    File(FileError),
     /// A zenoh declaration failed.
     #[error("zenoh: {0}")]
     Zenoh(String),
     /// The writer thread could not be started or died.
     #[error("recorder thread: {0}")]
     Thread(String),
+}
+
+impl From<FileError> for RecordError {
+    fn from(error: FileError) -> Self {
+        RecordError::File(error)
+    }
 }
 
 /// What a finished recording holds, counted.
@@ -413,6 +420,29 @@ impl Writer {
                 self.undecodable += 1;
                 None
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A recording error says its cause once: no `source()` in the chain is already in the
+    /// message above it. Fails for a message that says its source and also returns it
+    /// (`fleet record` into a missing directory said the reason three times).
+    #[test]
+    fn a_recording_error_says_its_cause_once() {
+        let missing = std::path::Path::new("/nonexistent-fleet-dir/out.mcap");
+        let error = RecordError::from(McapSink::create(missing).err().expect("no such directory"));
+        assert_eq!(
+            error.to_string(),
+            "cannot record: /nonexistent-fleet-dir/out.mcap: No such file or directory (os error 2)"
+        );
+        let mut outer: &dyn std::error::Error = &error;
+        while let Some(cause) = outer.source() {
+            assert!(!outer.to_string().contains(&cause.to_string()), "{outer} repeats {cause}");
+            outer = cause;
         }
     }
 }

@@ -143,30 +143,30 @@ pub enum SecureError {
     #[error("{} already exists: write a new profile into an empty directory", .0.display())]
     Exists(PathBuf),
     /// Reading or writing a file failed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
-        /// What failed.
-        source: std::io::Error,
+        /// What failed (said in the message, so not also the `source()`).
+        error: std::io::Error,
     },
     /// Generating or parsing a certificate or key failed.
-    #[error("certificate {what}: {source}")]
+    #[error("certificate {what}: {error}")]
     Certificate {
         /// Which one.
         what: String,
-        /// rcgen's error.
-        source: rcgen::Error,
+        /// rcgen's error (said in the message, so not also the `source()`).
+        error: rcgen::Error,
     },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SecureError + '_ {
-    move |source| SecureError::Io { path: path.to_owned(), source }
+    move |error| SecureError::Io { path: path.to_owned(), error }
 }
 
 fn cert_error(what: impl Into<String>) -> impl FnOnce(rcgen::Error) -> SecureError {
     let what = what.into();
-    move |source| SecureError::Certificate { what, source }
+    move |error| SecureError::Certificate { what, error }
 }
 
 /// `tls/HOST:PORT`, with an IPv6 address in brackets.
@@ -605,6 +605,21 @@ mod tests {
             assert!(matches!(error, SecureError::Invalid(_)), "{error}");
         }
         assert!(!dir.exists());
+    }
+
+    /// A profile error says its cause once (it said it twice in a chain: `{path}: {source}`
+    /// with the source returned too).
+    #[test]
+    fn a_profile_error_says_its_cause_once() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let file = tmp.path().join("a-file");
+        std::fs::write(&file, "").expect("write");
+        // A directory under a regular file cannot be created.
+        let spec = ProfileSpec::new(file.join("profile"), robots(&["r0"]));
+        let error = init(&spec, OffsetDateTime::now_utc()).expect_err("not a directory");
+        assert!(matches!(error, SecureError::Io { .. }), "{error}");
+        assert!(error.to_string().ends_with("Not a directory (os error 20)"), "{error}");
+        assert!(std::error::Error::source(&error).is_none(), "said and returned: {error}");
     }
 
     #[test]

@@ -100,7 +100,8 @@ pub struct Overrides {
     pub multicast_scouting: Option<bool>,
 }
 
-/// A session could not be configured or opened.
+/// A session could not be configured or opened. Each message says its cause, which is not
+/// also returned as `source()` (a chain would say it twice).
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
     /// A configuration value was rejected by zenoh.
@@ -136,7 +137,7 @@ pub enum TransportError {
     },
     /// No free loopback port.
     #[error("no free loopback port: {0}")]
-    Port(#[from] std::io::Error),
+    Port(std::io::Error),
     /// A zenoh configuration file could not be read or was rejected.
     #[error("zenoh config file {}: {message}", path.display())]
     File {
@@ -145,6 +146,12 @@ pub enum TransportError {
         /// What is wrong.
         message: String,
     },
+}
+
+impl From<std::io::Error> for TransportError {
+    fn from(error: std::io::Error) -> Self {
+        TransportError::Port(error)
+    }
 }
 
 impl SessionOptions {
@@ -365,6 +372,14 @@ mod tests {
             let error = ZenohConfigFile::load(&path).expect_err(text).to_string();
             assert!(error.contains("bad.json5") && error.contains(says), "{text}: {error}");
         }
+    }
+
+    /// Each error says its cause once: a cause in the message is not also the `source()`.
+    #[test]
+    fn an_error_says_its_cause_once() {
+        let port = TransportError::from(std::io::Error::from(std::io::ErrorKind::AddrInUse));
+        assert_eq!(port.to_string(), "no free loopback port: address in use");
+        assert!(std::error::Error::source(&port).is_none(), "said and returned: {port}");
     }
 
     #[test]
