@@ -19,16 +19,16 @@ pub struct CalibrateArgs {
     #[arg(long, default_value_t = 0.03, allow_negative_numbers = true)]
     sim_wheel_diameter_error: f64,
     /// (sim) Straight run length, m.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, allow_negative_numbers = true)]
     distance_m: f64,
     /// (sim) Spin run, turns.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
     turns: f64,
     /// Logged straight run: CSV `d0,d1,d2,d3` of per-loop tick deltas.
     #[arg(long, value_name = "FILE", requires = "straight_distance_m")]
     straight_ticks: Option<PathBuf>,
     /// Measured length of the logged straight run, m.
-    #[arg(long, value_name = "M")]
+    #[arg(long, value_name = "M", allow_negative_numbers = true)]
     straight_distance_m: Option<f64>,
     /// Logged spin run: CSV `d0,d1,d2,d3` of per-loop tick deltas.
     #[arg(long, value_name = "FILE", requires = "spin_angle_rad")]
@@ -40,7 +40,27 @@ pub struct CalibrateArgs {
     drive: DriveArgs,
 }
 
+/// `value` of `flag` is a finite number > 0 (`what` says what it measures).
+fn positive(flag: &str, what: &str, value: f64) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        value.is_finite() && value > 0.0,
+        "{flag} is {what}: a number greater than 0, got {value}"
+    );
+    Ok(())
+}
+
 pub fn run(args: CalibrateArgs) -> anyhow::Result<()> {
+    if args.sim {
+        positive("--distance-m", "the straight run's length in m", args.distance_m)?;
+        positive("--turns", "how many turns the spin run makes", args.turns)?;
+    }
+    if let Some(distance_m) = args.straight_distance_m {
+        positive(
+            "--straight-distance-m",
+            "the measured length of the straight run in m (forward or backward alike)",
+            distance_m,
+        )?;
+    }
     let wire = args.drive.robot_config()?;
     let configured = robot::drive_config(&wire).context("invalid robot configuration")?;
     if args.sim {

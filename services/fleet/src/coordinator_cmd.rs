@@ -28,10 +28,10 @@ fn origin_arg(origin: &str) -> Result<String, String> {
 pub struct RateLimitArgs {
     /// Write requests (goals, velocities, e-stops) each client address may send per second,
     /// sustained; more get 429 with Retry-After. 0 turns the limit off.
-    #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITES_PER_S)]
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITES_PER_S, allow_negative_numbers = true)]
     rate_limit_per_s: u32,
     /// Write requests each client may send at once after a pause.
-    #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITE_BURST)]
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITE_BURST, allow_negative_numbers = true)]
     rate_burst: u32,
 }
 
@@ -58,10 +58,10 @@ pub struct CoordinatorArgs {
     #[command(flatten)]
     rate: RateLimitArgs,
     /// Field width (floor X), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_width_m: f64,
     /// Field height (floor Y), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_height_m: f64,
     /// Record the fleet, the API's write requests and responses, and the goal events into
     /// this MCAP file (finished at Ctrl-C or SIGTERM).
@@ -90,7 +90,7 @@ pub struct DemoArgs {
     #[command(flatten)]
     rate: RateLimitArgs,
     /// Encoder noise of the simulated robots, ticks.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     encoder_noise_ticks: f64,
     /// Zenoh endpoint the embedded router listens on, for outside Zenoh clients (Python,
     /// zenohd); by default a loopback port the OS picks.
@@ -111,7 +111,8 @@ pub struct DemoArgs {
     publish_ticks: bool,
 }
 
-fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
+/// The field of `--field-width-m` and `--field-height-m`: finite positive extents.
+pub fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
     if !(width_m.is_finite() && width_m > 0.0 && height_m.is_finite() && height_m > 0.0) {
         anyhow::bail!("the field must have finite positive extents, got {width_m} × {height_m} m");
     }

@@ -261,6 +261,80 @@ fn run_replay(args: ReplayArgs) -> anyhow::Result<()> {
 mod tests {
     use super::*;
 
+    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("fleet").chain(args.iter().copied()))
+    }
+
+    /// Every numeric argument takes a negative number as its value (clap read `-3` as a flag
+    /// before), so that validation, not the parser, answers. Fails if any of them is
+    /// refused by the parser as an unexpected argument.
+    #[test]
+    fn negative_numbers_are_values() {
+        #[rustfmt::skip]
+        let cases: &[&[&str]] = &[
+            &["calibrate", "--straight-ticks", "s.csv", "--straight-distance-m", "-3"],
+            &["calibrate", "--spin-ticks", "s.csv", "--spin-angle-rad", "-6.28"],
+            &["calibrate", "--sim", "--distance-m", "-2", "--turns", "-5", "--sim-wheel-diameter-error", "-0.02"],
+            &["replay", "--ticks", "t.csv", "--wheel-scale", "-1", "--k", "-1.25"],
+            &["robot", "--x-m", "-1", "--y-m", "-1", "--heading-rad", "-3.14"],
+            &["sim", "--field-width-m", "-3", "--field-height-m", "-3", "--encoder-noise-ticks", "-1"],
+            &["coordinator", "--field-width-m", "-3", "--field-height-m", "-3"],
+            &["demo", "--encoder-noise-ticks", "-1", "--robots", "-1"],
+            &["record", "--out", "o.mcap", "--duration-s", "-1", "--flush-interval-s", "-1"],
+            &["record", "--out", "o.mcap", "--field-width-m", "-1", "--field-height-m", "-1"],
+            &["play", "o.mcap", "--speed", "-2"],
+        ];
+        for args in cases {
+            match parse(args) {
+                Ok(_) => {}
+                // `--robots -1` reaches its own parser, which refuses it in its words.
+                Err(error) if error.kind() == clap::error::ErrorKind::ValueValidation => {
+                    assert!(error.to_string().contains("1 to 10000"), "{args:?}: {error}");
+                }
+                Err(error) => panic!("{args:?}: {error}"),
+            }
+        }
+        // Whole numbers that cannot be negative are refused by their parser, naming the flag.
+        for args in [
+            &["robot", "--seed", "-1"][..],
+            &["sim", "--seed", "-1"],
+            &["coordinator", "--rate-limit-per-s", "-1"],
+            &["coordinator", "--rate-burst", "-1"],
+            &["secure", "init", "--dir", "d", "--robots", "r0", "--port", "-1"],
+            &["secure", "init", "--dir", "d", "--robots", "r0", "--days", "-1"],
+        ] {
+            let error = parse(args).err().unwrap_or_else(|| panic!("{args:?} parsed"));
+            assert_eq!(error.kind(), clap::error::ErrorKind::ValueValidation, "{args:?}: {error}");
+            assert!(error.to_string().contains("'-1'"), "{args:?}: {error}");
+        }
+    }
+
+    /// A negative length or turn count for calibration gets a message saying what the value
+    /// is and that it must be positive (drive's own check said "must be finite and
+    /// non-zero, got -3" of -3). Fails if any of them calibrates or says something else.
+    #[test]
+    fn calibration_lengths_and_turns_must_be_positive() {
+        #[rustfmt::skip]
+        let cases: &[(&[&str], &str)] = &[
+            (&["calibrate", "--straight-ticks", "s.csv", "--straight-distance-m", "-3"],
+             "--straight-distance-m is the measured length of the straight run in m (forward or backward alike): a number greater than 0, got -3"),
+            (&["calibrate", "--straight-ticks", "s.csv", "--straight-distance-m=0"],
+             "--straight-distance-m is the measured length of the straight run in m (forward or backward alike): a number greater than 0, got 0"),
+            (&["calibrate", "--sim", "--distance-m", "-2"],
+             "--distance-m is the straight run's length in m: a number greater than 0, got -2"),
+            (&["calibrate", "--sim", "--turns", "-5"],
+             "--turns is how many turns the spin run makes: a number greater than 0, got -5"),
+        ];
+        for (args, expected) in cases {
+            let Cli { command: Command::Calibrate(calibrate) } = parse(args).expect("parses")
+            else {
+                panic!("{args:?} is not calibrate");
+            };
+            let error = calibrate_cmd::run(calibrate).expect_err("refused");
+            assert_eq!(said_once(&error), *expected, "{args:?}");
+        }
+    }
+
     /// An error that says its source and also returns it, as `coordinator`'s `http: {0}` and
     /// many others do.
     #[derive(Debug, thiserror::Error)]

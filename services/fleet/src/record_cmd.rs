@@ -29,13 +29,13 @@ pub struct RecordArgs {
     out: PathBuf,
     /// Stop after this many seconds; by default at Ctrl-C or SIGTERM (the file is finished
     /// either way).
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
     duration_s: Option<f64>,
     /// Zenoh key expression to record (repeatable).
     #[arg(long = "keys", value_name = "EXPR", default_value = DEFAULT_KEYS)]
     keys: Vec<String>,
     /// Close a chunk (and hand it to the OS) this often, s: what a killed recorder can lose.
-    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    #[arg(long, value_name = "S", default_value_t = 1.0, allow_negative_numbers = true)]
     flush_interval_s: f64,
     #[command(flatten)]
     field: FieldArgs,
@@ -47,16 +47,16 @@ pub struct RecordArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct FieldArgs {
     /// Field width (floor X) drawn in the recording, m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_width_m: f64,
     /// Field height (floor Y) drawn in the recording, m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_height_m: f64,
 }
 
 impl FieldArgs {
-    fn field(&self) -> FieldInfo {
-        FieldInfo { width_m: self.field_width_m, height_m: self.field_height_m }
+    fn field(&self) -> anyhow::Result<FieldInfo> {
+        crate::coordinator_cmd::field(self.field_width_m, self.field_height_m)
     }
 }
 
@@ -67,7 +67,7 @@ pub struct PlayArgs {
     #[arg(value_name = "FILE")]
     file: PathBuf,
     /// Playback speed: 1 is the recorded pace, 2 twice as fast.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     speed: f64,
     /// Start again at the end, until Ctrl-C.
     #[arg(long = "loop")]
@@ -115,7 +115,7 @@ pub async fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         keys: args.keys,
         duration: args.duration_s.map(|s| seconds("--duration-s", s)).transpose()?,
         flush_interval: seconds("--flush-interval-s", args.flush_interval_s)?,
-        field: args.field.field(),
+        field: args.field.field()?,
         ..RecordConfig::new(&args.out)
     };
     let options = args.session.options(default_client())?;
@@ -141,7 +141,9 @@ pub async fn run_play(args: PlayArgs) -> anyhow::Result<()> {
         ..PlayConfig::new(&args.file)
     };
     let options = args.session.options(default_client())?;
-    // A file that is not a recording is said now, not after waiting for the router.
+    // Bad arguments, or a file that is not a recording, are said now, not after waiting for
+    // the router.
+    config.validate()?;
     recorder::file::open_mcap(&args.file)?;
     let shutdown = shutdown_on_signal();
     let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };

@@ -34,13 +34,13 @@ struct InitArgs {
     #[arg(long = "router-host", value_name = "HOST", default_values_t = ["127.0.0.1".to_owned(), "localhost".to_owned()])]
     router_hosts: Vec<String>,
     /// The router's TLS port.
-    #[arg(long, default_value_t = secure::DEFAULT_PORT)]
+    #[arg(long, default_value_t = secure::DEFAULT_PORT, allow_negative_numbers = true)]
     port: u16,
     /// The router's listen endpoint (default `tls/0.0.0.0:PORT`).
     #[arg(long, value_name = "ENDPOINT")]
     listen: Option<String>,
     /// Validity of the certificates, days.
-    #[arg(long, default_value_t = secure::DEFAULT_VALID_DAYS)]
+    #[arg(long, default_value_t = secure::DEFAULT_VALID_DAYS, allow_negative_numbers = true)]
     days: u32,
     /// Sign with the CA of an earlier profile (its `ca.pem` and `ca-key.pem`) instead of a
     /// new one: certificate rotation without touching the other machines' CA.

@@ -47,7 +47,7 @@ pub struct RobotArgs {
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     heading_rad: f64,
     /// Simulator seed.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
     /// Publish each loop's raw encoder deltas on `…/ticks` (for `fleet record` and
     /// `fleet replay --mcap`).
@@ -78,16 +78,16 @@ pub struct SimArgs {
     #[arg(long)]
     session_per_robot: bool,
     /// Field width (floor X), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_width_m: f64,
     /// Field height (floor Y), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_height_m: f64,
     /// Simulator seed (robot i uses seed + i).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
     /// Encoder noise, ticks (Gaussian sigma per read).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     encoder_noise_ticks: f64,
     /// Publish every pose as a zenoh express message (lowest latency, one TX wakeup per
     /// message); by default the fleet's samples are batched.
@@ -180,6 +180,11 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     if let Some(id) = sim_agent::fleet::first_duplicate(&config.robot_ids) {
         anyhow::bail!("--ids: robot id `{id}` is given twice; every robot needs its own id");
     }
+    // Everything the arguments decide is checked before the session opens (or waits).
+    robot::drive_config(&config.robot).context("invalid robot configuration")?;
+    config.sim.validate().context("--encoder-noise-ticks")?;
+    crate::coordinator_cmd::field(config.field_width_m, config.field_height_m)?;
+    config.start_poses()?;
     let options = args.session.options(default_client())?;
     for id in &config.robot_ids {
         args.session.check_credentials(&options, &[secure::Role::Robot(id.clone())])?;

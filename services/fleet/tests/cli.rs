@@ -315,3 +315,62 @@ fn errors_say_their_cause_once() {
     }
     drop(taken);
 }
+
+/// Negative values reach validation, which answers before any session opens: each of these
+/// exits 1 within 5 s with its one line although no router is up (a client would wait for
+/// it). Fails if the parser takes `-3` for a flag, a value is accepted, or the check comes
+/// only after waiting for the router.
+#[test]
+fn negative_values_are_refused_by_validation_before_waiting() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let recording = dir.path().join("fleet.mcap");
+    std::fs::write(&recording, b"\x89MCAP0\r\n").expect("write");
+    let recording = recording.to_string_lossy().into_owned();
+    let out = dir.path().join("out.mcap").to_string_lossy().into_owned();
+    let nowhere = ["--connect", "tcp/127.0.0.1:1"];
+    let cases: [(Vec<&str>, &str); 4] = [
+        (
+            vec!["play", &recording, "--speed", "-2"],
+            "Error: the playback speed must be a number greater than 0, got -2",
+        ),
+        (
+            vec!["sim", "--field-width-m", "-3"],
+            "Error: the field must have finite positive extents, got -3 × 3.66 m",
+        ),
+        (
+            vec!["record", "--out", &out, "--field-height-m", "-1"],
+            "Error: the field must have finite positive extents, got 3.66 × -1 m",
+        ),
+        (
+            vec!["record", "--out", &out, "--duration-s", "-1"],
+            "Error: --duration-s must be a positive number of seconds, got -1",
+        ),
+    ];
+    for (args, expected) in cases {
+        let mut child = fleet()
+            .args(&args)
+            .args(nowhere)
+            .env_remove("RUST_LOG")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawns");
+        let started = std::time::Instant::now();
+        let status = loop {
+            if let Some(status) = child.try_wait().expect("waits") {
+                break status;
+            }
+            if started.elapsed() > std::time::Duration::from_secs(5) {
+                let _ = child.kill();
+                panic!("{args:?} waited instead of refusing its arguments");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        };
+        let mut stderr = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().expect("stderr"), &mut stderr)
+            .expect("reads");
+        let said: Vec<&str> = stderr.lines().filter(|line| !line.contains(" INFO ")).collect();
+        assert_eq!(status.code(), Some(1), "{args:?}: {stderr}");
+        assert_eq!(said, [expected], "{args:?}");
+    }
+}

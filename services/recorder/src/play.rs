@@ -62,6 +62,23 @@ impl PlayConfig {
     pub fn new(file: impl Into<PathBuf>) -> Self {
         Self { file: file.into(), speed: 1.0, looped: false, id_prefix: None }
     }
+
+    /// A speed that is a finite number > 0, and an id prefix that makes robot ids
+    /// ([`PlayError::Config`]); [`run`] checks it too.
+    pub fn validate(&self) -> Result<(), PlayError> {
+        if !(self.speed.is_finite() && self.speed > 0.0) {
+            return Err(PlayError::Config(format!(
+                "the playback speed must be a number greater than 0, got {}",
+                self.speed
+            )));
+        }
+        if let Some(prefix) = &self.id_prefix {
+            RobotId::new(format!("{prefix}r")).map_err(|error| {
+                PlayError::Config(format!("id prefix {prefix:?} does not make robot ids: {error}"))
+            })?;
+        }
+        Ok(())
+    }
 }
 
 /// Why playback could not run.
@@ -114,14 +131,7 @@ pub async fn run(
     session: Session,
     shutdown: CancellationToken,
 ) -> Result<PlayReport, PlayError> {
-    if !(config.speed.is_finite() && config.speed > 0.0) {
-        return Err(PlayError::Config(format!("speed must be > 0, got {}", config.speed)));
-    }
-    if let Some(prefix) = &config.id_prefix {
-        RobotId::new(format!("{prefix}r")).map_err(|error| {
-            PlayError::Config(format!("id prefix {prefix:?} does not make robot ids: {error}"))
-        })?;
-    }
+    config.validate()?;
     // Fail on an unreadable file, or one that is not MCAP, now, not in the thread.
     crate::file::open_mcap(&config.file)?;
     let (stop, done_rx) = crate::spawn_worker("player", move |stop| {
