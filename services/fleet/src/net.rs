@@ -37,6 +37,23 @@ pub struct SessionArgs {
     pub no_wait_for_router: bool,
 }
 
+/// The credentials a `--zenoh-config` file holds.
+#[derive(Debug, Clone)]
+pub struct Credentials {
+    file: PathBuf,
+    held: secure::Credentials,
+}
+
+impl Credentials {
+    /// Refuses credentials that are another fleet role's than `accepted` (the role this
+    /// process runs as first): the router's access control would deny the process
+    /// everything, without a word.
+    pub fn check(&self, accepted: &[secure::Role]) -> anyhow::Result<()> {
+        secure::check_credentials(accepted, &self.held)
+            .with_context(|| format!("--zenoh-config {}", self.file.display()))
+    }
+}
+
 /// Zenoh mode on the command line.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum ModeArg {
@@ -66,15 +83,10 @@ impl SessionArgs {
         Ok(SessionOptions { overrides, ..default.with_zenoh_config(file) })
     }
 
-    /// Refuses a `--zenoh-config` whose credentials (the secure profile's user name and
-    /// client certificate) are another fleet role's than `accepted` (the role this process
-    /// runs as first): the router's access control would deny it everything, silently.
-    pub fn check_credentials(
-        &self,
-        options: &SessionOptions,
-        accepted: &[secure::Role],
-    ) -> anyhow::Result<()> {
-        let Some(path) = &self.zenoh_config else { return Ok(()) };
+    /// The credentials of `--zenoh-config` (the secure profile's user name and client
+    /// certificate), read once; `None` without the flag.
+    pub fn credentials(&self, options: &SessionOptions) -> anyhow::Result<Option<Credentials>> {
+        let Some(file) = &self.zenoh_config else { return Ok(None) };
         let config = options.to_config()?;
         let string = |key: &str| {
             config
@@ -83,12 +95,22 @@ impl SessionArgs {
                 .and_then(|json| serde_json::from_str::<Option<String>>(&json).ok())
                 .flatten()
         };
-        let credentials = secure::Credentials {
-            user: string("transport/auth/usrpwd/user"),
-            certificate: string("transport/link/tls/connect_certificate").map(PathBuf::from),
-        };
-        secure::check_credentials(accepted, &credentials)
-            .with_context(|| format!("--zenoh-config {}", path.display()))
+        let certificate = string("transport/link/tls/connect_certificate").map(PathBuf::from);
+        let held = secure::Credentials::new(string("transport/auth/usrpwd/user"), certificate);
+        Ok(Some(Credentials { file: file.clone(), held }))
+    }
+
+    /// Refuses a `--zenoh-config` whose credentials are another fleet role's than `accepted`
+    /// (the role this process runs as first): see [`Credentials::check`].
+    pub fn check_credentials(
+        &self,
+        options: &SessionOptions,
+        accepted: &[secure::Role],
+    ) -> anyhow::Result<()> {
+        match self.credentials(options)? {
+            Some(credentials) => credentials.check(accepted),
+            None => Ok(()),
+        }
     }
 
     /// Opens the session of `options`: a client waits for its router unless

@@ -186,8 +186,10 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     crate::coordinator_cmd::field(config.field_width_m, config.field_height_m)?;
     config.start_poses()?;
     let options = args.session.options(default_client())?;
-    for id in &config.robot_ids {
-        args.session.check_credentials(&options, &[secure::Role::Robot(id.clone())])?;
+    if let Some(credentials) = args.session.credentials(&options)? {
+        for id in &config.robot_ids {
+            credentials.check(&[secure::Role::Robot(id.clone())])?;
+        }
     }
     // Signals are honoured from here on: while the session opens, and while thousands of
     // robots declare themselves (those still starting are dropped, which stops their

@@ -35,6 +35,16 @@ pub struct Credentials {
     pub user: Option<String>,
     /// `transport/link/tls/connect_certificate`: the client certificate's PEM file.
     pub certificate: Option<PathBuf>,
+    /// That certificate's subject common name, when it could be read.
+    pub certificate_common_name: Option<String>,
+}
+
+impl Credentials {
+    /// The credentials of a user name and a client certificate file (read once, here).
+    pub fn new(user: Option<String>, certificate: Option<PathBuf>) -> Self {
+        let certificate_common_name = certificate.as_deref().and_then(certificate_common_name);
+        Credentials { user, certificate, certificate_common_name }
+    }
 }
 
 /// Refuses `credentials` whose user name or certificate common name is a fleet role not in
@@ -56,10 +66,10 @@ pub fn check_credentials(
     if let Some(user) = &credentials.user {
         check("user name".to_owned(), user)?;
     }
-    if let Some(path) = &credentials.certificate
-        && let Some(common_name) = certificate_common_name(path)
+    if let (Some(path), Some(common_name)) =
+        (&credentials.certificate, &credentials.certificate_common_name)
     {
-        check(format!("certificate {}'s common name", path.display()), &common_name)?;
+        check(format!("certificate {}'s common name", path.display()), common_name)?;
     }
     Ok(())
 }
@@ -189,11 +199,11 @@ mod tests {
         let profile = crate::init(&spec, crate::OffsetDateTime::now_utc()).expect("init");
         let cert = |name: &str| Some(profile.dir.join(format!("{name}.pem")));
         let user = |name: &str| Some(name.to_owned());
-        let both = |name: &str| Credentials { user: user(name), certificate: cert(name) };
+        let both = |name: &str| Credentials::new(user(name), cert(name));
         let r0 = [robot("r0")];
         assert_eq!(check_credentials(&r0, &both("robot-r0")), Ok(()));
         assert_eq!(check_credentials(&r0, &Credentials::default()), Ok(()), "no credentials");
-        let alice = Credentials { user: user("alice"), certificate: None };
+        let alice = Credentials::new(user("alice"), None);
         assert_eq!(check_credentials(&r0, &alice), Ok(()), "another deployment's user");
         let wrong_user = check_credentials(&r0, &both("robot-r1")).expect_err("r1's user");
         assert_eq!(
@@ -202,7 +212,7 @@ mod tests {
              deny everything this process publishes (`robot-r0.json5` of the profile holds \
              robot-r0's credentials)"
         );
-        let r1_cert = Credentials { user: user("robot-r0"), certificate: cert("robot-r1") };
+        let r1_cert = Credentials::new(user("robot-r0"), cert("robot-r1"));
         let wrong_cert = check_credentials(&r0, &r1_cert).expect_err("r1's certificate");
         assert!(wrong_cert.what.ends_with("robot-r1.pem's common name"), "{wrong_cert}");
         assert_eq!(wrong_cert.found, "robot-r1");
