@@ -29,10 +29,10 @@ pub struct RateLimitArgs {
     /// Write requests (goals, velocities, e-stops, missions, pose resets, parking releases,
     /// and WebSocket `velocity` messages) each client address may send per second,
     /// sustained; more get 429 with Retry-After. 0 turns the limit off.
-    #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITES_PER_S)]
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITES_PER_S, allow_negative_numbers = true)]
     rate_limit_per_s: u32,
     /// Write requests each client may send at once after a pause.
-    #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITE_BURST)]
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_WRITE_BURST, allow_negative_numbers = true)]
     rate_burst: u32,
 }
 
@@ -102,10 +102,10 @@ pub struct CoordinatorArgs {
     #[command(flatten)]
     policy: FleetPolicyArgs,
     /// Field width (floor X), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_width_m: f64,
     /// Field height (floor Y), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_height_m: f64,
     /// Record the fleet, the API's write requests and responses, and the goal events into
     /// this MCAP file (finished at Ctrl-C or SIGTERM).
@@ -136,7 +136,7 @@ pub struct DemoArgs {
     #[command(flatten)]
     policy: FleetPolicyArgs,
     /// Encoder noise of the simulated robots, ticks.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     encoder_noise_ticks: f64,
     /// Zenoh endpoint the embedded router listens on, for outside Zenoh clients (Python,
     /// zenohd); by default a loopback port the OS picks.
@@ -157,7 +157,8 @@ pub struct DemoArgs {
     publish_ticks: bool,
 }
 
-fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
+/// The field of `--field-width-m` and `--field-height-m`: finite positive extents.
+pub fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
     if !(width_m.is_finite() && width_m > 0.0 && height_m.is_finite() && height_m > 0.0) {
         anyhow::bail!("the field must have finite positive extents, got {width_m} × {height_m} m");
     }
@@ -173,10 +174,11 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         ..CoordinatorConfig::new(args.http)
     });
     let options = args.session.options(SessionOptions::router(DEFAULT_ROUTER_ENDPOINT))?;
-    // Signals are honoured from here on, while the session opens too.
+    args.session.check_credentials(&options, &[secure::Role::Coordinator])?;
+    // Signals are honoured from here on, while the session opens (or, as a client, waits for
+    // its router).
     let shutdown = shutdown_on_signal();
-    let Some(session) = unless_shut_down(&shutdown, options.open()).await else { return Ok(()) };
-    let session = session?;
+    let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     let result = match args.record {
         Some(out) => {
             crate::record_cmd::run_recorded_coordinator(config, out, session.clone(), shutdown)
@@ -193,7 +195,8 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
                     wind_down(&shutdown, running.wait()).await;
                     Ok(())
                 }
-                Some(Err(error)) => Err(error.into()),
+                Some(Err(error)) => Err(anyhow::Error::from(error))
+                    .with_context(|| format!("starting the coordinator on {}", args.http)),
                 None => Ok(()),
             }
         }

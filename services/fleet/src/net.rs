@@ -31,6 +31,27 @@ pub struct SessionArgs {
     /// Turn multicast scouting on (off by default).
     #[arg(long)]
     pub multicast_scouting: bool,
+    /// Exit at once when no zenoh router answers, instead of waiting for it (a client
+    /// session waits by default, trying again every 0.25 to 1 s, until Ctrl-C or SIGTERM).
+    #[arg(long)]
+    pub no_wait_for_router: bool,
+}
+
+/// The credentials a `--zenoh-config` file holds.
+#[derive(Debug, Clone)]
+pub struct Credentials {
+    file: PathBuf,
+    held: secure::Credentials,
+}
+
+impl Credentials {
+    /// Refuses credentials that are another fleet role's than `accepted` (the role this
+    /// process runs as first): the router's access control would deny the process
+    /// everything, without a word.
+    pub fn check(&self, accepted: &[secure::Role]) -> anyhow::Result<()> {
+        secure::check_credentials(accepted, &self.held)
+            .with_context(|| format!("--zenoh-config {}", self.file.display()))
+    }
 }
 
 /// Zenoh mode on the command line.
@@ -60,6 +81,50 @@ impl SessionArgs {
             multicast_scouting: self.multicast_scouting.then_some(true),
         };
         Ok(SessionOptions { overrides, ..default.with_zenoh_config(file) })
+    }
+
+    /// The credentials of `--zenoh-config` (the secure profile's user name and client
+    /// certificate), read once; `None` without the flag.
+    pub fn credentials(&self, options: &SessionOptions) -> anyhow::Result<Option<Credentials>> {
+        let Some(file) = &self.zenoh_config else { return Ok(None) };
+        let config = options.to_config()?;
+        let string = |key: &str| {
+            config
+                .get_json(key)
+                .ok()
+                .and_then(|json| serde_json::from_str::<Option<String>>(&json).ok())
+                .flatten()
+        };
+        let certificate = string("transport/link/tls/connect_certificate").map(PathBuf::from);
+        let held = secure::Credentials::new(string("transport/auth/usrpwd/user"), certificate);
+        Ok(Some(Credentials { file: file.clone(), held }))
+    }
+
+    /// Refuses a `--zenoh-config` whose credentials are another fleet role's than `accepted`
+    /// (the role this process runs as first): see [`Credentials::check`].
+    pub fn check_credentials(
+        &self,
+        options: &SessionOptions,
+        accepted: &[secure::Role],
+    ) -> anyhow::Result<()> {
+        match self.credentials(options)? {
+            Some(credentials) => credentials.check(accepted),
+            None => Ok(()),
+        }
+    }
+
+    /// Opens the session of `options`: a client waits for its router unless
+    /// `--no-wait-for-router` says otherwise. `None` when `shutdown` came first.
+    pub async fn open(
+        &self,
+        options: &SessionOptions,
+        shutdown: &CancellationToken,
+    ) -> Result<Option<Session>, transport::TransportError> {
+        if self.no_wait_for_router {
+            unless_shut_down(shutdown, options.open()).await.transpose()
+        } else {
+            options.open_waiting(shutdown).await
+        }
     }
 }
 

@@ -29,13 +29,13 @@ pub struct RecordArgs {
     out: PathBuf,
     /// Stop after this many seconds; by default at Ctrl-C or SIGTERM (the file is finished
     /// either way).
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
     duration_s: Option<f64>,
     /// Zenoh key expression to record (repeatable).
     #[arg(long = "keys", value_name = "EXPR", default_value = DEFAULT_KEYS)]
     keys: Vec<String>,
     /// Close a chunk (and hand it to the OS) this often, s: what a killed recorder can lose.
-    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    #[arg(long, value_name = "S", default_value_t = 1.0, allow_negative_numbers = true)]
     flush_interval_s: f64,
     #[command(flatten)]
     field: FieldArgs,
@@ -47,16 +47,16 @@ pub struct RecordArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct FieldArgs {
     /// Field width (floor X) drawn in the recording, m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_width_m: f64,
     /// Field height (floor Y) drawn in the recording, m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_height_m: f64,
 }
 
 impl FieldArgs {
-    fn field(&self) -> FieldInfo {
-        FieldInfo { width_m: self.field_width_m, height_m: self.field_height_m }
+    fn field(&self) -> anyhow::Result<FieldInfo> {
+        crate::coordinator_cmd::field(self.field_width_m, self.field_height_m)
     }
 }
 
@@ -67,7 +67,7 @@ pub struct PlayArgs {
     #[arg(value_name = "FILE")]
     file: PathBuf,
     /// Playback speed: 1 is the recorded pace, 2 twice as fast.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     speed: f64,
     /// Start again at the end, until Ctrl-C.
     #[arg(long = "loop")]
@@ -115,11 +115,18 @@ pub async fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         keys: args.keys,
         duration: args.duration_s.map(|s| seconds("--duration-s", s)).transpose()?,
         flush_interval: seconds("--flush-interval-s", args.flush_interval_s)?,
-        field: args.field.field(),
+        field: args.field.field()?,
         ..RecordConfig::new(&args.out)
     };
-    let session = args.session.options(default_client())?.open().await?;
+    let options = args.session.options(default_client())?;
+    // A recorder only reads: an observer's or the coordinator's credentials.
+    args.session
+        .check_credentials(&options, &[secure::Role::Observer, secure::Role::Coordinator])?;
+    // A file that cannot be written is said now, not after waiting for the router.
+    std::fs::File::create(&args.out)
+        .with_context(|| format!("cannot record into {}", args.out.display()))?;
     let shutdown = shutdown_on_signal();
+    let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     let result = recorder::record::run(config, session.clone(), shutdown).await;
     close(session).await?;
     let report = result?;
@@ -133,18 +140,31 @@ pub async fn run_play(args: PlayArgs) -> anyhow::Result<()> {
         id_prefix: args.id_prefix,
         ..PlayConfig::new(&args.file)
     };
-    let session = args.session.options(default_client())?.open().await?;
+    let options = args.session.options(default_client())?;
+    // Bad arguments, or a file that is not a recording, are said now, not after waiting for
+    // the router.
+    config.validate()?;
+    recorder::file::open_mcap(&args.file)?;
     let shutdown = shutdown_on_signal();
+    let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     let result = recorder::play::run(config, session.clone(), shutdown).await;
     close(session).await?;
-    let report = result?;
+    let report = match result {
+        Err(recorder::play::PlayError::AllLive { ids }) => anyhow::bail!(
+            "every robot of {} is live on the network ({}): nothing to play; play them beside \
+             the live fleet under other ids with --id-prefix",
+            args.file.display(),
+            ids.iter().map(RobotId::as_str).collect::<Vec<_>>().join(", ")
+        ),
+        result => result?,
+    };
     if let Some(reason) = &report.damaged {
         tracing::warn!(%reason, "the recording is cut short; played up to its last complete chunk");
     }
     if !report.refused_live.is_empty() {
         anyhow::bail!(
-            "not played because live robots hold their ids: {:?} (use --id-prefix)",
-            report.refused_live.iter().map(RobotId::as_str).collect::<Vec<_>>()
+            "not played because live robots hold their ids: {} (use --id-prefix)",
+            report.refused_live.iter().map(RobotId::as_str).collect::<Vec<_>>().join(", ")
         );
     }
     Ok(())
@@ -231,8 +251,8 @@ pub fn run_mcap_replay(
     ticks_out: Option<&Path>,
 ) -> anyhow::Result<()> {
     let id = RobotId::new(robot).context("--robot")?;
-    let run = recorder::replay::load_run(path, &id)
-        .with_context(|| format!("reading {}", path.display()))?;
+    // Its errors name the file.
+    let run = recorder::replay::load_run(path, &id)?;
     let config = config(run.config.clone())?;
     let replay = recorder::replay::replay(&run, &config, integrator)
         .with_context(|| format!("replaying {id} from {}", path.display()))?;

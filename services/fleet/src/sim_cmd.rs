@@ -9,7 +9,7 @@ use crate::DriveArgs;
 use crate::coordinator_cmd::ended_by_itself;
 use crate::net::{
     CloseFirst, DEFAULT_ROUTER_ENDPOINT, SessionArgs, close_sessions, shutdown_on_signal,
-    shutdown_on_signal_after, unless_shut_down, wind_down,
+    shutdown_on_signal_after, wind_down,
 };
 
 /// Most simulated robots one process runs (`--robots` of `fleet sim` and `fleet demo`).
@@ -47,7 +47,7 @@ pub struct RobotArgs {
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     heading_rad: f64,
     /// Simulator seed.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
     /// Publish each loop's raw encoder deltas on `…/ticks` (for `fleet record` and
     /// `fleet replay --mcap`).
@@ -78,16 +78,16 @@ pub struct SimArgs {
     #[arg(long)]
     session_per_robot: bool,
     /// Field width (floor X), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_width_m: f64,
     /// Field height (floor Y), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M)]
+    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_height_m: f64,
     /// Simulator seed (robot i uses seed + i).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
     /// Encoder noise, ticks (Gaussian sigma per read).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     encoder_noise_ticks: f64,
     /// Publish every pose as a zenoh express message (lowest latency, one TX wakeup per
     /// message); by default the fleet's samples are batched.
@@ -124,10 +124,10 @@ pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
     let sim = sim_agent::SimConfig { seed: args.seed, ..Default::default() };
     let hardware = sim_hardware(&robot_config, sim, start)?;
     let options = args.session.options(default_client())?;
-    // Signals are honoured from here on, while the session opens too.
+    args.session.check_credentials(&options, &[secure::Role::Robot(robot_id.clone())])?;
+    // Signals are honoured from here on, while the session opens (or waits for its router).
     let shutdown = shutdown_on_signal();
-    let Some(session) = unless_shut_down(&shutdown, options.open()).await else { return Ok(()) };
-    let session = session?;
+    let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     // One robot per process: a kernel timer of its own wakes the loop exactly once a tick.
     let service = robot::RobotServiceConfig {
         robot: robot_config,
@@ -181,7 +181,17 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     if let Some(id) = sim_agent::fleet::first_duplicate(&config.robot_ids) {
         anyhow::bail!("--ids: robot id `{id}` is given twice; every robot needs its own id");
     }
+    // Everything the arguments decide is checked before the session opens (or waits).
+    robot::drive_config(&config.robot).context("invalid robot configuration")?;
+    config.sim.validate().context("--encoder-noise-ticks")?;
+    crate::coordinator_cmd::field(config.field_width_m, config.field_height_m)?;
+    config.start_poses()?;
     let options = args.session.options(default_client())?;
+    if let Some(credentials) = args.session.credentials(&options)? {
+        for id in &config.robot_ids {
+            credentials.check(&[secure::Role::Robot(id.clone())])?;
+        }
+    }
     // Signals are honoured from here on: while the session opens, and while thousands of
     // robots declare themselves (those still starting are dropped, which stops their
     // motors). A robot failing stops the fleet through `shutdown`, a child token:
@@ -196,14 +206,14 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         "simulated fleet starting"
     );
     if args.session_per_robot {
+        // Every robot opens its own session, once: wait here until the router answers.
+        let Some(first) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
+        close_sessions([first]).await;
         let run = sim_agent::fleet::run(config, Sessions::PerRobot(options), shutdown.clone());
         let result = wind_down(&shutdown, run).await;
         return ended_by_itself(result, close_first.signalled());
     }
-    let Some(session) = unless_shut_down(&shutdown, options.open()).await else {
-        return Ok(());
-    };
-    let session = session?;
+    let Some(session) = args.session.open(&options, &shutdown).await? else { return Ok(()) };
     close_first.add(session.clone());
     let run = sim_agent::fleet::run(config, Sessions::Shared(session.clone()), shutdown.clone());
     let result = wind_down(&shutdown, run).await;

@@ -216,3 +216,161 @@ fn replay_reads_spreadsheet_csv_and_prints_clean_numbers() {
     let stdout = String::from_utf8_lossy(&square.stdout);
     assert!(!stdout.contains("-0.000000"), "a signed zero in the output");
 }
+
+/// `fleet play` and `fleet replay --mcap` on a file that is not MCAP say so in one line and
+/// exit 1, before any session opens (`--no-wait-for-router` would otherwise fail on the
+/// missing router instead). Fails if either reads the file as a recording cut short (play
+/// exited 0 saying "Bad magic number"; replay asked about `--publish-ticks`).
+#[test]
+fn play_and_replay_refuse_a_file_that_is_not_mcap() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let passwd = dir.path().join("passwd");
+    std::fs::write(&passwd, "root:x:0:0:root:/root:/bin/bash\n").expect("write");
+    let path = passwd.to_string_lossy().into_owned();
+    let connect = ["--connect", "tcp/127.0.0.1:1", "--no-wait-for-router"];
+    for args in [
+        vec!["play", path.as_str()].into_iter().chain(connect).collect::<Vec<_>>(),
+        vec!["replay", "--mcap", path.as_str(), "--robot", "r0"],
+    ] {
+        let output = fleet().args(&args).env_remove("RUST_LOG").output().expect("runs");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{args:?}: {stderr}");
+        assert_eq!(stderr, format!("Error: {path} is not an MCAP file\n"), "{args:?}");
+    }
+}
+
+/// A configuration whose fields are each valid but whose metres per tick are not finite is
+/// refused at start-up by `replay` and `robot`, naming the derived quantity. Fails if replay
+/// prints NaN rows and exits 0, or the robot starts (what both did).
+#[test]
+fn a_configuration_with_a_non_finite_derived_quantity_is_refused_at_start_up() {
+    let overrides = ["--wheel-diameter-m", "1e308", "--ticks-per-rev", "1e-308"];
+    let connect = ["--connect", "tcp/127.0.0.1:1", "--no-wait-for-router"];
+    let square = example("square_drive.csv");
+    for args in [
+        ["replay", "--ticks", square.as_str()].iter().chain(&overrides).copied().collect(),
+        ["robot", "--id", "r0"]
+            .iter()
+            .chain(&overrides)
+            .chain(&connect)
+            .copied()
+            .collect::<Vec<_>>(),
+    ] {
+        let output = fleet().args(&args).env_remove("RUST_LOG").output().expect("runs");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{args:?}: {stderr}");
+        assert!(output.stdout.is_empty(), "{args:?} printed rows");
+        assert_eq!(
+            stderr.trim_end(),
+            "Error: invalid robot configuration: `wheel_m_per_tick = π · wheel_diameter_m · \
+             wheel_scale / ticks_per_rev` must be a finite number",
+            "{args:?}"
+        );
+    }
+}
+
+/// Non-`INFO` stderr lines of `fleet args…` (default log filter) and its exit code.
+fn errors_of(args: &[&str]) -> (Option<i32>, Vec<String>) {
+    let output = fleet().args(args).env_remove("RUST_LOG").output().expect("runs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    let lines = stderr.lines().filter(|line| !line.contains(" INFO ")).map(str::to_owned);
+    (output.status.code(), lines.collect())
+}
+
+/// A taken HTTP port, a taken zenoh port and an unwritable recording each say their cause
+/// once, in one line. Fails if a cause is repeated ("Address already in use (os error 98):
+/// Address already in use (os error 98)", the record path's reason three times) or zenoh's
+/// source paths show.
+#[test]
+fn errors_say_their_cause_once() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let port = taken.local_addr().expect("addr").port();
+    let http = format!("127.0.0.1:{port}");
+    let zenoh = format!("tcp/127.0.0.1:{port}");
+    let dir = tempfile::tempdir().expect("tmp");
+    let missing = dir.path().join("missing").join("out.mcap").to_string_lossy().into_owned();
+    let cases = [
+        (
+            vec!["coordinator", "--http", &http, "--listen", "tcp/127.0.0.1:0"],
+            format!(
+                "Error: starting the coordinator on {http}: http: Address already in use (os error 98)"
+            ),
+        ),
+        (
+            vec!["router", "--listen", &zenoh],
+            format!(
+                "Error: starting the zenoh router on {zenoh}: Can not create a new TCP listener \
+                 bound to {zenoh}: [127.0.0.1:{port}: Address already in use (os error 98)]"
+            ),
+        ),
+        (
+            vec!["record", "--out", &missing, "--no-wait-for-router"],
+            format!("Error: cannot record into {missing}: No such file or directory (os error 2)"),
+        ),
+    ];
+    for (args, expected) in cases {
+        let (code, lines) = errors_of(&args);
+        assert_eq!(code, Some(1), "{args:?}: {lines:?}");
+        assert_eq!(lines, [expected], "{args:?}");
+    }
+    drop(taken);
+}
+
+/// Negative values reach validation, which answers before any session opens: each of these
+/// exits 1 within 5 s with its one line although no router is up (a client would wait for
+/// it). Fails if the parser takes `-3` for a flag, a value is accepted, or the check comes
+/// only after waiting for the router.
+#[test]
+fn negative_values_are_refused_by_validation_before_waiting() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let recording = dir.path().join("fleet.mcap");
+    std::fs::write(&recording, b"\x89MCAP0\r\n").expect("write");
+    let recording = recording.to_string_lossy().into_owned();
+    let out = dir.path().join("out.mcap").to_string_lossy().into_owned();
+    let nowhere = ["--connect", "tcp/127.0.0.1:1"];
+    let cases: [(Vec<&str>, &str); 4] = [
+        (
+            vec!["play", &recording, "--speed", "-2"],
+            "Error: the playback speed must be a number greater than 0, got -2",
+        ),
+        (
+            vec!["sim", "--field-width-m", "-3"],
+            "Error: the field must have finite positive extents, got -3 × 3.66 m",
+        ),
+        (
+            vec!["record", "--out", &out, "--field-height-m", "-1"],
+            "Error: the field must have finite positive extents, got 3.66 × -1 m",
+        ),
+        (
+            vec!["record", "--out", &out, "--duration-s", "-1"],
+            "Error: --duration-s must be a positive number of seconds, got -1",
+        ),
+    ];
+    for (args, expected) in cases {
+        let mut child = fleet()
+            .args(&args)
+            .args(nowhere)
+            .env_remove("RUST_LOG")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawns");
+        let started = std::time::Instant::now();
+        let status = loop {
+            if let Some(status) = child.try_wait().expect("waits") {
+                break status;
+            }
+            if started.elapsed() > std::time::Duration::from_secs(5) {
+                let _ = child.kill();
+                panic!("{args:?} waited instead of refusing its arguments");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        };
+        let mut stderr = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().expect("stderr"), &mut stderr)
+            .expect("reads");
+        let said: Vec<&str> = stderr.lines().filter(|line| !line.contains(" INFO ")).collect();
+        assert_eq!(status.code(), Some(1), "{args:?}: {stderr}");
+        assert_eq!(said, [expected], "{args:?}");
+    }
+}
