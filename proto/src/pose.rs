@@ -55,6 +55,7 @@ pub struct Pose {
     /// Below 2^53 ([`MAX_INCARNATION`]), so that every JSON reader (JavaScript's numbers, an
     /// `int64`) holds it exactly.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(maximum = 9_007_199_254_740_991_u64))]
     pub incarnation: u64,
 }
 

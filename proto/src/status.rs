@@ -91,8 +91,9 @@ pub struct RobotStatus {
     /// status says so. Robots always send `false`; absent means `false`.
     #[serde(default)]
     pub replay: bool,
-    /// The robot service's run, as in [`crate::Pose::incarnation`] (0 when not set).
+    /// The robot service's run, as in [`crate::Pose::incarnation`] (0 when not set), below 2^53.
     #[serde(default)]
+    #[cfg_attr(feature = "openapi", schema(maximum = 9_007_199_254_740_991_u64))]
     pub incarnation: u64,
 }
 
