@@ -786,7 +786,12 @@ async fn coordination(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     );
 
     // ---- a contact flashes: r1 pushed into r0 straight over zenoh ---------------------------
+    // r1 is held where it stands first (DELETE …/parking), as an operator who drives a robot
+    // past the coordinator does: else the coordinator would drive the parked r1 back to its
+    // spot against the push (r0 is held since its teleop).
     let (pusher, pushed) = ("r1", "r0");
+    let released = fleet.api.delete(&format!("/api/robots/{pusher}/parking")).await?;
+    check_eq("holding r1 where it stands", released.status, 200)?;
     let from = fleet.truth(pusher).context("r1 has no truth")?;
     let to = fleet.truth(pushed).context("r0 has no truth")?;
     let middle = ((from.x_m + to.x_m) / 2.0, (from.y_m + to.y_m) / 2.0);
