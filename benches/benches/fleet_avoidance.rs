@@ -3,6 +3,9 @@
 //!   plan alone, and the whole coordinator tick around it: presence, controllers, avoidance,
 //!   commands), on a field sized for the fleet, with the robots moving as commanded; target
 //!   ≤ 2 ms for the step at 1,000 robots;
+//! - **cost of an idle fleet's tick** at 1,000 robots, idle robots parked (the default: they
+//!   would make way) against staying put, in the same run: parked robots resting far from
+//!   any traffic stand still without an avoidance solve, so the two should cost alike;
 //! - **time-to-goal overhead** of avoidance in crowded scenes (antipodal swaps of 4, 8 and 16
 //!   robots, and 16 robots on random goals, through [`VirtualFleet`]: the shared world's
 //!   physics and the robots' loops), against each robot's solo time for the same move.
@@ -113,6 +116,34 @@ fn step_cost(n: usize, seed: u64) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
     Ok((plan_s, tick_s))
 }
 
+/// `n` idle robots at rest on a grid of a field sized for them; returns the per-tick times of
+/// the whole coordinator tick, s, with idle robots parked (`park_idle_robots`) or staying.
+fn idle_tick_cost(n: usize, park_idle_robots: bool) -> anyhow::Result<Vec<f64>> {
+    let side_m = sim_agent::fitting_field_m(n, 0.23).max(3.66);
+    let field = FieldInfo { width_m: side_m, height_m: side_m };
+    let config = FleetConfig { park_idle_robots, ..FleetConfig::new(field, "bench".into()) };
+    let mut fleet = Fleet::new(config);
+    let starts = sim_agent::start_poses(n, side_m, side_m, 0.23)?;
+    let ids: Vec<RobotId> =
+        (0..n).map(|i| RobotId::new(format!("r{i}"))).collect::<Result<_, _>>()?;
+    let mut now_ms = 1_000;
+    for id in &ids {
+        fleet.on_alive(id.clone(), true, now_ms);
+    }
+    let mut tick_s = Vec::with_capacity(TICKS);
+    for _ in 0..TICKS {
+        now_ms += 25;
+        for (id, start) in ids.iter().zip(&starts) {
+            fleet.on_pose(pose(id, &[start.x_m, start.y_m, 0.0, 0.0, 0.0]), now_ms);
+        }
+        let started = Instant::now();
+        fleet.tick(now_ms, LOOP_S);
+        tick_s.push(started.elapsed().as_secs_f64());
+    }
+    tick_s.sort_by(f64::total_cmp);
+    Ok(tick_s)
+}
+
 /// Runs `fleet` until every goal in `ids` ended; returns each robot's time to `succeeded`
 /// (None when it ended otherwise).
 fn times_to_goal(fleet: &mut VirtualFleet, ids: &[RobotId], max_s: f64) -> Vec<Option<f64>> {
@@ -189,6 +220,26 @@ fn main() -> anyhow::Result<()> {
             percentile(&plan_s, 0.99) * 1e3,
             percentile(&tick_s, 0.5) * 1e3,
             percentile(&tick_s, 0.99) * 1e3,
+        );
+    }
+    println!("an idle fleet's tick ({TICKS} ticks, robots at rest):");
+    for n in [1000] {
+        // Alternating, so that a spell of a busy machine falls on both.
+        let (mut parked, mut staying) = (Vec::new(), Vec::new());
+        for _ in 0..3 {
+            parked.extend(idle_tick_cost(n, true)?);
+            staying.extend(idle_tick_cost(n, false)?);
+        }
+        parked.sort_by(f64::total_cmp);
+        staying.sort_by(f64::total_cmp);
+        let (parked_ms, staying_ms) =
+            (percentile(&parked, 0.5) * 1e3, percentile(&staying, 0.5) * 1e3);
+        println!(
+            "  {n:5} robots: idle robots parked p50 {parked_ms:.2} ms  p99 {:.2} ms;  staying p50 \
+             {staying_ms:.2} ms  p99 {:.2} ms;  ratio {:.2}",
+            percentile(&parked, 0.99) * 1e3,
+            percentile(&staying, 0.99) * 1e3,
+            parked_ms / staying_ms.max(1e-9)
         );
     }
     println!("time-to-goal overhead of avoidance (shared world, robots' loops, virtual time):");

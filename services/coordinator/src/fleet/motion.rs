@@ -242,6 +242,7 @@ impl Fleet {
             self.route_round_standing(&ids, &mut agents, &targets);
             self.make_room(&ids, &mut agents, &targets);
         }
+        self.rest_parked_out_of_reach(&ids, &mut agents);
 
         let only_idx = match only {
             Some(only) => Some(ids.iter().position(|id| id == only)?),
@@ -290,6 +291,44 @@ impl Fleet {
 }
 
 impl Fleet {
+    /// Parked robots resting on their spots with nothing to do (no preferred velocity, no
+    /// command of the coordinator's in force) and no goal-driven or teleoperated robot within
+    /// reach of them stand still for this plan: they take part as obstacles, without an
+    /// avoidance solve of their own. An idle fleet (every robot parked where it stands) then
+    /// costs what it cost before idle robots parked; the ones near traffic are planned.
+    fn rest_parked_out_of_reach(&self, ids: &[RobotId], agents: &mut [PlanAgent]) {
+        let driven: Vec<([f64; 2], f64, f64)> = agents
+            .iter()
+            .filter(|agent| matches!(agent.role, Role::Goal | Role::Teleop))
+            .map(|agent| (agent.position_m, agent.radius_m, agent.max_speed_m_per_s))
+            .collect();
+        let margin_m = self.config.avoidance.safety_margin_m;
+        let horizon_s = self.config.avoidance.time_horizon_s;
+        for (idx, agent) in agents.iter_mut().enumerate() {
+            let resting = agent.role == Role::Parked
+                && agent.preferred_m_per_s == [0.0, 0.0]
+                && self
+                    .robots
+                    .get(&ids[idx])
+                    .is_some_and(|entry| entry.commanded_m_per_s.is_none());
+            if !resting {
+                continue;
+            }
+            // As far as the two could close in on each other within the horizon, rim to rim.
+            let in_reach = driven.iter().any(|(position_m, radius_m, max_speed_m_per_s)| {
+                let reach_m = agent.radius_m
+                    + radius_m
+                    + 2.0 * margin_m
+                    + (agent.max_speed_m_per_s + max_speed_m_per_s) * horizon_s;
+                (position_m[0] - agent.position_m[0]).hypot(position_m[1] - agent.position_m[1])
+                    < reach_m
+            });
+            if !in_reach {
+                agent.role = Role::Obstacle;
+            }
+        }
+    }
+
     /// Commands a parked robot making way (or coming back to its spot) at `velocity`; a robot
     /// at rest on its spot with nothing to make way for is sent nothing.
     fn make_way(
