@@ -112,6 +112,15 @@ pub(super) enum Against {
     StayingPutUndispatchable,
 }
 
+/// A robot a footprint reaches ([`Fleet::first_reached`]).
+struct Reached<T> {
+    other: RobotId,
+    /// What the selection said of it.
+    found: T,
+    distance_m: f64,
+    needed_m: f64,
+}
+
 impl Fleet {
     /// Why the robot of `entry` will stay where it is, whatever a goal needs; `None` when it
     /// moves (a goal, teleop or running mission) or makes way (parked).
@@ -150,30 +159,21 @@ impl Fleet {
         radius_m: f64,
         against: Against,
     ) -> Result<(), FleetError> {
-        let margin_m = self.config.avoidance.safety_margin_m;
-        for (other_id, other) in &self.robots {
-            if Some(other_id) == robot_id {
-                continue;
-            }
-            let Some(pose) = other.pose.as_ref() else { continue };
-            let Some(stays) = self.stays_put(other_id, other) else { continue };
-            if against == Against::StayingPutUndispatchable && stays.dispatchable() {
-                continue;
-            }
-            let needed_m = radius_m
-                + other.limits(&self.config.controller).footprint_radius_m
-                + 2.0 * margin_m;
-            let distance_m = (pose.x_m - point_m[0]).hypot(pose.y_m - point_m[1]);
-            if distance_m < needed_m {
-                return Err(FleetError::TargetOccupied {
-                    other: other_id.clone(),
+        let reached = self.first_reached(robot_id, point_m, radius_m, |other_id, other| {
+            self.stays_put(other_id, other)
+                .filter(|stays| against == Against::StayingPut || !stays.dispatchable())
+        });
+        match reached {
+            Some(Reached { other, found: stays, distance_m, needed_m }) => {
+                Err(FleetError::TargetOccupied {
+                    other,
                     reason: stays.reason(),
                     distance_m,
                     needed_m,
-                });
+                })
             }
+            None => Ok(()),
         }
-        Ok(())
     }
 
     /// A pose reset of `robot_id` to `point_m` keeps its footprint inside the walls and
@@ -186,25 +186,41 @@ impl Fleet {
         radius_m: f64,
     ) -> Result<(), FleetError> {
         check_footprint_in_field(point_m[0], point_m[1], radius_m, self.config.field)?;
-        let margin_m = self.config.avoidance.safety_margin_m;
-        for (other_id, other) in &self.robots {
-            if other_id == robot_id {
-                continue;
+        match self.first_reached(Some(robot_id), point_m, radius_m, |_, _| Some(())) {
+            Some(Reached { other, distance_m, needed_m, .. }) => {
+                Err(FleetError::PoseOverlaps { other, distance_m, needed_m })
             }
-            let Some(pose) = other.pose.as_ref() else { continue };
+            None => Ok(()),
+        }
+    }
+
+    /// The first robot (in id order, but `robot_id`) with a pose that `select` picks and that
+    /// a footprint of `radius_m` at `point_m` reaches, footprints and both margins.
+    fn first_reached<T>(
+        &self,
+        robot_id: Option<&RobotId>,
+        point_m: [f64; 2],
+        radius_m: f64,
+        select: impl Fn(&RobotId, &RobotEntry) -> Option<T>,
+    ) -> Option<Reached<T>> {
+        let margin_m = self.config.avoidance.safety_margin_m;
+        self.robots.iter().find_map(|(other_id, other)| {
+            if Some(other_id) == robot_id {
+                return None;
+            }
+            let pose = other.pose.as_ref()?;
+            let found = select(other_id, other)?;
             let needed_m = radius_m
                 + other.limits(&self.config.controller).footprint_radius_m
                 + 2.0 * margin_m;
             let distance_m = (pose.x_m - point_m[0]).hypot(pose.y_m - point_m[1]);
-            if distance_m < needed_m {
-                return Err(FleetError::PoseOverlaps {
-                    other: other_id.clone(),
-                    distance_m,
-                    needed_m,
-                });
-            }
-        }
-        Ok(())
+            (distance_m < needed_m).then(|| Reached {
+                other: other_id.clone(),
+                found,
+                distance_m,
+                needed_m,
+            })
+        })
     }
 
     /// Stops whatever the coordinator drives an idle parked robot to on its own (making way,
