@@ -642,11 +642,9 @@ impl Fleet {
         self.robots.remove(robot_id);
         self.pending_poses.retain(|pose| pose.robot_id != *robot_id);
         self.pending_truths.retain(|truth| truth.robot_id != *robot_id);
-        let mut idx = 0;
-        effects.retain(|effect| {
-            idx += 1;
-            idx <= kept || matches!(effect, Effect::Broadcast(_))
-        });
+        // What ending its mission would send the robot is dropped: it is gone.
+        let added = effects.split_off(kept);
+        effects.extend(added.into_iter().filter(|effect| matches!(effect, Effect::Broadcast(_))));
         if listed {
             effects
                 .push(Effect::Broadcast(FleetEvent::RobotRemoved { robot_id: robot_id.clone() }));

@@ -325,20 +325,13 @@ mod tests {
     }
 
     fn pose_at(robot: &str, x_m: f64, y_m: f64, v_m_per_s: [f64; 2]) -> Pose {
+        let [vx_m_per_s, vy_m_per_s] = v_m_per_s;
         Pose {
-            robot_id: id(robot),
-            seq: 0,
-            stamp_ms: 0,
-            x_m,
-            y_m,
-            heading_rad: 0.0,
-            vx_m_per_s: v_m_per_s[0],
-            vy_m_per_s: v_m_per_s[1],
-            omega_rad_per_s: 0.0,
-            vx_robot_m_per_s: v_m_per_s[0],
-            vy_robot_m_per_s: v_m_per_s[1],
-            slip_residual_m: 0.0,
-            incarnation: 0,
+            vx_m_per_s,
+            vy_m_per_s,
+            vx_robot_m_per_s: vx_m_per_s,
+            vy_robot_m_per_s: vy_m_per_s,
+            ..super::super::tests::pose(robot, x_m, y_m, 0.0)
         }
     }
 

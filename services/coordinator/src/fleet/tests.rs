@@ -11,7 +11,7 @@ fn fleet() -> Fleet {
     Fleet::new(FleetConfig::new(FieldInfo { width_m: 3.66, height_m: 3.66 }, "coord-test".into()))
 }
 
-fn pose(robot: &str, x_m: f64, y_m: f64, heading_rad: f64) -> Pose {
+pub(super) fn pose(robot: &str, x_m: f64, y_m: f64, heading_rad: f64) -> Pose {
     Pose {
         robot_id: id(robot),
         seq: 0,
