@@ -78,6 +78,10 @@ pub struct FleetOptions {
     pub history_per_robot: Option<usize>,
     /// The coordinator's HTTP limits; `None` is the default.
     pub http_limits: Option<coordinator::http::HttpLimits>,
+    /// The coordinator's state directory; `None` keeps the state in memory.
+    pub state_dir: Option<std::path::PathBuf>,
+    /// The cap of its state file, pages ([`coordinator::CoordinatorConfig::state_max_pages`]).
+    pub state_max_pages: Option<u64>,
 }
 
 impl TestFleet {
@@ -95,6 +99,11 @@ impl TestFleet {
             api_token: options.api_token.clone(),
             field: proto::FieldInfo { width_m: field_m, height_m: field_m },
             http_limits: options.http_limits.unwrap_or_default(),
+            state: options
+                .state_dir
+                .clone()
+                .map_or(coordinator::StateConfig::Memory, coordinator::StateConfig::Dir),
+            state_max_pages: options.state_max_pages,
             ..coordinator::CoordinatorConfig::new(SocketAddr::from(([127, 0, 0, 1], 0)))
         };
         let running = coordinator::start(config, net.router().clone(), shutdown.clone()).await?;

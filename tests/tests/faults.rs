@@ -64,6 +64,8 @@ fn coordinator(endpoint: &str, http: SocketAddr) -> anyhow::Result<FleetProcess>
         "coordinator",
         &[
             "coordinator",
+            // The kill scenarios test the robots' watchdogs and a fresh start.
+            "--no-state",
             "--mode",
             "client",
             "--connect",

@@ -108,6 +108,7 @@ fn refusal_kind(error: &FleetError) -> &'static str {
         FleetError::NotOffline(_) => "not_offline",
         FleetError::Replay(_) => "replay",
         FleetError::DuplicateId(_) => "duplicate_id",
+        FleetError::NotStored(_) => "not_stored",
     }
 }
 

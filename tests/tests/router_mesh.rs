@@ -188,6 +188,7 @@ async fn a_coordinator_behind_a_second_router_drives_the_robots_of_the_first() -
         "coordinator",
         &[
             "coordinator",
+            "--no-state",
             "--mode",
             "client",
             "--connect",

@@ -843,7 +843,7 @@ async fn set_estop(
 ) -> Result<Json<EstopView>, ApiError> {
     let reason = estop_reason(state, body)?;
     tracing::warn!(engaged, reason = reason.as_deref().unwrap_or(""), "fleet e-stop via API");
-    let engaged = state.fleet.ask(|reply| ApiRequest::Estop(engaged, reply)).await?;
+    let engaged = state.fleet.ask(|reply| ApiRequest::Estop(engaged, reply)).await??;
     Ok(Json(EstopView { engaged }))
 }
 

@@ -64,6 +64,7 @@ impl From<FleetError> for ApiError {
             FleetError::PoseOverlaps { .. } => (StatusCode::CONFLICT, "pose_overlaps_robot"),
             FleetError::NotParked(_) => (StatusCode::NOT_FOUND, "not_parked"),
             FleetError::NotOffline(_) => (StatusCode::CONFLICT, "robot_not_offline"),
+            FleetError::NotStored(_) => (StatusCode::SERVICE_UNAVAILABLE, "store_unavailable"),
         };
         Self::new(status, kind, error.to_string())
     }

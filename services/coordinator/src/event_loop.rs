@@ -32,9 +32,11 @@ use zenoh::pubsub::Publisher;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
+use crate::fleet::durable::FleetImage;
 use crate::fleet::{Effect, Fleet, FleetCounters, FleetError};
 use crate::inbox::Inbox;
 use crate::metrics::{Metrics, Stage};
+use crate::store::{StoreError, StoreHandle};
 use crate::stream::Frame;
 
 /// Capacity of the zenoh inbox, samples.
@@ -69,7 +71,7 @@ pub enum ApiRequest {
     /// Remove an offline robot from the fleet view.
     RemoveRobot(RobotId, Reply<Result<(), FleetError>>),
     /// Engage or release the fleet e-stop; replies with the new state.
-    Estop(bool, Reply<bool>),
+    Estop(bool, Reply<Result<bool, FleetError>>),
     /// Engage or release one robot's e-stop; replies with its new state.
     RobotEstop(RobotId, bool, Reply<Result<bool, FleetError>>),
     /// Counters for metrics.
@@ -79,11 +81,28 @@ pub enum ApiRequest {
     With(FleetJob),
 }
 
-/// A job run on the fleet inside the loop (see [`ApiRequest::With`]).
-pub struct FleetJob(pub Box<JobFn>);
+/// A job run on the fleet inside the loop (see [`ApiRequest::With`]), and what to do with
+/// its change when the store fails.
+pub struct FleetJob(pub Box<JobFn>, pub OnStoreFailure);
 
-/// What a [`FleetJob`] runs: the fleet and the wall clock in, the effects out.
-pub type JobFn = dyn FnOnce(&mut Fleet, u64) -> Vec<Effect> + Send;
+/// What a change does when it cannot be stored. Either way the caller hears
+/// [`FleetError::NotStored`] (503): a success is never answered for what was not stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnStoreFailure {
+    /// Undone: the fleet is put back as it was and nothing goes out (what starts motion or
+    /// queues work: goals, missions, releases).
+    Undo,
+    /// Carried out anyway (what stops motion: e-stops, cancels, pauses). A disk must never
+    /// keep a robot moving.
+    Keep,
+}
+
+/// What a [`FleetJob`] runs: the fleet and the wall clock in; out, the effects and the
+/// answer, which the loop gives once the change is stored (or could not be).
+pub type JobFn = dyn FnOnce(&mut Fleet, u64) -> (Answer, Vec<Effect>) + Send;
+
+/// A job's answer, given the outcome of storing its change.
+pub type Answer = Box<dyn FnOnce(Result<(), FleetError>) + Send>;
 
 impl std::fmt::Debug for FleetJob {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -92,19 +111,26 @@ impl std::fmt::Debug for FleetJob {
 }
 
 impl FleetHandle {
-    /// Runs `job` on the fleet (with the wall clock) and waits for its answer; the effects
-    /// it returns alongside are carried out first.
+    /// Runs `job` on the fleet (with the wall clock) and waits for its answer, given once its
+    /// change is stored (else [`FleetError::NotStored`], and the change is undone); the
+    /// effects it returns are carried out first.
     pub async fn run<T: Send + 'static>(
         &self,
+        on_failure: OnStoreFailure,
         job: impl FnOnce(&mut Fleet, u64) -> (T, Vec<Effect>) + Send + 'static,
-    ) -> Result<T, LoopGone> {
+    ) -> Result<Result<T, FleetError>, LoopGone> {
         self.ask(|reply| {
-            ApiRequest::With(FleetJob(Box::new(move |fleet, now_ms| {
-                let (value, effects) = job(fleet, now_ms);
-                // A dropped receiver means the HTTP client went away.
-                let _ = reply.send(value);
-                effects
-            })))
+            ApiRequest::With(FleetJob(
+                Box::new(move |fleet, now_ms| {
+                    let (value, effects) = job(fleet, now_ms);
+                    let answer: Answer = Box::new(move |stored| {
+                        // A dropped receiver means the HTTP client went away.
+                        let _ = reply.send(stored.map(|()| value));
+                    });
+                    (answer, effects)
+                }),
+                on_failure,
+            ))
         })
         .await
     }
@@ -178,6 +204,7 @@ fn zenoh_error(error: impl std::fmt::Display) -> LoopError {
 /// Declares the subscriptions and spawns the loop; returns the handle and the loop task.
 pub async fn start(
     fleet: Fleet,
+    durable: Option<Durable>,
     session: Session,
     metrics: Arc<Metrics>,
     shutdown: CancellationToken,
@@ -257,6 +284,7 @@ pub async fn start(
 
     let event_loop = EventLoop {
         fleet,
+        durable,
         session,
         events,
         estop_publisher,
@@ -275,8 +303,28 @@ pub async fn start(
     Ok((handle, task))
 }
 
+/// The durable store the loop writes the fleet's state to, and what it holds.
+#[derive(Debug)]
+pub struct Durable {
+    store: StoreHandle,
+    image: FleetImage,
+    /// When a failed background commit was last logged (one line per few seconds).
+    warned: Option<Instant>,
+}
+
+impl Durable {
+    /// The store and the image it holds (what the fleet was restored from).
+    pub fn new(store: StoreHandle, image: FleetImage) -> Self {
+        Self { store, image, warned: None }
+    }
+}
+
+/// How often a failing store is logged while the loop retries it.
+const STORE_WARN_EVERY: Duration = Duration::from_secs(5);
+
 struct EventLoop {
     fleet: Fleet,
+    durable: Option<Durable>,
     session: Session,
     events: broadcast::Sender<Arc<Frame>>,
     estop_publisher: Publisher<'static>,
@@ -311,8 +359,13 @@ impl EventLoop {
                     // Goals and missions end `aborted` (reason `shutdown`) and the robots
                     // driven get their stop before the loop goes; the events are queued for
                     // the WebSocket clients, which close only after the loop has ended.
-                    let effects = self.fleet.shutdown(now_ms());
-                    self.apply(effects).await;
+                    // With a store, goals and missions are kept for the next start instead.
+                    let effects = if self.durable.is_some() {
+                        self.fleet.stop_keeping_state(now_ms())
+                    } else {
+                        self.fleet.shutdown(now_ms())
+                    };
+                    self.settle(effects).await;
                     break;
                 }
                 Some(request) = requests.recv() => self.on_request(request).await,
@@ -322,7 +375,7 @@ impl EventLoop {
                     last_tick = now;
                     let effects = self.fleet.tick(now_ms(), dt_s);
                     self.last_tick_s = now.elapsed().as_secs_f64();
-                    self.apply(effects).await;
+                    self.settle(effects).await;
                     self.reannounce_estop().await;
                 }
                 () = sleep_until(flush_at), if flush_at.is_some() => {
@@ -355,7 +408,12 @@ impl EventLoop {
             Ingress::Truth(truth) => self.fleet.on_truth(truth),
             Ingress::Status(status) => self.fleet.on_status(*status, now_ms),
             Ingress::Contact(contact) => self.fleet.on_contact(*contact),
-            Ingress::Alive(robot_id, alive) => self.fleet.on_alive(robot_id, alive, now_ms),
+            Ingress::Alive(robot_id, alive) => {
+                // Presence may end a goal or pause a mission: stored before it is told.
+                let effects = self.fleet.on_alive(robot_id, alive, now_ms);
+                self.settle(effects).await;
+                return;
+            }
         };
         self.apply(effects).await;
         if self.batch_opened.is_none() && self.fleet.has_pending_poses() {
@@ -377,37 +435,64 @@ impl EventLoop {
                 let _ = reply.send(self.fleet.goal(&robot_id));
             }
             ApiRequest::SetGoal(robot_id, goal, reply) => {
-                let result = self.fleet.set_goal(&robot_id, goal, now_ms);
-                let _ = reply.send(self.split(result).await);
+                let result = self
+                    .write(OnStoreFailure::Undo, |fleet| fleet.set_goal(&robot_id, goal, now_ms))
+                    .await;
+                let _ = reply.send(result);
             }
             ApiRequest::CancelGoal(robot_id, reply) => {
-                let result = self.fleet.cancel_goal(&robot_id, now_ms);
-                let _ = reply.send(self.split(result).await);
+                let result = self
+                    .write(OnStoreFailure::Keep, |fleet| fleet.cancel_goal(&robot_id, now_ms))
+                    .await;
+                let _ = reply.send(result);
             }
             ApiRequest::Teleop(robot_id, request, reply) => {
-                let result = self.fleet.teleop(&robot_id, request, now_ms);
-                let _ = reply.send(self.split(result).await);
+                let result = self
+                    .write(OnStoreFailure::Undo, |fleet| fleet.teleop(&robot_id, request, now_ms))
+                    .await;
+                let _ = reply.send(result);
             }
             ApiRequest::Estop(engaged, reply) => {
-                let effects = self.fleet.set_estop(engaged, now_ms);
-                self.apply(effects).await;
+                let on_failure = if engaged { OnStoreFailure::Keep } else { OnStoreFailure::Undo };
+                let result = self
+                    .write(on_failure, |fleet| {
+                        let effects = fleet.set_estop(engaged, now_ms);
+                        Ok((fleet.estop_engaged(), effects))
+                    })
+                    .await;
                 self.last_estop_announce = Some(Instant::now());
-                let _ = reply.send(self.fleet.estop_engaged());
+                let _ = reply.send(result);
             }
             ApiRequest::RemoveRobot(robot_id, reply) => {
-                let result = self.fleet.remove_robot(&robot_id).map(|effects| ((), effects));
+                let result = self
+                    .write(OnStoreFailure::Undo, |fleet| {
+                        fleet.remove_robot(&robot_id).map(|effects| ((), effects))
+                    })
+                    .await;
                 if result.is_ok() {
                     self.cmd_publishers.remove(&robot_id);
                 }
-                let _ = reply.send(self.split(result).await);
+                let _ = reply.send(result);
             }
             ApiRequest::RobotEstop(robot_id, engaged, reply) => {
-                let result = self.fleet.set_robot_estop(&robot_id, engaged, now_ms);
-                let _ = reply.send(self.split(result).await);
+                let on_failure = if engaged { OnStoreFailure::Keep } else { OnStoreFailure::Undo };
+                let result = self
+                    .write(on_failure, |fleet| fleet.set_robot_estop(&robot_id, engaged, now_ms))
+                    .await;
+                let _ = reply.send(result);
             }
-            ApiRequest::With(FleetJob(job)) => {
-                let effects = job(&mut self.fleet, now_ms);
-                self.apply(effects).await;
+            ApiRequest::With(FleetJob(job, on_failure)) => {
+                let mut answer = None;
+                let stored = self
+                    .write(on_failure, |fleet| {
+                        let (given, effects) = job(fleet, now_ms);
+                        answer = Some(given);
+                        Ok::<_, FleetError>(((), effects))
+                    })
+                    .await;
+                if let Some(answer) = answer {
+                    answer(stored);
+                }
             }
             ApiRequest::Counters(reply) => {
                 let _ = reply.send(FleetMetrics {
@@ -422,13 +507,65 @@ impl EventLoop {
         }
     }
 
-    async fn split<T>(
+    /// Makes one change asked for by the API: runs `change` on the fleet, stores what it
+    /// changed, and only then carries out its effects and returns its value. When the store
+    /// fails, the caller hears [`FleetError::NotStored`] (503), so an answer never
+    /// acknowledges what was not stored, and the change is undone or kept by `on_failure`.
+    async fn write<T, E: From<FleetError>>(
         &mut self,
-        result: Result<(T, Vec<Effect>), FleetError>,
-    ) -> Result<T, FleetError> {
-        let (value, effects) = result?;
+        on_failure: OnStoreFailure,
+        change: impl FnOnce(&mut Fleet) -> Result<(T, Vec<Effect>), E>,
+    ) -> Result<T, E> {
+        let undo = on_failure == OnStoreFailure::Undo;
+        let before = (undo && self.durable.is_some()).then(|| self.fleet.clone());
+        let (value, effects) = change(&mut self.fleet)?;
+        if let Err(error) = self.persist().await {
+            tracing::error!(%error, "a change was not stored");
+            match before {
+                Some(before) => self.fleet = before,
+                None => self.apply(effects).await,
+            }
+            return Err(FleetError::NotStored(error.to_string()).into());
+        }
         self.apply(effects).await;
         Ok(value)
+    }
+
+    /// Stores what changed (the loop's own changes: a tick, presence), then carries out the
+    /// effects. A failed commit is logged and retried with the next change; the effects go
+    /// out anyway (the robots are already moving).
+    async fn settle(&mut self, effects: Vec<Effect>) {
+        if let Err(error) = self.persist().await
+            && let Some(durable) = self.durable.as_mut()
+            && durable.warned.is_none_or(|at| at.elapsed() >= STORE_WARN_EVERY)
+        {
+            durable.warned = Some(Instant::now());
+            tracing::error!(%error, "storing the fleet state failed; retrying with the next change");
+        }
+        self.apply(effects).await;
+    }
+
+    /// Commits what differs between the fleet and the store's image.
+    async fn persist(&mut self) -> Result<(), StoreError> {
+        let Some(durable) = self.durable.as_mut() else { return Ok(()) };
+        let changes = self.fleet.changes_since(&durable.image);
+        if changes.is_empty() {
+            return Ok(());
+        }
+        let rows = changes.rows() as u64;
+        let (changes, result) = durable.store.commit(changes).await;
+        match result {
+            Ok(()) => {
+                durable.image.apply(&changes);
+                self.metrics.store_commits.fetch_add(1, Ordering::Relaxed);
+                self.metrics.store_rows.fetch_add(rows, Ordering::Relaxed);
+                Ok(())
+            }
+            Err(error) => {
+                self.metrics.store_failures.fetch_add(1, Ordering::Relaxed);
+                Err(error)
+            }
+        }
     }
 
     async fn apply(&mut self, effects: Vec<Effect>) {

@@ -36,6 +36,7 @@ use proto::{
 use crate::avoidance::{Avoidance, AvoidanceConfig};
 use crate::route::{Router, Standing};
 
+pub mod durable;
 mod missions;
 mod motion;
 mod parking;
@@ -95,7 +96,17 @@ pub struct FleetConfig {
     /// [`parking`]). Off: they stay where they are, obstacles that a goal or waypoint on them
     /// is refused for. Default on.
     pub park_idle_robots: bool,
+    /// After a restore from a store ([`Fleet::restore`]), how long a robot has to come back
+    /// (its first pose) before its goal ends and its mission pauses as an offline robot's,
+    /// ms. Default 10 000: a zenoh client reconnects within a few seconds.
+    pub recovery_grace_ms: u64,
 }
+
+/// Default of [`FleetConfig::recovery_grace_ms`].
+pub const DEFAULT_RECOVERY_GRACE_MS: u64 = 10_000;
+
+/// Reason of a goal ended because its robot did not come back after a restore.
+pub const NOT_BACK_REASON: &str = "robot went offline (not back after the coordinator restarted)";
 
 impl FleetConfig {
     /// Defaults on `field`, with `sender`.
@@ -112,6 +123,7 @@ impl FleetConfig {
             controller: ControllerConfig { timeout_s: 30.0, ..ControllerConfig::default() },
             avoidance: AvoidanceConfig::default(),
             park_idle_robots: true,
+            recovery_grace_ms: DEFAULT_RECOVERY_GRACE_MS,
         }
     }
 }
@@ -226,6 +238,10 @@ pub enum FleetError {
         "two robot processes are publishing as `{0}`; goals are refused until only one is left"
     )]
     DuplicateId(RobotId),
+    /// The change could not be stored (the store's fault: a full disk, an I/O error), so
+    /// it was not made. Set by the event loop, never by the core.
+    #[error("the change was not made: the fleet state could not be stored ({0})")]
+    NotStored(String),
 }
 
 #[derive(Debug, Clone)]
@@ -280,6 +296,9 @@ struct RobotEntry {
     in_moving_traffic: bool,
     /// The robot's current or last mission.
     mission: Option<u64>,
+    /// Restored from a store and its status not heard since: its goal's and mission's
+    /// controllers are rebuilt with its own limits when it is ([`Fleet::rebuild_controllers`]).
+    recovering: bool,
 }
 
 /// A pose reset on its way to the robot.
@@ -350,6 +369,7 @@ impl RobotEntry {
             parked: Parked::No,
             in_moving_traffic: false,
             mission: None,
+            recovering: false,
         }
     }
 
@@ -468,6 +488,8 @@ pub struct Fleet {
     next_mission_id: u64,
     /// The second of the last offline-expiry check ([`Fleet::tick`]).
     last_expiry_check_s: u64,
+    /// Until when robots restored from a store may come back ([`Fleet::restore`]).
+    recovery_until_ms: Option<u64>,
 }
 
 impl Fleet {
@@ -492,6 +514,7 @@ impl Fleet {
             queue: Vec::new(),
             next_mission_id: 1,
             last_expiry_check_s: 0,
+            recovery_until_ms: None,
             config,
         }
     }
@@ -595,8 +618,13 @@ impl Fleet {
         entry.last_seen_ms = Some(now_ms);
         entry.incarnations.observe(status.incarnation, now_ms);
         entry.status = Some(status.clone());
+        if std::mem::take(&mut entry.recovering) {
+            let robot_id = status.robot_id.clone();
+            self.rebuild_controllers(&robot_id);
+        }
+        let listed = self.robots.get(&status.robot_id).is_some_and(|entry| entry.pose.is_some());
         // A robot is listed from its first pose on (which sends this status then).
-        if entry.pose.is_none() {
+        if !listed {
             return Vec::new();
         }
         vec![Effect::Broadcast(FleetEvent::Status { status })]
@@ -660,6 +688,8 @@ impl Fleet {
             .filter(|(_, entry)| {
                 entry.state == RobotState::Offline
                     && !self.has_open_mission(entry)
+                    // A held e-stop stays latched for the robot's return.
+                    && !entry.estop_engaged
                     && entry
                         .last_seen_ms
                         .is_none_or(|seen_ms| now_ms.saturating_sub(seen_ms) >= expiry_ms)
@@ -703,14 +733,7 @@ impl Fleet {
         let entry = self.commandable(robot_id)?;
         let limits = entry.limits(&self.config.controller);
         self.check_target(robot_id, &goal, limits.footprint_radius_m)?;
-        let controller = ControllerConfig {
-            tolerance_m: goal.tolerance_m.unwrap_or(self.config.controller.tolerance_m),
-            tolerance_rad: goal.tolerance_rad.unwrap_or(self.config.controller.tolerance_rad),
-            timeout_s: goal.timeout_s.unwrap_or(self.config.controller.timeout_s),
-            v_max_m_per_s: limits.max_speed_m_per_s,
-            omega_max_rad_per_s: limits.max_omega_rad_per_s,
-            ..self.config.controller
-        };
+        let controller = goal_controller(&self.config, &limits, &goal);
         let target = GoalPose { x_m: goal.x_m, y_m: goal.y_m, heading_rad: goal.heading_rad };
         let tracker = GoalTracker::new(target, controller).map_err(|error| {
             proto::ProtoError::Json { message: format!("goal rejected by the controller: {error}") }
@@ -942,6 +965,44 @@ impl Fleet {
         effects
     }
 
+    /// The grace after a restore is over: robots restored that have not come back (no
+    /// pose) are offline as any other: their goals end, their running missions pause.
+    fn end_recovery(&mut self, now_ms: u64, effects: &mut Vec<Effect>) {
+        let missing: Vec<RobotId> = self
+            .robots
+            .iter()
+            .filter(|(_, entry)| entry.pose.is_none())
+            .map(|(robot_id, _)| robot_id.clone())
+            .collect();
+        for robot_id in &missing {
+            self.end_goal(
+                robot_id,
+                GoalState::Aborted,
+                Some(NOT_BACK_REASON.into()),
+                now_ms,
+                effects,
+            );
+            self.pause_missions(Some(robot_id), PAUSE_OFFLINE, now_ms, effects);
+        }
+    }
+
+    /// The coordinator stops and its state is durable: robots it drives get one zero
+    /// velocity and teleop commands end, but goals and missions are kept as they are, for
+    /// the next start to continue ([`Fleet::restore`]).
+    pub fn stop_keeping_state(&mut self, now_ms: u64) -> Vec<Effect> {
+        let mut effects = Vec::new();
+        let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
+        for robot_id in &ids {
+            self.stop_teleop(robot_id, now_ms, &mut effects);
+            let driven =
+                self.robots.get(robot_id).is_some_and(|entry| entry.commanded_m_per_s.is_some());
+            if driven {
+                self.send_stop(robot_id, now_ms, &mut effects);
+            }
+        }
+        effects
+    }
+
     /// One loop period: presence, the motion path (controller, teleop, avoidance, commands).
     /// Pose batches are not tied to it ([`Fleet::take_pose_batch`]).
     pub fn tick(&mut self, now_ms: u64, dt_s: f64) -> Vec<Effect> {
@@ -956,6 +1017,10 @@ impl Fleet {
             .collect();
         for robot_id in &changed {
             self.update_presence(robot_id, now_ms, &mut effects);
+        }
+        if self.recovery_until_ms.is_some_and(|until_ms| now_ms >= until_ms) {
+            self.recovery_until_ms = None;
+            self.end_recovery(now_ms, &mut effects);
         }
         // Checked once a second: the walk over the whole fleet is not needed 40 times.
         if now_ms / 1000 != self.last_expiry_check_s {
@@ -1188,6 +1253,31 @@ fn view(robot_id: &RobotId, entry: &RobotEntry, controller: &ControllerConfig) -
 }
 
 /// The presence state `entry`'s pose times and liveliness token give at `now_ms`.
+/// The controller of a goal on a robot with `limits`: the goal's own tolerances and timeout
+/// over the fleet's defaults, the speeds capped by the robot's.
+fn goal_controller(
+    config: &FleetConfig,
+    limits: &RobotLimits,
+    goal: &DriveGoal,
+) -> ControllerConfig {
+    ControllerConfig {
+        tolerance_m: goal.tolerance_m.unwrap_or(config.controller.tolerance_m),
+        tolerance_rad: goal.tolerance_rad.unwrap_or(config.controller.tolerance_rad),
+        timeout_s: goal.timeout_s.unwrap_or(config.controller.timeout_s),
+        ..mission_controller(config, limits)
+    }
+}
+
+/// The controller of a mission on a robot with `limits`: the fleet's defaults, the speeds
+/// capped by the robot's.
+fn mission_controller(config: &FleetConfig, limits: &RobotLimits) -> ControllerConfig {
+    ControllerConfig {
+        v_max_m_per_s: limits.max_speed_m_per_s,
+        omega_max_rad_per_s: limits.max_omega_rad_per_s,
+        ..config.controller
+    }
+}
+
 fn presence(config: &FleetConfig, entry: &RobotEntry, now_ms: u64) -> RobotState {
     let stale_ms = (config.stale_after_loops * config.loop_period_s * 1000.0) as u64;
     let since_pose_ms = entry.last_pose_ms.map(|at| now_ms.saturating_sub(at));

@@ -12,6 +12,8 @@
 //! - [`api`]: REST routes, auth, body limits, OpenAPI. [`rate_limit`]: the per-client limit
 //!   of write routes. [`ws`]: the WebSocket. [`error`]: `ApiError`.
 //! - [`metrics`]: Prometheus text. [`assets`]: the embedded dashboard.
+//! - [`store`]: the durable fleet state (SQLite), written by the event loop before it
+//!   answers; [`fleet::durable`] says what is stored and how a fleet is restored.
 //!
 //! [`start`] binds and spawns everything and returns the bound address; [`run`] waits too.
 
@@ -37,6 +39,7 @@ pub mod mission;
 pub mod mission_api;
 pub mod rate_limit;
 pub mod route;
+pub mod store;
 pub mod stream;
 pub mod ws;
 
@@ -66,6 +69,21 @@ pub struct CoordinatorConfig {
     pub park_idle_robots: bool,
     /// HTTP connection limits ([`http::HttpLimits`]).
     pub http_limits: http::HttpLimits,
+    /// Where the fleet state is kept across restarts.
+    pub state: StateConfig,
+    /// Caps the state file at this many 4 KiB pages (SQLite's `max_page_count`): past it,
+    /// writes fail as on a full disk. `None`: no cap but the disk's.
+    pub state_max_pages: Option<u64>,
+}
+
+/// Where the coordinator keeps the fleet's durable state ([`store`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum StateConfig {
+    /// In memory only: a restart forgets every goal and mission, and a shutdown ends them
+    /// (`aborted`, reason `shutdown`).
+    Memory,
+    /// An SQLite file in this state directory ([`store::SqliteStore`]), created if needed.
+    Dir(std::path::PathBuf),
 }
 
 /// The API's hook for observers: every write request and its response, as
@@ -108,13 +126,14 @@ impl std::fmt::Debug for CoordinatorConfig {
             .field("api_token", &self.api_token.as_ref().map(|_| "<redacted>"))
             .field("loop_period_s", &self.loop_period_s)
             .field("write_rate_limit", &self.write_rate_limit)
+            .field("state", &self.state)
             .finish_non_exhaustive()
     }
 }
 
 impl CoordinatorConfig {
     /// Defaults: the VEX field, 25 ms loops, no token, no other origins, the default write
-    /// rate limit, no API observer.
+    /// rate limit, no API observer, the state in memory.
     pub fn new(http_addr: SocketAddr) -> Self {
         Self {
             http_addr,
@@ -127,6 +146,8 @@ impl CoordinatorConfig {
             offline_expiry_ms: Some(fleet::DEFAULT_OFFLINE_EXPIRY_MS),
             park_idle_robots: true,
             http_limits: http::HttpLimits::default(),
+            state: StateConfig::Memory,
+            state_max_pages: None,
         }
     }
 }
@@ -143,6 +164,9 @@ pub enum CoordinatorError {
     /// A task failed.
     #[error("task: {0}")]
     Task(String),
+    /// The state store could not be opened or read.
+    #[error(transparent)]
+    Store(#[from] store::StoreError),
 }
 
 /// A started coordinator.
@@ -177,9 +201,28 @@ pub async fn start(
         ..fleet::FleetConfig::new(config.field, sender)
     };
     let metrics = Arc::new(metrics::Metrics::default());
+    let (fleet, durable) = match &config.state {
+        StateConfig::Memory => (fleet::Fleet::new(fleet_config), None),
+        StateConfig::Dir(dir) => {
+            let sqlite = store::SqliteStore::open(dir)?;
+            if let Some(pages) = config.state_max_pages {
+                sqlite.limit_pages(pages)?;
+            }
+            let (store, image) = store::StoreHandle::start(sqlite)?;
+            let fleet = fleet::Fleet::restore(fleet_config, &image, event_loop::now_ms());
+            tracing::info!(
+                file = %store.info().location,
+                missions = image.missions.len(),
+                queued = image.meta.queue.len(),
+                robots = image.robots.len(),
+                fleet_estop = image.meta.estop_engaged,
+                "fleet state restored"
+            );
+            (fleet, Some(event_loop::Durable::new(store, image)))
+        }
+    };
     let (handle, loop_task) =
-        event_loop::start(fleet::Fleet::new(fleet_config), session, metrics, shutdown.clone())
-            .await?;
+        event_loop::start(fleet, durable, session, metrics, shutdown.clone()).await?;
     let listener = tokio::net::TcpListener::bind(config.http_addr).await?;
     // HTTP and the WebSockets stop only once the loop has ended, after a shutdown: the
     // goals it ends at shutdown reach the WebSocket clients before they are closed.

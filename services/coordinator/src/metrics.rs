@@ -21,6 +21,12 @@ pub struct Metrics {
     pub stream_stages: [Histogram; Stage::ALL.len()],
     /// Bytes sent to WebSocket clients, by encoding (json, cbor, msgpack).
     pub ws_bytes: [AtomicU64; 3],
+    /// Commits to the durable store ([`crate::store`]).
+    pub store_commits: AtomicU64,
+    /// Rows those commits wrote or deleted.
+    pub store_rows: AtomicU64,
+    /// Commits that failed (the change refused with 503, or retried at the next tick).
+    pub store_failures: AtomicU64,
 }
 
 /// A stage of the live stream, from zenoh's callback to the WebSocket write.
@@ -239,6 +245,25 @@ impl Metrics {
             "Zenoh samples dropped at a full inbox.",
             &[(String::new(), self.ingress_dropped.load(Ordering::Relaxed))],
         );
+        for (name, help, counter) in [
+            (
+                "fleet_store_commits_total",
+                "Commits to the durable fleet state.",
+                &self.store_commits,
+            ),
+            (
+                "fleet_store_rows_total",
+                "Rows written or deleted by those commits.",
+                &self.store_rows,
+            ),
+            (
+                "fleet_store_failures_total",
+                "Commits to the durable fleet state that failed (nothing acknowledged).",
+                &self.store_failures,
+            ),
+        ] {
+            metric(name, "counter", help, &[(String::new(), counter.load(Ordering::Relaxed))]);
+        }
         let bytes: Vec<(String, u64)> = ["json", "cbor", "msgpack"]
             .iter()
             .zip(&self.ws_bytes)

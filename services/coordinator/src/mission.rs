@@ -92,6 +92,21 @@ impl MissionCore {
         }
     }
 
+    /// A mission resumed at waypoint `current` of round `round`, `reached` waypoints reached
+    /// so far (a restart: [`crate::fleet::Fleet::restore`]); out-of-range positions are
+    /// clamped to the last waypoint.
+    pub fn resume(
+        waypoints: Vec<Waypoint>,
+        rounds: Option<u32>,
+        controller: ControllerConfig,
+        current: usize,
+        round: u32,
+        reached: u64,
+    ) -> Self {
+        let current = current.min(waypoints.len().saturating_sub(1));
+        Self { current, round: round.max(1), reached, ..Self::new(waypoints, rounds, controller) }
+    }
+
     /// The waypoints.
     pub fn waypoints(&self) -> &[Waypoint] {
         &self.waypoints

@@ -28,6 +28,7 @@ use serde::Deserialize;
 
 use crate::api::{AppState, decode_body, robot_id};
 use crate::error::ApiError;
+use crate::event_loop::OnStoreFailure;
 use crate::fleet::{Fleet, MissionError};
 
 /// The routes that change something (behind the token) and the read-only ones.
@@ -68,20 +69,24 @@ impl From<MissionError> for ApiError {
 }
 
 /// Runs `job` on the fleet and counts a refusal like every other bad request.
+///
+/// `on_failure`: what its change does if it cannot be stored (reads change nothing: `Keep`
+/// spares them the copy an undo needs).
 async fn on_fleet<T: Send + 'static>(
     state: &AppState,
+    on_failure: OnStoreFailure,
     job: impl FnOnce(&mut Fleet, u64) -> Result<(T, Vec<crate::fleet::Effect>), MissionError>
     + Send
     + 'static,
 ) -> Result<T, ApiError> {
     let result = state
         .fleet
-        .run(move |fleet, now_ms| match job(fleet, now_ms) {
+        .run(on_failure, move |fleet, now_ms| match job(fleet, now_ms) {
             Ok((value, effects)) => (Ok(value), effects),
             Err(error) => (Err(error), Vec::new()),
         })
         .await?;
-    result.map_err(|error| {
+    result.map_err(MissionError::from).and_then(|result| result).map_err(|error| {
         let error = ApiError::from(error);
         if error.status.is_client_error() {
             state.fleet.metrics.reject("http", error.kind);
@@ -120,9 +125,10 @@ pub(crate) async fn post_mission(
 ) -> Result<(StatusCode, Json<MissionStatus>), ApiError> {
     let robot_id = robot_id(&id, &state)?;
     let request: MissionRequest = decode_body(&state, body)?;
-    let status =
-        on_fleet(&state, move |fleet, now_ms| fleet.start_mission(&robot_id, request, now_ms))
-            .await?;
+    let status = on_fleet(&state, OnStoreFailure::Undo, move |fleet, now_ms| {
+        fleet.start_mission(&robot_id, request, now_ms)
+    })
+    .await?;
     Ok((StatusCode::ACCEPTED, Json(status)))
 }
 
@@ -137,9 +143,11 @@ pub(crate) async fn get_mission(
     Path(id): Path<String>,
 ) -> Result<Json<MissionStatus>, ApiError> {
     let robot_id = robot_id(&id, &state)?;
-    on_fleet(&state, move |fleet, _| Ok((fleet.robot_mission(&robot_id)?, Vec::new())))
-        .await
-        .map(Json)
+    on_fleet(&state, OnStoreFailure::Keep, move |fleet, _| {
+        Ok((fleet.robot_mission(&robot_id)?, Vec::new()))
+    })
+    .await
+    .map(Json)
 }
 
 /// Cancel the robot's mission (it gets one zero velocity). An ended one is returned as is.
@@ -154,9 +162,11 @@ pub(crate) async fn delete_mission(
     Path(id): Path<String>,
 ) -> Result<Json<MissionStatus>, ApiError> {
     let robot_id = robot_id(&id, &state)?;
-    on_fleet(&state, move |fleet, now_ms| fleet.cancel_robot_mission(&robot_id, now_ms))
-        .await
-        .map(Json)
+    on_fleet(&state, OnStoreFailure::Keep, move |fleet, now_ms| {
+        fleet.cancel_robot_mission(&robot_id, now_ms)
+    })
+    .await
+    .map(Json)
 }
 
 /// Pause the robot's mission (reason `requested`): it stops and holds still. Pausing a
@@ -173,9 +183,11 @@ pub(crate) async fn pause_mission(
     Path(id): Path<String>,
 ) -> Result<Json<MissionStatus>, ApiError> {
     let robot_id = robot_id(&id, &state)?;
-    on_fleet(&state, move |fleet, now_ms| fleet.pause_robot_mission(&robot_id, now_ms))
-        .await
-        .map(Json)
+    on_fleet(&state, OnStoreFailure::Keep, move |fleet, now_ms| {
+        fleet.pause_robot_mission(&robot_id, now_ms)
+    })
+    .await
+    .map(Json)
 }
 
 /// Resume a paused mission from where the robot is, toward its current waypoint. 409 when
@@ -192,9 +204,11 @@ pub(crate) async fn resume_mission(
     Path(id): Path<String>,
 ) -> Result<Json<MissionStatus>, ApiError> {
     let robot_id = robot_id(&id, &state)?;
-    on_fleet(&state, move |fleet, now_ms| fleet.resume_robot_mission(&robot_id, now_ms))
-        .await
-        .map(Json)
+    on_fleet(&state, OnStoreFailure::Undo, move |fleet, now_ms| {
+        fleet.resume_robot_mission(&robot_id, now_ms)
+    })
+    .await
+    .map(Json)
 }
 
 /// Append waypoints to the robot's mission (an order update): `mission_update_id` must be
@@ -216,9 +230,11 @@ pub(crate) async fn append_waypoints(
 ) -> Result<Json<MissionStatus>, ApiError> {
     let robot_id = robot_id(&id, &state)?;
     let append: MissionAppend = decode_body(&state, body)?;
-    on_fleet(&state, move |fleet, now_ms| fleet.append_robot_mission(&robot_id, append, now_ms))
-        .await
-        .map(Json)
+    on_fleet(&state, OnStoreFailure::Undo, move |fleet, now_ms| {
+        fleet.append_robot_mission(&robot_id, append, now_ms)
+    })
+    .await
+    .map(Json)
 }
 
 /// Set the robot's odometry pose (re-localization; a simulator's truth does not move). It
@@ -242,7 +258,9 @@ pub(crate) async fn put_pose(
 ) -> Result<(StatusCode, Json<SetPose>), ApiError> {
     let robot_id = robot_id(&id, &state)?;
     let pose: PoseReset = decode_body(&state, body)?;
-    let sent = on_fleet(&state, move |fleet, _| fleet.reset_pose(&robot_id, pose)).await?;
+    let sent =
+        on_fleet(&state, OnStoreFailure::Undo, move |fleet, _| fleet.reset_pose(&robot_id, pose))
+            .await?;
     Ok((StatusCode::ACCEPTED, Json(sent)))
 }
 
@@ -264,8 +282,10 @@ pub(crate) async fn post_fleet_mission(
     body: Result<Bytes, BytesRejection>,
 ) -> Result<(StatusCode, Json<MissionStatus>), ApiError> {
     let request: MissionRequest = decode_body(&state, body)?;
-    let status =
-        on_fleet(&state, move |fleet, now_ms| fleet.submit_mission(request, now_ms)).await?;
+    let status = on_fleet(&state, OnStoreFailure::Undo, move |fleet, now_ms| {
+        fleet.submit_mission(request, now_ms)
+    })
+    .await?;
     Ok((StatusCode::ACCEPTED, Json(status)))
 }
 
@@ -287,7 +307,9 @@ pub(crate) async fn get_missions(
         state.fleet.metrics.reject("http", "invalid_query");
         return Err(ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", rejection.body_text()));
     }
-    on_fleet(&state, |fleet, _| Ok((fleet.missions(), Vec::new()))).await.map(Json)
+    on_fleet(&state, OnStoreFailure::Keep, |fleet, _| Ok((fleet.missions(), Vec::new())))
+        .await
+        .map(Json)
 }
 
 /// The mission's id from the path; an id that is not a number names no mission (404).
@@ -308,7 +330,11 @@ pub(crate) async fn get_fleet_mission(
     Path(mission_id): Path<String>,
 ) -> Result<Json<MissionStatus>, ApiError> {
     let mission_id = self::mission_id(&state, &mission_id)?;
-    on_fleet(&state, move |fleet, _| Ok((fleet.mission(mission_id)?, Vec::new()))).await.map(Json)
+    on_fleet(&state, OnStoreFailure::Keep, move |fleet, _| {
+        Ok((fleet.mission(mission_id)?, Vec::new()))
+    })
+    .await
+    .map(Json)
 }
 
 /// Stop what the coordinator drives an idle robot to on its own (making way for others,
@@ -326,9 +352,11 @@ pub(crate) async fn delete_parking(
     Path(id): Path<String>,
 ) -> Result<Json<RobotView>, ApiError> {
     let robot_id = robot_id(&id, &state)?;
-    on_fleet(&state, move |fleet, now_ms| Ok(fleet.release_parking(&robot_id, now_ms)?))
-        .await
-        .map(Json)
+    on_fleet(&state, OnStoreFailure::Keep, move |fleet, now_ms| {
+        Ok(fleet.release_parking(&robot_id, now_ms)?)
+    })
+    .await
+    .map(Json)
 }
 
 /// Cancel a queued or running mission. An ended one is returned as is.
@@ -342,5 +370,9 @@ pub(crate) async fn delete_fleet_mission(
     Path(mission_id): Path<String>,
 ) -> Result<Json<MissionStatus>, ApiError> {
     let mission_id = self::mission_id(&state, &mission_id)?;
-    on_fleet(&state, move |fleet, now_ms| fleet.cancel_mission(mission_id, now_ms)).await.map(Json)
+    on_fleet(&state, OnStoreFailure::Keep, move |fleet, now_ms| {
+        fleet.cancel_mission(mission_id, now_ms)
+    })
+    .await
+    .map(Json)
 }

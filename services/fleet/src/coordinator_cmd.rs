@@ -5,8 +5,8 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use coordinator::CoordinatorConfig;
 use coordinator::rate_limit::{DEFAULT_WRITE_BURST, DEFAULT_WRITES_PER_S, WriteRateLimit};
+use coordinator::{CoordinatorConfig, StateConfig};
 use proto::FieldInfo;
 use sim_agent::fleet::{Placement, Sessions, SimFleetConfig};
 use tokio_util::sync::CancellationToken;
@@ -83,6 +83,43 @@ impl FleetPolicyArgs {
     }
 }
 
+/// Where the coordinator keeps the fleet's durable state (`fleet coordinator`, `fleet demo`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct StateArgs {
+    /// Directory of the durable fleet state (one SQLite file, created if needed): queued,
+    /// running and ended missions, goals, parked spots and e-stops survive a restart or a
+    /// crash. `fleet coordinator` defaults to `$STATE_DIRECTORY`, else
+    /// `$XDG_STATE_HOME/xdrive-fleet`, else `~/.local/state/xdrive-fleet`; `fleet demo` to a
+    /// temporary directory.
+    #[arg(long, value_name = "DIR", env = "FLEET_STATE_DIR")]
+    state_dir: Option<PathBuf>,
+    /// Keep the fleet state in memory only: a restart forgets every goal and mission, and a
+    /// shutdown ends them (`aborted`, reason `shutdown`).
+    #[arg(long, conflicts_with = "state_dir")]
+    no_state: bool,
+}
+
+impl StateArgs {
+    /// The state of `fleet coordinator`: `--state-dir`, else the user's state directory.
+    fn coordinator_state(&self) -> anyhow::Result<StateConfig> {
+        if self.no_state {
+            return Ok(StateConfig::Memory);
+        }
+        if let Some(dir) = &self.state_dir {
+            return Ok(StateConfig::Dir(dir.clone()));
+        }
+        let var = |name: &str| std::env::var_os(name).filter(|value| !value.is_empty());
+        let dir = var("STATE_DIRECTORY")
+            .map(PathBuf::from)
+            .or_else(|| var("XDG_STATE_HOME").map(|dir| PathBuf::from(dir).join("xdrive-fleet")))
+            .or_else(|| {
+                var("HOME").map(|home| PathBuf::from(home).join(".local/state/xdrive-fleet"))
+            })
+            .context("no state directory: give --state-dir DIR (or --no-state)")?;
+        Ok(StateConfig::Dir(dir))
+    }
+}
+
 /// `fleet coordinator`.
 #[derive(Debug, clap::Args)]
 pub struct CoordinatorArgs {
@@ -101,6 +138,8 @@ pub struct CoordinatorArgs {
     rate: RateLimitArgs,
     #[command(flatten)]
     policy: FleetPolicyArgs,
+    #[command(flatten)]
+    state: StateArgs,
     /// Field width (floor X), m.
     #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
     field_width_m: f64,
@@ -135,6 +174,8 @@ pub struct DemoArgs {
     rate: RateLimitArgs,
     #[command(flatten)]
     policy: FleetPolicyArgs,
+    #[command(flatten)]
+    state: StateArgs,
     /// Encoder noise of the simulated robots, ticks.
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     encoder_noise_ticks: f64,
@@ -171,8 +212,12 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         api_token: args.api_token,
         allowed_origins: args.allowed_origins,
         write_rate_limit: args.rate.limit(),
+        state: args.state.coordinator_state()?,
         ..CoordinatorConfig::new(args.http)
     });
+    if let StateConfig::Dir(dir) = &config.state {
+        say!("fleet state: {}", dir.join(coordinator::store::STATE_FILE).display());
+    }
     let options = args.session.options(SessionOptions::router(DEFAULT_ROUTER_ENDPOINT))?;
     args.session.check_credentials(&options, &[secure::Role::Coordinator])?;
     // Signals are honoured from here on, while the session opens (or, as a client, waits for
@@ -301,7 +346,17 @@ impl Demo<'_> {
         banner: &str,
     ) -> anyhow::Result<()> {
         let (args, shutdown) = (self.args, self.shutdown);
-        let config = demo_coordinator(args);
+        // Without `--state-dir`, a temporary state directory, gone when the demo stops.
+        let temporary = match (&args.state.state_dir, args.state.no_state) {
+            (None, false) => Some(tempfile::Builder::new().prefix("fleet-demo-state-").tempdir()?),
+            _ => None,
+        };
+        let state = match (&temporary, &args.state.state_dir) {
+            (Some(dir), _) => StateConfig::Dir(dir.path().to_owned()),
+            (None, Some(dir)) => StateConfig::Dir(dir.clone()),
+            (None, None) => StateConfig::Memory,
+        };
+        let config = CoordinatorConfig { state: state.clone(), ..demo_coordinator(args) };
         let started = unless_shut_down(
             shutdown,
             coordinator::start(config, coordinator.clone(), shutdown.clone()),
@@ -319,6 +374,14 @@ impl Demo<'_> {
         let side_m = demo_field_m(args);
         if side_m > sim_agent::fleet::VEX_FIELD_M {
             say!("field:     {side_m:.2} m square, to fit {} robots with clearance", args.robots);
+        }
+        match (&state, &temporary) {
+            (StateConfig::Dir(dir), Some(_)) => say!(
+                "state:     {} (temporary, deleted at exit; --state-dir DIR keeps it)",
+                dir.display()
+            ),
+            (StateConfig::Dir(dir), None) => say!("state:     {}", dir.display()),
+            (StateConfig::Memory, _) => say!("state:     in memory (--no-state)"),
         }
         say!("dashboard: http://{}/", running.http_addr);
         say!("API:       http://{}/api/robots   (OpenAPI: /api/openapi.json)", running.http_addr);

@@ -126,7 +126,7 @@ async fn every_client_waits_for_its_router_and_stops_at_a_signal() -> anyhow::Re
         vec!["robot", "--id", "r5"],
         vec!["sim", "--robots", "2"],
         vec!["sim", "--robots", "2", "--session-per-robot"],
-        vec!["coordinator", "--mode", "client", "--http", "127.0.0.1:0"],
+        vec!["coordinator", "--no-state", "--mode", "client", "--http", "127.0.0.1:0"],
         vec!["record", "--out", &recording],
     ];
     let mut processes = Vec::new();

@@ -83,7 +83,16 @@ async fn the_api_token_never_reaches_a_log_line() -> anyhow::Result<()> {
     let log_path = std::env::temp_dir().join(format!("fleet-secret-{}.log", std::process::id()));
     let log = std::fs::File::create(&log_path)?;
     let child = Command::new(env!("CARGO_BIN_EXE_fleet"))
-        .args(["coordinator", "--http", &http, "--listen", &zenoh, "--api-token", SECRET])
+        .args([
+            "coordinator",
+            "--no-state",
+            "--http",
+            &http,
+            "--listen",
+            &zenoh,
+            "--api-token",
+            SECRET,
+        ])
         .env("RUST_LOG", "trace")
         .stdin(Stdio::null())
         .stdout(Stdio::null())

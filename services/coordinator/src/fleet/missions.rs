@@ -17,7 +17,6 @@
 //!   teleop or mission, its own e-stop released, and the fleet e-stop released.
 //! - Ended missions are kept for `GET /api/missions`, at most [`MAX_KEPT_ENDED_MISSIONS`].
 
-use drive::ControllerConfig;
 use proto::{
     FleetEvent, MAX_MISSION_WAYPOINTS, MAX_QUEUED_MISSIONS, MissionAppend, MissionRequest,
     MissionState, MissionStatus, Pose, PoseReset, ProtoError, RobotId, RobotState, SetPose,
@@ -227,12 +226,8 @@ impl Fleet {
         effects: &mut Vec<Effect>,
     ) {
         let Some(entry) = self.robots.get_mut(robot_id) else { return };
-        let limits = entry.limits(&self.config.controller);
-        let controller = ControllerConfig {
-            v_max_m_per_s: limits.max_speed_m_per_s,
-            omega_max_rad_per_s: limits.max_omega_rad_per_s,
-            ..self.config.controller
-        };
+        let controller =
+            super::mission_controller(&self.config, &entry.limits(&self.config.controller));
         entry.mission = Some(mission_id);
         let Some(record) = self.missions.get_mut(&mission_id) else { return };
         record.core = Some(MissionCore::new(
