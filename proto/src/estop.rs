@@ -36,6 +36,11 @@ pub struct EstopCommand {
     #[serde(default)]
     #[cfg_attr(feature = "openapi", schema(max_length = 256))]
     pub reason: Option<String>,
+    /// The leading coordinator's epoch ([`crate::leader`]), when it leads through a shared
+    /// store: a robot refuses a command whose epoch is older than the newest it has seen.
+    /// Absent for operators and tools: not fenced.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epoch: Option<u64>,
 }
 
 impl EstopCommand {
@@ -64,6 +69,7 @@ mod tests {
                 engaged: true,
                 sender: "operator".into(),
                 reason: Some("person on the field".into()),
+                epoch: None,
             }
         );
         let again: EstopCommand = decode(&encode(&command)?)?;

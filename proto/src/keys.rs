@@ -20,6 +20,12 @@ pub const KEY_PREFIX: &str = "fleet/v1";
 /// ([`crate::EstopState::fleet`]) and a released one clears it.
 pub const FLEET_ESTOP_KEY: &str = "fleet/v1/estop";
 
+/// The leading coordinator's notice. Payload: [`crate::LeaderNotice`] JSON.
+///
+/// Published by a coordinator that leads through a shared store's lease; every robot
+/// subscribes to it and refuses commands from an older epoch ([`crate::leader`]).
+pub const COORDINATOR_LEADER_KEY: &str = "fleet/v1/coordinator/leader";
+
 /// Key expression matching every topic of every robot: `fleet/v1/robots/*/*`.
 pub const ALL_ROBOT_TOPICS_WILDCARD: &str = "fleet/v1/robots/*/*";
 

@@ -38,6 +38,7 @@
 //! | `fleet/v1/robots/{id}/ticks` | [`Ticks`] JSON (raw encoder deltas) | robot → fleet, every loop, only with `--publish-ticks` |
 //! | `fleet/v1/robots/{id}/set_pose` | [`SetPose`] JSON | coordinator → robot (odometry pose reset) |
 //! | [`FLEET_ESTOP_KEY`] `fleet/v1/estop` | [`EstopCommand`] JSON | operator / coordinator → every robot |
+//! | [`COORDINATOR_LEADER_KEY`] `fleet/v1/coordinator/leader` | [`LeaderNotice`] JSON | leading coordinator → every robot, at takeover and every 0.5 s (failover only) |
 //!
 //! [`DriveGoal`] and [`GoalStatus`] are the coordinator's goal API types; they are not
 //! published on a zenoh key of their own. [`ApiExchange`] (a write request to the
@@ -51,7 +52,7 @@
 //!
 //! - [`keys`]: the key space. [`robot_id`]: [`RobotId`] and the name rules.
 //! - [`pose`], [`velocity`], [`estop`], [`status`], [`config`], [`goal`], [`contact`],
-//!   [`ticks`], [`api_exchange`]: one wire type each
+//!   [`ticks`], [`api_exchange`], [`leader`]: one wire type each
 //!   (with its enums). Each type has an `EXAMPLE_JSON` constant, shown in its docs and
 //!   checked by its tests (the files in `proto/wire_examples/`).
 //! - [`mission`]: missions (waypoints, updates, progress) and the pose reset.
@@ -74,6 +75,7 @@ pub mod estop;
 pub mod fleet;
 pub mod goal;
 pub mod keys;
+pub mod leader;
 pub mod mission;
 pub mod pose;
 pub mod robot_id;
@@ -94,9 +96,10 @@ pub use fleet::{
 };
 pub use goal::{DriveGoal, GoalState, GoalStatus};
 pub use keys::{
-    ALL_ROBOT_TOPICS_WILDCARD, FLEET_ESTOP_KEY, KEY_PREFIX, RobotTopic, parse_robot_key, robot_key,
-    robot_key_topic, robot_wildcard,
+    ALL_ROBOT_TOPICS_WILDCARD, COORDINATOR_LEADER_KEY, FLEET_ESTOP_KEY, KEY_PREFIX, RobotTopic,
+    parse_robot_key, robot_key, robot_key_topic, robot_wildcard,
 };
+pub use leader::LeaderNotice;
 pub use mission::{
     DEFAULT_WAYPOINT_TOLERANCE_M, Forever, MAX_DWELL_S, MAX_MISSION_ROUNDS, MAX_MISSION_WAYPOINTS,
     MAX_QUEUED_MISSIONS, MissionAppend, MissionRequest, MissionState, MissionStatus, PoseReset,

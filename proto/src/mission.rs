@@ -343,6 +343,11 @@ pub struct SetPose {
     /// Who sent it (robot-id rules), default `"anonymous"`.
     #[serde(default = "default_sender")]
     pub sender: String,
+    /// The leading coordinator's epoch ([`crate::leader`]), when it leads through a shared
+    /// store: a robot refuses a command whose epoch is older than the newest it has seen.
+    /// Absent for operators and tools: not fenced.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epoch: Option<u64>,
 }
 
 impl Validate for SetPose {

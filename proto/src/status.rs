@@ -95,6 +95,13 @@ pub struct RobotStatus {
     #[serde(default)]
     #[cfg_attr(feature = "openapi", schema(maximum = 9_007_199_254_740_991_u64))]
     pub incarnation: u64,
+    /// The newest coordinator epoch the robot has seen ([`crate::leader`]); 0 when none.
+    #[serde(default)]
+    pub coordinator_epoch: u64,
+    /// Commands refused because their epoch was older than [`RobotStatus::coordinator_epoch`]
+    /// (a deposed coordinator's), since the robot started.
+    #[serde(default)]
+    pub stale_epoch_commands: u64,
 }
 
 impl RobotStatus {

@@ -70,6 +70,11 @@ pub struct VelocityGoal {
     /// transit); the first stamped goal from a sender sets that and is judged by receipt.
     #[serde(default)]
     pub stamp_ms: Option<u64>,
+    /// The leading coordinator's epoch ([`crate::leader`]), when it leads through a shared
+    /// store: a robot refuses a command whose epoch is older than the newest it has seen.
+    /// Absent for operators and tools: not fenced.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epoch: Option<u64>,
 }
 
 impl VelocityGoal {
@@ -148,6 +153,7 @@ mod tests {
                 seq: 7,
                 sender: "teleop".into(),
                 stamp_ms: Some(1_700_000_000_000),
+                epoch: None,
             }
         );
         let again: VelocityGoal = decode(&encode(&goal)?)?;

@@ -103,6 +103,7 @@ proptest! {
             seq,
             sender,
             stamp_ms,
+            epoch: None,
         };
         let bytes = encode(&goal)?;
         let decoded: VelocityGoal = decode(&bytes)?;

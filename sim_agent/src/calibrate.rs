@@ -167,6 +167,7 @@ fn run_until(
             seq,
             sender: "calibrate".into(),
             stamp_ms: None,
+            epoch: None,
         };
         // The plan's speeds are within every robot's limits; a rejection would stop the run
         // (and time it out), which the caller sees.

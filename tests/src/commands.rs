@@ -34,6 +34,7 @@ pub fn floor_goal(vx_m_per_s: f64, vy_m_per_s: f64, omega_rad_per_s: f64) -> Vel
         seq: 1,
         sender: TEST_SENDER.to_owned(),
         stamp_ms: None,
+        epoch: None,
     }
 }
 
@@ -89,6 +90,7 @@ pub async fn send_estop(
         engaged,
         sender: TEST_SENDER.to_owned(),
         reason: Some(if engaged { "test engages" } else { "test releases" }.to_owned()),
+        epoch: None,
     };
     send_raw(session, &target.key(), proto::encode(&command)?).await
 }

@@ -82,6 +82,8 @@ pub struct FleetOptions {
     pub state_dir: Option<std::path::PathBuf>,
     /// The cap of its state file, pages ([`coordinator::CoordinatorConfig::state_max_pages`]).
     pub state_max_pages: Option<u64>,
+    /// Turns the coordinator's per-client write rate limit off (a benchmark's load).
+    pub no_rate_limit: bool,
 }
 
 impl TestFleet {
@@ -104,6 +106,12 @@ impl TestFleet {
                 .clone()
                 .map_or(coordinator::StateConfig::Memory, coordinator::StateConfig::Dir),
             state_max_pages: options.state_max_pages,
+            write_rate_limit: if options.no_rate_limit {
+                None
+            } else {
+                coordinator::CoordinatorConfig::new(SocketAddr::from(([127, 0, 0, 1], 0)))
+                    .write_rate_limit
+            },
             ..coordinator::CoordinatorConfig::new(SocketAddr::from(([127, 0, 0, 1], 0)))
         };
         let running = coordinator::start(config, net.router().clone(), shutdown.clone()).await?;

@@ -33,6 +33,9 @@
 //!   ([`Api`](fleet::Api)) and WebSocket ([`WsClient`](fleet::WsClient)) clients.
 //! - [`process`]: [`FleetProcess`](process::FleetProcess), the real `fleet` binary as a child
 //!   process (router, coordinator, robots), ended by SIGTERM or SIGKILL.
+//! - [`postgres`]: [`TestPostgres`](postgres::TestPostgres), a throw-away PostgreSQL server
+//!   (initdb and pg_ctl on a temporary directory and a free loopback port), stoppable and
+//!   restartable for failover tests.
 //! - [`wait`]: [`wait_until`] and [`within`], polling and deadlines with clear errors.
 //! - [`virtual_fleet`]: [`VirtualFleet`](virtual_fleet::VirtualFleet), the coordinator's
 //!   fleet core, the robots' loops and the shared world stepped together in virtual time
@@ -50,6 +53,7 @@ pub mod browser;
 pub mod commands;
 pub mod fleet;
 pub mod net;
+pub mod postgres;
 pub mod process;
 pub mod robots;
 pub mod virtual_fleet;

@@ -111,6 +111,15 @@ impl FleetProcess {
         Ok(())
     }
 
+    /// Sends `signal` (`STOP`, `CONT`, …) with `kill -SIGNAL`: SIGSTOP freezes it as a long
+    /// GC pause or a partition would, SIGCONT lets it go on.
+    pub fn signal(&self, signal: &str) -> anyhow::Result<()> {
+        let pid = self.pid().to_string();
+        let sent = Command::new("kill").args([&format!("-{signal}"), &pid]).status()?;
+        anyhow::ensure!(sent.success(), "kill -{signal} {pid} ({}) failed", self.name);
+        Ok(())
+    }
+
     /// SIGTERM, then waits at most `timeout` for the exit: its status and how long it took.
     pub async fn terminate(mut self, timeout: Duration) -> anyhow::Result<(ExitStatus, Duration)> {
         let pid = self.pid().to_string();
@@ -139,6 +148,50 @@ impl Drop for FleetProcess {
             let _ = self.child.wait();
         }
     }
+}
+
+/// The field of the process tests' fleets, m, as a flag value: the VEX field.
+pub const FIELD_M: &str = "3.66";
+
+/// `fleet coordinator` on `http` and the [`FIELD_M`] field, with no write rate limit (a
+/// test's own load), plus `args`: its store and zenoh flags.
+pub fn coordinator_process(
+    name: &str,
+    http: std::net::SocketAddr,
+    args: &[&str],
+) -> anyhow::Result<FleetProcess> {
+    let http = http.to_string();
+    let mut all = vec!["coordinator", "--http", &http, "--rate-limit-per-s", "0"];
+    all.extend(["--field-width-m", FIELD_M, "--field-height-m", FIELD_M]);
+    all.extend(args);
+    FleetProcess::spawn(name, &all)
+}
+
+/// `fleet sim --robots n` on the [`FIELD_M`] field, a client of the router at `endpoint`;
+/// its robots are [`sim_ids`]`(n)`.
+pub fn sim_client(endpoint: &str, robots: usize) -> anyhow::Result<FleetProcess> {
+    let robots = robots.to_string();
+    FleetProcess::spawn(
+        "fleet sim",
+        &[
+            "sim",
+            "--robots",
+            &robots,
+            "--mode",
+            "client",
+            "--connect",
+            endpoint,
+            "--field-width-m",
+            FIELD_M,
+            "--field-height-m",
+            FIELD_M,
+        ],
+    )
+}
+
+/// The ids `fleet sim --robots n` gives its robots: `r0` … `r{n-1}`.
+pub fn sim_ids(n: usize) -> Vec<String> {
+    (0..n).map(|idx| format!("r{idx}")).collect()
 }
 
 /// A loopback HTTP address with a port the OS just handed out (bound, then released).

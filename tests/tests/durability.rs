@@ -16,9 +16,9 @@ use proto::{FleetEvent, MissionState, MissionStatus};
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
 use tests::fleet::{Api, FleetOptions, TestFleet, WsClient, poll_api};
-use tests::process::{FleetProcess, free_http_addr, wait_view};
-
-const FIELD_M: &str = "3.66";
+use tests::process::{
+    FleetProcess, coordinator_process, free_http_addr, sim_client as sim, sim_ids as ids, wait_view,
+};
 
 /// `fleet coordinator` on `state_dir`: its own router on `listen`, or a client of `connect`.
 fn coordinator(
@@ -27,40 +27,13 @@ fn coordinator(
     state_dir: &Path,
 ) -> anyhow::Result<FleetProcess> {
     let (flag, endpoint) = zenoh;
-    let http = http.to_string();
     let dir = state_dir.display().to_string();
-    let mut args =
-        vec!["coordinator", "--http", &http, "--state-dir", &dir, "--rate-limit-per-s", "0"];
+    let mut args = vec!["--state-dir", &dir];
     match flag {
         "--listen" => args.extend(["--listen", endpoint]),
         _ => args.extend(["--mode", "client", "--connect", endpoint]),
     }
-    args.extend(["--field-width-m", FIELD_M, "--field-height-m", FIELD_M]);
-    FleetProcess::spawn("coordinator", &args)
-}
-
-fn sim(endpoint: &str, robots: usize) -> anyhow::Result<FleetProcess> {
-    let robots = robots.to_string();
-    FleetProcess::spawn(
-        "fleet sim",
-        &[
-            "sim",
-            "--robots",
-            &robots,
-            "--mode",
-            "client",
-            "--connect",
-            endpoint,
-            "--field-width-m",
-            FIELD_M,
-            "--field-height-m",
-            FIELD_M,
-        ],
-    )
-}
-
-fn ids(n: usize) -> Vec<String> {
-    (0..n).map(|idx| format!("r{idx}")).collect()
+    coordinator_process("coordinator", http, &args)
 }
 
 async fn missions(api: &Api) -> anyhow::Result<Vec<MissionStatus>> {

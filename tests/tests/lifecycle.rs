@@ -109,6 +109,7 @@ fn refusal_kind(error: &FleetError) -> &'static str {
         FleetError::Replay(_) => "replay",
         FleetError::DuplicateId(_) => "duplicate_id",
         FleetError::NotStored(_) => "not_stored",
+        FleetError::NotLeader(_) => "not_leader",
     }
 }
 

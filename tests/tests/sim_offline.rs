@@ -129,6 +129,7 @@ fn goal(seq: u64, velocity_robot_m_per_s: [f64; 2]) -> VelocityGoal {
         seq,
         sender: "test".into(),
         stamp_ms: None,
+        epoch: None,
     }
 }
 

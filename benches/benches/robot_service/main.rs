@@ -292,6 +292,7 @@ fn spawn_goal_stream(
                 seq,
                 sender: "bench".to_owned(),
                 stamp_ms: None,
+                epoch: None,
             };
             if let Ok(payload) = proto::encode(&goal) {
                 reference.poke(&payload).await;

@@ -120,6 +120,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/robots/{id}", get(get_robot))
         .route("/api/robots/{id}/goal", get(get_goal))
         .route("/api/fleet", get(get_fleet))
+        .route("/api/coordinator", get(get_coordinator))
         .route("/api/ws", get(crate::ws::ws_handler))
         .route("/api/openapi.json", get(openapi_json))
         .route("/healthz", get(healthz))
@@ -137,7 +138,7 @@ pub fn router(state: AppState) -> Router {
 #[derive(OpenApi)]
 #[openapi(
     info(title = "xdrive fleet coordinator", description = "REST and WebSocket API of the X-drive fleet. Units are in field names (x_m, ttl_ms); the floor frame F is fixed to the field, the robot frame R has +Y to the front and +X to the right, headings are counter-clockwise from F to R. Request bodies are JSON objects and refuse unknown fields. Write routes are rate-limited per client (429 with Retry-After); every route refuses bodies over 64 KiB (413)."),
-    paths(get_robots, get_robot, delete_robot, post_goal, get_goal, delete_goal, post_velocity, post_robot_estop, delete_robot_estop, post_estop, delete_estop, get_fleet, crate::ws::ws_doc, openapi_json, healthz, metrics,
+    paths(get_robots, get_robot, delete_robot, post_goal, get_goal, delete_goal, post_velocity, post_robot_estop, delete_robot_estop, post_estop, delete_estop, get_fleet, get_coordinator, crate::ws::ws_doc, openapi_json, healthz, metrics,
         crate::mission_api::post_mission, crate::mission_api::get_mission, crate::mission_api::delete_mission,
         crate::mission_api::pause_mission, crate::mission_api::resume_mission, crate::mission_api::append_waypoints,
         crate::mission_api::put_pose, crate::mission_api::post_fleet_mission, crate::mission_api::get_missions,
@@ -929,6 +930,17 @@ async fn delete_robot_estop(
 #[utoipa::path(get, path = "/api/fleet", tag = "robots", responses((status = 200, body = FleetSnapshot)))]
 async fn get_fleet(State(state): State<AppState>) -> Result<Json<FleetSnapshot>, ApiError> {
     Ok(Json(state.fleet.ask(ApiRequest::Snapshot).await?))
+}
+
+/// This coordinator: its name, whether it leads (failover: two coordinators on one shared
+/// store are a leader and its standby; a standby serves reads and refuses writes with 503
+/// `not_leader`), its epoch, and where the fleet state is kept.
+#[utoipa::path(get, path = "/api/coordinator", tag = "service",
+    responses((status = 200, body = crate::leadership::CoordinatorInfo)))]
+async fn get_coordinator(
+    State(state): State<AppState>,
+) -> Result<Json<crate::leadership::CoordinatorInfo>, ApiError> {
+    Ok(Json(state.fleet.ask(ApiRequest::Coordinator).await?))
 }
 
 /// This document.

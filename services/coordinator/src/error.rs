@@ -65,6 +65,7 @@ impl From<FleetError> for ApiError {
             FleetError::NotParked(_) => (StatusCode::NOT_FOUND, "not_parked"),
             FleetError::NotOffline(_) => (StatusCode::CONFLICT, "robot_not_offline"),
             FleetError::NotStored(_) => (StatusCode::SERVICE_UNAVAILABLE, "store_unavailable"),
+            FleetError::NotLeader(_) => (StatusCode::SERVICE_UNAVAILABLE, "not_leader"),
         };
         Self::new(status, kind, error.to_string())
     }

@@ -9,6 +9,11 @@
 //! channel that every WebSocket client reads at its own pace (each frame is encoded once per
 //! encoding, by the first client that needs it).
 //!
+//! On a shared store ([`crate::leadership`]) the loop drives only while its lease is live:
+//! while it follows, it ticks nothing, sends no command, writes nothing, refuses writes
+//! ([`FleetError::NotLeader`]) and reloads the leader's stored state every
+//! [`FOLLOW_EVERY`]; when it takes the lead it loads the state once more and goes on from it.
+//!
 //! Poses and truths are batched, but not by the tick: the loop handles the inbox
 //! [`POSE_FLUSH_DEADLINE`] after the first sample came in, all of it in arrival order, and
 //! sends the batch; a robot's second pose in one batch sends the batch so far first. So no
@@ -35,6 +40,7 @@ use zenoh::sample::SampleKind;
 use crate::fleet::durable::FleetImage;
 use crate::fleet::{Effect, Fleet, FleetCounters, FleetError};
 use crate::inbox::Inbox;
+use crate::leadership::{CoordinatorInfo, LeaderInfo, Leadership, LeaseState, Role};
 use crate::metrics::{Metrics, Stage};
 use crate::store::{StoreError, StoreHandle};
 use crate::stream::Frame;
@@ -50,6 +56,10 @@ pub const ESTOP_REANNOUNCE: Duration = Duration::from_millis(500);
 /// frames per loop, not one per pose (2 ms cost 16 % more coordinator CPU at 100 robots
 /// for no lower p99: `fleet_scale`).
 pub const POSE_FLUSH_DEADLINE: Duration = Duration::from_millis(5);
+/// How often a standby reloads the leader's stored state.
+pub const FOLLOW_EVERY: Duration = Duration::from_millis(500);
+/// How often the leader announces itself ([`proto::LeaderNotice`]).
+pub const LEADER_NOTICE_EVERY: Duration = Duration::from_millis(500);
 
 type Reply<T> = oneshot::Sender<T>;
 
@@ -76,6 +86,8 @@ pub enum ApiRequest {
     RobotEstop(RobotId, bool, Reply<Result<bool, FleetError>>),
     /// Counters for metrics.
     Counters(Reply<FleetMetrics>),
+    /// Who this coordinator is and whether it leads.
+    Coordinator(Reply<CoordinatorInfo>),
     /// Anything else (missions, pose reset): run on the fleet with the wall clock `now_ms`;
     /// it sends its own reply and returns the effects to carry out.
     With(FleetJob),
@@ -95,11 +107,14 @@ pub enum OnStoreFailure {
     /// Carried out anyway (what stops motion: e-stops, cancels, pauses). A disk must never
     /// keep a robot moving.
     Keep,
+    /// Not a change: a read, which stores nothing and which a standby serves too.
+    Read,
 }
 
-/// What a [`FleetJob`] runs: the fleet and the wall clock in; out, the effects and the
-/// answer, which the loop gives once the change is stored (or could not be).
-pub type JobFn = dyn FnOnce(&mut Fleet, u64) -> (Answer, Vec<Effect>) + Send;
+/// What a [`FleetJob`] runs: the fleet and the wall clock in (or why it may not run: a
+/// standby refuses writes); out, the effects and the answer, which the loop gives once the
+/// change is stored (or could not be).
+pub type JobFn = dyn FnOnce(Result<(&mut Fleet, u64), FleetError>) -> (Answer, Vec<Effect>) + Send;
 
 /// A job's answer, given the outcome of storing its change.
 pub type Answer = Box<dyn FnOnce(Result<(), FleetError>) + Send>;
@@ -121,10 +136,19 @@ impl FleetHandle {
     ) -> Result<Result<T, FleetError>, LoopGone> {
         self.ask(|reply| {
             ApiRequest::With(FleetJob(
-                Box::new(move |fleet, now_ms| {
+                Box::new(move |access| {
+                    // A dropped receiver means the HTTP client went away.
+                    let (fleet, now_ms) = match access {
+                        Ok(access) => access,
+                        Err(refusal) => {
+                            let answer: Answer = Box::new(move |_| {
+                                let _ = reply.send(Err(refusal));
+                            });
+                            return (answer, Vec::new());
+                        }
+                    };
                     let (value, effects) = job(fleet, now_ms);
                     let answer: Answer = Box::new(move |stored| {
-                        // A dropped receiver means the HTTP client went away.
                         let _ = reply.send(stored.map(|()| value));
                     });
                     (answer, effects)
@@ -205,6 +229,7 @@ fn zenoh_error(error: impl std::fmt::Display) -> LoopError {
 pub async fn start(
     fleet: Fleet,
     durable: Option<Durable>,
+    leadership: Option<Leadership>,
     session: Session,
     metrics: Arc<Metrics>,
     shutdown: CancellationToken,
@@ -282,9 +307,28 @@ pub async fn start(
         .await
         .map_err(zenoh_error)?;
 
+    let leader_publisher = match &leadership {
+        Some(_) => Some(
+            session
+                .declare_publisher(proto::COORDINATOR_LEADER_KEY)
+                .encoding(Encoding::APPLICATION_JSON)
+                .congestion_control(CongestionControl::Block)
+                .priority(Priority::RealTime)
+                .await
+                .map_err(zenoh_error)?,
+        ),
+        None => None,
+    };
+    let mode = if leadership.is_some() { Mode::Following } else { Mode::Leading };
     let event_loop = EventLoop {
         fleet,
         durable,
+        leadership,
+        mode,
+        epoch: None,
+        leader_publisher,
+        last_notice: None,
+        last_follow: None,
         session,
         events,
         estop_publisher,
@@ -322,9 +366,26 @@ impl Durable {
 /// How often a failing store is logged while the loop retries it.
 const STORE_WARN_EVERY: Duration = Duration::from_secs(5);
 
+/// Whether the loop drives the fleet now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// It drives: solo, or holding the shared store's lease.
+    Leading,
+    /// It follows the leader's stored state (a standby).
+    Following,
+}
+
 struct EventLoop {
     fleet: Fleet,
     durable: Option<Durable>,
+    /// The lease, on a shared store; `None`: solo.
+    leadership: Option<Leadership>,
+    mode: Mode,
+    /// The epoch it leads with (shared store only); stamped on every command.
+    epoch: Option<u64>,
+    leader_publisher: Option<Publisher<'static>>,
+    last_notice: Option<Instant>,
+    last_follow: Option<Instant>,
     session: Session,
     events: broadcast::Sender<Arc<Frame>>,
     estop_publisher: Publisher<'static>,
@@ -373,6 +434,9 @@ impl EventLoop {
                     let now = Instant::now();
                     let dt_s = now.duration_since(last_tick).as_secs_f64();
                     last_tick = now;
+                    if !self.lead_or_follow().await {
+                        continue;
+                    }
                     let effects = self.fleet.tick(now_ms(), dt_s);
                     self.last_tick_s = now.elapsed().as_secs_f64();
                     self.settle(effects).await;
@@ -482,10 +546,17 @@ impl EventLoop {
                 let _ = reply.send(result);
             }
             ApiRequest::With(FleetJob(job, on_failure)) => {
+                if on_failure != OnStoreFailure::Read
+                    && let Some(leader) = self.not_leading()
+                {
+                    let (answer, _) = job(Err(FleetError::NotLeader(leader)));
+                    answer(Ok(()));
+                    return;
+                }
                 let mut answer = None;
                 let stored = self
                     .write(on_failure, |fleet| {
-                        let (given, effects) = job(fleet, now_ms);
+                        let (given, effects) = job(Ok((fleet, now_ms)));
                         answer = Some(given);
                         Ok::<_, FleetError>(((), effects))
                     })
@@ -493,6 +564,9 @@ impl EventLoop {
                 if let Some(answer) = answer {
                     answer(stored);
                 }
+            }
+            ApiRequest::Coordinator(reply) => {
+                let _ = reply.send(self.coordinator_info());
             }
             ApiRequest::Counters(reply) => {
                 let _ = reply.send(FleetMetrics {
@@ -516,6 +590,14 @@ impl EventLoop {
         on_failure: OnStoreFailure,
         change: impl FnOnce(&mut Fleet) -> Result<(T, Vec<Effect>), E>,
     ) -> Result<T, E> {
+        if on_failure == OnStoreFailure::Read {
+            let (value, effects) = change(&mut self.fleet)?;
+            self.apply(effects).await;
+            return Ok(value);
+        }
+        if let Some(leader) = self.not_leading() {
+            return Err(FleetError::NotLeader(leader).into());
+        }
         let undo = on_failure == OnStoreFailure::Undo;
         let before = (undo && self.durable.is_some()).then(|| self.fleet.clone());
         let (value, effects) = change(&mut self.fleet)?;
@@ -547,6 +629,10 @@ impl EventLoop {
 
     /// Commits what differs between the fleet and the store's image.
     async fn persist(&mut self) -> Result<(), StoreError> {
+        // A standby never writes: the leader's state is the stored one.
+        if self.mode == Mode::Following {
+            return Ok(());
+        }
         let Some(durable) = self.durable.as_mut() else { return Ok(()) };
         let changes = self.fleet.changes_since(&durable.image);
         if changes.is_empty() {
@@ -570,15 +656,23 @@ impl EventLoop {
 
     async fn apply(&mut self, effects: Vec<Effect>) {
         for effect in effects {
+            // A standby tells its WebSocket clients what it sees, and commands nothing.
+            if self.mode == Mode::Following && !matches!(effect, Effect::Broadcast(_)) {
+                continue;
+            }
             match effect {
-                Effect::SendVelocity(robot_id, goal) => self.send_velocity(robot_id, &goal).await,
+                Effect::SendVelocity(robot_id, mut goal) => {
+                    goal.epoch = self.epoch;
+                    self.send_velocity(robot_id, &goal).await;
+                }
                 Effect::SendEstop(engaged) => self.send_estop(engaged).await,
                 Effect::SendRobotEstop(robot_id, engaged) => {
                     self.send_robot_estop(&robot_id, engaged).await;
                 }
                 Effect::Broadcast(event) => self.broadcast(event),
-                Effect::SendSetPose(robot_id, command) => {
-                    self.send_set_pose(robot_id, &command).await
+                Effect::SendSetPose(robot_id, mut command) => {
+                    command.epoch = self.epoch;
+                    self.send_set_pose(robot_id, &command).await;
                 }
             }
         }
@@ -627,8 +721,12 @@ impl EventLoop {
     }
 
     async fn send_estop(&mut self, engaged: bool) {
-        let command =
-            EstopCommand { engaged, sender: self.fleet.config().sender.clone(), reason: None };
+        let command = EstopCommand {
+            engaged,
+            sender: self.fleet.config().sender.clone(),
+            reason: None,
+            epoch: self.epoch,
+        };
         let Ok(payload) = proto::encode(&command) else { return };
         if let Err(error) = self.estop_publisher.put(payload).await {
             tracing::error!(%error, engaged, "publishing the fleet e-stop failed");
@@ -637,8 +735,12 @@ impl EventLoop {
 
     /// One robot's e-stop, on its own key (rare: a plain `put`, no declared publisher).
     async fn send_robot_estop(&self, robot_id: &RobotId, engaged: bool) {
-        let command =
-            EstopCommand { engaged, sender: self.fleet.config().sender.clone(), reason: None };
+        let command = EstopCommand {
+            engaged,
+            sender: self.fleet.config().sender.clone(),
+            reason: None,
+            epoch: self.epoch,
+        };
         let Ok(payload) = proto::encode(&command) else { return };
         let put = self
             .session
@@ -669,6 +771,141 @@ impl EventLoop {
                 self.send_robot_estop(&robot_id, true).await;
             }
         }
+    }
+
+    /// On a shared store: takes the lead, keeps it, loses it or follows, by the lease as
+    /// it stands now. Returns whether the loop leads (and so ticks the fleet).
+    async fn lead_or_follow(&mut self) -> bool {
+        let Some(leadership) = &self.leadership else { return true };
+        let leading = leadership.state.borrow().leading_epoch(Instant::now());
+        match (self.mode, leading) {
+            (Mode::Leading, Some(epoch)) if self.epoch == Some(epoch) => {
+                self.announce_leader(false).await;
+                true
+            }
+            // Led before with another epoch: the lease lapsed and was taken again, perhaps
+            // after another leader; as a takeover.
+            (_, Some(epoch)) => self.take_over(epoch).await,
+            (Mode::Leading, None) => {
+                tracing::error!(epoch = ?self.epoch, "lost the lead: following the stored state");
+                self.mode = Mode::Following;
+                self.epoch = None;
+                self.last_follow = None;
+                false
+            }
+            (Mode::Following, None) => {
+                self.follow().await;
+                false
+            }
+        }
+    }
+
+    /// Reloads the leader's stored state, every [`FOLLOW_EVERY`].
+    async fn follow(&mut self) {
+        if self.last_follow.is_some_and(|at| at.elapsed() < FOLLOW_EVERY) {
+            return;
+        }
+        self.last_follow = Some(Instant::now());
+        let Some(durable) = self.durable.as_mut() else { return };
+        match durable.store.load().await {
+            Ok(image) => {
+                self.fleet.follow(&image, now_ms());
+                durable.image = image;
+            }
+            Err(error) => {
+                if durable.warned.is_none_or(|at| at.elapsed() >= STORE_WARN_EVERY) {
+                    durable.warned = Some(Instant::now());
+                    tracing::warn!(%error, "a standby could not reload the stored state");
+                }
+            }
+        }
+    }
+
+    /// Leads with `epoch` from the state stored now (the old leader's last write is in it:
+    /// its commits are fenced by the lease). Returns whether it leads.
+    async fn take_over(&mut self, epoch: u64) -> bool {
+        let Some(durable) = self.durable.as_mut() else { return false };
+        let image = match durable.store.load().await {
+            Ok(image) => image,
+            Err(error) => {
+                tracing::error!(%error, epoch, "cannot take the lead: the stored state did not load");
+                return false;
+            }
+        };
+        self.fleet.take_over(&image, now_ms());
+        tracing::info!(
+            epoch,
+            missions = image.missions.len(),
+            queued = image.meta.queue.len(),
+            robots = image.robots.len(),
+            "leading the fleet from the stored state"
+        );
+        durable.image = image;
+        self.mode = Mode::Leading;
+        self.epoch = Some(epoch);
+        self.announce_leader(true).await;
+        // Latched e-stops are re-announced with the new epoch at once.
+        self.last_estop_announce = None;
+        true
+    }
+
+    /// Publishes the [`proto::LeaderNotice`] (now, or when it is due).
+    async fn announce_leader(&mut self, now: bool) {
+        let (Some(leadership), Some(publisher), Some(epoch)) =
+            (&self.leadership, &self.leader_publisher, self.epoch)
+        else {
+            return;
+        };
+        if !now && self.last_notice.is_some_and(|at| at.elapsed() < LEADER_NOTICE_EVERY) {
+            return;
+        }
+        self.last_notice = Some(Instant::now());
+        let notice = proto::LeaderNotice {
+            leader: leadership.me.name.clone(),
+            epoch,
+            api: leadership.me.api.clone(),
+        };
+        let Ok(payload) = proto::encode(&notice) else { return };
+        if let Err(error) = publisher.put(payload).await {
+            tracing::warn!(%error, "publishing the leader notice failed");
+        }
+    }
+
+    /// `None` when this loop may write now; else who leads, for the refusal.
+    fn not_leading(&self) -> Option<String> {
+        let leadership = self.leadership.as_ref()?;
+        let state = leadership.state.borrow();
+        if self.mode == Mode::Leading && state.leading_epoch(Instant::now()) == self.epoch {
+            return None;
+        }
+        Some(match &*state {
+            LeaseState::Following { leader: Some(leader) } => leader.address(),
+            _ => "unknown: no coordinator holds the lease now; retry shortly".into(),
+        })
+    }
+
+    fn coordinator_info(&self) -> CoordinatorInfo {
+        let name = self.fleet.config().sender.clone();
+        let store = self.durable.as_ref().map(|durable| durable.store.info().clone());
+        let Some(leadership) = &self.leadership else {
+            return CoordinatorInfo { name, role: Role::Solo, epoch: None, leader: None, store };
+        };
+        if self.not_leading().is_none() {
+            let epoch = self.epoch.unwrap_or(0);
+            let me = LeaderInfo { epoch, ..leadership.me.clone() };
+            return CoordinatorInfo {
+                name,
+                role: Role::Leader,
+                epoch: Some(epoch),
+                leader: Some(me),
+                store,
+            };
+        }
+        let leader = match &*leadership.state.borrow() {
+            LeaseState::Following { leader } => leader.clone(),
+            LeaseState::Leading { .. } => None,
+        };
+        CoordinatorInfo { name, role: Role::Standby, epoch: None, leader, store }
     }
 
     fn broadcast(&mut self, event: FleetEvent) {

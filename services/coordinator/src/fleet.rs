@@ -242,6 +242,10 @@ pub enum FleetError {
     /// it was not made. Set by the event loop, never by the core.
     #[error("the change was not made: the fleet state could not be stored ({0})")]
     NotStored(String),
+    /// This coordinator is a standby (failover): writes go to the leader, named here (its
+    /// API address, else its name; `unknown` while none leads). Set by the event loop.
+    #[error("this coordinator is a standby; send writes to the leader: {0}")]
+    NotLeader(String),
 }
 
 #[derive(Debug, Clone)]
@@ -1083,6 +1087,8 @@ impl Fleet {
             seq,
             sender: self.config.sender.clone(),
             stamp_ms: Some(now_ms),
+            // Stamped by the event loop when it leads through a shared store.
+            epoch: None,
         }
     }
 

@@ -14,6 +14,8 @@
 //! - [`metrics`]: Prometheus text. [`assets`]: the embedded dashboard.
 //! - [`store`]: the durable fleet state (SQLite), written by the event loop before it
 //!   answers; [`fleet::durable`] says what is stored and how a fleet is restored.
+//! - [`postgres`]: the shared store of a leader and its standby, and the lease;
+//!   [`leadership`]: who leads, the epochs, `GET /api/coordinator`.
 //!
 //! [`start`] binds and spawns everything and returns the bound address; [`run`] waits too.
 
@@ -34,9 +36,11 @@ pub mod fleet;
 pub mod http;
 pub mod inbox;
 pub mod incarnation;
+pub mod leadership;
 pub mod metrics;
 pub mod mission;
 pub mod mission_api;
+pub mod postgres;
 pub mod rate_limit;
 pub mod route;
 pub mod store;
@@ -74,6 +78,8 @@ pub struct CoordinatorConfig {
     /// Caps the state file at this many 4 KiB pages (SQLite's `max_page_count`): past it,
     /// writes fail as on a full disk. `None`: no cap but the disk's.
     pub state_max_pages: Option<u64>,
+    /// The lease's timing on a shared store ([`StateConfig::Url`]).
+    pub lease: postgres::LeaseTiming,
 }
 
 /// Where the coordinator keeps the fleet's durable state ([`store`]).
@@ -84,6 +90,9 @@ pub enum StateConfig {
     Memory,
     /// An SQLite file in this state directory ([`store::SqliteStore`]), created if needed.
     Dir(std::path::PathBuf),
+    /// A PostgreSQL database shared with a standby (failover, [`postgres::PostgresStore`]):
+    /// the coordinator leads while it holds the database's lease, and stands by otherwise.
+    Url(String),
 }
 
 /// The API's hook for observers: every write request and its response, as
@@ -148,6 +157,7 @@ impl CoordinatorConfig {
             http_limits: http::HttpLimits::default(),
             state: StateConfig::Memory,
             state_max_pages: None,
+            lease: postgres::LeaseTiming::default(),
         }
     }
 }
@@ -198,17 +208,48 @@ pub async fn start(
         loop_period_s: config.loop_period_s,
         offline_expiry_ms: config.offline_expiry_ms,
         park_idle_robots: config.park_idle_robots,
-        ..fleet::FleetConfig::new(config.field, sender)
+        ..fleet::FleetConfig::new(config.field, sender.clone())
     };
     let metrics = Arc::new(metrics::Metrics::default());
+    // Bound first: a standby names its API address in the lease.
+    let listener = tokio::net::TcpListener::bind(config.http_addr).await?;
+    let http_addr = listener.local_addr()?;
+    let mut keeper = None;
+    let mut leadership = None;
     let (fleet, durable) = match &config.state {
         StateConfig::Memory => (fleet::Fleet::new(fleet_config), None),
+        StateConfig::Url(url) => {
+            let me = leadership::LeaderInfo {
+                name: sender.clone(),
+                epoch: 0,
+                api: Some(http_addr.to_string()),
+            };
+            let epoch = Arc::new(std::sync::atomic::AtomicU64::new(0));
+            let (name, shared_url, fence) = (sender.clone(), url.clone(), epoch.clone());
+            let (store, image) = store::StoreHandle::open(move || {
+                postgres::PostgresStore::open(&shared_url, &name, fence)
+            })
+            .await?;
+            // A standby until the lease is taken: it shows the stored state at once.
+            let mut fleet = fleet::Fleet::new(fleet_config);
+            fleet.follow(&image, event_loop::now_ms());
+            let (lease, state) =
+                postgres::LeaseKeeper::start(url, me.clone(), config.lease, epoch)?;
+            tracing::info!(store = %store.info().location, name = %sender, "sharing the fleet state: standing by until the lease is free");
+            keeper = Some(lease);
+            leadership = Some(leadership::Leadership { state, me });
+            (fleet, Some(event_loop::Durable::new(store, image)))
+        }
         StateConfig::Dir(dir) => {
-            let sqlite = store::SqliteStore::open(dir)?;
-            if let Some(pages) = config.state_max_pages {
-                sqlite.limit_pages(pages)?;
-            }
-            let (store, image) = store::StoreHandle::start(sqlite)?;
+            let (dir, max_pages) = (dir.clone(), config.state_max_pages);
+            let (store, image) = store::StoreHandle::open(move || {
+                let sqlite = store::SqliteStore::open(&dir)?;
+                if let Some(pages) = max_pages {
+                    sqlite.limit_pages(pages)?;
+                }
+                Ok(sqlite)
+            })
+            .await?;
             let fleet = fleet::Fleet::restore(fleet_config, &image, event_loop::now_ms());
             tracing::info!(
                 file = %store.info().location,
@@ -222,13 +263,11 @@ pub async fn start(
         }
     };
     let (handle, loop_task) =
-        event_loop::start(fleet, durable, session, metrics, shutdown.clone()).await?;
-    let listener = tokio::net::TcpListener::bind(config.http_addr).await?;
+        event_loop::start(fleet, durable, leadership, session, metrics, shutdown.clone()).await?;
     // HTTP and the WebSockets stop only once the loop has ended, after a shutdown: the
     // goals it ends at shutdown reach the WebSocket clients before they are closed.
     let loop_done = CancellationToken::new();
     let http_shutdown = CancellationToken::new();
-    let http_addr = listener.local_addr()?;
     let state = api::AppState {
         fleet: handle.clone(),
         api_token: config.api_token.map(Arc::from),
@@ -250,6 +289,12 @@ pub async fn start(
     tasks.spawn(async move {
         if let Err(error) = loop_task.await {
             tracing::error!(%error, "fleet loop task failed");
+        }
+        // The lease goes after the loop's last write, so the standby takes over at once.
+        if let Some(keeper) = keeper
+            && let Err(error) = tokio::task::spawn_blocking(move || keeper.stop()).await
+        {
+            tracing::error!(%error, "stopping the lease keeper failed");
         }
         ended.cancel();
     });

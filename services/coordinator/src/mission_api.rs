@@ -70,8 +70,8 @@ impl From<MissionError> for ApiError {
 
 /// Runs `job` on the fleet and counts a refusal like every other bad request.
 ///
-/// `on_failure`: what its change does if it cannot be stored (reads change nothing: `Keep`
-/// spares them the copy an undo needs).
+/// `on_failure`: what its change does if it cannot be stored; reads are
+/// [`OnStoreFailure::Read`] (no copy for an undo, nothing stored, served by a standby too).
 async fn on_fleet<T: Send + 'static>(
     state: &AppState,
     on_failure: OnStoreFailure,
@@ -143,7 +143,7 @@ pub(crate) async fn get_mission(
     Path(id): Path<String>,
 ) -> Result<Json<MissionStatus>, ApiError> {
     let robot_id = robot_id(&id, &state)?;
-    on_fleet(&state, OnStoreFailure::Keep, move |fleet, _| {
+    on_fleet(&state, OnStoreFailure::Read, move |fleet, _| {
         Ok((fleet.robot_mission(&robot_id)?, Vec::new()))
     })
     .await
@@ -307,7 +307,7 @@ pub(crate) async fn get_missions(
         state.fleet.metrics.reject("http", "invalid_query");
         return Err(ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", rejection.body_text()));
     }
-    on_fleet(&state, OnStoreFailure::Keep, |fleet, _| Ok((fleet.missions(), Vec::new())))
+    on_fleet(&state, OnStoreFailure::Read, |fleet, _| Ok((fleet.missions(), Vec::new())))
         .await
         .map(Json)
 }
@@ -330,7 +330,7 @@ pub(crate) async fn get_fleet_mission(
     Path(mission_id): Path<String>,
 ) -> Result<Json<MissionStatus>, ApiError> {
     let mission_id = self::mission_id(&state, &mission_id)?;
-    on_fleet(&state, OnStoreFailure::Keep, move |fleet, _| {
+    on_fleet(&state, OnStoreFailure::Read, move |fleet, _| {
         Ok((fleet.mission(mission_id)?, Vec::new()))
     })
     .await

@@ -1,6 +1,7 @@
 //! Where the fleet's durable state lives ([`crate::fleet::durable`]): one interface,
-//! [`Store`], and its embedded implementation, [`SqliteStore`], a single SQLite file in a
-//! state directory.
+//! [`Store`], with two implementations: the embedded [`SqliteStore`], a single SQLite file in
+//! a state directory, and [`crate::postgres::PostgresStore`], a PostgreSQL database shared by
+//! a leader and its standby (failover). Both keep the same rows.
 //!
 //! Why SQLite: it is the embedded store whose crash safety is best understood (atomic
 //! commits through its write-ahead log, tested against power loss), it compiles into the
@@ -69,6 +70,24 @@ pub enum StoreError {
         /// What was found.
         detail: String,
     },
+    /// The database cannot be reached or refused a statement (PostgreSQL).
+    #[error("the state database {location}: {source}")]
+    Database {
+        /// The database, without its password.
+        location: String,
+        /// Why.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// This coordinator does not hold the shared store's lease (any longer): its change was
+    /// not written (failover: the store fences a deposed leader's writes).
+    #[error("not written to {location}: this coordinator does not lead (the lease is {holder})")]
+    NotLeader {
+        /// The database.
+        location: String,
+        /// Who holds the lease, or `expired`.
+        holder: String,
+    },
     /// The file was written by a newer version.
     #[error(
         "the state file {path} has schema version {found}, newer than this coordinator's {supported}; run a newer coordinator"
@@ -96,11 +115,11 @@ pub enum StoreError {
 }
 
 /// What the store is, for `GET /api/coordinator` and logs.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, utoipa::ToSchema)]
 pub struct StoreInfo {
-    /// `sqlite`.
+    /// `sqlite` or `postgres`.
     pub kind: &'static str,
-    /// Where: the file.
+    /// Where: the file, or the database's URL without its password.
     pub location: String,
     /// The schema version.
     pub schema_version: usize,
@@ -233,11 +252,42 @@ fn corrupt(path: &Path, what: &str, error: impl std::fmt::Display) -> StoreError
     StoreError::Corrupt { path: path.to_owned(), detail: format!("{what}: {error}") }
 }
 
+/// The image a store's rows hold (both stores keep the same rows): the meta row's body, if
+/// any, and each mission's and robot's key and body. `path` names the store in errors.
+pub(crate) fn image_from_rows(
+    path: &Path,
+    meta: Option<String>,
+    missions: Vec<(i64, String)>,
+    robots: Vec<(String, String)>,
+) -> Result<FleetImage, StoreError> {
+    let meta = match meta {
+        Some(body) => serde_json::from_str::<FleetMeta>(&body)
+            .map_err(|error| corrupt(path, "meta", error))?,
+        None => FleetMeta { next_goal_id: 1, next_mission_id: 1, ..FleetMeta::default() },
+    };
+    let mut image = FleetImage { meta, ..FleetImage::default() };
+    for (mission_id, body) in missions {
+        let status: proto::MissionStatus = serde_json::from_str(&body)
+            .map_err(|error| corrupt(path, &format!("mission {mission_id}"), error))?;
+        if i64::try_from(status.mission_id).ok() != Some(mission_id) {
+            return Err(corrupt(path, &format!("mission {mission_id}"), "id differs from its key"));
+        }
+        image.missions.insert(status.mission_id, status);
+    }
+    for (robot_id, body) in robots {
+        let id = proto::RobotId::new(&robot_id)
+            .map_err(|error| corrupt(path, &format!("robot {robot_id:?}"), error))?;
+        let record: RobotRecord = serde_json::from_str(&body)
+            .map_err(|error| corrupt(path, &format!("robot {robot_id}"), error))?;
+        image.robots.insert(id, record);
+    }
+    Ok(image)
+}
+
 impl Store for SqliteStore {
     fn load(&mut self) -> Result<FleetImage, StoreError> {
         let path = self.path.clone();
         let read = |error| classify(&path, error, Phase::Open);
-        let mut image = FleetImage::default();
         let meta: Option<String> = self
             .connection
             .query_row("SELECT body FROM meta WHERE id = 1", [], |row| row.get(0))
@@ -247,95 +297,70 @@ impl Store for SqliteStore {
                 error => Err(error),
             })
             .map_err(read)?;
-        if let Some(body) = meta {
-            image.meta = serde_json::from_str::<FleetMeta>(&body)
-                .map_err(|error| corrupt(&path, "meta", error))?;
-        } else {
-            image.meta = FleetMeta { next_goal_id: 1, next_mission_id: 1, ..FleetMeta::default() };
-        }
         let mut missions = self
             .connection
             .prepare("SELECT mission_id, body FROM missions ORDER BY mission_id")
             .map_err(read)?;
-        let rows = missions
+        let missions = missions
             .query_map([], |row| Ok((row.get::<_, i64>(0)?, row.get::<_, String>(1)?)))
+            .map_err(read)?
+            .collect::<Result<Vec<_>, _>>()
             .map_err(read)?;
-        for row in rows {
-            let (mission_id, body) = row.map_err(read)?;
-            let status: proto::MissionStatus = serde_json::from_str(&body)
-                .map_err(|error| corrupt(&path, &format!("mission {mission_id}"), error))?;
-            if i64::try_from(status.mission_id).ok() != Some(mission_id) {
-                return Err(corrupt(
-                    &path,
-                    &format!("mission {mission_id}"),
-                    "id differs from its key",
-                ));
-            }
-            image.missions.insert(status.mission_id, status);
-        }
         let mut robots =
             self.connection.prepare("SELECT robot_id, body FROM robots").map_err(read)?;
-        let rows = robots
+        let robots = robots
             .query_map([], |row| Ok((row.get::<_, String>(0)?, row.get::<_, String>(1)?)))
+            .map_err(read)?
+            .collect::<Result<Vec<_>, _>>()
             .map_err(read)?;
-        for row in rows {
-            let (robot_id, body) = row.map_err(read)?;
-            let id = proto::RobotId::new(&robot_id)
-                .map_err(|error| corrupt(&path, &format!("robot {robot_id:?}"), error))?;
-            let record: RobotRecord = serde_json::from_str(&body)
-                .map_err(|error| corrupt(&path, &format!("robot {robot_id}"), error))?;
-            image.robots.insert(id, record);
-        }
-        Ok(image)
+        image_from_rows(&path, meta, missions, robots)
     }
 
     fn commit(&mut self, changes: &Changes) -> Result<(), StoreError> {
         let path = self.path.clone();
         let write = |error| classify(&path, error, Phase::Write);
+        let rows = row_writes(changes).map_err(|error| StoreError::Write {
+            path: path.clone(),
+            source: rusqlite::Error::ToSqlConversionFailure(Box::new(error)),
+        })?;
         let transaction = self.connection.transaction().map_err(write)?;
-        if let Some(meta) = &changes.meta {
-            transaction
-                .execute(
-                    "INSERT INTO meta (id, body) VALUES (1, ?1)
+        for row in &rows {
+            let (sql, key, body) = match row {
+                RowWrite::Meta(body) => (
+                    "INSERT INTO meta (id, body) VALUES (?1, ?2)
                      ON CONFLICT (id) DO UPDATE SET body = excluded.body",
-                    params![body(&path, meta)?],
-                )
-                .map_err(write)?;
-        }
-        {
-            let mut put = transaction
-                .prepare_cached(
+                    RowKey::Id(1),
+                    Some(body),
+                ),
+                RowWrite::Mission(id, body) => (
                     "INSERT INTO missions (mission_id, body) VALUES (?1, ?2)
                      ON CONFLICT (mission_id) DO UPDATE SET body = excluded.body",
-                )
-                .map_err(write)?;
-            for mission in &changes.missions {
-                let key = i64::try_from(mission.mission_id).unwrap_or(i64::MAX);
-                put.execute(params![key, body(&path, mission)?]).map_err(write)?;
-            }
-            let mut delete = transaction
-                .prepare_cached("DELETE FROM missions WHERE mission_id = ?1")
-                .map_err(write)?;
-            for mission_id in &changes.missions_removed {
-                delete
-                    .execute(params![i64::try_from(*mission_id).unwrap_or(i64::MAX)])
-                    .map_err(write)?;
-            }
-            let mut put = transaction
-                .prepare_cached(
+                    RowKey::Id(*id),
+                    Some(body),
+                ),
+                RowWrite::MissionGone(id) => {
+                    ("DELETE FROM missions WHERE mission_id = ?1", RowKey::Id(*id), None)
+                }
+                RowWrite::Robot(id, body) => (
                     "INSERT INTO robots (robot_id, body) VALUES (?1, ?2)
                      ON CONFLICT (robot_id) DO UPDATE SET body = excluded.body",
-                )
-                .map_err(write)?;
-            for (robot_id, record) in &changes.robots {
-                put.execute(params![robot_id.as_str(), body(&path, record)?]).map_err(write)?;
+                    RowKey::Name(id),
+                    Some(body),
+                ),
+                RowWrite::RobotGone(id) => {
+                    ("DELETE FROM robots WHERE robot_id = ?1", RowKey::Name(id), None)
+                }
+            };
+            let mut statement = transaction.prepare_cached(sql).map_err(write)?;
+            let key: &dyn rusqlite::ToSql = match &key {
+                RowKey::Id(id) => id,
+                RowKey::Name(name) => name,
+            };
+            match body {
+                Some(body) => statement.execute(params![key, body]),
+                None => statement.execute(params![key]),
             }
-            let mut delete = transaction
-                .prepare_cached("DELETE FROM robots WHERE robot_id = ?1")
-                .map_err(write)?;
-            for robot_id in &changes.robots_removed {
-                delete.execute(params![robot_id.as_str()]).map_err(write)?;
-            }
+            .map_err(write)?;
         }
         transaction.commit().map_err(write)
     }
@@ -349,53 +374,132 @@ impl Store for SqliteStore {
     }
 }
 
-/// A row's JSON body.
-fn body(path: &Path, value: &impl serde::Serialize) -> Result<String, StoreError> {
-    serde_json::to_string(value).map_err(|error| StoreError::Write {
-        path: path.to_owned(),
-        source: rusqlite::Error::ToSqlConversionFailure(Box::new(error)),
-    })
+/// One row of a [`Changes`] to write (its JSON body encoded) or delete: what both stores do
+/// with it, each in its own SQL.
+pub(crate) enum RowWrite {
+    /// The meta row.
+    Meta(String),
+    /// A mission's row, by its id.
+    Mission(i64, String),
+    /// A mission's row to delete.
+    MissionGone(i64),
+    /// A robot's row, by its id.
+    Robot(String, String),
+    /// A robot's row to delete.
+    RobotGone(String),
 }
 
-type Commit = (Changes, oneshot::Sender<(Changes, Result<(), StoreError>)>);
+/// A row's key.
+enum RowKey<'a> {
+    Id(i64),
+    Name(&'a str),
+}
+
+/// A mission id as a row key (SQL integers are signed).
+pub(crate) fn row_key(id: u64) -> i64 {
+    i64::try_from(id).unwrap_or(i64::MAX)
+}
+
+/// The rows `changes` writes, in its order: meta, missions, then robots.
+pub(crate) fn row_writes(changes: &Changes) -> Result<Vec<RowWrite>, serde_json::Error> {
+    let mut rows = Vec::with_capacity(changes.rows());
+    if let Some(meta) = &changes.meta {
+        rows.push(RowWrite::Meta(serde_json::to_string(meta)?));
+    }
+    for mission in &changes.missions {
+        rows.push(RowWrite::Mission(row_key(mission.mission_id), serde_json::to_string(mission)?));
+    }
+    rows.extend(changes.missions_removed.iter().map(|id| RowWrite::MissionGone(row_key(*id))));
+    for (robot_id, record) in &changes.robots {
+        rows.push(RowWrite::Robot(robot_id.as_str().to_owned(), serde_json::to_string(record)?));
+    }
+    rows.extend(
+        changes.robots_removed.iter().map(|id| RowWrite::RobotGone(id.as_str().to_owned())),
+    );
+    Ok(rows)
+}
+
+/// What the store's thread is asked to do.
+enum Request {
+    Commit(Changes, oneshot::Sender<(Changes, Result<(), StoreError>)>),
+    Load(oneshot::Sender<Result<FleetImage, StoreError>>),
+}
 
 /// A store on a thread of its own, for the async event loop.
 #[derive(Debug, Clone)]
 pub struct StoreHandle {
-    commits: std::sync::mpsc::Sender<Commit>,
+    requests: std::sync::mpsc::Sender<Request>,
     info: StoreInfo,
 }
 
 impl StoreHandle {
-    /// Loads `store` and moves it onto its own thread; returns the handle and what it held.
-    pub fn start(mut store: impl Store) -> Result<(StoreHandle, FleetImage), StoreError> {
-        let image = store.load()?;
-        let info = store.info();
-        let (commits, requests) = std::sync::mpsc::channel::<Commit>();
+    /// Opens a store with `open` on a thread of its own, loads it there, and keeps it there:
+    /// the async runtime never waits on the disk or the network (and PostgreSQL's
+    /// synchronous client, which runs a runtime of its own, never runs inside it). Returns
+    /// the handle and what the store held.
+    pub async fn open<S: Store>(
+        open: impl FnOnce() -> Result<S, StoreError> + Send + 'static,
+    ) -> Result<(StoreHandle, FleetImage), StoreError> {
+        let (opened_tx, opened) = oneshot::channel();
+        let (requests, incoming) = std::sync::mpsc::channel::<Request>();
         std::thread::Builder::new()
             .name("fleet-store".into())
             .spawn(move || {
-                for (changes, reply) in requests {
-                    let result = store.commit(&changes);
-                    // A dropped receiver: the loop stopped waiting (shutting down).
-                    let _ = reply.send((changes, result));
+                let started = open().and_then(|mut store| {
+                    let image = store.load()?;
+                    Ok((store, image))
+                });
+                let mut store = match started {
+                    Ok((store, image)) => {
+                        let _ = opened_tx.send(Ok((store.info(), image)));
+                        store
+                    }
+                    Err(error) => {
+                        let _ = opened_tx.send(Err(error));
+                        return;
+                    }
+                };
+                // A dropped receiver: the loop stopped waiting (shutting down).
+                for request in incoming {
+                    match request {
+                        Request::Commit(changes, reply) => {
+                            let result = store.commit(&changes);
+                            let _ = reply.send((changes, result));
+                        }
+                        Request::Load(reply) => {
+                            let _ = reply.send(store.load());
+                        }
+                    }
                 }
             })
-            .map_err(|source| StoreError::Open { path: PathBuf::from(&info.location), source })?;
-        Ok((StoreHandle { commits, info }, image))
+            .map_err(|source| StoreError::Open { path: "fleet-store".into(), source })?;
+        let (info, image) = opened.await.map_err(|_| StoreError::Stopped)??;
+        Ok((StoreHandle { requests, info }, image))
     }
 
     /// Commits `changes`; returns them with the outcome.
     pub async fn commit(&self, changes: Changes) -> (Changes, Result<(), StoreError>) {
         let (reply, answer) = oneshot::channel();
-        if let Err(error) = self.commits.send((changes, reply)) {
-            let (changes, _) = error.0;
+        if let Err(std::sync::mpsc::SendError(request)) =
+            self.requests.send(Request::Commit(changes, reply))
+        {
+            let changes = match request {
+                Request::Commit(changes, _) => changes,
+                Request::Load(_) => Changes::default(),
+            };
             return (changes, Err(StoreError::Stopped));
         }
         match answer.await {
             Ok(outcome) => outcome,
             Err(_) => (Changes::default(), Err(StoreError::Stopped)),
         }
+    }
+
+    /// Everything stored now (a standby follows its leader with it).
+    pub async fn load(&self) -> Result<FleetImage, StoreError> {
+        let (reply, answer) = oneshot::channel();
+        self.requests.send(Request::Load(reply)).map_err(|_| StoreError::Stopped)?;
+        answer.await.map_err(|_| StoreError::Stopped)?
     }
 
     /// What and where the store is.

@@ -97,6 +97,12 @@ pub struct StateArgs {
     /// shutdown ends them (`aborted`, reason `shutdown`).
     #[arg(long, conflicts_with = "state_dir")]
     no_state: bool,
+    /// A PostgreSQL database shared with a standby, `postgres://user@host:port/db` (failover):
+    /// coordinators on the same URL are a leader and its standby. This one leads while it
+    /// holds the database's lease; a standby serves reads, refuses writes (503 `not_leader`)
+    /// and takes over within about 1.2 s of the leader's death.
+    #[arg(long, value_name = "URL", env = "FLEET_STATE_URL", conflicts_with_all = ["state_dir", "no_state"])]
+    state_url: Option<String>,
 }
 
 impl StateArgs {
@@ -104,6 +110,9 @@ impl StateArgs {
     fn coordinator_state(&self) -> anyhow::Result<StateConfig> {
         if self.no_state {
             return Ok(StateConfig::Memory);
+        }
+        if let Some(url) = &self.state_url {
+            return Ok(StateConfig::Url(url.clone()));
         }
         if let Some(dir) = &self.state_dir {
             return Ok(StateConfig::Dir(dir.clone()));
@@ -215,8 +224,15 @@ pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
         state: args.state.coordinator_state()?,
         ..CoordinatorConfig::new(args.http)
     });
-    if let StateConfig::Dir(dir) = &config.state {
-        say!("fleet state: {}", dir.join(coordinator::store::STATE_FILE).display());
+    match &config.state {
+        StateConfig::Dir(dir) => {
+            say!("fleet state: {}", dir.join(coordinator::store::STATE_FILE).display());
+        }
+        StateConfig::Url(url) => say!(
+            "fleet state: {} (shared: leads while it holds the lease, else stands by)",
+            coordinator::postgres::describe_url(url)
+        ),
+        StateConfig::Memory => {}
     }
     let options = args.session.options(SessionOptions::router(DEFAULT_ROUTER_ENDPOINT))?;
     args.session.check_credentials(&options, &[secure::Role::Coordinator])?;
@@ -347,14 +363,16 @@ impl Demo<'_> {
     ) -> anyhow::Result<()> {
         let (args, shutdown) = (self.args, self.shutdown);
         // Without `--state-dir`, a temporary state directory, gone when the demo stops.
-        let temporary = match (&args.state.state_dir, args.state.no_state) {
+        let shared = args.state.state_url.is_some();
+        let temporary = match (&args.state.state_dir, args.state.no_state || shared) {
             (None, false) => Some(tempfile::Builder::new().prefix("fleet-demo-state-").tempdir()?),
             _ => None,
         };
-        let state = match (&temporary, &args.state.state_dir) {
-            (Some(dir), _) => StateConfig::Dir(dir.path().to_owned()),
-            (None, Some(dir)) => StateConfig::Dir(dir.clone()),
-            (None, None) => StateConfig::Memory,
+        let state = match (&temporary, &args.state.state_dir, &args.state.state_url) {
+            (Some(dir), _, _) => StateConfig::Dir(dir.path().to_owned()),
+            (None, Some(dir), _) => StateConfig::Dir(dir.clone()),
+            (None, None, Some(url)) => StateConfig::Url(url.clone()),
+            (None, None, None) => StateConfig::Memory,
         };
         let config = CoordinatorConfig { state: state.clone(), ..demo_coordinator(args) };
         let started = unless_shut_down(
@@ -381,6 +399,9 @@ impl Demo<'_> {
                 dir.display()
             ),
             (StateConfig::Dir(dir), None) => say!("state:     {}", dir.display()),
+            (StateConfig::Url(url), _) => {
+                say!("state:     {} (shared)", coordinator::postgres::describe_url(url));
+            }
             (StateConfig::Memory, _) => say!("state:     in memory (--no-state)"),
         }
         say!("dashboard: http://{}/", running.http_addr);

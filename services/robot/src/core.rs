@@ -18,7 +18,11 @@
 //!   sender (judged without comparing the two hosts' clocks: see [`senders`]); so is anything
 //!   non-finite or beyond the configured limits;
 //! - an e-stop (fleet-wide or this robot's) latches the powers at 0 and drops the current goal
-//!   until that scope is explicitly released.
+//!   until that scope is explicitly released;
+//! - a command (goal, pose reset, e-stop release) carrying a coordinator epoch older than the
+//!   newest the robot has seen, from a command or a [`proto::LeaderNotice`], is refused: a
+//!   deposed coordinator never drives the robot ([`proto::leader`]). Engaging an e-stop is
+//!   never refused.
 
 use std::collections::BTreeMap;
 
@@ -104,6 +108,14 @@ pub enum GoalRejection {
     /// An e-stop is latched; goals are dropped until it is released.
     #[error("e-stop engaged")]
     Estopped,
+    /// Sent by a coordinator whose epoch is older than the newest seen (a deposed leader).
+    #[error("stale coordinator epoch {epoch} (newest seen {newest})")]
+    StaleEpoch {
+        /// The command's epoch.
+        epoch: u64,
+        /// The newest epoch seen.
+        newest: u64,
+    },
 }
 
 impl GoalRejection {
@@ -114,6 +126,7 @@ impl GoalRejection {
             GoalRejection::StaleSeq { .. } => "stale_seq",
             GoalRejection::Expired { .. } => "expired",
             GoalRejection::Estopped => "estopped",
+            GoalRejection::StaleEpoch { .. } => "stale_epoch",
         }
     }
 }
@@ -154,6 +167,9 @@ pub struct Counters {
     pub rejected_goals: u64,
     /// Goals accepted.
     pub applied_goals: u64,
+    /// Commands refused for a stale coordinator epoch (also counted in `rejected_goals`
+    /// when they were goals).
+    pub stale_epoch_commands: u64,
 }
 
 /// The robot loop's state.
@@ -170,6 +186,8 @@ pub struct RobotCore {
     /// Last pose-reset `seq` per sender (its own sequence, like `cmd_vel`'s).
     last_pose_seq_by_sender: BTreeMap<String, u64>,
     estop: EstopState,
+    /// The newest coordinator epoch seen (0: none).
+    newest_epoch: u64,
     watchdog: WatchdogState,
     counters: Counters,
     last_reject_reason: Option<String>,
@@ -199,6 +217,7 @@ impl RobotCore {
             senders: Senders::default(),
             last_pose_seq_by_sender: BTreeMap::new(),
             estop: EstopState::default(),
+            newest_epoch: 0,
             watchdog: WatchdogState::Idle,
             counters: Counters::default(),
             last_reject_reason: None,
@@ -241,16 +260,16 @@ impl RobotCore {
     /// the given pose before the next tick. A `seq` not newer than the last pose reset from
     /// the same sender is refused (replay or reorder); so is an invalid one.
     pub fn set_pose(&mut self, command: &proto::SetPose) -> Result<(), GoalRejection> {
-        let checked =
-            proto::Validate::validate(command).map_err(GoalRejection::Invalid).and_then(|()| {
-                match self.last_pose_seq_by_sender.get(&command.sender) {
-                    Some(last) if command.seq <= *last => Err(GoalRejection::StaleSeq {
-                        sender: command.sender.clone(),
-                        seq: command.seq,
-                        last: *last,
-                    }),
-                    _ => Ok(()),
-                }
+        let checked = proto::Validate::validate(command)
+            .map_err(GoalRejection::Invalid)
+            .and_then(|()| self.fence(command.epoch))
+            .and_then(|()| match self.last_pose_seq_by_sender.get(&command.sender) {
+                Some(last) if command.seq <= *last => Err(GoalRejection::StaleSeq {
+                    sender: command.sender.clone(),
+                    seq: command.seq,
+                    last: *last,
+                }),
+                _ => Ok(()),
             });
         if let Err(rejection) = checked {
             self.record_rejection(&rejection);
@@ -272,6 +291,52 @@ impl RobotCore {
         let rejection = GoalRejection::Invalid(error);
         self.record_rejection(&rejection);
         rejection
+    }
+
+    /// Takes an e-stop command for one scope ([`RobotCore::set_estop`]): engaging always
+    /// holds; a release from a stale coordinator epoch is refused. Returns whether the state
+    /// changed.
+    pub fn command_estop(
+        &mut self,
+        scope: EstopScope,
+        command: &proto::EstopCommand,
+    ) -> Result<bool, GoalRejection> {
+        if command.engaged {
+            // Obeyed from any epoch; a newer one is news of a leader as well.
+            if let Some(epoch) = command.epoch {
+                self.note_leader_epoch(epoch);
+            }
+        } else if let Err(rejection) = self.fence(command.epoch) {
+            self.last_reject_reason = Some(rejection.to_string());
+            self.status_dirty = true;
+            return Err(rejection);
+        }
+        Ok(self.set_estop(scope, command.engaged))
+    }
+
+    /// A coordinator leads with `epoch` ([`proto::LeaderNotice`]): commands from older
+    /// epochs are refused from now on.
+    pub fn note_leader_epoch(&mut self, epoch: u64) {
+        if epoch > self.newest_epoch {
+            self.newest_epoch = epoch;
+            self.status_dirty = true;
+        }
+    }
+
+    /// The newest coordinator epoch seen (0: none).
+    pub fn newest_epoch(&self) -> u64 {
+        self.newest_epoch
+    }
+
+    /// Checks a command's coordinator epoch against the newest seen, and raises that.
+    fn fence(&mut self, epoch: Option<u64>) -> Result<(), GoalRejection> {
+        let Some(epoch) = epoch else { return Ok(()) };
+        if epoch < self.newest_epoch {
+            self.counters.stale_epoch_commands += 1;
+            return Err(GoalRejection::StaleEpoch { epoch, newest: self.newest_epoch });
+        }
+        self.note_leader_epoch(epoch);
+        Ok(())
     }
 
     /// Engages or releases one e-stop scope. Engaging drops the current goal. Returns
@@ -373,6 +438,7 @@ impl RobotCore {
 
     fn check_goal(&mut self, goal: &VelocityGoal, received_s: f64) -> Result<(), GoalRejection> {
         goal.validate_limits(self.config.max_speed_m_per_s, self.config.max_omega_rad_per_s)?;
+        self.fence(goal.epoch)?;
         if self.estop.engaged() {
             return Err(GoalRejection::Estopped);
         }

@@ -89,6 +89,8 @@ pub fn status_message(
         config: config.clone(),
         replay: false,
         incarnation: 0,
+        coordinator_epoch: core.newest_epoch(),
+        stale_epoch_commands: counters.stale_epoch_commands,
     }
 }
 

@@ -146,6 +146,7 @@ enum Inbound {
     Goal { payload: Result<VelocityGoal, proto::ProtoError>, received: Instant },
     Estop { scope: EstopScope, payload: Result<EstopCommand, proto::ProtoError> },
     SetPose { payload: Result<proto::SetPose, proto::ProtoError> },
+    Leader { payload: Result<proto::LeaderNotice, proto::ProtoError> },
 }
 
 #[derive(Default)]
@@ -265,6 +266,15 @@ pub async fn run<H: Hardware>(
     let _fleet_estop_sub =
         estop_sub(FLEET_ESTOP_KEY.to_owned(), EstopScope::Fleet).await.map_err(zenoh_error)?;
     let _robot_estop_sub = estop_sub(robot_key(id, RobotTopic::Estop), EstopScope::Robot)
+        .await
+        .map_err(zenoh_error)?;
+    let leader_inbox = inbox.clone();
+    let _leader_sub = session
+        .declare_subscriber(proto::COORDINATOR_LEADER_KEY)
+        .callback(move |sample| {
+            let payload = proto::decode::<proto::LeaderNotice>(&sample.payload().to_bytes());
+            push(&leader_inbox, Inbound::Leader { payload });
+        })
         .await
         .map_err(zenoh_error)?;
 
@@ -468,10 +478,15 @@ fn drain_inbox(
                 reject_log.warn(id, &rejection);
             }
             Inbound::Estop { scope, payload: Ok(command) } => {
-                if core.set_estop(scope, command.engaged) {
-                    tracing::warn!(robot = %id, ?scope, engaged = command.engaged, sender = %command.sender, "e-stop");
+                match core.command_estop(scope, &command) {
+                    Ok(true) => {
+                        tracing::warn!(robot = %id, ?scope, engaged = command.engaged, sender = %command.sender, "e-stop");
+                    }
+                    Ok(false) => {}
+                    Err(rejection) => reject_log.warn(id, &rejection),
                 }
             }
+            Inbound::Leader { payload: Ok(notice) } => core.note_leader_epoch(notice.epoch),
             Inbound::SetPose { payload: Ok(command) } => match core.set_pose(&command) {
                 Ok(()) => {
                     tracing::info!(robot = %id, x_m = command.x_m, y_m = command.y_m, heading_rad = command.heading_rad, "odometry pose reset");
@@ -482,7 +497,8 @@ fn drain_inbox(
                 let rejection = core.reject_payload(error);
                 reject_log.warn(id, &rejection);
             }
-            Inbound::Estop { payload: Err(error), .. } => {
+            Inbound::Estop { payload: Err(error), .. }
+            | Inbound::Leader { payload: Err(error) } => {
                 let rejection = core.reject_payload(error);
                 reject_log.warn(id, &rejection);
             }
@@ -602,6 +618,7 @@ mod tests {
                     seq,
                     sender: "test".into(),
                     stamp_ms: Some(wall_clock_ms()),
+                    epoch: None,
                 };
                 let payload = proto::encode(&goal).expect("encode");
                 session.put(&key, payload).encoding(Encoding::APPLICATION_JSON).await.expect("put");

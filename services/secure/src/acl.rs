@@ -58,7 +58,7 @@ pub const ROBOT_TOPICS: &[(&str, Direction)] = &[
 ];
 
 /// Fleet-wide keys the coordinator publishes and every robot subscribes to.
-pub const FLEET_COMMANDS: &[&str] = &[proto::FLEET_ESTOP_KEY];
+pub const FLEET_COMMANDS: &[&str] = &[proto::FLEET_ESTOP_KEY, proto::COORDINATOR_LEADER_KEY];
 
 /// Everything the coordinator and observers may read: `fleet/v1/**`.
 pub fn fleet_key_space() -> String {

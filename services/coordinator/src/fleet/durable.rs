@@ -350,6 +350,52 @@ impl Fleet {
         fleet
     }
 
+    /// A standby's view of what the leader stored: the durable state becomes `image`, while
+    /// presence (poses, statuses, what the standby saw itself) stays. The standby drives
+    /// nothing; [`Fleet::take_over`] makes it the leader from the image it last followed.
+    pub fn follow(&mut self, image: &FleetImage, now_ms: u64) {
+        let mut restored = Fleet::restore(self.config.clone(), image, now_ms);
+        self.estop_engaged = restored.estop_engaged;
+        self.next_goal_id = restored.next_goal_id;
+        self.next_mission_id = restored.next_mission_id;
+        self.queue = std::mem::take(&mut restored.queue);
+        self.missions = std::mem::take(&mut restored.missions);
+        for (robot_id, entry) in self.robots.iter_mut() {
+            match restored.robots.remove(robot_id) {
+                Some(stored) => {
+                    entry.goal = stored.goal;
+                    entry.parked = stored.parked;
+                    entry.estop_engaged = stored.estop_engaged;
+                    entry.mission = stored.mission;
+                }
+                None => {
+                    entry.goal = None;
+                    entry.parked = Parked::No;
+                    entry.estop_engaged = false;
+                    entry.mission = None;
+                }
+            }
+        }
+        // Robots stored but not seen by the standby: as after a restart.
+        let unseen: Vec<RobotId> = restored.robots.keys().cloned().collect();
+        for robot_id in &unseen {
+            if let Some(entry) = restored.robots.remove(robot_id) {
+                self.robots.get_or_insert_with(robot_id, || entry);
+            }
+        }
+        let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
+        for robot_id in &ids {
+            self.rebuild_controllers(robot_id);
+        }
+    }
+
+    /// The standby takes the lead at `now_ms` from the image it follows: as after a restart
+    /// ([`Fleet::restore`]), robots not back within the grace end their goals and pause.
+    pub fn take_over(&mut self, image: &FleetImage, now_ms: u64) {
+        self.follow(image, now_ms);
+        self.recovery_until_ms = Some(now_ms + self.config.recovery_grace_ms);
+    }
+
     /// (Re)builds the restored robot's goal tracker and mission core with its limits as the
     /// fleet knows them now: at the restore (defaults), and again at its first status.
     pub(super) fn rebuild_controllers(&mut self, robot_id: &RobotId) {
@@ -447,6 +493,68 @@ mod tests {
             let effects = fleet.tick(now_ms, dt_s);
             self.take(&effects);
         }
+    }
+
+    /// A standby follows the leader's image while it sees the robots itself (presence kept,
+    /// nothing driven), then takes over from the last image the leader stored: the mission
+    /// goes on toward its waypoint and ends exactly once.
+    #[test]
+    fn a_standby_follows_the_stored_state_and_takes_over_from_it() {
+        let mut leader = Fleet::new(config());
+        let mut plant = Plant::new(&mut leader, &[("r0", 0.5, 0.5), ("r1", 3.0, 3.0)]);
+        let mut standby = Fleet::new(config());
+        for (robot_id, pose) in &plant.poses {
+            standby.on_alive(robot_id.clone(), true, 0);
+            standby.on_pose(pose.clone(), 0);
+        }
+        let request = MissionRequest {
+            waypoints: vec![Waypoint::at(1.5, 0.5), Waypoint::at(1.5, 2.5)],
+            repeat: Repeat::Count(2),
+            priority: 0,
+        };
+        let (status, effects) = leader.start_mission(&id("r0"), request, 0).expect("accepted");
+        plant.take(&effects);
+        let (_, effects) = leader.set_robot_estop(&id("r1"), true, 0).expect("held");
+        plant.take(&effects);
+        let mut now_ms = 0;
+        while leader.mission(status.mission_id).expect("kept").current_waypoint < 1 {
+            now_ms += DT_MS;
+            plant.step(&mut leader, now_ms);
+            for pose in plant.poses.values() {
+                standby.on_pose(pose.clone(), now_ms);
+            }
+            if now_ms % 500 == 0 {
+                standby.follow(&leader.image(), now_ms);
+                let seen = standby.mission(status.mission_id).expect("followed");
+                assert_eq!(seen.state, MissionState::Active);
+            }
+            assert!(now_ms < 20_000, "waypoint 0 reached");
+        }
+        // What the standby shows: the robots as it saw them, the leader's durable state.
+        let view = standby.robot(&id("r0")).expect("listed");
+        assert!(view.pose.is_some(), "presence is the standby's own");
+        assert!(standby.robot(&id("r1")).expect("listed").estop_engaged, "the held e-stop");
+        let following = standby.mission(status.mission_id).expect("followed").current_waypoint;
+        assert!(following <= 1);
+
+        // The leader dies; the standby takes over from the last stored image.
+        standby.take_over(&leader.image(), now_ms);
+        plant.velocities.clear();
+        let mut ends = 0;
+        for _ in 0..4_000 {
+            now_ms += DT_MS;
+            plant.step(&mut standby, now_ms);
+            if standby.mission(status.mission_id).expect("kept").state.is_terminal() {
+                ends += 1;
+                break;
+            }
+        }
+        let mission = standby.mission(status.mission_id).expect("kept");
+        assert_eq!((ends, mission.state, mission.round), (1, MissionState::Succeeded, 2));
+        assert_eq!(mission.reached, 4);
+        assert!(standby.robot(&id("r1")).expect("listed").estop_engaged, "still held");
+        let held = plant.velocities.get(&id("r1"));
+        assert!(held.is_none_or(|v| *v == [0.0, 0.0]), "the held robot was never driven: {held:?}");
     }
 
     fn random_point(rng: &mut StdRng) -> (f64, f64) {

@@ -661,6 +661,7 @@ impl Fleet {
             heading_rad: pose.heading_rad,
             seq,
             sender: self.config.sender.clone(),
+            epoch: None,
         };
         Ok((command.clone(), vec![Effect::SendSetPose(robot_id.clone(), command)]))
     }

@@ -132,6 +132,8 @@ mod tests {
             last_reject_reason: None,
             config: RobotConfig::default(),
             incarnation: 7,
+            coordinator_epoch: 0,
+            stale_epoch_commands: 0,
             replay: false,
         }
     }

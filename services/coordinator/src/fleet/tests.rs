@@ -170,6 +170,7 @@ fn velocity_zero() -> VelocityGoal {
         seq: 0,
         sender: "x".into(),
         stamp_ms: None,
+        epoch: None,
     }
 }
 
@@ -327,6 +328,8 @@ fn status_and_truth_are_kept_for_the_view() {
         config: proto::RobotConfig::default(),
         replay: false,
         incarnation: 0,
+        coordinator_epoch: 0,
+        stale_epoch_commands: 0,
     };
     fleet.on_status(status, 5);
     let view = fleet.robot(&id("r1")).expect("listed");

@@ -21,6 +21,7 @@ fn goal(seq: u64, vy_m_per_s: f64) -> VelocityGoal {
         seq,
         sender: "test".into(),
         stamp_ms: None,
+        epoch: None,
     }
 }
 
@@ -190,6 +191,7 @@ fn goals_are_judged_by_receipt_and_seq_whatever_the_senders_clock() {
         let mut core = core();
         let stamped = |seq: u64, sent_s: f64| VelocityGoal {
             stamp_ms: Some(((sent_s * 1000.0) as i64 + clock_offset_ms) as u64),
+            epoch: None,
             ttl_ms: 100,
             ..goal(seq, 0.3)
         };
@@ -226,6 +228,7 @@ fn set_pose_jumps_the_odometry_and_refuses_stale_or_invalid_resets() {
         heading_rad: 1.0,
         seq,
         sender: "coordinator-a".into(),
+        epoch: None,
     };
     assert_eq!(core.set_pose(&reset(1.5, 2)), Ok(()));
     assert_eq!(core.pose(), Pose2::new(1.5, 0.5, 1.0));
@@ -237,4 +240,55 @@ fn set_pose_jumps_the_odometry_and_refuses_stale_or_invalid_resets() {
     assert_eq!(core.pose(), Pose2::new(1.5, 0.5, 1.0));
     assert_eq!(core.set_pose(&reset(2.0, 3)), Ok(()));
     assert_eq!(core.pose().x_m, 2.0);
+}
+
+#[test]
+fn a_deposed_coordinators_commands_are_refused_and_counted() {
+    let mut core = core();
+    let from = |sender: &str, seq: u64, epoch: Option<u64>| VelocityGoal {
+        sender: sender.into(),
+        epoch,
+        ..goal(seq, 0.3)
+    };
+    // The first leader, epoch 3, drives.
+    core.offer_goal(&from("coordinator-a", 1, Some(3)), 0.0).expect("epoch 3 leads");
+    assert_eq!(core.newest_epoch(), 3);
+    // A standby took over with epoch 4 and announced it; the old leader's next goal (a
+    // newer seq of its own, so only the epoch tells) is refused and moves nothing.
+    core.note_leader_epoch(4);
+    core.tick([0; 4], 0.2, DT_S);
+    assert!(is_zero(core.powers()), "the old goal has expired");
+    let stale = core.offer_goal(&from("coordinator-a", 2, Some(3)), 0.21);
+    assert_eq!(stale.map_err(|r| r.kind()), Err("stale_epoch"));
+    assert!(is_zero(core.tick([0; 4], 0.225, DT_S).powers));
+    // Its pose reset and its e-stop release are refused too; its e-stop is obeyed.
+    let reset = proto::SetPose {
+        x_m: 1.0,
+        y_m: 1.0,
+        heading_rad: 0.0,
+        seq: 1,
+        sender: "coordinator-a".into(),
+        epoch: Some(3),
+    };
+    assert_eq!(core.set_pose(&reset).map_err(|r| r.kind()), Err("stale_epoch"));
+    assert_eq!(core.pose(), Pose2::default());
+    let estop = |engaged: bool, epoch: u64| proto::EstopCommand {
+        engaged,
+        sender: "coordinator-a".into(),
+        reason: None,
+        epoch: Some(epoch),
+    };
+    assert_eq!(core.command_estop(EstopScope::Fleet, &estop(true, 3)), Ok(true));
+    let release = core.command_estop(EstopScope::Fleet, &estop(false, 3));
+    assert_eq!(release.map_err(|r| r.kind()), Err("stale_epoch"));
+    assert!(core.estop().fleet, "the stale release did not release");
+    assert_eq!(core.counters().stale_epoch_commands, 3);
+    // The new leader releases and drives; operators without an epoch are not fenced.
+    assert_eq!(core.command_estop(EstopScope::Fleet, &estop(false, 4)), Ok(true));
+    core.offer_goal(&from("coordinator-b", 1, Some(4)), 0.25).expect("epoch 4 leads");
+    core.offer_goal(&from("operator", 1, None), 0.26).expect("no epoch: not fenced");
+    assert!(!is_zero(core.tick([0; 4], 0.275, DT_S).powers));
+    // An announcement never lowers the epoch.
+    core.note_leader_epoch(2);
+    assert_eq!(core.newest_epoch(), 4);
 }
