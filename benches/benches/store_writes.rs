@@ -39,16 +39,25 @@ async fn measure(state_dir: Option<&std::path::Path>) -> anyhow::Result<Figures>
     let api = fleet.api.clone();
     let mut goal_ms = Vec::new();
     let mut mission_ms = Vec::new();
+    // Each robot's goals step 3 cm either side of where it started, so robots never close
+    // on each other (a drift would end in target conflicts).
+    let mut starts = std::collections::BTreeMap::new();
+    for robot in fleet.robot_ids() {
+        let truth = fleet.truth(&robot).ok_or_else(|| anyhow::anyhow!("no truth of {robot}"))?;
+        starts.insert(robot, truth);
+    }
     let mut next = tokio::time::Instant::now();
     for write in 0..PACED_WRITES {
         next += PACE;
         tokio::time::sleep_until(next).await;
         let robot = format!("r{}", write % 4);
         if write % 2 == 0 {
-            // A small move from where the robot is (each goal preempts the last).
-            let truth = fleet.truth(&robot).ok_or_else(|| anyhow::anyhow!("no truth"))?;
-            let x_m = if truth.x_m < 1.8 { truth.x_m + 0.03 } else { truth.x_m - 0.03 };
-            let body = json!({"x_m": x_m, "y_m": truth.y_m, "heading_rad": truth.heading_rad});
+            // A small move (each goal preempts the last).
+            let start = &starts[&robot];
+            let side = if (write / 8) % 2 == 0 { 0.03 } else { -0.03 };
+            let body = json!({
+                "x_m": start.x_m + side, "y_m": start.y_m, "heading_rad": start.heading_rad,
+            });
             let posted = Instant::now();
             let reply = api.post(&format!("/api/robots/{robot}/goal"), &body).await?;
             goal_ms.push(ms(posted.elapsed()));

@@ -6,6 +6,7 @@
 //!   on to its end, ending once.
 //! - A SIGSTOP of the leader, the standby takes over, then a SIGCONT: the old leader knows it
 //!   is deposed, and none of its commands is applied (the robots' counters show it).
+//! - A SIGTERM of the leader: it hands over at once (its lease released).
 //! - The database goes away: the leader stops leading, its robots stop by their watchdogs,
 //!   writes are refused; it comes back and the fleet goes on.
 //! - A schema from a newer version is refused.
@@ -417,6 +418,38 @@ async fn an_unreachable_database_stops_the_leader_and_its_robots() -> anyhow::Re
     let reached = mission(&api, mission_id).await?.reached;
     until(Duration::from_secs(20), "the patrol goes on".into(), || async {
         (mission(&api, mission_id).await.ok()?.reached > reached).then_some(())
+    })
+    .await?;
+    Ok(())
+}
+
+/// A SIGTERM of the leader stores its last state and expires its lease on the way out: the
+/// standby leads at once, without waiting out the lease, and goes on with the patrol.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_planned_shutdown_of_the_leader_hands_over_at_once() -> anyhow::Result<()> {
+    let Some(mut site) = Site::start("failover (SIGTERM)", 1).await? else { return Ok(()) };
+    let mission_id = patrol_under_way(&site.leader_api, 1000).await?;
+    let leader = site.leader.take().context("leader")?;
+    let sent = Instant::now();
+    let (status, exited) = leader.terminate(Duration::from_secs(10)).await?;
+    assert!(status.success(), "the leader exits cleanly: {status}");
+    let (info, _) = wait_role(&site.standby_api, "leader", Duration::from_secs(5)).await?;
+    let handover_s = sent.elapsed().as_secs_f64();
+    println!(
+        "SIGTERM of A: exited in {:.2} s, B leads (epoch {}) {handover_s:.2} s after the signal",
+        exited.as_secs_f64(),
+        info["epoch"]
+    );
+    // The lease lasts 1 s; a released one is taken at the standby's next try (every 0.2 s).
+    assert!(
+        handover_s < exited.as_secs_f64() + 0.6,
+        "B led {handover_s:.2} s after the signal: the lease was not released"
+    );
+    let resumed = mission(&site.standby_api, mission_id).await?;
+    assert_eq!(resumed.state, MissionState::Active, "the patrol goes on: {resumed:?}");
+    let reached = resumed.reached;
+    until(Duration::from_secs(20), "the patrol goes on under B".into(), || async {
+        (mission(&site.standby_api, mission_id).await.ok()?.reached > reached).then_some(())
     })
     .await?;
     Ok(())

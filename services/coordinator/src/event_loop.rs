@@ -809,8 +809,9 @@ impl EventLoop {
         let Some(durable) = self.durable.as_mut() else { return };
         match durable.store.load().await {
             Ok(image) => {
-                self.fleet.follow(&image, now_ms());
+                let events = self.fleet.follow(&image, now_ms());
                 durable.image = image;
+                self.apply(events).await;
             }
             Err(error) => {
                 if durable.warned.is_none_or(|at| at.elapsed() >= STORE_WARN_EVERY) {
@@ -832,7 +833,7 @@ impl EventLoop {
                 return false;
             }
         };
-        self.fleet.take_over(&image, now_ms());
+        let events = self.fleet.take_over(&image, now_ms());
         tracing::info!(
             epoch,
             missions = image.missions.len(),
@@ -843,6 +844,7 @@ impl EventLoop {
         durable.image = image;
         self.mode = Mode::Leading;
         self.epoch = Some(epoch);
+        self.apply(events).await;
         self.announce_leader(true).await;
         // Latched e-stops are re-announced with the new epoch at once.
         self.last_estop_announce = None;

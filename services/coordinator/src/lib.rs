@@ -232,7 +232,8 @@ pub async fn start(
             .await?;
             // A standby until the lease is taken: it shows the stored state at once.
             let mut fleet = fleet::Fleet::new(fleet_config);
-            fleet.follow(&image, event_loop::now_ms());
+            // Nobody listens yet: what it would tell is in the WebSocket's snapshot.
+            let _ = fleet.follow(&image, event_loop::now_ms());
             let (lease, state) =
                 postgres::LeaseKeeper::start(url, me.clone(), config.lease, epoch)?;
             tracing::info!(store = %store.info().location, name = %sender, "sharing the fleet state: standing by until the lease is free");

@@ -25,7 +25,7 @@
 use std::collections::BTreeMap;
 
 use drive::{GoalPose, GoalTracker};
-use proto::{GoalStatus, MissionState, MissionStatus, RobotId};
+use proto::{FleetEvent, GoalStatus, MissionState, MissionStatus, RobotId};
 use serde::{Deserialize, Serialize};
 
 use super::missions::MissionRecord;
@@ -353,7 +353,27 @@ impl Fleet {
     /// A standby's view of what the leader stored: the durable state becomes `image`, while
     /// presence (poses, statuses, what the standby saw itself) stays. The standby drives
     /// nothing; [`Fleet::take_over`] makes it the leader from the image it last followed.
-    pub fn follow(&mut self, image: &FleetImage, now_ms: u64) {
+    /// Returns the events of what changed (missions, goals, the fleet e-stop), for the
+    /// standby's WebSocket clients.
+    pub fn follow(&mut self, image: &FleetImage, now_ms: u64) -> Vec<Effect> {
+        let mut events = Vec::new();
+        for (mission_id, status) in &image.missions {
+            let same =
+                self.missions.get(mission_id).is_some_and(|m| same_mission(&m.status, status));
+            if !same {
+                events.push(FleetEvent::Mission { mission: status.clone() });
+            }
+        }
+        for (robot_id, stored) in &image.robots {
+            let Some(goal) = &stored.goal else { continue };
+            let known = self.robots.get(robot_id).and_then(|entry| entry.goal.as_ref());
+            if !known.is_some_and(|record| same_goal(&record.status, goal)) {
+                events.push(FleetEvent::Goal { goal: goal.clone() });
+            }
+        }
+        if image.meta.estop_engaged != self.estop_engaged {
+            events.push(FleetEvent::Estop { engaged: image.meta.estop_engaged });
+        }
         let mut restored = Fleet::restore(self.config.clone(), image, now_ms);
         self.estop_engaged = restored.estop_engaged;
         self.next_goal_id = restored.next_goal_id;
@@ -387,13 +407,15 @@ impl Fleet {
         for robot_id in &ids {
             self.rebuild_controllers(robot_id);
         }
+        events.into_iter().map(Effect::Broadcast).collect()
     }
 
     /// The standby takes the lead at `now_ms` from the image it follows: as after a restart
     /// ([`Fleet::restore`]), robots not back within the grace end their goals and pause.
-    pub fn take_over(&mut self, image: &FleetImage, now_ms: u64) {
-        self.follow(image, now_ms);
+    pub fn take_over(&mut self, image: &FleetImage, now_ms: u64) -> Vec<Effect> {
+        let effects = self.follow(image, now_ms);
         self.recovery_until_ms = Some(now_ms + self.config.recovery_grace_ms);
+        effects
     }
 
     /// (Re)builds the restored robot's goal tracker and mission core with its limits as the
@@ -429,7 +451,7 @@ impl Fleet {
     }
 }
 
-use super::{goal_controller, mission_controller};
+use super::{Effect, goal_controller, mission_controller};
 
 #[cfg(test)]
 mod tests {
@@ -517,6 +539,7 @@ mod tests {
         let (_, effects) = leader.set_robot_estop(&id("r1"), true, 0).expect("held");
         plant.take(&effects);
         let mut now_ms = 0;
+        let mut followed_events = 0;
         while leader.mission(status.mission_id).expect("kept").current_waypoint < 1 {
             now_ms += DT_MS;
             plant.step(&mut leader, now_ms);
@@ -524,7 +547,8 @@ mod tests {
                 standby.on_pose(pose.clone(), now_ms);
             }
             if now_ms % 500 == 0 {
-                standby.follow(&leader.image(), now_ms);
+                let told = standby.follow(&leader.image(), now_ms);
+                followed_events += told.len();
                 let seen = standby.mission(status.mission_id).expect("followed");
                 assert_eq!(seen.state, MissionState::Active);
             }
@@ -536,9 +560,12 @@ mod tests {
         assert!(standby.robot(&id("r1")).expect("listed").estop_engaged, "the held e-stop");
         let following = standby.mission(status.mission_id).expect("followed").current_waypoint;
         assert!(following <= 1);
+        // Its WebSocket clients heard of the mission (accepted) and of each stored change.
+        assert!(followed_events >= 1, "the standby told its clients");
+        assert!(standby.follow(&standby.image(), now_ms).is_empty(), "nothing new, nothing told");
 
         // The leader dies; the standby takes over from the last stored image.
-        standby.take_over(&leader.image(), now_ms);
+        let _ = standby.take_over(&leader.image(), now_ms);
         plant.velocities.clear();
         let mut ends = 0;
         for _ in 0..4_000 {
