@@ -115,7 +115,7 @@ fn store_commits_per_s(dir: &std::path::Path) -> anyhow::Result<f64> {
     let started = Instant::now();
     for id in 0..commits {
         mission.mission_id = 1_000_000 + id;
-        store.commit(&Changes { missions: vec![mission.clone()], ..Changes::default() })?;
+        store.commit(&Changes { missions: vec![mission.clone()], ..Changes::default() }, None)?;
     }
     Ok(commits as f64 / started.elapsed().as_secs_f64())
 }

@@ -639,7 +639,7 @@ impl EventLoop {
             return Ok(());
         }
         let rows = changes.rows() as u64;
-        let (changes, result) = durable.store.commit(changes).await;
+        let (changes, result) = durable.store.commit(changes, self.epoch).await;
         match result {
             Ok(()) => {
                 durable.image.apply(&changes);
@@ -655,9 +655,11 @@ impl EventLoop {
     }
 
     async fn apply(&mut self, effects: Vec<Effect>) {
+        // A standby tells its WebSocket clients what it sees, and commands nothing; nor does
+        // a leader whose lease lapsed since its last tick (it follows from the next one).
+        let commanding = self.mode == Mode::Leading && self.not_leading().is_none();
         for effect in effects {
-            // A standby tells its WebSocket clients what it sees, and commands nothing.
-            if self.mode == Mode::Following && !matches!(effect, Effect::Broadcast(_)) {
+            if !commanding && !matches!(effect, Effect::Broadcast(_)) {
                 continue;
             }
             match effect {

@@ -224,18 +224,15 @@ pub async fn start(
                 epoch: 0,
                 api: Some(http_addr.to_string()),
             };
-            let epoch = Arc::new(std::sync::atomic::AtomicU64::new(0));
-            let (name, shared_url, fence) = (sender.clone(), url.clone(), epoch.clone());
-            let (store, image) = store::StoreHandle::open(move || {
-                postgres::PostgresStore::open(&shared_url, &name, fence)
-            })
-            .await?;
+            let (name, shared_url) = (sender.clone(), url.clone());
+            let (store, image) =
+                store::StoreHandle::open(move || postgres::PostgresStore::open(&shared_url, &name))
+                    .await?;
             // A standby until the lease is taken: it shows the stored state at once.
             let mut fleet = fleet::Fleet::new(fleet_config);
             // Nobody listens yet: what it would tell is in the WebSocket's snapshot.
             let _ = fleet.follow(&image, event_loop::now_ms());
-            let (lease, state) =
-                postgres::LeaseKeeper::start(url, me.clone(), config.lease, epoch)?;
+            let (lease, state) = postgres::LeaseKeeper::start(url, me.clone(), config.lease)?;
             tracing::info!(store = %store.info().location, name = %sender, "sharing the fleet state: standing by until the lease is free");
             keeper = Some(lease);
             leadership = Some(leadership::Leadership { state, me });

@@ -3,7 +3,9 @@
 //! Two coordinators on one database are a leader and its standby ([`crate::leadership`]).
 //! [`PostgresStore`] keeps the same rows as the SQLite store (`fleet_meta`, `fleet_missions`,
 //! `fleet_robots`, JSON bodies) and refuses a commit unless this coordinator holds the live
-//! lease with the epoch it leads with: the check and the write are one transaction, and a
+//! lease with the epoch its event loop leads with (the epoch of the state it writes, not the
+//! lease keeper's latest: a loop that resumes after a pause never writes its old state
+//! under a lease taken again since): the check and the write are one transaction, and a
 //! takeover (which updates the lease row) waits for it, so a deposed leader's write never
 //! lands after its successor has loaded the state. [`LeaseKeeper`] holds the lease on a
 //! connection and a thread of its own, so a slow commit never delays a renewal.
@@ -17,7 +19,7 @@
 //! (two coordinators starting together migrate once); a newer version is refused.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ::postgres::types::ToSql;
@@ -124,8 +126,6 @@ pub struct PostgresStore {
     url: String,
     location: String,
     holder: String,
-    /// The epoch this coordinator leads with; 0 while it does not ([`LeaseKeeper`] sets it).
-    epoch: Arc<AtomicU64>,
 }
 
 impl std::fmt::Debug for PostgresStore {
@@ -136,12 +136,12 @@ impl std::fmt::Debug for PostgresStore {
 
 impl PostgresStore {
     /// Connects, migrates the schema (refusing a newer one) and returns the store of
-    /// `holder` (this coordinator's name), which commits while `epoch` is its lease's.
-    pub fn open(url: &str, holder: &str, epoch: Arc<AtomicU64>) -> Result<Self, StoreError> {
+    /// `holder` (this coordinator's name), which commits only at its live lease's epoch.
+    pub fn open(url: &str, holder: &str) -> Result<Self, StoreError> {
         let location = describe_url(url);
         let mut client = connect(url, &location)?;
         migrate(&mut client, &location)?;
-        Ok(Self { client, url: url.to_owned(), location, holder: holder.to_owned(), epoch })
+        Ok(Self { client, url: url.to_owned(), location, holder: holder.to_owned() })
     }
 
     /// The connection, made again when the last one broke (the server restarted, the
@@ -223,13 +223,12 @@ impl Store for PostgresStore {
         image_from_rows(std::path::Path::new(&location), meta, missions, robots)
     }
 
-    fn commit(&mut self, changes: &Changes) -> Result<(), StoreError> {
+    fn commit(&mut self, changes: &Changes, epoch: Option<u64>) -> Result<(), StoreError> {
         let location = self.location.clone();
         let failed = |error| database_error(&location, error);
-        let epoch = self.epoch.load(Ordering::SeqCst);
-        if epoch == 0 {
+        let Some(epoch) = epoch else {
             return Err(StoreError::NotLeader { location, holder: "another coordinator".into() });
-        }
+        };
         let holder = self.holder.clone();
         let mut transaction = self.connected()?.transaction().map_err(failed)?;
         // The fence: this coordinator's live lease, held (FOR SHARE) until the commit, so a
@@ -302,18 +301,16 @@ pub struct LeaseKeeper {
 }
 
 impl LeaseKeeper {
-    /// Starts keeping `me`'s lease on `url`; sets `epoch` (shared with the store) while it
-    /// leads. Returns the keeper and the state it publishes.
+    /// Starts keeping `me`'s lease on `url`. Returns the keeper and the state it publishes.
     pub fn start(
         url: &str,
         me: LeaderInfo,
         timing: LeaseTiming,
-        epoch: Arc<AtomicU64>,
     ) -> Result<(LeaseKeeper, watch::Receiver<LeaseState>), StoreError> {
         let location = describe_url(url);
         let (state_tx, state) = watch::channel(LeaseState::Following { leader: None });
         let stop = Arc::new(AtomicBool::new(false));
-        let mut lease = Lease { url: url.to_owned(), location, me, timing, epoch, client: None };
+        let mut lease = Lease { url: url.to_owned(), location, me, timing, client: None };
         let stopping = stop.clone();
         let thread = std::thread::Builder::new()
             .name("fleet-lease".into())
@@ -347,7 +344,6 @@ struct Lease {
     location: String,
     me: LeaderInfo,
     timing: LeaseTiming,
-    epoch: Arc<AtomicU64>,
     client: Option<Client>,
 }
 
@@ -366,7 +362,6 @@ impl Lease {
                     if leading.is_none() {
                         tracing::info!(epoch, store = %self.location, "took the lead");
                     }
-                    self.epoch.store(epoch, Ordering::SeqCst);
                     leading = Some((epoch, sent + self.timing.belief()));
                     LeaseState::Leading { epoch, valid_until: sent + self.timing.belief() }
                 }
@@ -374,7 +369,6 @@ impl Lease {
                     if let Some((epoch, _)) = leading.take() {
                         tracing::warn!(epoch, "deposed: another coordinator holds the lease");
                     }
-                    self.epoch.store(0, Ordering::SeqCst);
                     LeaseState::Following { leader: self.leader().ok().flatten() }
                 }
                 Err(error) => {
@@ -394,7 +388,6 @@ impl Lease {
                                 "stopped leading: the lease could not be renewed"
                             );
                             leading = None;
-                            self.epoch.store(0, Ordering::SeqCst);
                             LeaseState::Following { leader: None }
                         }
                         None => LeaseState::Following { leader: None },
@@ -411,7 +404,6 @@ impl Lease {
             sleep_unless_stopped(sent + pause, stop);
         }
         if let Some((epoch, _)) = leading {
-            self.epoch.store(0, Ordering::SeqCst);
             state.send_replace(LeaseState::Following { leader: None });
             match self.release(epoch) {
                 Ok(()) => tracing::info!(epoch, "the lease is released"),

@@ -129,8 +129,10 @@ pub struct StoreInfo {
 pub trait Store: Send + 'static {
     /// Everything stored (an empty image for a new store).
     fn load(&mut self) -> Result<FleetImage, StoreError>;
-    /// Writes `changes` in one transaction: all of them or none.
-    fn commit(&mut self, changes: &Changes) -> Result<(), StoreError>;
+    /// Writes `changes` in one transaction: all of them or none. `epoch`: the epoch the
+    /// writer leads with on a shared store, which refuses the write unless that is its live
+    /// lease's ([`crate::leadership`]); `None` for a store of one coordinator.
+    fn commit(&mut self, changes: &Changes, epoch: Option<u64>) -> Result<(), StoreError>;
     /// What and where the store is.
     fn info(&self) -> StoreInfo;
 }
@@ -316,7 +318,7 @@ impl Store for SqliteStore {
         image_from_rows(&path, meta, missions, robots)
     }
 
-    fn commit(&mut self, changes: &Changes) -> Result<(), StoreError> {
+    fn commit(&mut self, changes: &Changes, _epoch: Option<u64>) -> Result<(), StoreError> {
         let path = self.path.clone();
         let write = |error| classify(&path, error, Phase::Write);
         let rows = row_writes(changes).map_err(|error| StoreError::Write {
@@ -421,7 +423,7 @@ pub(crate) fn row_writes(changes: &Changes) -> Result<Vec<RowWrite>, serde_json:
 
 /// What the store's thread is asked to do.
 enum Request {
-    Commit(Changes, oneshot::Sender<(Changes, Result<(), StoreError>)>),
+    Commit(Changes, Option<u64>, oneshot::Sender<(Changes, Result<(), StoreError>)>),
     Load(oneshot::Sender<Result<FleetImage, StoreError>>),
 }
 
@@ -462,8 +464,8 @@ impl StoreHandle {
                 // A dropped receiver: the loop stopped waiting (shutting down).
                 for request in incoming {
                     match request {
-                        Request::Commit(changes, reply) => {
-                            let result = store.commit(&changes);
+                        Request::Commit(changes, epoch, reply) => {
+                            let result = store.commit(&changes, epoch);
                             let _ = reply.send((changes, result));
                         }
                         Request::Load(reply) => {
@@ -477,14 +479,19 @@ impl StoreHandle {
         Ok((StoreHandle { requests, info }, image))
     }
 
-    /// Commits `changes`; returns them with the outcome.
-    pub async fn commit(&self, changes: Changes) -> (Changes, Result<(), StoreError>) {
+    /// Commits `changes`, as the leader of `epoch` on a shared store ([`Store::commit`]);
+    /// returns them with the outcome.
+    pub async fn commit(
+        &self,
+        changes: Changes,
+        epoch: Option<u64>,
+    ) -> (Changes, Result<(), StoreError>) {
         let (reply, answer) = oneshot::channel();
         if let Err(std::sync::mpsc::SendError(request)) =
-            self.requests.send(Request::Commit(changes, reply))
+            self.requests.send(Request::Commit(changes, epoch, reply))
         {
             let changes = match request {
-                Request::Commit(changes, _) => changes,
+                Request::Commit(changes, _, _) => changes,
                 Request::Load(_) => Changes::default(),
             };
             return (changes, Err(StoreError::Stopped));
@@ -568,14 +575,14 @@ mod tests {
             let loaded = store.load().expect("loads");
             assert_eq!((loaded.meta.next_mission_id, loaded.missions.len()), (1, 0));
             let changes = some_changes();
-            store.commit(&changes).expect("commits");
+            store.commit(&changes, None).expect("commits");
             image.apply(&changes);
             let removal = Changes {
                 missions_removed: vec![1],
                 meta: Some(FleetMeta { queue: vec![3], ..some_changes().meta.expect("meta") }),
                 ..Changes::default()
             };
-            store.commit(&removal).expect("commits");
+            store.commit(&removal, None).expect("commits");
             image.apply(&removal);
         }
         let mut store = SqliteStore::open(dir.path()).expect("reopens");
@@ -618,7 +625,7 @@ mod tests {
             let mut store = SqliteStore::open(dir.path()).expect("opens");
             let mut changes = some_changes();
             changes.missions = (1..400).map(|id| mission(id, MissionState::Succeeded)).collect();
-            store.commit(&changes).expect("commits");
+            store.commit(&changes, None).expect("commits");
             // Everything into the main file, so that the cut hits the tables.
             store.connection.pragma_update(None, "wal_checkpoint", "TRUNCATE").expect("checkpoint");
         }
@@ -638,7 +645,7 @@ mod tests {
     fn a_full_disk_refuses_the_commit_and_keeps_what_was_stored() {
         let dir = tempfile::tempdir().expect("tempdir");
         let mut store = SqliteStore::open(dir.path()).expect("opens");
-        store.commit(&some_changes()).expect("commits");
+        store.commit(&some_changes(), None).expect("commits");
         let pages: u64 = store
             .connection
             .pragma_query_value(None, "page_count", |row| row.get(0))
@@ -648,7 +655,7 @@ mod tests {
             missions: (10..2_000).map(|id| mission(id, MissionState::Succeeded)).collect(),
             ..Changes::default()
         };
-        let error = store.commit(&big).expect_err("full");
+        let error = store.commit(&big, None).expect_err("full");
         assert!(matches!(error, StoreError::Write { .. }), "{error}");
         assert!(error.to_string().contains("full"), "{error}");
         let mut expected = FleetImage::default();

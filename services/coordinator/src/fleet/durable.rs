@@ -455,11 +455,11 @@ use super::{Effect, goal_controller, mission_controller};
 
 #[cfg(test)]
 mod tests {
-    use proto::{DriveGoal, FieldInfo, GoalState, MissionRequest, Pose, Repeat, RobotId, Waypoint};
+    use proto::{FieldInfo, GoalState, MissionRequest, Pose, Repeat, RobotId, Waypoint};
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
 
-    use super::super::tests::pose;
+    use super::super::tests::{goal, pose};
     use super::super::{Effect, Fleet, FleetConfig, NOT_BACK_REASON, PAUSE_OFFLINE};
     use super::*;
 
@@ -609,15 +609,10 @@ mod tests {
         let effects = match rng.random_range(0..10) {
             0 | 1 => {
                 let (x_m, y_m) = random_point(rng);
-                let goal = DriveGoal {
-                    x_m,
-                    y_m,
-                    heading_rad: 0.0,
-                    tolerance_m: None,
-                    tolerance_rad: None,
-                    timeout_s: None,
-                };
-                fleet.set_goal(&robot, goal, now_ms).map(|(_, e)| e).unwrap_or_default()
+                fleet
+                    .set_goal(&robot, goal(x_m, y_m, 0.0), now_ms)
+                    .map(|(_, e)| e)
+                    .unwrap_or_default()
             }
             2 | 3 => fleet
                 .submit_mission(random_mission(rng), now_ms)
@@ -759,15 +754,7 @@ mod tests {
         let mut fleet = Fleet::new(config());
         let mut plant =
             Plant::new(&mut fleet, &[("r0", 0.5, 0.5), ("r1", 3.0, 3.0), ("r2", 0.5, 3.0)]);
-        let goal = DriveGoal {
-            x_m: 2.5,
-            y_m: 0.5,
-            heading_rad: 0.0,
-            tolerance_m: None,
-            tolerance_rad: None,
-            timeout_s: None,
-        };
-        let (_, effects) = fleet.set_goal(&id("r0"), goal, 0).expect("accepted");
+        let (_, effects) = fleet.set_goal(&id("r0"), goal(2.5, 0.5, 0.0), 0).expect("accepted");
         plant.take(&effects);
         let request = MissionRequest {
             waypoints: vec![Waypoint::at(3.0, 1.5)],

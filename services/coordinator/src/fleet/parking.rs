@@ -349,14 +349,7 @@ mod tests {
     }
 
     fn goal(x_m: f64, y_m: f64) -> DriveGoal {
-        DriveGoal {
-            x_m,
-            y_m,
-            heading_rad: 0.0,
-            tolerance_m: None,
-            tolerance_rad: None,
-            timeout_s: None,
-        }
+        super::super::tests::goal(x_m, y_m, 0.0)
     }
 
     fn occupant(

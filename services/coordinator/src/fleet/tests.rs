@@ -29,7 +29,7 @@ pub(super) fn pose(robot: &str, x_m: f64, y_m: f64, heading_rad: f64) -> Pose {
     }
 }
 
-fn goal(x_m: f64, y_m: f64, heading_rad: f64) -> DriveGoal {
+pub(super) fn goal(x_m: f64, y_m: f64, heading_rad: f64) -> DriveGoal {
     DriveGoal { x_m, y_m, heading_rad, tolerance_m: None, tolerance_rad: None, timeout_s: None }
 }
 
