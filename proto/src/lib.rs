@@ -18,7 +18,7 @@
 //! - **reports and configurations ignore them**, for forward compatibility (an older fleet
 //!   reads a newer robot): [`Pose`], [`RobotStatus`], [`RobotConfig`] (as JSON; its TOML file
 //!   refuses unknown keys, see [`config`]), [`ContactEvent`], [`GoalStatus`],
-//!   [`MissionStatus`] and the coordinator's views and events.
+//!   [`MissionStatus`], [`LeaderNotice`] and the coordinator's views and events.
 //!
 //! # Key space
 //!

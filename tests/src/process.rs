@@ -150,10 +150,12 @@ impl Drop for FleetProcess {
     }
 }
 
-/// The field of the process tests' fleets, m, as a flag value: the VEX field.
-pub const FIELD_M: &str = "3.66";
+/// The field of the process tests' fleets as a flag value, m: the VEX field.
+fn field_arg() -> String {
+    sim_agent::fleet::VEX_FIELD_M.to_string()
+}
 
-/// `fleet coordinator` on `http` and the [`FIELD_M`] field, with no write rate limit (a
+/// `fleet coordinator` on `http` and the VEX field, with no write rate limit (a
 /// test's own load), plus `args`: its store and zenoh flags.
 pub fn coordinator_process(
     name: &str,
@@ -162,15 +164,16 @@ pub fn coordinator_process(
 ) -> anyhow::Result<FleetProcess> {
     let http = http.to_string();
     let mut all = vec!["coordinator", "--http", &http, "--rate-limit-per-s", "0"];
-    all.extend(["--field-width-m", FIELD_M, "--field-height-m", FIELD_M]);
+    let field = field_arg();
+    all.extend(["--field-width-m", &field, "--field-height-m", &field]);
     all.extend(args);
     FleetProcess::spawn(name, &all)
 }
 
-/// `fleet sim --robots n` on the [`FIELD_M`] field, a client of the router at `endpoint`;
+/// `fleet sim --robots n` on the VEX field, a client of the router at `endpoint`;
 /// its robots are [`sim_ids`]`(n)`.
 pub fn sim_client(endpoint: &str, robots: usize) -> anyhow::Result<FleetProcess> {
-    let robots = robots.to_string();
+    let (robots, field) = (robots.to_string(), field_arg());
     FleetProcess::spawn(
         "fleet sim",
         &[
@@ -182,9 +185,9 @@ pub fn sim_client(endpoint: &str, robots: usize) -> anyhow::Result<FleetProcess>
             "--connect",
             endpoint,
             "--field-width-m",
-            FIELD_M,
+            &field,
             "--field-height-m",
-            FIELD_M,
+            &field,
         ],
     )
 }

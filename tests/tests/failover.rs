@@ -254,7 +254,7 @@ async fn a_paused_leader_that_comes_back_after_a_takeover_drives_nothing() -> an
     let commands = std::sync::Arc::new(std::sync::Mutex::new(Vec::<proto::VelocityGoal>::new()));
     let heard = commands.clone();
     let _cmd_sub = session
-        .declare_subscriber("fleet/v1/robots/*/cmd_vel")
+        .declare_subscriber(proto::robot_wildcard(proto::RobotTopic::CmdVel))
         .callback(move |sample| {
             if let Ok(goal) = proto::decode::<proto::VelocityGoal>(&sample.payload().to_bytes()) {
                 heard.lock().unwrap_or_else(|p| p.into_inner()).push(goal);
@@ -333,7 +333,10 @@ async fn a_paused_leader_that_comes_back_after_a_takeover_drives_nothing() -> an
     };
     let r1_before = status(&site.standby_api, "r1").await?;
     session
-        .put("fleet/v1/robots/r1/cmd_vel", proto::encode(&forged)?)
+        .put(
+            proto::robot_key(&proto::RobotId::new("r1")?, proto::RobotTopic::CmdVel),
+            proto::encode(&forged)?,
+        )
         .await
         .map_err(|error| anyhow::anyhow!("{error}"))?;
     tokio::time::sleep(Duration::from_secs(2)).await;

@@ -40,7 +40,7 @@ use zenoh::sample::SampleKind;
 use crate::fleet::durable::FleetImage;
 use crate::fleet::{Effect, Fleet, FleetCounters, FleetError};
 use crate::inbox::Inbox;
-use crate::leadership::{CoordinatorInfo, LeaderInfo, Leadership, LeaseState, Role};
+use crate::leadership::{CoordinatorInfo, Leadership, LeaseState, Role, leader_address};
 use crate::metrics::{Metrics, Stage};
 use crate::store::{StoreError, StoreHandle};
 use crate::stream::Frame;
@@ -657,9 +657,14 @@ impl EventLoop {
     async fn apply(&mut self, effects: Vec<Effect>) {
         // A standby tells its WebSocket clients what it sees, and commands nothing; nor does
         // a leader whose lease lapsed since its last tick (it follows from the next one).
-        let commanding = self.mode == Mode::Leading && self.not_leading().is_none();
+        // Judged once per batch, and only for a batch that commands (poses come through here).
+        let mut commanding = None;
         for effect in effects {
-            if !commanding && !matches!(effect, Effect::Broadcast(_)) {
+            if !matches!(effect, Effect::Broadcast(_))
+                && !*commanding.get_or_insert_with(|| {
+                    self.mode == Mode::Leading && self.not_leading().is_none()
+                })
+            {
                 continue;
             }
             match effect {
@@ -864,11 +869,7 @@ impl EventLoop {
             return;
         }
         self.last_notice = Some(Instant::now());
-        let notice = proto::LeaderNotice {
-            leader: leadership.me.name.clone(),
-            epoch,
-            api: leadership.me.api.clone(),
-        };
+        let notice = proto::LeaderNotice { epoch, ..leadership.me.clone() };
         let Ok(payload) = proto::encode(&notice) else { return };
         if let Err(error) = publisher.put(payload).await {
             tracing::warn!(%error, "publishing the leader notice failed");
@@ -883,7 +884,7 @@ impl EventLoop {
             return None;
         }
         Some(match &*state {
-            LeaseState::Following { leader: Some(leader) } => leader.address(),
+            LeaseState::Following { leader: Some(leader) } => leader_address(leader),
             _ => "unknown: no coordinator holds the lease now; retry shortly".into(),
         })
     }
@@ -896,7 +897,7 @@ impl EventLoop {
         };
         if self.not_leading().is_none() {
             let epoch = self.epoch.unwrap_or(0);
-            let me = LeaderInfo { epoch, ..leadership.me.clone() };
+            let me = proto::LeaderNotice { epoch, ..leadership.me.clone() };
             return CoordinatorInfo {
                 name,
                 role: Role::Leader,

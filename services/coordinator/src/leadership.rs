@@ -20,24 +20,13 @@ use std::time::Instant;
 use serde::Serialize;
 use tokio::sync::watch;
 
+use proto::LeaderNotice;
+
 use crate::store::StoreInfo;
 
-/// A coordinator that leads, as the lease row names it.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, utoipa::ToSchema)]
-pub struct LeaderInfo {
-    /// Its name: the `sender` of its commands (`coordinator-{zenoh id}`).
-    pub name: String,
-    /// Its epoch.
-    pub epoch: u64,
-    /// Its HTTP API address, if it has one.
-    pub api: Option<String>,
-}
-
-impl LeaderInfo {
-    /// How a standby's refusal names it: the API address, else the name.
-    pub fn address(&self) -> String {
-        self.api.clone().unwrap_or_else(|| self.name.clone())
-    }
+/// How a standby's refusal names the leader: its API address, else its name.
+pub fn leader_address(leader: &LeaderNotice) -> String {
+    leader.api.clone().unwrap_or_else(|| leader.leader.clone())
 }
 
 /// What the lease holds for this coordinator, as its lease keeper last saw it.
@@ -54,7 +43,7 @@ pub enum LeaseState {
     /// Another coordinator leads (`Some`), or none does as far as this one knows.
     Following {
         /// Who leads.
-        leader: Option<LeaderInfo>,
+        leader: Option<LeaderNotice>,
     },
 }
 
@@ -89,9 +78,10 @@ pub struct CoordinatorInfo {
     pub role: Role,
     /// The epoch it leads with (leader only).
     pub epoch: Option<u64>,
-    /// Who leads: this coordinator when it leads, the other one when it stands by (`None`
-    /// when nobody holds a live lease, or for a solo coordinator).
-    pub leader: Option<LeaderInfo>,
+    /// Who leads, as its notice on `fleet/v1/coordinator/leader` says: this coordinator
+    /// when it leads, the other one when it stands by (`None` when nobody holds a live
+    /// lease, or for a solo coordinator).
+    pub leader: Option<LeaderNotice>,
     /// Where the fleet state is kept; `None` when it is only in memory.
     pub store: Option<StoreInfo>,
 }
@@ -101,6 +91,6 @@ pub struct CoordinatorInfo {
 pub struct Leadership {
     /// Updated by the lease keeper.
     pub state: watch::Receiver<LeaseState>,
-    /// This coordinator as the lease names it.
-    pub me: LeaderInfo,
+    /// This coordinator as the lease names it (its epoch is the lease's).
+    pub me: LeaderNotice,
 }

@@ -219,8 +219,8 @@ pub async fn start(
     let (fleet, durable) = match &config.state {
         StateConfig::Memory => (fleet::Fleet::new(fleet_config), None),
         StateConfig::Url(url) => {
-            let me = leadership::LeaderInfo {
-                name: sender.clone(),
+            let me = proto::LeaderNotice {
+                leader: sender.clone(),
                 epoch: 0,
                 api: Some(http_addr.to_string()),
             };

@@ -27,7 +27,9 @@ use ::postgres::{Client, NoTls};
 use tokio::sync::watch;
 
 use crate::fleet::durable::{Changes, FleetImage};
-use crate::leadership::{LeaderInfo, LeaseState};
+use proto::LeaderNotice;
+
+use crate::leadership::LeaseState;
 use crate::store::{
     RowWrite, Store, StoreError, StoreInfo, image_from_rows, row_key as key, row_writes,
 };
@@ -304,7 +306,7 @@ impl LeaseKeeper {
     /// Starts keeping `me`'s lease on `url`. Returns the keeper and the state it publishes.
     pub fn start(
         url: &str,
-        me: LeaderInfo,
+        me: LeaderNotice,
         timing: LeaseTiming,
     ) -> Result<(LeaseKeeper, watch::Receiver<LeaseState>), StoreError> {
         let location = describe_url(url);
@@ -342,7 +344,7 @@ impl Drop for LeaseKeeper {
 struct Lease {
     url: String,
     location: String,
-    me: LeaderInfo,
+    me: LeaderNotice,
     timing: LeaseTiming,
     client: Option<Client>,
 }
@@ -426,7 +428,7 @@ impl Lease {
     /// Takes the lease if it is free (expired or never taken): the new epoch, else `None`.
     fn take(&mut self) -> Result<Option<u64>, StoreError> {
         let (name, api, ttl_s, location) =
-            (self.me.name.clone(), self.me.api.clone(), self.ttl_s(), self.location.clone());
+            (self.me.leader.clone(), self.me.api.clone(), self.ttl_s(), self.location.clone());
         let row = self
             .client()?
             .query_opt(
@@ -445,7 +447,7 @@ impl Lease {
 
     /// Renews the lease held at `epoch`: whether it was still held.
     fn renew(&mut self, epoch: u64) -> Result<bool, StoreError> {
-        let (name, ttl_s, location) = (self.me.name.clone(), self.ttl_s(), self.location.clone());
+        let (name, ttl_s, location) = (self.me.leader.clone(), self.ttl_s(), self.location.clone());
         let renewed = self
             .client()?
             .execute(
@@ -459,7 +461,7 @@ impl Lease {
 
     /// Expires the lease held at `epoch` now (a clean shutdown: the standby need not wait).
     fn release(&mut self, epoch: u64) -> Result<(), StoreError> {
-        let (name, location) = (self.me.name.clone(), self.location.clone());
+        let (name, location) = (self.me.leader.clone(), self.location.clone());
         self.client()?
             .execute(
                 "UPDATE fleet_leader SET expires_at = now()
@@ -471,7 +473,7 @@ impl Lease {
     }
 
     /// Who holds a live lease, if anyone.
-    fn leader(&mut self) -> Result<Option<LeaderInfo>, StoreError> {
+    fn leader(&mut self) -> Result<Option<LeaderNotice>, StoreError> {
         let location = self.location.clone();
         let row = self
             .client()?
@@ -480,8 +482,8 @@ impl Lease {
                 &[],
             )
             .map_err(|error| database_error(&location, error))?;
-        Ok(row.map(|row| LeaderInfo {
-            name: row.get(0),
+        Ok(row.map(|row| LeaderNotice {
+            leader: row.get(0),
             epoch: u64::try_from(row.get::<_, i64>(1)).unwrap_or(0),
             api: row.get(2),
         }))

@@ -380,8 +380,10 @@ impl Fleet {
         self.next_mission_id = restored.next_mission_id;
         self.queue = std::mem::take(&mut restored.queue);
         self.missions = std::mem::take(&mut restored.missions);
+        let mut stored: BTreeMap<RobotId, RobotEntry> =
+            std::mem::take(&mut restored.robots).into_entries().collect();
         for (robot_id, entry) in self.robots.iter_mut() {
-            match restored.robots.remove(robot_id) {
+            match stored.remove(robot_id) {
                 Some(stored) => {
                     entry.goal = stored.goal;
                     entry.parked = stored.parked;
@@ -397,15 +399,8 @@ impl Fleet {
             }
         }
         // Robots stored but not seen by the standby: as after a restart.
-        let unseen: Vec<RobotId> = restored.robots.keys().cloned().collect();
-        for robot_id in &unseen {
-            if let Some(entry) = restored.robots.remove(robot_id) {
-                self.robots.get_or_insert_with(robot_id, || entry);
-            }
-        }
-        let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
-        for robot_id in &ids {
-            self.rebuild_controllers(robot_id);
+        for (robot_id, entry) in stored {
+            self.robots.get_or_insert_with(&robot_id, || entry);
         }
         events.into_iter().map(Effect::Broadcast).collect()
     }
@@ -414,6 +409,12 @@ impl Fleet {
     /// ([`Fleet::restore`]), robots not back within the grace end their goals and pause.
     pub fn take_over(&mut self, image: &FleetImage, now_ms: u64) -> Vec<Effect> {
         let effects = self.follow(image, now_ms);
+        // Built at the restore with default limits; now with each robot's as the standby
+        // knows them (a follower drives nothing, so it needs none before).
+        let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
+        for robot_id in &ids {
+            self.rebuild_controllers(robot_id);
+        }
         self.recovery_until_ms = Some(now_ms + self.config.recovery_grace_ms);
         effects
     }

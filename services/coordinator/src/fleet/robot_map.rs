@@ -55,6 +55,11 @@ impl<V> RobotMap<V> {
         self.entries.shift_remove(robot_id)
     }
 
+    /// Every id and value, in order, taken out of the map.
+    pub(crate) fn into_entries(self) -> indexmap::map::IntoIter<RobotId, V> {
+        self.entries.into_iter()
+    }
+
     pub(crate) fn iter(&self) -> indexmap::map::Iter<'_, RobotId, V> {
         self.entries.iter()
     }
