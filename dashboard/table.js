@@ -250,7 +250,11 @@ export class RobotTable {
     this.set(row, 'avoid', avoidText(r), r.heldBack ? 'held' : '');
     this.set(row, 'contacts', String(r.contacts), r.contacts > 0 ? 'hit' : '');
     this.set(row, 'slip', st ? (st.slip_detected ? 'slip' : 'ok') : DASH, st && st.slip_detected ? 'bad' : '');
-    this.set(row, 'watchdog', st ? st.watchdog : DASH, st ? `wd-${st.watchdog}` : '');
+    // A hardware fault (a serial motor controller silent, its link down, its e-stop input)
+    // keeps the motors off whatever the watchdog says: it shows here, with its text.
+    const fault = st ? st.hardware_fault : null;
+    if (fault) this.set(row, 'watchdog', 'fault', 'bad', `hardware fault: ${fault}`);
+    else this.set(row, 'watchdog', st ? st.watchdog : DASH, st ? `wd-${st.watchdog}` : '', '');
     const es = estopText(st);
     this.set(row, 'estop', estopShort(st), es !== 'off' && es !== DASH ? 'bad' : '', es === 'fleet+robot' ? 'fleet and robot e-stops latched' : '');
     this.set(row, 'odom', fmtOdomCm(r.odomError()));

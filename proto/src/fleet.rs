@@ -181,7 +181,7 @@ pub enum FleetEvent {
     /// A robot's status changed (or its periodic status arrived).
     Status {
         /// The status.
-        status: RobotStatus,
+        status: Box<RobotStatus>,
     },
     /// A robot's presence changed.
     RobotState {

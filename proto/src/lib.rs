@@ -74,6 +74,7 @@ pub mod error;
 pub mod estop;
 pub mod fleet;
 pub mod goal;
+pub mod hardware;
 pub mod keys;
 pub mod leader;
 pub mod mission;
@@ -95,6 +96,7 @@ pub use fleet::{
     StreamSubscription, TeleopReply, TeleopRequest, valid_robot_pattern,
 };
 pub use goal::{DriveGoal, GoalState, GoalStatus};
+pub use hardware::HardwareStatus;
 pub use keys::{
     ALL_ROBOT_TOPICS_WILDCARD, COORDINATOR_LEADER_KEY, FLEET_ESTOP_KEY, KEY_PREFIX, RobotTopic,
     parse_robot_key, robot_key, robot_key_topic, robot_wildcard,

@@ -102,6 +102,15 @@ pub struct RobotStatus {
     /// (a deposed coordinator's), since the robot started.
     #[serde(default)]
     pub stale_epoch_commands: u64,
+    /// The hardware fault that keeps the motors off, at most 256 characters: a motor
+    /// controller silent for its 100 ms watchdog, a link down, an e-stop input. `None` while
+    /// the hardware is fine. The coordinator refuses goals and teleop to a robot whose latest
+    /// status names one (409 `hardware_fault`).
+    #[serde(default)]
+    pub hardware_fault: Option<String>,
+    /// The motor-controller link, for a robot on real hardware; `None` for a simulated one.
+    #[serde(default)]
+    pub hardware: Option<Box<crate::HardwareStatus>>,
 }
 
 impl RobotStatus {
@@ -117,7 +126,12 @@ impl Validate for RobotStatus {
             check_range("motor_powers", power, -max_power, max_power)?;
         }
         check_finite("slip_residual_m", self.slip_residual_m)?;
-        check_reason("last_reject_reason", self.last_reject_reason.as_deref())
+        check_reason("last_reject_reason", self.last_reject_reason.as_deref())?;
+        check_reason("hardware_fault", self.hardware_fault.as_deref())?;
+        if let Some(supply_v) = self.hardware.as_ref().and_then(|hardware| hardware.supply_v) {
+            check_finite("hardware.supply_v", supply_v)?;
+        }
+        Ok(())
     }
 }
 

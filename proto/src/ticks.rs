@@ -47,6 +47,11 @@ pub struct Ticks {
     pub d2: i32,
     /// Ticks of wheel 3 (back-right).
     pub d3: i32,
+    /// The motor controller's clock at the sample the deltas end at, µs (wrapping), for a
+    /// robot on a serial link; `dt_s` is then that controller's interval. `None` for a
+    /// simulated robot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device_time_us: Option<u32>,
 }
 
 impl Ticks {

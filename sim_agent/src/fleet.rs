@@ -47,6 +47,21 @@ pub struct SimFleetConfig {
     pub publish_ticks: bool,
     /// Where the robots start.
     pub placement: Placement,
+    /// What stands between each robot's loop and its body.
+    pub link: RobotLink,
+}
+
+/// What stands between a simulated robot's loop and its body.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RobotLink {
+    /// The loop drives its body in the world directly (`SimHardware`'s slot).
+    #[default]
+    Direct,
+    /// Through the serial stack, as a real robot: an emulated motor controller
+    /// ([`crate::device::EmulatedDevice`]) moves the body in the world and speaks the link
+    /// protocol on a pseudo-terminal, and the loop drives it with `robot::SerialHardware`
+    /// (`--hardware serial-sim`). The controller publishes the ground truth.
+    EmulatedSerial,
 }
 
 /// Where a simulated fleet's robots start.
@@ -72,6 +87,7 @@ impl SimFleetConfig {
             express: false,
             publish_ticks: false,
             placement: Placement::Packed,
+            link: RobotLink::Direct,
         }
     }
 
@@ -156,6 +172,22 @@ pub enum SimFleetError {
         id_list(.0)
     )]
     IdsInUse(Vec<RobotId>),
+    /// A robot's emulated motor controller did not start.
+    #[error("robot {robot_id}'s emulated controller: {source}")]
+    Device {
+        /// Which robot.
+        robot_id: RobotId,
+        /// What failed.
+        source: crate::device::DeviceError,
+    },
+    /// A robot's serial link to its emulated controller did not come up.
+    #[error("robot {robot_id}: {source}")]
+    Serial {
+        /// Which robot.
+        robot_id: RobotId,
+        /// What failed.
+        source: robot::SerialError,
+    },
     /// Two robots of the fleet were given the same id.
     #[error("robot id `{0}` is given twice; every simulated robot needs its own id")]
     DuplicateId(RobotId),
@@ -220,8 +252,6 @@ pub async fn run(
         opened.sessions.into_iter().zip(starts).enumerate()
     {
         let sim = SimConfig { seed: config.sim.seed.wrapping_add(robot_idx as u64), ..config.sim };
-        let body = SimRobot::new(drive, sim, start)?;
-        let hardware = world.add_robot(robot_id.clone(), body, config.robot.footprint_radius_m)?;
         let service = RobotServiceConfig {
             robot: config.robot.clone(),
             start_pose: start,
@@ -231,15 +261,39 @@ pub async fn run(
             ..RobotServiceConfig::new(robot_id.clone())
         };
         let shutdown = shutdown.clone();
-        tasks.spawn(async move {
-            let result = robot::run(service, session.clone(), hardware, shutdown).await;
-            if owned && let Err(error) = session.close().await {
-                tracing::debug!(%error, "closing a robot's session");
+        match config.link {
+            RobotLink::Direct => {
+                let body = SimRobot::new(drive, sim, start)?;
+                let hardware =
+                    world.add_robot(robot_id.clone(), body, config.robot.footprint_radius_m)?;
+                tasks.spawn(run_robot(service, session, owned, hardware, shutdown));
             }
-            result
-                .map(|report| (robot_id.clone(), report))
-                .map_err(|source| SimFleetError::Service { robot_id, source })
-        });
+            RobotLink::EmulatedSerial => {
+                let device = crate::device::EmulatedDevice::start(crate::device::DeviceConfig {
+                    robot: config.robot.clone(),
+                    sim,
+                    start,
+                    session: Some(session.clone()),
+                    world: Some(world.clone()),
+                    ..crate::device::DeviceConfig::new(robot_id.clone())
+                })
+                .map_err(|source| SimFleetError::Device { robot_id: robot_id.clone(), source })?;
+                let serial = robot::SerialConfig::new(device.pty_path(), &config.robot);
+                tasks.spawn(async move {
+                    let opened =
+                        tokio::task::spawn_blocking(move || robot::SerialHardware::open(serial))
+                            .await
+                            .map_err(|error| SimFleetError::Join(error.to_string()))?;
+                    let robot_id = service.robot_id.clone();
+                    let hardware =
+                        opened.map_err(|source| SimFleetError::Serial { robot_id, source })?;
+                    let result = run_robot(service, session, owned, hardware, shutdown).await;
+                    // The loop has stopped the motors; now the controller goes.
+                    drop(device);
+                    result
+                });
+            }
+        }
     }
     // The world steps until the last robot has stopped (its motors written off).
     let world_stop = shutdown.child_token();
@@ -269,6 +323,24 @@ pub async fn run(
     }
     reports.sort_by(|a, b| a.0.cmp(&b.0));
     Ok(reports)
+}
+
+/// One robot's loop over `hardware` until `shutdown`; closes its own session after.
+async fn run_robot<H: robot::Hardware + 'static>(
+    service: RobotServiceConfig,
+    session: Session,
+    owned: bool,
+    hardware: H,
+    shutdown: CancellationToken,
+) -> Result<(RobotId, RunReport), SimFleetError> {
+    let robot_id = service.robot_id.clone();
+    let result = robot::run(service, session.clone(), hardware, shutdown).await;
+    if owned && let Err(error) = session.close().await {
+        tracing::debug!(%error, "closing a robot's session");
+    }
+    result
+        .map(|report| (robot_id.clone(), report))
+        .map_err(|source| SimFleetError::Service { robot_id, source })
 }
 
 /// Each robot's session, in the fleet's order.

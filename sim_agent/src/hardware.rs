@@ -1,7 +1,7 @@
 //! [`SimHardware`]: the simulator behind the robot service's hardware boundary
 //! (`robot::Hardware`), with the ground truth still reachable for tests and telemetry.
 
-use drive::{DriveConfig, Pose2, WheelPowers, WheelTicks};
+use drive::{DriveConfig, Pose2, WheelPowers};
 
 use crate::config::{SimConfig, SimConfigError};
 use crate::physics::SimRobot;
@@ -46,12 +46,13 @@ impl robot::Hardware for SimHardware {
         self.sim.step(dt_s);
     }
 
-    fn read_encoder_deltas(&mut self) -> WheelTicks {
-        self.sim.read_encoder_deltas()
+    fn read_encoders(&mut self) -> Result<robot::EncoderReading, robot::HardwareFault> {
+        Ok(robot::EncoderReading::ticks(self.sim.read_encoder_deltas()))
     }
 
-    fn write_motor_powers(&mut self, powers: WheelPowers) {
+    fn write_motor_powers(&mut self, powers: WheelPowers) -> Result<(), robot::HardwareFault> {
         self.sim.set_motor_powers(powers);
+        Ok(())
     }
 
     fn ground_truth(&self) -> Option<robot::GroundTruth> {
@@ -78,14 +79,14 @@ mod tests {
         let drive = DriveConfig::default();
         let mut hardware =
             SimHardware::new(drive, SimConfig::default(), Pose2::default()).expect("valid");
-        hardware.write_motor_powers([40.0; 4]);
+        hardware.write_motor_powers([40.0; 4]).expect("simulated motors");
         for _ in 0..40 {
             hardware.advance(0.025);
         }
-        let ticks = hardware.read_encoder_deltas();
+        let ticks = hardware.read_encoders().expect("simulated encoders").ticks;
         assert!(ticks.iter().all(|t| *t > 100), "{ticks:?}");
         assert!(hardware.sim().truth_pose().heading_rad > 0.1);
-        assert_eq!(hardware.read_encoder_deltas(), [0; 4], "read clears");
+        assert_eq!(hardware.read_encoders().expect("encoders").ticks, [0; 4], "read clears");
         assert!((hardware.sim().elapsed_s() - 1.0).abs() < 1e-9);
     }
 

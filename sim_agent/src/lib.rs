@@ -4,7 +4,7 @@
 //! motors and encoders behind the robot service's `robot::Hardware` boundary, with the
 //! ground truth (true pose, twist, slip) that real hardware cannot give.
 //!
-//! **Invariant:** the model (every module but [`fleet`]) is pure: no I/O, no clock, no zenoh or tokio. Time advances only
+//! **Invariant:** the model (every module but [`fleet`], [`shared`] and [`device`]) is pure: no I/O, no clock, no zenoh or tokio. Time advances only
 //! through `step(dt_s)`, split into sub-steps of about `substep_s` (1 ms), and the only
 //! randomness is encoder noise from a `ChaCha8Rng` seeded by [`SimConfig::seed`]: the same
 //! configuration and the same calls give the same run, bit for bit.
@@ -48,6 +48,8 @@
 
 pub mod calibrate;
 pub mod config;
+/// An emulated motor controller behind a pseudo-terminal (I/O: a pty, a thread, zenoh).
+pub mod device;
 pub mod encoder;
 pub mod hardware;
 pub mod offline;

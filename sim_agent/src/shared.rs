@@ -191,12 +191,13 @@ pub struct WorldHardware {
 }
 
 impl Hardware for WorldHardware {
-    fn read_encoder_deltas(&mut self) -> WheelTicks {
-        std::mem::take(&mut lock(&self.slot).ticks)
+    fn read_encoders(&mut self) -> Result<robot::EncoderReading, robot::HardwareFault> {
+        Ok(robot::EncoderReading::ticks(std::mem::take(&mut lock(&self.slot).ticks)))
     }
 
-    fn write_motor_powers(&mut self, powers: WheelPowers) {
+    fn write_motor_powers(&mut self, powers: WheelPowers) -> Result<(), robot::HardwareFault> {
         lock(&self.slot).powers = powers;
+        Ok(())
     }
 
     fn ground_truth(&self) -> Option<GroundTruth> {
@@ -231,10 +232,10 @@ mod tests {
         let mut ticks = [0_i64; 4];
         let mut contacts = Vec::new();
         for _ in 0..400 {
-            left.write_motor_powers(toward(0.4));
-            right.write_motor_powers(toward(-0.4));
+            left.write_motor_powers(toward(0.4)).expect("r0's motors");
+            right.write_motor_powers(toward(-0.4)).expect("r1's motors");
             world.step(0.005);
-            for (sum, delta) in ticks.iter_mut().zip(left.read_encoder_deltas()) {
+            for (sum, delta) in ticks.iter_mut().zip(left.read_encoders().expect("r0").ticks) {
                 *sum += i64::from(delta);
             }
             left.take_contacts(&mut contacts);
@@ -249,7 +250,7 @@ mod tests {
         // A restarted loop gets the same body, where it is now, with fresh encoders.
         let (mut again, pose) = world.attach(&id("r0")).expect("attached");
         assert_eq!(pose, truth);
-        assert_eq!(again.read_encoder_deltas(), [0; 4]);
+        assert_eq!(again.read_encoders().expect("encoders").ticks, [0; 4]);
         assert!(world.attach(&id("r9")).is_none());
     }
 }

@@ -40,6 +40,12 @@
 //! - [`virtual_fleet`]: [`VirtualFleet`](virtual_fleet::VirtualFleet), the coordinator's
 //!   fleet core, the robots' loops and the shared world stepped together in virtual time
 //!   (network-free multi-robot simulations).
+//! - [`serial`]: robots on a serial link: [`SerialLoop`](serial::SerialLoop), the loop's core
+//!   over `robot::SerialHardware` stepped by the test, [`audit_ticks`](serial::audit_ticks)
+//!   (what the host integrated against what the emulated controller sent), and
+//!   [`spawn_serial_robot`](serial::spawn_serial_robot) (the real robot service over serial).
+//! - [`serial_proxy`]: [`SerialProxy`](serial_proxy::SerialProxy), a pty pair in the middle of
+//!   a serial link that drops, corrupts, duplicates and delays bytes, and cuts the line.
 //! - [`browser`]: [`Browser`](browser::Browser), headless Chromium under chromedriver over
 //!   WebDriver, for the dashboard's real-browser test.
 //!
@@ -56,6 +62,8 @@ pub mod net;
 pub mod postgres;
 pub mod process;
 pub mod robots;
+pub mod serial;
+pub mod serial_proxy;
 pub mod virtual_fleet;
 pub mod wait;
 pub mod watch;

@@ -147,6 +147,27 @@ pub struct RobotHandle {
 }
 
 impl RobotHandle {
+    /// A robot service already spawned as `task` on its own `session` (closed when the
+    /// robot stops), once it is ready. Used for robots on other hardware than the
+    /// simulator's (e.g. [`crate::serial::spawn_serial_robot`]).
+    pub async fn ready(
+        net: &TestNet,
+        id: &str,
+        session: Session,
+        shutdown: CancellationToken,
+        task: JoinHandle<Result<RunReport, ServiceError>>,
+    ) -> anyhow::Result<RobotHandle> {
+        let mut handle = RobotHandle {
+            id: RobotId::new(id)?,
+            shutdown,
+            task: Some(task),
+            session,
+            owns_session: true,
+        };
+        handle.wait_ready(net.router()).await?;
+        Ok(handle)
+    }
+
     /// The robot's id.
     pub fn id(&self) -> &RobotId {
         &self.id

@@ -107,6 +107,7 @@ fn refusal_kind(error: &FleetError) -> &'static str {
         FleetError::UnknownRobot(_) => "unknown_robot",
         FleetError::NotOffline(_) => "not_offline",
         FleetError::Replay(_) => "replay",
+        FleetError::HardwareFault { .. } => "hardware_fault",
         FleetError::DuplicateId(_) => "duplicate_id",
         FleetError::NotStored(_) => "not_stored",
         FleetError::NotLeader(_) => "not_leader",

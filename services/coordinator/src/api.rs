@@ -754,7 +754,7 @@ async fn delete_robot(
         )),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot cannot take goals now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `target_conflict`, `target_in_wall` (the robot's footprint would cross the wall), `target_occupied` (a robot that will not move out of the way stands there), `robot_is_replay`.", body = ApiErrorBody),
+        (status = 409, description = "The robot cannot take goals now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `target_conflict`, `target_in_wall` (the robot's footprint would cross the wall), `target_occupied` (a robot that will not move out of the way stands there), `robot_is_replay`, `hardware_fault` (its motor controller is silent, disconnected or e-stopped).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid goal (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_goal(
@@ -810,7 +810,7 @@ async fn delete_goal(
     responses((status = 202, body = TeleopReply),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot cannot be driven now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `beyond_robot_limits` (faster than the robot's own published limits).", body = ApiErrorBody),
+        (status = 409, description = "The robot cannot be driven now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `hardware_fault`, `beyond_robot_limits` (faster than the robot's own published limits).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid velocity (`invalid_body`, `invalid_goal`).", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_velocity(

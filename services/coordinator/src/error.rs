@@ -52,6 +52,7 @@ impl From<FleetError> for ApiError {
             FleetError::Unavailable { .. } => (StatusCode::CONFLICT, "robot_unavailable"),
             FleetError::Estopped => (StatusCode::CONFLICT, "estopped"),
             FleetError::Replay(_) => (StatusCode::CONFLICT, "robot_is_replay"),
+            FleetError::HardwareFault { .. } => (StatusCode::CONFLICT, "hardware_fault"),
             FleetError::RobotEstopped { .. } => (StatusCode::CONFLICT, "robot_estopped"),
             FleetError::DuplicateId(_) => (StatusCode::CONFLICT, "duplicate_robot_id"),
             FleetError::InvalidGoal(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_goal"),

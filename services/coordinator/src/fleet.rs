@@ -225,6 +225,15 @@ pub enum FleetError {
     /// The robot's latest status says it is played back from a recording (`fleet play`).
     #[error("robot `{0}` is a recording played back, not a robot; it takes no commands")]
     Replay(RobotId),
+    /// The robot's latest status names a hardware fault (a silent motor controller, a link
+    /// down, an e-stop input): its motors are off until the hardware recovers.
+    #[error("robot `{robot_id}` has a hardware fault: {fault}")]
+    HardwareFault {
+        /// The robot.
+        robot_id: RobotId,
+        /// The fault, as the robot reports it.
+        fault: String,
+    },
     /// The robot's own e-stop is engaged, or the robot reports a latched e-stop.
     #[error("robot `{robot_id}` is e-stopped ({by}); release it first")]
     RobotEstopped {
@@ -579,7 +588,10 @@ impl Fleet {
         if second_in_batch {
             effects.extend(self.take_pose_batch().map(Effect::Broadcast));
         }
-        effects.extend(first_status.map(|status| Effect::Broadcast(FleetEvent::Status { status })));
+        effects.extend(
+            first_status
+                .map(|status| Effect::Broadcast(FleetEvent::Status { status: Box::new(status) })),
+        );
         self.update_presence(&pose.robot_id, now_ms, &mut effects);
         self.pending_poses.push(pose);
         effects
@@ -631,7 +643,7 @@ impl Fleet {
         if !listed {
             return Vec::new();
         }
-        vec![Effect::Broadcast(FleetEvent::Status { status })]
+        vec![Effect::Broadcast(FleetEvent::Status { status: Box::new(status) })]
     }
 
     /// A contact event arrived: counted for the robot and broadcast.
@@ -1208,7 +1220,7 @@ impl Fleet {
         if self.estop_engaged {
             return Err(FleetError::Estopped);
         }
-        refuse_replay(robot_id, entry)?;
+        refuse_by_status(robot_id, entry)?;
         let unavailable = |reason| FleetError::Unavailable { robot_id: robot_id.clone(), reason };
         if entry.state == RobotState::Offline {
             return Err(unavailable("it is offline"));
@@ -1223,10 +1235,14 @@ impl Fleet {
     }
 }
 
-/// Commands never go to a robot whose latest status says it is a recording played back.
-fn refuse_replay(robot_id: &RobotId, entry: &RobotEntry) -> Result<(), FleetError> {
+/// Commands never go to a robot whose latest status says it is a recording played back,
+/// nor to one whose status names a hardware fault.
+fn refuse_by_status(robot_id: &RobotId, entry: &RobotEntry) -> Result<(), FleetError> {
     match &entry.status {
         Some(status) if status.replay => Err(FleetError::Replay(robot_id.clone())),
+        Some(RobotStatus { hardware_fault: Some(fault), .. }) => {
+            Err(FleetError::HardwareFault { robot_id: robot_id.clone(), fault: fault.clone() })
+        }
         _ => Ok(()),
     }
 }

@@ -115,7 +115,7 @@ async fn on_fleet<T: Send + 'static>(
         )),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot cannot take a mission now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `target_in_wall` (the robot's footprint would cross the wall at a waypoint), `target_occupied` (a waypoint on a robot that will not move out of the way).", body = ApiErrorBody),
+        (status = 409, description = "The robot cannot take a mission now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `hardware_fault`, `target_in_wall` (the robot's footprint would cross the wall at a waypoint), `target_occupied` (a waypoint on a robot that will not move out of the way).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid mission (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a waypoint off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn post_mission(
@@ -197,7 +197,7 @@ pub(crate) async fn pause_mission(
     responses((status = 200, body = MissionStatus),
         (status = 400, description = "Not a valid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`), or it never had a mission (`no_mission`).", body = ApiErrorBody),
-        (status = 409, description = "The mission is not paused (`mission_state`), or the robot cannot take commands now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`.", body = ApiErrorBody)),
+        (status = 409, description = "The mission is not paused (`mission_state`), or the robot cannot take commands now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `hardware_fault` (its motor controller is silent, disconnected or e-stopped).", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn resume_mission(
     State(state): State<AppState>,
@@ -248,7 +248,7 @@ pub(crate) async fn append_waypoints(
     responses((status = 202, body = SetPose),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot's pose cannot be reset now: it moves (`robot_moving`), drives a goal, teleop or a running mission (`robot_busy`), the pose would put its footprint across the wall (`target_in_wall`) or onto another robot's (`pose_overlaps_robot`), or it cannot take commands: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`.", body = ApiErrorBody),
+        (status = 409, description = "The robot's pose cannot be reset now: it moves (`robot_moving`), drives a goal, teleop or a running mission (`robot_busy`), the pose would put its footprint across the wall (`target_in_wall`) or onto another robot's (`pose_overlaps_robot`), or it cannot take commands: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `hardware_fault` (its motor controller is silent, disconnected or e-stopped).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid pose (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a position off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn put_pose(

@@ -188,6 +188,10 @@ pub struct DemoArgs {
     /// Encoder noise of the simulated robots, ticks.
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     encoder_noise_ticks: f64,
+    /// `sim`, or `serial-sim`: every robot through an emulated motor controller on a
+    /// pseudo-terminal and the real serial stack (as a robot on real hardware).
+    #[arg(long, value_enum, default_value = "sim")]
+    hardware: crate::sim_cmd::SimLinkArg,
     /// Zenoh endpoint the embedded router listens on, for outside Zenoh clients (Python,
     /// zenohd); by default a loopback port the OS picks.
     #[arg(long, value_name = "ENDPOINT")]
@@ -285,6 +289,7 @@ fn demo_fleet(args: &DemoArgs) -> SimFleetConfig {
         field_height_m: side_m,
         publish_ticks: args.publish_ticks,
         placement: Placement::Spread,
+        link: args.hardware.into(),
         ..SimFleetConfig::new(args.robots)
     }
 }
@@ -389,6 +394,11 @@ impl Demo<'_> {
             None => return Ok(()),
         };
         say!("{banner}");
+        if args.hardware == crate::sim_cmd::SimLinkArg::SerialSim {
+            say!(
+                "hardware:  serial-sim: each robot drives an emulated motor controller on a pseudo-terminal (the xdrive link)"
+            );
+        }
         let side_m = demo_field_m(args);
         if side_m > sim_agent::fleet::VEX_FIELD_M {
             say!("field:     {side_m:.2} m square, to fit {} robots with clearance", args.robots);

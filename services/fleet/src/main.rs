@@ -20,6 +20,7 @@ macro_rules! say {
 
 mod calibrate_cmd;
 mod coordinator_cmd;
+mod device_sim_cmd;
 mod logging;
 mod net;
 mod record_cmd;
@@ -47,6 +48,9 @@ enum Command {
     Robot(sim_cmd::RobotArgs),
     /// N simulated robots in one process, each running the robot-service loop.
     Sim(sim_cmd::SimArgs),
+    /// An emulated motor controller behind a pseudo-terminal: the simulator's physics on the
+    /// far side of a serial link.
+    DeviceSim(device_sim_cmd::DeviceSimArgs),
     /// A plain zenoh router (zenohd without plugins).
     Router(router_cmd::RouterArgs),
     /// Secure deployments: certificates, passwords, per-role zenoh configs.
@@ -219,6 +223,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         // One robot, one thread: the loop shares zenoh's only runtime (see `runtime`).
         Command::Robot(args) => runtime::run_on_zenoh_runtime(sim_cmd::run_robot(args)),
         Command::Sim(args) => runtime::run_async(sim_cmd::run_sim(args)),
+        Command::DeviceSim(args) => runtime::run_async(device_sim_cmd::run(args)),
         Command::Router(args) => runtime::run_async(router_cmd::run_router(args)),
         Command::Secure(args) => secure_cmd::run(args),
         Command::Record(args) => runtime::run_async(record_cmd::run_record(args)),

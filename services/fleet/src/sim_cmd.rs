@@ -27,16 +27,9 @@ pub fn parse_robot_count(text: &str) -> Result<usize, String> {
     }
 }
 
-/// `fleet robot`: one robot service.
-#[derive(Debug, clap::Args)]
-pub struct RobotArgs {
-    /// The robot's id (its key space `fleet/v1/robots/{id}/…`).
-    #[arg(long, default_value = "r0")]
-    id: String,
-    /// Hardware behind the loop. Only the simulator ships today; a real driver implements
-    /// `robot::Hardware`.
-    #[arg(long, value_enum, default_value = "sim")]
-    hardware: HardwareArg,
+/// Where one simulated robot starts, and its seed (`fleet robot`, `fleet device-sim`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct StartArgs {
     /// Start pose X, m.
     #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
     x_m: f64,
@@ -48,7 +41,35 @@ pub struct RobotArgs {
     heading_rad: f64,
     /// Simulator seed.
     #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
-    seed: u64,
+    pub seed: u64,
+}
+
+impl StartArgs {
+    /// The start pose.
+    pub fn pose(&self) -> drive::Pose2 {
+        drive::Pose2::new(self.x_m, self.y_m, self.heading_rad)
+    }
+}
+
+/// `fleet robot`: one robot service.
+#[derive(Debug, clap::Args)]
+pub struct RobotArgs {
+    /// The robot's id (its key space `fleet/v1/robots/{id}/…`).
+    #[arg(long, default_value = "r0")]
+    id: String,
+    /// Hardware behind the loop: `sim` (the simulated agent), or `serial:PATH`, a motor
+    /// controller speaking the xdrive link (docs/serial-link.md) on a serial port, e.g.
+    /// `serial:/dev/ttyACM0`.
+    #[arg(long, default_value = "sim", value_parser = parse_hardware)]
+    hardware: HardwareArg,
+    /// (with --hardware serial:…) Baud rate, 8N1.
+    #[arg(long, default_value_t = robot::serial::DEFAULT_BAUD)]
+    baud: u32,
+    /// (with --hardware serial:…) How long to wait for the controller's hello at start, ms.
+    #[arg(long, default_value_t = 2000)]
+    handshake_timeout_ms: u64,
+    #[command(flatten)]
+    start: StartArgs,
     /// Publish each loop's raw encoder deltas on `…/ticks` (for `fleet record` and
     /// `fleet replay --mcap`).
     #[arg(long)]
@@ -59,10 +80,44 @@ pub struct RobotArgs {
     session: SessionArgs,
 }
 
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+#[derive(Debug, Clone, PartialEq)]
 enum HardwareArg {
     /// The simulated agent (motors, traction-limited slip, quantized encoders).
     Sim,
+    /// A motor controller on a serial port.
+    Serial(std::path::PathBuf),
+}
+
+/// `--hardware`: `sim` or `serial:PATH`.
+fn parse_hardware(text: &str) -> Result<HardwareArg, String> {
+    match text.split_once(':') {
+        None if text == "sim" => Ok(HardwareArg::Sim),
+        Some(("serial", path)) if !path.is_empty() => Ok(HardwareArg::Serial(path.into())),
+        Some(("serial", _)) => Err("serial needs the port: `serial:/dev/ttyACM0`".into()),
+        _ => Err(format!("`{text}`: use `sim` or `serial:PATH` (e.g. `serial:/dev/ttyACM0`)")),
+    }
+}
+
+/// `--hardware` of `fleet sim` and `fleet demo`: what stands between each simulated robot's
+/// loop and its body.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum SimLinkArg {
+    /// The loop drives its simulated body directly.
+    #[default]
+    Sim,
+    /// Through the serial stack, as a real robot: each robot's emulated motor controller
+    /// sits behind a pseudo-terminal (as `fleet device-sim`), and its loop speaks the xdrive
+    /// link to it (as `fleet robot --hardware serial:PATH`).
+    SerialSim,
+}
+
+impl From<SimLinkArg> for sim_agent::fleet::RobotLink {
+    fn from(arg: SimLinkArg) -> Self {
+        match arg {
+            SimLinkArg::Sim => sim_agent::fleet::RobotLink::Direct,
+            SimLinkArg::SerialSim => sim_agent::fleet::RobotLink::EmulatedSerial,
+        }
+    }
 }
 
 /// `fleet sim`: N simulated robots in one process.
@@ -96,6 +151,10 @@ pub struct SimArgs {
     /// Every robot publishes its raw encoder deltas on `…/ticks` (for `fleet record`).
     #[arg(long)]
     publish_ticks: bool,
+    /// `sim`, or `serial-sim`: every robot through an emulated motor controller on a
+    /// pseudo-terminal and the real serial stack.
+    #[arg(long, value_enum, default_value = "sim")]
+    hardware: SimLinkArg,
     #[command(flatten)]
     drive: DriveArgs,
     #[command(flatten)]
@@ -117,12 +176,39 @@ fn sim_hardware(
 }
 
 pub async fn run_robot(args: RobotArgs) -> anyhow::Result<()> {
-    let HardwareArg::Sim = args.hardware;
     let robot_id = RobotId::new(args.id.clone()).context("--id")?;
     let robot_config = args.drive.robot_config()?;
-    let start = drive::Pose2::new(args.x_m, args.y_m, args.heading_rad);
-    let sim = sim_agent::SimConfig { seed: args.seed, ..Default::default() };
-    let hardware = sim_hardware(&robot_config, sim, start)?;
+    let start = args.start.pose();
+    match &args.hardware {
+        HardwareArg::Sim => {
+            let sim = sim_agent::SimConfig { seed: args.start.seed, ..Default::default() };
+            let hardware = sim_hardware(&robot_config, sim, start)?;
+            run_robot_on(args, robot_id, robot_config, hardware).await
+        }
+        HardwareArg::Serial(path) => {
+            robot::drive_config(&robot_config).context("invalid robot configuration")?;
+            let serial = robot::SerialConfig {
+                baud: args.baud,
+                handshake_timeout: std::time::Duration::from_millis(args.handshake_timeout_ms),
+                ..robot::SerialConfig::new(path, &robot_config)
+            };
+            // The port is opened and the handshake waited for on a blocking thread; from
+            // then on the link's own threads do its I/O.
+            let hardware = tokio::task::spawn_blocking(move || robot::SerialHardware::open(serial))
+                .await
+                .context("the serial start-up task panicked")??;
+            run_robot_on(args, robot_id, robot_config, hardware).await
+        }
+    }
+}
+
+async fn run_robot_on<H: robot::Hardware + 'static>(
+    args: RobotArgs,
+    robot_id: RobotId,
+    robot_config: proto::RobotConfig,
+    hardware: H,
+) -> anyhow::Result<()> {
+    let start = args.start.pose();
     let options = args.session.options(default_client())?;
     args.session.check_credentials(&options, &[secure::Role::Robot(robot_id.clone())])?;
     // Signals are honoured from here on, while the session opens (or waits for its router).
@@ -172,6 +258,7 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
         express: args.express,
         publish_ticks: args.publish_ticks,
         placement: sim_agent::fleet::Placement::Packed,
+        link: args.hardware.into(),
     };
     anyhow::ensure!(
         config.robot_ids.len() <= MAX_ROBOTS,

@@ -203,6 +203,7 @@ mod tests {
             d1: d[1],
             d2: d[2],
             d3: d[3],
+            device_time_us: None,
         }
     }
 

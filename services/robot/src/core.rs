@@ -22,7 +22,9 @@
 //! - a command (goal, pose reset, e-stop release) carrying a coordinator epoch older than the
 //!   newest the robot has seen, from a command or a [`proto::LeaderNotice`], is refused: a
 //!   deposed coordinator never drives the robot ([`proto::leader`]). Engaging an e-stop is
-//!   never refused.
+//!   never refused;
+//! - a hardware fault (a serial controller silent for 100 ms, a link down, an e-stop input)
+//!   stops the motors at once, drops the goal, and refuses goals until a read succeeds.
 
 use std::collections::BTreeMap;
 
@@ -31,6 +33,8 @@ use drive::{
     Twist, VelocityFrame, WheelPowers, WheelTicks,
 };
 use proto::{EstopState, Frame, ProtoError, VelocityGoal, WatchdogState};
+
+use crate::hardware::{EncoderReading, HardwareFault};
 
 pub mod senders;
 
@@ -108,6 +112,10 @@ pub enum GoalRejection {
     /// An e-stop is latched; goals are dropped until it is released.
     #[error("e-stop engaged")]
     Estopped,
+    /// The hardware reports a fault (a silent or disconnected motor controller): goals are
+    /// dropped until it recovers.
+    #[error("hardware fault: {0}")]
+    HardwareFault(String),
     /// Sent by a coordinator whose epoch is older than the newest seen (a deposed leader).
     #[error("stale coordinator epoch {epoch} (newest seen {newest})")]
     StaleEpoch {
@@ -127,6 +135,7 @@ impl GoalRejection {
             GoalRejection::Expired { .. } => "expired",
             GoalRejection::Estopped => "estopped",
             GoalRejection::StaleEpoch { .. } => "stale_epoch",
+            GoalRejection::HardwareFault(_) => "hardware_fault",
         }
     }
 }
@@ -145,6 +154,11 @@ struct LiveGoal {
 pub struct TickOutput {
     /// The encoder deltas this tick consumed.
     pub ticks: WheelTicks,
+    /// The interval the odometry integrated them over, s: the hardware's own clock where
+    /// it stamps its samples, else the loop's period.
+    pub sample_dt_s: f64,
+    /// The hardware's clock at the sample, µs, where it has one.
+    pub device_time_us: Option<u32>,
     /// Powers to write to the motors.
     pub powers: WheelPowers,
     /// The odometry step (pose, velocities, slip).
@@ -193,6 +207,8 @@ pub struct RobotCore {
     last_reject_reason: Option<String>,
     status_dirty: bool,
     last_slip_detected: bool,
+    /// The hardware's fault, while it lasts.
+    hardware_fault: Option<HardwareFault>,
 }
 
 impl RobotCore {
@@ -223,6 +239,7 @@ impl RobotCore {
             last_reject_reason: None,
             status_dirty: true,
             last_slip_detected: false,
+            hardware_fault: None,
         }
     }
 
@@ -363,10 +380,40 @@ impl RobotCore {
         }
     }
 
-    /// One loop at loop time `now_s`, `dt_s` after the previous one.
+    /// One loop at loop time `now_s`, `dt_s` after the previous one, with ticks counted over
+    /// that same period (simulated hardware).
     pub fn tick(&mut self, ticks: WheelTicks, now_s: f64, dt_s: f64) -> TickOutput {
-        let odometry = self.odometry.update(ticks, dt_s);
+        self.tick_reading(Ok(EncoderReading::ticks(ticks)), now_s, dt_s)
+    }
+
+    /// One loop with what the hardware read: the odometry integrates the ticks over the
+    /// hardware's own sample interval where it has one. A fault stops the motors at once
+    /// (bypassing the slew limiter), drops the goal and refuses goals until a read succeeds.
+    pub fn tick_reading(
+        &mut self,
+        reading: Result<EncoderReading, HardwareFault>,
+        now_s: f64,
+        dt_s: f64,
+    ) -> TickOutput {
+        let reading = match reading {
+            Ok(reading) => {
+                if self.hardware_fault.take().is_some() {
+                    self.status_dirty = true;
+                }
+                reading
+            }
+            Err(fault) => {
+                self.note_fault(fault);
+                EncoderReading::default()
+            }
+        };
+        let sample_dt_s = reading.sample_dt_s.filter(|dt| dt.is_finite() && *dt > 0.0);
+        let sample_dt_s = sample_dt_s.unwrap_or(dt_s);
+        let odometry = self.odometry.update(reading.ticks, sample_dt_s);
         self.counters.loops += 1;
+        if self.hardware_fault.is_some() {
+            self.goal = None;
+        }
         let live_goal = self.goal.filter(|goal| now_s < goal.expires_s);
         if live_goal.is_none() {
             self.goal = None;
@@ -389,7 +436,30 @@ impl RobotCore {
         self.watchdog = watchdog;
         self.last_slip_detected = odometry.slip_detected;
         let status_changed = std::mem::take(&mut self.status_dirty);
-        TickOutput { ticks, powers, odometry, watchdog, status_changed }
+        TickOutput {
+            ticks: reading.ticks,
+            sample_dt_s,
+            device_time_us: reading.device_time_us,
+            powers,
+            odometry,
+            watchdog,
+            status_changed,
+        }
+    }
+
+    /// The hardware reports `fault`: goals are dropped and refused, and the motors held at
+    /// zero, until a read succeeds again.
+    pub fn note_fault(&mut self, fault: HardwareFault) {
+        if self.hardware_fault.as_ref() != Some(&fault) {
+            self.status_dirty = true;
+            self.hardware_fault = Some(fault);
+        }
+        self.goal = None;
+    }
+
+    /// The hardware's fault, while it lasts.
+    pub fn hardware_fault(&self) -> Option<&HardwareFault> {
+        self.hardware_fault.as_ref()
     }
 
     /// Stops the motors at once, bypassing the slew limiter, and drops the goal, as the
@@ -441,6 +511,9 @@ impl RobotCore {
         self.fence(goal.epoch)?;
         if self.estop.engaged() {
             return Err(GoalRejection::Estopped);
+        }
+        if let Some(fault) = &self.hardware_fault {
+            return Err(GoalRejection::HardwareFault(fault.message.clone()));
         }
         if let Some(last) = self.senders.last_seq(&goal.sender)
             && goal.seq <= last

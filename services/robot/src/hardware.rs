@@ -1,24 +1,28 @@
 //! The hardware boundary: what the robot loop needs from motors and encoders.
 //!
-//! Real hardware (a VEX Cortex bridge, a motor controller over serial) plugs in here; the
-//! simulator (`sim_agent::SimHardware`) is the implementation shipped now.
+//! Two implementations ship: the simulator (`sim_agent::SimHardware`) and a motor controller
+//! over a serial link ([`crate::serial::SerialHardware`], the `xdrive-link` protocol).
 
 use drive::{Pose2, Twist, WheelPowers, WheelTicks};
 use proto::RobotId;
 
 /// Motors and encoders of one X-drive, wheel order as in ARCHITECTURE.md ("Conventions" →
 /// "Wheels").
+///
+/// Every method returns promptly: real hardware does its I/O on threads of its own (see
+/// [`crate::serial`]) and only hands over what it has.
 pub trait Hardware: Send {
     /// Moves simulated physics forward by `dt_s` of loop time. Real hardware, where time
     /// passes by itself, ignores it (the default). Called once per tick, before
-    /// [`Hardware::read_encoder_deltas`].
+    /// [`Hardware::read_encoders`].
     fn advance(&mut self, dt_s: f64) {
         let _ = dt_s;
     }
 
     /// Encoder ticks counted by each wheel since the previous call (the seed's "read and
-    /// clear"), positive along the wheel's drive direction `e_i`.
-    fn read_encoder_deltas(&mut self) -> WheelTicks;
+    /// clear"), positive along the wheel's drive direction `e_i`, or the fault that keeps the
+    /// hardware from telling (the loop then stops the motors and drops its goal).
+    fn read_encoders(&mut self) -> Result<EncoderReading, HardwareFault>;
 
     /// The true pose and velocity, where something knows them (the simulator, a motion-capture
     /// system). The loop publishes it on `…/truth`. Real hardware returns `None` (the default).
@@ -26,8 +30,9 @@ pub trait Hardware: Send {
         None
     }
 
-    /// Applies motor powers in `−max_power ..= max_power` (positive drives along `e_i`).
-    fn write_motor_powers(&mut self, powers: WheelPowers);
+    /// Applies motor powers in `−max_power ..= max_power` (positive drives along `e_i`), or
+    /// says why it could not.
+    fn write_motor_powers(&mut self, powers: WheelPowers) -> Result<(), HardwareFault>;
 
     /// Appends the contacts that began since the previous call to `out` (read and clear).
     /// The simulator's shared world reports footprint collisions; a robot with bumpers could
@@ -35,6 +40,76 @@ pub trait Hardware: Send {
     /// written; `out` is reused, so the call need not allocate.
     fn take_contacts(&mut self, out: &mut Vec<Contact>) {
         let _ = out;
+    }
+
+    /// The link to the hardware, for the robot's status (`None`: nothing to report, as for
+    /// the simulator).
+    fn link_status(&self) -> Option<proto::HardwareStatus> {
+        None
+    }
+}
+
+/// What the encoders counted since the previous read.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EncoderReading {
+    /// Ticks per wheel.
+    pub ticks: WheelTicks,
+    /// The interval the ticks cover by the hardware's own clock, s, where it has one (a
+    /// motor controller stamps its samples); `None` to use the loop's measured period.
+    pub sample_dt_s: Option<f64>,
+    /// The hardware's clock at the newer sample, µs (wrapping), where it has one.
+    pub device_time_us: Option<u32>,
+}
+
+impl EncoderReading {
+    /// Ticks over the loop's own period (simulated hardware).
+    pub fn ticks(ticks: WheelTicks) -> Self {
+        Self { ticks, sample_dt_s: None, device_time_us: None }
+    }
+}
+
+/// Why the hardware cannot read its encoders or drive its motors now.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{message}")]
+pub struct HardwareFault {
+    /// What kind of fault.
+    pub kind: FaultKind,
+    /// What happened, for people: names the device and what to check.
+    pub message: String,
+}
+
+impl HardwareFault {
+    /// A fault of `kind` described by `message`.
+    pub fn new(kind: FaultKind, message: impl Into<String>) -> Self {
+        Self { kind, message: message.into() }
+    }
+}
+
+/// The kinds of [`HardwareFault`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultKind {
+    /// The motor controller has sent nothing valid for its watchdog period.
+    Silent,
+    /// The link itself is gone (the port vanished or failed); the driver reopens it.
+    Disconnected,
+    /// Connected but not (yet again) through the handshake.
+    Handshake,
+    /// The controller's e-stop input is active.
+    EstopInput,
+    /// The controller reports a fault code.
+    Device,
+}
+
+impl FaultKind {
+    /// Short tag for logs, status and counters.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FaultKind::Silent => "device_silent",
+            FaultKind::Disconnected => "link_down",
+            FaultKind::Handshake => "handshake",
+            FaultKind::EstopInput => "estop_input",
+            FaultKind::Device => "device_fault",
+        }
     }
 }
 
@@ -80,13 +155,15 @@ impl<H: Hardware> std::ops::DerefMut for MotorsOffOnDrop<H> {
 
 impl<H: Hardware> Drop for MotorsOffOnDrop<H> {
     fn drop(&mut self) {
-        self.0.write_motor_powers([0.0; 4]);
+        // Hardware that cannot take the write has already stopped its motors (a serial
+        // controller's own watchdog does within 100 ms).
+        let _ = self.0.write_motor_powers([0.0; 4]);
     }
 }
 
-/// One loop against `hardware`: advance it by `dt_s`, read the encoder deltas, run
-/// [`RobotCore::tick`](crate::RobotCore::tick) at loop time `now_s`, write the powers.
-/// The zenoh service and the network-free simulations both step through here.
+/// One loop against `hardware`: advance it by `dt_s`, read the encoders, run
+/// [`RobotCore::tick_reading`](crate::RobotCore::tick_reading) at loop time `now_s`, write the
+/// powers. The zenoh service and the network-free simulations both step through here.
 pub fn tick_with<H: Hardware + ?Sized>(
     core: &mut crate::RobotCore,
     hardware: &mut H,
@@ -94,8 +171,10 @@ pub fn tick_with<H: Hardware + ?Sized>(
     dt_s: f64,
 ) -> crate::TickOutput {
     hardware.advance(dt_s);
-    let ticks = hardware.read_encoder_deltas();
-    let out = core.tick(ticks, now_s, dt_s);
-    hardware.write_motor_powers(out.powers);
+    let reading = hardware.read_encoders();
+    let out = core.tick_reading(reading, now_s, dt_s);
+    if let Err(fault) = hardware.write_motor_powers(out.powers) {
+        core.note_fault(fault);
+    }
     out
 }

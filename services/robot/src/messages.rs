@@ -5,7 +5,7 @@
 use drive::{OdometryStep, Pose2, Twist};
 use proto::{ContactEvent, ContactWith, Pose, RobotConfig, RobotId, RobotStatus, Ticks};
 
-use crate::core::{CoreConfig, RobotCore};
+use crate::core::{CoreConfig, RobotCore, TickOutput};
 use crate::hardware::{Contact, GroundTruth};
 
 /// The robot's odometry estimate of one loop as a `Pose` message.
@@ -53,10 +53,21 @@ fn pose_message(
 }
 
 /// One loop's encoder deltas as a `Ticks` message: `seq` is the loop number (the same as
-/// the loop's pose), `dt_s` the loop time the odometry used.
-pub fn ticks_message(id: &RobotId, seq: u64, stamp_ms: u64, ticks: [i32; 4], dt_s: f64) -> Ticks {
-    let [d0, d1, d2, d3] = ticks;
-    Ticks { robot_id: id.clone(), seq, stamp_ms, dt_s, d0, d1, d2, d3 }
+/// the loop's pose), `dt_s` the interval the odometry integrated them over (the motor
+/// controller's, stamped `device_time_us`, on a serial link).
+pub fn ticks_message(id: &RobotId, seq: u64, stamp_ms: u64, out: &TickOutput) -> Ticks {
+    let [d0, d1, d2, d3] = out.ticks;
+    Ticks {
+        robot_id: id.clone(),
+        seq,
+        stamp_ms,
+        dt_s: out.sample_dt_s,
+        d0,
+        d1,
+        d2,
+        d3,
+        device_time_us: out.device_time_us,
+    }
 }
 
 /// The robot's status after its last tick. `contacts` is the count of contacts taken from
@@ -85,13 +96,20 @@ pub fn status_message(
         applied_goals: counters.applied_goals,
         loops: counters.loops,
         contacts,
-        last_reject_reason: core.last_reject_reason().map(str::to_owned),
+        last_reject_reason: core.last_reject_reason().map(truncate_reason),
         config: config.clone(),
         replay: false,
         incarnation: 0,
         coordinator_epoch: core.newest_epoch(),
         stale_epoch_commands: counters.stale_epoch_commands,
+        hardware_fault: core.hardware_fault().map(|fault| truncate_reason(&fault.message)),
+        hardware: None,
     }
+}
+
+/// `text` cut to [`proto::MAX_REASON_CHARS`] characters, as a status's reasons must be.
+fn truncate_reason(text: &str) -> String {
+    text.chars().take(proto::MAX_REASON_CHARS).collect()
 }
 
 /// One contact the hardware reported, as the robot's `contacts` event number `seq`;

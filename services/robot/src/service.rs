@@ -358,7 +358,7 @@ pub async fn run<H: Hardware>(
         };
         // The deltas and the loop time exactly as the odometry used them.
         let ticks = match ticks_pub {
-            Some(_) => Some(proto::encode(&ticks_message(id, seq, stamp_ms, out.ticks, dt_s))?),
+            Some(_) => Some(proto::encode(&ticks_message(id, seq, stamp_ms, &out))?),
             None => None,
         };
         let status_due = last_status.is_none_or(|at| now.duration_since(at) >= status_period);
@@ -366,7 +366,8 @@ pub async fn run<H: Hardware>(
             last_status = Some(now);
             last_status_contacts = contacts_total;
             let status = status_message(id, seq, stamp_ms, &core, &robot_config, contacts_total);
-            Some(proto::encode(&RobotStatus { incarnation, ..status })?)
+            let hardware = hardware.link_status().map(Box::new);
+            Some(proto::encode(&RobotStatus { incarnation, hardware, ..status })?)
         } else {
             None
         };
@@ -387,12 +388,14 @@ pub async fn run<H: Hardware>(
     if stopped_by.is_none() {
         // A graceful stop: the motors go to zero and one last status says so, before the
         // liveliness token goes (the entities drop when this function returns).
-        hardware.write_motor_powers(core.stop());
+        // A controller that cannot take it stops by its own watchdog.
+        let _ = hardware.write_motor_powers(core.stop());
         let stamp_ms = wall_clock_ms().saturating_add_signed(config.wall_clock_offset_ms);
         let seq = core.counters().loops;
         let status = status_message(id, seq, stamp_ms, &core, &robot_config, contacts_total);
+        let hardware = hardware.link_status().map(Box::new);
         if let Err(error) =
-            status_pub.put(proto::encode(&RobotStatus { incarnation, ..status })?).await
+            status_pub.put(proto::encode(&RobotStatus { incarnation, hardware, ..status })?).await
         {
             tracing::debug!(%error, "final status publish failed");
         }
@@ -535,13 +538,13 @@ mod tests {
     use std::sync::{Arc, Mutex};
     use std::time::Duration;
 
-    use drive::{WheelPowers, WheelTicks};
+    use drive::WheelPowers;
     use proto::{Frame, RobotId, RobotTopic, VelocityGoal, robot_key};
     use tokio_util::sync::CancellationToken;
     use zenoh::bytes::Encoding;
 
     use super::{RobotServiceConfig, late_ticks, run, wall_clock_ms};
-    use crate::hardware::Hardware;
+    use crate::hardware::{EncoderReading, Hardware, HardwareFault};
 
     /// Hardware that records every write and, if asked, panics at the first read after
     /// it has been driven.
@@ -565,12 +568,13 @@ mod tests {
     }
 
     impl Hardware for Recorder {
-        fn read_encoder_deltas(&mut self) -> WheelTicks {
+        fn read_encoders(&mut self) -> Result<EncoderReading, HardwareFault> {
             assert!(!(self.panic_once_driven && self.driven()), "encoder bus fault (test)");
-            [0; 4]
+            Ok(EncoderReading::ticks([0; 4]))
         }
-        fn write_motor_powers(&mut self, powers: WheelPowers) {
+        fn write_motor_powers(&mut self, powers: WheelPowers) -> Result<(), HardwareFault> {
             self.writes.lock().expect("writes").push(powers);
+            Ok(())
         }
     }
 

@@ -135,7 +135,32 @@ mod tests {
             coordinator_epoch: 0,
             stale_epoch_commands: 0,
             replay: false,
+            hardware_fault: None,
+            hardware: None,
         }
+    }
+
+    #[test]
+    fn a_hardware_fault_refuses_goals_and_teleop_naming_it_until_it_clears() {
+        let mut fleet = fleet_with_r0();
+        let fault = "the motor controller on /dev/ttyACM0 has sent nothing valid for 100 ms";
+        let faulted = RobotStatus {
+            hardware_fault: Some(fault.into()),
+            ..status("r0", EstopState::default())
+        };
+        fleet.on_status(faulted, 10);
+        let refused = fleet.set_goal(&id("r0"), goal(), 20).expect_err("refused");
+        assert!(
+            matches!(&refused, FleetError::HardwareFault { robot_id, fault: f } if *robot_id == id("r0") && f == fault),
+            "{refused:?}"
+        );
+        assert!(refused.to_string().contains("r0") && refused.to_string().contains(fault));
+        assert!(matches!(
+            fleet.teleop(&id("r0"), teleop(), 20),
+            Err(FleetError::HardwareFault { .. })
+        ));
+        fleet.on_status(status("r0", EstopState::default()), 30);
+        fleet.set_goal(&id("r0"), goal(), 40).expect("the fault cleared");
     }
 
     /// A fleet with robot `r0` online at (1, 1).

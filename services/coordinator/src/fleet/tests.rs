@@ -330,6 +330,8 @@ fn status_and_truth_are_kept_for_the_view() {
         incarnation: 0,
         coordinator_epoch: 0,
         stale_epoch_commands: 0,
+        hardware_fault: None,
+        hardware: None,
     };
     fleet.on_status(status, 5);
     let view = fleet.robot(&id("r1")).expect("listed");

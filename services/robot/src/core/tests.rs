@@ -292,3 +292,63 @@ fn a_deposed_coordinators_commands_are_refused_and_counted() {
     core.note_leader_epoch(2);
     assert_eq!(core.newest_epoch(), 4);
 }
+
+#[test]
+fn a_hardware_fault_stops_at_once_drops_and_refuses_goals_until_it_clears() {
+    use crate::hardware::{EncoderReading, FaultKind, HardwareFault};
+    let mut core = core();
+    let mut now_s = 0.0;
+    let mut seq = 0;
+    let mut drive = |core: &mut RobotCore, now_s: f64| {
+        seq += 1;
+        core.offer_goal(&goal(seq, 0.3), now_s)
+    };
+    for _ in 0..10 {
+        drive(&mut core, now_s).expect("accepted");
+        now_s += DT_S;
+        core.tick([0; 4], now_s, DT_S);
+    }
+    assert!(!is_zero(core.powers()), "driving before the fault");
+    let fault = HardwareFault::new(FaultKind::Silent, "controller silent for 100 ms");
+    let out = core.tick_reading(Err(fault.clone()), now_s + DT_S, DT_S);
+    assert!(is_zero(out.powers), "zero at once, not ramped down: {:?}", out.powers);
+    assert!(out.status_changed);
+    assert_eq!(core.hardware_fault(), Some(&fault));
+    let refused = drive(&mut core, now_s + DT_S).expect_err("refused while faulted");
+    assert_eq!(refused.kind(), "hardware_fault");
+    assert!(refused.to_string().contains("controller silent"), "{refused}");
+    // Still faulted: still zero, and (once the rejection's status went out) no new status
+    // for the same fault.
+    core.tick_reading(Err(fault.clone()), now_s + 2.0 * DT_S, DT_S);
+    let out = core.tick_reading(Err(fault), now_s + 2.0 * DT_S, DT_S);
+    assert!(is_zero(out.powers) && !out.status_changed);
+    // Recovered: the fault clears (a status says so), the old goal is gone, new ones drive.
+    let out = core.tick_reading(Ok(EncoderReading::ticks([0; 4])), now_s + 3.0 * DT_S, DT_S);
+    assert!(out.status_changed && core.hardware_fault().is_none());
+    assert!(is_zero(out.powers), "the goal from before the fault is not resumed");
+    drive(&mut core, now_s + 3.0 * DT_S).expect("accepted again");
+    let out = core.tick([0; 4], now_s + 4.0 * DT_S, DT_S);
+    assert!(!is_zero(out.powers));
+}
+
+#[test]
+fn the_odometry_integrates_over_the_hardwares_own_sample_interval() {
+    use crate::hardware::EncoderReading;
+    let ticks = [100, -100, -100, 100];
+    let mut by_loop = core();
+    let mut by_device = core();
+    let loop_step = by_loop.tick(ticks, 0.025, 0.025);
+    let reading =
+        EncoderReading { ticks, sample_dt_s: Some(0.050), device_time_us: Some(1_234_567) };
+    let device_step = by_device.tick_reading(Ok(reading), 0.025, 0.025);
+    // The same distance; the velocity over the controller's 50 ms, not the loop's 25 ms.
+    assert_eq!(loop_step.odometry.pose, device_step.odometry.pose);
+    let v = |out: &TickOutput| {
+        out.odometry.velocity_robot.vx_m_per_s.hypot(out.odometry.velocity_robot.vy_m_per_s)
+    };
+    assert!((v(&loop_step) - 2.0 * v(&device_step)).abs() < 1e-9);
+    assert_eq!((device_step.sample_dt_s, device_step.device_time_us), (0.050, Some(1_234_567)));
+    // A stamp that is not a usable interval falls back to the loop's period.
+    let bad = EncoderReading { ticks, sample_dt_s: Some(f64::NAN), device_time_us: None };
+    assert_eq!(by_device.tick_reading(Ok(bad), 0.05, 0.025).sample_dt_s, 0.025);
+}
