@@ -81,6 +81,11 @@ fn no_tick_is_lost_through_a_line_that_drops_corrupts_duplicates_delays_and_is_c
         .run_until(Duration::from_secs(3), Some(DRIVE), |core| core.hardware_fault().is_none())
         .expect("back online");
     assert!(back < Duration::from_secs(1), "back after {back:?}");
+    println!(
+        "cut: a fault after {:?}, the device stopped after {:?}; mended: back after {back:?}",
+        faulted_at - cut_at,
+        stopped - cut_at
+    );
     robot.run(80, Some(DRIVE));
     robot.run(40, None);
     // A line this bad trips the device's watchdog now and then (four powers frames in a row
@@ -391,6 +396,11 @@ async fn goals_drive_a_serial_robot_as_accurately_as_a_simulated_one_and_a_silen
             error_m < 0.01 && error_rad < 1f64.to_radians(),
             "odometry {estimate:?} vs truth {truth:?}"
         );
+        println!(
+            "goal ({x_m}, {y_m}): odometry vs truth {:.1} mm, {:.2}°",
+            error_m * 1e3,
+            error_rad.to_degrees()
+        );
         let reached_m = (truth.x_m - x_m).hypot(truth.y_m - y_m);
         assert!(reached_m < 0.05 + 0.01, "truth {truth:?} vs goal ({x_m}, {y_m})");
     }
@@ -496,6 +506,7 @@ async fn sigkill_of_fleet_robot_stops_the_controllers_motors_within_its_watchdog
     // Its watchdog: 100 ms after the last frame, which came at most one 25 ms frame before
     // the kill.
     assert!(after <= Duration::from_millis(100 + 25), "stopped {after:?} after the kill");
+    println!("SIGKILL of fleet robot: the controller's motors at zero {after:?} after it");
     let last_frame = last_frame.expect("frames");
     assert!(stopped - last_frame >= Duration::from_millis(100), "not before its watchdog");
     goals.stop().await.expect("goals");
