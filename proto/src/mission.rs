@@ -216,7 +216,7 @@ pub enum MissionState {
     Accepted,
     /// Driving toward waypoint `current_waypoint`.
     Active,
-    /// Holding still (see `reason`: `requested`, `estop`, `robot_offline`).
+    /// Holding still (see `reason`: `requested`, `estop`, `robot_offline`, `hardware_fault`).
     Paused,
     /// Every round done.
     Succeeded,

@@ -50,7 +50,7 @@ pub use firmware::{Body, DEFAULT_SUPPLY_MV, SimFirmware};
 pub use log::{DeviceLog, LOG_CAPACITY, LineState, LoggedSample, PowerChange};
 
 /// The line speed of a device unless told otherwise, bits per second.
-pub const DEFAULT_BAUD: u32 = 115_200;
+pub const DEFAULT_BAUD: u32 = xdrive_link::DEFAULT_BAUD;
 
 /// The firmware name in an emulated device's hello.
 pub const FIRMWARE_NAME: &str = "fleet device-sim";
@@ -81,7 +81,7 @@ pub const TRUTH_PERIOD: Duration = Duration::from_millis(25);
 pub fn device_info(robot: &RobotConfig) -> DeviceInfo {
     DeviceInfo {
         firmware_name: Name::new(FIRMWARE_NAME),
-        counts_per_rev: robot.ticks_per_rev.round() as u32,
+        counts_per_rev: robot::serial::counts_per_rev(robot),
         power_max: POWER_MAX,
         sample_period_us: SAMPLE_PERIOD_US,
         capabilities: capability::SUPPLY_VOLTAGE | capability::ESTOP_INPUT,

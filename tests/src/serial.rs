@@ -115,19 +115,7 @@ impl SerialLoop {
 
     /// The link's state as the robot's status would report it.
     pub fn link(&self) -> proto::HardwareStatus {
-        self.hardware.link_status().unwrap_or_else(|| proto::HardwareStatus {
-            kind: "none".into(),
-            port: String::new(),
-            firmware: None,
-            connected: false,
-            estop_input: false,
-            fault_code: 0,
-            supply_v: None,
-            device_watchdog_trips: 0,
-            frames_received: 0,
-            frames_corrupt: 0,
-            reconnects: 0,
-        })
+        self.hardware.link_status().unwrap_or_default()
     }
 }
 

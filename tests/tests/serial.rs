@@ -210,6 +210,25 @@ fn the_controllers_estop_input_and_fault_codes_hold_the_motors_and_fault_the_hos
         assert_ne!(device.log(|log| log.powers()), [0; 4], "driving again");
     }
     assert_eq!(robot.link().supply_v, Some(sim_agent::device::DEFAULT_SUPPLY_MV as f64 / 1000.0));
+    // Held for a second: the host keeps the controller's watchdog fed (zero powers), so the
+    // link neither trips nor reconnects.
+    device.set_inputs(xdrive_link::Inputs { estop: true, ..Default::default() });
+    robot.run(40, Some(DRIVE));
+    let link = robot.link();
+    assert_eq!(link.fault_kind.as_deref(), Some("estop_input"), "{link:?}");
+    assert!(link.connected && link.estop_input, "{link:?}");
+    assert_eq!((link.reconnects, link.device_watchdog_trips), (0, 0), "{link:?}");
+    assert!(link.capabilities.contains(&"estop_input".to_owned()), "{link:?}");
+    drop(robot);
+
+    // A robot started with its controller's e-stop pressed starts held, not refused.
+    let device = emulated_device("r1", start).expect("device");
+    device.set_inputs(xdrive_link::Inputs { estop: true, ..Default::default() });
+    let mut robot =
+        SerialLoop::new(open_serial(device.pty_path()).expect("starts held"), start).expect("loop");
+    robot.run(10, Some(DRIVE));
+    assert_eq!(robot.core.hardware_fault().map(|f| f.kind), Some(FaultKind::EstopInput));
+    assert_eq!(device.log(|log| log.powers()), [0; 4]);
 }
 
 #[test]

@@ -45,8 +45,8 @@ mod robot_map;
 use robot_map::RobotMap;
 
 pub use missions::{
-    MAX_KEPT_ENDED_MISSIONS, MissionError, PAUSE_ESTOP, PAUSE_OFFLINE, PAUSE_REQUESTED,
-    POSE_RESET_MAX_OMEGA_RAD_PER_S, POSE_RESET_MAX_SPEED_M_PER_S,
+    MAX_KEPT_ENDED_MISSIONS, MissionError, PAUSE_ESTOP, PAUSE_HARDWARE, PAUSE_OFFLINE,
+    PAUSE_REQUESTED, POSE_RESET_MAX_OMEGA_RAD_PER_S, POSE_RESET_MAX_SPEED_M_PER_S,
 };
 
 /// Reason of every goal and mission ended because the coordinator shuts down
@@ -628,22 +628,31 @@ impl Fleet {
         Some(FleetEvent::Poses { poses, truths })
     }
 
-    /// A status arrived.
+    /// A status arrived. One that newly names a hardware fault ends the robot's motion as
+    /// its own e-stop does ([`Fleet::on_hardware_fault`]): nothing resumes by itself when
+    /// the hardware recovers.
     pub fn on_status(&mut self, status: RobotStatus, now_ms: u64) -> Vec<Effect> {
         let entry = self.robots.get_or_insert_with(&status.robot_id, RobotEntry::new);
         entry.last_seen_ms = Some(now_ms);
         entry.incarnations.observe(status.incarnation, now_ms);
+        let was_faulted = entry.status.as_ref().is_some_and(|old| old.hardware_fault.is_some());
         entry.status = Some(status.clone());
-        if std::mem::take(&mut entry.recovering) {
-            let robot_id = status.robot_id.clone();
-            self.rebuild_controllers(&robot_id);
+        let recovering = std::mem::take(&mut entry.recovering);
+        if recovering {
+            self.rebuild_controllers(&status.robot_id);
+        }
+        let mut effects = Vec::new();
+        if let Some(fault) = status.hardware_fault.as_deref()
+            && !was_faulted
+        {
+            self.on_hardware_fault(&status.robot_id, fault, now_ms, &mut effects);
         }
         let listed = self.robots.get(&status.robot_id).is_some_and(|entry| entry.pose.is_some());
         // A robot is listed from its first pose on (which sends this status then).
-        if !listed {
-            return Vec::new();
+        if listed {
+            effects.push(Effect::Broadcast(FleetEvent::Status { status: Box::new(status) }));
         }
-        vec![Effect::Broadcast(FleetEvent::Status { status: Box::new(status) })]
+        effects
     }
 
     /// A contact event arrived: counted for the robot and broadcast.
@@ -1220,7 +1229,7 @@ impl Fleet {
         if self.estop_engaged {
             return Err(FleetError::Estopped);
         }
-        refuse_by_status(robot_id, entry)?;
+        refuse_replay(robot_id, entry)?;
         let unavailable = |reason| FleetError::Unavailable { robot_id: robot_id.clone(), reason };
         if entry.state == RobotState::Offline {
             return Err(unavailable("it is offline"));
@@ -1235,14 +1244,10 @@ impl Fleet {
     }
 }
 
-/// Commands never go to a robot whose latest status says it is a recording played back,
-/// nor to one whose status names a hardware fault.
-fn refuse_by_status(robot_id: &RobotId, entry: &RobotEntry) -> Result<(), FleetError> {
+/// Commands never go to a robot whose latest status says it is a recording played back.
+fn refuse_replay(robot_id: &RobotId, entry: &RobotEntry) -> Result<(), FleetError> {
     match &entry.status {
         Some(status) if status.replay => Err(FleetError::Replay(robot_id.clone())),
-        Some(RobotStatus { hardware_fault: Some(fault), .. }) => {
-            Err(FleetError::HardwareFault { robot_id: robot_id.clone(), fault: fault.clone() })
-        }
         _ => Ok(()),
     }
 }

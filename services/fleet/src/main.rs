@@ -44,7 +44,7 @@ enum Command {
     Demo(coordinator_cmd::DemoArgs),
     /// The coordinator: fleet view, REST/WebSocket API, point-to-point goals.
     Coordinator(coordinator_cmd::CoordinatorArgs),
-    /// One robot service (simulated hardware) on zenoh.
+    /// One robot service on zenoh: simulated hardware, or a motor controller on a serial port.
     Robot(sim_cmd::RobotArgs),
     /// N simulated robots in one process, each running the robot-service loop.
     Sim(sim_cmd::SimArgs),

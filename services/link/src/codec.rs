@@ -120,7 +120,7 @@ pub fn decode<T: DeserializeOwned>(frame: &mut [u8]) -> Result<T, FrameError> {
     if CRC.checksum(body) != expected {
         return Err(FrameError::Crc);
     }
-    match postcard::take_from_bytes_crc32::<T>(bytes, CRC.digest()) {
+    match postcard::take_from_bytes::<T>(body) {
         Ok((message, [])) => Ok(message),
         _ => Err(FrameError::Malformed),
     }

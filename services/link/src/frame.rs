@@ -9,6 +9,9 @@ use serde::{Deserialize, Serialize};
 /// The link protocol's version. A hello from either side with another version is refused.
 pub const PROTOCOL_VERSION: u16 = 1;
 
+/// The line speed both ends use unless configured otherwise, bits per second (8N1).
+pub const DEFAULT_BAUD: u32 = 115_200;
+
 /// Wheels of an X-drive, in the order front-right, front-left, back-left, back-right.
 pub const WHEEL_COUNT: u8 = 4;
 

@@ -4,8 +4,10 @@
 //! The device sends cumulative counts stamped with its own clock; the host differences the
 //! newest sample it has against the last one it used. A lost or corrupt sample therefore
 //! loses no ticks (the next one carries them), and the interval comes from the device's
-//! clock. Each new session (a first hello, or one after a reset or a watchdog trip) starts
-//! from its first sample, so the odometry continues from the new counts without a jump.
+//! clock. A new session with a device of another power-up (a first hello, or one after a
+//! reset) starts from its first sample, so the odometry continues from the new counts
+//! without a jump; a session with the same power-up (the same non-zero `boot_id`, after a
+//! link outage or a watchdog trip) differences across the gap, so no tick is lost.
 
 use crate::codec::{self, FrameDecoder, FrameError};
 use crate::frame::{
@@ -316,9 +318,8 @@ fn check(config: &HostConfig, hello: &DeviceHello) -> Result<(), HandshakeError>
     if hello.protocol_version != PROTOCOL_VERSION {
         return Err(HandshakeError::Version { device: hello.protocol_version });
     }
-    if hello.result != HelloResult::Accepted as u8 {
-        return Err(HandshakeError::Refused { code: hello.result });
-    }
+    // What the device's hello says of itself is checked before its verdict, so that a
+    // mismatch names both values rather than only the device's refusal code.
     if hello.wheel_count != WHEEL_COUNT {
         return Err(HandshakeError::WheelCount { device: hello.wheel_count });
     }
@@ -333,6 +334,9 @@ fn check(config: &HostConfig, hello: &DeviceHello) -> Result<(), HandshakeError>
     }
     if hello.sample_period_us == 0 || hello.sample_period_us > WATCHDOG_MS * 1000 {
         return Err(HandshakeError::SamplePeriod { device_us: hello.sample_period_us });
+    }
+    if hello.result != HelloResult::Accepted as u8 {
+        return Err(HandshakeError::Refused { code: hello.result });
     }
     Ok(())
 }

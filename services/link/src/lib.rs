@@ -23,7 +23,7 @@ pub mod host;
 pub use codec::{FrameDecoder, FrameError, MAX_FRAME_LEN};
 pub use device::{Device, DeviceInfo, Firmware, Inputs};
 pub use frame::{
-    DeviceHello, DeviceMessage, HostHello, HostMessage, Name, PROTOCOL_VERSION, Powers, Sample,
-    WATCHDOG_MS, WHEEL_COUNT,
+    DEFAULT_BAUD, DeviceHello, DeviceMessage, HostHello, HostMessage, Name, PROTOCOL_VERSION,
+    Powers, Sample, WATCHDOG_MS, WHEEL_COUNT,
 };
 pub use host::{HandshakeError, HostConfig, HostLink, Reading};

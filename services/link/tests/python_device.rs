@@ -136,7 +136,8 @@ impl Host {
     /// follow the commanded powers, the watchdog trips in silence, and a hello recovers.
     fn exercise(&mut self) {
         let link = std::mem::replace(&mut self.link, HostLink::new(config(360)));
-        assert_eq!(self.handshake(), Err(HandshakeError::Refused { code: 3 }));
+        // The host names both values (it checks what the device says of itself first).
+        assert_eq!(self.handshake(), Err(HandshakeError::CountsPerRev { device: 900, host: 360 }));
         self.link = link;
         self.handshake().expect("accepted");
         let device = *self.link.device().expect("a device");

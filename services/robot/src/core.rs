@@ -24,7 +24,8 @@
 //!   deposed coordinator never drives the robot ([`proto::leader`]). Engaging an e-stop is
 //!   never refused;
 //! - a hardware fault (a serial controller silent for 100 ms, a link down, an e-stop input)
-//!   stops the motors at once, drops the goal, and refuses goals until a read succeeds.
+//!   writes zero powers at once (a controller out of reach stops by its own watchdog),
+//!   drops the goal, and refuses goals until a read succeeds.
 
 use std::collections::BTreeMap;
 
@@ -407,9 +408,16 @@ impl RobotCore {
                 EncoderReading::default()
             }
         };
+        let odometry = if reading == EncoderReading::NO_NEW_SAMPLE {
+            // No new sample this tick: the pose and velocities hold until it comes (its
+            // ticks are not lost: the next reading carries them).
+            *self.odometry.last_step()
+        } else {
+            let sample_dt_s = reading.sample_dt_s.filter(|dt| dt.is_finite() && *dt > 0.0);
+            self.odometry.update(reading.ticks, sample_dt_s.unwrap_or(dt_s))
+        };
         let sample_dt_s = reading.sample_dt_s.filter(|dt| dt.is_finite() && *dt > 0.0);
         let sample_dt_s = sample_dt_s.unwrap_or(dt_s);
-        let odometry = self.odometry.update(reading.ticks, sample_dt_s);
         self.counters.loops += 1;
         if self.hardware_fault.is_some() {
             self.goal = None;

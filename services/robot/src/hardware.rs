@@ -55,13 +55,19 @@ pub struct EncoderReading {
     /// Ticks per wheel.
     pub ticks: WheelTicks,
     /// The interval the ticks cover by the hardware's own clock, s, where it has one (a
-    /// motor controller stamps its samples); `None` to use the loop's measured period.
+    /// motor controller stamps its samples); `None` to use the loop's measured period;
+    /// `Some(0.0)` when no new sample has come since the previous read
+    /// ([`EncoderReading::NO_NEW_SAMPLE`]): the odometry then holds its last step.
     pub sample_dt_s: Option<f64>,
     /// The hardware's clock at the newer sample, µs (wrapping), where it has one.
     pub device_time_us: Option<u32>,
 }
 
 impl EncoderReading {
+    /// Nothing new since the previous read (a controller's sample is still on its way).
+    pub const NO_NEW_SAMPLE: Self =
+        Self { ticks: [0; 4], sample_dt_s: Some(0.0), device_time_us: None };
+
     /// Ticks over the loop's own period (simulated hardware).
     pub fn ticks(ticks: WheelTicks) -> Self {
         Self { ticks, sample_dt_s: None, device_time_us: None }

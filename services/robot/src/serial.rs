@@ -25,13 +25,13 @@ use std::time::{Duration, Instant};
 
 use drive::WheelPowers;
 use serialport::TTYPort;
-use xdrive_link::frame::state;
+use xdrive_link::frame::{capability, state};
 use xdrive_link::{HandshakeError, HostConfig, HostLink, MAX_FRAME_LEN, Name, WATCHDOG_MS};
 
 use crate::hardware::{EncoderReading, FaultKind, Hardware, HardwareFault};
 
-/// The default baud rate, 8N1.
-pub const DEFAULT_BAUD: u32 = 115_200;
+/// The default baud rate, 8N1 (the protocol's).
+pub const DEFAULT_BAUD: u32 = xdrive_link::DEFAULT_BAUD;
 
 /// How long [`SerialHardware::open`] waits for the controller's hello by default.
 pub const DEFAULT_HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(2);
@@ -71,10 +71,16 @@ impl SerialConfig {
             path: path.into(),
             baud: DEFAULT_BAUD,
             handshake_timeout: DEFAULT_HANDSHAKE_TIMEOUT,
-            counts_per_rev: robot.ticks_per_rev.round().clamp(0.0, f64::from(u32::MAX)) as u32,
+            counts_per_rev: counts_per_rev(robot),
             max_power: robot.max_power,
         }
     }
+}
+
+/// The encoder counts per revolution a controller of `robot` must report: its
+/// `ticks_per_rev`, rounded to a whole number (the link counts whole counts).
+pub fn counts_per_rev(robot: &proto::RobotConfig) -> u32 {
+    robot.ticks_per_rev.round().clamp(0.0, f64::from(u32::MAX)) as u32
 }
 
 /// Why a serial controller could not be used. Each message names the port and what to do.
@@ -151,14 +157,15 @@ pub enum SerialError {
     Thread(#[source] std::io::Error),
 }
 
-/// What the reader, the writer and the loop share.
+/// What the reader, the writer and the loop share. Frames are queued for the writer while
+/// this lock is held (the queue never blocks), so that no powers frame built for one
+/// session can follow the next session's hello onto the line.
 #[derive(Debug)]
 struct Shared {
     link: HostLink,
-    /// The link as the loop sees it: `None` while it is up.
+    /// The link as the loop sees it: `None` while it is up and the controller is fine.
     fault: Option<HardwareFault>,
-    /// The last handshake's mismatch, while it lasts.
-    refused: Option<HandshakeError>,
+    writer: SyncSender<Outgoing>,
     bytes: u64,
     firmware: Option<String>,
     /// Handshakes completed.
@@ -167,19 +174,80 @@ struct Shared {
     watchdog_trips: u64,
     /// The controller's own count of them in its newest sample.
     device_trips: Option<u16>,
+    /// When the last valid frame arrived.
+    last_valid: Option<Instant>,
+    /// When the last powers frame was queued (the loop's, or a keep-alive).
+    last_powers: Option<Instant>,
 }
+
+impl Shared {
+    fn queue(&self, outgoing: Outgoing) {
+        // Full: dropped (the next tick sends the next frame); gone: the driver is stopping.
+        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) =
+            self.writer.try_send(outgoing)
+        {}
+    }
+
+    /// Queues a powers frame (zero while a fault holds the motors) once a session is open.
+    fn queue_powers(&mut self, powers: WheelPowers, max_power: f64) {
+        let powers = if self.fault.is_some() { [0.0; 4] } else { powers };
+        let mut out = [0u8; MAX_FRAME_LEN];
+        if let Some(frame) = self.link.powers_frame(powers, max_power, &mut out) {
+            let frame = frame.to_vec();
+            self.queue(Outgoing::Frame(frame));
+            self.last_powers = Some(Instant::now());
+        }
+    }
+
+    fn queue_hello(&self) {
+        let mut out = [0u8; MAX_FRAME_LEN];
+        if let Ok(frame) = self.link.hello_frame(&mut out) {
+            self.queue(Outgoing::Frame(frame.to_vec()));
+        }
+    }
+
+    /// A session is open and its first sample has arrived.
+    fn up(&self) -> bool {
+        self.link.device().is_some() && self.link.newest().is_some()
+    }
+
+    /// Up, and the controller is heard (its e-stop input or a fault code may hold it).
+    fn connected(&self) -> bool {
+        self.up()
+            && !self.fault.as_ref().is_some_and(|fault| {
+                matches!(
+                    fault.kind,
+                    FaultKind::Silent | FaultKind::Disconnected | FaultKind::Handshake
+                )
+            })
+    }
+
+    fn silent(&self, now: Instant) -> bool {
+        self.last_valid.is_none_or(|at| now.duration_since(at) > SILENCE)
+    }
+}
+
+/// The controller's watchdog period: silent this long, it is a fault.
+const SILENCE: Duration = Duration::from_millis(WATCHDOG_MS as u64);
+
+/// A session with no powers from the loop for this long gets zero powers from the reader,
+/// so that the controller's watchdog never trips while the loop is not (yet) running.
+const KEEP_ALIVE: Duration = Duration::from_millis(50);
 
 /// What the writer is handed.
 enum Outgoing {
     Frame(Vec<u8>),
     /// The reader reopened the port: write to this one from now on.
     Port(TTYPort),
+    /// The port failed: let it go (its exclusive lock with it), so that it can be reopened.
+    Close,
+    /// The driver is stopping.
+    Stop,
 }
 
 /// A motor controller on a serial port. Dropping it sends zero powers and stops its threads.
 pub struct SerialHardware {
     shared: Arc<Mutex<Shared>>,
-    writer: Option<SyncSender<Outgoing>>,
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
     port_name: String,
@@ -199,8 +267,10 @@ fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 
 impl SerialHardware {
     /// Opens the port, starts its threads and waits (blocking, up to the config's
-    /// `handshake_timeout`) for the controller's hello. Every failure is a [`SerialError`]
-    /// that says what to check; nothing is sent to the motors before a handshake succeeded.
+    /// `handshake_timeout`) for the controller's hello and first sample. Every failure is a
+    /// [`SerialError`] that says what to check; nothing is sent to the motors before a
+    /// handshake succeeded. A controller whose e-stop input is active starts held (a fault
+    /// the robot reports), not refused.
     pub fn open(config: SerialConfig) -> Result<Self, SerialError> {
         let port = open_port(&config.path, config.baud)?;
         let port_name = config.path.display().to_string();
@@ -208,47 +278,44 @@ impl SerialHardware {
             host_name: Name::new(concat!("fleet ", env!("CARGO_PKG_VERSION"))),
             counts_per_rev: config.counts_per_rev,
         });
+        let (writer_tx, writer_rx) = mpsc::sync_channel(WRITE_QUEUE);
         let shared = Arc::new(Mutex::new(Shared {
             link,
             fault: Some(HardwareFault::new(
                 FaultKind::Handshake,
                 format!("waiting for the motor controller's hello on {port_name}"),
             )),
-            refused: None,
+            writer: writer_tx,
             bytes: 0,
             firmware: None,
             handshakes: 0,
             watchdog_trips: 0,
             device_trips: None,
+            last_valid: None,
+            last_powers: None,
         }));
         let stop = Arc::new(AtomicBool::new(false));
-        let (writer_tx, writer_rx) = mpsc::sync_channel(WRITE_QUEUE);
         let write_port = port
             .try_clone_native()
             .map_err(|source| SerialError::Open { path: config.path.clone(), source })?;
         let writer = std::thread::Builder::new()
             .name(format!("serial-tx {port_name}"))
-            .spawn(move || write_loop(write_port, writer_rx))
+            .spawn(move || write_loop(Some(write_port), writer_rx))
             .map_err(SerialError::Thread)?;
-        let reader = Reader {
-            config: config.clone(),
-            port: Some(port),
+        let mut hardware = Self {
             shared: shared.clone(),
-            writer: writer_tx.clone(),
             stop: stop.clone(),
-        };
-        let reader = std::thread::Builder::new()
-            .name(format!("serial-rx {port_name}"))
-            .spawn(move || reader.run())
-            .map_err(SerialError::Thread)?;
-        let hardware = Self {
-            shared,
-            writer: Some(writer_tx),
-            stop,
-            threads: vec![reader, writer],
-            port_name,
+            threads: vec![writer],
+            port_name: port_name.clone(),
             max_power: config.max_power,
         };
+        let reader =
+            Reader { config: config.clone(), port: Some(port), shared, stop, name: port_name };
+        let reader = std::thread::Builder::new()
+            .name(format!("serial-rx {}", hardware.port_name))
+            .spawn(move || reader.run())
+            .map_err(SerialError::Thread)?;
+        hardware.threads.push(reader);
         hardware.wait_for_handshake(&config)?;
         Ok(hardware)
     }
@@ -258,10 +325,10 @@ impl SerialHardware {
         loop {
             {
                 let shared = lock(&self.shared);
-                if let Some(source) = shared.refused {
+                if let Some(source) = shared.link.refused() {
                     return Err(SerialError::Handshake { path: config.path.clone(), source });
                 }
-                if shared.link.device().is_some() && shared.fault.is_none() {
+                if shared.up() {
                     return Ok(());
                 }
                 if started.elapsed() >= config.handshake_timeout {
@@ -284,14 +351,6 @@ impl SerialHardware {
             std::thread::sleep(Duration::from_millis(5));
         }
     }
-
-    fn send(&self, frame: &[u8]) {
-        if let Some(writer) = &self.writer {
-            match writer.try_send(Outgoing::Frame(frame.to_vec())) {
-                Ok(()) | Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {}
-            }
-        }
-    }
 }
 
 impl Hardware for SerialHardware {
@@ -300,44 +359,54 @@ impl Hardware for SerialHardware {
         if let Some(fault) = &shared.fault {
             return Err(fault.clone());
         }
+        // The reader judges silence; should it ever stall, the loop judges it too.
+        if shared.silent(Instant::now()) {
+            return Err(HardwareFault::new(
+                FaultKind::Silent,
+                format!(
+                    "the motor controller on {} has sent nothing valid for {WATCHDOG_MS} ms",
+                    self.port_name
+                ),
+            ));
+        }
         Ok(match shared.link.take_reading() {
             Some(reading) => EncoderReading {
                 ticks: reading.deltas,
                 sample_dt_s: Some(f64::from(reading.dt_us) * 1e-6),
                 device_time_us: Some(reading.time_us),
             },
-            // No new sample since the last tick: nothing counted yet.
-            None => EncoderReading::default(),
+            None => EncoderReading::NO_NEW_SAMPLE,
         })
     }
 
     fn write_motor_powers(&mut self, powers: WheelPowers) -> Result<(), HardwareFault> {
-        let mut out = [0u8; MAX_FRAME_LEN];
-        let frame = {
-            let mut shared = lock(&self.shared);
-            if let Some(fault) = &shared.fault {
-                return Err(fault.clone());
-            }
-            shared.link.powers_frame(powers, self.max_power, &mut out).map(<[u8]>::to_vec)
-        };
-        if let Some(frame) = frame {
-            self.send(&frame);
+        let mut shared = lock(&self.shared);
+        // Whatever the fault, an open session gets a frame (zeros while faulted): the
+        // controller hears the host, and its watchdog trips only when the host is gone.
+        shared.queue_powers(powers, self.max_power);
+        match &shared.fault {
+            Some(fault) => Err(fault.clone()),
+            None => Ok(()),
         }
-        Ok(())
     }
 
     fn link_status(&self) -> Option<proto::HardwareStatus> {
         let shared = lock(&self.shared);
         let sample = shared.link.newest().copied();
+        let capabilities = shared.link.device().map_or(0, |device| device.capabilities);
         let counters = shared.link.counters();
         Some(proto::HardwareStatus {
             kind: "serial".into(),
             port: self.port_name.clone(),
             firmware: shared.firmware.clone(),
-            connected: shared.fault.is_none(),
+            connected: shared.connected(),
+            fault_kind: shared.fault.as_ref().map(|fault| fault.kind.as_str().to_owned()),
+            capabilities: capability_names(capabilities),
             estop_input: sample.is_some_and(|s| s.state & state::ESTOP_INPUT != 0),
             fault_code: sample.map_or(0, |s| s.fault_code),
-            supply_v: sample.filter(|s| s.supply_mv > 0).map(|s| f64::from(s.supply_mv) / 1000.0),
+            supply_v: sample
+                .filter(|_| capabilities & capability::SUPPLY_VOLTAGE != 0)
+                .map(|s| f64::from(s.supply_mv) / 1000.0),
             device_watchdog_trips: shared.watchdog_trips,
             frames_received: counters.frames,
             frames_corrupt: counters.bad_frames,
@@ -346,12 +415,33 @@ impl Hardware for SerialHardware {
     }
 }
 
+/// The names of a controller's capability bits, as the status lists them.
+fn capability_names(bits: u32) -> Vec<String> {
+    [
+        (capability::SUPPLY_VOLTAGE, "supply_voltage"),
+        (capability::ESTOP_INPUT, "estop_input"),
+        (capability::FAULT_CODES, "fault_codes"),
+    ]
+    .into_iter()
+    .filter(|(bit, _)| bits & bit != 0)
+    .map(|(_, name)| name.to_owned())
+    .collect()
+}
+
 impl Drop for SerialHardware {
     fn drop(&mut self) {
-        // Zero powers first (the writer drains its queue before it sees the channel close).
-        let _ = self.write_motor_powers([0.0; 4]);
+        // Zero powers first, then the writer's stop behind them in its queue.
+        let writer = {
+            let mut shared = lock(&self.shared);
+            shared.fault.get_or_insert_with(|| {
+                HardwareFault::new(FaultKind::Disconnected, "the serial driver stopped")
+            });
+            shared.queue_powers([0.0; 4], self.max_power);
+            shared.writer.clone()
+        };
         self.stop.store(true, Ordering::Relaxed);
-        self.writer = None;
+        // Blocking, but only behind a few frames the writer writes (or fails) at once.
+        let _ = writer.send(Outgoing::Stop);
         for thread in self.threads.drain(..) {
             let _ = thread.join();
         }
@@ -416,17 +506,58 @@ impl NoCtty for std::fs::OpenOptions {
     }
 }
 
-fn write_loop(mut port: TTYPort, frames: Receiver<Outgoing>) {
+fn write_loop(mut port: Option<TTYPort>, frames: Receiver<Outgoing>) {
     while let Ok(outgoing) = frames.recv() {
         match outgoing {
             Outgoing::Frame(frame) => {
                 // A full or vanished port drops the frame: the next tick sends the next one,
                 // and the controller's watchdog covers a line that takes nothing.
-                if let Err(error) = port.write_all(&frame) {
+                if let Some(port) = port.as_mut()
+                    && let Err(error) = port.write_all(&frame)
+                {
                     tracing::debug!(%error, "serial write failed");
                 }
             }
-            Outgoing::Port(new) => port = new,
+            Outgoing::Port(new) => port = Some(new),
+            Outgoing::Close => port = None,
+            Outgoing::Stop => return,
+        }
+    }
+}
+
+/// What the reader has to say, logged once the lock is let go.
+enum Event {
+    Connected(String),
+    Refused(HandshakeError),
+    Tripped(u16),
+    Rearming,
+    Silent,
+    PortFailed(std::io::Error),
+    Reopened,
+}
+
+impl Event {
+    fn log(&self, port: &str) {
+        match self {
+            Event::Connected(firmware) => {
+                tracing::info!(port, firmware = firmware.as_str(), "motor controller connected");
+            }
+            Event::Refused(refused) => tracing::error!(port, "motor controller refused: {refused}"),
+            Event::Tripped(times) => tracing::warn!(
+                port,
+                times,
+                "the motor controller's watchdog stopped its motors while the host was silent"
+            ),
+            Event::Rearming => {
+                tracing::warn!(port, "motor controller watchdog tripped: saying hello again");
+            }
+            Event::Silent => {
+                tracing::warn!(port, "motor controller silent: motors off, reconnecting");
+            }
+            Event::PortFailed(error) => {
+                tracing::warn!(port, %error, "serial port failed: reopening it")
+            }
+            Event::Reopened => tracing::info!(port, "serial port reopened"),
         }
     }
 }
@@ -435,22 +566,24 @@ struct Reader {
     config: SerialConfig,
     port: Option<TTYPort>,
     shared: Arc<Mutex<Shared>>,
-    writer: SyncSender<Outgoing>,
     stop: Arc<AtomicBool>,
+    name: String,
 }
 
 impl Reader {
     fn run(mut self) {
         let mut buf = [0u8; 256];
-        let mut last_valid: Option<Instant> = None;
         let mut last_hello: Option<Instant> = None;
         let mut last_reopen = Instant::now();
-        let name = self.config.path.display().to_string();
+        let mut events = Vec::new();
         while !self.stop.load(Ordering::Relaxed) {
+            for event in events.drain(..) {
+                Event::log(&event, &self.name);
+            }
             let Some(port) = self.port.as_mut() else {
                 if last_reopen.elapsed() >= REOPEN_INTERVAL {
                     last_reopen = Instant::now();
-                    self.reopen();
+                    self.reopen(&mut events);
                 } else {
                     std::thread::sleep(READ_TIMEOUT);
                 }
@@ -464,72 +597,84 @@ impl Reader {
                     let mut shared = lock(&self.shared);
                     shared.bytes += n as u64;
                     let was_up = shared.link.device().is_some();
-                    let valid = shared.link.push_bytes(&buf[..n]);
-                    if valid > 0 {
-                        last_valid = Some(now);
+                    if shared.link.push_bytes(&buf[..n]) > 0 {
+                        shared.last_valid = Some(now);
                     }
-                    self.after_frames(&mut shared, was_up, &name);
+                    self.after_frames(&mut shared, was_up, &mut events);
                 }
-                Err(error) if error.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(error)
+                    if matches!(
+                        error.kind(),
+                        std::io::ErrorKind::TimedOut
+                            | std::io::ErrorKind::Interrupted
+                            | std::io::ErrorKind::WouldBlock
+                    ) => {}
                 Err(error) => {
-                    // The port went away (unplugged, reset, the emulator ended): reopen it.
-                    let mut shared = lock(&self.shared);
-                    shared.link.restart();
-                    shared.fault = Some(HardwareFault::new(
-                        FaultKind::Disconnected,
-                        format!("serial port {name} failed ({error}); reopening it"),
-                    ));
-                    drop(shared);
+                    // The port went away (unplugged, reset, the emulator ended): let both
+                    // threads' handles go, then reopen it.
+                    let writer = {
+                        let mut shared = lock(&self.shared);
+                        shared.link.restart();
+                        shared.fault = Some(HardwareFault::new(
+                            FaultKind::Disconnected,
+                            format!("serial port {} failed ({error}); reopening it", self.name),
+                        ));
+                        shared.writer.clone()
+                    };
+                    let _ = writer.send(Outgoing::Close);
+                    events.push(Event::PortFailed(error));
                     self.port = None;
-                    last_valid = None;
                     last_hello = None;
+                    last_reopen = Instant::now();
                     continue;
                 }
             }
             let mut shared = lock(&self.shared);
-            let up = shared.link.device().is_some();
-            let silent = last_valid.is_none_or(|at| {
-                now.duration_since(at) > Duration::from_millis(u64::from(WATCHDOG_MS))
-            });
-            if up && silent {
+            if shared.link.device().is_some() && shared.silent(now) {
                 shared.link.restart();
                 shared.fault = Some(HardwareFault::new(
                     FaultKind::Silent,
                     format!(
-                        "the motor controller on {name} has sent nothing valid for {WATCHDOG_MS} ms"
+                        "the motor controller on {} has sent nothing valid for {WATCHDOG_MS} ms",
+                        self.name
                     ),
                 ));
-                tracing::warn!(port = %name, "motor controller silent: motors off, reconnecting");
+                events.push(Event::Silent);
             }
-            let handshaking = shared.link.device().is_none() && shared.refused.is_none();
-            drop(shared);
-            if handshaking && last_hello.is_none_or(|at| now.duration_since(at) >= HELLO_INTERVAL) {
+            if shared.link.device().is_some() {
+                if shared.last_powers.is_none_or(|at| now.duration_since(at) >= KEEP_ALIVE) {
+                    shared.queue_powers([0.0; 4], self.config.max_power);
+                }
+            } else if last_hello.is_none_or(|at| now.duration_since(at) >= HELLO_INTERVAL) {
+                // Also after a refusal: a controller whose firmware was fixed answers again.
                 last_hello = Some(now);
-                self.hello();
+                shared.queue_hello();
             }
         }
     }
 
     /// After bytes were taken: note a handshake's outcome, a device watchdog trip, an e-stop
     /// input or a fault code.
-    fn after_frames(&self, shared: &mut Shared, was_up: bool, name: &str) {
+    fn after_frames(&self, shared: &mut Shared, was_up: bool, events: &mut Vec<Event>) {
+        let name = &self.name;
         if let Some(refused) = shared.link.refused() {
-            if shared.refused.is_none() {
-                tracing::error!(port = %name, "motor controller refused: {refused}");
+            if !matches!(&shared.fault, Some(fault) if fault.message.ends_with(&refused.to_string()))
+            {
+                events.push(Event::Refused(refused));
             }
-            shared.refused = Some(refused);
             shared.fault = Some(HardwareFault::new(
                 FaultKind::Handshake,
                 format!("motor controller on {name}: {refused}"),
             ));
             return;
         }
-        shared.refused = None;
         let Some(device) = shared.link.device().copied() else { return };
         if !was_up {
             shared.handshakes += 1;
             shared.firmware = Some(device.firmware_name.as_str().to_owned());
-            tracing::info!(port = %name, firmware = device.firmware_name.as_str(), "motor controller connected");
+            events.push(Event::Connected(device.firmware_name.as_str().to_owned()));
+            // The first powers (zeros until the loop's) within the controller's watchdog.
+            shared.queue_powers([0.0; 4], self.config.max_power);
         }
         let Some(sample) = shared.link.newest().copied() else { return };
         // The controller counts the times its watchdog stopped the motors: a rise is reported
@@ -542,7 +687,7 @@ impl Reader {
         };
         if tripped > 0 {
             shared.watchdog_trips += u64::from(tripped);
-            tracing::warn!(port = %name, times = tripped, "the motor controller's watchdog stopped its motors while the host was silent");
+            events.push(Event::Tripped(tripped));
         }
         if sample.state & state::WATCHDOG_TRIPPED != 0 || shared.link.disarmed() {
             // The controller stopped by itself (it heard nothing from us for its watchdog
@@ -554,7 +699,7 @@ impl Reader {
                     "the motor controller on {name} reports its watchdog tripped; saying hello again"
                 ),
             ));
-            tracing::warn!(port = %name, "motor controller watchdog tripped: reconnecting");
+            events.push(Event::Rearming);
             return;
         }
         shared.fault = if sample.state & state::ESTOP_INPUT != 0 {
@@ -572,19 +717,12 @@ impl Reader {
         };
     }
 
-    fn hello(&self) {
-        let mut out = [0u8; MAX_FRAME_LEN];
-        let frame = lock(&self.shared).link.hello_frame(&mut out).map(<[u8]>::to_vec);
-        if let Ok(frame) = frame {
-            let _ = self.writer.try_send(Outgoing::Frame(frame));
-        }
-    }
-
-    fn reopen(&mut self) {
+    fn reopen(&mut self, events: &mut Vec<Event>) {
         let Ok(port) = open_port(&self.config.path, self.config.baud) else { return };
         let Ok(write_port) = port.try_clone_native() else { return };
-        if self.writer.send(Outgoing::Port(write_port)).is_ok() {
-            tracing::info!(port = %self.config.path.display(), "serial port reopened");
+        let writer = lock(&self.shared).writer.clone();
+        if writer.send(Outgoing::Port(write_port)).is_ok() {
+            events.push(Event::Reopened);
             self.port = Some(port);
         }
     }

@@ -40,6 +40,9 @@ pub const PAUSE_REQUESTED: &str = "requested";
 pub const PAUSE_ESTOP: &str = "estop";
 /// Pause reason of a robot that went offline.
 pub const PAUSE_OFFLINE: &str = "robot_offline";
+/// Pause reason of a robot whose status names a hardware fault (a silent or disconnected
+/// motor controller, its e-stop input).
+pub const PAUSE_HARDWARE: &str = "hardware_fault";
 
 /// A mission request the fleet refuses.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -128,7 +128,7 @@ impl Fleet {
         if entry.state == RobotState::Offline {
             return Some(StaysPut::Offline);
         }
-        if super::refuse_by_status(robot_id, entry).is_err() {
+        if super::refuse_replay(robot_id, entry).is_err() {
             return Some(StaysPut::Replay);
         }
         if matches!(self.robot_refusal(robot_id), Some(FleetError::RobotEstopped { .. })) {

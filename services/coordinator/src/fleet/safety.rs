@@ -45,6 +45,24 @@ impl Fleet {
         Ok((engaged, effects))
     }
 
+    /// Robot `robot_id`'s status newly names a hardware `fault`: its teleop command ends,
+    /// its active goal is aborted (reason `hardware fault: …`) and its running mission
+    /// paused (reason `hardware_fault`), as for its own e-stop, so that nothing drives it by
+    /// itself when the hardware recovers; new commands are refused while the fault lasts
+    /// ([`Fleet::robot_refusal`]).
+    pub(super) fn on_hardware_fault(
+        &mut self,
+        robot_id: &RobotId,
+        fault: &str,
+        now_ms: u64,
+        effects: &mut Vec<Effect>,
+    ) {
+        self.stop_teleop(robot_id, now_ms, effects);
+        let reason = format!("hardware fault: {fault}");
+        self.end_goal(robot_id, GoalState::Aborted, Some(reason), now_ms, effects);
+        self.pause_missions(Some(robot_id), super::PAUSE_HARDWARE, now_ms, effects);
+    }
+
     /// The robots whose own e-stop the coordinator holds engaged, in id order.
     pub fn robot_estops(&self) -> Vec<RobotId> {
         self.robots
@@ -60,8 +78,8 @@ impl Fleet {
     }
 
     /// Why `robot_id` must not take a goal or a velocity now, if it must not: two processes
-    /// under its id, its own e-stop held by the coordinator, or an e-stop (fleet or robot
-    /// scope) its latest status reports latched.
+    /// under its id, its own e-stop held by the coordinator, an e-stop (fleet or robot
+    /// scope) its latest status reports latched, or a hardware fault it reports.
     pub fn robot_refusal(&self, robot_id: &RobotId) -> Option<FleetError> {
         let entry = self.robots.get(robot_id)?;
         let estopped = |by| Some(FleetError::RobotEstopped { robot_id: robot_id.clone(), by });
@@ -77,6 +95,10 @@ impl Fleet {
         }
         if reported.fleet {
             return estopped("the robot reports the fleet e-stop latched");
+        }
+        if let Some(fault) = entry.status.as_ref().and_then(|status| status.hardware_fault.clone())
+        {
+            return Some(FleetError::HardwareFault { robot_id: robot_id.clone(), fault });
         }
         None
     }
