@@ -55,6 +55,8 @@
 //!   [`ticks`], [`api_exchange`], [`leader`]: one wire type each
 //!   (with its enums). Each type has an `EXAMPLE_JSON` constant, shown in its docs and
 //!   checked by its tests (the files in `proto/wire_examples/`).
+//! - [`hardware`]: [`HardwareStatus`], a serial robot's motor-controller link, inside its
+//!   status ([`RobotStatus::hardware`]; `None` for a simulated robot).
 //! - [`mission`]: missions (waypoints, updates, progress) and the pose reset.
 //! - [`fleet`]: the coordinator's fleet view, WebSocket events and REST bodies.
 //! - [`decode`](mod@decode): [`Validate`], [`decode()`], [`encode`]. [`error`]: [`ProtoError`].

@@ -408,16 +408,15 @@ impl RobotCore {
                 EncoderReading::default()
             }
         };
+        let sample_dt_s =
+            reading.sample_dt_s.filter(|dt| dt.is_finite() && *dt > 0.0).unwrap_or(dt_s);
         let odometry = if reading == EncoderReading::NO_NEW_SAMPLE {
             // No new sample this tick: the pose and velocities hold until it comes (its
             // ticks are not lost: the next reading carries them).
             *self.odometry.last_step()
         } else {
-            let sample_dt_s = reading.sample_dt_s.filter(|dt| dt.is_finite() && *dt > 0.0);
-            self.odometry.update(reading.ticks, sample_dt_s.unwrap_or(dt_s))
+            self.odometry.update(reading.ticks, sample_dt_s)
         };
-        let sample_dt_s = reading.sample_dt_s.filter(|dt| dt.is_finite() && *dt > 0.0);
-        let sample_dt_s = sample_dt_s.unwrap_or(dt_s);
         self.counters.loops += 1;
         if self.hardware_fault.is_some() {
             self.goal = None;

@@ -18,7 +18,7 @@
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{self, Receiver, SyncSender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -183,9 +183,7 @@ struct Shared {
 impl Shared {
     fn queue(&self, outgoing: Outgoing) {
         // Full: dropped (the next tick sends the next frame); gone: the driver is stopping.
-        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) =
-            self.writer.try_send(outgoing)
-        {}
+        let _ = self.writer.try_send(outgoing);
     }
 
     /// Queues a powers frame (zero while a fault holds the motors) once a session is open.
@@ -658,14 +656,15 @@ impl Reader {
     fn after_frames(&self, shared: &mut Shared, was_up: bool, events: &mut Vec<Event>) {
         let name = &self.name;
         if let Some(refused) = shared.link.refused() {
-            if !matches!(&shared.fault, Some(fault) if fault.message.ends_with(&refused.to_string()))
-            {
-                events.push(Event::Refused(refused));
-            }
-            shared.fault = Some(HardwareFault::new(
+            let fault = HardwareFault::new(
                 FaultKind::Handshake,
                 format!("motor controller on {name}: {refused}"),
-            ));
+            );
+            // Every hello is refused again: said once.
+            if shared.fault.as_ref() != Some(&fault) {
+                events.push(Event::Refused(refused));
+                shared.fault = Some(fault);
+            }
             return;
         }
         let Some(device) = shared.link.device().copied() else { return };

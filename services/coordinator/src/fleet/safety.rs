@@ -1,5 +1,6 @@
 //! Who may not take commands: one robot's own e-stop (held by the coordinator, or reported
-//! latched by the robot) and ids published by two robot processes.
+//! latched by the robot), a hardware fault the robot reports (which also ends its motion,
+//! [`Fleet::on_hardware_fault`]), and ids published by two robot processes.
 //!
 //! Kept apart from the goal and teleop paths of [`Fleet`]: they call
 //! [`Fleet::robot_refusal`] once, before they accept anything.
