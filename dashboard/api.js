@@ -159,6 +159,7 @@ const robotPath = (id) => `/api/robots/${encodeURIComponent(id)}`;
 
 export const Api = {
   fleet: () => api('GET', '/api/fleet', undefined, 'Loading the fleet'),
+  site: () => api('GET', '/api/site', undefined, 'Loading the site'),
   sendGoal: (id, goal) => api('POST', `${robotPath(id)}/goal`, goal, `Goal for ${id}`),
   cancelGoal: (id) => api('DELETE', `${robotPath(id)}/goal`, undefined, `Cancel goal of ${id}`),
   velocity: (id, teleop) => api('POST', `${robotPath(id)}/velocity`, teleop, `Velocity for ${id}`),

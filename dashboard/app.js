@@ -8,7 +8,7 @@ import { Api, ApiError, FleetSocket, adoptTokenFromUrl, formatDetail, formatErro
 import { Store, goalIsActive, missionIsRunning } from './store.js';
 import { MissionsPanel, missionProgress, missionStateText } from './missions.js';
 import { MapView } from './map.js';
-import { RobotTable, estopText, fmtAge, fmtDeg, fmtNum, goalText, stateText } from './table.js';
+import { RobotTable, contactWhat, estopText, fmtAge, fmtDeg, fmtNum, goalText, stateText } from './table.js';
 import { LivePlot } from './plot.js';
 import { Teleop } from './teleop.js';
 
@@ -177,6 +177,34 @@ async function missionAction(action) {
   }
 }
 
+// The site (its bounds, grid, obstacles and zones) on load and on every (re)connect: a
+// restarted coordinator may run another site. A coordinator without `GET /api/site` (404)
+// leaves the field of its snapshots.
+let siteLoading = false;
+let siteError = '';
+async function loadSite() {
+  if (siteLoading) return;
+  siteLoading = true;
+  try {
+    const view = await Api.site();
+    markReachable();
+    siteError = '';
+    if (!store.applySite(view)) notify('The coordinator\'s site (GET /api/site) is not a site: the map shows only the field.', 'error');
+  } catch (e) {
+    if (e instanceof ApiError && e.status) {
+      markReachable();
+      // Said once per kind of failure, not on every reconnect.
+      if (e.status !== 404 && e.message !== siteError) {
+        siteError = e.message;
+        reportError(e, 'Loading the site');
+      }
+    }
+    // Network errors: the connection indicator already says "disconnected".
+  } finally {
+    siteLoading = false;
+  }
+}
+
 let missionsLoading = false;
 async function loadMissions() {
   if (missionsLoading) return;
@@ -273,6 +301,9 @@ function handleMessage(msg) {
     case 'contact':
       store.applyContact(msg.contact);
       break;
+    case 'route':
+      store.applyRoute(msg.robot_id, msg.route);
+      break;
     case 'held_back':
       store.applyHeldBack(msg.robot_id, msg.held_back);
       break;
@@ -342,6 +373,7 @@ const map = new MapView($('map'), store, {
   onWaypoint: (id, x, y) => addWaypoint(id, x, y),
   onInfo: (text) => notify(text, 'info'),
   readout: $('cursor-readout'),
+  siteReadout: $('cursor-site'),
   scaleBar: $('map-scale'),
   footer: document.querySelector('.map-footer'),
   // Robot labels keep clear of these overlays.
@@ -366,6 +398,16 @@ store.on('connection', (state) => {
   document.body.classList.toggle('ws-down', state !== 'connected');
 });
 store.on('snapshot', () => document.body.classList.add('has-data'));
+store.on('connection', (state) => {
+  if (state === 'connected') loadSite();
+});
+// The legend shows the kinds of area the site has.
+store.on('site', (site) => {
+  document.body.classList.toggle('site-obstacles', site.obstacles.length > 0);
+  document.body.classList.toggle('site-grid', site.grid !== null);
+  document.body.classList.toggle('site-keepout', site.keepout.length > 0);
+  document.body.classList.toggle('site-speed', site.speedZones.length > 0);
+});
 // Every (re)connect: the missions may have changed while the socket was down.
 store.on('snapshot', () => loadMissions());
 
@@ -515,11 +557,7 @@ function renderSelected() {
 function contactsText(r) {
   const c = r.lastContact;
   let text = `${r.contacts}`;
-  if (c) {
-    const what = c.with === 'wall' ? 'the wall' : c.other ?? 'a robot';
-    const speed = Number.isFinite(c.speed) ? ` at ${c.speed.toFixed(2)} m/s` : '';
-    text += ` · last with ${what}${speed}, ${fmtAge(performance.now() - c.at)}`;
-  }
+  if (c) text += ` · last with ${contactWhat(c)}, ${fmtAge(performance.now() - c.at)}`;
   return text;
 }
 
@@ -585,6 +623,8 @@ connectionEl.className = 'conn connecting';
 renderSelection(null);
 requestAnimationFrame(loop);
 socket.connect();
+
+loadSite();
 
 // A REST snapshot paints the page even before the socket is up (and surfaces a 401 early
 // when the read routes are protected too).

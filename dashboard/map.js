@@ -1,11 +1,13 @@
 // The field map in metres (floor frame F, +X right, +Y up), drawn from the store by the
 // animation loop on two stacked canvases:
-//   - background (`canvas.map-bg`): grid, field, axes (cached offscreen, rebuilt when the
-//     view changes) and the fading trails, redrawn at most every TRAIL_REDRAW_MS,
+//   - background (`canvas.map-bg`): grid, field, the site (its occupancy grid as one
+//     pre-rendered image, its speed zones, keepout zones and obstacles, one path and one
+//     fill per kind, culled to the view), axes (cached offscreen, rebuilt when the view or
+//     the site changes) and the fading trails, redrawn at most every TRAIL_REDRAW_MS,
 //     by trails_worker.js where the browser can transfer a canvas (so the main thread only
 //     copies the trail ring buffers), else here;
-//   - foreground (`#map`, transparent, takes the input): goals and their target footprints,
-//     ground-truth ghosts, robots, the held-back rings, labels, contact flashes and the goal
+//   - foreground (`#map`, transparent, takes the input): goals (along their planned route
+//     where they have one) and their target footprints, ground-truth ghosts, robots, the held-back rings, labels, contact flashes and the goal
 //     being placed, redrawn whenever the store changed (and, while a contact flashes, at
 //     most every FLASH_FRAME_MS).
 // Every robot is drawn to scale as its footprint, the circle collision avoidance keeps
@@ -21,11 +23,14 @@
 // robot's (then the hovered one's) come first and look for a free spot nearby, so they are
 // always drawn. `labelLayout()` returns what the last frame drew, for the browser test.
 
-import { FLASH_CAP, FLASH_MS, goalIsActive, missionIsRunning, TRAIL_CAP, wrapAngle } from './store.js';
+import {
+  FLASH_CAP, FLASH_MS, goalIsActive, insidePolygon, missionIsRunning, polygonEdgeDistance, TRAIL_CAP, wrapAngle,
+} from './store.js';
 import { packTrails, STATE_COLORS, strokeTrails } from './trails.js';
 
 const SELECT_COLOR = '#58a6ff';
-const GOAL_COLOR = '#c084fc';
+/** A goal: its line (along its planned route) and its target. */
+export const GOAL_COLOR = '#c084fc';
 const GHOST_COLOR = '#7dd3fc';
 /** Ring around a robot that collision avoidance holds back. */
 export const HELD_COLOR = '#fb923c';
@@ -37,8 +42,23 @@ const BAD_TARGET_COLOR = '#f87171';
 export const MISSION_COLOR = '#34d399';
 export const MISSION_CURRENT_COLOR = '#fde047';
 const BG = '#0b0f14';
-const FIELD_FILL = '#111821';
+/** The floor inside the site's wall. */
+export const FIELD_FILL = '#111821';
 const FIELD_EDGE = '#3b4a5c';
+/** The site's static obstacles: an opaque fill and a lighter outline. */
+export const OBSTACLE_COLOR = '#4b5a6e';
+const OBSTACLE_EDGE = '#8a9bb0';
+/** Keepout zones: translucent red, hatched, with a red outline. */
+export const KEEPOUT_COLOR = '#ef4444';
+const KEEPOUT_FILL = 'rgba(239, 68, 68, 0.3)';
+const KEEPOUT_HATCH = 'rgba(248, 113, 113, 0.55)';
+/** Speed zones: translucent amber, a dashed outline, the limit as text. */
+export const SPEED_ZONE_COLOR = '#fbbf24';
+const SPEED_ZONE_FILL = 'rgba(251, 191, 36, 0.2)';
+const SPEED_ZONE_EDGE = 'rgba(251, 191, 36, 0.75)';
+/** Occupancy grid cells: occupied dark, unknown grey (free ones are not drawn). RGBA. */
+export const GRID_OCCUPIED_RGBA = [4, 6, 9, 255];
+export const GRID_UNKNOWN_RGBA = [74, 82, 94, 235];
 
 const MIN_SCALE = 15; // px per m
 const MAX_SCALE = 2500;
@@ -141,7 +161,14 @@ export class MapView {
     this.ox = 0; // CSS px of the floor origin
     this.oy = 0;
     this.userMoved = false;
+    /** The least zoom, px per m: MIN_SCALE, or half the fitted view's on a large site. */
+    this.minScale = MIN_SCALE;
     this.staticDirty = true;
+    // The site's occupancy grid as an image of one pixel per cell (made once per site).
+    this.gridCanvas = null;
+    this.gridOf = null;
+    this.siteReadoutText = '';
+    this.routeAttr = null; // what the canvas's data-route-points says
     // The background layer: a second canvas under the foreground one. Where the browser can
     // hand a canvas to a worker, trails_worker.js draws it, so that stroking the trails
     // never costs the page a frame; else it is drawn here.
@@ -216,6 +243,9 @@ export class MapView {
       if (!this.userMoved) this.fit();
       this.staticDirty = true;
     });
+    store.on('site', () => {
+      this.staticDirty = true;
+    });
     this.bindInput();
   }
 
@@ -266,7 +296,9 @@ export class MapView {
     const aw = Math.max(1, this.w - left - right);
     const ah = Math.max(1, this.h - top - bottom);
     const s = Math.min(aw / fw, ah / fh);
-    this.scale = Math.min(MAX_SCALE, Math.max(MIN_SCALE, s));
+    // A large site (a warehouse) still fits: the least zoom follows it.
+    this.minScale = Math.min(MIN_SCALE, s / 2);
+    this.scale = Math.min(MAX_SCALE, Math.max(this.minScale, s));
     this.ox = left + (aw - fw * this.scale) / 2;
     this.oy = top + (ah + fh * this.scale) / 2;
     this.userMoved = false;
@@ -283,7 +315,7 @@ export class MapView {
 
   zoomAt(sx, sy, factor) {
     const [wx, wy] = this.toWorld(sx, sy);
-    this.scale = Math.min(MAX_SCALE, Math.max(MIN_SCALE, this.scale * factor));
+    this.scale = Math.min(MAX_SCALE, Math.max(this.minScale, this.scale * factor));
     this.ox = sx - wx * this.scale;
     this.oy = sy + wy * this.scale;
     this.userMoved = true;
@@ -315,6 +347,63 @@ export class MapView {
       }
     }
     return best;
+  }
+
+  /** What of the site is at the floor point, for the cursor readout: `obstacle NAME`,
+   * `keepout NAME`, `NAME ≤ 0.3 m/s` (a speed zone), `occupied` or `unknown` (a cell of
+   * the map), or ''. */
+  siteAt(x, y) {
+    const site = this.store.site;
+    if (!site) return '';
+    const hit = (a) => x >= a.minX && x <= a.maxX && y >= a.minY && y <= a.maxY && insidePolygon(a.points, x, y);
+    for (const a of site.obstacles) if (hit(a)) return `obstacle ${a.name}`;
+    for (const a of site.keepout) if (hit(a)) return `keepout ${a.name}`;
+    const cell = this.gridCell(x, y);
+    if (cell !== 0 && cell !== null) return cell < 0 ? 'unknown' : 'occupied';
+    for (const a of site.speedZones) if (hit(a)) return `${a.name} ≤ ${a.limit} m/s`;
+    return '';
+  }
+
+  /** The value of the site's grid cell at the floor point, or null off the grid. */
+  gridCell(x, y) {
+    const g = this.store.site?.grid;
+    if (!g) return null;
+    const col = Math.floor((x - g.origin_m[0]) / g.resolution_m);
+    const row = Math.floor((y - g.origin_m[1]) / g.resolution_m);
+    if (col < 0 || row < 0 || col >= g.width || row >= g.height) return null;
+    return g.cells[row * g.width + col];
+  }
+
+  /** What keeps a footprint of radius `f` at the floor point from fitting (as the
+   * coordinator refuses such a goal): `the wall`, `obstacle NAME`, `keepout zone NAME`, `the
+   * map` (a blocked grid cell), or null when it fits. */
+  footprintBlocker(x, y, f) {
+    const field = this.store.field;
+    if (x < f || y < f || x > field.width_m - f || y > field.height_m - f) return 'the wall';
+    const site = this.store.site;
+    if (!site) return null;
+    const near = (a) => x >= a.minX - f && x <= a.maxX + f && y >= a.minY - f && y <= a.maxY + f
+      && (insidePolygon(a.points, x, y) || polygonEdgeDistance(a.points, x, y) < f);
+    for (const a of site.obstacles) if (near(a)) return `obstacle ${a.name}`;
+    for (const a of site.keepout) if (near(a)) return `keepout zone ${a.name}`;
+    const g = site.grid;
+    if (g) {
+      const res = g.resolution_m;
+      const [gx, gy] = g.origin_m;
+      const c0 = Math.max(0, Math.floor((x - f - gx) / res));
+      const c1 = Math.min(g.width - 1, Math.floor((x + f - gx) / res));
+      const r0 = Math.max(0, Math.floor((y - f - gy) / res));
+      const r1 = Math.min(g.height - 1, Math.floor((y + f - gy) / res));
+      for (let row = r0; row <= r1; row++) {
+        for (let col = c0; col <= c1; col++) {
+          if (g.cells[row * g.width + col] === 0) continue;
+          const dx = Math.max(gx + col * res - x, x - (gx + (col + 1) * res), 0);
+          const dy = Math.max(gy + row * res - y, y - (gy + (row + 1) * res), 0);
+          if (dx * dx + dy * dy < f * f) return 'the map';
+        }
+      }
+    }
+    return null;
   }
 
   // ---- input --------------------------------------------------------------------------
@@ -374,6 +463,7 @@ export class MapView {
       if (this.hooks.readout) {
         this.hooks.readout.textContent = `x ${wx.toFixed(2)}  y ${wy.toFixed(2)} m`;
       }
+      this.setSiteReadout(this.siteAt(wx, wy));
       const g = this.gesture;
       if (g && g.id === ev.pointerId) {
         if (g.mode === 'pan' || g.mode === 'maybe-pan' || g.mode === 'maybe-waypoint') {
@@ -439,11 +529,19 @@ export class MapView {
     c.addEventListener('pointercancel', (ev) => finish(ev, true));
     c.addEventListener('pointerleave', () => {
       if (this.hooks.readout && !this.gesture) this.hooks.readout.textContent = '';
+      if (!this.gesture) this.setSiteReadout('');
       if (this.hoverId !== null) {
         this.hoverId = null;
         this.dirty = true;
       }
     });
+  }
+
+  setSiteReadout(text) {
+    const el = this.hooks.siteReadout;
+    if (!el || text === this.siteReadoutText) return;
+    this.siteReadoutText = text;
+    el.textContent = text;
   }
 
   setCursor(cursor) {
@@ -622,6 +720,7 @@ export class MapView {
       ctx.stroke();
     }
     ctx.restore();
+    this.drawSite(ctx);
     ctx.strokeStyle = FIELD_EDGE;
     ctx.lineWidth = 1.5;
     ctx.strokeRect(fx, fy, fw, fh);
@@ -679,6 +778,135 @@ export class MapView {
     this.updateScaleBar();
   }
 
+  /**
+   * The site on the static picture: the occupancy grid (its image, see gridImage), speed
+   * zones (translucent amber, dashed outline, the limit written in those big enough to hold
+   * it), keepout zones (translucent red, hatched, outlined) and obstacles (filled,
+   * outlined). One path per kind, of the areas whose box is in view.
+   */
+  drawSite(ctx) {
+    const site = this.store.site;
+    if (!site) return;
+    const { ox, oy, scale, w, h } = this;
+    const [vx0, vy1] = this.toWorld(0, 0);
+    const [vx1, vy0] = this.toWorld(w, h);
+    const inView = (a) => a.maxX >= vx0 && a.minX <= vx1 && a.maxY >= vy0 && a.minY <= vy1;
+    const trace = (areas) => {
+      ctx.beginPath();
+      let any = false;
+      for (const a of areas) {
+        if (!inView(a)) continue;
+        const p = a.points;
+        ctx.moveTo(ox + p[0] * scale, oy - p[1] * scale);
+        for (let i = 2; i < p.length; i += 2) ctx.lineTo(ox + p[i] * scale, oy - p[i + 1] * scale);
+        ctx.closePath();
+        any = true;
+      }
+      return any;
+    };
+    const g = site.grid;
+    if (g) {
+      const [gx, gy] = this.toScreen(g.origin_m[0], g.origin_m[1] + g.height * g.resolution_m);
+      const cellPx = g.resolution_m * scale;
+      ctx.save();
+      // Crisp cells when zoomed in; averaged when a cell is smaller than a device pixel.
+      ctx.imageSmoothingEnabled = cellPx * this.dpr < 1;
+      ctx.drawImage(this.gridImage(g), gx, gy, g.width * cellPx, g.height * cellPx);
+      ctx.restore();
+    }
+    if (trace(site.speedZones)) {
+      ctx.fillStyle = SPEED_ZONE_FILL;
+      ctx.fill();
+      ctx.setLineDash([6, 4]);
+      ctx.lineWidth = 1.25;
+      ctx.strokeStyle = SPEED_ZONE_EDGE;
+      ctx.stroke();
+      ctx.setLineDash([]);
+      ctx.font = `600 11px ${FONT}`;
+      ctx.textAlign = 'center';
+      ctx.textBaseline = 'middle';
+      ctx.fillStyle = SPEED_ZONE_COLOR;
+      for (const a of site.speedZones) {
+        if (!inView(a)) continue;
+        const text = `≤ ${a.limit} m/s`;
+        if ((a.maxX - a.minX) * scale < ctx.measureText(text).width + 8 || (a.maxY - a.minY) * scale < 16) continue;
+        ctx.fillText(text, ox + ((a.minX + a.maxX) / 2) * scale, oy - ((a.minY + a.maxY) / 2) * scale);
+      }
+    }
+    if (trace(site.keepout)) {
+      ctx.fillStyle = KEEPOUT_FILL;
+      ctx.fill();
+      ctx.save();
+      ctx.clip();
+      // Hatching: lines at 45°, 7 px apart, across the keepout zones' boxes in view.
+      let bx0 = Infinity;
+      let by0 = Infinity;
+      let bx1 = -Infinity;
+      let by1 = -Infinity;
+      for (const a of site.keepout) {
+        if (!inView(a)) continue;
+        bx0 = Math.min(bx0, ox + a.minX * scale);
+        bx1 = Math.max(bx1, ox + a.maxX * scale);
+        by0 = Math.min(by0, oy - a.maxY * scale);
+        by1 = Math.max(by1, oy - a.minY * scale);
+      }
+      bx0 = Math.max(bx0, 0);
+      by0 = Math.max(by0, 0);
+      bx1 = Math.min(bx1, w);
+      by1 = Math.min(by1, h);
+      const span = by1 - by0;
+      const hatch = new Path2D();
+      for (let x = bx0 - span; x < bx1; x += 7) {
+        hatch.moveTo(x, by1);
+        hatch.lineTo(x + span, by0);
+      }
+      ctx.lineWidth = 1;
+      ctx.strokeStyle = KEEPOUT_HATCH;
+      ctx.stroke(hatch);
+      ctx.restore();
+      ctx.lineWidth = 1.5;
+      ctx.strokeStyle = KEEPOUT_COLOR;
+      ctx.stroke();
+    }
+    if (trace(site.obstacles)) {
+      ctx.fillStyle = OBSTACLE_COLOR;
+      ctx.fill();
+      ctx.lineWidth = 1;
+      ctx.strokeStyle = OBSTACLE_EDGE;
+      ctx.stroke();
+    }
+  }
+
+  /** The site's grid as an image of one pixel per cell, row 0 (y = 0) at the bottom:
+   * occupied cells dark, unknown ones grey, free ones clear. Made once per site. */
+  gridImage(g) {
+    if (this.gridOf === g && this.gridCanvas) return this.gridCanvas;
+    const canvas = document.createElement('canvas');
+    canvas.width = g.width;
+    canvas.height = g.height;
+    const c = canvas.getContext('2d');
+    const image = c.createImageData(g.width, g.height);
+    const data = image.data;
+    for (let row = 0; row < g.height; row++) {
+      const src = row * g.width;
+      const dst = (g.height - 1 - row) * g.width;
+      for (let col = 0; col < g.width; col++) {
+        const v = g.cells[src + col];
+        if (v === 0) continue;
+        const rgba = v < 0 ? GRID_UNKNOWN_RGBA : GRID_OCCUPIED_RGBA;
+        const k = (dst + col) * 4;
+        data[k] = rgba[0];
+        data[k + 1] = rgba[1];
+        data[k + 2] = rgba[2];
+        data[k + 3] = rgba[3];
+      }
+    }
+    c.putImageData(image, 0, 0);
+    this.gridCanvas = canvas;
+    this.gridOf = g;
+    return canvas;
+  }
+
   drawArrow(ctx, x0, y0, x1, y1, color, label) {
     const [ax, ay] = this.toScreen(x0, y0);
     const [bx, by] = this.toScreen(x1, y1);
@@ -722,6 +950,7 @@ export class MapView {
         if (r !== selected && goalIsActive(r.goal)) this.drawGoal(ctx, r, false);
       }
       if (selected && goalIsActive(selected.goal)) this.drawGoal(ctx, selected, true);
+      else this.setRouteAttr(0);
     }
     this.drawMission(ctx, selected);
     if (this.layers.ghosts) this.drawGhosts(ctx, robots);
@@ -734,7 +963,8 @@ export class MapView {
     this.flashDrawn = this.drawFlashes(ctx, robots, now);
 
     // The goal being placed, with the selected robot's footprint there (red where it would
-    // cross the wall: the coordinator refuses such a goal).
+    // cross the wall or overlap an obstacle or a keepout zone: the coordinator refuses such
+    // a goal).
     const g = this.gesture;
     if (g && g.mode === 'goal') {
       const heading = g.dragging
@@ -742,8 +972,7 @@ export class MapView {
         : selected && selected.pose ? selected.pose.heading_rad : 0;
       if (selected) {
         const f = selected.footprint();
-        const field = this.store.field;
-        const fits = g.wx >= f && g.wy >= f && g.wx <= field.width_m - f && g.wy <= field.height_m - f;
+        const fits = this.footprintBlocker(g.wx, g.wy, f) === null;
         ctx.beginPath();
         ctx.arc(this.ox + g.wx * this.scale, this.oy - g.wy * this.scale, f * this.scale, 0, Math.PI * 2);
         ctx.setLineDash([6, 4]);
@@ -844,23 +1073,44 @@ export class MapView {
     }
   }
 
+  /**
+   * A goal: a dashed line from the robot to its target, along its planned route where it
+   * has one (the coordinator's points ahead of the robot, ending at the target; the
+   * selected robot's in full colour), and the target. The number of route points drawn
+   * for the selected robot is mirrored in the canvas's `data-route-points`.
+   */
   drawGoal(ctx, r, sel) {
     const g = r.goal.goal;
     ctx.globalAlpha = sel ? 1 : 0.5;
+    const route = r.route;
+    if (sel) this.setRouteAttr(r.pose && route ? route.length / 2 : 0);
     if (r.pose) {
-      const [ax, ay] = this.toScreen(r.pose.x_m, r.pose.y_m);
-      const [bx, by] = this.toScreen(g.x_m, g.y_m);
+      const { ox, oy, scale } = this;
       ctx.setLineDash([5, 5]);
       ctx.strokeStyle = GOAL_COLOR;
-      ctx.lineWidth = 1.25;
+      ctx.lineWidth = route && sel ? 1.75 : 1.25;
       ctx.beginPath();
-      ctx.moveTo(ax, ay);
-      ctx.lineTo(bx, by);
+      ctx.moveTo(ox + r.pose.x_m * scale, oy - r.pose.y_m * scale);
+      if (route) {
+        for (let i = 0; i < route.length; i += 2) ctx.lineTo(ox + route[i] * scale, oy - route[i + 1] * scale);
+        // It ends at the target; a route a step behind the goal still joins it.
+        const n = route.length;
+        if (Math.hypot(route[n - 2] - g.x_m, route[n - 1] - g.y_m) > 0.01) ctx.lineTo(ox + g.x_m * scale, oy - g.y_m * scale);
+      } else {
+        ctx.lineTo(ox + g.x_m * scale, oy - g.y_m * scale);
+      }
       ctx.stroke();
       ctx.setLineDash([]);
     }
     this.drawTarget(ctx, g.x_m, g.y_m, g.heading_rad, GOAL_COLOR, sel);
     ctx.globalAlpha = 1;
+  }
+
+  setRouteAttr(points) {
+    if (points === this.routeAttr) return;
+    this.routeAttr = points;
+    if (points > 0) this.canvas.dataset.routePoints = String(points);
+    else delete this.canvas.dataset.routePoints;
   }
 
   /** The footprints of the active goals' targets: one faint path for all, the selected

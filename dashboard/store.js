@@ -80,8 +80,13 @@ export class RobotEntry {
     this.heldBack = false;
     /** Contacts the robot reported since the coordinator started. */
     this.contacts = 0;
-    /** The latest contact: {with, other, speed, at (performance.now())}, or null. */
+    /** The latest contact: {with ('robot', 'wall' or 'obstacle'), other (a robot id),
+     * obstacle (its name), cell (it was an occupied cell of the map), speed, at
+     * (performance.now())}, or null. */
     this.lastContact = null;
+    /** The planned route ahead of the robot, ending at its target: a flat Float64Array of
+     * x, y pairs (floor frame, m), or null when it drives straight or is idle. */
+    this.route = null;
 
     this.trail = new Float32Array(TRAIL_CAP * 2);
     this.trailHead = 0; // next write index
@@ -164,6 +169,132 @@ export class RobotEntry {
   }
 }
 
+/**
+ * A route as the coordinator sends it (`[[x, y], …]`), as a flat Float64Array of x, y
+ * pairs; null when absent, empty or not a list of finite points.
+ */
+export function parseRoute(route) {
+  if (!Array.isArray(route) || route.length === 0) return null;
+  const flat = new Float64Array(route.length * 2);
+  for (let i = 0; i < route.length; i++) {
+    const p = route[i];
+    if (!Array.isArray(p) || !Number.isFinite(p[0]) || !Number.isFinite(p[1])) return null;
+    flat[2 * i] = p[0];
+    flat[2 * i + 1] = p[1];
+  }
+  return flat;
+}
+
+function sameRoute(a, b) {
+  if (a === b) return true;
+  if (!a || !b || a.length !== b.length) return false;
+  for (let i = 0; i < a.length; i++) if (a[i] !== b[i]) return false;
+  return true;
+}
+
+/** A polygon of the site (`[[x, y], …]`, three vertices or more, all finite), or null. */
+function parsePolygon(points) {
+  if (!Array.isArray(points) || points.length < 3) return null;
+  const flat = parseRoute(points);
+  return flat && flat.length >= 6 ? flat : null;
+}
+
+/**
+ * `GET /api/site`'s `SiteView` checked and made ready to draw: each obstacle and zone as
+ * `{name, points (flat Float64Array), minX, minY, maxX, maxY}` (speed zones with `limit`,
+ * m/s), and the grid decoded from its runs into one Int8Array, row 0 at y = 0 (`null`
+ * without one, or when its runs do not add up). Null when the view is not a site.
+ */
+export function parseSite(view) {
+  if (!view || typeof view !== 'object' || !(view.width_m > 0) || !(view.height_m > 0)) return null;
+  const areas = (list, withLimit) => {
+    const out = [];
+    for (const a of Array.isArray(list) ? list : []) {
+      const points = a && parsePolygon(a.polygon);
+      if (!points || typeof a.name !== 'string') continue;
+      let minX = Infinity;
+      let minY = Infinity;
+      let maxX = -Infinity;
+      let maxY = -Infinity;
+      for (let i = 0; i < points.length; i += 2) {
+        minX = Math.min(minX, points[i]);
+        maxX = Math.max(maxX, points[i]);
+        minY = Math.min(minY, points[i + 1]);
+        maxY = Math.max(maxY, points[i + 1]);
+      }
+      const area = { name: a.name, points, minX, minY, maxX, maxY };
+      if (withLimit) {
+        if (!Number.isFinite(a.max_speed_m_per_s)) continue;
+        area.limit = a.max_speed_m_per_s;
+      }
+      out.push(area);
+    }
+    return out;
+  };
+  let grid = null;
+  const g = view.grid;
+  if (g && g.width > 0 && g.height > 0 && g.resolution_m > 0 && Array.isArray(g.runs)
+      && Array.isArray(g.origin_m) && Number.isFinite(g.origin_m[0]) && Number.isFinite(g.origin_m[1])) {
+    const total = g.width * g.height;
+    const cells = new Int8Array(total);
+    let at = 0;
+    let ok = true;
+    for (const run of g.runs) {
+      const [value, count] = Array.isArray(run) ? run : [];
+      if (!Number.isInteger(value) || !Number.isInteger(count) || count < 0 || at + count > total) {
+        ok = false;
+        break;
+      }
+      cells.fill(value, at, at + count);
+      at += count;
+    }
+    if (ok && at === total) {
+      grid = { width: g.width, height: g.height, resolution_m: g.resolution_m, origin_m: [g.origin_m[0], g.origin_m[1]], cells };
+    } else {
+      console.warn(`the site's grid (${g.width} × ${g.height}) does not decode: its runs do not add up`);
+    }
+  }
+  return {
+    name: typeof view.name === 'string' ? view.name : '',
+    width_m: view.width_m,
+    height_m: view.height_m,
+    obstacles: areas(view.obstacles, false),
+    keepout: areas(view.keepout, false),
+    speedZones: areas(view.speed_zones, true),
+    grid,
+  };
+}
+
+/** Whether the floor point lies inside the flat polygon `points` (crossing number). */
+export function insidePolygon(points, x, y) {
+  let inside = false;
+  const n = points.length;
+  for (let i = 0, j = n - 2; i < n; j = i, i += 2) {
+    const xi = points[i];
+    const yi = points[i + 1];
+    const xj = points[j];
+    const yj = points[j + 1];
+    if ((yi > y) !== (yj > y) && x < xi + ((y - yi) / (yj - yi)) * (xj - xi)) inside = !inside;
+  }
+  return inside;
+}
+
+/** The distance from the floor point to the flat polygon's outline, m. */
+export function polygonEdgeDistance(points, x, y) {
+  let best = Infinity;
+  const n = points.length;
+  for (let i = 0, j = n - 2; i < n; j = i, i += 2) {
+    const ax = points[j];
+    const ay = points[j + 1];
+    const dx = points[i] - ax;
+    const dy = points[i + 1] - ay;
+    const len2 = dx * dx + dy * dy;
+    const t = len2 > 0 ? Math.max(0, Math.min(1, ((x - ax) * dx + (y - ay) * dy) / len2)) : 0;
+    best = Math.min(best, Math.hypot(x - ax - t * dx, y - ay - t * dy));
+  }
+  return best;
+}
+
 /** Tiny event emitter for the few things the DOM reacts to immediately. */
 class Emitter {
   constructor() { this.handlers = new Map(); }
@@ -228,7 +359,12 @@ export class Store extends Emitter {
     this.robots = new Map();
     /** Robot ids in display order. */
     this.order = [];
+    /** The field's bounds: the site's (`GET /api/site`) once it is known, else the
+     * snapshot's `field` (a coordinator without the site endpoint). */
     this.field = { width_m: 3.66, height_m: 3.66 };
+    /** The site (parseSite of `GET /api/site`), or null before it is known. */
+    this.site = null;
+    this.siteKey = '';
     this.estopEngaged = null; // null = not known yet
     this.loopPeriodS = 0.025;
     this.clockOffsetMs = 0; // coordinator clock − local clock
@@ -268,10 +404,8 @@ export class Store extends Emitter {
   applySnapshot(fleet) {
     if (!fleet || !Array.isArray(fleet.robots)) return;
     const now = performance.now();
-    if (fleet.field && fleet.field.width_m > 0 && fleet.field.height_m > 0) {
-      const changed = fleet.field.width_m !== this.field.width_m || fleet.field.height_m !== this.field.height_m;
-      this.field = { width_m: fleet.field.width_m, height_m: fleet.field.height_m };
-      if (changed) this.emit('field');
+    if (!this.site && fleet.field && fleet.field.width_m > 0 && fleet.field.height_m > 0) {
+      this.setField(fleet.field.width_m, fleet.field.height_m);
     }
     if (Number.isFinite(fleet.server_time_ms)) this.clockOffsetMs = fleet.server_time_ms - Date.now();
     if (Number.isFinite(fleet.loop_period_s) && fleet.loop_period_s > 0) this.loopPeriodS = fleet.loop_period_s;
@@ -289,6 +423,7 @@ export class Store extends Emitter {
       r.status = view.status ?? null;
       r.goal = view.goal ?? null;
       r.viewFootprintM = Number.isFinite(view.footprint_radius_m) ? view.footprint_radius_m : NaN;
+      r.route = parseRoute(view.route);
       this.setHeldBack(r, view.held_back === true);
       if (Number.isFinite(view.contacts) && view.contacts >= 0) r.contacts = view.contacts;
       r.goalReceivedAt = now;
@@ -313,6 +448,41 @@ export class Store extends Emitter {
     this.version++;
     this.setEstop(!!fleet.estop_engaged);
     this.emit('snapshot');
+  }
+
+  setField(width_m, height_m) {
+    if (width_m === this.field.width_m && height_m === this.field.height_m) return;
+    this.field = { width_m, height_m };
+    this.version++;
+    this.emit('field');
+  }
+
+  /**
+   * The site (`GET /api/site`'s `SiteView`): its bounds become the field's, and the map
+   * draws its grid, obstacles and zones. The same site again (a reconnect) changes nothing.
+   * Returns false when `view` is not a site.
+   */
+  applySite(view) {
+    const key = JSON.stringify(view);
+    if (key === this.siteKey) return true;
+    const site = parseSite(view);
+    if (!site) return false;
+    this.siteKey = key;
+    this.site = site;
+    this.setField(site.width_m, site.height_m);
+    this.version++;
+    this.emit('site', site);
+    return true;
+  }
+
+  /** The robot's planned route changed (`route` event; an empty list: no route). */
+  applyRoute(id, route) {
+    if (typeof id !== 'string') return;
+    const r = this.ensureRobot(id);
+    const next = parseRoute(route);
+    if (sameRoute(next, r.route)) return;
+    r.route = next;
+    this.version++;
   }
 
   applyPoses(poses, truths) {
@@ -390,8 +560,12 @@ export class Store extends Emitter {
     const r = this.ensureRobot(contact.robot_id);
     r.contacts++;
     const other = contact.with === 'robot' && typeof contact.other_robot_id === 'string' ? contact.other_robot_id : null;
+    const withObstacle = other === null && contact.with === 'obstacle';
+    const obstacle = withObstacle && typeof contact.obstacle === 'string' ? contact.obstacle : null;
     const speed = Number.isFinite(contact.relative_speed_m_per_s) ? contact.relative_speed_m_per_s : NaN;
-    r.lastContact = { with: other === null ? 'wall' : 'robot', other, speed, at: now };
+    // The occupancy grid's cells are named `grid` (unless a polygon of the site is).
+    const cell = obstacle === 'grid' && !!this.site?.grid && !this.site.obstacles.some((a) => a.name === 'grid');
+    r.lastContact = { with: other !== null ? 'robot' : withObstacle ? 'obstacle' : 'wall', other, obstacle, cell, speed, at: now };
     if (Number.isFinite(contact.x_m) && Number.isFinite(contact.y_m)) {
       this.flashes.push(now, contact.x_m, contact.y_m, r.id, other);
     }

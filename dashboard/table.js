@@ -64,6 +64,16 @@ export function goalText(goal, withDistance = false) {
   return text;
 }
 
+/** What a contact (RobotEntry.lastContact) was with, and how fast: `obstacle shelf-A1 at
+ * 0.12 m/s`, `the map` (an occupied cell), `the wall`, `r2 at 0.30 m/s`. */
+export function contactWhat(c) {
+  const what = c.with === 'wall' ? 'the wall'
+    : c.with === 'obstacle' ? (c.cell ? 'the map' : c.obstacle ? `obstacle ${c.obstacle}` : 'an obstacle')
+    : c.other ?? 'a robot';
+  const speed = Number.isFinite(c.speed) ? ` at ${c.speed.toFixed(2)} m/s` : '';
+  return `${what}${speed}`;
+}
+
 /** The avoidance cell: `held back` while collision avoidance holds the robot back. */
 export function avoidText(r) {
   return r.heldBack ? 'held back' : 'clear';
@@ -248,7 +258,9 @@ export class RobotTable {
     // The state only; with its reason in the tooltip.
     this.set(row, 'goal', goal ? goal.state : DASH, goal ? `g-${goal.state}` : '', goal ? goalText(goal) : '');
     this.set(row, 'avoid', avoidText(r), r.heldBack ? 'held' : '');
-    this.set(row, 'contacts', String(r.contacts), r.contacts > 0 ? 'hit' : '');
+    // The last contact (with which robot, the wall or which obstacle) in the tooltip.
+    const last = r.lastContact ? `last contact with ${contactWhat(r.lastContact)}` : '';
+    this.set(row, 'contacts', String(r.contacts), r.contacts > 0 ? 'hit' : '', last);
     this.set(row, 'slip', st ? (st.slip_detected ? 'slip' : 'ok') : DASH, st && st.slip_detected ? 'bad' : '');
     // A hardware fault (a serial motor controller silent, its link down, its e-stop input)
     // keeps the motors off whatever the watchdog says: it shows here, with its text.

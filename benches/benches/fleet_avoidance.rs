@@ -19,7 +19,7 @@ use benches::percentile;
 use coordinator::avoidance::{Avoidance, AvoidanceConfig, PlanAgent, Role};
 use coordinator::fleet::{Effect, Fleet, FleetConfig};
 use drive::Pose2;
-use proto::{DriveGoal, FieldInfo, GoalState, Pose, RobotId};
+use proto::{DriveGoal, GoalState, Pose, RobotId};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tests::virtual_fleet::{VirtualFleet, VirtualFleetConfig, VirtualRobotSpec};
@@ -53,8 +53,10 @@ fn pose(id: &RobotId, state: &[f64; 5]) -> Pose {
 /// as commanded; returns the per-tick times of the plan alone and of the whole tick, s.
 fn step_cost(n: usize, seed: u64) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
     let side_m = sim_agent::fitting_field_m(n, 0.23).max(3.66);
-    let field = FieldInfo { width_m: side_m, height_m: side_m };
-    let mut fleet = Fleet::new(FleetConfig::new(field, "bench".into()));
+    let site = std::sync::Arc::new(
+        site::Site::rectangle("bench", side_m, side_m).map_err(anyhow::Error::msg)?,
+    );
+    let mut fleet = Fleet::new(FleetConfig::new(site, "bench".into()));
     let starts = sim_agent::start_poses(n, side_m, side_m, 0.23)?;
     let ids: Vec<RobotId> =
         (0..n).map(|i| RobotId::new(format!("r{i}"))).collect::<Result<_, _>>()?;
@@ -97,7 +99,7 @@ fn step_cost(n: usize, seed: u64) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
             })
             .collect();
         let started = Instant::now();
-        planner.plan(&agents, field, LOOP_S, None, &mut out);
+        planner.plan(&agents, fleet.config().site.as_ref(), LOOP_S, None, &mut out);
         plan_s.push(started.elapsed().as_secs_f64());
         let started = Instant::now();
         let effects = fleet.tick(now_ms, LOOP_S);
@@ -120,8 +122,10 @@ fn step_cost(n: usize, seed: u64) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
 /// the whole coordinator tick, s, with idle robots parked (`park_idle_robots`) or staying.
 fn idle_tick_cost(n: usize, park_idle_robots: bool) -> anyhow::Result<Vec<f64>> {
     let side_m = sim_agent::fitting_field_m(n, 0.23).max(3.66);
-    let field = FieldInfo { width_m: side_m, height_m: side_m };
-    let config = FleetConfig { park_idle_robots, ..FleetConfig::new(field, "bench".into()) };
+    let site = std::sync::Arc::new(
+        site::Site::rectangle("bench", side_m, side_m).map_err(anyhow::Error::msg)?,
+    );
+    let config = FleetConfig { park_idle_robots, ..FleetConfig::new(site, "bench".into()) };
     let mut fleet = Fleet::new(config);
     let starts = sim_agent::start_poses(n, side_m, side_m, 0.23)?;
     let ids: Vec<RobotId> =

@@ -1,4 +1,5 @@
-//! [`ContactEvent`]: a robot's footprint touched another robot's or the field's wall.
+//! [`ContactEvent`]: a robot's footprint touched another robot's, the site's wall, or one of
+//! the site's static obstacles.
 //!
 //! Published by the robot on `fleet/v1/robots/{id}/contacts` when its hardware reports a new
 //! contact (the simulator's shared world does; so could bumpers). A contact between two
@@ -18,14 +19,17 @@ use crate::robot_id::RobotId;
 pub enum ContactWith {
     /// Another robot's footprint ([`ContactEvent::other_robot_id`] names it).
     Robot,
-    /// The field's perimeter wall.
+    /// The site's perimeter wall.
     Wall,
+    /// One of the site's static obstacles ([`ContactEvent::obstacle`] names it).
+    Obstacle,
 }
 
 /// One new contact: where it happened and how fast the bodies closed.
 ///
 /// Valid (see [`Validate`]) when the position is finite, `relative_speed_m_per_s` is finite
-/// and `>= 0`, and `other_robot_id` is present exactly when `with` is `robot`.
+/// and `>= 0`, `other_robot_id` is present exactly when `with` is `robot`, and `obstacle`
+/// exactly when `with` is `obstacle`.
 ///
 /// Example ([`ContactEvent::EXAMPLE_JSON`]):
 #[doc = concat!("```json\n", wire_example!("contact_event.json"), "```")]
@@ -43,6 +47,10 @@ pub struct ContactEvent {
     /// The other robot, for a robot-robot contact.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub other_robot_id: Option<RobotId>,
+    /// The obstacle's name in the site, for a contact with an obstacle (an occupancy grid's
+    /// cells are named `grid`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacle: Option<String>,
     /// Contact point along the floor frame's X axis, in m.
     pub x_m: f64,
     /// Contact point along the floor frame's Y axis, in m.
@@ -51,6 +59,17 @@ pub struct ContactEvent {
     pub relative_speed_m_per_s: f64,
     /// This robot's contacts since it started, this one included.
     pub contacts_total: u64,
+}
+
+impl ContactWith {
+    /// Its name on the wire (`robot`, `wall`, `obstacle`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ContactWith::Robot => "robot",
+            ContactWith::Wall => "wall",
+            ContactWith::Obstacle => "obstacle",
+        }
+    }
 }
 
 impl ContactEvent {
@@ -63,15 +82,24 @@ impl Validate for ContactEvent {
         check_finite("x_m", self.x_m)?;
         check_finite("y_m", self.y_m)?;
         check_range("relative_speed_m_per_s", self.relative_speed_m_per_s, 0.0, f64::MAX)?;
-        match (self.with, &self.other_robot_id) {
-            (ContactWith::Robot, Some(_)) | (ContactWith::Wall, None) => Ok(()),
-            (ContactWith::Robot, None) => Err(ProtoError::Json {
-                message: "`other_robot_id` is required when `with` is \"robot\"".into(),
+        let named = |present: bool, field: &str, wanted: bool| match (present, wanted) {
+            (true, false) => Err(ProtoError::Json {
+                message: format!(
+                    "`{field}` must be absent when `with` is \"{}\"",
+                    self.with.name()
+                ),
             }),
-            (ContactWith::Wall, Some(_)) => Err(ProtoError::Json {
-                message: "`other_robot_id` must be absent when `with` is \"wall\"".into(),
+            (false, true) => Err(ProtoError::Json {
+                message: format!("`{field}` is required when `with` is \"{}\"", self.with.name()),
             }),
+            _ => Ok(()),
+        };
+        named(self.other_robot_id.is_some(), "other_robot_id", self.with == ContactWith::Robot)?;
+        named(self.obstacle.is_some(), "obstacle", self.with == ContactWith::Obstacle)?;
+        if let Some(name) = &self.obstacle {
+            crate::decode::check_reason("obstacle", Some(name))?;
         }
+        Ok(())
     }
 }
 
@@ -100,6 +128,22 @@ mod tests {
         assert_eq!(robot_without_id.validate().map_err(|e| e.kind()), Err("json"));
         let wall = ContactEvent { with: ContactWith::Wall, other_robot_id: None, ..event.clone() };
         assert_eq!(wall.validate(), Ok(()));
+        let shelf = ContactEvent {
+            with: ContactWith::Obstacle,
+            obstacle: Some("shelf-A1".into()),
+            ..wall.clone()
+        };
+        assert_eq!(shelf.validate(), Ok(()));
+        let json = String::from_utf8(encode(&shelf)?)
+            .map_err(|e| ProtoError::Json { message: e.to_string() })?;
+        assert!(json.contains(r#""with":"obstacle","obstacle":"shelf-A1""#), "{json}");
+        assert_eq!(decode::<ContactEvent>(json.as_bytes())?, shelf);
+        let unnamed = ContactEvent { obstacle: None, ..shelf.clone() };
+        assert_eq!(unnamed.validate().map_err(|e| e.kind()), Err("json"));
+        let wall_with_obstacle = ContactEvent { with: ContactWith::Wall, ..shelf.clone() };
+        assert_eq!(wall_with_obstacle.validate().map_err(|e| e.kind()), Err("json"));
+        let both = ContactEvent { other_robot_id: event.other_robot_id.clone(), ..shelf };
+        assert_eq!(both.validate().map_err(|e| e.kind()), Err("json"));
         let negative = ContactEvent { relative_speed_m_per_s: -0.1, ..event.clone() };
         assert_eq!(negative.validate().map_err(|e| e.kind()), Err("out_of_range"));
         let nan = ContactEvent { x_m: f64::NAN, ..event };

@@ -97,6 +97,11 @@ pub struct RobotView {
     /// goal, teleop or mission, or that stays where it is.
     #[serde(default)]
     pub parked: Option<ParkedView>,
+    /// The route round the site's obstacles the robot follows to its goal's target or its
+    /// mission's waypoint: the points still ahead of it, the target last, floor frame, m.
+    /// Empty while it drives straight (nothing in the way) or is not driven.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub route: Vec<[f64; 2]>,
 }
 
 /// An idle robot's parking spot ([`RobotView::parked`]).
@@ -219,6 +224,14 @@ pub enum FleetEvent {
         robot_id: RobotId,
         /// Whether its command now differs from what its goal or teleop asked for.
         held_back: bool,
+    },
+    /// A robot's route round the site's obstacles was planned (or replanned, or ended):
+    /// the points ahead of it, its target last; empty when it drives straight again.
+    Route {
+        /// The robot.
+        robot_id: RobotId,
+        /// The route's points ([`RobotView::route`]).
+        route: Vec<[f64; 2]>,
     },
     /// An offline robot was removed from the fleet view (`DELETE /api/robots/{id}`).
     RobotRemoved {

@@ -82,6 +82,7 @@ pub mod leader;
 pub mod mission;
 pub mod pose;
 pub mod robot_id;
+pub mod site;
 pub mod status;
 pub mod ticks;
 pub mod velocity;
@@ -111,6 +112,7 @@ pub use mission::{
 };
 pub use pose::{MAX_INCARNATION, Pose, new_incarnation};
 pub use robot_id::{DEFAULT_SENDER, MAX_NAME_CHARS, NAME_PATTERN, RobotId, validate_sender};
+pub use site::{GridView, SitePolygon, SiteView, SpeedZoneView};
 pub use status::{EstopState, RobotStatus, WatchdogState};
 pub use ticks::Ticks;
 pub use velocity::{Frame, MAX_TTL_MS, MIN_TTL_MS, VelocityGoal};

@@ -1,6 +1,6 @@
 //! `fleet sim`: N simulated robots in one process, each running the real robot-service loop
-//! (`robot::run`) over its own body in one [`SharedWorld`]: they share the walled field and
-//! collide with each other and the wall.
+//! (`robot::run`) over its own body in one [`SharedWorld`]: they share one site and collide
+//! with each other, its wall and its obstacles. They start in the site's free space.
 //!
 //! By default all robots share one zenoh session (cheap: one connection to the router); one
 //! session per robot is available for realism, and saturates a 2-core machine near 1,000
@@ -12,6 +12,7 @@ use std::sync::Arc;
 use drive::Pose2;
 use proto::{RobotConfig, RobotId};
 use robot::{IdCheck, RobotServiceConfig, RunReport};
+use site::Site;
 use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
 use transport::SessionOptions;
@@ -20,11 +21,11 @@ use zenoh::Session;
 use crate::config::{SimConfig, SimConfigError};
 use crate::physics::SimRobot;
 use crate::shared::{DEFAULT_STEP_PERIOD, SharedWorld};
-use crate::start::{StartError, start_poses};
+use crate::start::{PlacementError, site_spread_poses, site_start_poses};
 use crate::world::{WorldConfig, WorldError};
 
-/// The default field: the VEX field, 3.66 m square.
-pub const VEX_FIELD_M: f64 = 3.66;
+/// The default field: the VEX field, 3.66 m square ([`Site::vex_field`]).
+pub const VEX_FIELD_M: f64 = site::VEX_FIELD_M;
 
 /// A simulated fleet.
 #[derive(Debug, Clone)]
@@ -35,10 +36,9 @@ pub struct SimFleetConfig {
     pub robot: RobotConfig,
     /// The physics; robot `i` gets seed `sim.seed + i`.
     pub sim: SimConfig,
-    /// Field extent along floor X, m.
-    pub field_width_m: f64,
-    /// Field extent along floor Y, m.
-    pub field_height_m: f64,
+    /// The site the robots share: its wall and obstacles are solid, and the robots start in
+    /// its free space. Default [`Site::vex_field`].
+    pub site: Arc<Site>,
     /// Express publishing of poses and truths (see `robot::RobotServiceConfig::express`).
     /// Off by default here: hundreds of robots on one session are cheaper batched.
     pub express: bool,
@@ -67,11 +67,13 @@ pub enum RobotLink {
 /// Where a simulated fleet's robots start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Placement {
-    /// A centred grid, 0.6 m apart while they fit ([`crate::start_poses`]; `fleet sim`).
+    /// A centred grid, 0.6 m apart while they fit ([`crate::start_poses`]; on a site with
+    /// obstacles [`crate::start::site_start_poses`]; `fleet sim`).
     #[default]
     Packed,
     /// One robot in the middle of each cell of a grid over the whole field, so that every
-    /// robot has room round it ([`crate::spread_poses`]; `fleet demo`).
+    /// robot has room round it ([`crate::spread_poses`]; on a site with obstacles
+    /// [`crate::start::site_spread_poses`]; `fleet demo`).
     Spread,
 }
 
@@ -82,8 +84,7 @@ impl SimFleetConfig {
             robot_ids: default_robot_ids(n),
             robot: RobotConfig::default(),
             sim: SimConfig::default(),
-            field_width_m: VEX_FIELD_M,
-            field_height_m: VEX_FIELD_M,
+            site: Arc::new(Site::vex_field()),
             express: false,
             publish_ticks: false,
             placement: Placement::Packed,
@@ -91,24 +92,20 @@ impl SimFleetConfig {
         }
     }
 
-    /// Each robot's start pose, footprints clear of each other and of the wall, or the
-    /// error naming the field the fleet would need.
-    pub fn start_poses(&self) -> Result<Vec<Pose2>, StartError> {
+    /// Each robot's start pose, footprints clear of each other, of the wall and of the
+    /// site's obstacles and keepout zones; or the error naming the field the fleet would
+    /// need (a site with nothing but its wall) or the site and how many robots fit on it.
+    pub fn start_poses(&self) -> Result<Vec<Pose2>, PlacementError> {
         let place = match self.placement {
-            Placement::Packed => start_poses,
-            Placement::Spread => crate::start::spread_poses,
+            Placement::Packed => site_start_poses,
+            Placement::Spread => site_spread_poses,
         };
-        place(
-            self.robot_ids.len(),
-            self.field_width_m,
-            self.field_height_m,
-            self.robot.footprint_radius_m,
-        )
+        place(self.robot_ids.len(), &self.site, self.robot.footprint_radius_m)
     }
 
-    /// The shared world of the fleet: its field, walled.
+    /// The shared world of the fleet: its site, walled.
     pub fn world(&self) -> WorldConfig {
-        WorldConfig::new(self.field_width_m, self.field_height_m)
+        WorldConfig::new(Arc::clone(&self.site))
     }
 }
 
@@ -155,9 +152,9 @@ pub enum SimFleetError {
     /// A robot task panicked.
     #[error("robot task failed: {0}")]
     Join(String),
-    /// The fleet does not fit on the field.
+    /// The fleet does not fit on the field, or in the site's free space.
     #[error(transparent)]
-    Start(#[from] StartError),
+    Start(#[from] PlacementError),
     /// A robot could not be put into the world (a duplicate id, an overlap).
     #[error(transparent)]
     World(#[from] WorldError),
@@ -432,5 +429,60 @@ mod tests {
         let sessions = Sessions::PerRobot(SessionOptions::client("tcp/127.0.0.1:1"));
         let result = run(config, sessions, CancellationToken::new()).await;
         assert!(matches!(result, Err(SimFleetError::DuplicateId(ref id)) if id.as_str() == "r0"));
+    }
+
+    fn shelf_site() -> Arc<Site> {
+        let shelf = |name: &str, y0_m: f64| site::Named {
+            name: name.to_owned(),
+            polygon: site::Polygon::rectangle(0.5, y0_m, 3.5, y0_m + 0.6).expect("shelf"),
+        };
+        let site = Site::build(
+            "shelves".to_owned(),
+            Some([4.0, 4.0]),
+            None,
+            vec![shelf("shelf-1", 0.8), shelf("shelf-2", 2.6)],
+            Vec::new(),
+            Vec::new(),
+        )
+        .expect("site");
+        Arc::new(site)
+    }
+
+    #[test]
+    fn robots_start_in_the_free_space_of_the_fleets_site() {
+        // On the default site, the plain grid as before.
+        let config = SimFleetConfig::new(9);
+        let radius_m = config.robot.footprint_radius_m;
+        let expected = crate::start_poses(9, VEX_FIELD_M, VEX_FIELD_M, radius_m).expect("fits");
+        assert_eq!(config.start_poses().expect("fits"), expected);
+        // On a site with shelves, clear of every shelf, whichever placement; and the world
+        // takes every robot there.
+        for placement in [Placement::Packed, Placement::Spread] {
+            let config =
+                SimFleetConfig { site: shelf_site(), placement, ..SimFleetConfig::new(12) };
+            let starts = config.start_poses().expect("fits");
+            assert_eq!(starts.len(), 12);
+            let mut world = crate::World::new(config.world()).expect("world");
+            let drive = robot::drive_config(&config.robot).expect("drive");
+            for (idx, start) in starts.iter().enumerate() {
+                assert_eq!(config.site.fits([start.x_m, start.y_m], radius_m), Ok(()));
+                let body = SimRobot::new(drive, config.sim, *start).expect("body");
+                world.add(config.robot_ids[idx].clone(), body, radius_m).expect("placed");
+            }
+        }
+    }
+
+    /// A fleet its site cannot hold is refused before anything opens, naming the site.
+    #[tokio::test]
+    async fn a_fleet_its_site_cannot_hold_does_not_start() {
+        let config = SimFleetConfig { site: shelf_site(), ..SimFleetConfig::new(200) };
+        let sessions = Sessions::PerRobot(SessionOptions::client("tcp/127.0.0.1:1"));
+        let error = run(config, sessions, CancellationToken::new()).await.expect_err("too many");
+        let message = error.to_string();
+        assert!(
+            matches!(error, SimFleetError::Start(PlacementError::Site { n: 200, .. })),
+            "{error:?}"
+        );
+        assert!(message.contains("site `shelves`"), "{message}");
     }
 }

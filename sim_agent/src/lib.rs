@@ -36,11 +36,13 @@
 //! - [`physics`]: [`SimRobot`], the stepped model and its ground truth.
 //! - [`encoder`]: quantized, noisy, read-and-clear encoders.
 //! - [`hardware`]: [`SimHardware`], a `SimRobot` as `robot::Hardware`.
-//! - [`start`]: [`start_poses`], default start positions for a fleet.
+//! - [`start`]: [`start_poses`], default start positions for a fleet, and
+//!   [`site_start_poses`], in the free space of a site with obstacles.
 //! - [`shared`]: [`SharedWorld`], a world stepped in real time by its own task, and
 //!   [`WorldHardware`], one robot's body in it as `robot::Hardware` (no I/O, but a clock).
-//! - [`world`]: [`World`], every robot of one process on one walled field, where footprints
-//!   collide (impulses with friction) and every contact is an event.
+//! - [`world`]: [`World`], every robot of one process on one site, where footprints collide
+//!   with each other, the wall and the site's obstacles (impulses with friction) and every
+//!   contact is an event.
 //! - [`offline`]: [`OfflineRobot`], a robot loop and its simulated hardware stepped together
 //!   with an explicit `dt_s` (network-free simulations).
 //! - [`fleet`]: N simulated robots, each running `robot::run`, on zenoh.
@@ -67,8 +69,12 @@ pub use hardware::SimHardware;
 pub use offline::OfflineRobot;
 pub use physics::{SLIP_THRESHOLD_M_PER_S, SimRobot};
 pub use shared::{SharedWorld, WorldHardware};
+/// The site crate, whose [`Site`] a world and a simulated fleet take.
+pub use site;
+pub use site::Site;
 pub use start::{
-    MIN_START_CLEARANCE_M, SPREAD_CELL_M, START_SPACING_M, START_WALL_CLEARANCE_M, StartError,
-    fitting_field_m, spread_field_m, spread_poses, start_poses,
+    MIN_START_CLEARANCE_M, PlacementError, SPREAD_CELL_M, START_OBSTACLE_CLEARANCE_M,
+    START_SPACING_M, START_WALL_CLEARANCE_M, StartError, fitting_field_m, site_spread_poses,
+    site_start_poses, spread_field_m, spread_poses, start_poses,
 };
-pub use world::{World, WorldConfig, WorldContact, WorldError};
+pub use world::{GRID_OBSTACLE, Touched, World, WorldConfig, WorldContact, WorldError};

@@ -223,7 +223,9 @@ mod tests {
 
     #[test]
     fn robots_drive_their_bodies_through_their_slots_and_hear_of_contacts() {
-        let world = SharedWorld::new(WorldConfig::new(3.66, 3.66)).expect("world");
+        let world =
+            SharedWorld::new(WorldConfig::new(std::sync::Arc::new(site::Site::vex_field())))
+                .expect("world");
         let id = |name: &str| RobotId::new(name).expect("id");
         let mut left = world.add_robot(id("r0"), robot_at(1.2, 1.83), 0.23).expect("r0");
         let mut right = world.add_robot(id("r1"), robot_at(2.4, 1.83), 0.23).expect("r1");

@@ -1,11 +1,13 @@
-//! [`World`]: every simulated robot of one process on one walled field, where footprints
-//! collide.
+//! [`World`]: every simulated robot of one process on one site, where footprints collide
+//! with each other, the site's wall and its obstacles.
 //!
 //! Each robot is a [`SimRobot`] (motors, wheels, chassis) with a circular footprint. The
 //! world steps them together in the robots' sub-steps; between the two halves of every
 //! sub-step ([`SimRobot::drive_substep`], [`SimRobot::finish_substep`]) it resolves contacts
-//! between footprints, and between footprints and the field's perimeter wall, with
-//! impulses:
+//! between footprints, between footprints and the site's perimeter wall, and between
+//! footprints and the site's solid obstacles ([`WorldConfig::site`]: its obstacle polygons
+//! and the occupied or unknown cells of its occupancy grid; keepout zones are not solid),
+//! with impulses:
 //!
 //! - **Normal impulses** (sequential impulses, accumulated and clamped at ≥ 0) keep the
 //!   closing speed of every pair at most `gap / h`: a pair still apart may close its gap in
@@ -20,32 +22,51 @@
 //!   the wheels slip. That is how a contact shows in the pushed robot's odometry, as it would
 //!   on a real robot.
 //!
+//! An obstacle is a static body like the wall: a footprint meets it at the points of the
+//! obstacle nearest to its centre, one per polygon edge (or grid cell) within reach, so a
+//! body pushed into a shelf's corner, or into the inner corner of an L-shaped obstacle or a
+//! map's room, is held as by two walls. Speculative contacts keep it from tunnelling into or
+//! through an obstacle however thin.
+//!
 //! **Contacts are events.** A pair *touches* when its gap is at most
 //! [`WorldConfig::touch_gap_m`] and stops touching when the gap opens beyond
-//! [`WorldConfig::release_gap_m`] (hysteresis, so resting contact is one event). Each new
-//! touch is one [`robot::Contact`] for each robot involved (what it touched, where, the
-//! closing speed), counted per robot and kept in a world log ([`World::take_events`]).
+//! [`WorldConfig::release_gap_m`] (hysteresis, so resting contact is one event). A body and
+//! an obstacle are one pair ([`Touched::Obstacle`]; the whole occupancy grid is one,
+//! [`Touched::Grid`]), whichever of its edges or cells the body presses on. Each new touch
+//! is one [`robot::Contact`] for each robot involved (what it touched, where, the closing
+//! speed), counted per robot and kept in a world log ([`World::take_events`]).
 //!
 //! **Neighbour search** is a uniform grid rebuilt every sub-step (a counting sort of the
 //! bodies into cells at least one footprint diameter wide), so a step costs O(n), not O(n²).
+//! Obstacles are looked up per body: the site's clearance field rules out, in one read, a
+//! body far from every obstacle; near one, polygons are culled by their bounding boxes.
 //!
-//! With no other body near and no wall within reach, a robot's sub-step is exactly
-//! [`SimRobot::step`]'s: the world adds nothing. The world is pure and deterministic:
-//! bodies are visited in the order they were added.
+//! With no other body near and no wall or obstacle within reach, a robot's sub-step is
+//! exactly [`SimRobot::step`]'s: the world adds nothing. The world is pure and
+//! deterministic: bodies are visited in the order they were added, obstacles in the site's
+//! order.
+
+use std::sync::Arc;
 
 use nalgebra::Vector2;
 use proto::RobotId;
 use robot::Contact;
+use site::geometry::{distance_m as distance, nearest_on_segment};
+use site::{BlockedBy, OccupancyGrid, Penetration, Site};
 
 use crate::physics::{PendingSubstep, SimRobot};
 
+/// The name a contact with the site's occupancy grid gives as its obstacle
+/// ([`robot::Contact::obstacle`]).
+pub const GRID_OBSTACLE: &str = "grid";
+
 /// Settings of a [`World`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct WorldConfig {
-    /// Field extent along floor X, m: the walls stand at x = 0 and x = width.
-    pub field_width_m: f64,
-    /// Field extent along floor Y, m: the walls stand at y = 0 and y = height.
-    pub field_height_m: f64,
+    /// The site: its bounds are where the walls stand (x = 0 and x = width, y = 0 and
+    /// y = height), its obstacle polygons and occupancy grid are solid (its keepout and speed
+    /// zones are not).
+    pub site: Arc<Site>,
     /// Whether the perimeter wall exists (the VEX field is walled). Default true.
     pub walls: bool,
     /// Longest sub-step, s; every [`World::step`] is split into equal sub-steps no longer
@@ -71,11 +92,10 @@ pub struct WorldConfig {
 }
 
 impl WorldConfig {
-    /// A walled field of `field_width_m` × `field_height_m` with the default contact model.
-    pub fn new(field_width_m: f64, field_height_m: f64) -> Self {
+    /// The walled `site` with the default contact model.
+    pub fn new(site: Arc<Site>) -> Self {
         Self {
-            field_width_m,
-            field_height_m,
+            site,
             walls: true,
             substep_s: 0.001,
             restitution: 0.2,
@@ -93,9 +113,7 @@ impl WorldConfig {
     pub fn validate(&self) -> Result<(), WorldError> {
         let positive = |v: f64| v.is_finite() && v > 0.0;
         let non_negative = |v: f64| v.is_finite() && v >= 0.0;
-        let checks: [(&'static str, f64, bool); 10] = [
-            ("field_width_m", self.field_width_m, positive(self.field_width_m)),
-            ("field_height_m", self.field_height_m, positive(self.field_height_m)),
+        let checks: [(&'static str, f64, bool); 8] = [
             ("substep_s", self.substep_s, positive(self.substep_s)),
             ("restitution", self.restitution, (0.0..=1.0).contains(&self.restitution)),
             (
@@ -155,12 +173,13 @@ pub enum WorldError {
         /// The radius given.
         radius_m: f64,
     },
-    /// The robot would start overlapping another body or the wall.
+    /// The robot would start overlapping another body, the wall or an obstacle.
     #[error("robot `{robot_id}` would start overlapping {what}")]
     Overlap {
         /// The robot.
         robot_id: RobotId,
-        /// What it would overlap (`robot r3`, `the wall`).
+        /// What it would overlap (`robot r3`, `the wall`, ``obstacle `shelf-A1` ``,
+        /// `an occupied cell of the map`).
         what: String,
     },
 }
@@ -172,6 +191,10 @@ pub enum Touched {
     Body(usize),
     /// The wall on this side.
     Wall(WallSide),
+    /// The site's obstacle with this index in [`Site::obstacles`].
+    Obstacle(usize),
+    /// The site's occupancy grid (its occupied and unknown cells).
+    Grid,
 }
 
 /// One side of the field's perimeter wall.
@@ -219,7 +242,8 @@ struct Body {
 struct Constraint {
     a: usize,
     other: Touched,
-    /// Unit normal from `a` toward the other body (or out of the wall into `a`'s way).
+    /// Unit normal from `a` toward the other body (or from `a` toward the wall or the
+    /// obstacle's nearest point: `a` may not move along it faster than the gap allows).
     normal: Vector2<f64>,
     /// Distance between the rims at the sub-step's start, m (negative: overlap).
     gap_m: f64,
@@ -241,6 +265,19 @@ struct SolverBody {
     radius_m: f64,
 }
 
+/// A point of a solid obstacle within reach of a footprint.
+#[derive(Debug, Clone, Copy)]
+struct SolidPoint {
+    other: Touched,
+    /// Unit normal from the footprint's centre toward the point.
+    normal: Vector2<f64>,
+    /// The footprint's rim to the point, m (negative: overlap).
+    gap_m: f64,
+}
+
+/// Margin on the clearance field's bound before a body is taken to be clear of every
+/// obstacle, m (the bound is stored as `f32`).
+const FIELD_CULL_MARGIN_M: f64 = 0.001;
 /// Largest number of cells along one axis of the neighbour grid.
 const MAX_GRID_CELLS_PER_AXIS: usize = 256;
 /// Contacts kept per robot before its loop takes them; beyond it the oldest are dropped
@@ -257,6 +294,8 @@ pub struct World {
     touching: Vec<(usize, Touched)>,
     events: Vec<WorldContact>,
     max_overlap_m: f64,
+    /// Whether the site has anything solid besides its wall.
+    solid: bool,
     scratch: Scratch,
 }
 
@@ -266,6 +305,7 @@ struct Scratch {
     pending: Vec<PendingSubstep>,
     solver: Vec<SolverBody>,
     constraints: Vec<Constraint>,
+    solid_points: Vec<SolidPoint>,
     touching: Vec<(usize, Touched)>,
     cell_of_body: Vec<usize>,
     cell_start: Vec<usize>,
@@ -277,6 +317,7 @@ impl World {
     /// An empty world, or the error naming the bad field of `config`.
     pub fn new(config: WorldConfig) -> Result<Self, WorldError> {
         config.validate()?;
+        let solid = !config.site.obstacles().is_empty() || config.site.grid().is_some();
         Ok(Self {
             config,
             bodies: Vec::new(),
@@ -284,13 +325,15 @@ impl World {
             touching: Vec::new(),
             events: Vec::new(),
             max_overlap_m: 0.0,
+            solid,
             scratch: Scratch::default(),
         })
     }
 
     /// Adds robot `id` with a footprint of `footprint_radius_m` around its chassis centre, at
     /// the robot's current truth pose, and returns its index. Refuses a duplicate id, a bad
-    /// radius, and a start overlapping another body or the wall.
+    /// radius, and a start overlapping another body, the wall or an obstacle (the error
+    /// names the deepest one).
     pub fn add(
         &mut self,
         id: RobotId,
@@ -310,6 +353,23 @@ impl World {
                 .any(|(_, g, _)| *g < 0.0)
         {
             return Err(WorldError::Overlap { robot_id: id, what: "the wall".into() });
+        }
+        if self.solid {
+            let mut overlaps: Vec<Penetration> = Vec::new();
+            self.config.site.penetrations(
+                [position.x, position.y],
+                footprint_radius_m,
+                &mut overlaps,
+            );
+            if let Some(deepest) =
+                overlaps.into_iter().max_by(|a, b| a.depth_m.total_cmp(&b.depth_m))
+            {
+                let by = match deepest.obstacle {
+                    Some(name) => BlockedBy::Obstacle(name),
+                    None => BlockedBy::Grid,
+                };
+                return Err(WorldError::Overlap { robot_id: id, what: by.to_string() });
+            }
         }
         for other in &self.bodies {
             let gap =
@@ -401,13 +461,25 @@ impl World {
         self.bodies[idx].contacts_total
     }
 
+    /// The name of the obstacle `touched` is (its name in the site, [`GRID_OBSTACLE`] for
+    /// the grid), or `None` for a body or the wall.
+    pub fn obstacle_name(&self, touched: Touched) -> Option<&str> {
+        match touched {
+            Touched::Obstacle(index) => {
+                self.config.site.obstacles().get(index).map(|area| area.name.as_str())
+            }
+            Touched::Grid => Some(GRID_OBSTACLE),
+            Touched::Body(_) | Touched::Wall(_) => None,
+        }
+    }
+
     /// The world's contact log since the last call (read and clear).
     pub fn take_events(&mut self) -> Vec<WorldContact> {
         std::mem::take(&mut self.events)
     }
 
-    /// The deepest overlap of two footprints (or a footprint and the wall) seen at the start
-    /// of any sub-step so far, m (0 if none).
+    /// The deepest overlap of two footprints (or a footprint and the wall or an obstacle)
+    /// seen at the start of any sub-step so far, m (0 if none).
     pub fn max_overlap_m(&self) -> f64 {
         self.max_overlap_m
     }
@@ -456,6 +528,26 @@ impl World {
                             self.constraint(scratch, idx, Touched::Wall(side), normal, gap_m, h_s);
                         scratch.constraints.push(constraint);
                     }
+                }
+            }
+        }
+        // Body-obstacle pairs: every obstacle point within reach, an obstacle's together.
+        if self.solid {
+            let site = Arc::clone(&self.config.site);
+            for (idx, body) in self.bodies.iter().enumerate() {
+                let speed = scratch.solver[idx].velocity_m_per_s.norm();
+                let position = position_of(&body.robot);
+                let center = [position.x, position.y];
+                let reach = reach_m(speed);
+                let limit_m = body.radius_m + reach;
+                if site.field().lower_bound_m(center) > limit_m + FIELD_CULL_MARGIN_M {
+                    continue;
+                }
+                solid_points(&site, center, body.radius_m, reach, &mut scratch.solid_points);
+                for point_idx in 0..scratch.solid_points.len() {
+                    let SolidPoint { other, normal, gap_m } = scratch.solid_points[point_idx];
+                    let constraint = self.constraint(scratch, idx, other, normal, gap_m, h_s);
+                    scratch.constraints.push(constraint);
                 }
             }
         }
@@ -519,7 +611,9 @@ impl World {
                     body_b.velocity_m_per_s,
                 )
             }
-            Touched::Wall(_) => (0.0, 0.0, 0.0, Vector2::zeros()),
+            Touched::Wall(_) | Touched::Obstacle(_) | Touched::Grid => {
+                (0.0, 0.0, 0.0, Vector2::zeros())
+            }
         };
         let inv_normal = body_a.inv_mass_per_kg + inv_mass_b;
         let inv_tangent = inv_normal
@@ -552,13 +646,26 @@ impl World {
         }
     }
 
-    /// New touches become contact events; touches whose gap opened end.
+    /// New touches become contact events; touches whose gap opened end. An obstacle's
+    /// points within reach of a body (its constraints follow each other) are one pair, at
+    /// the nearest of them.
     fn detect_touches(&mut self, scratch: &mut Scratch) {
         scratch.touching.clear();
-        for constraint_idx in 0..scratch.constraints.len() {
-            let constraint = scratch.constraints[constraint_idx];
+        let mut next = 0;
+        while next < scratch.constraints.len() {
+            let first = scratch.constraints[next];
+            let key = (first.a, first.other);
+            let mut constraint = first;
+            next += 1;
+            while let Some(more) = scratch.constraints.get(next)
+                && (more.a, more.other) == key
+            {
+                if more.gap_m < constraint.gap_m {
+                    constraint = *more;
+                }
+                next += 1;
+            }
             self.max_overlap_m = self.max_overlap_m.max(-constraint.gap_m);
-            let key = (constraint.a, constraint.other);
             let was_touching = self.touching.binary_search(&key).is_ok();
             let touches = constraint.gap_m <= self.config.touch_gap_m
                 || (was_touching && constraint.gap_m <= self.config.release_gap_m);
@@ -580,7 +687,7 @@ impl World {
         let point = position + constraint.normal * self.bodies[a].radius_m;
         let velocity_b = match constraint.other {
             Touched::Body(b) => solver[b].velocity_m_per_s,
-            Touched::Wall(_) => Vector2::zeros(),
+            Touched::Wall(_) | Touched::Obstacle(_) | Touched::Grid => Vector2::zeros(),
         };
         let closing = (solver[a].velocity_m_per_s - velocity_b).dot(&constraint.normal);
         let relative_speed_m_per_s = closing.max(0.0);
@@ -594,17 +701,23 @@ impl World {
         });
         let other_id = match constraint.other {
             Touched::Body(b) => Some(self.bodies[b].id.clone()),
-            Touched::Wall(_) => None,
+            Touched::Wall(_) | Touched::Obstacle(_) | Touched::Grid => None,
         };
+        let obstacle = self.obstacle_name(constraint.other).map(str::to_owned);
         let a_id = self.bodies[a].id.clone();
         self.push_contact(
             a,
-            Contact { other_robot_id: other_id, point_floor_m, relative_speed_m_per_s },
+            Contact { other_robot_id: other_id, obstacle, point_floor_m, relative_speed_m_per_s },
         );
         if let Touched::Body(b) = constraint.other {
             self.push_contact(
                 b,
-                Contact { other_robot_id: Some(a_id), point_floor_m, relative_speed_m_per_s },
+                Contact {
+                    other_robot_id: Some(a_id),
+                    obstacle: None,
+                    point_floor_m,
+                    relative_speed_m_per_s,
+                },
             );
         }
     }
@@ -632,7 +745,9 @@ impl World {
                         let body_b = &scratch.solver[b];
                         (body_b.velocity_m_per_s, body_b.omega_rad_per_s, body_b.radius_m)
                     }
-                    Touched::Wall(_) => (Vector2::zeros(), 0.0, 0.0),
+                    Touched::Wall(_) | Touched::Obstacle(_) | Touched::Grid => {
+                        (Vector2::zeros(), 0.0, 0.0)
+                    }
                 };
                 let body_a = scratch.solver[a];
                 // Normal: closing speed at most `max_closing`.
@@ -688,8 +803,8 @@ impl World {
             return None;
         }
         let max_radius_m = self.bodies.iter().map(|body| body.radius_m).fold(0.0, f64::max);
-        let width = self.config.field_width_m;
-        let height = self.config.field_height_m;
+        let width = self.config.site.width_m();
+        let height = self.config.site.height_m();
         let min_cell_m = 2.0 * max_radius_m + 2.0 * self.config.release_gap_m + 0.05;
         let cell_m = min_cell_m
             .max(width / MAX_GRID_CELLS_PER_AXIS as f64)
@@ -747,10 +862,134 @@ fn wall_gaps(
 ) -> [(WallSide, f64, Vector2<f64>); 4] {
     [
         (WallSide::Left, position.x - radius_m, Vector2::new(-1.0, 0.0)),
-        (WallSide::Right, config.field_width_m - position.x - radius_m, Vector2::new(1.0, 0.0)),
+        (WallSide::Right, config.site.width_m() - position.x - radius_m, Vector2::new(1.0, 0.0)),
         (WallSide::Bottom, position.y - radius_m, Vector2::new(0.0, -1.0)),
-        (WallSide::Top, config.field_height_m - position.y - radius_m, Vector2::new(0.0, 1.0)),
+        (WallSide::Top, config.site.height_m() - position.y - radius_m, Vector2::new(0.0, 1.0)),
     ]
+}
+
+/// Every point of the site's solid obstacles within `reach_m` of the rim of a footprint of
+/// `radius_m` at `center`, into `out` (cleared first): for each polygon the nearest point of
+/// each edge within reach (or, with the centre inside it, of its nearest edge), for the grid
+/// the nearest point of each blocking cell within reach that borders a free one. An
+/// obstacle's points follow each other, in the site's order, the grid's last.
+fn solid_points(
+    site: &Site,
+    center: [f64; 2],
+    radius_m: f64,
+    reach_m: f64,
+    out: &mut Vec<SolidPoint>,
+) {
+    out.clear();
+    let limit_m = radius_m + reach_m;
+    let c = Vector2::new(center[0], center[1]);
+    for (index, area) in site.obstacles().iter().enumerate() {
+        let polygon = &area.polygon;
+        if polygon.bounds_distance_m(center) >= limit_m {
+            continue;
+        }
+        let other = Touched::Obstacle(index);
+        if polygon.contains(center) {
+            // Inside (never from a valid start): out through the nearest edge.
+            let nearest = polygon
+                .edges()
+                .map(|(a, b)| (a, b, nearest_on_segment(center, a, b)))
+                .min_by(|p, q| distance(p.2, center).total_cmp(&distance(q.2, center)));
+            let Some((a, b, point)) = nearest else { continue };
+            let depth_m = distance(point, center);
+            let normal = if depth_m > 1e-12 {
+                (c - Vector2::new(point[0], point[1])) / depth_m
+            } else {
+                // On the edge: its inward normal (the polygon is counter-clockwise).
+                let along = Vector2::new(b[0] - a[0], b[1] - a[1]);
+                Vector2::new(-along.y, along.x).try_normalize(0.0).unwrap_or(Vector2::x())
+            };
+            out.push(SolidPoint { other, normal, gap_m: -(radius_m + depth_m) });
+            continue;
+        }
+        for (a, b) in polygon.edges() {
+            let point = nearest_on_segment(center, a, b);
+            let d = distance(point, center);
+            // Outside, every edge is more than 0 away (the boundary counts as inside).
+            if d < limit_m && d > 0.0 {
+                let normal = (Vector2::new(point[0], point[1]) - c) / d;
+                out.push(SolidPoint { other, normal, gap_m: d - radius_m });
+            }
+        }
+    }
+    if let Some(grid) = site.grid() {
+        grid_points(grid, center, radius_m, limit_m, out);
+    }
+}
+
+/// The grid's part of [`solid_points`].
+fn grid_points(
+    grid: &OccupancyGrid,
+    center: [f64; 2],
+    radius_m: f64,
+    limit_m: f64,
+    out: &mut Vec<SolidPoint>,
+) {
+    let res = grid.resolution_m;
+    let (width, height) = (grid.width as i64, grid.height as i64);
+    let blocks = |col: i64, row: i64| {
+        col >= 0
+            && row >= 0
+            && col < width
+            && row < height
+            && grid.cells[row as usize * grid.width + col as usize] != 0
+    };
+    let span = |value: f64, n: i64| {
+        let low = ((value - limit_m) / res).floor().max(0.0).min(n as f64) as i64;
+        let high = (((value + limit_m) / res).floor() + 1.0).clamp(0.0, n as f64) as i64;
+        (low, high)
+    };
+    let c = Vector2::new(center[0], center[1]);
+    let (x0, x1) = span(center[0], width);
+    let (y0, y1) = span(center[1], height);
+    for row in y0..y1 {
+        for col in x0..x1 {
+            if !blocks(col, row) {
+                continue;
+            }
+            let lo = [col as f64 * res, row as f64 * res];
+            let hi = [(col + 1) as f64 * res, (row + 1) as f64 * res];
+            let point = [center[0].clamp(lo[0], hi[0]), center[1].clamp(lo[1], hi[1])];
+            let d = distance(point, center);
+            if d >= limit_m {
+                continue;
+            }
+            // Free neighbours: left, right, below, above.
+            let faces = [
+                (!blocks(col - 1, row), center[0] - lo[0], Vector2::new(1.0, 0.0)),
+                (!blocks(col + 1, row), hi[0] - center[0], Vector2::new(-1.0, 0.0)),
+                (!blocks(col, row - 1), center[1] - lo[1], Vector2::new(0.0, 1.0)),
+                (!blocks(col, row + 1), hi[1] - center[1], Vector2::new(0.0, -1.0)),
+            ];
+            if d > 0.0 {
+                // A cell with no free neighbour is behind the cells that have one.
+                if faces.iter().any(|(free, _, _)| *free) {
+                    let normal = (Vector2::new(point[0], point[1]) - c) / d;
+                    out.push(SolidPoint { other: Touched::Grid, normal, gap_m: d - radius_m });
+                }
+                continue;
+            }
+            // The centre is in this cell (never from a valid start): out through its
+            // nearest face toward a free cell, or its nearest face.
+            let exit = faces
+                .iter()
+                .filter(|(free, _, _)| *free)
+                .min_by(|p, q| p.1.total_cmp(&q.1))
+                .or_else(|| faces.iter().min_by(|p, q| p.1.total_cmp(&q.1)));
+            if let Some((_, depth_m, normal)) = exit {
+                out.push(SolidPoint {
+                    other: Touched::Grid,
+                    normal: *normal,
+                    gap_m: -(radius_m + depth_m),
+                });
+            }
+        }
+    }
 }
 
 #[cfg(test)]

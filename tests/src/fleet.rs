@@ -53,7 +53,7 @@ pub struct TestFleet {
     clock_offsets_ms: BTreeMap<String, i64>,
     /// The client session every robot shares, when [`FleetOptions::shared_robot_session`].
     robot_session: Option<zenoh::Session>,
-    field_m: f64,
+    site: std::sync::Arc<sim_agent::Site>,
     history_per_robot: usize,
 }
 
@@ -67,8 +67,11 @@ pub struct FleetOptions {
     /// How far particular robots' wall clocks are from the host's, ms (robots on machines
     /// whose clocks are off); the others' are right.
     pub clock_offsets_ms: BTreeMap<String, i64>,
-    /// Side of the square field, m; `None` is [`FIELD_M`].
+    /// Side of the square field, m; `None` is [`FIELD_M`] (unless a `site` is given).
     pub field_m: Option<f64>,
+    /// The site the coordinator and the robots' world share; `None` is the empty square
+    /// field of `field_m`. Robots start in its free space.
+    pub site: Option<std::sync::Arc<sim_agent::Site>>,
     /// Every robot on one client session (as `fleet sim` runs them) instead of one each:
     /// many robots cost fewer sessions.
     pub shared_robot_session: bool,
@@ -96,10 +99,19 @@ impl TestFleet {
     pub async fn start_with(n: usize, options: FleetOptions) -> anyhow::Result<TestFleet> {
         let net = TestNet::start().await?;
         let shutdown = CancellationToken::new();
-        let field_m = options.field_m.unwrap_or(FIELD_M);
+        let site = match &options.site {
+            Some(site) => std::sync::Arc::clone(site),
+            None => {
+                let field_m = options.field_m.unwrap_or(FIELD_M);
+                std::sync::Arc::new(
+                    sim_agent::Site::rectangle("field", field_m, field_m)
+                        .map_err(anyhow::Error::msg)?,
+                )
+            }
+        };
         let config = coordinator::CoordinatorConfig {
             api_token: options.api_token.clone(),
-            field: proto::FieldInfo { width_m: field_m, height_m: field_m },
+            site: std::sync::Arc::clone(&site),
             http_limits: options.http_limits.unwrap_or_default(),
             state: options
                 .state_dir
@@ -117,7 +129,7 @@ impl TestFleet {
         let running = coordinator::start(config, net.router().clone(), shutdown.clone()).await?;
         let http_addr = running.http_addr;
         let observer = net.client().await?;
-        let world = SharedWorld::new(WorldConfig::new(field_m, field_m))?;
+        let world = SharedWorld::new(WorldConfig::new(std::sync::Arc::clone(&site)))?;
         let robot_session =
             if options.shared_robot_session { Some(net.client().await?) } else { None };
         let world_stop = CancellationToken::new();
@@ -139,14 +151,14 @@ impl TestFleet {
             world_task: Some(world_task),
             clock_offsets_ms: options.clock_offsets_ms,
             robot_session,
-            field_m,
+            site: std::sync::Arc::clone(&site),
             history_per_robot: options.history_per_robot.unwrap_or(crate::watch::DEFAULT_HISTORY),
         };
         let configs: Vec<RobotConfig> = (0..n)
             .map(|idx| options.robots.get(&format!("r{idx}")).cloned().unwrap_or_default())
             .collect();
         let largest_m = configs.iter().map(|c| c.footprint_radius_m).fold(0.0, f64::max);
-        let starts = sim_agent::start_poses(n, field_m, field_m, largest_m)?;
+        let starts = sim_agent::start::site_start_poses(n, &site, largest_m)?;
         for (robot_idx, (start, robot)) in starts.into_iter().zip(configs).enumerate() {
             fleet.spawn_with(&format!("r{robot_idx}"), start, robot).await?;
         }
@@ -202,9 +214,14 @@ impl TestFleet {
         handle.kill().await
     }
 
-    /// Side of the square field, m.
+    /// Side of the square field along X, m (the site's width).
     pub fn field_m(&self) -> f64 {
-        self.field_m
+        self.site.width_m()
+    }
+
+    /// The site the fleet drives on.
+    pub fn site(&self) -> &std::sync::Arc<sim_agent::Site> {
+        &self.site
     }
 
     /// The world the fleet's robots share (contacts, overlaps).
@@ -311,7 +328,7 @@ impl TestFleet {
         self.shutdown = CancellationToken::new();
         let config = coordinator::CoordinatorConfig {
             api_token: self.api.token.clone(),
-            field: proto::FieldInfo { width_m: self.field_m, height_m: self.field_m },
+            site: std::sync::Arc::clone(&self.site),
             ..coordinator::CoordinatorConfig::new(self.http_addr)
         };
         let running = coordinator::start(config, self.net.router().clone(), self.shutdown.clone())

@@ -14,19 +14,20 @@
 //! same calls the API makes (`set_goal`, `teleop`, `cancel_goal`).
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 
 use anyhow::Context;
 use coordinator::avoidance::AvoidanceConfig;
 use coordinator::fleet::{Effect, Fleet, FleetConfig, FleetError};
 use drive::Pose2;
 use proto::{
-    DriveGoal, FieldInfo, FleetEvent, GoalStatus, RobotConfig, RobotId, TeleopReply, TeleopRequest,
+    DriveGoal, FleetEvent, GoalStatus, RobotConfig, RobotId, TeleopReply, TeleopRequest,
     VelocityGoal,
 };
 use robot::messages::{contact_event, odometry_pose, published_config, status_message, truth_pose};
 use robot::{Contact, CoreConfig, EstopScope, RobotCore};
 use sim_agent::hardware::ground_truth;
-use sim_agent::{SimConfig, SimRobot, World, WorldConfig, WorldContact};
+use sim_agent::{SimConfig, SimRobot, Site, World, WorldConfig, WorldContact};
 
 /// The virtual wall clock at loop 0, ms since the Unix epoch.
 pub const EPOCH_MS: u64 = 1_700_000_000_000;
@@ -47,8 +48,8 @@ pub struct VirtualRobotSpec {
 /// A virtual fleet's settings.
 #[derive(Debug, Clone)]
 pub struct VirtualFleetConfig {
-    /// The field (walled).
-    pub field: FieldInfo,
+    /// The site (its wall, obstacles and zones), shared by the coordinator and the world.
+    pub site: Arc<Site>,
     /// The robots.
     pub robots: Vec<VirtualRobotSpec>,
     /// The coordinator's avoidance step.
@@ -89,23 +90,32 @@ impl VirtualFleetConfig {
             .enumerate()
             .map(|(idx, start)| VirtualRobotSpec::new(idx, start, seed))
             .collect::<anyhow::Result<_>>()?;
-        let field = FieldInfo { width_m: side_m, height_m: side_m };
-        Ok(Self { field, ..Self::with_robots(robots) })
+        let site = Site::rectangle("field", side_m, side_m).map_err(anyhow::Error::msg)?;
+        Ok(Self { site: Arc::new(site), ..Self::with_robots(robots) })
+    }
+
+    /// `n` default robots placed in the free space of `site` as `fleet demo` places them
+    /// (`sim_agent::start::site_spread_poses`), robot `i` seeded `seed + i`.
+    pub fn on_site(site: Arc<Site>, n: usize, seed: u64) -> anyhow::Result<Self> {
+        let robot = RobotConfig::default();
+        let starts = sim_agent::start::site_spread_poses(n, &site, robot.footprint_radius_m)?;
+        let robots = starts
+            .into_iter()
+            .enumerate()
+            .map(|(idx, start)| VirtualRobotSpec::new(idx, start, seed))
+            .collect::<anyhow::Result<_>>()?;
+        Ok(Self { site, ..Self::with_robots(robots) })
     }
 
     /// `robots` on the VEX field with the default settings.
     pub fn with_robots(robots: Vec<VirtualRobotSpec>) -> Self {
         Self {
-            field: FieldInfo { width_m: 3.66, height_m: 3.66 },
+            site: Arc::new(Site::vex_field()),
             robots,
             avoidance: AvoidanceConfig::default(),
             loop_period_s: 0.025,
             command_delay_loops: 1,
-            controller: FleetConfig::new(
-                FieldInfo { width_m: 3.66, height_m: 3.66 },
-                String::new(),
-            )
-            .controller,
+            controller: FleetConfig::new(Arc::new(Site::vex_field()), String::new()).controller,
             park_idle_robots: true,
         }
     }
@@ -160,14 +170,14 @@ pub struct VirtualFleet {
 impl VirtualFleet {
     /// The fleet, with every robot online and its first pose and status delivered.
     pub fn new(config: VirtualFleetConfig) -> anyhow::Result<Self> {
-        let world_config = WorldConfig::new(config.field.width_m, config.field.height_m);
+        let world_config = WorldConfig::new(Arc::clone(&config.site));
         let mut world = World::new(world_config)?;
         let fleet_config = FleetConfig {
             avoidance: config.avoidance,
             loop_period_s: config.loop_period_s,
             controller: config.controller,
             park_idle_robots: config.park_idle_robots,
-            ..FleetConfig::new(config.field, "coordinator-virtual".into())
+            ..FleetConfig::new(Arc::clone(&config.site), "coordinator-virtual".into())
         };
         let mut fleet = Fleet::new(fleet_config);
         let mut robots = Vec::with_capacity(config.robots.len());

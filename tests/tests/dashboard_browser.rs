@@ -49,14 +49,28 @@
 //!   are left out), and with the selected robot's pose reset to near (0, 0), on the origin.
 //!   It saves screenshots to `tests/artifacts/dashboard-60-robots*.png`.
 //!
+//! - [`dashboard_draws_the_site_routes_and_obstacle_contacts`] (issue 26): a fleet on the
+//!   warehouse site. The page takes the site from `GET /api/site` and fits its 30 × 20 m; a
+//!   screenshot (decoded in the page, so both map canvases count, as composited) has every
+//!   obstacle's colour at its centre, the floor's in the aisles, a keepout zone's red and a
+//!   speed zone's amber where the site says, and the legend lists the three; the cursor over
+//!   a shelf names it. A goal behind two shelves, clicked on the map, is drawn along the
+//!   coordinator's planned route: goal-coloured pixels on every leg of the route the page
+//!   holds (the coordinator's, ending at the target), none on the straight line through the
+//!   shelf. A robot pushed into a shelf straight over zenoh flashes at the contact, and its
+//!   row's tooltip and the side panel name the shelf. It saves screenshots to
+//!   `tests/artifacts/dashboard-warehouse*.png`.
+//!
 //! Without Chromium the tests print one `SKIPPED` line and pass, except when `CI` is set
 //! (see [`tests::browser::browser_available`]).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use drive::Pose2;
 use proto::{GoalState, GoalStatus, Pose, RobotConfig, RobotId};
 use serde_json::{Value, json};
 use tests::browser::{Browser, LogEntry, Viewport, browser_available, save_png};
@@ -135,6 +149,25 @@ async fn dashboard_runs_missions_and_sets_poses() -> anyhow::Result<()> {
         return Ok(());
     };
     let outcome = missions(&mut dashboard).await;
+    dashboard.finish(outcome).await
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn dashboard_draws_the_site_routes_and_obstacle_contacts() -> anyhow::Result<()> {
+    let warehouse = Arc::new(site::load(&example_site("warehouse.yaml"))?);
+    let options = FleetOptions { site: Some(warehouse), ..FleetOptions::default() };
+    // The robots are spawned where the test needs them (see site_map).
+    let Some(mut dashboard) = Dashboard::open_with(
+        "dashboard_draws_the_site_routes_and_obstacle_contacts",
+        0,
+        VIEWPORT,
+        options,
+    )
+    .await?
+    else {
+        return Ok(());
+    };
+    let outcome = site_map(&mut dashboard).await;
     dashboard.finish(outcome).await
 }
 
@@ -428,7 +461,8 @@ const MAP_PROBE: &str = r"
         const dash = window.fleetDashboard;
         const map = dash.map;
         const colors = { flash: hex(mapModule.FLASH_COLOR), held: hex(mapModule.HELD_COLOR),
-                         mission: hex(mapModule.MISSION_COLOR), current: hex(mapModule.MISSION_CURRENT_COLOR) };
+                         mission: hex(mapModule.MISSION_COLOR), current: hex(mapModule.MISSION_CURRENT_COLOR),
+                         goal: hex(mapModule.GOAL_COLOR) };
         const device = (x, y) => [Math.round((map.ox + x * map.scale) * map.dpr),
                                   Math.round((map.oy - y * map.scale) * map.dpr)];
         const square = (x, y, halfM) => {
@@ -474,6 +508,23 @@ const MAP_PROBE: &str = r"
                         && Math.abs(data[i + 2] - b) <= 24) n++;
                 }
                 return n;
+            },
+            // Robot `id`'s route as the page holds it, and for each leg between two of its
+            // points, its middle and the goal-coloured pixels around it (square of half side
+            // `halfM`), read from the same frame.
+            routeInk(id, halfM) {
+                const r = dash.store.robots.get(id);
+                const route = r && r.route ? Array.from(r.route) : [];
+                const legs = [];
+                for (let i = 2; i + 1 < route.length; i += 2) {
+                    const x = (route[i - 2] + route[i]) / 2;
+                    const y = (route[i - 1] + route[i + 1]) / 2;
+                    if (Math.hypot(route[i] - route[i - 2], route[i + 1] - route[i - 1]) < 0.4) continue;
+                    legs.push({ x, y, ink: this.colour('goal', x, y, halfM) });
+                }
+                const points = [];
+                for (let i = 0; i + 1 < route.length; i += 2) points.push([route[i], route[i + 1]]);
+                return { route: points, legs };
             },
             // Pixels with anything drawn (alpha > 8) within `radiusM` of the floor point.
             inked(x, y, radiusM) {
@@ -865,12 +916,7 @@ async fn coordination(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     browser.click_at("#map", wall.dx_px, wall.dy_px).await?;
     let toast = wait_toast(
         browser,
-        &[
-            "Goal for r0 refused (409 target_in_wall)",
-            "`x_m`",
-            "outside the allowed range",
-            "would cross the wall",
-        ],
+        &["Goal for r0 refused (409 target_in_wall)", "overlaps the wall", "would cross the wall"],
         Duration::from_secs(3),
     )
     .await?;
@@ -1429,6 +1475,310 @@ async fn crowd(dashboard: &mut Dashboard) -> anyhow::Result<()> {
     save_png(&browser.screenshot().await?, &[&shot_origin])?;
     step(started, &format!("screenshots: {} and {}", shot.display(), shot_origin.display()));
 
+    assert_clean_log(browser.log().await?, "at the end")?;
+    Ok(())
+}
+
+/// The repository's example site `name`.
+fn example_site(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/sites").join(name)
+}
+
+/// The site test's robots: r0 under shelf-A1 (3–13 × 3–4 m), slow so that its route is
+/// still ahead of it while the test reads it; r1 under shelf-B1 (16–26 × 3–4 m), 0.57 m
+/// from it, to be pushed into it. Both face +Y, toward the shelves.
+const SITE_ROBOTS: [(&str, (f64, f64)); 2] = [("r0", (8.0, 2.0)), ("r1", (21.0, 2.2))];
+/// r0's goal: the aisle between shelf-A2 and shelf-A3, straight behind two shelves.
+const BEHIND_SHELVES_M: (f64, f64) = (8.0, 7.4);
+/// A point of the straight line from r0 to its goal, inside shelf-A1.
+const THROUGH_SHELF_M: (f64, f64) = (8.0, 3.5);
+
+/// The colours (RGB, 0–255) a screenshot shows at floor points, each the mean of the 3 × 3
+/// device pixels around it, and the page's own colours (`map.js`'s exports) by name. The PNG
+/// is decoded in the page (an `Image` from a data URL), so what is read is what is on screen:
+/// both map canvases and everything over them, as composited.
+async fn screen_colours(
+    browser: &Browser,
+    points: &[(f64, f64)],
+) -> anyhow::Result<(Vec<[f64; 3]>, BTreeMap<String, [f64; 3]>)> {
+    use base64::Engine;
+    let png = browser.screenshot().await?;
+    let png = base64::engine::general_purpose::STANDARD.encode(png);
+    let points: Vec<[f64; 2]> = points.iter().map(|&(x, y)| [x, y]).collect();
+    let seen = browser
+        .script(
+            "const [png, points] = arguments;
+             const img = new Image();
+             img.src = 'data:image/png;base64,' + png;
+             return Promise.all([img.decode(), import('/map.js')]).then(([, m]) => {
+                 const canvas = document.createElement('canvas');
+                 canvas.width = img.width;
+                 canvas.height = img.height;
+                 const ctx = canvas.getContext('2d', { willReadFrequently: true });
+                 ctx.drawImage(img, 0, 0);
+                 const map = window.fleetDashboard.map;
+                 const rect = map.canvas.getBoundingClientRect();
+                 const k = img.width / window.innerWidth;
+                 const colours = points.map(([x, y]) => {
+                     const [sx, sy] = map.toScreen(x, y);
+                     const px = Math.round((rect.left + sx) * k);
+                     const py = Math.round((rect.top + sy) * k);
+                     const d = ctx.getImageData(px - 1, py - 1, 3, 3).data;
+                     const sum = [0, 0, 0];
+                     for (let i = 0; i < d.length; i += 4) for (let c = 0; c < 3; c++) sum[c] += d[i + c];
+                     return sum.map((v) => v / 9);
+                 });
+                 const hex = (c) => [1, 3, 5].map((i) => parseInt(c.slice(i, i + 2), 16));
+                 const named = { floor: hex(m.FIELD_FILL), obstacle: hex(m.OBSTACLE_COLOR),
+                                 keepout: hex(m.KEEPOUT_COLOR), speed: hex(m.SPEED_ZONE_COLOR) };
+                 return { colours, named };
+             });",
+            vec![json!(png), json!(points)],
+        )
+        .await?;
+    let colours: Vec<[f64; 3]> = serde_json::from_value(seen["colours"].clone())
+        .with_context(|| format!("screen colours: {seen}"))?;
+    let named: BTreeMap<String, [f64; 3]> = serde_json::from_value(seen["named"].clone())
+        .with_context(|| format!("the page's colours: {seen}"))?;
+    Ok((colours, named))
+}
+
+/// The largest difference of one channel between two colours.
+fn colour_distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|c| (a[c] - b[c]).abs()).fold(0.0, f64::max)
+}
+
+/// The centre of a polygon's bounding box (every area of the warehouse is a rectangle).
+fn box_centre(polygon: &Value) -> anyhow::Result<(f64, f64)> {
+    let points: Vec<[f64; 2]> = serde_json::from_value(polygon.clone())?;
+    anyhow::ensure!(points.len() >= 3, "not a polygon: {polygon}");
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in &points {
+        for axis in 0..2 {
+            lo[axis] = lo[axis].min(p[axis]);
+            hi[axis] = hi[axis].max(p[axis]);
+        }
+    }
+    Ok(((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0))
+}
+
+async fn site_map(dashboard: &mut Dashboard) -> anyhow::Result<()> {
+    let slow = RobotConfig { max_speed_m_per_s: Some(0.3), ..RobotConfig::default() };
+    for (id, (x_m, y_m)) in SITE_ROBOTS {
+        let robot = if id == "r0" { slow.clone() } else { RobotConfig::default() };
+        dashboard.fleet.spawn_with(id, Pose2::new(x_m, y_m, 0.0), robot).await?;
+    }
+    for (id, _) in SITE_ROBOTS {
+        dashboard.fleet.wait_state(id, "online", Duration::from_secs(10)).await?;
+    }
+    dashboard.n_robots = SITE_ROBOTS.len();
+    dashboard.load().await?;
+    let Dashboard { fleet, browser, started, .. } = dashboard;
+    let browser: &Browser = browser;
+    assert_clean_log(browser.log().await?, "after the page loaded")?;
+    check_eq("the probe", browser.script(MAP_PROBE, Vec::new()).await?, json!(true))?;
+
+    // ---- the site, from GET /api/site, fitted --------------------------------------------
+    let reply = fleet.api.get("/api/site").await?;
+    check_eq("GET /api/site", reply.status, 200)?;
+    let site = reply.body;
+    let obstacles = site["obstacles"].as_array().cloned().unwrap_or_default();
+    let keepout = site["keepout"].as_array().cloned().unwrap_or_default();
+    let speed_zones = site["speed_zones"].as_array().cloned().unwrap_or_default();
+    check_eq("the warehouse's obstacles", obstacles.len(), 14)?;
+    let script = format!(
+        "const s = window.fleetDashboard.store.site;
+         return !!s && s.obstacles.length === {} && s.keepout.length === {} && s.speedZones.length === {};",
+        obstacles.len(),
+        keepout.len(),
+        speed_zones.len()
+    );
+    browser.wait_script(Duration::from_secs(5), "the page has the site", &script).await?;
+    let field = browser.script("return window.fleetDashboard.store.field;", Vec::new()).await?;
+    check_eq(
+        "the page's field",
+        (field["width_m"].as_f64(), field["height_m"].as_f64()),
+        (Some(30.0), Some(20.0)),
+    )?;
+    // The fitted view holds the whole site (aim_at fails for a point off the map).
+    let low = aim_at(browser, 0.0, 0.0).await?;
+    aim_at(browser, 30.0, 20.0).await?;
+    for what in [".lg-obstacle", ".lg-keepout", ".lg-speed"] {
+        let shown = browser
+            .script(
+                "return getComputedStyle(document.querySelector(arguments[0])).display !== 'none';",
+                vec![json!(what)],
+            )
+            .await?;
+        check_eq(&format!("the legend's {what}"), shown, json!(true))?;
+    }
+    step(
+        started,
+        &format!("site {} fitted at {:.1} px/m, legend with its areas", site["name"], low.px_per_m),
+    );
+
+    // ---- its areas on screen, where the site says ------------------------------------------
+    let mut points = Vec::new();
+    let mut expected = Vec::new();
+    for obstacle in &obstacles {
+        points.push(box_centre(&obstacle["polygon"])?);
+        expected.push(("obstacle", obstacle["name"].as_str().unwrap_or_default().to_owned()));
+    }
+    // Aisles: between shelf-A2 and shelf-A3, between shelf-B4 and shelf-B5, the cross-aisle
+    // between the pillars (off the floor grid's lines).
+    for (i, at) in [(8.25, 7.4), (21.25, 12.6), (14.55, 10.05)].into_iter().enumerate() {
+        points.push(at);
+        expected.push(("floor", format!("aisle {i}")));
+    }
+    for zone in &keepout {
+        points.push(box_centre(&zone["polygon"])?);
+        expected.push(("keepout", zone["name"].as_str().unwrap_or_default().to_owned()));
+    }
+    // aisle-A1 (3–13 × 4–5.6 m), away from its label in the middle.
+    points.push((5.0, 4.4));
+    expected.push(("speed", "aisle-A1".to_owned()));
+    let (colours, named) = screen_colours(browser, &points).await?;
+    let mut faults = Vec::new();
+    for ((&(x, y), (kind, name)), colour) in points.iter().zip(&expected).zip(&colours) {
+        let [r, g, b] = *colour;
+        let fine = match *kind {
+            "obstacle" => colour_distance(*colour, named["obstacle"]) <= 12.0,
+            "floor" => colour_distance(*colour, named["floor"]) <= 16.0,
+            // Translucent red (and its hatching) over the floor.
+            "keepout" => r - g.max(b) >= 30.0,
+            // Translucent amber over the floor.
+            _ => r - b >= 20.0 && g - b >= 10.0,
+        };
+        if !fine {
+            faults.push(format!("{kind} {name} at ({x}, {y}): rgb {colour:?}"));
+        }
+    }
+    anyhow::ensure!(
+        faults.is_empty(),
+        "the screen is not what the site says (page colours {named:?}):\n{}",
+        faults.join("\n")
+    );
+    let shot = Path::new(env!("CARGO_MANIFEST_DIR")).join("artifacts/dashboard-warehouse.png");
+    save_png(&browser.screenshot().await?, &[&shot])?;
+    step(
+        started,
+        &format!(
+            "on screen: {} obstacles in their colour, 3 aisles of floor, {} keepout zones red, the speed zone amber",
+            obstacles.len(),
+            keepout.len()
+        ),
+    );
+
+    // ---- the cursor over a shelf names it ---------------------------------------------------
+    let over = aim_at(browser, THROUGH_SHELF_M.0, THROUGH_SHELF_M.1).await?;
+    browser.move_mouse("#map", over.dx_px, over.dy_px).await?;
+    browser.wait_text("#cursor-site", "obstacle shelf-A1", Duration::from_secs(2)).await?;
+
+    // ---- a goal behind two shelves: drawn along the planned route ------------------------
+    browser.click(&row("r0")).await?;
+    browser.wait_text("#selected-robot", "r0", Duration::from_secs(2)).await?;
+    let target = aim_at(browser, BEHIND_SHELVES_M.0, BEHIND_SHELVES_M.1).await?;
+    browser.click_at("#map", target.dx_px, target.dy_px).await?;
+    wait_goal(fleet, "r0", Duration::from_secs(5), "active", |goal| {
+        goal.state == GoalState::Active
+    })
+    .await?;
+    browser
+        .wait_script(
+            Duration::from_secs(10),
+            "the map draws r0's route",
+            "return Number(document.getElementById('map').dataset.routePoints || 0) >= 2;",
+        )
+        .await?;
+    let view = fleet.api.get("/api/robots/r0").await?.body;
+    let route: Vec<[f64; 2]> = serde_json::from_value(view["route"].clone())
+        .with_context(|| format!("r0's route in GET /api/robots/r0: {view}"))?;
+    let last = route.last().copied().context("the coordinator has no route for r0")?;
+    anyhow::ensure!(
+        (last[0] - target.x_m).hypot(last[1] - target.y_m) <= 0.05,
+        "r0's route ends at {last:?}, not at its target ({:.3}, {:.3})",
+        target.x_m,
+        target.y_m
+    );
+    let drawn = probe(browser, "routeInk('r0', 0.3)", Vec::new()).await?;
+    let legs = drawn["legs"].as_array().cloned().unwrap_or_default();
+    let page_route = drawn["route"].as_array().map(Vec::len).unwrap_or(0);
+    anyhow::ensure!(page_route >= 2 && !legs.is_empty(), "the page's route of r0: {drawn}");
+    let bare: Vec<&Value> = legs.iter().filter(|leg| leg["ink"].as_u64() == Some(0)).collect();
+    anyhow::ensure!(
+        bare.is_empty(),
+        "legs of r0's route drawn without goal-coloured pixels: {bare:?} (route {drawn})"
+    );
+    let straight = colour_pixels(browser, "goal", THROUGH_SHELF_M, 0.3).await?;
+    check_eq("goal-coloured pixels on the straight line through shelf-A1", straight, 0)?;
+    let shot_route =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("artifacts/dashboard-warehouse-route.png");
+    save_png(&browser.screenshot().await?, &[&shot_route])?;
+    step(
+        started,
+        &format!(
+            "goal behind two shelves: the coordinator's route of {} points, {} legs drawn in the goal colour, none through the shelf",
+            route.len(),
+            legs.len()
+        ),
+    );
+    browser.click("#cancel-goal").await?;
+    wait_goal(fleet, "r0", Duration::from_secs(5), "canceled", |goal| goal.state.is_terminal())
+        .await?;
+    browser.press_key(ESCAPE).await?;
+
+    // ---- a contact with a shelf: flashed, and named ----------------------------------------
+    // r1 is held where it stands (as in the contact test above), then pushed +Y into shelf-B1
+    // straight over zenoh.
+    let released = fleet.api.delete("/api/robots/r1/parking").await?;
+    check_eq("holding r1 where it stands", released.status, 200)?;
+    let r1 = fleet.truth("r1").context("r1 has no truth")?;
+    let contact_at = (r1.x_m, 3.0);
+    check_eq(
+        "flash pixels before the contact",
+        colour_pixels(browser, "flash", contact_at, 0.7).await?,
+        0,
+    )?;
+    let session = fleet.net.client().await?;
+    let stream =
+        GoalStream::start(session, RobotId::new("r1")?, floor_goal(0.0, 0.25, 0.0), GOAL_PERIOD);
+    let flash = wait_pixels(
+        Duration::from_secs(8),
+        "a contact flash at shelf-B1",
+        || colour_pixels(browser, "flash", contact_at, 0.7),
+        |n| n >= 40,
+    )
+    .await;
+    let stopped = stream.stop().await;
+    let flash = flash?;
+    stopped?;
+    let contacts = fleet.api.robot("r1").await?.contacts;
+    anyhow::ensure!(
+        contacts >= 1,
+        "the map flashed, but the coordinator counts {contacts} contacts of r1"
+    );
+    let tooltip = browser
+        .wait_script(
+            Duration::from_secs(3),
+            "r1's hits cell names shelf-B1",
+            &format!(
+                "const td = document.querySelector('{}');
+                 return td && td.title.includes('obstacle shelf-B1') ? td.title : false;",
+                cell("r1", "contacts")
+            ),
+        )
+        .await?;
+    browser.click(&row("r1")).await?;
+    browser.wait_text("#selected-robot", "r1", Duration::from_secs(2)).await?;
+    let panel = browser
+        .wait_text_where("#sel-contacts", Duration::from_secs(2), "names shelf-B1", |text| {
+            text.contains("last with obstacle shelf-B1")
+        })
+        .await?;
+    step(
+        started,
+        &format!("r1 pushed into shelf-B1: a {flash} px flash; table {tooltip}; panel {panel:?}"),
+    );
     assert_clean_log(browser.log().await?, "at the end")?;
     Ok(())
 }

@@ -379,7 +379,8 @@ async fn robots_stop_when_the_router_dies_and_the_fleet_comes_back_with_it() -> 
     let sim_ids = ["r0", "r1"];
     let mut layout = Layout::start(&sim_ids).await?;
     // Two more robots in this process, away from the sim's two.
-    let world = SharedWorld::new(WorldConfig::new(FIELD_M, FIELD_M))?;
+    let site = sim_agent::Site::rectangle("field", FIELD_M, FIELD_M).map_err(anyhow::Error::msg)?;
+    let world = SharedWorld::new(WorldConfig::new(std::sync::Arc::new(site)))?;
     let world_stop = tokio_util::sync::CancellationToken::new();
     tokio::spawn(world.clone().run(sim_agent::shared::DEFAULT_STEP_PERIOD, world_stop.clone()));
     let net = TestNet::with_router(layout.endpoint.clone(), layout.observer.clone());

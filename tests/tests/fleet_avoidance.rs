@@ -127,7 +127,10 @@ fn without_avoidance_the_same_swaps_collide_and_every_contact_is_counted() -> an
         let counters = fleet.fleet().counters();
         assert_eq!(counters.contacts_robot, 2 * touches as u64, "{n} robots");
         let per_robot: u64 = fleet.fleet().robots().iter().map(|view| view.contacts).sum();
-        assert_eq!(per_robot, counters.contacts_robot + counters.contacts_wall);
+        assert_eq!(
+            per_robot,
+            counters.contacts_robot + counters.contacts_wall + counters.contacts_obstacle
+        );
         assert!(fleet.world().max_overlap_m() < 0.003, "{}", fleet.world().max_overlap_m());
         println!("{n} robots without avoidance: {touches} robot-robot contacts");
     }
@@ -554,7 +557,7 @@ fn random_goals_on_the_sixty_robot_demo_field_mostly_succeed() -> anyhow::Result
     let mut asked_total = 0;
     for seed in [7_u64, 60] {
         let config = VirtualFleetConfig::spread(60, seed)?;
-        let side_m = config.field.width_m;
+        let side_m = config.site.width_m();
         let mut fleet = VirtualFleet::new(config)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let ids = fleet.robot_ids();

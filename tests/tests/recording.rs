@@ -4,7 +4,10 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
+
+use base64::Engine;
 
 use drive::Pose2;
 use proto::{Pose, RobotTopic, robot_key};
@@ -183,7 +186,7 @@ async fn four_robots_recorded_for_five_seconds_read_back_and_replay() -> anyhow:
         ("/foxglove/tf", "foxglove.FrameTransform"),
         ("/foxglove/r0/odometry", "foxglove.PoseInFrame"),
         ("/foxglove/r0/scene", "foxglove.SceneUpdate"),
-        ("/foxglove/field", "foxglove.SceneUpdate"),
+        ("/foxglove/site", "foxglove.SceneUpdate"),
     ] {
         let (schema_name, encoding, message_encoding, title) =
             schema_of(topic).ok_or_else(|| anyhow::anyhow!("no channel {topic}"))?;
@@ -252,6 +255,201 @@ async fn four_robots_recorded_for_five_seconds_read_back_and_replay() -> anyhow:
         let seed = recorder::replay::replay(&run, &config, drive::Integrator::Seed)?;
         assert!(seed.max_position_diff_m > 1e-9, "{robot}: the integrator matters on arcs");
     }
+    let _ = std::fs::remove_file(&path);
+    net.close().await
+}
+
+/// The repository's example site `name`.
+fn example_site(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/sites").join(name)
+}
+
+/// A Nav2 map (`map_server` YAML and PGM) in `dir`: 60 × 40 cells of 5 cm, origin (2, −1) m,
+/// free but for an occupied wall, an occupied block and an unknown patch.
+fn write_nav2_map(dir: &Path) -> anyhow::Result<PathBuf> {
+    let (width, height) = (60, 40);
+    let mut pgm = format!("P5\n{width} {height}\n255\n").into_bytes();
+    for row in 0..height {
+        for col in 0..width {
+            pgm.push(match (col, row) {
+                (0, _) | (_, 0) => 0,      // occupied: the top and left edges
+                (10..=19, 5..=9) => 0,     // an occupied block near the top
+                (30..=44, 20..=34) => 205, // unknown
+                _ => 254,                  // free
+            });
+        }
+    }
+    std::fs::write(dir.join("floor.pgm"), pgm)?;
+    let yaml = "image: floor.pgm\nresolution: 0.05\norigin: [2.0, -1.0, 0.0]\n\
+                occupied_thresh: 0.65\nfree_thresh: 0.196\nnegate: 0\nmode: trinary\n";
+    let path = dir.join("floor.yaml");
+    std::fs::write(&path, yaml)?;
+    Ok(path)
+}
+
+/// Twice the signed area of a polygon given as `[x, y]` points.
+fn twice_area(points: &[[f64; 2]]) -> f64 {
+    (0..points.len())
+        .map(|i| {
+            let (a, b) = (points[i], points[(i + 1) % points.len()]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum()
+}
+
+/// The site as a recording carries it: the warehouse recorded through the real recorder on
+/// zenoh and read back with the `mcap` crate alone has one `foxglove.SceneUpdate` on
+/// `/foxglove/site` with the wall, every obstacle by name (its top face's triangles, read
+/// from the message's indices, cover exactly the obstacle's area; its outline has the
+/// obstacle's vertices), both keepout zones and the speed zone with its limit, and no grid;
+/// a Nav2 map site has a `foxglove.Grid` on `/foxglove/map` whose cells, decoded from the
+/// base64 data by the message's own field layout, are the site's grid cell for cell, at
+/// the grid's origin, and the transform map → floor of the map's origin. Fails if an
+/// obstacle, a zone, a cell or the map frame is missing or wrong.
+#[tokio::test(flavor = "multi_thread")]
+async fn recordings_carry_the_site_scene_and_the_map_grid() -> anyhow::Result<()> {
+    let net = TestNet::start().await?;
+    let warehouse = Arc::new(site::load(&example_site("warehouse.yaml"))?);
+    let path = temp_file("warehouse");
+    let config = RecordConfig { site: warehouse.clone(), ..RecordConfig::new(&path) };
+    let report = record_for(&net, config, Duration::from_millis(500)).await?;
+    assert_eq!(report.file.write_errors, 0, "{report:?}");
+    let (messages, _) = read_back(&path)?;
+    let scenes: Vec<&Message> = messages.iter().filter(|m| m.topic == "/foxglove/site").collect();
+    assert_eq!(scenes.len(), 1, "one site scene");
+    let scene = scenes[0];
+    assert_eq!(
+        (
+            scene.schema_name.as_str(),
+            scene.schema_encoding.as_str(),
+            scene.message_encoding.as_str()
+        ),
+        ("foxglove.SceneUpdate", "jsonschema", "json")
+    );
+    assert!(!messages.iter().any(|m| m.topic == "/foxglove/map"), "the warehouse has no grid");
+    let entities = scene.json["entities"].as_array().cloned().unwrap_or_default();
+    let entity = |id: &str| entities.iter().find(|e| e["id"] == id);
+    let view = warehouse.view();
+    assert_eq!(view.obstacles.len(), 14);
+    for obstacle in &view.obstacles {
+        let id = format!("obstacle/{}", obstacle.name);
+        let drawn = entity(&id).ok_or_else(|| anyhow::anyhow!("no {id} in the scene"))?;
+        let metadata = drawn["metadata"].as_array().cloned().unwrap_or_default();
+        assert!(
+            metadata.iter().any(|kv| kv["key"] == "name" && kv["value"] == obstacle.name.as_str()),
+            "{id}: {metadata:?}"
+        );
+        let outline: Vec<[f64; 2]> = drawn["lines"][0]["points"]
+            .as_array()
+            .map(|points| {
+                points
+                    .iter()
+                    .map(|p| {
+                        [p["x"].as_f64().unwrap_or(f64::NAN), p["y"].as_f64().unwrap_or(f64::NAN)]
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        assert_eq!(outline, obstacle.polygon, "{id}: its outline");
+        // The top face: the triangles whose three points are all at the top.
+        let triangles = &drawn["triangles"][0];
+        let points = triangles["points"].as_array().cloned().unwrap_or_default();
+        let indices: Vec<usize> = triangles["indices"]
+            .as_array()
+            .map(|indices| indices.iter().filter_map(|i| i.as_u64()).map(|i| i as usize).collect())
+            .unwrap_or_default();
+        let top_z = points.iter().filter_map(|p| p["z"].as_f64()).fold(f64::NEG_INFINITY, f64::max);
+        let mut top_area = 0.0;
+        for triangle in indices.chunks(3) {
+            let corners: Vec<&Value> = triangle.iter().filter_map(|&i| points.get(i)).collect();
+            anyhow::ensure!(corners.len() == 3, "{id}: a triangle's index is out of range");
+            if corners.iter().all(|p| p["z"].as_f64() == Some(top_z)) {
+                let xy: Vec<[f64; 2]> = corners
+                    .iter()
+                    .map(|p| {
+                        [p["x"].as_f64().unwrap_or(f64::NAN), p["y"].as_f64().unwrap_or(f64::NAN)]
+                    })
+                    .collect();
+                let area = 0.5 * twice_area(&xy);
+                assert!(area > 0.0, "{id}: a top triangle is not counter-clockwise");
+                top_area += area;
+            }
+        }
+        let expected = 0.5 * twice_area(&obstacle.polygon);
+        assert!((top_area - expected).abs() < 1e-9, "{id}: filled {top_area} m², is {expected} m²");
+    }
+    for zone in &view.keepout {
+        let id = format!("keepout/{}", zone.name);
+        let drawn = entity(&id).ok_or_else(|| anyhow::anyhow!("no {id} in the scene"))?;
+        let colour = &drawn["triangles"][0]["color"];
+        assert!(
+            colour["r"].as_f64() > Some(0.8) && colour["a"].as_f64() < Some(0.6),
+            "{id}: {colour}"
+        );
+    }
+    let zone = entity("speed_zone/aisle-A1").ok_or_else(|| anyhow::anyhow!("no speed zone"))?;
+    assert_eq!(zone["texts"][0]["text"], "aisle-A1 ≤ 0.3 m/s");
+    let wall = entity("wall").ok_or_else(|| anyhow::anyhow!("no wall"))?;
+    assert_eq!(wall["lines"][0]["points"][2], json!({"x": 30.0, "y": 20.0, "z": 0.0}));
+    assert_eq!(entities.len(), 1 + 14 + 2 + 1, "wall, obstacles and zones, nothing else");
+    let _ = std::fs::remove_file(&path);
+
+    let dir = tempfile::tempdir()?;
+    let map_site = Arc::new(site::load(&write_nav2_map(dir.path())?)?);
+    let grid_view = map_site.view().grid.ok_or_else(|| anyhow::anyhow!("the map has no grid"))?;
+    let expected = grid_view.cells().ok_or_else(|| anyhow::anyhow!("the grid's runs"))?;
+    for value in [0, 100, -1] {
+        assert!(expected.contains(&value), "the test map has cells of {value}");
+    }
+    let path = temp_file("nav2");
+    let config = RecordConfig { site: map_site.clone(), ..RecordConfig::new(&path) };
+    record_for(&net, config, Duration::from_millis(500)).await?;
+    let (messages, _) = read_back(&path)?;
+    let grids: Vec<&Message> = messages.iter().filter(|m| m.topic == "/foxglove/map").collect();
+    assert_eq!(grids.len(), 1, "one grid");
+    let grid = grids[0];
+    assert_eq!(
+        (grid.schema_name.as_str(), grid.message_encoding.as_str()),
+        ("foxglove.Grid", "json")
+    );
+    let schema: Value = serde_json::from_slice(&grid.schema_data)?;
+    assert_eq!(schema["title"], "foxglove.Grid");
+    assert_eq!(schema["properties"]["data"]["contentEncoding"], "base64");
+    let message = &grid.json;
+    assert_eq!(message["frame_id"], "floor");
+    assert_eq!(message["column_count"].as_u64(), Some(u64::from(grid_view.width)));
+    assert_eq!(message["cell_size"], json!({"x": 0.05, "y": 0.05}));
+    let origin = &message["pose"]["position"];
+    assert_eq!(
+        (origin["x"].as_f64(), origin["y"].as_f64()),
+        (Some(grid_view.origin_m[0]), Some(grid_view.origin_m[1]))
+    );
+    let occupancy = message["fields"]
+        .as_array()
+        .and_then(|fields| fields.iter().find(|f| f["name"] == "occupancy"))
+        .ok_or_else(|| anyhow::anyhow!("no occupancy field: {}", message["fields"]))?;
+    assert_eq!(occupancy["type"], 2, "INT8");
+    let offset = occupancy["offset"].as_u64().unwrap_or(u64::MAX) as usize;
+    let cell_stride = message["cell_stride"].as_u64().unwrap_or(0) as usize;
+    let row_stride = message["row_stride"].as_u64().unwrap_or(0) as usize;
+    let data = base64::engine::general_purpose::STANDARD
+        .decode(message["data"].as_str().unwrap_or_default())?;
+    assert_eq!(data.len(), row_stride * grid_view.height as usize, "rows × row stride");
+    let mut cells = Vec::with_capacity(expected.len());
+    for row in 0..grid_view.height as usize {
+        for col in 0..grid_view.width as usize {
+            cells.push(data[row * row_stride + col * cell_stride + offset] as i8);
+        }
+    }
+    assert_eq!(cells, expected, "the recorded grid's cells are the site's");
+    let map_tf = messages
+        .iter()
+        .find(|m| m.topic == recorder::channels::TF_TOPIC && m.json["child_frame_id"] == "floor")
+        .ok_or_else(|| anyhow::anyhow!("no map → floor transform"))?;
+    assert_eq!(map_tf.json["parent_frame_id"], "map");
+    let [x, y] = map_site.map_origin_m();
+    assert_eq!(map_tf.json["translation"], json!({"x": x, "y": y, "z": 0.0}));
+    assert_eq!((x, y), (2.0, -1.0), "the map's origin");
     let _ = std::fs::remove_file(&path);
     net.close().await
 }

@@ -82,8 +82,11 @@ pub struct AppState {
     pub shutdown: tokio_util::sync::CancellationToken,
     /// Receives every write request and its response ([`observe_writes`]), if set.
     pub api_observer: Option<crate::ApiObserver>,
-    /// The field goals must lie in (stated as the goal's bounds in the OpenAPI document).
-    pub field: FieldInfo,
+    /// The site robots drive on: its bounds are the goal's bounds in the OpenAPI document,
+    /// its geometry is `GET /api/site`.
+    pub site: Arc<site::Site>,
+    /// `GET /api/site`'s body, encoded once ([`site::Site::view`]).
+    pub site_json: axum::body::Bytes,
     /// The write routes' per-client rate limit, if any.
     pub limiter: Option<Arc<ClientLimiter>>,
 }
@@ -92,7 +95,7 @@ impl std::fmt::Debug for AppState {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("AppState")
             .field("api_token", &self.api_token.as_ref().map(|_| "<redacted>"))
-            .field("field", &self.field)
+            .field("site", &self.site.name())
             .field("limiter", &self.limiter)
             .finish_non_exhaustive()
     }
@@ -120,6 +123,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/robots/{id}", get(get_robot))
         .route("/api/robots/{id}/goal", get(get_goal))
         .route("/api/fleet", get(get_fleet))
+        .route("/api/site", get(get_site))
         .route("/api/coordinator", get(get_coordinator))
         .route("/api/ws", get(crate::ws::ws_handler))
         .route("/api/openapi.json", get(openapi_json))
@@ -138,7 +142,7 @@ pub fn router(state: AppState) -> Router {
 #[derive(OpenApi)]
 #[openapi(
     info(title = "xdrive fleet coordinator", description = "REST and WebSocket API of the X-drive fleet. Units are in field names (x_m, ttl_ms); the floor frame F is fixed to the field, the robot frame R has +Y to the front and +X to the right, headings are counter-clockwise from F to R. Request bodies are JSON objects and refuse unknown fields. Write routes are rate-limited per client (429 with Retry-After); every route refuses bodies over 64 KiB (413)."),
-    paths(get_robots, get_robot, delete_robot, post_goal, get_goal, delete_goal, post_velocity, post_robot_estop, delete_robot_estop, post_estop, delete_estop, get_fleet, get_coordinator, crate::ws::ws_doc, openapi_json, healthz, metrics,
+    paths(get_robots, get_robot, delete_robot, post_goal, get_goal, delete_goal, post_velocity, post_robot_estop, delete_robot_estop, post_estop, delete_estop, get_fleet, get_site, get_coordinator, crate::ws::ws_doc, openapi_json, healthz, metrics,
         crate::mission_api::post_mission, crate::mission_api::get_mission, crate::mission_api::delete_mission,
         crate::mission_api::pause_mission, crate::mission_api::resume_mission, crate::mission_api::append_waypoints,
         crate::mission_api::put_pose, crate::mission_api::post_fleet_mission, crate::mission_api::get_missions,
@@ -147,6 +151,7 @@ pub fn router(state: AppState) -> Router {
     components(schemas(proto::FleetEvent, proto::ClientMessage)),
     tags(
         (name = "robots", description = "The fleet view: every robot ever seen."),
+        (name = "site", description = "The site: its bounds, obstacles, keepout and speed zones, and its map."),
         (name = "goals", description = "Point-to-point goals and teleop velocities."),
         (name = "estop", description = "Emergency stops: the whole fleet, or one robot."),
         (name = "missions", description = "Waypoint missions of one robot, and missions the fleet places."),
@@ -738,7 +743,7 @@ async fn delete_robot(
 /// Drive the robot to a pose in the floor frame; preempts its current goal or teleop.
 ///
 /// `x_m` and `y_m` must lie on the field (see the schema's bounds) with the robot's footprint
-/// clear of the walls (409 `target_in_wall`), and the target must not overlap the target of
+/// on the site: inside its wall, clear of its obstacles and keepout zones (409 `target_in_wall`, `target_in_obstacle`, `target_in_keepout`), reachable by a route round them (409 `no_route`), and the target must not overlap the target of
 /// another robot's active goal (409 `target_conflict`) nor a robot that will not move out of
 /// the way (409 `target_occupied`: offline, e-stopped, paused, held); refused with 409 while
 /// the fleet e-stop or the robot's own e-stop is engaged (as the coordinator set it or as the
@@ -754,7 +759,7 @@ async fn delete_robot(
         )),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot cannot take goals now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `target_conflict`, `target_in_wall` (the robot's footprint would cross the wall), `target_occupied` (a robot that will not move out of the way stands there), `robot_is_replay`, `hardware_fault` (its motor controller is silent, disconnected or e-stopped).", body = ApiErrorBody),
+        (status = 409, description = "The robot cannot take goals now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `target_conflict`, `target_in_wall`, `target_in_obstacle`, `target_in_keepout` (the robot's footprint would cross the wall or overlap the obstacle or keepout zone the detail names), `no_route` (no route round the site's obstacles reaches the target), `target_occupied` (a robot that will not move out of the way stands there), `robot_is_replay`, `hardware_fault` (its motor controller is silent, disconnected or e-stopped).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid goal (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 async fn post_goal(
@@ -932,6 +937,15 @@ async fn get_fleet(State(state): State<AppState>) -> Result<Json<FleetSnapshot>,
     Ok(Json(state.fleet.ask(ApiRequest::Snapshot).await?))
 }
 
+/// The site's geometry, for any client: its bounds, obstacles, keepout and speed zones
+/// (named polygons, floor frame, m) and its occupancy grid (run-length encoded, as
+/// `nav_msgs/OccupancyGrid`'s values). The same for every request of a run.
+#[utoipa::path(get, path = "/api/site", tag = "site", responses((status = 200, body = proto::SiteView)))]
+async fn get_site(State(state): State<AppState>) -> Response {
+    ([(axum::http::header::CONTENT_TYPE, "application/json")], state.site_json.clone())
+        .into_response()
+}
+
 /// This coordinator: its name, whether it leads (failover: two coordinators on one shared
 /// store are a leader and its standby; a standby serves reads and refuses writes with 503
 /// `not_leader`), its epoch, and where the fleet state is kept.
@@ -948,7 +962,7 @@ async fn get_coordinator(
     responses((status = 200, description = "OpenAPI 3.1 document", content_type = "application/json", body = Object),
         (status = 500, description = "The document could not be generated (`openapi`).", body = ApiErrorBody)))]
 async fn openapi_json(State(state): State<AppState>) -> Response {
-    match openapi_document(state.field) {
+    match openapi_document(state.site.field_info()) {
         Ok(document) => Json(document).into_response(),
         Err(error) => {
             ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "openapi", error.to_string())

@@ -1,6 +1,7 @@
 //! Reciprocal collision avoidance between the P-controller and `cmd_vel`: for every robot
 //! the coordinator drives, the velocity closest to its preferred one that keeps its footprint
-//! clear of every other robot (and the field's wall) for a short time horizon.
+//! clear of every other robot, the site's wall and its static obstacles and keepout zones
+//! for a short time horizon.
 //!
 //! The method is ORCA (optimal reciprocal collision avoidance, van den Berg et al.), through
 //! [`dodgy_2d`], a maintained Rust port of RVO2: each pair of cooperating robots takes half
@@ -24,7 +25,11 @@
 //! - **Footprints** are the robots' own radii plus [`AvoidanceConfig::safety_margin_m`], the
 //!   allowance for what ORCA's model leaves out: the loop's latency, the slew-limited ramps
 //!   and odometry error.
-//! - **The wall** is a closed obstacle around the field (clockwise, so it keeps robots in).
+//! - **The site** ([`site::Site`]): the wall is a closed obstacle around its bounds
+//!   (clockwise, so it keeps robots in); its obstacles and keepout zones are closed
+//!   obstacles (counter-clockwise, so they keep robots out) and an occupancy grid's blocked
+//!   cells are open edges. Each robot is given only the outlines within its reach, so robots
+//!   keep their margin from obstacles as they do from walls.
 //! - **Neighbour search** is a uniform grid whose cells are as wide as the farthest a robot
 //!   can reach within the horizon, so a plan costs O(n · neighbours), not O(n²); each robot
 //!   considers at most [`AvoidanceConfig::max_neighbours`] nearest robots in reach.
@@ -43,7 +48,7 @@
 use std::borrow::Cow;
 
 use dodgy_2d::{Agent, AvoidanceOptions, Obstacle, Vec2};
-use proto::FieldInfo;
+use site::Site;
 
 /// A robot commanded faster than this is on the move, m/s.
 pub(crate) const MOVING_M_PER_S: f64 = 0.05;
@@ -174,12 +179,31 @@ pub struct Avoidance {
     config: AvoidanceConfig,
     cells: Vec<Vec<usize>>,
     candidates: Vec<(f32, usize)>,
+    /// The site as ORCA's obstacles ([`site_obstacles`]), built once per site.
+    site_obstacles: Vec<Obstacle>,
+    /// Which site they were built for (its address and outline count).
+    site_key: Option<(usize, usize)>,
 }
 
 impl Avoidance {
     /// A planner with `config`.
     pub fn new(config: AvoidanceConfig) -> Self {
-        Self { config, cells: Vec::new(), candidates: Vec::new() }
+        Self {
+            config,
+            cells: Vec::new(),
+            candidates: Vec::new(),
+            site_obstacles: Vec::new(),
+            site_key: None,
+        }
+    }
+
+    /// Builds [`Avoidance::site_obstacles`] unless they are `site`'s already.
+    fn load_site(&mut self, site: &Site) {
+        let key = (std::ptr::from_ref(site) as usize, site.outlines().len());
+        if self.site_key != Some(key) {
+            self.site_obstacles = site_obstacles(site);
+            self.site_key = Some(key);
+        }
     }
 
     /// The configuration.
@@ -187,12 +211,12 @@ impl Avoidance {
         &self.config
     }
 
-    /// Plans every driven robot of `agents` (or only `agents[only]`), on `field`, for a
+    /// Plans every driven robot of `agents` (or only `agents[only]`), on `site`, for a
     /// loop of `dt_s`. `out[i]` is `Some` for each planned robot and `None` for the rest.
     pub fn plan(
         &mut self,
         agents: &[PlanAgent],
-        field: FieldInfo,
+        site: &Site,
         dt_s: f64,
         only: Option<usize>,
         out: &mut Vec<Option<Avoided>>,
@@ -218,15 +242,29 @@ impl Avoidance {
         let largest_m = agents.iter().map(|a| a.radius_m).fold(0.0, f64::max) + margin_m;
         // Farthest two robots can close in on each other within the horizon, rim to rim.
         let reach_m = 2.0 * largest_m + 2.0 * fastest_m_per_s * self.config.time_horizon_s;
-        let grid = self.build_grid(agents, field, reach_m);
-        let wall = [Cow::Owned(Obstacle::Closed {
-            vertices: vec![
-                Vec2::new(0.0, 0.0),
-                Vec2::new(0.0, field.height_m as f32),
-                Vec2::new(field.width_m as f32, field.height_m as f32),
-                Vec2::new(field.width_m as f32, 0.0),
-            ],
-        })];
+        let grid = self.build_grid(agents, site, reach_m);
+        self.load_site(site);
+        // Taken out for the plan (the candidates' search borrows `self`), put back after.
+        let owned_obstacles = std::mem::take(&mut self.site_obstacles);
+        let site_obstacles = &owned_obstacles;
+        // The outlines one robot may reach within the obstacles' horizon, with the wall.
+        let wall_horizon_s = self.config.wall_time_horizon_s;
+        let nearby = |agent: &PlanAgent| -> Vec<Cow<'_, Obstacle>> {
+            let reach_m = agent.radius_m
+                + margin_m
+                + agent.max_speed_m_per_s * wall_horizon_s
+                + OUTLINE_REACH_SLACK_M;
+            let mut near = Vec::with_capacity(4);
+            near.push(Cow::Borrowed(&site_obstacles[0]));
+            near.extend(
+                site.outlines()
+                    .iter()
+                    .zip(&site_obstacles[1..])
+                    .filter(|(outline, _)| outline.near(agent.position_m, reach_m))
+                    .map(|(_, obstacle)| Cow::Borrowed(obstacle)),
+            );
+            near
+        };
         // Inside each other's margins (not touching yet), robots part over this long rather
         // than in one loop: the margin is an allowance, not a wall.
         let time_step = dt_s.max(self.config.margin_recovery_s).max(1e-3) as f32;
@@ -235,9 +273,10 @@ impl Avoidance {
             let agent = &agents[idx];
             self.gather_candidates(agents, &grid, idx, reach_m);
             if agent.role == Role::Teleop {
-                out[idx] = Some(self.slow_down(agents, idx, field));
+                out[idx] = Some(self.slow_down(agents, idx, site));
                 continue;
             }
+            let wall = nearby(agent);
             neighbours.clear();
             let mut someone_ahead = false;
             let mut in_moving_traffic = false;
@@ -263,7 +302,7 @@ impl Avoidance {
                     // with the right of way, unless the wall behind it leaves it no room to
                     // (then it is an obstacle to the goal-driven robot).
                     (Role::Goal, Role::Parked)
-                        if other.giving_way || pinned(agent, other, margin_m, field) =>
+                        if other.giving_way || pinned(agent, other, margin_m, site) =>
                     {
                         0.0
                     }
@@ -322,6 +361,7 @@ impl Avoidance {
                 [0.0, 0.0]
             };
             let velocity = self.never_closer(agents, idx, velocity);
+            let velocity = self.never_closer_to_site(agent, velocity, site);
             let wanted = clamp_speed(agent.preferred_m_per_s, agent.max_speed_m_per_s);
             let difference = (velocity[0] - wanted[0]).hypot(velocity[1] - wanted[1]);
             out[idx] = Some(Avoided {
@@ -329,6 +369,33 @@ impl Avoidance {
                 held_back: difference > self.config.held_back_m_per_s,
                 in_moving_traffic,
             });
+        }
+        self.site_obstacles = owned_obstacles;
+    }
+
+    /// The last guard for the site, after ORCA: inside the safety margin of an obstacle or a
+    /// keepout zone (ORCA alone keeps the wall, as before sites had obstacles), `velocity` closes on it at most at
+    /// [`CLOSING_SHARE_PER_S`] of the gap left per second (the closing rate measured on the
+    /// site's clearance a short step ahead), as [`Avoidance::never_closer`] does for robots.
+    fn never_closer_to_site(&self, agent: &PlanAgent, velocity: [f64; 2], site: &Site) -> [f64; 2] {
+        let limit_m = agent.radius_m + self.config.safety_margin_m;
+        let here_m = site.obstacle_clearance_within_m(agent.position_m, limit_m);
+        let gap_m = here_m - agent.radius_m;
+        if here_m >= limit_m {
+            return velocity;
+        }
+        const PROBE_S: f64 = 0.02;
+        let ahead = [
+            agent.position_m[0] + velocity[0] * PROBE_S,
+            agent.position_m[1] + velocity[1] * PROBE_S,
+        ];
+        let closing = (here_m - site.obstacle_clearance_within_m(ahead, limit_m)) / PROBE_S;
+        let allowed = (gap_m - GUARD_GAP_M).max(0.0) * CLOSING_SHARE_PER_S;
+        if closing > allowed && closing > 0.0 {
+            let share = (allowed / closing).clamp(0.0, 1.0);
+            [velocity[0] * share, velocity[1] * share]
+        } else {
+            velocity
         }
     }
 
@@ -368,20 +435,21 @@ impl Avoidance {
     /// The teleop guard: `agents[idx]`'s preferred velocity scaled down to the largest share
     /// (in steps of 5 %) that keeps it clear of the candidates and the wall for the teleop
     /// horizon, each candidate moving at its own velocity.
-    fn slow_down(&self, agents: &[PlanAgent], idx: usize, field: FieldInfo) -> Avoided {
+    fn slow_down(&self, agents: &[PlanAgent], idx: usize, site: &Site) -> Avoided {
         let agent = &agents[idx];
         let margin_m = self.config.safety_margin_m;
         let horizon_s = self.config.teleop_horizon_s;
         let wanted = clamp_speed(agent.preferred_m_per_s, agent.max_speed_m_per_s);
         let clear = |share: f64| {
             let velocity = [wanted[0] * share, wanted[1] * share];
-            let walls_clear = wall_gaps(agent.position_m, agent.radius_m + margin_m, field)
-                .iter()
-                .all(|(gap_m, normal)| {
-                    let closing = velocity[0] * normal[0] + velocity[1] * normal[1];
-                    closing <= 0.0 || closing * horizon_s <= gap_m.max(0.0)
-                });
-            walls_clear
+            // The footprint and margin swept over the horizon stay clear of the site; inside
+            // the margin already, a move that opens the clearance is fine.
+            let from = agent.position_m;
+            let to = [from[0] + velocity[0] * horizon_s, from[1] + velocity[1] * horizon_s];
+            let site_clear = share == 0.0
+                || site.segment_free(from, to, agent.radius_m + margin_m)
+                || site.clearance_m(to) > site.clearance_m(from).max(agent.radius_m);
+            site_clear
                 && self.candidates.iter().all(|&(_, other_idx)| {
                     let other = &agents[other_idx];
                     let reach_m = agent.radius_m + other.radius_m + 2.0 * margin_m;
@@ -437,7 +505,8 @@ impl Avoidance {
         self.candidates.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     }
 
-    fn build_grid(&mut self, agents: &[PlanAgent], field: FieldInfo, cell_m: f64) -> Grid {
+    fn build_grid(&mut self, agents: &[PlanAgent], site: &Site, cell_m: f64) -> Grid {
+        let field = site.field_info();
         let cell_m = cell_m.max(0.1);
         let nx = ((field.width_m / cell_m).ceil() as usize).clamp(1, 128);
         let ny = ((field.height_m / cell_m).ceil() as usize).clamp(1, 128);
@@ -495,26 +564,21 @@ fn collides_within(offset: [f64; 2], velocity: [f64; 2], reach_m: f64, horizon_s
     (0.0..=horizon_s).contains(&first_contact_s)
 }
 
-/// The gap between a circle at `position_m` of `radius_m` and each wall of `field`, with the
-/// wall's outward normal.
-fn wall_gaps(position_m: [f64; 2], radius_m: f64, field: FieldInfo) -> [(f64, [f64; 2]); 4] {
-    let [x, y] = position_m;
-    [
-        (x - radius_m, [-1.0, 0.0]),
-        (field.width_m - x - radius_m, [1.0, 0.0]),
-        (y - radius_m, [0.0, -1.0]),
-        (field.height_m - y - radius_m, [0.0, 1.0]),
-    ]
-}
-
-/// Whether `other` is against the wall on the far side from `agent` (within
-/// [`PINNED_GAP_M`] of it, footprint and margin): pushed by `agent`, it could not give way.
-fn pinned(agent: &PlanAgent, other: &PlanAgent, margin_m: f64, field: FieldInfo) -> bool {
+/// Whether `other` is against the wall or an obstacle on the far side from `agent`: pushed
+/// by `agent`, it could not give way (its footprint and margin would not fit
+/// [`PINNED_GAP_M`] further on).
+fn pinned(agent: &PlanAgent, other: &PlanAgent, margin_m: f64, site: &Site) -> bool {
     let away =
         [other.position_m[0] - agent.position_m[0], other.position_m[1] - agent.position_m[1]];
-    wall_gaps(other.position_m, other.radius_m + margin_m, field).iter().any(|(gap_m, normal)| {
-        *gap_m < PINNED_GAP_M && away[0] * normal[0] + away[1] * normal[1] > 0.0
-    })
+    let length = away[0].hypot(away[1]);
+    if length <= 1e-9 {
+        return false;
+    }
+    let pushed = [
+        other.position_m[0] + away[0] / length * PINNED_GAP_M,
+        other.position_m[1] + away[1] / length * PINNED_GAP_M,
+    ];
+    site.fits(pushed, other.radius_m + margin_m).is_err()
 }
 
 /// Inside the margin, a robot closes on another at most at this share of the gap per
@@ -524,9 +588,31 @@ const CLOSING_SHARE_PER_S: f64 = 2.0;
 /// between two robots.
 const GUARD_GAP_M: f64 = 0.005;
 
-/// A robot this close to the wall (rim and margin to wall, m) has no room to give way
-/// toward it.
+/// A robot this close to the wall or an obstacle (rim and margin to it, m) has no room to
+/// give way toward it.
 const PINNED_GAP_M: f64 = 0.05;
+
+/// Outlines this much farther than a robot can reach within the obstacles' horizon are
+/// still given to ORCA, m (its next plans come before it could reach them).
+const OUTLINE_REACH_SLACK_M: f64 = 0.3;
+
+/// The site as ORCA's obstacles: the wall first, then one per [`Site::outlines`] entry.
+fn site_obstacles(site: &Site) -> Vec<Obstacle> {
+    let (width, height) = (site.width_m() as f32, site.height_m() as f32);
+    let mut obstacles = vec![Obstacle::Closed {
+        vertices: vec![
+            Vec2::new(0.0, 0.0),
+            Vec2::new(0.0, height),
+            Vec2::new(width, height),
+            Vec2::new(width, 0.0),
+        ],
+    }];
+    obstacles.extend(site.outlines().iter().map(|outline| {
+        let vertices = outline.vertices.iter().map(|v| vec2(*v)).collect();
+        if outline.closed { Obstacle::Closed { vertices } } else { Obstacle::Open { vertices } }
+    }));
+    obstacles
+}
 
 fn orca_agent(agent: &PlanAgent, margin_m: f64, responsibility: f32) -> Agent {
     Agent {
@@ -557,7 +643,9 @@ fn clamp_speed(velocity: [f64; 2], max_speed_m_per_s: f64) -> [f64; 2] {
 mod tests {
     use super::*;
 
-    const FIELD: FieldInfo = FieldInfo { width_m: 3.66, height_m: 3.66 };
+    fn field() -> Site {
+        Site::vex_field()
+    }
 
     fn agent(x: f64, y: f64, preferred: [f64; 2], role: Role) -> PlanAgent {
         PlanAgent {
@@ -575,7 +663,7 @@ mod tests {
 
     fn plan(agents: &[PlanAgent], config: AvoidanceConfig) -> Vec<Option<Avoided>> {
         let mut out = Vec::new();
-        Avoidance::new(config).plan(agents, FIELD, 0.025, None, &mut out);
+        Avoidance::new(config).plan(agents, &field(), 0.025, None, &mut out);
         out
     }
 
@@ -734,7 +822,13 @@ mod tests {
         let agents =
             [agent(1.0, 1.0, [0.5, 0.0], Role::Goal), agent(2.5, 2.5, [0.5, 0.0], Role::Goal)];
         let mut out = Vec::new();
-        Avoidance::new(AvoidanceConfig::default()).plan(&agents, FIELD, 0.025, Some(1), &mut out);
+        Avoidance::new(AvoidanceConfig::default()).plan(
+            &agents,
+            &field(),
+            0.025,
+            Some(1),
+            &mut out,
+        );
         assert_eq!(out[0], None);
         assert!(out[1].is_some());
     }
@@ -742,7 +836,7 @@ mod tests {
     #[test]
     fn a_crowd_plans_with_bounded_neighbours() {
         // 400 robots on a 20 m field: each considers at most 10 others.
-        let field = FieldInfo { width_m: 20.0, height_m: 20.0 };
+        let field = Site::rectangle("test", 20.0, 20.0).expect("site");
         let agents: Vec<PlanAgent> = (0..400)
             .map(|i| {
                 let (x, y) = (0.5 + (i % 20) as f64 * 0.95, 0.5 + (i / 20) as f64 * 0.95);
@@ -751,7 +845,7 @@ mod tests {
             .collect();
         let mut out = Vec::new();
         let mut planner = Avoidance::new(AvoidanceConfig::default());
-        planner.plan(&agents, field, 0.025, None, &mut out);
+        planner.plan(&agents, &field, 0.025, None, &mut out);
         assert!(out.iter().all(Option::is_some));
         assert!(planner.candidates.len() <= 10);
     }

@@ -60,7 +60,8 @@ impl From<FleetError> for ApiError {
             // Both depend on what the robot publishes (its limits, its footprint), not on the
             // request alone: a conflict with the robot's state, as the schema cannot say them.
             FleetError::BeyondLimits(_) => (StatusCode::CONFLICT, "beyond_robot_limits"),
-            FleetError::TargetInWall(_) => (StatusCode::CONFLICT, "target_in_wall"),
+            FleetError::TargetBlocked(blocked) => (StatusCode::CONFLICT, blocked_kind(blocked)),
+            FleetError::NoRoute(_) => (StatusCode::CONFLICT, "no_route"),
             FleetError::TargetOccupied { .. } => (StatusCode::CONFLICT, "target_occupied"),
             FleetError::PoseOverlaps { .. } => (StatusCode::CONFLICT, "pose_overlaps_robot"),
             FleetError::NotParked(_) => (StatusCode::NOT_FOUND, "not_parked"),
@@ -69,6 +70,16 @@ impl From<FleetError> for ApiError {
             FleetError::NotLeader(_) => (StatusCode::SERVICE_UNAVAILABLE, "not_leader"),
         };
         Self::new(status, kind, error.to_string())
+    }
+}
+
+/// The error kind of a target whose footprint the site refuses: `target_in_wall`,
+/// `target_in_obstacle` (an obstacle or the map's occupied cells) or `target_in_keepout`.
+fn blocked_kind(blocked: &site::Blocked) -> &'static str {
+    match blocked.by {
+        site::BlockedBy::Wall => "target_in_wall",
+        site::BlockedBy::Obstacle(_) | site::BlockedBy::Grid => "target_in_obstacle",
+        site::BlockedBy::Keepout(_) => "target_in_keepout",
     }
 }
 

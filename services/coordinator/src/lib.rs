@@ -22,7 +22,6 @@
 use std::net::SocketAddr;
 use std::sync::Arc;
 
-use proto::FieldInfo;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 use zenoh::Session;
@@ -52,8 +51,8 @@ pub mod ws;
 pub struct CoordinatorConfig {
     /// HTTP listen address (port 0 picks a free one).
     pub http_addr: SocketAddr,
-    /// The field goals must lie in.
-    pub field: FieldInfo,
+    /// The site robots drive on (`--site`): its bounds, obstacles and zones.
+    pub site: Arc<site::Site>,
     /// Bearer token for write routes and the WebSocket; `None` leaves the API open.
     pub api_token: Option<String>,
     /// Origins besides the coordinator's own whose browser pages may write and open the
@@ -131,7 +130,7 @@ impl std::fmt::Debug for CoordinatorConfig {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("CoordinatorConfig")
             .field("http_addr", &self.http_addr)
-            .field("field", &self.field)
+            .field("site", &self.site.name())
             .field("api_token", &self.api_token.as_ref().map(|_| "<redacted>"))
             .field("loop_period_s", &self.loop_period_s)
             .field("write_rate_limit", &self.write_rate_limit)
@@ -146,7 +145,7 @@ impl CoordinatorConfig {
     pub fn new(http_addr: SocketAddr) -> Self {
         Self {
             http_addr,
-            field: FieldInfo { width_m: 3.66, height_m: 3.66 },
+            site: Arc::new(site::Site::vex_field()),
             api_token: None,
             allowed_origins: Vec::new(),
             loop_period_s: 0.025,
@@ -177,6 +176,9 @@ pub enum CoordinatorError {
     /// The state store could not be opened or read.
     #[error(transparent)]
     Store(#[from] store::StoreError),
+    /// The site's description for `GET /api/site` could not be encoded.
+    #[error("the site cannot be described: {0}")]
+    Site(String),
 }
 
 /// A started coordinator.
@@ -208,7 +210,7 @@ pub async fn start(
         loop_period_s: config.loop_period_s,
         offline_expiry_ms: config.offline_expiry_ms,
         park_idle_robots: config.park_idle_robots,
-        ..fleet::FleetConfig::new(config.field, sender.clone())
+        ..fleet::FleetConfig::new(config.site.clone(), sender.clone())
     };
     let metrics = Arc::new(metrics::Metrics::default());
     // Bound first: a standby names its API address in the lease.
@@ -276,7 +278,10 @@ pub async fn start(
             .collect(),
         shutdown: http_shutdown.clone(),
         api_observer: config.api_observer,
-        field: config.field,
+        site_json: serde_json::to_vec(&config.site.view())
+            .map_err(|error| CoordinatorError::Site(error.to_string()))?
+            .into(),
+        site: config.site,
         limiter: config
             .write_rate_limit
             .map(|limit| Arc::new(rate_limit::ClientLimiter::new(limit))),

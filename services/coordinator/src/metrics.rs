@@ -164,6 +164,7 @@ impl Metrics {
             &[
                 ("{with=\"robot\"}".to_owned(), fleet.contacts_robot),
                 ("{with=\"wall\"}".to_owned(), fleet.contacts_wall),
+                ("{with=\"obstacle\"}".to_owned(), fleet.contacts_obstacle),
             ],
         );
         let per_robot: Vec<(String, u64)> = metrics

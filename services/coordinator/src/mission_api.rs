@@ -99,7 +99,7 @@ async fn on_fleet<T: Send + 'static>(
 /// and `repeat` (a count or `"forever"`). Preempts its goal, teleop or mission.
 ///
 /// Waypoints must lie on the field (see the schema's bounds; at most 100) with the robot's
-/// footprint clear of the walls (409 `target_in_wall`); refused with 409 while the robot may
+/// footprint on the site: inside its wall, clear of its obstacles and keepout zones (409 `target_in_wall`, `target_in_obstacle`, `target_in_keepout`); refused with 409 while the robot may
 /// not take commands (as for goals: an e-stop, offline, no pose yet, two processes under its
 /// id, a recording played back).
 #[utoipa::path(post, path = "/api/robots/{id}/mission", tag = "missions",
@@ -115,7 +115,7 @@ async fn on_fleet<T: Send + 'static>(
         )),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot cannot take a mission now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `hardware_fault`, `target_in_wall` (the robot's footprint would cross the wall at a waypoint), `target_occupied` (a waypoint on a robot that will not move out of the way).", body = ApiErrorBody),
+        (status = 409, description = "The robot cannot take a mission now: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `hardware_fault`, `target_in_wall`, `target_in_obstacle`, `target_in_keepout` (the robot's footprint would cross the wall or overlap an obstacle or keepout zone at a waypoint, named in the detail), `target_occupied` (a waypoint on a robot that will not move out of the way).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid mission (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a waypoint off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn post_mission(
@@ -220,7 +220,7 @@ pub(crate) async fn resume_mission(
     responses((status = 200, body = MissionStatus),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`), or it never had a mission (`no_mission`).", body = ApiErrorBody),
-        (status = 409, description = "The mission has ended (`mission_state`), the update id is not above the mission's (`stale_update`), the mission would hold over 100 waypoints (`too_many_waypoints`), the robot's footprint would cross the wall at a waypoint (`target_in_wall`), or a waypoint is on a robot that will not move out of the way (`target_occupied`).", body = ApiErrorBody),
+        (status = 409, description = "The mission has ended (`mission_state`), the update id is not above the mission's (`stale_update`), the mission would hold over 100 waypoints (`too_many_waypoints`), the robot's footprint would cross the wall or overlap an obstacle or keepout zone at a waypoint (`target_in_wall`, `target_in_obstacle`, `target_in_keepout`), or a waypoint is on a robot that will not move out of the way (`target_occupied`).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid append (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a waypoint off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn append_waypoints(
@@ -248,7 +248,7 @@ pub(crate) async fn append_waypoints(
     responses((status = 202, body = SetPose),
         (status = 400, description = "Malformed JSON (`malformed_json`), an unreadable body (`unreadable_body`) or an invalid robot id (`invalid_robot_id`).", body = ApiErrorBody),
         (status = 404, description = "Unknown robot (`unknown_robot`).", body = ApiErrorBody),
-        (status = 409, description = "The robot's pose cannot be reset now: it moves (`robot_moving`), drives a goal, teleop or a running mission (`robot_busy`), the pose would put its footprint across the wall (`target_in_wall`) or onto another robot's (`pose_overlaps_robot`), or it cannot take commands: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `hardware_fault` (its motor controller is silent, disconnected or e-stopped).", body = ApiErrorBody),
+        (status = 409, description = "The robot's pose cannot be reset now: it moves (`robot_moving`), drives a goal, teleop or a running mission (`robot_busy`), the pose would put its footprint across the wall or onto an obstacle or keepout zone (`target_in_wall`, `target_in_obstacle`, `target_in_keepout`) or onto another robot's (`pose_overlaps_robot`), or it cannot take commands: `estopped`, `robot_estopped`, `robot_unavailable`, `duplicate_robot_id`, `robot_is_replay`, `hardware_fault` (its motor controller is silent, disconnected or e-stopped).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid pose (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a position off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn put_pose(
@@ -274,7 +274,7 @@ pub(crate) async fn put_pose(
             ("DeleteFleetMission" = (operation_id = "delete_fleet_mission", parameters(("mission_id" = "$response.body#/mission_id")))),
         )),
         (status = 400, description = "Malformed JSON (`malformed_json`) or an unreadable body (`unreadable_body`).", body = ApiErrorBody),
-        (status = 409, description = "The queue holds 64 missions (`queue_full`), the default footprint would cross the wall at a waypoint (`target_in_wall`), or a waypoint is on a robot that cannot take the mission and will not move (`target_occupied`).", body = ApiErrorBody),
+        (status = 409, description = "The queue holds 64 missions (`queue_full`), the default footprint would cross the wall or overlap an obstacle or keepout zone at a waypoint (`target_in_wall`, `target_in_obstacle`, `target_in_keepout`), or a waypoint is on a robot that cannot take the mission and will not move (`target_occupied`).", body = ApiErrorBody),
         (status = 422, description = "Well-formed JSON that is not a valid mission (`invalid_body`, `invalid_goal`): not an object, an unknown field, a missing field, a value out of bounds, a waypoint off the field.", body = ApiErrorBody)),
     security((), ("bearer" = [])))]
 pub(crate) async fn post_fleet_mission(

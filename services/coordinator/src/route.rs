@@ -10,7 +10,10 @@
 //! speed; ORCA then keeps it clear of the robots that move.
 //!
 //! - **Clearance.** A standing robot blocks every point closer than the two footprints plus
-//!   the avoidance margin; the wall blocks points closer than the robot's own footprint.
+//!   the avoidance margin; the site (its wall, obstacles and keepout zones, through its
+//!   clearance field) blocks points closer than the robot's own footprint.
+//! - **Static obstacles** are the site planner's ([`site::Planner`]): a goal's route goes
+//!   round them from the start; this router only goes round the robots standing on it.
 //! - **No route, or an occupied target:** the robot keeps its straight line, and the goal
 //!   ends `blocked` if nothing moves (as the issue of a target held by a parked robot asks).
 //! - **Cost.** The grid has at most [`MAX_CELLS_PER_SIDE`] cells a side (5 cm on the VEX
@@ -21,7 +24,7 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use proto::FieldInfo;
+use site::Site;
 
 /// The finest grid cell, m.
 const MIN_CELL_M: f64 = 0.05;
@@ -60,7 +63,7 @@ struct Grid {
 }
 
 impl Grid {
-    fn over(field: FieldInfo) -> Self {
+    fn over(field: proto::FieldInfo) -> Self {
         let side_m = field.width_m.max(field.height_m);
         let cell_m = MIN_CELL_M.max(side_m / MAX_CELLS_PER_SIDE as f64);
         let cells =
@@ -116,20 +119,19 @@ impl Router {
         to_m: [f64; 2],
         radius_m: f64,
         standing: &[Standing],
-        field: FieldInfo,
+        site: &Site,
     ) -> Option<[f64; 2]> {
         if line_is_clear(from_m, to_m, standing)
             || standing.iter().any(|disc| distance_m(to_m, disc.center_m) < disc.reach_m)
         {
             return None;
         }
-        let grid = Grid::over(field);
+        let grid = Grid::over(site.field_info());
         let cells = grid.nx * grid.ny;
+        let field = site.field();
         self.blocked.clear();
-        self.blocked.extend((0..cells).map(|index| {
-            let [x, y] = grid.center_m(index);
-            x.min(y).min(field.width_m - x).min(field.height_m - y) < radius_m
-        }));
+        self.blocked
+            .extend((0..cells).map(|index| field.lower_bound_m(grid.center_m(index)) < radius_m));
         // Each disc marks the cells of its bounding box it covers: O(its area), not O(grid).
         for disc in standing {
             let span = |center: f64, n: usize| {
@@ -157,7 +159,10 @@ impl Router {
         let mut farthest_visible = None;
         loop {
             let point = if cell == goal { to_m } else { grid.center_m(cell) };
-            if farthest_visible.is_none() && line_is_clear(from_m, point, standing) {
+            if farthest_visible.is_none()
+                && line_is_clear(from_m, point, standing)
+                && site.segment_free(from_m, point, radius_m)
+            {
                 farthest_visible = Some(point);
             }
             if cell == start {
@@ -249,7 +254,9 @@ fn segment_distance_m(from: [f64; 2], to: [f64; 2], point: [f64; 2]) -> f64 {
 mod tests {
     use super::*;
 
-    const FIELD: FieldInfo = FieldInfo { width_m: 3.66, height_m: 3.66 };
+    fn field() -> Site {
+        Site::vex_field()
+    }
 
     fn standing(x: f64, y: f64) -> Standing {
         Standing { center_m: [x, y], reach_m: 0.51 }
@@ -259,7 +266,7 @@ mod tests {
     fn a_clear_line_needs_no_route() {
         let mut router = Router::default();
         let obstacles = [standing(1.8, 3.0)];
-        assert_eq!(router.waypoint([0.5, 1.8], [3.0, 1.8], 0.23, &obstacles, FIELD), None);
+        assert_eq!(router.waypoint([0.5, 1.8], [3.0, 1.8], 0.23, &obstacles, &field()), None);
     }
 
     #[test]
@@ -267,7 +274,8 @@ mod tests {
         let mut router = Router::default();
         let obstacles = [standing(1.8, 1.8)];
         let from = [0.6, 1.8];
-        let waypoint = router.waypoint(from, [3.0, 1.8], 0.23, &obstacles, FIELD).expect("route");
+        let waypoint =
+            router.waypoint(from, [3.0, 1.8], 0.23, &obstacles, &field()).expect("route");
         assert!(line_is_clear(from, waypoint, &obstacles), "{waypoint:?}");
         assert!((waypoint[1] - 1.8).abs() > 0.3, "it heads to one side: {waypoint:?}");
     }
@@ -278,7 +286,8 @@ mod tests {
         // A wall of robots across most of the field, open at the top.
         let obstacles: Vec<_> = (0..5).map(|k| standing(1.8, 0.3 + 0.55 * k as f64)).collect();
         let from = [0.6, 1.0];
-        let waypoint = router.waypoint(from, [3.0, 1.0], 0.23, &obstacles, FIELD).expect("route");
+        let waypoint =
+            router.waypoint(from, [3.0, 1.0], 0.23, &obstacles, &field()).expect("route");
         assert!(waypoint[1] > 2.5, "round the open end: {waypoint:?}");
     }
 
@@ -286,10 +295,10 @@ mod tests {
     fn a_held_target_or_a_closed_wall_gives_no_route() {
         let mut router = Router::default();
         assert_eq!(
-            router.waypoint([0.6, 1.8], [1.8, 1.8], 0.23, &[standing(1.8, 1.9)], FIELD),
+            router.waypoint([0.6, 1.8], [1.8, 1.8], 0.23, &[standing(1.8, 1.9)], &field()),
             None
         );
         let wall: Vec<_> = (0..8).map(|k| standing(1.8, 0.1 + 0.5 * k as f64)).collect();
-        assert_eq!(router.waypoint([0.6, 1.0], [3.0, 1.0], 0.23, &wall, FIELD), None);
+        assert_eq!(router.waypoint([0.6, 1.0], [3.0, 1.0], 0.23, &wall, &field()), None);
     }
 }

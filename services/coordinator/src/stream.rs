@@ -219,6 +219,7 @@ impl StreamFilter {
             FleetEvent::Status { status } => Some(&status.robot_id),
             FleetEvent::RobotState { robot_id, .. }
             | FleetEvent::HeldBack { robot_id, .. }
+            | FleetEvent::Route { robot_id, .. }
             | FleetEvent::RobotRemoved { robot_id } => Some(robot_id),
             FleetEvent::Goal { goal } => Some(&goal.robot_id),
             FleetEvent::Mission { mission } => mission.robot_id.as_ref(),
@@ -342,7 +343,7 @@ mod tests {
         let everything = subscription("{}");
         let some = subscription(r#"{"robots":["r?"]}"#);
         let config = crate::fleet::FleetConfig::new(
-            proto::FieldInfo { width_m: 3.66, height_m: 3.66 },
+            std::sync::Arc::new(site::Site::vex_field()),
             "coord-test".into(),
         );
         let mut fleet = crate::fleet::Fleet::new(config);

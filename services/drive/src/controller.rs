@@ -171,16 +171,27 @@ pub struct ControllerOutput {
     pub heading_error_rad: f64,
 }
 
+/// A route longer than the last one by more than this is a new route (see
+/// [`Observation::remaining_m`]), m.
+const ROUTE_GREW_M: f64 = 0.05;
+
+/// The P law's speed `distance_m` from the target: `Kp·d`, at most `v_max`, and on the
+/// braking curve `√(2·a·d)` when the configuration has a deceleration. A route round
+/// obstacles gives it the length of the way still to go.
+pub fn approach_speed_m_per_s(distance_m: f64, config: &ControllerConfig) -> f64 {
+    let mut speed = (config.kp_per_s * distance_m).min(config.v_max_m_per_s);
+    if let Some(decel) = config.decel_m_per_s2 {
+        speed = speed.min((2.0 * decel * distance_m).sqrt());
+    }
+    speed
+}
+
 /// The P law alone: a floor-frame velocity toward `goal` from `pose`.
 pub fn p_control(goal: &GoalPose, pose: &Pose2, config: &ControllerConfig) -> Twist {
     let ex = goal.x_m - pose.x_m;
     let ey = goal.y_m - pose.y_m;
     let distance_m = ex.hypot(ey);
-    let mut speed = config.kp_per_s * distance_m;
-    speed = speed.min(config.v_max_m_per_s);
-    if let Some(decel) = config.decel_m_per_s2 {
-        speed = speed.min((2.0 * decel * distance_m).sqrt());
-    }
+    let speed = approach_speed_m_per_s(distance_m, config);
     let (vx, vy) = if distance_m > 0.0 {
         (ex / distance_m * speed, ey / distance_m * speed)
     } else {
@@ -208,6 +219,8 @@ pub struct GoalTracker {
     since_blocked_progress_s: f64,
     /// Time since the caller last reported the robot held back, s.
     since_held_s: f64,
+    /// The last way still to go the caller reported ([`Observation::remaining_m`]).
+    last_remaining_m: Option<f64>,
 }
 
 /// What the caller knows of the robot at one step.
@@ -224,6 +237,11 @@ pub struct Observation {
     /// their way): lack of progress is then a wait, not a jam, and counts toward neither
     /// `blocked_after_s` nor the stall window (the goal's timeout still runs).
     pub in_moving_traffic: bool,
+    /// The length of the way still to go, m, when the robot follows a route round obstacles
+    /// (longer than the straight line, which may even grow on the way round): progress is
+    /// measured on it, and a new or longer route restarts the measures. `None`: the straight
+    /// line.
+    pub remaining_m: Option<f64>,
 }
 
 /// A goal or controller configuration that cannot be tracked.
@@ -264,6 +282,7 @@ impl GoalTracker {
             best_blocked_metric_m: f64::INFINITY,
             since_blocked_progress_s: 0.0,
             since_held_s: f64::INFINITY,
+            last_remaining_m: None,
         })
     }
 
@@ -273,6 +292,7 @@ impl GoalTracker {
             &Observation {
                 pose: *pose,
                 speed_m_per_s: None,
+                remaining_m: None,
                 held_back: false,
                 in_moving_traffic: false,
             },
@@ -306,7 +326,18 @@ impl GoalTracker {
             .is_none_or(|speed| speed <= self.config.settle_max_speed_m_per_s);
         self.in_tolerance_s = if in_tolerance && slow { self.in_tolerance_s + dt_s } else { 0.0 };
 
-        let metric_m = distance_m + self.config.heading_lever_m * heading_error_rad.abs();
+        let way_m =
+            observation.remaining_m.map_or(distance_m, |remaining_m| remaining_m.max(distance_m));
+        // A new route, or a longer one (planned again round something), restarts the progress
+        // measures from here: the way round is longer than the straight line was.
+        if let Some(remaining_m) = observation.remaining_m
+            && self.last_remaining_m.is_none_or(|last_m| remaining_m > last_m + ROUTE_GREW_M)
+        {
+            self.best_progress_metric_m = f64::INFINITY;
+            self.best_blocked_metric_m = f64::INFINITY;
+        }
+        self.last_remaining_m = observation.remaining_m;
+        let metric_m = way_m + self.config.heading_lever_m * heading_error_rad.abs();
         let waiting = observation.held_back && observation.in_moving_traffic;
         let progress = |best: &mut f64, since: &mut f64, step_m: f64| {
             if metric_m < *best - step_m || best.is_infinite() {

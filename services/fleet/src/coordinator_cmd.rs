@@ -3,11 +3,11 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use anyhow::Context;
 use coordinator::rate_limit::{DEFAULT_WRITE_BURST, DEFAULT_WRITES_PER_S, WriteRateLimit};
 use coordinator::{CoordinatorConfig, StateConfig};
-use proto::FieldInfo;
 use sim_agent::fleet::{Placement, Sessions, SimFleetConfig};
 use tokio_util::sync::CancellationToken;
 use transport::{Mode, Overrides, SessionOptions, ZenohConfigFile};
@@ -149,12 +149,8 @@ pub struct CoordinatorArgs {
     policy: FleetPolicyArgs,
     #[command(flatten)]
     state: StateArgs,
-    /// Field width (floor X), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
-    field_width_m: f64,
-    /// Field height (floor Y), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
-    field_height_m: f64,
+    #[command(flatten)]
+    site: crate::site_args::SiteArgs,
     /// Record the fleet, the API's write requests and responses, and the goal events into
     /// this MCAP file (finished at Ctrl-C or SIGTERM).
     #[arg(long, value_name = "FILE")]
@@ -209,19 +205,16 @@ pub struct DemoArgs {
     /// The simulated robots publish their raw encoder deltas on `…/ticks` (for `fleet record`).
     #[arg(long)]
     publish_ticks: bool,
-}
-
-/// The field of `--field-width-m` and `--field-height-m`: finite positive extents.
-pub fn field(width_m: f64, height_m: f64) -> anyhow::Result<FieldInfo> {
-    if !(width_m.is_finite() && width_m > 0.0 && height_m.is_finite() && height_m > 0.0) {
-        anyhow::bail!("the field must have finite positive extents, got {width_m} × {height_m} m");
-    }
-    Ok(FieldInfo { width_m, height_m })
+    /// Where the demo's robots drive: a site file or a Nav2 map YAML (`--site`), or an
+    /// empty field (`--field-width-m`, `--field-height-m`); by default the VEX field, or a
+    /// larger empty square when the robots need one.
+    #[command(flatten)]
+    site: crate::site_args::SiteArgs,
 }
 
 pub async fn run_coordinator(args: CoordinatorArgs) -> anyhow::Result<()> {
     let config = args.policy.apply(CoordinatorConfig {
-        field: field(args.field_width_m, args.field_height_m)?,
+        site: args.site.load()?,
         api_token: args.api_token,
         allowed_origins: args.allowed_origins,
         write_rate_limit: args.rate.limit(),
@@ -278,15 +271,21 @@ fn demo_field_m(args: &DemoArgs) -> f64 {
     sim_agent::fleet::VEX_FIELD_M.max(sim_agent::spread_field_m(args.robots, footprint_radius_m))
 }
 
-fn demo_fleet(args: &DemoArgs) -> SimFleetConfig {
-    let side_m = demo_field_m(args);
+/// The demo's site: `--site`, else the square of [`demo_field_m`].
+fn demo_site(args: &DemoArgs) -> anyhow::Result<Arc<site::Site>> {
+    args.site.load_or(|| {
+        let side_m = demo_field_m(args);
+        crate::site_args::rectangle(side_m, side_m)
+    })
+}
+
+fn demo_fleet(args: &DemoArgs, site: &Arc<site::Site>) -> SimFleetConfig {
     SimFleetConfig {
         sim: sim_agent::SimConfig {
             encoder_noise_ticks: args.encoder_noise_ticks,
             ..Default::default()
         },
-        field_width_m: side_m,
-        field_height_m: side_m,
+        site: Arc::clone(site),
         publish_ticks: args.publish_ticks,
         placement: Placement::Spread,
         link: args.hardware.into(),
@@ -294,21 +293,22 @@ fn demo_fleet(args: &DemoArgs) -> SimFleetConfig {
     }
 }
 
-fn demo_coordinator(args: &DemoArgs) -> CoordinatorConfig {
-    let side_m = demo_field_m(args);
+fn demo_coordinator(args: &DemoArgs, site: &Arc<site::Site>) -> CoordinatorConfig {
     args.policy.apply(CoordinatorConfig {
         api_token: args.api_token.clone(),
         allowed_origins: args.allowed_origins.clone(),
         write_rate_limit: args.rate.limit(),
-        field: FieldInfo { width_m: side_m, height_m: side_m },
+        site: Arc::clone(site),
         ..CoordinatorConfig::new(args.http)
     })
 }
 
 pub async fn run_demo(args: DemoArgs) -> anyhow::Result<()> {
     // Everything the arguments decide is checked before anything starts or is printed.
-    let fleet = demo_fleet(&args);
+    let site = demo_site(&args)?;
+    let fleet = demo_fleet(&args, &site);
     fleet.sim.validate().context("--encoder-noise-ticks")?;
+    fleet.start_poses().with_context(|| format!("placing {} robots on the site", args.robots))?;
     if args.secure {
         return run_secure_demo(args, fleet).await;
     }
@@ -379,7 +379,8 @@ impl Demo<'_> {
             (None, None, Some(url)) => StateConfig::Url(url.clone()),
             (None, None, None) => StateConfig::Memory,
         };
-        let config = CoordinatorConfig { state: state.clone(), ..demo_coordinator(args) };
+        let config =
+            CoordinatorConfig { state: state.clone(), ..demo_coordinator(args, &fleet.site) };
         let started = unless_shut_down(
             shutdown,
             coordinator::start(config, coordinator.clone(), shutdown.clone()),
@@ -399,9 +400,24 @@ impl Demo<'_> {
                 "hardware:  serial-sim: each robot drives an emulated motor controller on a pseudo-terminal (the xdrive link)"
             );
         }
-        let side_m = demo_field_m(args);
-        if side_m > sim_agent::fleet::VEX_FIELD_M {
-            say!("field:     {side_m:.2} m square, to fit {} robots with clearance", args.robots);
+        let site = &fleet.site;
+        if args.site.given() {
+            say!(
+                "site:      {} ({:.2} × {:.2} m; obstacles: {}, keepout zones: {}, speed zones: {}{})",
+                site.name(),
+                site.width_m(),
+                site.height_m(),
+                site.obstacles().len(),
+                site.keepout().len(),
+                site.speed_zones().len(),
+                if site.grid().is_some() { "; a map" } else { "" }
+            );
+        } else if site.width_m() > sim_agent::fleet::VEX_FIELD_M {
+            say!(
+                "field:     {:.2} m square, to fit {} robots with clearance",
+                site.width_m(),
+                args.robots
+            );
         }
         match (&state, &temporary) {
             (StateConfig::Dir(dir), Some(_)) => say!(

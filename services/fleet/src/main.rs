@@ -29,6 +29,7 @@ mod router_cmd;
 mod runtime;
 mod secure_cmd;
 mod sim_cmd;
+mod site_args;
 
 /// Fleet service for holonomic X-drive robots over Zenoh.
 #[derive(Debug, Parser)]

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use coordinator::{ApiObserver, CoordinatorConfig};
-use proto::{FieldInfo, FleetEvent, RobotId};
+use proto::{FleetEvent, RobotId};
 use recorder::play::PlayConfig;
 use recorder::record::{DEFAULT_KEYS, RecordConfig, RecordReport};
 use tokio::sync::broadcast;
@@ -37,27 +37,13 @@ pub struct RecordArgs {
     /// Close a chunk (and hand it to the OS) this often, s: what a killed recorder can lose.
     #[arg(long, value_name = "S", default_value_t = 1.0, allow_negative_numbers = true)]
     flush_interval_s: f64,
+    /// The site drawn in the recording's Foxglove scene (`/foxglove/site`, a
+    /// `foxglove.SceneUpdate`: its wall, obstacles and zones) and grid (`/foxglove/map`, a
+    /// `foxglove.Grid`).
     #[command(flatten)]
-    field: FieldArgs,
+    site: crate::site_args::SiteArgs,
     #[command(flatten)]
     session: SessionArgs,
-}
-
-/// The field drawn in the recording's Foxglove scene.
-#[derive(Debug, Clone, clap::Args)]
-pub struct FieldArgs {
-    /// Field width (floor X) drawn in the recording, m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
-    field_width_m: f64,
-    /// Field height (floor Y) drawn in the recording, m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
-    field_height_m: f64,
-}
-
-impl FieldArgs {
-    fn field(&self) -> anyhow::Result<FieldInfo> {
-        crate::coordinator_cmd::field(self.field_width_m, self.field_height_m)
-    }
 }
 
 /// `fleet play`.
@@ -115,7 +101,7 @@ pub async fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         keys: args.keys,
         duration: args.duration_s.map(|s| seconds("--duration-s", s)).transpose()?,
         flush_interval: seconds("--flush-interval-s", args.flush_interval_s)?,
-        field: args.field.field()?,
+        site: args.site.load()?,
         ..RecordConfig::new(&args.out)
     };
     let options = args.session.options(default_client())?;
@@ -181,11 +167,12 @@ pub async fn run_recorded_coordinator(
     // Refuse to start without a file to record into, rather than run unrecorded.
     std::fs::File::create(&out).with_context(|| format!("creating {}", out.display()))?;
     let (observer, api) = ApiObserver::channel(API_QUEUE_CAPACITY);
-    let field = config.field;
+    // The coordinator's site, as the recording's.
+    let site = Arc::clone(&config.site);
     let config = CoordinatorConfig { api_observer: Some(observer.clone()), ..config };
     let running = coordinator::start(config, session.clone(), shutdown.clone()).await?;
     let record = RecordConfig {
-        field,
+        site,
         api: Some(api),
         events: Some(recorded_events(&running.fleet)),
         ..RecordConfig::new(&out)

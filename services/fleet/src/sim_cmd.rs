@@ -132,12 +132,11 @@ pub struct SimArgs {
     /// One zenoh session per robot instead of one shared session.
     #[arg(long)]
     session_per_robot: bool,
-    /// Field width (floor X), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
-    field_width_m: f64,
-    /// Field height (floor Y), m.
-    #[arg(long, default_value_t = sim_agent::fleet::VEX_FIELD_M, allow_negative_numbers = true)]
-    field_height_m: f64,
+    /// Where the robots drive (`--site FILE`, or an empty `--field-width-m` ×
+    /// `--field-height-m` field; the VEX field by default): its wall and obstacles are solid,
+    /// and the robots start in its free space.
+    #[command(flatten)]
+    site: crate::site_args::SiteArgs,
     /// Simulator seed (robot i uses seed + i).
     #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     seed: u64,
@@ -245,6 +244,7 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
             .collect::<Result<_, _>>()
             .context("--ids")?
     };
+    let site = args.site.load()?;
     let config = SimFleetConfig {
         robot_ids,
         robot: args.drive.robot_config()?,
@@ -253,8 +253,7 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
             encoder_noise_ticks: args.encoder_noise_ticks,
             ..Default::default()
         },
-        field_width_m: args.field_width_m,
-        field_height_m: args.field_height_m,
+        site,
         express: args.express,
         publish_ticks: args.publish_ticks,
         placement: sim_agent::fleet::Placement::Packed,
@@ -271,7 +270,6 @@ pub async fn run_sim(args: SimArgs) -> anyhow::Result<()> {
     // Everything the arguments decide is checked before the session opens (or waits).
     robot::drive_config(&config.robot).context("invalid robot configuration")?;
     config.sim.validate().context("--encoder-noise-ticks")?;
-    crate::coordinator_cmd::field(config.field_width_m, config.field_height_m)?;
     config.start_poses()?;
     let options = args.session.options(default_client())?;
     if let Some(credentials) = args.session.credentials(&options)? {

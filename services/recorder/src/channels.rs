@@ -12,10 +12,11 @@
 //! | any other key of the recorded expression | none | as received; `json` when zenoh said JSON |
 //! | [`API_TOPIC`] `coordinator/api` | `fleet.ApiExchange` | write requests and responses (`fleet coordinator --record`) |
 //! | [`EVENTS_TOPIC`] `coordinator/events` | `fleet.FleetEvent` | goal events (`fleet coordinator --record`) |
-//! | [`TF_TOPIC`] `/foxglove/tf` | `foxglove.FrameTransform` | floor → each robot, from its odometry |
+//! | [`TF_TOPIC`] `/foxglove/tf` | `foxglove.FrameTransform` | floor → each robot, from its odometry; map → floor once at the start, for a site on a map |
 //! | `/foxglove/{id}/odometry`, `/foxglove/{id}/truth` | `foxglove.PoseInFrame` | odometry and ground truth in the floor frame |
 //! | `/foxglove/{id}/scene` | `foxglove.SceneUpdate` | footprint, heading arrow, label, active goal |
-//! | [`FIELD_TOPIC`] `/foxglove/field` | `foxglove.SceneUpdate` | the field's outline |
+//! | [`SITE_TOPIC`] `/foxglove/site` | `foxglove.SceneUpdate` | the site once at the start: its wall, obstacles (solid, outlined), keepout zones (translucent red), speed zones (translucent amber, with their limit) |
+//! | [`MAP_TOPIC`] `/foxglove/map` | `foxglove.Grid` | the site's occupancy grid once at the start, for a site with one |
 //!
 //! Message times: `log_time` is when the recorder received the message (its own clock);
 //! `publish_time` is the message's own `stamp_ms` (the sender's clock) where it has one, else
@@ -35,10 +36,15 @@ pub const API_TOPIC: &str = "coordinator/api";
 pub const EVENTS_TOPIC: &str = "coordinator/events";
 /// Foxglove frame transforms: floor → each robot.
 pub const TF_TOPIC: &str = "/foxglove/tf";
-/// The field's outline, once at the start.
-pub const FIELD_TOPIC: &str = "/foxglove/field";
+/// The site's geometry (wall, obstacles, zones), once at the start.
+pub const SITE_TOPIC: &str = "/foxglove/site";
+/// The site's occupancy grid, once at the start (only for a site with one).
+pub const MAP_TOPIC: &str = "/foxglove/map";
 /// Foxglove frame id of the floor frame F.
 pub const FLOOR_FRAME: &str = "floor";
+/// Foxglove frame id of a site's map frame (a Nav2 map's own frame; the floor frame is it
+/// moved by the site's `map_origin_m`).
+pub const MAP_FRAME: &str = "map";
 
 /// The `foxglove.PoseInFrame` topic of robot `id`'s odometry.
 pub fn odometry_topic(id: &RobotId) -> String {

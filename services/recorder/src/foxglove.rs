@@ -7,18 +7,25 @@
 //! robot's front (its +Y), its id, and its active goal (from the coordinator's goal events).
 //! The robot's entity lives in the robot's own frame (`frame_locked`), so it moves with the
 //! transforms and is sent again only when the footprint or the goal changes. Foxglove's 3D
-//! panel shows the fleet moving on the field with no setup: fixed frame `floor`.
+//! panel shows the fleet moving on the site with no setup: fixed frame `floor`.
+//!
+//! The site, once at the start ([`site_messages`]): a `foxglove.SceneUpdate` of its wall,
+//! obstacles, keepout and speed zones, and its occupancy grid as a `foxglove.Grid`.
 
 use std::collections::BTreeMap;
 use std::f64::consts::FRAC_PI_2;
 
-use proto::{FieldInfo, GoalStatus, Pose, RobotId, RobotStatus};
+use proto::{GoalStatus, Pose, RobotId, RobotStatus};
 use serde::Serialize;
 
-use crate::channels::{
-    FIELD_TOPIC, FLOOR_FRAME, TF_TOPIC, odometry_topic, scene_topic, truth_topic,
-};
+use crate::channels::{FLOOR_FRAME, TF_TOPIC, odometry_topic, scene_topic, truth_topic};
 use crate::schemas::SchemaId;
+
+mod site;
+
+pub use site::{
+    GRID_CELL_STRIDE, GRID_FIELDS, OBSTACLE_HEIGHT_M, grid_cell_colour, site_messages, triangulate,
+};
 
 /// Footprint radius drawn before a robot's status arrives (or when it has none), in m: the
 /// default chassis's (see `proto::RobotConfig::footprint_radius_m`).
@@ -113,7 +120,6 @@ const ROBOT_COLOR: Color = Color { r: 0.16, g: 0.47, b: 0.87, a: 0.6 };
 const HEADING_COLOR: Color = Color { r: 1.0, g: 0.55, b: 0.0, a: 1.0 };
 const GOAL_COLOR: Color = Color { r: 0.18, g: 0.75, b: 0.3, a: 0.5 };
 const LABEL_COLOR: Color = Color { r: 1.0, g: 1.0, b: 1.0, a: 1.0 };
-const FIELD_COLOR: Color = Color { r: 0.8, g: 0.8, b: 0.8, a: 1.0 };
 
 /// `foxglove.FrameTransform`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -162,6 +168,23 @@ struct Text {
     text: String,
 }
 
+/// `foxglove.TriangleListPrimitive`: every three `indices` (into `points`) are a triangle.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+struct Triangles {
+    pose: FoxPose,
+    points: Vec<Vector3>,
+    color: Color,
+    colors: Vec<Color>,
+    indices: Vec<u32>,
+}
+
+/// `foxglove.KeyValuePair`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+struct KeyValue {
+    key: String,
+    value: String,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 struct Line {
     #[serde(rename = "type")]
@@ -183,13 +206,13 @@ struct Entity {
     id: String,
     lifetime: Time,
     frame_locked: bool,
-    metadata: Vec<serde_json::Value>,
+    metadata: Vec<KeyValue>,
     arrows: Vec<Arrow>,
     cubes: Vec<serde_json::Value>,
     spheres: Vec<serde_json::Value>,
     cylinders: Vec<Cylinder>,
     lines: Vec<Line>,
-    triangles: Vec<serde_json::Value>,
+    triangles: Vec<Triangles>,
     texts: Vec<Text>,
     models: Vec<serde_json::Value>,
 }
@@ -239,37 +262,15 @@ struct RobotScene {
 }
 
 /// The derivation state: what each robot's scene shows now.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct Deriver {
-    field: FieldInfo,
     robots: BTreeMap<RobotId, RobotScene>,
 }
 
 impl Deriver {
-    /// A deriver for a fleet on `field`.
-    pub fn new(field: FieldInfo) -> Self {
-        Self { field, robots: BTreeMap::new() }
-    }
-
-    /// The field's outline, for the start of a recording.
-    pub fn field_scene(&self, log_time_ns: u64) -> Option<Derived> {
-        let timestamp = Time::from_ns(log_time_ns);
-        let (w, h) = (self.field.width_m, self.field.height_m);
-        let mut entity = Entity::new(timestamp, FLOOR_FRAME, "field".into(), false);
-        entity.lines.push(Line {
-            line_type: 1,
-            pose: FoxPose::planar(0.0, 0.0, 0.0, 0.0),
-            thickness: 0.02,
-            scale_invariant: false,
-            points: [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)]
-                .map(|(x, y)| Vector3 { x, y, z: 0.0 })
-                .to_vec(),
-            color: FIELD_COLOR,
-            colors: Vec::new(),
-            indices: Vec::new(),
-        });
-        let update = SceneUpdate { deletions: Vec::new(), entities: vec![entity] };
-        derived(FIELD_TOPIC.to_owned(), SchemaId::SceneUpdate, &update)
+    /// A deriver that has seen no robot yet.
+    pub fn new() -> Self {
+        Self::default()
     }
 
     /// An odometry pose arrived at `log_time_ns`: its transform and `PoseInFrame`, and the
@@ -428,7 +429,7 @@ mod tests {
 
     #[test]
     fn a_pose_gives_a_transform_a_pose_in_frame_and_the_first_scene() {
-        let mut deriver = Deriver::new(FieldInfo { width_m: 3.66, height_m: 3.66 });
+        let mut deriver = Deriver::new();
         let mut out = Vec::new();
         deriver.on_pose(&pose("r0", 1.0, 2.0, 2.5), 1_500_000_000, &mut out);
         let topics: Vec<&str> = out.iter().map(|d| d.topic.as_str()).collect();
@@ -451,7 +452,7 @@ mod tests {
 
     #[test]
     fn the_scene_follows_the_footprint_and_the_goal() {
-        let mut deriver = Deriver::new(FieldInfo { width_m: 3.66, height_m: 3.66 });
+        let mut deriver = Deriver::new();
         let mut out = Vec::new();
         deriver.on_pose(&pose("r0", 1.0, 2.0, 0.0), 0, &mut out);
         out.clear();
@@ -478,15 +479,5 @@ mod tests {
         let scene = json(&out[0]);
         assert_eq!(scene["entities"].as_array().map(Vec::len), Some(1));
         assert_eq!(scene["deletions"][0]["id"], "r0/goal");
-    }
-
-    #[test]
-    fn the_field_is_a_closed_outline() {
-        let field = Deriver::new(FieldInfo { width_m: 2.0, height_m: 3.0 }).field_scene(0);
-        let scene = json(&field.expect("serializes"));
-        let line = &scene["entities"][0]["lines"][0];
-        assert_eq!(line["type"], 1, "LINE_LOOP");
-        assert_eq!(line["points"][2]["x"], 2.0);
-        assert_eq!(line["points"][2]["y"], 3.0);
     }
 }

@@ -16,10 +16,11 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use proto::{
-    ApiExchange, ContactEvent, EstopCommand, FieldInfo, FleetEvent, Pose, RobotStatus, RobotTopic,
-    Ticks, VelocityGoal, parse_robot_key, robot_wildcard,
+    ApiExchange, ContactEvent, EstopCommand, FleetEvent, Pose, RobotStatus, RobotTopic, Ticks,
+    VelocityGoal, parse_robot_key, robot_wildcard,
 };
 use serde::de::DeserializeOwned;
+use site::Site;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::sample::SampleKind;
@@ -50,8 +51,9 @@ pub struct RecordConfig {
     /// How often the chunk being built is closed and handed to the OS (what a killed recorder
     /// can lose at most).
     pub flush_interval: Duration,
-    /// The field, for the Foxglove field outline.
-    pub field: FieldInfo,
+    /// The site, written once at the start as Foxglove's scene and grid
+    /// ([`crate::foxglove::site_messages`]).
+    pub site: Arc<Site>,
     /// The coordinator's API exchanges, when recording inside the coordinator.
     pub api: Option<tokio::sync::mpsc::Receiver<ApiExchange>>,
     /// The coordinator's event stream (serialized [`FleetEvent`]s), when recording inside the
@@ -60,7 +62,8 @@ pub struct RecordConfig {
 }
 
 impl RecordConfig {
-    /// Records [`DEFAULT_KEYS`] into `out` until shutdown, on the VEX field.
+    /// Records [`DEFAULT_KEYS`] into `out` until shutdown, on the VEX field
+    /// ([`Site::vex_field`]).
     pub fn new(out: impl Into<PathBuf>) -> Self {
         Self {
             out: out.into(),
@@ -68,7 +71,7 @@ impl RecordConfig {
             duration: None,
             queue_capacity: DEFAULT_QUEUE_CAPACITY,
             flush_interval: Duration::from_secs(1),
-            field: FieldInfo { width_m: 3.66, height_m: 3.66 },
+            site: Arc::new(Site::vex_field()),
             api: None,
             events: None,
         }
@@ -150,13 +153,13 @@ pub async fn run(
     session: Session,
     shutdown: CancellationToken,
 ) -> Result<RecordReport, RecordError> {
-    let RecordConfig { out, keys, duration, queue_capacity, flush_interval, field, api, events } =
+    let RecordConfig { out, keys, duration, queue_capacity, flush_interval, site, api, events } =
         config;
     let sink = McapSink::create(&out)?;
     let (sender, receiver) = std::sync::mpsc::sync_channel(queue_capacity.max(1));
     let queue = Queue { sender, received: Arc::default(), dropped: Arc::default() };
     let (stop, done_rx) = crate::spawn_worker("recorder", move |stop| {
-        write_loop(sink, receiver, field, flush_interval, stop)
+        write_loop(sink, receiver, &site, flush_interval, stop)
     })
     .map_err(|error| RecordError::Thread(error.to_string()))?;
 
@@ -290,19 +293,19 @@ fn is_recorded_event(frame: &str) -> bool {
     }
 }
 
-/// The writer thread: until `stop`, takes inputs, writes them and what derives from them,
-/// and closes a chunk every `flush_interval`; then drains the queue and finishes the file.
-/// Returns the undecodable count and the file's counters.
+/// The writer thread: writes the site first; then until `stop`, takes inputs, writes them and
+/// what derives from them, and closes a chunk every `flush_interval`; then drains the queue
+/// and finishes the file. Returns the undecodable count and the file's counters.
 fn write_loop(
     mut sink: McapSink,
     inputs: Receiver<Input>,
-    field: FieldInfo,
+    site: &Site,
     flush_interval: Duration,
     stop: &AtomicBool,
 ) -> (u64, SinkStats) {
-    let mut writer = Writer { deriver: Deriver::new(field), derived: Vec::new(), undecodable: 0 };
+    let mut writer = Writer { deriver: Deriver::new(), derived: Vec::new(), undecodable: 0 };
     let start_ns = now_ns();
-    writer.derived.extend(writer.deriver.field_scene(start_ns));
+    writer.derived.extend(crate::foxglove::site_messages(&site.view(), start_ns));
     writer.write_derived(&mut sink, start_ns);
     let mut next_flush = Instant::now() + flush_interval;
     let tick = flush_interval.min(Duration::from_millis(50));
@@ -427,6 +430,114 @@ impl Writer {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use base64::Engine;
+    use std::path::Path;
+
+    /// The repository's example sites.
+    fn example(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/sites").join(name)
+    }
+
+    /// A Nav2 map in `dir`: a 40 × 30 PGM at 5 cm, origin (−1, −2) m, free but for an occupied
+    /// block and an unknown one near its top-left corner.
+    fn nav2_map(dir: &Path) -> PathBuf {
+        let (width, height) = (40, 30);
+        let mut pgm = format!("P5\n{width} {height}\n255\n").into_bytes();
+        for row in 0..height {
+            for col in 0..width {
+                pgm.push(match (col, row) {
+                    (2..=9, 2..=5) => 0,      // occupied
+                    (20..=24, 3..=12) => 205, // unknown
+                    _ => 254,                 // free
+                });
+            }
+        }
+        std::fs::write(dir.join("map.pgm"), pgm).expect("the map image");
+        let yaml = "image: map.pgm\nresolution: 0.05\norigin: [-1.0, -2.0, 0.0]\n\
+                    occupied_thresh: 0.65\nfree_thresh: 0.196\nnegate: 0\n";
+        std::fs::write(dir.join("map.yaml"), yaml).expect("the map YAML");
+        dir.join("map.yaml")
+    }
+
+    /// A recording of `site` with nothing else in it: what its messages are, by topic, with
+    /// their schema names and JSON.
+    fn record_site(path: &Path, site: &Site) -> Vec<(String, String, serde_json::Value)> {
+        let sink = McapSink::create(path).expect("the file");
+        let (sender, receiver) = std::sync::mpsc::sync_channel(1);
+        drop(sender);
+        let stats =
+            write_loop(sink, receiver, site, Duration::from_secs(1), &AtomicBool::new(true)).1;
+        assert_eq!(stats.write_errors, 0, "{stats:?}");
+        let mut messages = Vec::new();
+        let end = crate::file::read_messages(path, |message| {
+            let json = serde_json::from_slice(&message.data).expect("JSON");
+            messages.push((message.topic, message.schema_name, json));
+            true
+        });
+        assert_eq!(end.ok(), Some(crate::file::ReadEnd::Complete));
+        messages
+    }
+
+    /// A recording of the warehouse starts with its scene: the wall, every obstacle by name
+    /// (filled and outlined), both keepout zones and the speed zone; no grid, no map frame.
+    #[test]
+    fn a_recording_of_the_warehouse_carries_every_obstacle_and_zone() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let warehouse = site::load(&example("warehouse.yaml")).expect("the warehouse");
+        let messages = record_site(&dir.path().join("warehouse.mcap"), &warehouse);
+        let topics: Vec<&str> = messages.iter().map(|(topic, _, _)| topic.as_str()).collect();
+        assert_eq!(topics, [channels::SITE_TOPIC]);
+        let (_, schema, scene) = &messages[0];
+        assert_eq!(schema, "foxglove.SceneUpdate");
+        let entities = scene["entities"].as_array().cloned().unwrap_or_default();
+        let entity = |id: String| entities.iter().find(|e| e["id"] == id.as_str()).cloned();
+        assert!(entity("wall".into()).is_some(), "the wall");
+        assert_eq!(warehouse.obstacles().len(), 14);
+        for obstacle in warehouse.obstacles() {
+            let id = format!("obstacle/{}", obstacle.name);
+            let drawn = entity(id.clone()).unwrap_or_else(|| panic!("no {id}"));
+            assert_eq!(drawn["metadata"][1]["value"], obstacle.name.as_str());
+            assert!(!drawn["triangles"][0]["indices"].as_array().is_none_or(Vec::is_empty));
+            let outline = drawn["lines"][0]["points"].as_array().map(Vec::len);
+            assert_eq!(outline, Some(obstacle.polygon.vertices().len()), "{id}");
+        }
+        for zone in ["keepout/charging-bay", "keepout/office", "speed_zone/aisle-A1"] {
+            assert!(entity(zone.into()).is_some(), "{zone}");
+        }
+        assert_eq!(entities.len(), 1 + 14 + 2 + 1);
+    }
+
+    /// A recording of a Nav2 map site carries its grid as a `foxglove.Grid` whose decoded
+    /// cells are the site's, and the map → floor transform of the map's origin.
+    #[test]
+    fn a_recording_of_a_nav2_map_carries_its_grid() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let map = site::load(&nav2_map(dir.path())).expect("the map");
+        let expected = map.view().grid.and_then(|grid| grid.cells()).expect("a grid");
+        assert!(expected.contains(&100) && expected.contains(&-1) && expected.contains(&0));
+        let messages = record_site(&dir.path().join("map.mcap"), &map);
+        let topics: Vec<&str> = messages.iter().map(|(topic, _, _)| topic.as_str()).collect();
+        assert_eq!(topics, [channels::SITE_TOPIC, channels::MAP_TOPIC, channels::TF_TOPIC]);
+        let (_, schema, grid) = &messages[1];
+        assert_eq!(schema, "foxglove.Grid");
+        assert_eq!(
+            (grid["column_count"].as_u64(), grid["frame_id"].as_str()),
+            (Some(40), Some("floor"))
+        );
+        assert_eq!(grid["cell_size"]["x"], 0.05);
+        let stride = grid["cell_stride"].as_u64().unwrap_or(0) as usize;
+        let data = base64::engine::general_purpose::STANDARD
+            .decode(grid["data"].as_str().unwrap_or_default())
+            .expect("base64");
+        let cells: Vec<i8> = data.chunks(stride).map(|cell| cell[0] as i8).collect();
+        assert_eq!(cells, expected);
+        let (_, _, tf) = &messages[2];
+        assert_eq!(tf["child_frame_id"], "floor");
+        assert_eq!(
+            (tf["translation"]["x"].as_f64(), tf["translation"]["y"].as_f64()),
+            (Some(-1.0), Some(-2.0))
+        );
+    }
 
     /// A recording error says its cause once: no `source()` in the chain is already in the
     /// message above it. Fails for a message that says its source and also returns it

@@ -5,8 +5,8 @@
 //! coordinator's OpenAPI 3.1 document uses, which are JSON Schema 2020-12): the types a schema
 //! refers to go under `$defs`, and its references point there, so each schema stands alone.
 //! Foxglove's message types are Foxglove's published JSON Schemas, kept as data in
-//! `schemas/foxglove/` (the schema names, `foxglove.FrameTransform`, `foxglove.PoseInFrame`
-//! and `foxglove.SceneUpdate`, are what Foxglove recognises them by).
+//! `schemas/foxglove/` (the schema names, `foxglove.FrameTransform`, `foxglove.PoseInFrame`,
+//! `foxglove.SceneUpdate` and `foxglove.Grid`, are what Foxglove recognises them by).
 
 use serde_json::{Map, Value};
 use utoipa::ToSchema;
@@ -44,11 +44,13 @@ pub enum SchemaId {
     PoseInFrame,
     /// `foxglove.SceneUpdate`.
     SceneUpdate,
+    /// `foxglove.Grid`.
+    Grid,
 }
 
 impl SchemaId {
     /// Every schema.
-    pub const ALL: [SchemaId; 12] = [
+    pub const ALL: [SchemaId; 13] = [
         SchemaId::Pose,
         SchemaId::RobotStatus,
         SchemaId::VelocityGoal,
@@ -61,6 +63,7 @@ impl SchemaId {
         SchemaId::FrameTransform,
         SchemaId::PoseInFrame,
         SchemaId::SceneUpdate,
+        SchemaId::Grid,
     ];
 
     /// The schema's name in the file: `fleet.Pose`, …, `foxglove.SceneUpdate`.
@@ -78,6 +81,7 @@ impl SchemaId {
             SchemaId::FrameTransform => "foxglove.FrameTransform",
             SchemaId::PoseInFrame => "foxglove.PoseInFrame",
             SchemaId::SceneUpdate => "foxglove.SceneUpdate",
+            SchemaId::Grid => "foxglove.Grid",
         }
     }
 
@@ -96,6 +100,7 @@ impl SchemaId {
             SchemaId::FrameTransform => FRAME_TRANSFORM.to_owned(),
             SchemaId::PoseInFrame => POSE_IN_FRAME.to_owned(),
             SchemaId::SceneUpdate => SCENE_UPDATE.to_owned(),
+            SchemaId::Grid => GRID.to_owned(),
         }
     }
 }
@@ -106,6 +111,8 @@ const FRAME_TRANSFORM: &str = include_str!("../schemas/foxglove/FrameTransform.j
 const POSE_IN_FRAME: &str = include_str!("../schemas/foxglove/PoseInFrame.json");
 /// Foxglove's `foxglove.SceneUpdate` JSON Schema.
 const SCENE_UPDATE: &str = include_str!("../schemas/foxglove/SceneUpdate.json");
+/// Foxglove's `foxglove.Grid` JSON Schema.
+const GRID: &str = include_str!("../schemas/foxglove/Grid.json");
 
 /// Prefix of utoipa's references, which point into an OpenAPI document's components.
 const OPENAPI_REF_PREFIX: &str = "#/components/schemas/";

@@ -122,8 +122,11 @@ impl FaultKind {
 /// A contact of the robot's footprint that the hardware detected.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Contact {
-    /// The other robot, or `None` for the field's wall.
+    /// The other robot, or `None` for the wall or an obstacle.
     pub other_robot_id: Option<RobotId>,
+    /// The site's static obstacle, by name (`grid` for an occupied cell of the site's
+    /// occupancy grid), or `None` for the wall or another robot.
+    pub obstacle: Option<String>,
     /// Where it touched, floor frame `[x, y]`, m.
     pub point_floor_m: [f64; 2],
     /// Closing speed of the two bodies along the contact normal when they met, m/s.

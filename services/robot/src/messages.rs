@@ -121,12 +121,19 @@ pub fn contact_event(
     contact: &Contact,
     contacts_total: u64,
 ) -> ContactEvent {
+    // A contact names at most one of the two; a robot, should both be given.
+    let (with, obstacle) = match (&contact.other_robot_id, &contact.obstacle) {
+        (Some(_), _) => (ContactWith::Robot, None),
+        (None, Some(name)) => (ContactWith::Obstacle, Some(truncate_reason(name))),
+        (None, None) => (ContactWith::Wall, None),
+    };
     ContactEvent {
         robot_id: id.clone(),
         seq,
         stamp_ms,
-        with: if contact.other_robot_id.is_some() { ContactWith::Robot } else { ContactWith::Wall },
+        with,
         other_robot_id: contact.other_robot_id.clone(),
+        obstacle,
         x_m: contact.point_floor_m[0],
         y_m: contact.point_floor_m[1],
         relative_speed_m_per_s: contact.relative_speed_m_per_s.max(0.0),
@@ -168,15 +175,27 @@ mod tests {
         let id = RobotId::new("r0").expect("id");
         let wall = Contact {
             other_robot_id: None,
+            obstacle: None,
             point_floor_m: [0.0, 1.0],
             relative_speed_m_per_s: 0.2,
         };
         let event = contact_event(&id, 1, 5, &wall, 1);
         assert_eq!(event.with, ContactWith::Wall);
         assert_eq!(proto::Validate::validate(&event), Ok(()));
-        let robot = Contact { other_robot_id: Some(RobotId::new("r1").expect("id")), ..wall };
+        let robot =
+            Contact { other_robot_id: Some(RobotId::new("r1").expect("id")), ..wall.clone() };
         let event = contact_event(&id, 2, 6, &robot, 2);
         assert_eq!(event.with, ContactWith::Robot);
+        assert_eq!(event.obstacle, None);
         assert_eq!(proto::Validate::validate(&event), Ok(()));
+        let shelf = Contact { obstacle: Some("shelf-A1".into()), ..wall };
+        let event = contact_event(&id, 3, 7, &shelf, 3);
+        assert_eq!(event.with, ContactWith::Obstacle);
+        assert_eq!(event.obstacle.as_deref(), Some("shelf-A1"));
+        assert_eq!(event.other_robot_id, None);
+        assert_eq!(proto::Validate::validate(&event), Ok(()));
+        let json = proto::encode(&event).expect("encode");
+        let back: ContactEvent = proto::decode(&json).expect("decode");
+        assert_eq!(back, event);
     }
 }

@@ -28,8 +28,10 @@ use drive::{GoalPose, GoalTracker};
 use proto::{FleetEvent, GoalStatus, MissionState, MissionStatus, RobotId};
 use serde::{Deserialize, Serialize};
 
-use super::missions::MissionRecord;
-use super::{Fleet, FleetConfig, GoalRecord, Parked, RobotEntry};
+use super::goals::{GoalRecord, goal_controller};
+use super::missions::{MissionRecord, mission_controller};
+use super::parking::Parked;
+use super::{Effect, Fleet, FleetConfig, RobotEntry};
 use crate::mission::MissionCore;
 
 /// The fleet-wide part of the durable state.
@@ -229,7 +231,7 @@ fn parked_from(record: Option<ParkedRecord>) -> Parked {
 /// Whether the robot has anything durable.
 fn is_durable(entry: &RobotEntry) -> bool {
     entry.goal.is_some()
-        || entry.parked != Parked::No
+        || entry.parking.parked != Parked::No
         || entry.estop_engaged
         || entry.mission.is_some()
 }
@@ -238,7 +240,7 @@ fn is_durable(entry: &RobotEntry) -> bool {
 fn same_robot(entry: &RobotEntry, stored: &RobotRecord) -> bool {
     entry.estop_engaged == stored.estop_engaged
         && entry.mission == stored.mission
-        && parked_record(entry.parked) == stored.parked
+        && parked_record(entry.parking.parked) == stored.parked
         && match (&entry.goal, &stored.goal) {
             (None, None) => true,
             (Some(record), Some(stored)) => same_goal(&record.status, stored),
@@ -249,7 +251,7 @@ fn same_robot(entry: &RobotEntry, stored: &RobotRecord) -> bool {
 fn robot_record(entry: &RobotEntry) -> RobotRecord {
     RobotRecord {
         goal: entry.goal.as_ref().map(|record| stored_goal(&record.status)),
-        parked: parked_record(entry.parked),
+        parked: parked_record(entry.parking.parked),
         estop_engaged: entry.estop_engaged,
         mission: entry.mission,
     }
@@ -334,12 +336,12 @@ impl Fleet {
         for (robot_id, stored) in &image.robots {
             let mut entry = RobotEntry::new();
             entry.estop_engaged = stored.estop_engaged;
-            entry.parked = parked_from(stored.parked);
+            entry.parking.parked = parked_from(stored.parked);
             entry.mission = stored.mission;
             entry.goal = stored.goal.clone().map(|status| GoalRecord { status, tracker: None });
             // Counted from the restart: expiry, and the grace to come back.
-            entry.last_seen_ms = Some(now_ms);
-            entry.recovering = true;
+            entry.presence.last_seen_ms = Some(now_ms);
+            entry.presence.recovering = true;
             fleet.robots.get_or_insert_with(robot_id, || entry);
         }
         let ids: Vec<RobotId> = fleet.robots.keys().cloned().collect();
@@ -386,13 +388,13 @@ impl Fleet {
             match stored.remove(robot_id) {
                 Some(stored) => {
                     entry.goal = stored.goal;
-                    entry.parked = stored.parked;
+                    entry.parking.parked = stored.parking.parked;
                     entry.estop_engaged = stored.estop_engaged;
                     entry.mission = stored.mission;
                 }
                 None => {
                     entry.goal = None;
-                    entry.parked = Parked::No;
+                    entry.parking.parked = Parked::No;
                     entry.estop_engaged = false;
                     entry.mission = None;
                 }
@@ -452,11 +454,9 @@ impl Fleet {
     }
 }
 
-use super::{Effect, goal_controller, mission_controller};
-
 #[cfg(test)]
 mod tests {
-    use proto::{FieldInfo, GoalState, MissionRequest, Pose, Repeat, RobotId, Waypoint};
+    use proto::{GoalState, MissionRequest, Pose, Repeat, RobotId, Waypoint};
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
 
@@ -472,7 +472,10 @@ mod tests {
     }
 
     fn config() -> FleetConfig {
-        FleetConfig::new(FieldInfo { width_m: FIELD_M, height_m: FIELD_M }, "durable-test".into())
+        FleetConfig::new(
+            std::sync::Arc::new(site::Site::rectangle("durable", FIELD_M, FIELD_M).expect("site")),
+            "durable-test".into(),
+        )
     }
 
     /// Point robots that follow their commanded floor velocity exactly, posing each step.

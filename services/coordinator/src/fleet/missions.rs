@@ -13,18 +13,22 @@
 //! - A paused robot is not driven: it gets one zero velocity and is an obstacle to the others.
 //! - Dispatch (each tick and on submission): the queue's first mission (highest priority,
 //!   FIFO among equals) goes to the idle robot with the shortest estimated time to its first
-//!   waypoint (distance over the robot's speed). Idle: online, with a pose, no active goal,
+//!   waypoint (the length of its route round the site over the robot's speed; routes are
+//!   planned for the [`DISPATCH_ROUTED`] idle robots nearest in a straight line). Idle: online, with a pose, no active goal,
 //!   teleop or mission, its own e-stop released, and the fleet e-stop released.
 //! - Ended missions are kept for `GET /api/missions`, at most [`MAX_KEPT_ENDED_MISSIONS`].
 
+use drive::ControllerConfig;
 use proto::{
-    FleetEvent, MAX_MISSION_WAYPOINTS, MAX_QUEUED_MISSIONS, MissionAppend, MissionRequest,
-    MissionState, MissionStatus, Pose, PoseReset, ProtoError, RobotId, RobotState, SetPose,
-    Waypoint,
+    FleetEvent, GoalState, MAX_MISSION_WAYPOINTS, MAX_QUEUED_MISSIONS, MissionAppend,
+    MissionRequest, MissionState, MissionStatus, Pose, PoseReset, ProtoError, RobotId, RobotState,
+    SetPose, Waypoint,
 };
 
-use super::parking::{Against, check_footprint_in_field, spot_inside};
-use super::{Effect, Fleet, FleetError, GoalState, RobotEntry};
+use super::parking::{
+    Against, Parked, PendingReset, RESET_PENDING_POSES, check_footprint_fits, spot_inside,
+};
+use super::{Effect, Fleet, FleetConfig, FleetError, RobotEntry, RobotLimits};
 use crate::mission::{Finish, MissionCore};
 
 /// Ended missions kept for listing; the oldest go first.
@@ -104,12 +108,27 @@ pub(super) struct MissionRecord {
     pub(super) core: Option<MissionCore>,
 }
 
+/// Dispatch plans routes for at most this many idle robots, the nearest in a straight line
+/// (a route is never shorter than the straight line, so the search stops early when the next
+/// robot's straight line is longer than the best route).
+pub const DISPATCH_ROUTED: usize = 8;
+
+/// An idle robot dispatch considers for a mission.
+struct Candidate {
+    /// The time in a straight line to the first waypoint, s.
+    straight_s: f64,
+    speed_m_per_s: f64,
+    from_m: [f64; 2],
+    radius_m: f64,
+    robot_id: RobotId,
+}
+
 impl Fleet {
     /// Validates a mission's waypoints and checks that each lies on the field (`x_m` in
     /// `[0, width]`, `y_m` in `[0, height]`, the bounds the OpenAPI document states): a bad
     /// body, 422, whatever the robot.
     fn check_on_field(&self, waypoints: &[Waypoint]) -> Result<(), FleetError> {
-        let field = self.config.field;
+        let field = self.config.site.field_info();
         for waypoint in waypoints {
             proto::Validate::validate(waypoint)?;
             check_point_on_field(waypoint.x_m, waypoint.y_m, field)?;
@@ -117,10 +136,12 @@ impl Fleet {
         Ok(())
     }
 
-    /// Every waypoint keeps a footprint of `radius_m` inside the walls and clear of every
-    /// robot (but `robot_id`, the mission's own) that will not move out of the way. It
-    /// depends on the robot's published footprint and the fleet, so a refusal is a conflict
-    /// (409 `target_in_wall` or `target_occupied`, as for goals), not a bad body.
+    /// Every waypoint keeps a footprint of `radius_m` on the site (inside its wall, clear of
+    /// its obstacles and keepout zones) and clear of every robot (but `robot_id`, the
+    /// mission's own) that will not move out of the way. It depends on the robot's published
+    /// footprint and the fleet, so a refusal is a conflict (409 `target_in_wall`,
+    /// `target_in_obstacle`, `target_in_keepout` or `target_occupied`, as for goals), not a
+    /// bad body.
     fn check_waypoints_clear(
         &self,
         robot_id: Option<&RobotId>,
@@ -132,7 +153,7 @@ impl Fleet {
             None => Against::StayingPutUndispatchable,
         };
         for waypoint in waypoints {
-            check_footprint_in_field(waypoint.x_m, waypoint.y_m, radius_m, self.config.field)?;
+            check_footprint_fits(waypoint.x_m, waypoint.y_m, radius_m, &self.config.site)?;
             self.check_clear_of_standing(
                 robot_id,
                 [waypoint.x_m, waypoint.y_m],
@@ -229,8 +250,7 @@ impl Fleet {
         effects: &mut Vec<Effect>,
     ) {
         let Some(entry) = self.robots.get_mut(robot_id) else { return };
-        let controller =
-            super::mission_controller(&self.config, &entry.limits(&self.config.controller));
+        let controller = mission_controller(&self.config, &entry.limits(&self.config.controller));
         entry.mission = Some(mission_id);
         let Some(record) = self.missions.get_mut(&mission_id) else { return };
         record.core = Some(MissionCore::new(
@@ -331,7 +351,7 @@ impl Fleet {
         {
             // Like a goal's end: it parks where it comes to rest, and may then make way.
             if let Some(entry) = self.robots.get_mut(&robot_id) {
-                entry.parked = super::Parked::WhenAtRest;
+                entry.parking.parked = Parked::WhenAtRest;
             }
             self.send_stop(&robot_id, now_ms, effects);
         }
@@ -550,7 +570,7 @@ impl Fleet {
     /// ([`Fleet::commandable`]), is online (not stale) and drives nothing.
     fn is_idle(&self, robot_id: &RobotId, entry: &RobotEntry) -> bool {
         self.commandable(robot_id).is_ok()
-            && entry.state == RobotState::Online
+            && entry.presence.state == RobotState::Online
             && entry.active_goal().is_none()
             && entry.teleop.is_none()
             && !self.has_open_mission(entry)
@@ -577,17 +597,42 @@ impl Fleet {
                 self.queue.retain(|id| *id != mission_id);
                 continue;
             };
-            let best = self
+            // The idle robots nearest in a straight line, then the time along each one's
+            // route round the site (never shorter than the straight line).
+            let mut candidates: Vec<Candidate> = self
                 .robots
                 .iter()
                 .filter(|(id, entry)| self.is_idle(id, entry))
                 .filter_map(|(id, entry)| {
-                    let pose = entry.pose.as_ref()?;
+                    let pose = entry.presence.pose.as_ref()?;
                     let limits = entry.limits(&self.config.controller);
                     let distance_m = (first.x_m - pose.x_m).hypot(first.y_m - pose.y_m);
-                    Some((distance_m / limits.max_speed_m_per_s.max(1e-3), id.clone()))
+                    let speed_m_per_s = limits.max_speed_m_per_s.max(1e-3);
+                    Some(Candidate {
+                        straight_s: distance_m / speed_m_per_s,
+                        speed_m_per_s,
+                        from_m: [pose.x_m, pose.y_m],
+                        radius_m: limits.footprint_radius_m,
+                        robot_id: id.clone(),
+                    })
                 })
-                .min_by(|a, b| a.0.total_cmp(&b.0));
+                .collect();
+            candidates.sort_by(|a, b| a.straight_s.total_cmp(&b.straight_s));
+            let mut best: Option<(f64, RobotId)> = None;
+            for candidate in candidates.into_iter().take(DISPATCH_ROUTED) {
+                if best.as_ref().is_some_and(|(time_s, _)| candidate.straight_s >= *time_s) {
+                    break;
+                }
+                let to_m = [first.x_m, first.y_m];
+                let Ok(route) = self.plan_site_route(candidate.from_m, to_m, candidate.radius_m)
+                else {
+                    continue;
+                };
+                let time_s = route.length_m(candidate.from_m) / candidate.speed_m_per_s;
+                if best.as_ref().is_none_or(|(best_s, _)| time_s < *best_s) {
+                    best = Some((time_s, candidate.robot_id));
+                }
+            }
             let Some((_, robot_id)) = best else { return };
             self.assign(mission_id, &robot_id, now_ms, effects);
             self.drive(now_ms, 0.0, Some(&robot_id), effects);
@@ -606,9 +651,9 @@ impl Fleet {
         pose: PoseReset,
     ) -> Result<(SetPose, Vec<Effect>), MissionError> {
         proto::Validate::validate(&pose).map_err(FleetError::InvalidGoal)?;
-        check_point_on_field(pose.x_m, pose.y_m, self.config.field)?;
+        check_point_on_field(pose.x_m, pose.y_m, self.config.site.field_info())?;
         let entry = self.commandable(robot_id)?;
-        let Some(current) = entry.pose.as_ref() else {
+        let Some(current) = entry.presence.pose.as_ref() else {
             // `commandable` refuses a robot without a pose.
             return Err(FleetError::Unavailable {
                 robot_id: robot_id.clone(),
@@ -637,23 +682,23 @@ impl Fleet {
         // The reset moves the odometry frame under a robot at rest: a parked robot's spot
         // is in that frame, so it moves with it (else the robot would drive back to where
         // its old estimate put the spot).
-        let moved_spot = match entry.parked {
-            super::Parked::At(spot_m) => Some(spot_inside(
+        let moved_spot = match entry.parking.parked {
+            Parked::At(spot_m) => Some(spot_inside(
                 rigid_move(current, &pose, spot_m),
                 radius_m,
                 self.config.avoidance.safety_margin_m,
-                self.config.field,
+                &self.config.site,
             )),
             _ => None,
         };
         self.check_reset_clear(robot_id, [pose.x_m, pose.y_m], radius_m)?;
         if let Some(entry) = self.robots.get_mut(robot_id) {
             if let Some(spot_m) = moved_spot {
-                entry.parked = super::Parked::At(spot_m);
+                entry.parking.parked = Parked::At(spot_m);
             }
-            entry.reset_pending = Some(super::PendingReset {
+            entry.parking.reset_pending = Some(PendingReset {
                 pose: [pose.x_m, pose.y_m, pose.heading_rad],
-                poses_left: super::RESET_PENDING_POSES,
+                poses_left: RESET_PENDING_POSES,
             });
         }
         let seq = self.next_seq;
@@ -723,6 +768,35 @@ pub(super) struct MissionDrive {
     /// Set on the step where the mission's driving ended.
     pub(super) finished: Option<Finish>,
 }
+
+/// The controller of a mission on a robot with `limits`: the fleet's defaults, the speeds
+/// capped by the robot's.
+pub(super) fn mission_controller(config: &FleetConfig, limits: &RobotLimits) -> ControllerConfig {
+    ControllerConfig {
+        v_max_m_per_s: limits.max_speed_m_per_s,
+        omega_max_rad_per_s: limits.max_omega_rad_per_s,
+        timeout_s: site_timeout_s(config, limits),
+        ..config.controller
+    }
+}
+
+/// The default time a goal or a mission leg has: the configured one, or on a large site long
+/// enough to go [`SITE_TIMEOUT_WAYS`] times round its bounds' half-perimeter at the robot's
+/// top speed (a route round shelf rows is longer than the straight line).
+pub(super) fn site_timeout_s(config: &FleetConfig, limits: &RobotLimits) -> f64 {
+    let site = &config.site;
+    let way_m = SITE_TIMEOUT_WAYS * (site.width_m() + site.height_m());
+    config
+        .controller
+        .timeout_s
+        .max(way_m / limits.max_speed_m_per_s.max(0.05))
+        .min(MAX_SITE_TIMEOUT_S)
+}
+
+/// See [`site_timeout_s`].
+const SITE_TIMEOUT_WAYS: f64 = 3.0;
+/// The longest default time [`site_timeout_s`] gives, s (an hour, the goal's own maximum).
+const MAX_SITE_TIMEOUT_S: f64 = 3600.0;
 
 /// `x_m` in `[0, width]` and `y_m` in `[0, height]` (422 `invalid_goal` otherwise).
 fn check_point_on_field(x_m: f64, y_m: f64, field: proto::FieldInfo) -> Result<(), FleetError> {

@@ -15,11 +15,79 @@
 //! - A target, a waypoint or a pose reset whose footprint (with both margins) reaches a robot
 //!   that will not move ([`Fleet::stays_put`]: offline, e-stopped, paused, held, a recording,
 //!   or never driven with idle parking off) is refused at once, naming it.
+//! - Until a pose reset shows in a robot's poses (or is given up on, [`PendingReset`]), a
+//!   pose may still be in the old odometry frame: the robot is neither parked nor moved by
+//!   its poses.
 
-use proto::{MissionState, ParkedView, RobotId, RobotState, RobotView};
+use proto::{MissionState, ParkedView, Pose, RobotId, RobotState, RobotView};
 
-use super::{Effect, Fleet, FleetError, Parked, RobotEntry};
+use site::Site;
+
+use super::safety::refuse_replay;
+use super::{Effect, Fleet, FleetError, RobotEntry};
 use crate::avoidance::MOVING_M_PER_S;
+
+/// A robot's parking: where its last goal or mission left it, and a pose reset on its way.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Parking {
+    /// Where the robot's last goal left it: it makes way for robots driven past it and
+    /// comes back there.
+    pub(super) parked: Parked,
+    /// A pose reset sent to the robot and not yet seen in its poses: until then a pose may
+    /// still be in the old odometry frame, so the robot is not parked or moved by its poses.
+    pub(super) reset_pending: Option<PendingReset>,
+}
+
+impl Parking {
+    /// A robot the coordinator never drove, with no pose reset on its way.
+    pub(super) fn new() -> Self {
+        Self { parked: Parked::No, reset_pending: None }
+    }
+}
+
+/// Whether a robot is parked where its last goal left it (and so makes way for others).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Parked {
+    /// Never driven by this coordinator: it parks where it stands once idle, online and at
+    /// rest ([`super::FleetConfig::park_idle_robots`]), or else stays an obstacle, never moved.
+    No,
+    /// Teleoperated, or released (`DELETE …/parking`), since its last goal: it stays where
+    /// it is, never moved on the coordinator's own initiative, until its next goal.
+    Held,
+    /// Its goal ended on the way: it parks where it comes to rest.
+    WhenAtRest,
+    /// Parked on this spot, m (floor frame).
+    At([f64; 2]),
+}
+
+/// A pose reset on its way to the robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct PendingReset {
+    /// The pose it sets: x, y (m), heading (rad).
+    pub(super) pose: [f64; 3],
+    /// Poses still accepted as in flight before the reset counts as lost (or overtaken).
+    pub(super) poses_left: u32,
+}
+
+/// Poses (at 40 Hz, 1 s) after which a pose reset not seen in a robot's poses is given up on.
+pub(super) const RESET_PENDING_POSES: u32 = 40;
+/// A pose this close to a reset's pose shows the reset applied, m and rad.
+const RESET_SEEN_M: f64 = 0.002;
+const RESET_SEEN_RAD: f64 = 0.005;
+
+impl PendingReset {
+    /// Whether `pose` shows the reset applied; counts down the poses that do not.
+    pub(super) fn seen_in(&mut self, pose: &Pose) -> bool {
+        let [x_m, y_m, heading_rad] = self.pose;
+        let turned = drive::wrap_angle_rad(pose.heading_rad - heading_rad);
+        if (pose.x_m - x_m).hypot(pose.y_m - y_m) <= RESET_SEEN_M && turned.abs() <= RESET_SEEN_RAD
+        {
+            return true;
+        }
+        self.poses_left = self.poses_left.saturating_sub(1);
+        self.poses_left == 0
+    }
+}
 
 /// Faster than this while the coordinator is not driving it, a parked robot is being moved by
 /// someone else, m/s: its spot follows it.
@@ -67,40 +135,23 @@ impl StaysPut {
     }
 }
 
-/// `spot_m` moved inside the field by the least amount, so that a footprint of `radius_m`
-/// there keeps `margin_m` from every wall (the middle of the field where it is too narrow).
-pub(super) fn spot_inside(
-    spot_m: [f64; 2],
-    radius_m: f64,
-    margin_m: f64,
-    field: proto::FieldInfo,
-) -> [f64; 2] {
+/// `spot_m` itself when a footprint of `radius_m` there keeps `margin_m` from the wall and
+/// every obstacle and keepout zone of `site`; else the nearest point where it does (the
+/// middle of the site where none does).
+pub(super) fn spot_inside(spot_m: [f64; 2], radius_m: f64, margin_m: f64, site: &Site) -> [f64; 2] {
     let inset_m = radius_m + margin_m;
-    let within = |value: f64, extent: f64| {
-        if extent < 2.0 * inset_m { extent / 2.0 } else { value.clamp(inset_m, extent - inset_m) }
-    };
-    [within(spot_m[0], field.width_m), within(spot_m[1], field.height_m)]
+    site.nearest_free(spot_m, inset_m).unwrap_or([0.5 * site.width_m(), 0.5 * site.height_m()])
 }
 
-/// A footprint of `radius_m` at `(x_m, y_m)` inside the field's walls, or
-/// [`FleetError::TargetInWall`] naming the coordinate that is not.
-pub(super) fn check_footprint_in_field(
+/// A footprint of `radius_m` at `(x_m, y_m)` fits on `site` (inside its wall, clear of its
+/// obstacles and keepout zones), or [`FleetError::TargetBlocked`] naming what it overlaps.
+pub(super) fn check_footprint_fits(
     x_m: f64,
     y_m: f64,
     radius_m: f64,
-    field: proto::FieldInfo,
+    site: &Site,
 ) -> Result<(), FleetError> {
-    for (field_name, value, extent) in [("x_m", x_m, field.width_m), ("y_m", y_m, field.height_m)] {
-        if value < radius_m || value > extent - radius_m {
-            return Err(FleetError::TargetInWall(proto::ProtoError::OutOfRange {
-                field: field_name,
-                value,
-                min: radius_m,
-                max: extent - radius_m,
-            }));
-        }
-    }
-    Ok(())
+    site.fits([x_m, y_m], radius_m).map_err(FleetError::TargetBlocked)
 }
 
 /// Which robots a point is checked against ([`Fleet::check_clear_of_standing`]).
@@ -125,10 +176,10 @@ impl Fleet {
     /// Why the robot of `entry` will stay where it is, whatever a goal needs; `None` when it
     /// moves (a goal, teleop or running mission) or makes way (parked).
     pub(super) fn stays_put(&self, robot_id: &RobotId, entry: &RobotEntry) -> Option<StaysPut> {
-        if entry.state == RobotState::Offline {
+        if entry.presence.state == RobotState::Offline {
             return Some(StaysPut::Offline);
         }
-        if super::refuse_replay(robot_id, entry).is_err() {
+        if refuse_replay(robot_id, entry).is_err() {
             return Some(StaysPut::Replay);
         }
         if matches!(self.robot_refusal(robot_id), Some(FleetError::RobotEstopped { .. })) {
@@ -142,7 +193,7 @@ impl Fleet {
         if entry.active_goal().is_some() || entry.teleop.is_some() || running {
             return None;
         }
-        match entry.parked {
+        match entry.parking.parked {
             Parked::Held => Some(StaysPut::Held),
             Parked::No if !self.config.park_idle_robots => Some(StaysPut::NeverDriven),
             Parked::No | Parked::WhenAtRest | Parked::At(_) => None,
@@ -185,7 +236,7 @@ impl Fleet {
         point_m: [f64; 2],
         radius_m: f64,
     ) -> Result<(), FleetError> {
-        check_footprint_in_field(point_m[0], point_m[1], radius_m, self.config.field)?;
+        check_footprint_fits(point_m[0], point_m[1], radius_m, &self.config.site)?;
         match self.first_reached(Some(robot_id), point_m, radius_m, |_, _| Some(())) {
             Some(Reached { other, distance_m, needed_m, .. }) => {
                 Err(FleetError::PoseOverlaps { other, distance_m, needed_m })
@@ -208,7 +259,7 @@ impl Fleet {
             if Some(other_id) == robot_id {
                 return None;
             }
-            let pose = other.pose.as_ref()?;
+            let pose = other.presence.pose.as_ref()?;
             let found = select(other_id, other)?;
             let needed_m = radius_m
                 + other.limits(&self.config.controller).footprint_radius_m
@@ -235,15 +286,15 @@ impl Fleet {
         let entry = self
             .robots
             .get(robot_id)
-            .filter(|entry| entry.pose.is_some())
+            .filter(|entry| entry.presence.pose.is_some())
             .ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
         if self.parked_view(entry).is_none() {
             return Err(FleetError::NotParked(robot_id.clone()));
         }
-        let driven = entry.commanded_m_per_s.is_some();
+        let driven = entry.motion.commanded_m_per_s.is_some();
         let mut effects = Vec::new();
         if let Some(entry) = self.robots.get_mut(robot_id) {
-            entry.parked = Parked::Held;
+            entry.parking.parked = Parked::Held;
         }
         if driven {
             self.send_stop(robot_id, now_ms, &mut effects);
@@ -255,14 +306,14 @@ impl Fleet {
 
     /// The parking spot of an idle parked robot, for its view.
     pub(super) fn parked_view(&self, entry: &RobotEntry) -> Option<ParkedView> {
-        let Parked::At([x_m, y_m]) = entry.parked else { return None };
+        let Parked::At([x_m, y_m]) = entry.parking.parked else { return None };
         let busy = entry.active_goal().is_some()
             || entry.teleop.is_some()
             || entry
                 .mission
                 .and_then(|id| self.missions.get(&id))
                 .is_some_and(|record| !record.status.state.is_terminal());
-        (!busy).then_some(ParkedView { x_m, y_m, moving: entry.commanded_m_per_s.is_some() })
+        (!busy).then_some(ParkedView { x_m, y_m, moving: entry.motion.commanded_m_per_s.is_some() })
     }
 
     /// Before each plan: robots that came to rest after their goal park there, idle robots
@@ -271,7 +322,7 @@ impl Fleet {
     pub(super) fn update_parking(&mut self) {
         let park_idle = self.config.park_idle_robots;
         let margin_m = self.config.avoidance.safety_margin_m;
-        let field = self.config.field;
+        let site = std::sync::Arc::clone(&self.config.site);
         let controller = self.config.controller;
         let running: Vec<bool> = self
             .robots
@@ -284,30 +335,54 @@ impl Fleet {
             })
             .collect();
         for (entry, running) in self.robots.values_mut().zip(running) {
-            let Some(pose) = entry.pose.as_ref() else { continue };
-            if entry.reset_pending.is_some() {
+            let Some(pose) = entry.presence.pose.as_ref() else { continue };
+            if entry.parking.reset_pending.is_some() {
                 continue;
             }
             let speed_m_per_s = pose.vx_m_per_s.hypot(pose.vy_m_per_s);
             let idle = entry.active_goal().is_none() && entry.teleop.is_none() && !running;
-            entry.parked = match entry.parked {
+            entry.parking.parked = match entry.parking.parked {
                 Parked::At(_)
                     if idle
-                        && entry.commanded_m_per_s.is_none()
+                        && entry.motion.commanded_m_per_s.is_none()
                         && speed_m_per_s > MOVED_BY_OTHERS_M_PER_S =>
                 {
                     Parked::WhenAtRest
                 }
-                Parked::No if !(park_idle && idle && entry.state == RobotState::Online) => {
+                Parked::No
+                    if !(park_idle && idle && entry.presence.state == RobotState::Online) =>
+                {
                     Parked::No
                 }
                 Parked::WhenAtRest | Parked::No if speed_m_per_s < AT_REST_M_PER_S => {
                     let radius_m = entry.limits(&controller).footprint_radius_m;
-                    Parked::At(spot_inside([pose.x_m, pose.y_m], radius_m, margin_m, field))
+                    Parked::At(spot_inside([pose.x_m, pose.y_m], radius_m, margin_m, &site))
                 }
                 parked => parked,
             };
         }
+    }
+    /// Which robots, in the order of `self.robots`, are parked by their last goal and may
+    /// make way in the next plan: online, commandable and idle (no goal, teleop or running
+    /// mission), with no pose reset on its way.
+    pub(super) fn may_make_way(&self) -> Vec<bool> {
+        self.robots
+            .iter()
+            .map(|(id, entry)| {
+                self.config.avoidance.make_way
+                    && matches!(entry.parking.parked, Parked::At(_))
+                    // A pose may still be in the frame from before a reset.
+                    && entry.parking.reset_pending.is_none()
+                    && entry.teleop.is_none()
+                    && entry.goal.as_ref().is_none_or(|record| record.tracker.is_none())
+                    && entry
+                        .mission
+                        .and_then(|id| self.missions.get(&id))
+                        .is_none_or(|record| record.status.state.is_terminal())
+                    && entry.presence.state == RobotState::Online
+                    && self.commandable(id).is_ok()
+            })
+            .collect()
     }
 }
 
@@ -318,7 +393,9 @@ mod tests {
     use super::super::{Fleet, FleetConfig, MissionError};
     use super::*;
 
-    const FIELD: proto::FieldInfo = proto::FieldInfo { width_m: 3.66, height_m: 3.66 };
+    fn field() -> Site {
+        Site::vex_field()
+    }
 
     fn id(name: &str) -> RobotId {
         RobotId::new(name).expect("valid id")
@@ -337,8 +414,10 @@ mod tests {
 
     /// A fleet with robots at rest where `at` says, online at t = 0.
     fn fleet_with(at: &[(&str, f64, f64)], park_idle_robots: bool) -> Fleet {
-        let config =
-            FleetConfig { park_idle_robots, ..FleetConfig::new(FIELD, "coord-test".into()) };
+        let config = FleetConfig {
+            park_idle_robots,
+            ..FleetConfig::new(std::sync::Arc::new(field()), "coord-test".into())
+        };
         let mut fleet = Fleet::new(config);
         for (robot, x_m, y_m) in at {
             fleet.on_alive(id(robot), true, 0);
@@ -427,7 +506,7 @@ mod tests {
         // No expiry: kept until removed.
         let mut keep = Fleet::new(FleetConfig {
             offline_expiry_ms: None,
-            ..FleetConfig::new(FIELD, "coord-test".into())
+            ..FleetConfig::new(std::sync::Arc::new(field()), "coord-test".into())
         });
         keep.on_pose(pose_at("r0", 1.0, 1.0, [0.0, 0.0]), 0);
         keep.tick(10 * expiry_ms, 0.025);
@@ -492,7 +571,7 @@ mod tests {
             assert!(
                 matches!(
                     fleet.reset_pose(&id("r0"), reset(x_m, y_m)),
-                    Err(MissionError::Fleet(FleetError::TargetInWall(_)))
+                    Err(MissionError::Fleet(FleetError::TargetBlocked(_)))
                 ),
                 "({x_m}, {y_m})"
             );
@@ -549,27 +628,40 @@ mod tests {
         fleet.on_pose(pose_at("r0", 0.5, 0.2, [0.0, 0.0]), 175);
         fleet.tick(200, 0.025);
         let parked = fleet.robot(&id("r0")).and_then(|view| view.parked).expect("parked");
-        assert!((parked.y_m - 0.26).abs() < 1e-9 && parked.x_m == 0.5, "{parked:?}");
+        assert!((parked.y_m - 0.26).abs() < 2e-3 && (parked.x_m - 0.5).abs() < 2e-3, "{parked:?}");
     }
 
     #[test]
-    fn spots_move_inside_the_walls_by_the_least_amount() {
-        assert_eq!(spot_inside([1.0, 2.0], 0.23, 0.03, FIELD), [1.0, 2.0]);
-        assert_eq!(spot_inside([0.01, 0.01], 0.23, 0.03, FIELD), [0.26, 0.26]);
-        let far = spot_inside([3.66, 1.0], 0.23, 0.03, FIELD);
-        assert!((far[0] - 3.40).abs() < 1e-12 && far[1] == 1.0, "{far:?}");
-        // A field too narrow for the footprint: its middle.
-        let narrow = proto::FieldInfo { width_m: 0.4, height_m: 3.66 };
-        assert_eq!(spot_inside([0.0, 1.0], 0.23, 0.03, narrow), [0.2, 1.0]);
+    fn spots_move_inside_the_walls_and_off_obstacles_by_the_least_amount() {
+        let near = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]) < 2e-3;
+        let field = field();
+        assert_eq!(spot_inside([1.0, 2.0], 0.23, 0.03, &field), [1.0, 2.0]);
+        let corner = spot_inside([0.01, 0.01], 0.23, 0.03, &field);
+        assert!(near(corner, [0.26, 0.26]), "{corner:?}");
+        let far = spot_inside([3.66, 1.0], 0.23, 0.03, &field);
+        assert!(near(far, [3.40, 1.0]), "{far:?}");
+        // Next to an obstacle: just clear of it.
+        let shelf = site::Named {
+            name: "shelf".into(),
+            polygon: site::Polygon::rectangle(1.0, 1.0, 2.0, 1.5).expect("rectangle"),
+        };
+        let site = Site::build("t".into(), Some([3.66, 3.66]), None, vec![shelf], vec![], vec![])
+            .expect("site");
+        let off = spot_inside([1.5, 1.6], 0.23, 0.03, &site);
+        assert!(near(off, [1.5, 1.76]), "{off:?}");
+        // A site too narrow for the footprint: its middle.
+        let narrow = Site::rectangle("narrow", 0.4, 3.66).expect("site");
+        assert_eq!(spot_inside([0.0, 1.0], 0.23, 0.03, &narrow), [0.2, 1.83]);
     }
 
     #[test]
-    fn a_footprint_across_the_wall_names_the_coordinate() {
-        assert!(check_footprint_in_field(1.0, 1.0, 0.23, FIELD).is_ok());
-        for (x_m, y_m, named) in [(0.1, 1.0, "x_m"), (1.0, 3.5, "y_m"), (3.6, 0.0, "x_m")] {
-            match check_footprint_in_field(x_m, y_m, 0.23, FIELD) {
-                Err(FleetError::TargetInWall(proto::ProtoError::OutOfRange { field, .. })) => {
-                    assert_eq!(field, named, "({x_m}, {y_m})");
+    fn a_footprint_across_the_wall_or_on_an_obstacle_names_it() {
+        let field = field();
+        assert!(check_footprint_fits(1.0, 1.0, 0.23, &field).is_ok());
+        for (x_m, y_m) in [(0.1, 1.0), (1.0, 3.5), (3.6, 0.0)] {
+            match check_footprint_fits(x_m, y_m, 0.23, &field) {
+                Err(FleetError::TargetBlocked(blocked)) => {
+                    assert_eq!(blocked.by, site::BlockedBy::Wall, "({x_m}, {y_m})");
                 }
                 other => panic!("({x_m}, {y_m}): {other:?}"),
             }

@@ -1,15 +1,42 @@
-//! Who may not take commands: one robot's own e-stop (held by the coordinator, or reported
-//! latched by the robot), a hardware fault the robot reports (which also ends its motion,
-//! [`Fleet::on_hardware_fault`]), and ids published by two robot processes.
+//! Who may not take commands, and the stops that end what robots do: the fleet e-stop
+//! ([`Fleet::set_estop`]); one robot's own e-stop (held by the coordinator, or reported
+//! latched by the robot); a hardware fault the robot reports (which also ends its motion,
+//! [`Fleet::on_hardware_fault`]); ids published by two robot processes; recordings played
+//! back.
 //!
-//! Kept apart from the goal and teleop paths of [`Fleet`]: they call
-//! [`Fleet::robot_refusal`] once, before they accept anything.
+//! Kept apart from the goal, teleop and mission paths of [`Fleet`]: they make one check,
+//! [`Fleet::commandable`] (which asks [`Fleet::robot_refusal`]), before they accept anything.
 
-use proto::{GoalState, RobotId};
+use proto::{FleetEvent, GoalState, RobotId, RobotState};
 
-use super::{Effect, Fleet, FleetError};
+use super::{Effect, Fleet, FleetError, PAUSE_ESTOP, RobotEntry};
 
 impl Fleet {
+    /// Engages or releases the fleet e-stop. Engaging aborts every active goal and pauses
+    /// every running mission (reason `estop`; releasing does not resume them).
+    pub fn set_estop(&mut self, engaged: bool, now_ms: u64) -> Vec<Effect> {
+        let mut effects = vec![Effect::SendEstop(engaged)];
+        if engaged != self.estop_engaged {
+            self.estop_engaged = engaged;
+            effects.push(Effect::Broadcast(FleetEvent::Estop { engaged }));
+        }
+        if engaged {
+            let ids: Vec<RobotId> = self.robots.keys().cloned().collect();
+            for robot_id in ids {
+                self.stop_teleop(&robot_id, now_ms, &mut effects);
+                self.end_goal(
+                    &robot_id,
+                    GoalState::Aborted,
+                    Some("fleet e-stop".into()),
+                    now_ms,
+                    &mut effects,
+                );
+            }
+            self.pause_missions(None, PAUSE_ESTOP, now_ms, &mut effects);
+        }
+        effects
+    }
+
     /// Engages or releases robot `robot_id`'s own e-stop (its `…/estop` key). Engaging ends
     /// its teleop command, aborts its active goal and pauses its running mission (reason
     /// `estop`, resumed only when
@@ -41,7 +68,7 @@ impl Fleet {
                 now_ms,
                 &mut effects,
             );
-            self.pause_missions(Some(robot_id), super::PAUSE_ESTOP, now_ms, &mut effects);
+            self.pause_missions(Some(robot_id), PAUSE_ESTOP, now_ms, &mut effects);
         }
         Ok((engaged, effects))
     }
@@ -75,7 +102,7 @@ impl Fleet {
 
     /// Robots flagged now as published by two processes.
     pub fn duplicate_id_count(&self) -> u64 {
-        self.robots.values().filter(|entry| entry.incarnations.duplicate()).count() as u64
+        self.robots.values().filter(|entry| entry.presence.incarnations.duplicate()).count() as u64
     }
 
     /// Why `robot_id` must not take a goal or a velocity now, if it must not: two processes
@@ -84,32 +111,64 @@ impl Fleet {
     pub fn robot_refusal(&self, robot_id: &RobotId) -> Option<FleetError> {
         let entry = self.robots.get(robot_id)?;
         let estopped = |by| Some(FleetError::RobotEstopped { robot_id: robot_id.clone(), by });
-        if entry.incarnations.duplicate() {
+        if entry.presence.incarnations.duplicate() {
             return Some(FleetError::DuplicateId(robot_id.clone()));
         }
         if entry.estop_engaged {
             return estopped("held by the coordinator: DELETE /api/robots/{id}/estop releases it");
         }
-        let reported = entry.status.as_ref().map(|status| status.estop).unwrap_or_default();
+        let reported =
+            entry.presence.status.as_ref().map(|status| status.estop).unwrap_or_default();
         if reported.robot {
             return estopped("the robot reports its own e-stop latched");
         }
         if reported.fleet {
             return estopped("the robot reports the fleet e-stop latched");
         }
-        if let Some(fault) = entry.status.as_ref().and_then(|status| status.hardware_fault.clone())
+        if let Some(fault) =
+            entry.presence.status.as_ref().and_then(|status| status.hardware_fault.clone())
         {
             return Some(FleetError::HardwareFault { robot_id: robot_id.clone(), fault });
         }
         None
+    }
+
+    /// The entry of `robot_id` if it may take a goal or a velocity now: known, no fleet
+    /// e-stop, not a recording played back, online or stale with a pose, and nothing
+    /// [`Fleet::robot_refusal`] refuses. The one check goals and teleop make.
+    pub(super) fn commandable(&self, robot_id: &RobotId) -> Result<&RobotEntry, FleetError> {
+        let entry =
+            self.robots.get(robot_id).ok_or_else(|| FleetError::UnknownRobot(robot_id.clone()))?;
+        if self.estop_engaged {
+            return Err(FleetError::Estopped);
+        }
+        refuse_replay(robot_id, entry)?;
+        let unavailable = |reason| FleetError::Unavailable { robot_id: robot_id.clone(), reason };
+        if entry.presence.state == RobotState::Offline {
+            return Err(unavailable("it is offline"));
+        }
+        if entry.presence.pose.is_none() {
+            return Err(unavailable("no pose yet"));
+        }
+        match self.robot_refusal(robot_id) {
+            Some(refusal) => Err(refusal),
+            None => Ok(entry),
+        }
+    }
+}
+
+/// Commands never go to a robot whose latest status says it is a recording played back.
+pub(super) fn refuse_replay(robot_id: &RobotId, entry: &RobotEntry) -> Result<(), FleetError> {
+    match &entry.presence.status {
+        Some(status) if status.replay => Err(FleetError::Replay(robot_id.clone())),
+        _ => Ok(()),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use proto::{
-        DriveGoal, EstopState, FieldInfo, Frame, Pose, RobotConfig, RobotStatus, TeleopRequest,
-        WatchdogState,
+        DriveGoal, EstopState, Frame, Pose, RobotConfig, RobotStatus, TeleopRequest, WatchdogState,
     };
 
     use super::*;
@@ -188,7 +247,7 @@ mod tests {
 
     /// A fleet with robot `r0` online at (1, 1).
     fn fleet_with_r0() -> Fleet {
-        let field = FieldInfo { width_m: 3.66, height_m: 3.66 };
+        let field = std::sync::Arc::new(site::Site::vex_field());
         let mut fleet = Fleet::new(FleetConfig::new(field, "coord-test".into()));
         fleet.on_alive(id("r0"), true, 0);
         fleet.on_pose(pose("r0", 7), 0);

@@ -1,5 +1,5 @@
 use super::*;
-use proto::{EstopState, WatchdogState};
+use proto::{DriveGoal, EstopState, Frame, RobotState, RobotStatus, TeleopRequest, WatchdogState};
 
 const LOOP_MS: u64 = 25;
 
@@ -8,7 +8,7 @@ fn id(name: &str) -> RobotId {
 }
 
 fn fleet() -> Fleet {
-    Fleet::new(FleetConfig::new(FieldInfo { width_m: 3.66, height_m: 3.66 }, "coord-test".into()))
+    Fleet::new(FleetConfig::new(std::sync::Arc::new(site::Site::vex_field()), "coord-test".into()))
 }
 
 pub(super) fn pose(robot: &str, x_m: f64, y_m: f64, heading_rad: f64) -> Pose {
@@ -396,4 +396,116 @@ fn poses_from_before_a_pose_reset_do_not_drive_a_parked_robot() {
     // Later it is pushed off its spot: it comes back, as a parked robot does.
     fleet.on_pose(pose("r1", 1.6, 1.0, 0.0), 90);
     assert!(moving(&fleet.tick(100, 0.025)), "back to its spot");
+}
+
+/// A 6 × 6 m site with a shelf row across its middle (open at both ends), a keepout zone and
+/// a slow zone.
+fn shelf_site() -> std::sync::Arc<site::Site> {
+    let named = |name: &str, rect: [f64; 4]| site::Named {
+        name: name.into(),
+        polygon: site::Polygon::rectangle(rect[0], rect[1], rect[2], rect[3]).expect("rectangle"),
+    };
+    let slow =
+        site::SpeedZone { area: named("slow", [0.0, 0.0, 6.0, 1.0]), max_speed_m_per_s: 0.2 };
+    std::sync::Arc::new(
+        site::Site::build(
+            "shelves".into(),
+            Some([6.0, 6.0]),
+            None,
+            vec![named("shelf", [1.0, 2.8, 5.0, 3.2])],
+            vec![named("charger", [5.0, 5.0, 6.0, 6.0])],
+            vec![slow],
+        )
+        .expect("site"),
+    )
+}
+
+fn site_fleet() -> Fleet {
+    Fleet::new(FleetConfig::new(shelf_site(), "coord-test".into()))
+}
+
+#[test]
+fn a_goal_on_an_obstacle_or_a_keepout_zone_is_refused_naming_it() {
+    let mut fleet = site_fleet();
+    joined(&mut fleet, "r1");
+    for (x_m, y_m, kind, name) in [
+        (3.0, 3.0, "obstacle", "shelf"),
+        (3.0, 2.7, "obstacle", "shelf"),
+        (5.5, 5.5, "keepout", "charger"),
+    ] {
+        let error = fleet.set_goal(&id("r1"), goal(x_m, y_m, 0.0), 0).expect_err("refused");
+        let FleetError::TargetBlocked(blocked) = &error else { panic!("{error:?}") };
+        match (&blocked.by, kind) {
+            (site::BlockedBy::Obstacle(n), "obstacle")
+            | (site::BlockedBy::Keepout(n), "keepout") => {
+                assert_eq!(n, name);
+            }
+            other => panic!("({x_m}, {y_m}): {other:?}"),
+        }
+        assert!(error.to_string().contains(name), "{error}");
+    }
+}
+
+#[test]
+fn a_goal_behind_the_shelf_gets_a_route_round_it_and_the_robot_heads_for_its_corner() {
+    let mut fleet = site_fleet();
+    fleet.on_alive(id("r1"), true, 0);
+    fleet.on_pose(pose("r1", 3.0, 1.8, 0.0), 0);
+    let (_, effects) = fleet.set_goal(&id("r1"), goal(3.0, 4.2, 0.0), 0).expect("accepted");
+    let route = fleet.robot(&id("r1")).map(|view| view.route).unwrap_or_default();
+    assert!(route.len() >= 2, "a route round the shelf: {route:?}");
+    assert_eq!(route.last(), Some(&[3.0, 4.2]));
+    let corner = route[0];
+    assert!(corner[0] < 1.0 || corner[0] > 5.0, "round an end of the shelf: {corner:?}");
+    assert!(
+        effects.iter().any(
+            |e| matches!(e, Effect::Broadcast(FleetEvent::Route { route, .. }) if !route.is_empty())
+        ),
+        "the route is told to clients"
+    );
+    // The first command heads for the corner, not straight through the shelf.
+    let sent = velocities(&effects).pop().expect("a command");
+    let toward = [corner[0] - 3.0, corner[1] - 1.8];
+    let cos = (sent.vx_m_per_s * toward[0] + sent.vy_m_per_s * toward[1])
+        / (sent.vx_m_per_s.hypot(sent.vy_m_per_s) * toward[0].hypot(toward[1]));
+    assert!(cos > 0.95, "heads for the corner: {sent:?} vs {toward:?}");
+}
+
+#[test]
+fn a_target_no_route_reaches_is_refused() {
+    // A closed room: a ring of walls round the middle of the site.
+    let named = |name: &str, rect: [f64; 4]| site::Named {
+        name: name.into(),
+        polygon: site::Polygon::rectangle(rect[0], rect[1], rect[2], rect[3]).expect("rectangle"),
+    };
+    let site = site::Site::build(
+        "room".into(),
+        Some([6.0, 6.0]),
+        None,
+        vec![
+            named("south", [2.0, 2.0, 4.0, 2.1]),
+            named("north", [2.0, 3.9, 4.0, 4.0]),
+            named("west", [2.0, 2.0, 2.1, 4.0]),
+            named("east", [3.9, 2.0, 4.0, 4.0]),
+        ],
+        vec![],
+        vec![],
+    )
+    .expect("site");
+    let mut fleet = Fleet::new(FleetConfig::new(std::sync::Arc::new(site), "coord-test".into()));
+    joined(&mut fleet, "r1");
+    let error = fleet.set_goal(&id("r1"), goal(3.0, 3.0, 0.0), 0).expect_err("no route");
+    assert!(matches!(error, FleetError::NoRoute(_)), "{error:?}");
+}
+
+#[test]
+fn a_speed_zone_caps_the_commanded_speed() {
+    let mut fleet = site_fleet();
+    fleet.on_alive(id("r1"), true, 0);
+    fleet.on_pose(pose("r1", 0.5, 0.5, 0.0), 0);
+    let (_, effects) = fleet.set_goal(&id("r1"), goal(5.5, 0.5, 0.0), 0).expect("accepted");
+    let sent = velocities(&effects).pop().expect("a command");
+    let speed = sent.vx_m_per_s.hypot(sent.vy_m_per_s);
+    assert!(speed <= 0.2 + 1e-9, "{speed} m/s inside the 0.2 m/s zone");
+    assert!(speed > 0.1, "{speed} m/s: it still drives");
 }

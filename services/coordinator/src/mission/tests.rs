@@ -41,6 +41,7 @@ impl Plant {
             speed_m_per_s: Some(self.velocity[0].hypot(self.velocity[1])),
             held_back: false,
             in_moving_traffic: false,
+            remaining_m: None,
         }
     }
 

@@ -123,6 +123,7 @@ fn standstill(
             speed_m_per_s: None,
             held_back: held(t_s),
             in_moving_traffic: false,
+            remaining_m: None,
         };
         let phase = tracker.observe(&observation, 0.025).phase;
         t_s += 0.025;
@@ -168,6 +169,7 @@ fn creeping_while_held_back_still_ends_blocked() {
             speed_m_per_s: Some(0.003),
             held_back: true,
             in_moving_traffic: false,
+            remaining_m: None,
         };
         let phase = tracker.observe(&observation, 0.025).phase;
         t_s += 0.025;
@@ -190,6 +192,7 @@ fn passing_through_the_target_fast_is_not_settling() {
             speed_m_per_s: Some(0.2),
             held_back: true,
             in_moving_traffic: false,
+            remaining_m: None,
         };
         assert_eq!(tracker.observe(&observation, 0.025).phase, GoalPhase::Active);
     }
@@ -198,6 +201,7 @@ fn passing_through_the_target_fast_is_not_settling() {
         speed_m_per_s: Some(0.01),
         held_back: false,
         in_moving_traffic: false,
+        remaining_m: None,
     };
     let phases: Vec<_> = (0..5).map(|_| tracker.observe(&slow, 0.025).phase).collect();
     assert_eq!(phases.last(), Some(&GoalPhase::Succeeded), "{phases:?}");
@@ -261,6 +265,7 @@ fn waiting_in_moving_traffic_is_not_blocked_until_the_traffic_stops() {
             speed_m_per_s: Some(0.0),
             held_back: true,
             in_moving_traffic: t_s < 12.0,
+            remaining_m: None,
         };
         let phase = tracker.observe(&observation, 0.025).phase;
         t_s += 0.025;
@@ -278,6 +283,7 @@ fn waiting_in_moving_traffic_is_not_blocked_until_the_traffic_stops() {
         speed_m_per_s: Some(0.0),
         held_back: true,
         in_moving_traffic: true,
+        remaining_m: None,
     };
     let phases: Vec<_> = (0..2500).map(|_| tracker.observe(&waiting, 0.025).phase).collect();
     assert_eq!(phases.last(), Some(&GoalPhase::Aborted(AbortReason::Timeout)));
@@ -294,6 +300,7 @@ fn a_robot_driven_back_after_making_way_is_not_stalled() {
             speed_m_per_s: Some(0.4),
             held_back,
             in_moving_traffic: false,
+            remaining_m: None,
         };
         tracker.observe(&observation, 0.025).phase
     };
@@ -309,5 +316,43 @@ fn a_robot_driven_back_after_making_way_is_not_stalled() {
     for step in 0..80 {
         let x_m = 0.08 + 0.01 * f64::from(step);
         assert_eq!(observe(&mut tracker, x_m, false), GoalPhase::Active, "back, step {step}");
+    }
+}
+
+#[test]
+fn progress_along_a_route_is_progress_even_when_the_straight_line_grows() {
+    // The target is 1 m away behind an obstacle: the robot drives away from it (the straight
+    // line grows from 1 m to 2 m) on a 6 m way round, which shrinks at 0.5 m/s.
+    let goal = GoalPose { x_m: 0.0, y_m: 1.0, heading_rad: 0.0 };
+    let config = ControllerConfig::default();
+    let mut tracker = GoalTracker::new(goal, config).expect("valid goal");
+    let mut along = GoalTracker::new(goal, config).expect("valid goal");
+    // The route comes a step after the goal (as a mission's leg's does): the straight
+    // line's 1 m does not stand as the best progress.
+    let first = Observation {
+        pose: Pose2::default(),
+        speed_m_per_s: Some(0.0),
+        held_back: false,
+        in_moving_traffic: false,
+        remaining_m: None,
+    };
+    assert_eq!(along.observe(&first, 0.025).phase, GoalPhase::Active);
+    let (mut t_s, dt_s) = (0.0, 0.025);
+    while t_s < 2.0 * config.stall_window_s {
+        let pose = Pose2::new(0.0, -0.5 * t_s / (2.0 * config.stall_window_s) * 2.0, 0.0);
+        let observation = |remaining_m| Observation {
+            pose,
+            speed_m_per_s: Some(0.5),
+            held_back: false,
+            in_moving_traffic: false,
+            remaining_m,
+        };
+        let straight = tracker.observe(&observation(None), dt_s).phase;
+        let routed = along.observe(&observation(Some(6.0 - 0.5 * t_s)), dt_s).phase;
+        assert_eq!(routed, GoalPhase::Active, "at {t_s:.2} s");
+        if t_s > 1.1 * config.stall_window_s {
+            assert_eq!(straight, GoalPhase::Aborted(AbortReason::Stalled), "at {t_s:.2} s");
+        }
+        t_s += dt_s;
     }
 }
