@@ -303,6 +303,17 @@ fn forward(
                 }
             }
         }
+        // Counted before the bytes go on: whoever reads the counters after a byte arrived
+        // finds it counted.
+        if counts != DirectionCounters::default() {
+            let mut counters = lock(&shared.counters);
+            let total = direction.counters(&mut counters);
+            total.received += counts.received;
+            total.dropped += counts.dropped;
+            total.corrupted += counts.corrupted;
+            total.duplicated += counts.duplicated;
+            total.cut += counts.cut;
+        }
         while held.front().is_some_and(|(release, _)| *release <= now) {
             if let Some((_, byte)) = held.pop_front() {
                 out.push(byte);
@@ -311,17 +322,9 @@ fn forward(
         if !out.is_empty() {
             let written = pty::write_now(&to, &out).unwrap_or(0);
             out.drain(..written);
-            counts.forwarded += written as u64;
-        }
-        if counts != DirectionCounters::default() {
-            let mut counters = lock(&shared.counters);
-            let total = direction.counters(&mut counters);
-            total.received += counts.received;
-            total.forwarded += counts.forwarded;
-            total.dropped += counts.dropped;
-            total.corrupted += counts.corrupted;
-            total.duplicated += counts.duplicated;
-            total.cut += counts.cut;
+            if written > 0 {
+                direction.counters(&mut lock(&shared.counters)).forwarded += written as u64;
+            }
         }
         if n == 0 && out.is_empty() {
             std::thread::sleep(IDLE);
