@@ -21,10 +21,10 @@
 //!
 //! Pure: no clock, no I/O, deterministic.
 
-use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
 use site::Site;
+use site::plan::Open;
 
 /// The finest grid cell, m.
 const MIN_CELL_M: f64 = 0.05;
@@ -85,27 +85,6 @@ impl Grid {
     fn center_m(&self, index: usize) -> [f64; 2] {
         let (x, y) = (index % self.nx, index / self.nx);
         [(x as f64 + 0.5) * self.cell_m, (y as f64 + 0.5) * self.cell_m]
-    }
-}
-
-/// An open cell: its estimated total cost and index (a min-heap by cost, then index).
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Open {
-    estimate: f32,
-    index: u32,
-}
-
-impl Eq for Open {}
-
-impl Ord for Open {
-    fn cmp(&self, other: &Self) -> Ordering {
-        other.estimate.total_cmp(&self.estimate).then_with(|| other.index.cmp(&self.index))
-    }
-}
-
-impl PartialOrd for Open {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
     }
 }
 

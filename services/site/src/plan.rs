@@ -73,10 +73,15 @@ pub struct Planner {
     expanded: usize,
 }
 
+/// A cell on a grid search's open list: its estimated total cost and its index. A
+/// `BinaryHeap<Open>` pops the cheapest first (ties: the lower index), as the planner here and
+/// the coordinator's routes round standing robots use it.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Open {
-    estimate: f32,
-    index: u32,
+pub struct Open {
+    /// Cost so far plus the heuristic to the goal.
+    pub estimate: f32,
+    /// The cell's index.
+    pub index: u32,
 }
 
 impl Eq for Open {}
